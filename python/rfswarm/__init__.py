@@ -1,0 +1,24 @@
+"""rfswarm: random-finite-set estimation and decentralized control of large swarms.
+
+A fast Rust core (``rfswarm._core``) with a thin NumPy front. Conventions: agent state
+``[x, y, z, ẋ, ẏ, ż]`` in the LVLH frame, SI units; swarm vectors stacked agent-major.
+"""
+
+from ._core import ConvergenceError, NotStabilizingError, __version__
+from .distance import cs_divergence, l2_distance, rfs_cost
+from .dynamics import MU_EARTH, cw_continuous, cw_discrete, mean_motion
+from .mixture import GaussianMixture
+
+__all__ = [
+    "ConvergenceError",
+    "GaussianMixture",
+    "MU_EARTH",
+    "NotStabilizingError",
+    "__version__",
+    "cs_divergence",
+    "cw_continuous",
+    "cw_discrete",
+    "l2_distance",
+    "mean_motion",
+    "rfs_cost",
+]

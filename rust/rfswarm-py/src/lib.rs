@@ -1,0 +1,336 @@
+//! Python bindings of the rfswarm core: convert, validate shapes, release the GIL, map errors.
+//! No mathematics lives here.
+
+use numpy::{IntoPyArray, PyArray1, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use pyo3::create_exception;
+use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+
+use rfswarm::{Derivatives, Error, GaussianMixture, RfsCost};
+
+create_exception!(
+    _core,
+    ConvergenceError,
+    PyRuntimeError,
+    "An iterative method did not converge within its iteration cap."
+);
+create_exception!(
+    _core,
+    NotStabilizingError,
+    PyValueError,
+    "A feedback gain does not stabilize the closed loop."
+);
+
+/// The one place where core errors become Python exceptions (orphan rule: a newtype).
+struct CoreError(Error);
+
+impl From<CoreError> for PyErr {
+    fn from(e: CoreError) -> PyErr {
+        let msg = e.0.to_string();
+        match e.0 {
+            Error::NoConvergence { .. } => ConvergenceError::new_err(msg),
+            Error::NotStabilizing { .. } => NotStabilizingError::new_err(msg),
+            Error::Shape { .. }
+            | Error::NonFinite { .. }
+            | Error::InvalidValue { .. }
+            | Error::NotSymmetric { .. }
+            | Error::NotPositiveDefinite { .. }
+            | Error::Singular { .. } => PyValueError::new_err(msg),
+        }
+    }
+}
+
+fn core<T>(r: rfswarm::Result<T>) -> PyResult<T> {
+    r.map_err(|e| CoreError(e).into())
+}
+
+fn shape_str(s: &[usize]) -> String {
+    let parts: Vec<String> = s.iter().map(|v| v.to_string()).collect();
+    if parts.len() == 1 {
+        format!("({},)", parts[0])
+    } else {
+        format!("({})", parts.join(", "))
+    }
+}
+
+/// Copy a float64 array of the given number of dimensions into a Vec, returning its shape.
+fn take(
+    name: &str,
+    a: &PyReadonlyArrayDyn<'_, f64>,
+    ndim: usize,
+) -> PyResult<(Vec<f64>, Vec<usize>)> {
+    let shape = a.shape().to_vec();
+    if shape.len() != ndim {
+        return Err(PyValueError::new_err(format!(
+            "{name}: expected a {ndim}-D array, got shape {}",
+            shape_str(&shape)
+        )));
+    }
+    let v = match a.as_slice() {
+        Ok(s) => s.to_vec(),
+        Err(_) => a.as_array().iter().copied().collect(),
+    };
+    Ok((v, shape))
+}
+
+fn mixture(
+    name: &str,
+    w: &PyReadonlyArrayDyn<'_, f64>,
+    m: &PyReadonlyArrayDyn<'_, f64>,
+    c: &PyReadonlyArrayDyn<'_, f64>,
+) -> PyResult<GaussianMixture> {
+    let pre = |a: &str| {
+        if name.is_empty() {
+            a.to_string()
+        } else {
+            format!("{name}.{a}")
+        }
+    };
+    let (wv, ws) = take(&pre("weights"), w, 1)?;
+    let (mv, ms) = take(&pre("means"), m, 2)?;
+    let (cv, cs) = take(&pre("covs"), c, 3)?;
+    let (j, d) = (ws[0], ms[1]);
+    if ms[0] != j {
+        return Err(PyValueError::new_err(format!(
+            "{}: expected shape ({j}, d) to match {} of shape ({j},), got {}",
+            pre("means"),
+            pre("weights"),
+            shape_str(&ms)
+        )));
+    }
+    if cs != [j, d, d] {
+        return Err(PyValueError::new_err(format!(
+            "{}: expected shape ({j}, {d}, {d}), got {}",
+            pre("covs"),
+            shape_str(&cs)
+        )));
+    }
+    core(GaussianMixture::new_named(name, d, wv, mv, cv))
+}
+
+fn mat(
+    name: &str,
+    a: &PyReadonlyArrayDyn<'_, f64>,
+    rows: Option<usize>,
+    cols: Option<usize>,
+) -> PyResult<(Vec<f64>, usize, usize)> {
+    let (v, s) = take(name, a, 2)?;
+    if rows.is_some_and(|r| r != s[0]) || cols.is_some_and(|c| c != s[1]) {
+        let r = rows.map_or("r".to_string(), |v| v.to_string());
+        let c = cols.map_or("c".to_string(), |v| v.to_string());
+        return Err(PyValueError::new_err(format!(
+            "{name}: expected shape ({r}, {c}), got {}",
+            shape_str(&s)
+        )));
+    }
+    Ok((v, s[0], s[1]))
+}
+
+fn to_2d<'py>(py: Python<'py>, v: Vec<f64>, r: usize, c: usize) -> PyResult<Bound<'py, PyAny>> {
+    Ok(PyArray1::from_vec(py, v).reshape([r, c])?.into_any())
+}
+
+fn to_3d<'py>(
+    py: Python<'py>,
+    v: Vec<f64>,
+    a: usize,
+    b: usize,
+    c: usize,
+) -> PyResult<Bound<'py, PyAny>> {
+    Ok(PyArray1::from_vec(py, v).reshape([a, b, c])?.into_any())
+}
+
+/// Mean motion n = sqrt(mu / a^3) of a circular orbit of radius a (m).
+#[pyfunction]
+#[pyo3(signature = (a, mu = rfswarm::MU_EARTH))]
+fn mean_motion(a: f64, mu: f64) -> PyResult<f64> {
+    core(rfswarm::mean_motion(a, mu))
+}
+
+fn cw_pair<'py>(
+    py: Python<'py>,
+    a: [[f64; 6]; 6],
+    b: [[f64; 3]; 6],
+) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+    let av: Vec<f64> = a.iter().flatten().copied().collect();
+    let bv: Vec<f64> = b.iter().flatten().copied().collect();
+    Ok((to_2d(py, av, 6, 6)?, to_2d(py, bv, 6, 3)?))
+}
+
+/// Continuous-time Clohessy–Wiltshire matrices (A_c, B_c).
+#[pyfunction]
+fn cw_continuous<'py>(py: Python<'py>, n: f64) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+    let (a, b) = core(rfswarm::cw_continuous(n))?;
+    cw_pair(py, a, b)
+}
+
+/// Exact zero-order-hold discretization (A, B) of the CW equations.
+#[pyfunction]
+fn cw_discrete<'py>(
+    py: Python<'py>,
+    n: f64,
+    dt: f64,
+) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+    let (a, b) = core(rfswarm::cw_discrete(n, dt))?;
+    cw_pair(py, a, b)
+}
+
+/// Validate a mixture (weights (J,), means (J, d), covs (J, d, d)); raises ValueError.
+#[pyfunction]
+fn mixture_validate(
+    weights: PyReadonlyArrayDyn<'_, f64>,
+    means: PyReadonlyArrayDyn<'_, f64>,
+    covs: PyReadonlyArrayDyn<'_, f64>,
+) -> PyResult<()> {
+    mixture("", &weights, &means, &covs).map(|_| ())
+}
+
+/// Propagate a mixture: m' = A m + B u, P' = A P A^T + Q. Returns (means, covs).
+#[pyfunction]
+#[pyo3(signature = (weights, means, covs, a, b = None, u = None, q = None))]
+fn mixture_propagate<'py>(
+    py: Python<'py>,
+    weights: PyReadonlyArrayDyn<'py, f64>,
+    means: PyReadonlyArrayDyn<'py, f64>,
+    covs: PyReadonlyArrayDyn<'py, f64>,
+    a: PyReadonlyArrayDyn<'py, f64>,
+    b: Option<PyReadonlyArrayDyn<'py, f64>>,
+    u: Option<PyReadonlyArrayDyn<'py, f64>>,
+    q: Option<PyReadonlyArrayDyn<'py, f64>>,
+) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+    let mix = mixture("", &weights, &means, &covs)?;
+    let d = mix.dim();
+    let j = mix.n_components();
+    let (av, _, _) = mat("A", &a, Some(d), Some(d))?;
+    let (bv, du) = match &b {
+        Some(b) => {
+            let (v, _, c) = mat("B", b, Some(d), None)?;
+            (v, c)
+        }
+        None => (Vec::new(), 0),
+    };
+    let uv = match &u {
+        Some(u) => {
+            let sh = u.shape().to_vec();
+            let ok = (sh.len() == 1 && sh[0] == du) || (sh.len() == 2 && sh[0] == j && sh[1] == du);
+            if !ok || b.is_none() {
+                return Err(PyValueError::new_err(format!(
+                    "u: expected shape ({j}, {du}) or ({du},) with B given, got {}",
+                    shape_str(&sh)
+                )));
+            }
+            take("u", u, sh.len())?.0
+        }
+        None => Vec::new(),
+    };
+    let qv = match &q {
+        Some(q) => mat("Q", q, Some(d), Some(d))?.0,
+        None => Vec::new(),
+    };
+    let out = core(mix.propagate(&av, &bv, &uv, &qv))?;
+    Ok((
+        to_2d(py, out.means().to_vec(), j, d)?,
+        to_3d(py, out.covs().to_vec(), j, d, d)?,
+    ))
+}
+
+/// Evaluate the mixture intensity at points (M, d).
+#[pyfunction]
+fn mixture_evaluate<'py>(
+    py: Python<'py>,
+    weights: PyReadonlyArrayDyn<'py, f64>,
+    means: PyReadonlyArrayDyn<'py, f64>,
+    covs: PyReadonlyArrayDyn<'py, f64>,
+    points: PyReadonlyArrayDyn<'py, f64>,
+) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    let mix = mixture("", &weights, &means, &covs)?;
+    let (pv, _, _) = mat("points", &points, None, Some(mix.dim()))?;
+    let out = py.detach(|| mix.evaluate(&pv));
+    Ok(core(out)?.into_pyarray(py))
+}
+
+type CostTuple<'py> = (f64, Option<Bound<'py, PyAny>>, Option<Bound<'py, PyAny>>);
+
+fn cost_out<'py>(
+    py: Python<'py>,
+    v: rfswarm::CostValue,
+    n: usize,
+    k: Derivatives,
+) -> PyResult<CostTuple<'py>> {
+    let g = if k >= Derivatives::Gradient {
+        Some(PyArray1::from_vec(py, v.grad).into_any())
+    } else {
+        None
+    };
+    let h = if k >= Derivatives::Hessian {
+        Some(to_2d(py, v.hess, n, n)?)
+    } else {
+        None
+    };
+    Ok((v.value, g, h))
+}
+
+/// RFS cost L2^2 + alpha * quadratic between f and g; returns (value, grad|None, hess|None).
+#[pyfunction]
+#[pyo3(signature = (fw, fm, fc, gw, gm, gc, alpha, derivatives = 2))]
+fn rfs_cost<'py>(
+    py: Python<'py>,
+    fw: PyReadonlyArrayDyn<'py, f64>,
+    fm: PyReadonlyArrayDyn<'py, f64>,
+    fc: PyReadonlyArrayDyn<'py, f64>,
+    gw: PyReadonlyArrayDyn<'py, f64>,
+    gm: PyReadonlyArrayDyn<'py, f64>,
+    gc: PyReadonlyArrayDyn<'py, f64>,
+    alpha: f64,
+    derivatives: i64,
+) -> PyResult<CostTuple<'py>> {
+    let k = core(Derivatives::from_order(derivatives))?;
+    let f = mixture("f", &fw, &fm, &fc)?;
+    let g = mixture("g", &gw, &gm, &gc)?;
+    let n = f.n_components() * f.dim();
+    let v = py.detach(|| rfswarm::rfs_cost(&f, &g, alpha, k));
+    cost_out(py, core(v)?, n, k)
+}
+
+/// Cauchy–Schwarz divergence between f and g; returns (value, grad|None, hess|None).
+#[pyfunction]
+#[pyo3(signature = (fw, fm, fc, gw, gm, gc, derivatives = 0))]
+fn cs_divergence<'py>(
+    py: Python<'py>,
+    fw: PyReadonlyArrayDyn<'py, f64>,
+    fm: PyReadonlyArrayDyn<'py, f64>,
+    fc: PyReadonlyArrayDyn<'py, f64>,
+    gw: PyReadonlyArrayDyn<'py, f64>,
+    gm: PyReadonlyArrayDyn<'py, f64>,
+    gc: PyReadonlyArrayDyn<'py, f64>,
+    derivatives: i64,
+) -> PyResult<CostTuple<'py>> {
+    let k = core(Derivatives::from_order(derivatives))?;
+    let f = mixture("f", &fw, &fm, &fc)?;
+    let g = mixture("g", &gw, &gm, &gc)?;
+    let n = f.n_components() * f.dim();
+    let v = py.detach(|| -> rfswarm::Result<_> {
+        let c = RfsCost::new(&f, &g, 0.0)?;
+        c.cs_divergence(f.means(), k)
+    });
+    cost_out(py, core(v)?, n, k)
+}
+
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add("ConvergenceError", m.py().get_type::<ConvergenceError>())?;
+    m.add(
+        "NotStabilizingError",
+        m.py().get_type::<NotStabilizingError>(),
+    )?;
+    m.add_function(wrap_pyfunction!(mean_motion, m)?)?;
+    m.add_function(wrap_pyfunction!(cw_continuous, m)?)?;
+    m.add_function(wrap_pyfunction!(cw_discrete, m)?)?;
+    m.add_function(wrap_pyfunction!(mixture_validate, m)?)?;
+    m.add_function(wrap_pyfunction!(mixture_propagate, m)?)?;
+    m.add_function(wrap_pyfunction!(mixture_evaluate, m)?)?;
+    m.add_function(wrap_pyfunction!(rfs_cost, m)?)?;
+    m.add_function(wrap_pyfunction!(cs_divergence, m)?)?;
+    Ok(())
+}

@@ -1,0 +1,99 @@
+//! Criterion bench of the RFS cost kernel: N = 12, 100, 300 components, 6-D, equal and general
+//! covariances, value only and value + gradient + Hessian.
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use rfswarm::{Derivatives, GaussianMixture, RfsCost};
+use std::hint::black_box;
+
+struct Lcg(u64);
+impl Lcg {
+    fn next(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((self.0 >> 11) as f64) / ((1u64 << 53) as f64)
+    }
+}
+
+fn mixture(rng: &mut Lcg, j: usize, equal: bool, spread: f64) -> GaussianMixture {
+    let d = 6;
+    let w = vec![1.0; j];
+    let m: Vec<f64> = (0..j * d)
+        .map(|_| spread * (2.0 * rng.next() - 1.0))
+        .collect();
+    let mut covs = Vec::with_capacity(j * d * d);
+    for _ in 0..j {
+        let s = if equal { 0.5 } else { 0.3 + 0.4 * rng.next() };
+        for r in 0..d {
+            for c in 0..d {
+                covs.push(if r == c { s } else { 0.0 });
+            }
+        }
+    }
+    GaussianMixture::new(d, w, m, covs).unwrap()
+}
+
+fn bench(c: &mut Criterion) {
+    let mut group = c.benchmark_group("rfs_cost");
+    group.sample_size(20);
+    for &n in &[12usize, 100, 300] {
+        for &equal in &[true, false] {
+            let mut rng = Lcg(42 + n as u64);
+            let spread = (n as f64).cbrt() * 2.0;
+            let f = mixture(&mut rng, n, equal, spread);
+            let g = mixture(&mut rng, n, equal, spread);
+            let label = if equal { "equal" } else { "general" };
+            let nd = n * 6;
+            let mut grad = vec![0.0; nd];
+            let mut hess = vec![0.0; nd * nd];
+            // the full call: factorizations + evaluation
+            group.bench_with_input(
+                BenchmarkId::new(format!("full_hessian_{label}"), n),
+                &n,
+                |b, _| {
+                    b.iter(|| {
+                        let cost = RfsCost::new(&f, &g, 1.0).unwrap();
+                        cost.eval_into(
+                            black_box(f.means()),
+                            Derivatives::Hessian,
+                            &mut grad,
+                            &mut hess,
+                        )
+                        .unwrap()
+                    })
+                },
+            );
+            // prepared cost (what iLQR does per step): evaluation only
+            let cost = RfsCost::new(&f, &g, 1.0).unwrap();
+            group.bench_with_input(
+                BenchmarkId::new(format!("prepared_value_{label}"), n),
+                &n,
+                |b, _| {
+                    b.iter(|| {
+                        cost.eval_into(black_box(f.means()), Derivatives::Value, &mut [], &mut [])
+                            .unwrap()
+                    })
+                },
+            );
+            group.bench_with_input(
+                BenchmarkId::new(format!("prepared_hessian_{label}"), n),
+                &n,
+                |b, _| {
+                    b.iter(|| {
+                        cost.eval_into(
+                            black_box(f.means()),
+                            Derivatives::Hessian,
+                            &mut grad,
+                            &mut hess,
+                        )
+                        .unwrap()
+                    })
+                },
+            );
+        }
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

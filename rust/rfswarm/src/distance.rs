@@ -1,0 +1,753 @@
+//! RFS cost between Gaussian-mixture intensities (paper eq. `overalleqn`), with the gradient and
+//! Hessian w.r.t. the stacked means of `f`.
+//!
+//! ```text
+//! D(f, g) = Σ_ij w_fi w_fj N(m_fi; m_fj, P_fi+P_fj) + Σ_ij w_gi w_gj N(m_gi; m_gj, P_gi+P_gj)
+//!         − 2 Σ_ij w_fi w_gj N(m_fi; m_gj, P_fi+P_gj) − α Σ_ij w_fi w_gj ln N(m_fi; m_gj, P_fi+P_gj)
+//! ```
+//!
+//! α = 0 is the plain L2² distance `∫(f − g)²`. Also the Cauchy–Schwarz divergence
+//! `−ln(⟨f,g⟩ / sqrt(⟨f,f⟩⟨g,g⟩))`, computed in log space so that far-apart mixtures do not
+//! underflow.
+//!
+//! Every covariance sum `P_a + P_b` is factored once ([`RfsCost::new`]); when all covariances of
+//! `f` are equal and all of `g` are equal (the paper's case) two factorizations serve every pair.
+//! The prepared [`RfsCost`] is then evaluated for any means of `f` without further factorizations
+//! or allocation (what iLQR does at every step and line-search trial).
+
+use alloc::vec;
+use alloc::vec::Vec;
+
+use crate::error::{Error, Result, check_finite, invalid, shape_err};
+use crate::math::{LN_2PI, exp, ln};
+use crate::mixture::GaussianMixture;
+use crate::small::{dot, dsz, matvec, spd_inverse};
+
+/// How many derivatives to compute.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Derivatives {
+    /// value only
+    Value = 0,
+    /// value and gradient
+    Gradient = 1,
+    /// value, gradient and Hessian
+    Hessian = 2,
+}
+
+impl Derivatives {
+    /// From 0, 1 or 2.
+    pub fn from_order(k: i64) -> Result<Self> {
+        match k {
+            0 => Ok(Self::Value),
+            1 => Ok(Self::Gradient),
+            2 => Ok(Self::Hessian),
+            _ => Err(invalid("derivatives", "must be 0, 1 or 2")),
+        }
+    }
+}
+
+/// Value and (optionally) derivatives w.r.t. the stacked means of `f`
+/// (`grad` has J·d entries, `hess` is J·d × J·d row-major; empty when not requested).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CostValue {
+    /// cost value
+    pub value: f64,
+    /// gradient (empty unless requested)
+    pub grad: Vec<f64>,
+    /// Hessian, row-major (empty unless requested)
+    pub hess: Vec<f64>,
+}
+
+/// Factored covariance sums of one family of pairs: either one shared factor or one per pair.
+#[derive(Debug, Clone)]
+struct PairFactors {
+    shared: bool,
+    /// S⁻¹ per pair (d·d each)
+    inv: Vec<f64>,
+    /// −½(d ln 2π + ln det S) per pair
+    lognorm: Vec<f64>,
+}
+
+impl PairFactors {
+    #[inline(always)]
+    fn get(&self, p: usize, dd: usize) -> (&[f64], f64) {
+        let p = if self.shared { 0 } else { p };
+        (&self.inv[p * dd..(p + 1) * dd], self.lognorm[p])
+    }
+}
+
+fn factor_sum(
+    pa: &[f64],
+    pb: &[f64],
+    d: usize,
+    work: &mut [f64],
+    out_inv: &mut Vec<f64>,
+    out_ln: &mut Vec<f64>,
+) -> Result<()> {
+    let start = out_inv.len();
+    out_inv.extend(pa.iter().zip(pb).map(|(a, b)| a + b));
+    let logdet =
+        spd_inverse::<0>(&mut out_inv[start..], d, work).ok_or(Error::NotPositiveDefinite {
+            arg: "covs (sum of a covariance pair)".into(),
+            index: 0,
+        })?;
+    out_ln.push(-0.5 * (d as f64 * LN_2PI + logdet));
+    Ok(())
+}
+
+/// Index of the pair (i, j), i ≤ j, in the row-major upper triangle (with diagonal) of J×J.
+#[inline(always)]
+fn tri(i: usize, j: usize, n: usize) -> usize {
+    // row i starts after Σ_{k<i} (n − k) = i·n − i(i−1)/2 entries
+    let skipped = if i == 0 { 0 } else { i * (i - 1) / 2 };
+    i * n - skipped + (j - i)
+}
+
+/// The RFS cost with factored covariance sums, ready to evaluate for any means of `f`.
+#[derive(Debug, Clone)]
+pub struct RfsCost {
+    dim: usize,
+    alpha: f64,
+    fw: Vec<f64>,
+    gw: Vec<f64>,
+    gm: Vec<f64>,
+    ff: PairFactors,
+    fg: PairFactors,
+    /// Σ_ij w_gi w_gj N(m_gi; m_gj, P_gi+P_gj): independent of f
+    gg_value: f64,
+    /// ln of `gg_value`, computed in log space
+    gg_log: f64,
+}
+
+fn log_sum_exp(xs: &[f64]) -> f64 {
+    let m = xs.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b));
+    if m == f64::NEG_INFINITY {
+        return m;
+    }
+    m + ln(xs.iter().map(|x| exp(x - m)).sum::<f64>())
+}
+
+impl RfsCost {
+    /// Prepare the cost between `f` (its weights and covariances; the means are supplied at
+    /// evaluation) and the fixed `g`, with quadratic weight `alpha ≥ 0`.
+    pub fn new(f: &GaussianMixture, g: &GaussianMixture, alpha: f64) -> Result<Self> {
+        if !alpha.is_finite() {
+            return Err(Error::NonFinite {
+                arg: "alpha".into(),
+            });
+        }
+        if alpha < 0.0 {
+            return Err(invalid("alpha", "must be >= 0"));
+        }
+        let d = f.dim();
+        if g.dim() != d {
+            return Err(shape_err(
+                "g",
+                alloc::format!("a mixture of dimension {d} (that of f)"),
+                alloc::format!("dimension {}", g.dim()),
+            ));
+        }
+        let (jf, jg) = (f.n_components(), g.n_components());
+        let dd = d * d;
+        let mut work = vec![0.0; dd];
+        let f_eq = f.has_equal_covariances();
+        let g_eq = g.has_equal_covariances();
+
+        let mut ff = PairFactors {
+            shared: f_eq,
+            inv: Vec::new(),
+            lognorm: Vec::new(),
+        };
+        if jf > 0 {
+            if f_eq {
+                factor_sum(
+                    f.cov(0),
+                    f.cov(0),
+                    d,
+                    &mut work,
+                    &mut ff.inv,
+                    &mut ff.lognorm,
+                )?;
+            } else {
+                ff.inv.reserve(jf * (jf + 1) / 2 * dd);
+                for i in 0..jf {
+                    for j in i..jf {
+                        factor_sum(
+                            f.cov(i),
+                            f.cov(j),
+                            d,
+                            &mut work,
+                            &mut ff.inv,
+                            &mut ff.lognorm,
+                        )?;
+                    }
+                }
+            }
+        }
+        let shared_fg = f_eq && g_eq;
+        let mut fg = PairFactors {
+            shared: shared_fg,
+            inv: Vec::new(),
+            lognorm: Vec::new(),
+        };
+        if jf > 0 && jg > 0 {
+            if shared_fg {
+                factor_sum(
+                    f.cov(0),
+                    g.cov(0),
+                    d,
+                    &mut work,
+                    &mut fg.inv,
+                    &mut fg.lognorm,
+                )?;
+            } else {
+                fg.inv.reserve(jf * jg * dd);
+                for i in 0..jf {
+                    for j in 0..jg {
+                        factor_sum(
+                            f.cov(i),
+                            g.cov(j),
+                            d,
+                            &mut work,
+                            &mut fg.inv,
+                            &mut fg.lognorm,
+                        )?;
+                    }
+                }
+            }
+        }
+        // gg term: constant in f; computed once here (log space for the CS divergence)
+        let mut gg_terms = Vec::with_capacity(jg * jg);
+        {
+            let mut inv = Vec::new();
+            let mut lnn = Vec::new();
+            let mut diff = vec![0.0; d];
+            let mut s = vec![0.0; d];
+            for i in 0..jg {
+                for j in i..jg {
+                    if !g_eq || inv.is_empty() {
+                        inv.clear();
+                        lnn.clear();
+                        factor_sum(g.cov(i), g.cov(j), d, &mut work, &mut inv, &mut lnn)?;
+                    }
+                    for k in 0..d {
+                        diff[k] = g.mean(i)[k] - g.mean(j)[k];
+                    }
+                    matvec::<0>(&inv, &diff, &mut s, d);
+                    let q = dot::<0>(&s, &diff, d);
+                    let lw = ln(g.weights()[i]) + ln(g.weights()[j]) + lnn[0] - 0.5 * q;
+                    gg_terms.push(if i == j {
+                        lw
+                    } else {
+                        lw + core::f64::consts::LN_2
+                    });
+                }
+            }
+        }
+        let gg_log = log_sum_exp(&gg_terms);
+        let gg_value = gg_terms.iter().map(|t| exp(*t)).sum();
+        Ok(Self {
+            dim: d,
+            alpha,
+            fw: f.weights().to_vec(),
+            gw: g.weights().to_vec(),
+            gm: g.means().to_vec(),
+            ff,
+            fg,
+            gg_value,
+            gg_log,
+        })
+    }
+
+    /// State dimension d.
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+    /// Number of components of `f` (J); gradients have J·d entries.
+    pub fn n_f(&self) -> usize {
+        self.fw.len()
+    }
+    /// The quadratic weight α.
+    pub fn alpha(&self) -> f64 {
+        self.alpha
+    }
+
+    fn check_means(&self, f_means: &[f64]) -> Result<usize> {
+        let n = self.fw.len() * self.dim;
+        if f_means.len() != n {
+            return Err(shape_err(
+                "f.means",
+                alloc::format!("({}, {})", self.fw.len(), self.dim),
+                alloc::format!("{} values", f_means.len()),
+            ));
+        }
+        check_finite("f.means", f_means)?;
+        Ok(n)
+    }
+
+    /// Evaluate at `f_means` (J·d). `grad` (J·d) and `hess` ((J·d)², row-major) are written when
+    /// `deriv` asks for them and must then have those lengths; they may be empty otherwise.
+    pub fn eval_into(
+        &self,
+        f_means: &[f64],
+        deriv: Derivatives,
+        grad: &mut [f64],
+        hess: &mut [f64],
+    ) -> Result<f64> {
+        let n = self.check_means(f_means)?;
+        if deriv >= Derivatives::Gradient && grad.len() != n {
+            return Err(shape_err(
+                "grad",
+                alloc::format!("{n} values"),
+                alloc::format!("{}", grad.len()),
+            ));
+        }
+        if deriv >= Derivatives::Hessian && hess.len() != n * n {
+            return Err(shape_err(
+                "hess",
+                alloc::format!("{} values", n * n),
+                alloc::format!("{}", hess.len()),
+            ));
+        }
+        let v = match self.dim {
+            1 => self.kernel::<1>(f_means, deriv, grad, hess),
+            2 => self.kernel::<2>(f_means, deriv, grad, hess),
+            3 => self.kernel::<3>(f_means, deriv, grad, hess),
+            4 => self.kernel::<4>(f_means, deriv, grad, hess),
+            5 => self.kernel::<5>(f_means, deriv, grad, hess),
+            6 => self.kernel::<6>(f_means, deriv, grad, hess),
+            _ => self.kernel::<0>(f_means, deriv, grad, hess),
+        };
+        Ok(v)
+    }
+
+    /// Evaluate at `f_means`, allocating the outputs.
+    pub fn eval(&self, f_means: &[f64], deriv: Derivatives) -> Result<CostValue> {
+        let n = self.fw.len() * self.dim;
+        let mut grad = if deriv >= Derivatives::Gradient {
+            vec![0.0; n]
+        } else {
+            Vec::new()
+        };
+        let mut hess = if deriv >= Derivatives::Hessian {
+            vec![0.0; n * n]
+        } else {
+            Vec::new()
+        };
+        let value = self.eval_into(f_means, deriv, &mut grad, &mut hess)?;
+        Ok(CostValue { value, grad, hess })
+    }
+
+    fn kernel<const D: usize>(
+        &self,
+        fm: &[f64],
+        deriv: Derivatives,
+        grad: &mut [f64],
+        hess: &mut [f64],
+    ) -> f64 {
+        let d = dsz::<D>(self.dim);
+        let dd = d * d;
+        let jf = self.fw.len();
+        let jg = self.gw.len();
+        let n = jf * d;
+        let want_g = deriv >= Derivatives::Gradient;
+        let want_h = deriv >= Derivatives::Hessian;
+        if want_g {
+            grad[..n].fill(0.0);
+        }
+        if want_h {
+            hess[..n * n].fill(0.0);
+        }
+        let mut diff = [0.0_f64; 16];
+        let mut s = [0.0_f64; 16];
+        let mut diff_v = vec![0.0; if d > 16 { d } else { 0 }];
+        let mut s_v = vec![0.0; if d > 16 { d } else { 0 }];
+        let (diff, s): (&mut [f64], &mut [f64]) = if d > 16 {
+            (&mut diff_v[..], &mut s_v[..])
+        } else {
+            (&mut diff[..d], &mut s[..d])
+        };
+
+        let mut value = self.gg_value;
+        // ---- f–f term: diagonal constants and coupled pairs ----
+        for i in 0..jf {
+            let wi = self.fw[i];
+            let (_, ln_ii) = self.ff.get(tri(i, i, jf), dd);
+            value += wi * wi * exp(ln_ii);
+            let mi = &fm[i * d..i * d + d];
+            for j in (i + 1)..jf {
+                let mj = &fm[j * d..j * d + d];
+                let (inv, lnn) = self.ff.get(tri(i, j, jf), dd);
+                for k in 0..d {
+                    diff[k] = mi[k] - mj[k];
+                }
+                matvec::<D>(inv, diff, s, d);
+                let q = dot::<D>(s, diff, d);
+                let c = 2.0 * wi * self.fw[j] * exp(lnn - 0.5 * q);
+                value += c;
+                if want_g {
+                    for k in 0..d {
+                        grad[i * d + k] -= c * s[k];
+                        grad[j * d + k] += c * s[k];
+                    }
+                }
+                if want_h && c != 0.0 {
+                    for r in 0..d {
+                        let (ir, jr) = ((i * d + r) * n, (j * d + r) * n);
+                        for cc in 0..d {
+                            let m = c * (s[r] * s[cc] - inv[r * d + cc]);
+                            hess[ir + i * d + cc] += m;
+                            hess[jr + j * d + cc] += m;
+                            hess[ir + j * d + cc] = -m;
+                            hess[jr + i * d + cc] = -m;
+                        }
+                    }
+                }
+            }
+        }
+        // ---- f–g cross term and the quadratic (log) term: block diagonal ----
+        let alpha = self.alpha;
+        for i in 0..jf {
+            let wi = self.fw[i];
+            let mi = &fm[i * d..i * d + d];
+            for j in 0..jg {
+                let gj = &self.gm[j * d..j * d + d];
+                let (inv, lnn) = self.fg.get(i * jg + j, dd);
+                for k in 0..d {
+                    diff[k] = mi[k] - gj[k];
+                }
+                matvec::<D>(inv, diff, s, d);
+                let q = dot::<D>(s, diff, d);
+                let ww = wi * self.gw[j];
+                let lnv = lnn - 0.5 * q;
+                let nv = ww * exp(lnv);
+                value += -2.0 * nv - alpha * ww * lnv;
+                if want_g {
+                    let c = 2.0 * nv + alpha * ww;
+                    for k in 0..d {
+                        grad[i * d + k] += c * s[k];
+                    }
+                }
+                if want_h {
+                    let a1 = -2.0 * nv;
+                    let a2 = 2.0 * nv + alpha * ww;
+                    for r in 0..d {
+                        let ir = (i * d + r) * n + i * d;
+                        for cc in 0..d {
+                            hess[ir + cc] += a1 * s[r] * s[cc] + a2 * inv[r * d + cc];
+                        }
+                    }
+                }
+            }
+        }
+        value
+    }
+
+    /// Cauchy–Schwarz divergence `−ln⟨f,g⟩ + ½ ln⟨f,f⟩ + ½ ln⟨g,g⟩` at `f_means`, in log space.
+    pub fn cs_divergence(&self, f_means: &[f64], deriv: Derivatives) -> Result<CostValue> {
+        let n = self.check_means(f_means)?;
+        let d = self.dim;
+        let dd = d * d;
+        let (jf, jg) = (self.fw.len(), self.gw.len());
+        // log terms of <f,g> (J·K) and of <f,f> (upper triangle with diagonal)
+        let mut la = Vec::with_capacity(jf * jg);
+        let mut lb = Vec::with_capacity(jf * (jf + 1) / 2);
+        let mut diff = vec![0.0; d];
+        let mut s = vec![0.0; d];
+        let pair = |inv: &[f64], a: &[f64], b: &[f64], diff: &mut [f64], s: &mut [f64]| -> f64 {
+            for k in 0..d {
+                diff[k] = a[k] - b[k];
+            }
+            matvec::<0>(inv, diff, s, d);
+            dot::<0>(s, diff, d)
+        };
+        for i in 0..jf {
+            let mi = &f_means[i * d..(i + 1) * d];
+            for j in 0..jg {
+                let (inv, lnn) = self.fg.get(i * jg + j, dd);
+                let q = pair(inv, mi, &self.gm[j * d..(j + 1) * d], &mut diff, &mut s);
+                la.push(ln(self.fw[i]) + ln(self.gw[j]) + lnn - 0.5 * q);
+            }
+            for j in i..jf {
+                let (inv, lnn) = self.ff.get(tri(i, j, jf), dd);
+                let q = pair(inv, mi, &f_means[j * d..(j + 1) * d], &mut diff, &mut s);
+                lb.push(ln(self.fw[i]) + ln(self.fw[j]) + lnn - 0.5 * q);
+            }
+        }
+        let ln_a = log_sum_exp(&la);
+        // ordered pairs: off-diagonal terms count twice
+        let mut lb2 = lb.clone();
+        {
+            let mut p = 0;
+            for i in 0..jf {
+                for j in i..jf {
+                    if j != i {
+                        lb2[p] += core::f64::consts::LN_2;
+                    }
+                    p += 1;
+                }
+            }
+        }
+        let ln_b = log_sum_exp(&lb2);
+        if ln_a == f64::NEG_INFINITY
+            || ln_b == f64::NEG_INFINITY
+            || self.gg_log == f64::NEG_INFINITY
+        {
+            return Err(invalid(
+                "f",
+                "Cauchy–Schwarz divergence needs mixtures with positive total weight",
+            ));
+        }
+        let value = -ln_a + 0.5 * ln_b + 0.5 * self.gg_log;
+        let mut grad = Vec::new();
+        let mut hess = Vec::new();
+        if deriv >= Derivatives::Gradient {
+            // ga = ∇ ln a, gb = ∇ ln b; Ha = ∇²a / a, Hb = ∇²b / b
+            let mut ga = vec![0.0; n];
+            let mut gb = vec![0.0; n];
+            let want_h = deriv >= Derivatives::Hessian;
+            let mut h = if want_h { vec![0.0; n * n] } else { Vec::new() };
+            for i in 0..jf {
+                let mi = &f_means[i * d..(i + 1) * d];
+                for j in 0..jg {
+                    let (inv, _) = self.fg.get(i * jg + j, dd);
+                    pair(inv, mi, &self.gm[j * d..(j + 1) * d], &mut diff, &mut s);
+                    let r = exp(la[i * jg + j] - ln_a);
+                    for k in 0..d {
+                        ga[i * d + k] -= r * s[k];
+                    }
+                    if want_h && r != 0.0 {
+                        // −Ha contribution on block ii
+                        for rr in 0..d {
+                            for cc in 0..d {
+                                h[(i * d + rr) * n + i * d + cc] -=
+                                    r * (s[rr] * s[cc] - inv[rr * d + cc]);
+                            }
+                        }
+                    }
+                }
+            }
+            let mut p = 0;
+            for i in 0..jf {
+                let mi = &f_means[i * d..(i + 1) * d];
+                for j in i..jf {
+                    if j == i {
+                        p += 1;
+                        continue;
+                    }
+                    let (inv, _) = self.ff.get(tri(i, j, jf), dd);
+                    pair(inv, mi, &f_means[j * d..(j + 1) * d], &mut diff, &mut s);
+                    let rho = 2.0 * exp(lb[p] - ln_b);
+                    p += 1;
+                    for k in 0..d {
+                        gb[i * d + k] -= rho * s[k];
+                        gb[j * d + k] += rho * s[k];
+                    }
+                    if want_h && rho != 0.0 {
+                        // +½ Hb
+                        for rr in 0..d {
+                            for cc in 0..d {
+                                let m = 0.5 * rho * (s[rr] * s[cc] - inv[rr * d + cc]);
+                                h[(i * d + rr) * n + i * d + cc] += m;
+                                h[(j * d + rr) * n + j * d + cc] += m;
+                                h[(i * d + rr) * n + j * d + cc] -= m;
+                                h[(j * d + rr) * n + i * d + cc] -= m;
+                            }
+                        }
+                    }
+                }
+            }
+            grad = (0..n).map(|k| -ga[k] + 0.5 * gb[k]).collect();
+            if want_h {
+                for r in 0..n {
+                    for c in 0..n {
+                        h[r * n + c] += ga[r] * ga[c] - 0.5 * gb[r] * gb[c];
+                    }
+                }
+                hess = h;
+            }
+        }
+        Ok(CostValue { value, grad, hess })
+    }
+}
+
+/// The RFS cost `D(f, g)` (L2² + α·quadratic) and its derivatives w.r.t. the means of `f`.
+pub fn rfs_cost(
+    f: &GaussianMixture,
+    g: &GaussianMixture,
+    alpha: f64,
+    deriv: Derivatives,
+) -> Result<CostValue> {
+    RfsCost::new(f, g, alpha)?.eval(f.means(), deriv)
+}
+
+/// The L2² distance `∫ (f − g)²` (the RFS cost with α = 0).
+pub fn l2_distance(
+    f: &GaussianMixture,
+    g: &GaussianMixture,
+    deriv: Derivatives,
+) -> Result<CostValue> {
+    rfs_cost(f, g, 0.0, deriv)
+}
+
+/// The Cauchy–Schwarz divergence and its derivatives w.r.t. the means of `f`.
+pub fn cs_divergence(
+    f: &GaussianMixture,
+    g: &GaussianMixture,
+    deriv: Derivatives,
+) -> Result<CostValue> {
+    RfsCost::new(f, g, 0.0)?.cs_divergence(f.means(), deriv)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    struct Lcg(u64);
+    impl Lcg {
+        fn next(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((self.0 >> 11) as f64) / ((1u64 << 53) as f64)
+        }
+    }
+
+    fn random_mixture(rng: &mut Lcg, j: usize, d: usize, equal: bool) -> GaussianMixture {
+        let w: Vec<f64> = (0..j).map(|_| 0.2 + rng.next()).collect();
+        let m: Vec<f64> = (0..j * d).map(|_| 2.0 * rng.next() - 1.0).collect();
+        let mut covs = Vec::new();
+        let mut base = Vec::new();
+        for c in 0..j {
+            if c == 0 || !equal {
+                let a: Vec<f64> = (0..d * d).map(|_| rng.next() - 0.5).collect();
+                base = (0..d * d)
+                    .map(|k| {
+                        let (r, cc) = (k / d, k % d);
+                        let mut v: f64 = (0..d).map(|l| a[r * d + l] * a[cc * d + l]).sum();
+                        if r == cc {
+                            v += 0.3;
+                        }
+                        v
+                    })
+                    .collect();
+            }
+            covs.extend_from_slice(&base);
+        }
+        GaussianMixture::new(d, w, m, covs).unwrap()
+    }
+
+    fn check_fd(f: &GaussianMixture, g: &GaussianMixture, cs: bool) {
+        let cost = RfsCost::new(f, g, 0.7).unwrap();
+        let eval = |m: &[f64], k| {
+            if cs {
+                cost.cs_divergence(m, k).unwrap()
+            } else {
+                cost.eval(m, k).unwrap()
+            }
+        };
+        let m0 = f.means().to_vec();
+        let full = eval(&m0, Derivatives::Hessian);
+        let n = m0.len();
+        let h = 1e-5;
+        for k in 0..n {
+            let mut mp = m0.clone();
+            let mut mm = m0.clone();
+            mp[k] += h;
+            mm[k] -= h;
+            let vp = eval(&mp, Derivatives::Gradient);
+            let vm = eval(&mm, Derivatives::Gradient);
+            let fd = (vp.value - vm.value) / (2.0 * h);
+            assert!(
+                (fd - full.grad[k]).abs() < 1e-6 * (1.0 + full.grad[k].abs()),
+                "grad {k}: {fd} vs {}",
+                full.grad[k]
+            );
+            for c in 0..n {
+                let fdh = (vp.grad[c] - vm.grad[c]) / (2.0 * h);
+                let an = full.hess[c * n + k];
+                assert!(
+                    (fdh - an).abs() < 1e-5 * (1.0 + an.abs()),
+                    "hess {c},{k}: {fdh} vs {an}"
+                );
+                assert!(
+                    (full.hess[c * n + k] - full.hess[k * n + c]).abs() < 1e-12 * (1.0 + an.abs())
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn derivatives_match_finite_differences() {
+        let mut rng = Lcg(7);
+        for &(jf, jg, d, eq) in &[
+            (3, 2, 2, false),
+            (4, 4, 6, true),
+            (1, 3, 1, false),
+            (3, 3, 7, false),
+            (2, 5, 3, true),
+        ] {
+            let f = random_mixture(&mut rng, jf, d, eq);
+            let g = random_mixture(&mut rng, jg, d, eq);
+            check_fd(&f, &g, false);
+            check_fd(&f, &g, true);
+        }
+    }
+
+    #[test]
+    fn distance_to_itself_is_zero() {
+        let mut rng = Lcg(3);
+        for &eq in &[false, true] {
+            let f = random_mixture(&mut rng, 5, 3, eq);
+            let v = l2_distance(&f, &f, Derivatives::Gradient).unwrap();
+            assert!(v.value.abs() < 1e-12);
+            assert!(v.grad.iter().all(|g| g.abs() < 1e-12));
+            let c = cs_divergence(&f, &f, Derivatives::Value).unwrap();
+            assert!(c.value.abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn equal_covariance_fast_path_matches_general() {
+        let mut rng = Lcg(11);
+        let f = random_mixture(&mut rng, 6, 6, true);
+        let g = random_mixture(&mut rng, 4, 6, true);
+        let fast = rfs_cost(&f, &g, 0.3, Derivatives::Hessian).unwrap();
+        // force the general path by building the same numbers through one pair factor per pair
+        let mut c = RfsCost::new(&f, &g, 0.3).unwrap();
+        assert!(c.ff.shared && c.fg.shared);
+        let dd = 36;
+        let (ffi, ffl) = (c.ff.inv[..dd].to_vec(), c.ff.lognorm[0]);
+        let (fgi, fgl) = (c.fg.inv[..dd].to_vec(), c.fg.lognorm[0]);
+        c.ff = PairFactors {
+            shared: false,
+            inv: ffi.repeat(21),
+            lognorm: vec![ffl; 21],
+        };
+        c.fg = PairFactors {
+            shared: false,
+            inv: fgi.repeat(24),
+            lognorm: vec![fgl; 24],
+        };
+        let slow = c.eval(f.means(), Derivatives::Hessian).unwrap();
+        assert_eq!(fast, slow);
+    }
+
+    #[test]
+    fn bad_inputs() {
+        let mut rng = Lcg(5);
+        let f = random_mixture(&mut rng, 2, 2, false);
+        let g = random_mixture(&mut rng, 2, 3, false);
+        assert!(rfs_cost(&f, &g, 0.0, Derivatives::Value).is_err());
+        assert!(rfs_cost(&f, &f, -1.0, Derivatives::Value).is_err());
+        assert!(rfs_cost(&f, &f, f64::NAN, Derivatives::Value).is_err());
+        let c = RfsCost::new(&f, &f, 0.0).unwrap();
+        assert!(c.eval(&[0.0; 3], Derivatives::Value).is_err());
+        assert!(c.eval(&[f64::NAN; 4], Derivatives::Value).is_err());
+        let empty = GaussianMixture::new(2, vec![], vec![], vec![]).unwrap();
+        assert!(cs_divergence(&empty, &f, Derivatives::Value).is_err());
+        let v = rfs_cost(&empty, &f, 1.0, Derivatives::Hessian).unwrap();
+        assert!(v.grad.is_empty() && v.hess.is_empty() && v.value > 0.0);
+    }
+}

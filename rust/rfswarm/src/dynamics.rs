@@ -1,0 +1,284 @@
+//! Clohessy–Wiltshire (Hill) relative dynamics about a chief on a circular orbit.
+//!
+//! State `[x, y, z, ẋ, ẏ, ż]` in the LVLH frame (x radial, y along-track, z cross-track),
+//! control `[a_x, a_y, a_z]` (m/s²):
+//!
+//! ```text
+//! ẍ = 3n²x + 2nẏ + a_x,   ÿ = −2nẋ + a_y,   z̈ = −n²z + a_z.
+//! ```
+//!
+//! Matrices are returned row-major as fixed-size arrays.
+
+use crate::error::{Error, Result, invalid};
+use crate::math::{sin_cos, sqrt};
+
+/// Standard gravitational parameter of the Earth (m³/s²).
+pub const MU_EARTH: f64 = 3.986_004_418e14;
+
+/// Row-major 6×6 matrix.
+pub type Mat6 = [[f64; 6]; 6];
+/// Row-major 6×3 matrix.
+pub type Mat63 = [[f64; 3]; 6];
+
+/// Mean motion `n = sqrt(μ / a³)` of a circular orbit of radius `a` (m).
+pub fn mean_motion(a: f64, mu: f64) -> Result<f64> {
+    if !a.is_finite() {
+        return Err(Error::NonFinite { arg: "a".into() });
+    }
+    if !mu.is_finite() {
+        return Err(Error::NonFinite { arg: "mu".into() });
+    }
+    if a <= 0.0 {
+        return Err(invalid("a", "orbit radius must be > 0"));
+    }
+    if mu <= 0.0 {
+        return Err(invalid("mu", "gravitational parameter must be > 0"));
+    }
+    Ok(sqrt(mu / (a * a * a)))
+}
+
+fn check_n(n: f64) -> Result<()> {
+    if !n.is_finite() {
+        return Err(Error::NonFinite { arg: "n".into() });
+    }
+    if n < 0.0 {
+        return Err(invalid("n", "mean motion must be >= 0"));
+    }
+    Ok(())
+}
+
+/// Continuous-time CW matrices `(A_c, B_c)` exactly as in the paper.
+pub fn cw_continuous(n: f64) -> Result<(Mat6, Mat63)> {
+    check_n(n)?;
+    let mut a = [[0.0; 6]; 6];
+    a[0][3] = 1.0;
+    a[1][4] = 1.0;
+    a[2][5] = 1.0;
+    a[3][0] = 3.0 * n * n;
+    a[3][4] = 2.0 * n;
+    a[4][3] = -2.0 * n;
+    a[5][2] = -n * n;
+    let mut b = [[0.0; 3]; 6];
+    b[3][0] = 1.0;
+    b[4][1] = 1.0;
+    b[5][2] = 1.0;
+    Ok((a, b))
+}
+
+/// `(1 − cos θ)/θ²`, accurate for every θ (1/2 at θ = 0).
+fn one_minus_cos_over_sq(theta: f64) -> f64 {
+    let h = 0.5 * theta;
+    if h.abs() < 1e-8 {
+        return 0.5 - theta * theta / 24.0;
+    }
+    let (sh, _) = sin_cos(h);
+    let r = sh / h;
+    0.5 * r * r
+}
+
+/// `(θ − sin θ)/θ³`, accurate for every θ (1/6 at θ = 0).
+fn theta_minus_sin_over_cube(theta: f64) -> f64 {
+    let t2 = theta * theta;
+    if theta.abs() < 0.25 {
+        // Taylor series: Σ (−1)^k θ^{2k} / (2k+3)!, truncated where the next term < 1e-17
+        let mut term = 1.0 / 6.0;
+        let mut sum = term;
+        let mut k = 1.0_f64;
+        for _ in 0..10 {
+            term *= -t2 / ((2.0 * k + 2.0) * (2.0 * k + 3.0));
+            sum += term;
+            k += 1.0;
+        }
+        sum
+    } else {
+        let (s, _) = sin_cos(theta);
+        (theta - s) / (t2 * theta)
+    }
+}
+
+/// `sin θ / θ` (1 at θ = 0).
+fn sinc(theta: f64) -> f64 {
+    if theta.abs() < 1e-8 {
+        1.0 - theta * theta / 6.0
+    } else {
+        sin_cos(theta).0 / theta
+    }
+}
+
+/// Exact zero-order-hold discretization `(A, B)` of the CW equations over `dt` seconds:
+/// `A = e^{A_c dt}` (the closed-form CW state-transition matrix) and `B = ∫₀^dt e^{A_c τ} dτ B_c`.
+///
+/// Written with cancellation-free forms of `1 − cos nt` and `nt − sin nt`, so it stays accurate
+/// for `n dt → 0` (and `n = 0` gives the double integrator).
+pub fn cw_discrete(n: f64, dt: f64) -> Result<(Mat6, Mat63)> {
+    check_n(n)?;
+    if !dt.is_finite() {
+        return Err(Error::NonFinite { arg: "dt".into() });
+    }
+    if dt <= 0.0 {
+        return Err(invalid("dt", "time step must be > 0"));
+    }
+    let t = dt;
+    let th = n * t;
+    let (s, c) = sin_cos(th);
+    let c1 = one_minus_cos_over_sq(th); // (1−c)/θ²
+    let c2 = theta_minus_sin_over_cube(th); // (θ−s)/θ³
+    let sn = t * sinc(th); // s/n
+    let omc_n = n * t * t * c1; // (1−c)/n
+    let omc_n2 = t * t * c1; // (1−c)/n²
+    let tms_n2 = n * t * t * t * c2; // (θ−s)/n²
+    let tmt = t - 4.0 * n * n * t * t * t * c2; // (4s − 3θ)/n = 4s/n − 3t
+
+    let mut a = [[0.0; 6]; 6];
+    // position rows
+    a[0][0] = 4.0 - 3.0 * c;
+    a[0][3] = sn;
+    a[0][4] = 2.0 * omc_n;
+    a[1][0] = -6.0 * th * th * th * c2; // 6(s − θ)
+    a[1][1] = 1.0;
+    a[1][3] = -2.0 * omc_n;
+    a[1][4] = tmt;
+    a[2][2] = c;
+    a[2][5] = sn;
+    // velocity rows
+    a[3][0] = 3.0 * n * s;
+    a[3][3] = c;
+    a[3][4] = 2.0 * s;
+    a[4][0] = -6.0 * n * th * th * c1; // −6n(1−c)
+    a[4][3] = -2.0 * s;
+    a[4][4] = 4.0 * c - 3.0;
+    a[5][2] = -n * s;
+    a[5][5] = c;
+
+    let mut b = [[0.0; 3]; 6];
+    // ∫ Φ_rv
+    b[0][0] = omc_n2;
+    b[0][1] = 2.0 * tms_n2;
+    b[1][0] = -2.0 * tms_n2;
+    b[1][1] = 4.0 * omc_n2 - 1.5 * t * t;
+    b[2][2] = omc_n2;
+    // ∫ Φ_vv
+    b[3][0] = sn;
+    b[3][1] = 2.0 * omc_n;
+    b[4][0] = -2.0 * omc_n;
+    b[4][1] = tmt;
+    b[5][2] = sn;
+    Ok((a, b))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn expm_taylor(m: &[[f64; 9]; 9]) -> [[f64; 9]; 9] {
+        // scaling and squaring with a long Taylor series: adequate as a test oracle
+        let mut norm = 0.0_f64;
+        for r in m {
+            norm = norm.max(r.iter().map(|v| v.abs()).sum());
+        }
+        let mut sq = 0;
+        let mut scale = 1.0;
+        while norm * scale > 0.1 {
+            scale *= 0.5;
+            sq += 1;
+        }
+        let mut a = [[0.0; 9]; 9];
+        for i in 0..9 {
+            for j in 0..9 {
+                a[i][j] = m[i][j] * scale;
+            }
+        }
+        let mut res = [[0.0; 9]; 9];
+        let mut term = [[0.0; 9]; 9];
+        for i in 0..9 {
+            res[i][i] = 1.0;
+            term[i][i] = 1.0;
+        }
+        for k in 1..30 {
+            let mut nt = [[0.0; 9]; 9];
+            for i in 0..9 {
+                for j in 0..9 {
+                    let mut acc = 0.0;
+                    for l in 0..9 {
+                        acc += term[i][l] * a[l][j];
+                    }
+                    nt[i][j] = acc / k as f64;
+                }
+            }
+            term = nt;
+            for i in 0..9 {
+                for j in 0..9 {
+                    res[i][j] += term[i][j];
+                }
+            }
+        }
+        for _ in 0..sq {
+            let mut nr = [[0.0; 9]; 9];
+            for i in 0..9 {
+                for j in 0..9 {
+                    let mut acc = 0.0;
+                    for l in 0..9 {
+                        acc += res[i][l] * res[l][j];
+                    }
+                    nr[i][j] = acc;
+                }
+            }
+            res = nr;
+        }
+        res
+    }
+
+    #[test]
+    fn discrete_matches_augmented_exponential() {
+        for &(n, dt) in &[
+            (0.00113, 10.0),
+            (0.001, 600.0),
+            (1e-4, 0.1),
+            (0.0, 5.0),
+            (2e-3, 300.0),
+        ] {
+            let (ac, bc) = cw_continuous(n).unwrap();
+            let mut m = [[0.0; 9]; 9];
+            for i in 0..6 {
+                for j in 0..6 {
+                    m[i][j] = ac[i][j] * dt;
+                }
+                for j in 0..3 {
+                    m[i][6 + j] = bc[i][j] * dt;
+                }
+            }
+            let e = expm_taylor(&m);
+            let (a, b) = cw_discrete(n, dt).unwrap();
+            for i in 0..6 {
+                for j in 0..6 {
+                    assert!((a[i][j] - e[i][j]).abs() <= 1e-10 * (1.0 + e[i][j].abs()));
+                }
+                for j in 0..3 {
+                    assert!((b[i][j] - e[i][6 + j]).abs() <= 1e-10 * (1.0 + e[i][6 + j].abs()));
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn bad_inputs_are_errors() {
+        assert!(cw_discrete(f64::NAN, 1.0).is_err());
+        assert!(cw_discrete(0.001, 0.0).is_err());
+        assert!(cw_discrete(-1.0, 1.0).is_err());
+        assert!(mean_motion(-1.0, MU_EARTH).is_err());
+        let n = mean_motion(6_778_137.0, MU_EARTH).unwrap();
+        assert!((n - 0.0011315).abs() < 1e-6);
+    }
+
+    #[test]
+    fn series_branches_agree() {
+        for &th in &[0.2499_f64, 0.25, 0.2501, 1e-3, 1e-6] {
+            let direct = (th - th.sin()) / (th * th * th);
+            let s = theta_minus_sin_over_cube(th);
+            if th > 0.1 {
+                assert!((direct - s).abs() < 1e-13);
+            }
+            assert!((s - 1.0 / 6.0).abs() < th * th);
+        }
+    }
+}

@@ -1,0 +1,24 @@
+"""Shared pytest configuration: hypothesis profiles and import paths.
+
+Profiles: ``ci`` (60 examples, no deadline) and ``dev`` (20 examples), chosen by the
+``HYPOTHESIS_PROFILE`` environment variable (default ``ci``).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+from hypothesis import HealthCheck, settings
+
+# tests/ on sys.path so that `reference` and `strategies` import the same way under any
+# pytest import mode.
+_TESTS = str(Path(__file__).resolve().parent)
+if _TESTS not in sys.path:
+    sys.path.insert(0, _TESTS)
+
+_common = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow])
+settings.register_profile("ci", max_examples=60, **_common)
+settings.register_profile("dev", max_examples=20, **_common)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
