@@ -8,6 +8,8 @@ from ._core import ConvergenceError, NotStabilizingError, __version__
 from .distance import cs_divergence, l2_distance, rfs_cost
 from .dynamics import MU_EARTH, cw_continuous, cw_discrete, mean_motion
 from .mixture import GaussianMixture
+from .solvers import dlqr, lqr, lqr_cost, solve_continuous_lyapunov, solve_discrete_lyapunov, solve_sylvester
+from .sparse import SparseGain, SparseLqrPath, sparse_lqr
 
 __all__ = [
     "ConvergenceError",
@@ -21,4 +23,13 @@ __all__ = [
     "l2_distance",
     "mean_motion",
     "rfs_cost",
+    "dlqr",
+    "lqr",
+    "lqr_cost",
+    "solve_continuous_lyapunov",
+    "solve_discrete_lyapunov",
+    "solve_sylvester",
+    "SparseGain",
+    "SparseLqrPath",
+    "sparse_lqr",
 ]

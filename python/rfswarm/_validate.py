@@ -23,8 +23,10 @@ def as_f64(x, name: str, ndim: int | None = None) -> np.ndarray:
 
 def as_scalar(x, name: str) -> float:
     """Return ``x`` as a Python float, raising TypeError naming ``name``."""
-    if isinstance(x, (bool, np.bool_)):
-        raise TypeError(f"{name}: expected a real number, got a bool")
+    if isinstance(x, (bool, np.bool_)) or isinstance(x, (str, bytes)):
+        raise TypeError(f"{name}: expected a real number, got {type(x).__name__}")
+    if isinstance(x, np.ndarray) and x.ndim != 0:
+        raise TypeError(f"{name}: expected a real number, got an array of shape {x.shape}")
     try:
         v = float(x)
     except (TypeError, ValueError):

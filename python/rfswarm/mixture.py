@@ -114,11 +114,20 @@ class GaussianMixture:
 
     def marginal(self, dims: Sequence[int]) -> "GaussianMixture":
         """The marginal mixture over the coordinates ``dims`` (e.g. ``[0, 1]`` for x–y positions)."""
-        idx = np.asarray(list(dims), dtype=np.intp)
-        if idx.ndim != 1 or idx.size == 0:
+        try:
+            items = list(dims)
+        except TypeError:
+            raise TypeError("dims: expected a sequence of integer coordinate indices") from None
+        if not items:
             raise ValueError("dims: expected a non-empty sequence of coordinate indices")
-        if np.any(idx < 0) or np.any(idx >= self.dim) or len(set(idx.tolist())) != idx.size:
-            raise ValueError(f"dims: indices must be distinct and in [0, {self.dim})")
+        for v in items:
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)):
+                raise TypeError(f"dims: indices must be integers, got {v!r}")
+            if not 0 <= int(v) < self.dim:
+                raise ValueError(f"dims: index {v} outside [0, {self.dim})")
+        if len(set(int(v) for v in items)) != len(items):
+            raise ValueError("dims: indices must be distinct")
+        idx = np.array([int(v) for v in items], dtype=np.intp)
         m = np.ascontiguousarray(self._means[:, idx])
         c = np.ascontiguousarray(self._covs[:, idx[:, None], idx[None, :]])
         return GaussianMixture._trusted(self._weights, m, c)

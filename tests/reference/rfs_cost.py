@@ -36,6 +36,10 @@ __all__ = [
     "rfs_cost_ref",
     "l2_ref",
     "cs_divergence_ref",
+    "cs_divergence_scale",
+    "log_inner_ff_ref",
+    "log_inner_fg_ref",
+    "rfs_cost_scale",
     "mixture_eval_ref",
     "cw_continuous_ref",
     "cw_discrete_expm_ref",
@@ -229,20 +233,103 @@ def l2_ref(fw, fm, fP, gw, gm, gP):
     return rfs_cost_ref(fw, fm, fP, gw, gm, gP, 0.0)
 
 
+def _logsumexp(xs):
+    xs = [x for x in xs if x != -math.inf]
+    if not xs:
+        return -math.inf
+    top = max(xs)
+    return top + math.log(sum(math.exp(x - top) for x in xs))
+
+
+def log_inner_ff_ref(fw, fm, fP):
+    """(ln b, b'/b, b''/b) for b = <f, f>, computed in the log domain.
+
+    Same terms as :func:`inner_ff_ref`; each term's weight c N is carried as ln c + ln N and
+    normalized by b = sum c N through a log-sum-exp, so that b may underflow (components far
+    apart relative to their spread) without the ratios b'/b, b''/b losing meaning."""
+    fw, fm, fP = _as_mixture(fw, fm, fP)
+    J, d = fm.shape
+    terms = []  # (log weight, [(block_row, block_col, sign, kind)], s, Sinv)
+    for i in range(J):
+        for j in range(J):
+            if fw[i] == 0 or fw[j] == 0:
+                continue
+            S = fP[i] + fP[j]
+            terms.append((math.log(fw[i] * fw[j]) + log_gauss(fm[i], fm[j], S), i, j, S))
+    logb = _logsumexp([t[0] for t in terms])
+    grad = np.zeros(J * d)
+    hess = np.zeros((J * d, J * d))
+    for lw, i, j, S in terms:
+        if i == j:
+            continue
+        r = math.exp(lw - logb)  # c N / b
+        bi = slice(i * d, (i + 1) * d)
+        bj = slice(j * d, (j + 1) * d)
+        Sinv = np.linalg.inv(S)
+        s = Sinv @ (fm[i] - fm[j])
+        grad[bi] += -r * s
+        grad[bj] += r * s
+        second = r * (np.outer(s, s) - Sinv)
+        hess[bi, bi] += second
+        hess[bj, bj] += second
+        hess[bi, bj] += -second
+        hess[bj, bi] += -second
+    return logb, grad, hess
+
+
+def log_inner_fg_ref(fw, fm, fP, gw, gm, gP):
+    """(ln a, a'/a, a''/a) for a = <f, g>, in the log domain (see :func:`log_inner_ff_ref`)."""
+    fw, fm, fP = _as_mixture(fw, fm, fP)
+    gw, gm, gP = _as_mixture(gw, gm, gP)
+    J, d = fm.shape
+    K = gm.shape[0]
+    terms = []
+    for i in range(J):
+        for j in range(K):
+            if fw[i] == 0 or gw[j] == 0:
+                continue
+            S = fP[i] + gP[j]
+            terms.append((math.log(fw[i] * gw[j]) + log_gauss(fm[i], gm[j], S), i, j, S))
+    loga = _logsumexp([t[0] for t in terms])
+    grad = np.zeros(J * d)
+    hess = np.zeros((J * d, J * d))
+    for lw, i, j, S in terms:
+        r = math.exp(lw - loga)  # c N / a
+        bi = slice(i * d, (i + 1) * d)
+        Sinv = np.linalg.inv(S)
+        s = Sinv @ (fm[i] - gm[j])
+        grad[bi] += -r * s
+        hess[bi, bi] += r * (np.outer(s, s) - Sinv)
+    return loga, grad, hess
+
+
 def cs_divergence_ref(fw, fm, fP, gw, gm, gP):
     """Cauchy-Schwarz divergence CS = -ln <f,g> + ln <f,f> / 2 + ln <g,g> / 2.
 
     With a = <f,g>, b = <f,f> (both functions of the means of f) and <g,g> constant:
         grad = -a'/a + b'/(2 b)
-        hess = -(a''/a - a' a'^T / a^2) + (b''/b - b' b'^T / b^2) / 2
-    """
-    a, da, d2a = inner_fg_ref(fw, fm, fP, gw, gm, gP)
-    b, db, d2b = inner_ff_ref(fw, fm, fP)
-    c = inner_gg_ref(gw, gm, gP)
-    value = -math.log(a) + 0.5 * math.log(b) + 0.5 * math.log(c)
-    grad = -da / a + 0.5 * db / b
-    hess = -(d2a / a - np.outer(da, da) / a**2) + 0.5 * (d2b / b - np.outer(db, db) / b**2)
+        hess = -(a''/a - (a'/a)(a'/a)^T) + (b''/b - (b'/b)(b'/b)^T) / 2
+    The logarithms and the ratios a'/a, a''/a, ... are computed in the log domain, so the
+    divergence stays finite when <f,g> underflows in floating point."""
+    loga, A1, A2 = log_inner_fg_ref(fw, fm, fP, gw, gm, gP)
+    logb, B1, B2 = log_inner_ff_ref(fw, fm, fP)
+    logc = log_inner_ff_ref(gw, gm, gP)[0]
+    value = -loga + 0.5 * logb + 0.5 * logc
+    grad = -A1 + 0.5 * B1
+    hess = -(A2 - np.outer(A1, A1)) + 0.5 * (B2 - np.outer(B1, B1))
     return value, grad, hess
+
+
+def cs_divergence_scale(fw, fm, fP, gw, gm, gP):
+    """Magnitudes (value, ||grad||, ||hess||) of the terms CS is assembled from (tolerance floors)."""
+    loga, A1, A2 = log_inner_fg_ref(fw, fm, fP, gw, gm, gP)
+    logb, B1, B2 = log_inner_ff_ref(fw, fm, fP)
+    logc = log_inner_ff_ref(gw, gm, gP)[0]
+    sv = abs(loga) + 0.5 * abs(logb) + 0.5 * abs(logc)
+    sg = np.linalg.norm(A1) + 0.5 * np.linalg.norm(B1)
+    sh = (np.linalg.norm(A2) + np.linalg.norm(A1) ** 2
+          + 0.5 * (np.linalg.norm(B2) + np.linalg.norm(B1) ** 2))
+    return sv, sg, sh
 
 
 # ----------------------------------------------------------------------------------------------

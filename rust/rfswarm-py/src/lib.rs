@@ -6,6 +6,8 @@ use pyo3::create_exception;
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 
+use faer::Mat;
+use rfswarm::sparse_lqr::{LqrProblem, Penalty, SparseLqrOptions, Time};
 use rfswarm::{Derivatives, Error, GaussianMixture, RfsCost};
 
 create_exception!(
@@ -316,6 +318,254 @@ fn cs_divergence<'py>(
     cost_out(py, core(v)?, n, k)
 }
 
+// ---------------------------------------------------------------- dense matrices (faer)
+
+fn mat_in(name: &str, a: &PyReadonlyArrayDyn<'_, f64>) -> PyResult<Mat<f64>> {
+    let (v, s) = take(name, a, 2)?;
+    let (r, c) = (s[0], s[1]);
+    Ok(Mat::from_fn(r, c, |i, j| v[i * c + j]))
+}
+
+fn mat_out<'py>(py: Python<'py>, m: &Mat<f64>) -> PyResult<Bound<'py, PyAny>> {
+    let (r, c) = (m.nrows(), m.ncols());
+    let mut v = Vec::with_capacity(r * c);
+    for i in 0..r {
+        for j in 0..c {
+            v.push(m[(i, j)]);
+        }
+    }
+    to_2d(py, v, r, c)
+}
+
+/// Solve a x + x a^T = q.
+#[pyfunction]
+fn solve_continuous_lyapunov<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArrayDyn<'py, f64>,
+    q: PyReadonlyArrayDyn<'py, f64>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let (a, q) = (mat_in("a", &a)?, mat_in("q", &q)?);
+    let x = py.detach(|| rfswarm::lyapunov::solve_continuous_lyapunov(a.as_ref(), q.as_ref()));
+    mat_out(py, &core(x)?)
+}
+
+/// Solve a x a^T - x + q = 0.
+#[pyfunction]
+fn solve_discrete_lyapunov<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArrayDyn<'py, f64>,
+    q: PyReadonlyArrayDyn<'py, f64>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let (a, q) = (mat_in("a", &a)?, mat_in("q", &q)?);
+    let x = py.detach(|| rfswarm::lyapunov::solve_discrete_lyapunov(a.as_ref(), q.as_ref()));
+    mat_out(py, &core(x)?)
+}
+
+/// Solve a x + x b = q.
+#[pyfunction]
+fn solve_sylvester<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArrayDyn<'py, f64>,
+    b: PyReadonlyArrayDyn<'py, f64>,
+    q: PyReadonlyArrayDyn<'py, f64>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let (a, b, q) = (mat_in("a", &a)?, mat_in("b", &b)?, mat_in("q", &q)?);
+    let x = py.detach(|| rfswarm::lyapunov::solve_sylvester(a.as_ref(), b.as_ref(), q.as_ref()));
+    mat_out(py, &core(x)?)
+}
+
+type Pair<'py> = (Bound<'py, PyAny>, Bound<'py, PyAny>);
+
+/// Discrete-time LQR (K, P), u = -K x.
+#[pyfunction]
+fn dlqr<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArrayDyn<'py, f64>,
+    b: PyReadonlyArrayDyn<'py, f64>,
+    q: PyReadonlyArrayDyn<'py, f64>,
+    r: PyReadonlyArrayDyn<'py, f64>,
+) -> PyResult<Pair<'py>> {
+    let (a, b, q, r) = (
+        mat_in("A", &a)?,
+        mat_in("B", &b)?,
+        mat_in("Q", &q)?,
+        mat_in("R", &r)?,
+    );
+    let out = py.detach(|| rfswarm::lyapunov::dlqr(a.as_ref(), b.as_ref(), q.as_ref(), r.as_ref()));
+    let (k, p) = core(out)?;
+    Ok((mat_out(py, &k)?, mat_out(py, &p)?))
+}
+
+/// Continuous-time LQR (K, P), u = -K x.
+#[pyfunction]
+fn lqr<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArrayDyn<'py, f64>,
+    b: PyReadonlyArrayDyn<'py, f64>,
+    q: PyReadonlyArrayDyn<'py, f64>,
+    r: PyReadonlyArrayDyn<'py, f64>,
+) -> PyResult<Pair<'py>> {
+    let (a, b, q, r) = (
+        mat_in("A", &a)?,
+        mat_in("B", &b)?,
+        mat_in("Q", &q)?,
+        mat_in("R", &r)?,
+    );
+    let out = py.detach(|| rfswarm::lyapunov::lqr(a.as_ref(), b.as_ref(), q.as_ref(), r.as_ref()));
+    let (k, p) = core(out)?;
+    Ok((mat_out(py, &k)?, mat_out(py, &p)?))
+}
+
+fn parse_time(t: &str) -> PyResult<Time> {
+    match t {
+        "discrete" => Ok(Time::Discrete),
+        "continuous" => Ok(Time::Continuous),
+        _ => Err(PyValueError::new_err(format!(
+            "time: must be \"discrete\" or \"continuous\", got {t:?}"
+        ))),
+    }
+}
+
+fn problem(
+    a: &PyReadonlyArrayDyn<'_, f64>,
+    b: &PyReadonlyArrayDyn<'_, f64>,
+    q: &PyReadonlyArrayDyn<'_, f64>,
+    r: &PyReadonlyArrayDyn<'_, f64>,
+    b2: &Option<PyReadonlyArrayDyn<'_, f64>>,
+    time: &str,
+) -> PyResult<LqrProblem> {
+    let t = parse_time(time)?;
+    let (a, b, q, r) = (
+        mat_in("A", a)?,
+        mat_in("B", b)?,
+        mat_in("Q", q)?,
+        mat_in("R", r)?,
+    );
+    let b2 = match b2 {
+        Some(x) => Some(mat_in("B2", x)?),
+        None => None,
+    };
+    core(LqrProblem::new(
+        a.as_ref(),
+        b.as_ref(),
+        q.as_ref(),
+        r.as_ref(),
+        b2.as_ref().map(|m| m.as_ref()),
+        t,
+    ))
+}
+
+/// LQR performance index J(F) = trace(B2^T P B2) and its gradient; raises NotStabilizingError.
+#[pyfunction]
+#[pyo3(signature = (a, b, q, r, f, b2 = None, time = "discrete"))]
+fn lqr_cost<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArrayDyn<'py, f64>,
+    b: PyReadonlyArrayDyn<'py, f64>,
+    q: PyReadonlyArrayDyn<'py, f64>,
+    r: PyReadonlyArrayDyn<'py, f64>,
+    f: PyReadonlyArrayDyn<'py, f64>,
+    b2: Option<PyReadonlyArrayDyn<'py, f64>>,
+    time: &str,
+) -> PyResult<(f64, Bound<'py, PyAny>)> {
+    let prob = problem(&a, &b, &q, &r, &b2, time)?;
+    let f = mat_in("F", &f)?;
+    if f.nrows() != prob.m() || f.ncols() != prob.n() {
+        return Err(PyValueError::new_err(format!(
+            "F: expected shape ({}, {}), got ({}, {})",
+            prob.m(),
+            prob.n(),
+            f.nrows(),
+            f.ncols()
+        )));
+    }
+    let out = py.detach(|| prob.cost_grad(f.as_ref()));
+    let (j, g, _, _) = core(out.map_err(|e| match e {
+        Error::NotStabilizing { margin, .. } => Error::NotStabilizing {
+            arg: "F".into(),
+            margin,
+        },
+        e => e,
+    }))?;
+    Ok((j, mat_out(py, &g)?))
+}
+
+/// Sparse LQR gamma path by ADMM; returns (F_c, J_c, list of dicts).
+#[pyfunction]
+#[pyo3(signature = (a, b, q, r, gammas, b2 = None, time = "discrete", penalty = "weighted_l1", rho = 100.0, eps = 1e-4, max_iter = 100, f0 = None, polish = true, block = None, reweight_eps = 1e-3))]
+fn sparse_lqr<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArrayDyn<'py, f64>,
+    b: PyReadonlyArrayDyn<'py, f64>,
+    q: PyReadonlyArrayDyn<'py, f64>,
+    r: PyReadonlyArrayDyn<'py, f64>,
+    gammas: PyReadonlyArrayDyn<'py, f64>,
+    b2: Option<PyReadonlyArrayDyn<'py, f64>>,
+    time: &str,
+    penalty: &str,
+    rho: f64,
+    eps: f64,
+    max_iter: usize,
+    f0: Option<PyReadonlyArrayDyn<'py, f64>>,
+    polish: bool,
+    block: Option<(usize, usize)>,
+    reweight_eps: f64,
+) -> PyResult<(Bound<'py, PyAny>, f64, Vec<Bound<'py, pyo3::types::PyDict>>)> {
+    let prob = problem(&a, &b, &q, &r, &b2, time)?;
+    let (gv, _) = take("gammas", &gammas, 1)?;
+    let pen = match penalty {
+        "weighted_l1" => Penalty::WeightedL1,
+        "l1" => Penalty::L1,
+        "cardinality" => Penalty::Cardinality,
+        _ => {
+            return Err(PyValueError::new_err(format!(
+                "penalty: must be \"weighted_l1\", \"l1\" or \"cardinality\", got {penalty:?}"
+            )));
+        }
+    };
+    let f0 = match &f0 {
+        Some(x) => Some(mat_in("F0", x)?),
+        None => None,
+    };
+    let opt = SparseLqrOptions {
+        time: prob_time(time)?,
+        penalty: pen,
+        rho,
+        eps,
+        max_iter,
+        polish,
+        block,
+        reweight_eps,
+        ..SparseLqrOptions::default()
+    };
+    let out = py.detach(|| {
+        rfswarm::sparse_lqr::sparse_lqr(&prob, &gv, f0.as_ref().map(|m| m.as_ref()), &opt)
+    });
+    let path = core(out)?;
+    let mut gains = Vec::with_capacity(path.gains.len());
+    for g in &path.gains {
+        let d = pyo3::types::PyDict::new(py);
+        d.set_item("gamma", g.gamma)?;
+        d.set_item("F", mat_out(py, &g.f)?)?;
+        d.set_item("nnz", g.nnz)?;
+        d.set_item("nnz_blocks", g.nnz_blocks)?;
+        d.set_item("J", g.j)?;
+        d.set_item("loss", g.loss)?;
+        d.set_item("iterations", g.iterations)?;
+        d.set_item("converged", g.converged)?;
+        d.set_item("stability_margin", g.stability_margin)?;
+        d.set_item("polish_gradient", g.polish_gradient)?;
+        d.set_item("polish_iterations", g.polish_iterations)?;
+        d.set_item("polish_converged", g.polish_converged)?;
+        gains.push(d);
+    }
+    Ok((mat_out(py, &path.f_c)?, path.j_c, gains))
+}
+
+fn prob_time(t: &str) -> PyResult<Time> {
+    parse_time(t)
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
@@ -332,5 +582,12 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(mixture_evaluate, m)?)?;
     m.add_function(wrap_pyfunction!(rfs_cost, m)?)?;
     m.add_function(wrap_pyfunction!(cs_divergence, m)?)?;
+    m.add_function(wrap_pyfunction!(solve_continuous_lyapunov, m)?)?;
+    m.add_function(wrap_pyfunction!(solve_discrete_lyapunov, m)?)?;
+    m.add_function(wrap_pyfunction!(solve_sylvester, m)?)?;
+    m.add_function(wrap_pyfunction!(dlqr, m)?)?;
+    m.add_function(wrap_pyfunction!(lqr, m)?)?;
+    m.add_function(wrap_pyfunction!(lqr_cost, m)?)?;
+    m.add_function(wrap_pyfunction!(sparse_lqr, m)?)?;
     Ok(())
 }

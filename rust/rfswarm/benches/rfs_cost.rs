@@ -1,4 +1,5 @@
 //! Criterion bench of the RFS cost kernel: N = 12, 100, 300 components, 6-D, equal and general
+#![allow(clippy::unwrap_used)]
 //! covariances, value only and value + gradient + Hessian.
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use rfswarm::{Derivatives, GaussianMixture, RfsCost};

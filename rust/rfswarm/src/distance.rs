@@ -95,12 +95,62 @@ fn factor_sum(
     Ok(())
 }
 
+/// Below this many pair evaluations a call stays on one thread (rayon's overhead would dominate).
+#[cfg(feature = "parallel")]
+const PARALLEL_MIN_PAIRS: usize = 4096;
+
 /// Index of the pair (i, j), i ≤ j, in the row-major upper triangle (with diagonal) of J×J.
 #[inline(always)]
 fn tri(i: usize, j: usize, n: usize) -> usize {
     // row i starts after Σ_{k<i} (n − k) = i·n − i(i−1)/2 entries
     let skipped = if i == 0 { 0 } else { i * (i - 1) / 2 };
     i * n - skipped + (j - i)
+}
+
+/// `⟨g, g⟩ = Σ_ij w_i w_j N(m_i; m_j, P_i + P_j)` and its logarithm (computed in log space).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SelfInner {
+    /// ⟨g, g⟩
+    pub value: f64,
+    /// ln ⟨g, g⟩ (−∞ for an empty or zero-weight mixture)
+    pub log: f64,
+}
+
+/// The self inner product `⟨g, g⟩` of a mixture (the f-independent term of the L2² distance).
+pub fn self_inner(g: &GaussianMixture) -> Result<SelfInner> {
+    let d = g.dim();
+    let jg = g.n_components();
+    let g_eq = g.has_equal_covariances();
+    let mut work = vec![0.0; d * d];
+    let mut terms = Vec::with_capacity(jg * (jg + 1) / 2);
+    let mut inv = Vec::new();
+    let mut lnn = Vec::new();
+    let mut diff = vec![0.0; d];
+    let mut s = vec![0.0; d];
+    for i in 0..jg {
+        for j in i..jg {
+            if !g_eq || inv.is_empty() {
+                inv.clear();
+                lnn.clear();
+                factor_sum(g.cov(i), g.cov(j), d, &mut work, &mut inv, &mut lnn)?;
+            }
+            for k in 0..d {
+                diff[k] = g.mean(i)[k] - g.mean(j)[k];
+            }
+            matvec::<0>(&inv, &diff, &mut s, d);
+            let q = dot::<0>(&s, &diff, d);
+            let lw = ln(g.weights()[i]) + ln(g.weights()[j]) + lnn[0] - 0.5 * q;
+            terms.push(if i == j {
+                lw
+            } else {
+                lw + core::f64::consts::LN_2
+            });
+        }
+    }
+    Ok(SelfInner {
+        value: terms.iter().map(|t| exp(*t)).sum(),
+        log: log_sum_exp(&terms),
+    })
 }
 
 /// The RFS cost with factored covariance sums, ready to evaluate for any means of `f`.
@@ -131,6 +181,17 @@ impl RfsCost {
     /// Prepare the cost between `f` (its weights and covariances; the means are supplied at
     /// evaluation) and the fixed `g`, with quadratic weight `alpha ≥ 0`.
     pub fn new(f: &GaussianMixture, g: &GaussianMixture, alpha: f64) -> Result<Self> {
+        Self::with_self_inner(f, g, alpha, None)
+    }
+
+    /// As [`RfsCost::new`], reusing a precomputed `⟨g, g⟩` (from [`self_inner`] of the same `g`):
+    /// the desired formation is usually fixed while `f` changes, so callers cache it.
+    pub fn with_self_inner(
+        f: &GaussianMixture,
+        g: &GaussianMixture,
+        alpha: f64,
+        gg: Option<SelfInner>,
+    ) -> Result<Self> {
         if !alpha.is_finite() {
             return Err(Error::NonFinite {
                 arg: "alpha".into(),
@@ -216,36 +277,13 @@ impl RfsCost {
                 }
             }
         }
-        // gg term: constant in f; computed once here (log space for the CS divergence)
-        let mut gg_terms = Vec::with_capacity(jg * jg);
-        {
-            let mut inv = Vec::new();
-            let mut lnn = Vec::new();
-            let mut diff = vec![0.0; d];
-            let mut s = vec![0.0; d];
-            for i in 0..jg {
-                for j in i..jg {
-                    if !g_eq || inv.is_empty() {
-                        inv.clear();
-                        lnn.clear();
-                        factor_sum(g.cov(i), g.cov(j), d, &mut work, &mut inv, &mut lnn)?;
-                    }
-                    for k in 0..d {
-                        diff[k] = g.mean(i)[k] - g.mean(j)[k];
-                    }
-                    matvec::<0>(&inv, &diff, &mut s, d);
-                    let q = dot::<0>(&s, &diff, d);
-                    let lw = ln(g.weights()[i]) + ln(g.weights()[j]) + lnn[0] - 0.5 * q;
-                    gg_terms.push(if i == j {
-                        lw
-                    } else {
-                        lw + core::f64::consts::LN_2
-                    });
-                }
-            }
-        }
-        let gg_log = log_sum_exp(&gg_terms);
-        let gg_value = gg_terms.iter().map(|t| exp(*t)).sum();
+        let SelfInner {
+            value: gg_value,
+            log: gg_log,
+        } = match gg {
+            Some(v) => v,
+            None => self_inner(g)?,
+        };
         Ok(Self {
             dim: d,
             alpha,
@@ -338,6 +376,11 @@ impl RfsCost {
         Ok(CostValue { value, grad, hess })
     }
 
+    /// Evaluate with the work split by block rows of the Hessian: row i owns `grad[i]`, the
+    /// Hessian rows of component i and its diagonal block, so rows are independent (and run in
+    /// parallel with the `parallel` feature, deterministically: row values are summed in order).
+    /// Each f–f pair is evaluated by both of its rows, which costs a few more flops but writes the
+    /// Hessian strictly row by row — cheaper than scattering the transposed block.
     fn kernel<const D: usize>(
         &self,
         fm: &[f64],
@@ -346,98 +389,168 @@ impl RfsCost {
         hess: &mut [f64],
     ) -> f64 {
         let d = dsz::<D>(self.dim);
+        let jf = self.fw.len();
+        let n = jf * d;
+        let want_g = deriv >= Derivatives::Gradient;
+        let want_h = deriv >= Derivatives::Hessian;
+        let grad = &mut grad[..if want_g { n } else { 0 }];
+        let hess = &mut hess[..if want_h { n * n } else { 0 }];
+        let mut rows = vec![0.0; jf];
+        #[cfg(feature = "parallel")]
+        {
+            let work = jf * (jf + self.gw.len()) * if want_h { 4 } else { 1 };
+            if work >= PARALLEL_MIN_PAIRS && rayon::current_num_threads() > 1 {
+                use rayon::prelude::*;
+                if want_h {
+                    rows.par_iter_mut()
+                        .zip(grad.par_chunks_mut(d))
+                        .zip(hess.par_chunks_mut(d * n))
+                        .enumerate()
+                        .for_each(|(i, ((v, g), h))| *v = self.row::<D>(i, fm, Some(g), Some(h)));
+                } else if want_g {
+                    rows.par_iter_mut()
+                        .zip(grad.par_chunks_mut(d))
+                        .enumerate()
+                        .for_each(|(i, (v, g))| *v = self.row::<D>(i, fm, Some(g), None));
+                } else {
+                    rows.par_iter_mut()
+                        .enumerate()
+                        .for_each(|(i, v)| *v = self.row::<D>(i, fm, None, None));
+                }
+                return self.gg_value + rows.iter().sum::<f64>();
+            }
+        }
+        for i in 0..jf {
+            let g = if want_g {
+                Some(&mut grad[i * d..(i + 1) * d])
+            } else {
+                None
+            };
+            let h = if want_h {
+                Some(&mut hess[i * d * n..(i + 1) * d * n])
+            } else {
+                None
+            };
+            rows[i] = self.row::<D>(i, fm, g, h);
+        }
+        self.gg_value + rows.iter().sum::<f64>()
+    }
+
+    /// Row i of the evaluation: returns its share of the value (the f–f diagonal term, the f–f
+    /// pairs (i, j > i) and the f–g pairs of component i), and writes `grad_i` (d) and the d Hessian
+    /// rows of component i (`hrow`, d × J·d) when given.
+    #[inline]
+    fn row<const D: usize>(
+        &self,
+        i: usize,
+        fm: &[f64],
+        grad_i: Option<&mut [f64]>,
+        hrow: Option<&mut [f64]>,
+    ) -> f64 {
+        let d = dsz::<D>(self.dim);
         let dd = d * d;
         let jf = self.fw.len();
         let jg = self.gw.len();
         let n = jf * d;
-        let want_g = deriv >= Derivatives::Gradient;
-        let want_h = deriv >= Derivatives::Hessian;
-        if want_g {
-            grad[..n].fill(0.0);
-        }
-        if want_h {
-            hess[..n * n].fill(0.0);
-        }
-        let mut diff = [0.0_f64; 16];
-        let mut s = [0.0_f64; 16];
-        let mut diff_v = vec![0.0; if d > 16 { d } else { 0 }];
-        let mut s_v = vec![0.0; if d > 16 { d } else { 0 }];
+        let mut buf = [0.0_f64; 32];
+        let mut buf_v = vec![0.0; if d > 16 { 2 * d } else { 0 }];
         let (diff, s): (&mut [f64], &mut [f64]) = if d > 16 {
-            (&mut diff_v[..], &mut s_v[..])
+            buf_v.split_at_mut(d)
         } else {
-            (&mut diff[..d], &mut s[..d])
+            let (a, b) = buf.split_at_mut(16);
+            (&mut a[..d], &mut b[..d])
         };
+        let mut gacc = [0.0_f64; 16];
+        let mut gacc_v = vec![0.0; if d > 16 { d } else { 0 }];
+        let gacc: &mut [f64] = if d > 16 {
+            &mut gacc_v[..]
+        } else {
+            &mut gacc[..d]
+        };
+        let want_g = grad_i.is_some();
+        let mut diag = if hrow.is_some() {
+            vec![0.0; dd]
+        } else {
+            Vec::new()
+        };
+        let mut hrow = hrow;
 
-        let mut value = self.gg_value;
-        // ---- f–f term: diagonal constants and coupled pairs ----
-        for i in 0..jf {
-            let wi = self.fw[i];
-            let (_, ln_ii) = self.ff.get(tri(i, i, jf), dd);
-            value += wi * wi * exp(ln_ii);
-            let mi = &fm[i * d..i * d + d];
-            for j in (i + 1)..jf {
-                let mj = &fm[j * d..j * d + d];
-                let (inv, lnn) = self.ff.get(tri(i, j, jf), dd);
-                for k in 0..d {
-                    diff[k] = mi[k] - mj[k];
-                }
-                matvec::<D>(inv, diff, s, d);
-                let q = dot::<D>(s, diff, d);
-                let c = 2.0 * wi * self.fw[j] * exp(lnn - 0.5 * q);
+        let wi = self.fw[i];
+        let mi = &fm[i * d..i * d + d];
+        let (_, ln_ii) = self.ff.get(tri(i, i, jf), dd);
+        let mut value = wi * wi * exp(ln_ii);
+        // ---- f–f pairs (i, j), j ≠ i ----
+        for j in 0..jf {
+            if j == i {
+                continue;
+            }
+            let mj = &fm[j * d..j * d + d];
+            let (inv, lnn) = self
+                .ff
+                .get(if i < j { tri(i, j, jf) } else { tri(j, i, jf) }, dd);
+            for k in 0..d {
+                diff[k] = mi[k] - mj[k];
+            }
+            matvec::<D>(inv, diff, s, d);
+            let q = dot::<D>(s, diff, d);
+            let c = 2.0 * wi * self.fw[j] * exp(lnn - 0.5 * q);
+            if j > i {
                 value += c;
-                if want_g {
-                    for k in 0..d {
-                        grad[i * d + k] -= c * s[k];
-                        grad[j * d + k] += c * s[k];
-                    }
+            }
+            if want_g {
+                for k in 0..d {
+                    gacc[k] -= c * s[k];
                 }
-                if want_h && c != 0.0 {
-                    for r in 0..d {
-                        let (ir, jr) = ((i * d + r) * n, (j * d + r) * n);
-                        for cc in 0..d {
-                            let m = c * (s[r] * s[cc] - inv[r * d + cc]);
-                            hess[ir + i * d + cc] += m;
-                            hess[jr + j * d + cc] += m;
-                            hess[ir + j * d + cc] = -m;
-                            hess[jr + i * d + cc] = -m;
-                        }
+            }
+            if let Some(h) = hrow.as_deref_mut() {
+                // M = c (s sᵀ − S⁻¹) adds to the diagonal block, −M is block (i, j)
+                for r in 0..d {
+                    let cs = c * s[r];
+                    let out = &mut h[r * n + j * d..r * n + j * d + d];
+                    for cc in 0..d {
+                        let m = cs * s[cc] - c * inv[r * d + cc];
+                        diag[r * d + cc] += m;
+                        out[cc] = -m;
                     }
                 }
             }
         }
         // ---- f–g cross term and the quadratic (log) term: block diagonal ----
         let alpha = self.alpha;
-        for i in 0..jf {
-            let wi = self.fw[i];
-            let mi = &fm[i * d..i * d + d];
-            for j in 0..jg {
-                let gj = &self.gm[j * d..j * d + d];
-                let (inv, lnn) = self.fg.get(i * jg + j, dd);
+        for j in 0..jg {
+            let gj = &self.gm[j * d..j * d + d];
+            let (inv, lnn) = self.fg.get(i * jg + j, dd);
+            for k in 0..d {
+                diff[k] = mi[k] - gj[k];
+            }
+            matvec::<D>(inv, diff, s, d);
+            let q = dot::<D>(s, diff, d);
+            let ww = wi * self.gw[j];
+            let lnv = lnn - 0.5 * q;
+            let nv = ww * exp(lnv);
+            value += -2.0 * nv - alpha * ww * lnv;
+            let a2 = 2.0 * nv + alpha * ww;
+            if want_g {
                 for k in 0..d {
-                    diff[k] = mi[k] - gj[k];
+                    gacc[k] += a2 * s[k];
                 }
-                matvec::<D>(inv, diff, s, d);
-                let q = dot::<D>(s, diff, d);
-                let ww = wi * self.gw[j];
-                let lnv = lnn - 0.5 * q;
-                let nv = ww * exp(lnv);
-                value += -2.0 * nv - alpha * ww * lnv;
-                if want_g {
-                    let c = 2.0 * nv + alpha * ww;
-                    for k in 0..d {
-                        grad[i * d + k] += c * s[k];
+            }
+            if hrow.is_some() {
+                let a1 = -2.0 * nv;
+                for r in 0..d {
+                    let a1s = a1 * s[r];
+                    for cc in 0..d {
+                        diag[r * d + cc] += a1s * s[cc] + a2 * inv[r * d + cc];
                     }
                 }
-                if want_h {
-                    let a1 = -2.0 * nv;
-                    let a2 = 2.0 * nv + alpha * ww;
-                    for r in 0..d {
-                        let ir = (i * d + r) * n + i * d;
-                        for cc in 0..d {
-                            hess[ir + cc] += a1 * s[r] * s[cc] + a2 * inv[r * d + cc];
-                        }
-                    }
-                }
+            }
+        }
+        if let Some(g) = grad_i {
+            g.copy_from_slice(gacc);
+        }
+        if let Some(h) = hrow {
+            for r in 0..d {
+                h[r * n + i * d..r * n + i * d + d].copy_from_slice(&diag[r * d..r * d + d]);
             }
         }
         value

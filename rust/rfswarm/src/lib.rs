@@ -16,11 +16,15 @@ extern crate alloc;
 pub mod distance;
 pub mod dynamics;
 pub mod error;
+pub mod lyapunov;
 pub(crate) mod math;
 pub mod mixture;
 pub(crate) mod small;
+pub mod sparse_lqr;
 
-pub use distance::{CostValue, Derivatives, RfsCost, cs_divergence, l2_distance, rfs_cost};
+pub use distance::{
+    CostValue, Derivatives, RfsCost, SelfInner, cs_divergence, l2_distance, rfs_cost, self_inner,
+};
 pub use dynamics::{MU_EARTH, cw_continuous, cw_discrete, mean_motion};
 pub use error::{Error, Result};
 pub use mixture::GaussianMixture;

@@ -1,0 +1,126 @@
+"""Sparse LQR by ADMM (Lin, Fardad & Jovanović 2013): from a centralized gain to localized and
+decentralized ones. The algorithm is documented step by step in ``docs/sparse_lqr.md``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Iterator, Optional
+
+import numpy as np
+
+from . import _core
+from ._validate import as_f64, as_scalar
+
+
+@dataclass(frozen=True)
+class SparseGain:
+    """One point of the γ path (feedback ``u = −F x``)."""
+
+    gamma: float
+    F: np.ndarray
+    nnz: int
+    nnz_blocks: int
+    J: float
+    loss: float
+    iterations: int
+    converged: bool
+    stability_margin: float
+    polish_gradient: float
+    polish_iterations: int
+    polish_converged: bool
+
+    @property
+    def stabilizing(self) -> bool:
+        """True when ``A − BF`` is stable (positive margin)."""
+        return bool(self.stability_margin > 0)
+
+
+@dataclass(frozen=True)
+class SparseLqrPath:
+    """The γ path: the centralized optimum ``F_c``, ``J_c`` and one :class:`SparseGain` per γ."""
+
+    F_c: np.ndarray
+    J_c: float
+    gains: list = field(default_factory=list)
+    time: str = "discrete"
+
+    def __len__(self) -> int:
+        return len(self.gains)
+
+    def __iter__(self) -> Iterator[SparseGain]:
+        return iter(self.gains)
+
+    def __getitem__(self, i) -> SparseGain:
+        return self.gains[i]
+
+    @property
+    def gammas(self) -> np.ndarray:
+        return np.array([g.gamma for g in self.gains])
+
+    @property
+    def nnz(self) -> np.ndarray:
+        return np.array([g.nnz for g in self.gains])
+
+    @property
+    def loss(self) -> np.ndarray:
+        return np.array([g.loss for g in self.gains])
+
+
+def sparse_lqr(
+    A,
+    B,
+    Q,
+    R,
+    gammas,
+    *,
+    B2=None,
+    time: str = "discrete",
+    penalty: str = "weighted_l1",
+    rho: float = 100.0,
+    eps: float = 1e-4,
+    max_iter: int = 100,
+    F0=None,
+    polish: bool = True,
+    block: Optional[tuple[int, int]] = None,
+    reweight_eps: float = 1e-3,
+) -> SparseLqrPath:
+    """Sparsity-promoting LQR path ``min J(F) + γ g(F)`` by ADMM, warm-started along ``gammas``.
+
+    ``time`` is ``"discrete"`` (``x⁺ = Ax + Bu``, the form the paper applies to RFS gains) or
+    ``"continuous"``. ``penalty`` is ``"weighted_l1"`` (reweighted, default), ``"l1"`` or
+    ``"cardinality"``. ``block=(r, c)`` makes the sparsity act on r×c blocks (``(3, 6)``: which
+    agents talk to which). ``F0`` (default: the LQR gain) must be stabilizing
+    (:class:`rfswarm.NotStabilizingError` otherwise). Each gain is polished on its pattern when
+    ``polish``. γ values are processed in the given order (sort them increasing).
+    """
+    g = np.atleast_1d(as_f64(gammas, "gammas"))
+    if g.ndim != 1:
+        raise ValueError(f"gammas: expected a 1-D sequence, got shape {g.shape}")
+    if penalty not in ("weighted_l1", "l1", "cardinality"):
+        raise ValueError(f'penalty: must be "weighted_l1", "l1" or "cardinality", got {penalty!r}')
+    if time not in ("discrete", "continuous"):
+        raise ValueError(f'time: must be "discrete" or "continuous", got {time!r}')
+    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
+        raise ValueError(f"max_iter: must be a positive integer, got {max_iter!r}")
+    if block is not None:
+        if len(block) != 2 or any(isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1 for v in block):
+            raise ValueError(f"block: expected (rows, cols) of positive integers, got {block!r}")
+        block = (int(block[0]), int(block[1]))
+    F_c, J_c, raw = _core.sparse_lqr(
+        as_f64(A, "A", 2),
+        as_f64(B, "B", 2),
+        as_f64(Q, "Q", 2),
+        as_f64(R, "R", 2),
+        np.ascontiguousarray(g),
+        None if B2 is None else as_f64(B2, "B2", 2),
+        time,
+        penalty,
+        as_scalar(rho, "rho"),
+        as_scalar(eps, "eps"),
+        int(max_iter),
+        None if F0 is None else as_f64(F0, "F0", 2),
+        bool(polish),
+        block,
+        as_scalar(reweight_eps, "reweight_eps"),
+    )
+    return SparseLqrPath(F_c=F_c, J_c=J_c, gains=[SparseGain(**d) for d in raw], time=time)

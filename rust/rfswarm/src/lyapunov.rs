@@ -1,0 +1,728 @@
+//! Lyapunov, Sylvester and Riccati solvers (SciPy's conventions and names).
+//!
+//! ```text
+//! solve_continuous_lyapunov(a, q):  a x + x aᵀ = q
+//! solve_discrete_lyapunov(a, q):    a x aᵀ − x + q = 0
+//! solve_sylvester(a, b, q):         a x + x b = q
+//! dlqr(A, B, Q, R) -> (K, P):       P = AᵀPA − AᵀPB (R + BᵀPB)⁻¹ BᵀPA + Q,  K = (R + BᵀPB)⁻¹BᵀPA
+//! lqr(A, B, Q, R)  -> (K, P):       AᵀP + PA − PBR⁻¹BᵀP + Q = 0,           K = R⁻¹BᵀP
+//! ```
+//!
+//! Algorithms (chosen because faer, which gives us fast blocked LU and matrix products, has no
+//! public real Schur form — see `docs/solvers.md`):
+//! * continuous Lyapunov and Sylvester: Newton iteration for the matrix sign function of the
+//!   block-triangular `[[a, −q], [0, −b]]` (Roberts 1980), with norm scaling. It needs the spectra of
+//!   `a` and `b` both in the open left, or both in the open right half-plane — the case of every
+//!   Gramian of a stabilized loop; other inputs are refused with a clear error.
+//! * discrete Lyapunov: squared Smith doubling `X ← X + A_k X A_kᵀ, A_k ← A_k²` for `ρ(a) < 1`;
+//!   otherwise the bilinear (Cayley) transform to a continuous equation and the sign function.
+//! * `dlqr`: the structure-preserving doubling algorithm (SDA, Chu, Fan & Lin 2005), quadratically
+//!   convergent and free of any initial stabilizing gain.
+//! * `lqr`: the sign function of the Hamiltonian (Roberts; Byers), then Newton–Kleinman steps that
+//!   polish the solution to the accuracy of the Lyapunov solver.
+//! * Gramian pairs: the two Lyapunov equations of a closed loop (`P` with `Aclᵀ`, `L` with `Acl`)
+//!   share one iteration (one inverse, or one squaring, per step), see [`gramians_continuous`] and
+//!   [`gramians_discrete`].
+
+use alloc::vec::Vec;
+use faer::linalg::solvers::DenseSolveCore;
+use faer::prelude::*;
+use faer::{Mat, MatRef};
+
+use crate::error::{Error, Result, invalid, shape_err};
+
+/// Iteration cap of the sign-function and doubling iterations.
+pub const MAX_ITER: usize = 100;
+
+fn check_square(arg: &str, a: MatRef<'_, f64>) -> Result<usize> {
+    if a.nrows() != a.ncols() {
+        return Err(shape_err(
+            arg,
+            "a square matrix",
+            alloc::format!("({}, {})", a.nrows(), a.ncols()),
+        ));
+    }
+    check_finite_mat(arg, a)?;
+    Ok(a.nrows())
+}
+
+pub(crate) fn check_finite_mat(arg: &str, a: MatRef<'_, f64>) -> Result<()> {
+    for j in 0..a.ncols() {
+        for i in 0..a.nrows() {
+            if !a[(i, j)].is_finite() {
+                return Err(Error::NonFinite { arg: arg.into() });
+            }
+        }
+    }
+    Ok(())
+}
+
+fn check_shape(arg: &str, a: MatRef<'_, f64>, r: usize, c: usize) -> Result<()> {
+    if a.nrows() != r || a.ncols() != c {
+        return Err(shape_err(
+            arg,
+            alloc::format!("({r}, {c})"),
+            alloc::format!("({}, {})", a.nrows(), a.ncols()),
+        ));
+    }
+    check_finite_mat(arg, a)
+}
+
+/// Inverse by LU with partial pivoting; refuses a numerically singular matrix.
+pub(crate) fn inverse(a: MatRef<'_, f64>, what: &str) -> Result<Mat<f64>> {
+    let n = a.nrows();
+    let lu = a.partial_piv_lu();
+    let inv = lu.inverse();
+    let norm_a = a.norm_l2();
+    let norm_i = inv.norm_l2();
+    let finite = (0..n).all(|j| (0..n).all(|i| inv[(i, j)].is_finite()));
+    if !finite || norm_a * norm_i > 1e15 * (n as f64) {
+        return Err(Error::Singular { what: what.into() });
+    }
+    Ok(inv)
+}
+
+fn sym(a: &Mat<f64>) -> Mat<f64> {
+    let n = a.nrows();
+    Mat::from_fn(n, n, |i, j| 0.5 * (a[(i, j)] + a[(j, i)]))
+}
+
+fn ident(n: usize) -> Mat<f64> {
+    Mat::identity(n, n)
+}
+
+fn rel_change(new: &Mat<f64>, old: &Mat<f64>) -> f64 {
+    (new - old).norm_l2() / new.norm_l2().max(f64::MIN_POSITIVE)
+}
+
+/// Which half-plane the spectra lie in, as found by the sign iteration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Half {
+    Left,
+    Right,
+}
+
+fn sign_limit(ak: &Mat<f64>) -> Option<Half> {
+    let n = ak.nrows();
+    let i = ident(n);
+    let tol = 1e-6 * crate::math::sqrt(n as f64);
+    if (ak + &i).norm_l2() <= tol {
+        Some(Half::Left)
+    } else if (ak - &i).norm_l2() <= tol {
+        Some(Half::Right)
+    } else {
+        None
+    }
+}
+
+/// Sign-function solver of `a x + x b = q`. When `b_is_at`, `b = aᵀ` and one inverse per step
+/// serves both. `qs` are several right-hand sides solved together (they share the iterates).
+fn sign_sylvester_multi(
+    a: MatRef<'_, f64>,
+    b: MatRef<'_, f64>,
+    b_is_at: bool,
+    qs: &[MatRef<'_, f64>],
+    method: &str,
+) -> Result<Vec<Mat<f64>>> {
+    let (xs, half) = sign_core(a, b, b_is_at, qs, method)?;
+    match half {
+        Some(_) => Ok(xs),
+        None => Err(invalid(
+            "a",
+            "the sign-function solver needs the spectra of a and b (b = aᵀ for Lyapunov) both in the \
+             open left or both in the open right half-plane (e.g. a stable a); this input has mixed spectra",
+        )),
+    }
+}
+
+/// The sign iteration; returns the solutions and the common half-plane of the spectra (None if mixed).
+fn sign_core(
+    a: MatRef<'_, f64>,
+    b: MatRef<'_, f64>,
+    b_is_at: bool,
+    qs: &[MatRef<'_, f64>],
+    method: &str,
+) -> Result<(Vec<Mat<f64>>, Option<Half>)> {
+    let mut ak = a.to_owned();
+    let mut bk = b.to_owned();
+    let mut cs: Vec<Mat<f64>> = qs.iter().map(|q| -q.to_owned()).collect();
+    let mut scaling = true;
+    let mut done = false;
+    for it in 0..MAX_ITER {
+        let ai = inverse(
+            ak.as_ref(),
+            "a (matrix sign iteration): eigenvalue on or near the imaginary axis",
+        )?;
+        let bi = if b_is_at {
+            ai.transpose().to_owned()
+        } else {
+            inverse(
+                bk.as_ref(),
+                "b (matrix sign iteration): eigenvalue on or near the imaginary axis",
+            )?
+        };
+        let c = if scaling {
+            let num = ai.norm_l2() + if b_is_at { ai.norm_l2() } else { bi.norm_l2() };
+            let den = ak.norm_l2() + if b_is_at { ak.norm_l2() } else { bk.norm_l2() };
+            crate::math::sqrt(num / den)
+        } else {
+            1.0
+        };
+        let an = (&ak * c + &ai * (1.0 / c)) * 0.5;
+        let bn = if b_is_at {
+            an.transpose().to_owned()
+        } else {
+            (&bk * c + &bi * (1.0 / c)) * 0.5
+        };
+        for ck in cs.iter_mut() {
+            let t = &ai * &*ck * &bi;
+            *ck = (&*ck * c + t * (1.0 / c)) * 0.5;
+        }
+        let ch = rel_change(&an, &ak).max(if b_is_at { 0.0 } else { rel_change(&bn, &bk) });
+        ak = an;
+        bk = bn;
+        if done {
+            break;
+        }
+        if ch < 1e-2 {
+            scaling = false; // quadratic convergence phase: unscaled Newton
+        }
+        if ch < 1e-11 {
+            done = true; // one more step squares the remaining error
+        }
+        if it + 1 == MAX_ITER {
+            return Err(Error::NoConvergence {
+                method: method.into(),
+                iterations: MAX_ITER,
+                residual: ch,
+            });
+        }
+    }
+    let ha = sign_limit(&ak);
+    let hb = if b_is_at { ha } else { sign_limit(&bk) };
+    let (s, half) = match (ha, hb) {
+        (Some(Half::Left), Some(Half::Left)) => (0.5, Some(Half::Left)),
+        (Some(Half::Right), Some(Half::Right)) => (-0.5, Some(Half::Right)),
+        _ => (0.0, None),
+    };
+    Ok((cs.into_iter().map(|c| c * s).collect(), half))
+}
+
+/// Solve `a x + x b = q` (SciPy's `solve_sylvester`).
+pub fn solve_sylvester(
+    a: MatRef<'_, f64>,
+    b: MatRef<'_, f64>,
+    q: MatRef<'_, f64>,
+) -> Result<Mat<f64>> {
+    let n = check_square("a", a)?;
+    let m = check_square("b", b)?;
+    check_shape("q", q, n, m)?;
+    if n == 0 || m == 0 {
+        return Ok(Mat::zeros(n, m));
+    }
+    let mut out = sign_sylvester_multi(a, b, false, &[q], "solve_sylvester")?;
+    Ok(out.remove(0))
+}
+
+/// Solve `a x + x aᵀ = q` (SciPy's `solve_continuous_lyapunov`).
+pub fn solve_continuous_lyapunov(a: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Result<Mat<f64>> {
+    let n = check_square("a", a)?;
+    check_shape("q", q, n, n)?;
+    if n == 0 {
+        return Ok(Mat::zeros(0, 0));
+    }
+    let mut out = sign_sylvester_multi(a, a.transpose(), true, &[q], "solve_continuous_lyapunov")?;
+    let x = out.remove(0);
+    Ok(if is_symmetric(q) { sym(&x) } else { x })
+}
+
+fn is_symmetric(q: MatRef<'_, f64>) -> bool {
+    let n = q.nrows();
+    let s = q.norm_max();
+    (0..n).all(|j| (0..j).all(|i| (q[(i, j)] - q[(j, i)]).abs() <= 1e-14 * s))
+}
+
+/// Solutions of [`smith`]: the `a`-equations and the transposed ones.
+type SmithOut = (Vec<Mat<f64>>, Vec<Mat<f64>>);
+
+/// Smith doubling for `a x aᵀ − x + q_i = 0` (several right-hand sides, and optionally the
+/// transposed equations `aᵀ y a − y + p_i = 0` sharing the squarings). Returns `None` when the
+/// iteration shows `ρ(a) ≥ 1`.
+fn smith(
+    a: MatRef<'_, f64>,
+    qs: &[MatRef<'_, f64>],
+    ps: &[MatRef<'_, f64>],
+) -> Result<Option<SmithOut>> {
+    let mut ak = a.to_owned();
+    let mut xs: Vec<Mat<f64>> = qs.iter().map(|q| q.to_owned()).collect();
+    let mut ys: Vec<Mat<f64>> = ps.iter().map(|p| p.to_owned()).collect();
+    for _ in 0..MAX_ITER {
+        let mut small = true;
+        for x in xs.iter_mut() {
+            let inc = &ak * &*x * ak.transpose();
+            small &= inc.norm_l2() <= 1e-17 * x.norm_l2().max(f64::MIN_POSITIVE);
+            *x += inc;
+        }
+        for y in ys.iter_mut() {
+            let inc = ak.transpose() * &*y * &ak;
+            small &= inc.norm_l2() <= 1e-17 * y.norm_l2().max(f64::MIN_POSITIVE);
+            *y += inc;
+        }
+        let na = ak.norm_l2();
+        if small || na == 0.0 {
+            return Ok(Some((xs, ys)));
+        }
+        if !na.is_finite() || na > 1e100 {
+            return Ok(None);
+        }
+        ak = &ak * &ak;
+    }
+    Ok(None)
+}
+
+/// Solve `a x aᵀ − x + q = 0` (SciPy's `solve_discrete_lyapunov`).
+pub fn solve_discrete_lyapunov(a: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Result<Mat<f64>> {
+    let n = check_square("a", a)?;
+    check_shape("q", q, n, n)?;
+    if n == 0 {
+        return Ok(Mat::zeros(0, 0));
+    }
+    let symmetric = is_symmetric(q);
+    if let Some((mut xs, _)) = smith(a, &[q], &[])? {
+        let x = xs.remove(0);
+        return Ok(if symmetric { sym(&x) } else { x });
+    }
+    // ρ(a) ≥ 1: bilinear transform c = (a − I)(a + I)⁻¹, c x + x cᵀ = −2 (a+I)⁻¹ q (a+I)⁻ᵀ
+    let i = ident(n);
+    let api = inverse(
+        (a.to_owned() + &i).as_ref(),
+        "a + I (a has an eigenvalue at −1)",
+    )?;
+    let c = (a.to_owned() - &i) * &api;
+    let rhs = (&api * q * api.transpose()) * -2.0;
+    let mut out = sign_sylvester_multi(c.as_ref(), c.transpose(), true, &[rhs.as_ref()], "solve_discrete_lyapunov")
+        .map_err(|e| match e {
+            Error::InvalidValue { .. } => invalid(
+                "a",
+                "no unique solution found: a has eigenvalues inside and outside (or on) the unit circle",
+            ),
+            other => other,
+        })?;
+    let x = out.remove(0);
+    Ok(if symmetric { sym(&x) } else { x })
+}
+
+/// Both Gramians of a continuous closed loop in one sign iteration:
+/// `aclᵀ P + P acl + qp = 0` and `acl L + L aclᵀ + ql = 0`. Errors unless `acl` is Hurwitz.
+pub fn gramians_continuous(
+    acl: MatRef<'_, f64>,
+    qp: MatRef<'_, f64>,
+    ql: MatRef<'_, f64>,
+) -> Result<(Mat<f64>, Mat<f64>)> {
+    let n = acl.nrows();
+    // L: acl L + L aclᵀ = −ql.  P: aclᵀ P + P acl = −qp ⇔ (a = aclᵀ). Transposing the P equation
+    // gives P aclᵀ... so solve P via the iteration on acl with the transposed products.
+    let mqp = -qp.to_owned();
+    let mql = -ql.to_owned();
+    // the sign iteration on acl: C_{k+1} = ½(c C + c⁻¹ A⁻¹ C A⁻ᵀ) solves acl X + X aclᵀ = rhs;
+    // for P we need aclᵀ X + X acl = rhs, i.e. the same iteration with A⁻ᵀ C A⁻¹.
+    let mut ak = acl.to_owned();
+    let mut cl = -mql; // C0 = −rhs
+    let mut cp = -mqp;
+    let mut scaling = true;
+    let mut done = false;
+    for it in 0..MAX_ITER {
+        let ai = inverse(
+            ak.as_ref(),
+            "closed loop (not stable: eigenvalue on or near the imaginary axis)",
+        )?;
+        let c = if scaling {
+            crate::math::sqrt(ai.norm_l2() / ak.norm_l2())
+        } else {
+            1.0
+        };
+        let an = (&ak * c + &ai * (1.0 / c)) * 0.5;
+        let tl = &ai * &cl * ai.transpose();
+        cl = (&cl * c + tl * (1.0 / c)) * 0.5;
+        let tp = ai.transpose() * &cp * &ai;
+        cp = (&cp * c + tp * (1.0 / c)) * 0.5;
+        let ch = rel_change(&an, &ak);
+        ak = an;
+        if done {
+            break;
+        }
+        if ch < 1e-2 {
+            scaling = false;
+        }
+        if ch < 1e-11 {
+            done = true;
+        }
+        if it + 1 == MAX_ITER {
+            return Err(Error::NoConvergence {
+                method: "gramians_continuous".into(),
+                iterations: MAX_ITER,
+                residual: ch,
+            });
+        }
+    }
+    if sign_limit(&ak) != Some(Half::Left) {
+        return Err(Error::NotStabilizing {
+            arg: "F".into(),
+            margin: spectral_abscissa(acl).unwrap_or(f64::NAN),
+        });
+    }
+    let _ = n;
+    Ok((sym(&(cp * 0.5)), sym(&(cl * 0.5))))
+}
+
+/// Both Gramians of a discrete closed loop with one squaring per doubling step:
+/// `aclᵀ P acl − P + qp = 0` and `acl L aclᵀ − L + ql = 0`. Errors unless `ρ(acl) < 1`.
+pub fn gramians_discrete(
+    acl: MatRef<'_, f64>,
+    qp: MatRef<'_, f64>,
+    ql: MatRef<'_, f64>,
+) -> Result<(Mat<f64>, Mat<f64>)> {
+    match smith(acl, &[ql], &[qp])? {
+        Some((mut ls, mut ps)) => Ok((sym(&ps.remove(0)), sym(&ls.remove(0)))),
+        None => Err(Error::NotStabilizing {
+            arg: "F".into(),
+            margin: spectral_radius(acl).unwrap_or(f64::NAN),
+        }),
+    }
+}
+
+/// `acl L aclᵀ − L + q = 0` for a closed loop that must be Schur stable (`NotStabilizing` otherwise).
+pub fn solve_discrete_lyapunov_stable(
+    acl: MatRef<'_, f64>,
+    q: MatRef<'_, f64>,
+) -> Result<Mat<f64>> {
+    match smith(acl, &[q], &[])? {
+        Some((mut xs, _)) => Ok(sym(&xs.remove(0))),
+        None => Err(Error::NotStabilizing {
+            arg: "F".into(),
+            margin: f64::NAN,
+        }),
+    }
+}
+
+/// `acl L + L aclᵀ + q = 0` for a closed loop that must be Hurwitz (`NotStabilizing` otherwise).
+pub fn solve_continuous_lyapunov_stable(
+    acl: MatRef<'_, f64>,
+    q: MatRef<'_, f64>,
+) -> Result<Mat<f64>> {
+    let mq = -q.to_owned();
+    match sign_core(acl, acl.transpose(), true, &[mq.as_ref()], "lyapunov") {
+        // only the open left half-plane (a Hurwitz closed loop) is accepted here
+        Ok((mut xs, Some(Half::Left))) => Ok(sym(&xs.remove(0))),
+        Ok(_) | Err(Error::Singular { .. }) => Err(Error::NotStabilizing {
+            arg: "F".into(),
+            margin: f64::NAN,
+        }),
+        Err(e) => Err(e),
+    }
+}
+
+/// Spectral radius max |λ(a)|.
+pub fn spectral_radius(a: MatRef<'_, f64>) -> Result<f64> {
+    let ev = a.eigenvalues().map_err(|_| Error::NoConvergence {
+        method: "eigenvalues".into(),
+        iterations: 0,
+        residual: f64::NAN,
+    })?;
+    Ok(ev
+        .iter()
+        .map(|z| crate::math::sqrt(z.re * z.re + z.im * z.im))
+        .fold(0.0, f64::max))
+}
+
+/// Spectral abscissa max Re λ(a).
+pub fn spectral_abscissa(a: MatRef<'_, f64>) -> Result<f64> {
+    let ev = a.eigenvalues().map_err(|_| Error::NoConvergence {
+        method: "eigenvalues".into(),
+        iterations: 0,
+        residual: f64::NAN,
+    })?;
+    Ok(ev.iter().map(|z| z.re).fold(f64::NEG_INFINITY, f64::max))
+}
+
+fn check_lqr_data(
+    a: MatRef<'_, f64>,
+    b: MatRef<'_, f64>,
+    q: MatRef<'_, f64>,
+    r: MatRef<'_, f64>,
+) -> Result<(usize, usize)> {
+    let n = check_square("A", a)?;
+    if b.nrows() != n {
+        return Err(shape_err(
+            "B",
+            alloc::format!("({n}, m)"),
+            alloc::format!("({}, {})", b.nrows(), b.ncols()),
+        ));
+    }
+    check_finite_mat("B", b)?;
+    let m = b.ncols();
+    check_shape("Q", q, n, n)?;
+    check_shape("R", r, m, m)?;
+    if !is_symmetric(q) {
+        return Err(Error::NotSymmetric {
+            arg: "Q".into(),
+            index: 0,
+        });
+    }
+    if !is_symmetric(r) {
+        return Err(Error::NotSymmetric {
+            arg: "R".into(),
+            index: 0,
+        });
+    }
+    if r.llt(faer::Side::Lower).is_err() {
+        return Err(Error::NotPositiveDefinite {
+            arg: "R".into(),
+            index: 0,
+        });
+    }
+    let ev = q
+        .self_adjoint_eigenvalues(faer::Side::Lower)
+        .map_err(|_| invalid("Q", "eigenvalues did not converge"))?;
+    let scale = ev.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+    if ev
+        .iter()
+        .any(|v| *v < -1e-10 * scale.max(f64::MIN_POSITIVE))
+    {
+        return Err(invalid("Q", "must be symmetric positive semidefinite"));
+    }
+    Ok((n, m))
+}
+
+/// Discrete-time LQR: `(K, P)` with `u = −K x`, by the structure-preserving doubling algorithm.
+pub fn dlqr(
+    a: MatRef<'_, f64>,
+    b: MatRef<'_, f64>,
+    q: MatRef<'_, f64>,
+    r: MatRef<'_, f64>,
+) -> Result<(Mat<f64>, Mat<f64>)> {
+    let (n, _m) = check_lqr_data(a, b, q, r)?;
+    let rinv = inverse(r, "R")?;
+    let mut ak = a.to_owned();
+    let mut gk = sym(&(b * &rinv * b.transpose()));
+    let mut hk = q.to_owned();
+    let i = ident(n);
+    let mut conv = false;
+    let mut last = f64::INFINITY;
+    for _ in 0..MAX_ITER {
+        let w = &i + &gk * &hk;
+        let lu = w.partial_piv_lu();
+        let y1 = lu.solve(&ak); // W⁻¹ A
+        let y2 = lu.solve(&gk); // W⁻¹ G
+        let an = &ak * &y1;
+        let gn = sym(&(&gk + &ak * &y2 * ak.transpose()));
+        let hn = sym(&(&hk + ak.transpose() * &hk * &y1));
+        last = rel_change(&hn, &hk);
+        let finite = hn.norm_l2().is_finite() && gn.norm_l2().is_finite();
+        ak = an;
+        gk = gn;
+        hk = hn;
+        if !finite {
+            break;
+        }
+        if last <= 1e-15 || ak.norm_l2() <= 1e-30 {
+            conv = true;
+            break;
+        }
+    }
+    if !conv {
+        return Err(Error::NoConvergence {
+            method: "dlqr (doubling): (A, B) not stabilizable or (A, Q) not detectable?".into(),
+            iterations: MAX_ITER,
+            residual: last,
+        });
+    }
+    let p = hk;
+    let btp = b.transpose() * &p;
+    let k = (r.to_owned() + &btp * b).partial_piv_lu().solve(&btp * a);
+    let rho = spectral_radius((a.to_owned() - b * &k).as_ref())?;
+    if rho.is_nan() || rho >= 1.0 {
+        return Err(Error::NotStabilizing {
+            arg: "dlqr solution (is (A, B) stabilizable and (A, Q) detectable?)".into(),
+            margin: rho,
+        });
+    }
+    Ok((k, p))
+}
+
+/// Continuous-time LQR: `(K, P)` with `u = −K x`, by the Hamiltonian sign function and
+/// Newton–Kleinman refinement.
+pub fn lqr(
+    a: MatRef<'_, f64>,
+    b: MatRef<'_, f64>,
+    q: MatRef<'_, f64>,
+    r: MatRef<'_, f64>,
+) -> Result<(Mat<f64>, Mat<f64>)> {
+    let (n, _m) = check_lqr_data(a, b, q, r)?;
+    let rinv = inverse(r, "R")?;
+    let g = sym(&(b * &rinv * b.transpose()));
+    // Hamiltonian H = [[A, −G], [−Q, −Aᵀ]]
+    let mut h = Mat::<f64>::zeros(2 * n, 2 * n);
+    for j in 0..n {
+        for i in 0..n {
+            h[(i, j)] = a[(i, j)];
+            h[(i, n + j)] = -g[(i, j)];
+            h[(n + i, j)] = -q[(i, j)];
+            h[(n + i, n + j)] = -a[(j, i)];
+        }
+    }
+    let mut scaling = true;
+    let mut done = false;
+    for it in 0..MAX_ITER {
+        let hi = inverse(
+            h.as_ref(),
+            "Hamiltonian (eigenvalues on the imaginary axis: (A, B) not stabilizable or (A, Q) not detectable)",
+        )?;
+        let c = if scaling {
+            crate::math::sqrt(hi.norm_l2() / h.norm_l2())
+        } else {
+            1.0
+        };
+        let hn = (&h * c + &hi * (1.0 / c)) * 0.5;
+        let ch = rel_change(&hn, &h);
+        h = hn;
+        if done {
+            break;
+        }
+        if ch < 1e-2 {
+            scaling = false;
+        }
+        if ch < 1e-11 {
+            done = true;
+        }
+        if it + 1 == MAX_ITER {
+            return Err(Error::NoConvergence {
+                method: "lqr (Hamiltonian sign function)".into(),
+                iterations: MAX_ITER,
+                residual: ch,
+            });
+        }
+    }
+    // [W12; W22 + I] X = −[W11 + I; W21]
+    let mut lhs = Mat::<f64>::zeros(2 * n, n);
+    let mut rhs = Mat::<f64>::zeros(2 * n, n);
+    for j in 0..n {
+        for i in 0..n {
+            lhs[(i, j)] = h[(i, n + j)];
+            lhs[(n + i, j)] = h[(n + i, n + j)] + if i == j { 1.0 } else { 0.0 };
+            rhs[(i, j)] = -(h[(i, j)] + if i == j { 1.0 } else { 0.0 });
+            rhs[(n + i, j)] = -h[(n + i, j)];
+        }
+    }
+    let mut p = sym(&lhs.qr().solve_lstsq(&rhs));
+    // Newton–Kleinman polishing: (A − G P)ᵀ P⁺ + P⁺ (A − G P) + Q + P G P = 0
+    for _ in 0..3 {
+        let acl = a.to_owned() - &g * &p;
+        let rhs = -(q.to_owned() + &p * &g * &p);
+        let pn = solve_continuous_lyapunov(acl.transpose(), rhs.as_ref())?;
+        let ch = rel_change(&pn, &p);
+        p = sym(&pn);
+        if ch < 1e-14 {
+            break;
+        }
+    }
+    let k = &rinv * b.transpose() * &p;
+    let abscissa = spectral_abscissa((a.to_owned() - b * &k).as_ref())?;
+    if abscissa.is_nan() || abscissa >= 0.0 {
+        return Err(Error::NotStabilizing {
+            arg: "lqr solution (is (A, B) stabilizable and (A, Q) detectable?)".into(),
+            margin: abscissa,
+        });
+    }
+    Ok((k, p))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn test_matrix(n: usize, seed: u64, shift: f64) -> Mat<f64> {
+        let mut s = seed;
+        Mat::from_fn(n, n, |i, j| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let v = ((s >> 11) as f64) / ((1u64 << 53) as f64) - 0.5;
+            v + if i == j { shift } else { 0.0 }
+        })
+    }
+
+    #[test]
+    fn continuous_lyapunov_residual() {
+        for &n in &[1usize, 3, 10, 40] {
+            let a = test_matrix(n, 1 + n as u64, -(n as f64).sqrt());
+            let q = test_matrix(n, 99, 0.0);
+            let x = solve_continuous_lyapunov(a.as_ref(), q.as_ref()).unwrap();
+            let res = (&a * &x + &x * a.transpose() - &q).norm_l2();
+            assert!(
+                res <= 1e-12 * (2.0 * a.norm_l2() * x.norm_l2() + q.norm_l2()),
+                "n={n} res={res}"
+            );
+        }
+    }
+
+    #[test]
+    fn discrete_lyapunov_residual_both_paths() {
+        for &(n, scale) in &[(5usize, 0.3), (20, 0.9), (8, -1.0)] {
+            let mut a = test_matrix(n, 7 + n as u64, 0.0);
+            if scale > 0.0 {
+                let rho = spectral_radius(a.as_ref()).unwrap();
+                a *= scale / rho;
+            } else {
+                // every eigenvalue outside the unit circle: the bilinear-transform path
+                a = a * 0.2 + Mat::<f64>::identity(n, n) * 2.0;
+            }
+            let q = test_matrix(n, 5, 0.0);
+            let q = &q * q.transpose();
+            let x = solve_discrete_lyapunov(a.as_ref(), q.as_ref()).unwrap();
+            let res = (&a * &x * a.transpose() - &x + &q).norm_l2();
+            assert!(
+                res <= 1e-11 * (a.norm_l2().powi(2) * x.norm_l2() + q.norm_l2()),
+                "n={n} res={res}"
+            );
+        }
+    }
+
+    #[test]
+    fn riccati_residuals() {
+        let n = 6;
+        let a = test_matrix(n, 3, 0.2);
+        let b = Mat::from_fn(n, 2, |i, j| if i % 2 == j { 1.0 } else { 0.1 });
+        let q = Mat::<f64>::identity(n, n);
+        let r = Mat::<f64>::identity(2, 2) * 0.5;
+        let (k, p) = dlqr(a.as_ref(), b.as_ref(), q.as_ref(), r.as_ref()).unwrap();
+        let btp = b.transpose() * &p;
+        let res = a.transpose() * &p * &a - &p - a.transpose() * &p * &b * &k + &q;
+        assert!(
+            res.norm_l2() <= 1e-10 * p.norm_l2(),
+            "dare {}",
+            res.norm_l2()
+        );
+        let _ = btp;
+        let (k, p) = lqr(a.as_ref(), b.as_ref(), q.as_ref(), r.as_ref()).unwrap();
+        let res = a.transpose() * &p + &p * &a - &p * &b * &k + &q;
+        assert!(
+            res.norm_l2() <= 1e-10 * p.norm_l2(),
+            "care {}",
+            res.norm_l2()
+        );
+    }
+
+    #[test]
+    fn mixed_spectrum_is_refused() {
+        let a = Mat::from_fn(2, 2, |i, j| {
+            if i == j {
+                if i == 0 { -1.0 } else { 1.0 }
+            } else {
+                0.0
+            }
+        });
+        let q = Mat::<f64>::identity(2, 2);
+        assert!(solve_continuous_lyapunov(a.as_ref(), q.as_ref()).is_err());
+    }
+}

@@ -1,0 +1,679 @@
+"""Lyapunov, Sylvester and Riccati solvers of rfswarm vs SciPy, python-control and the Kronecker
+reference (tests/reference/lyapunov.py).
+
+What is checked, and why it is the right check:
+
+- **Backward error** (residual relative to the sizes of the terms it is a difference of) for every
+  size 1..60: a backward-stable solver gets ``O(n ε)``; we demand ``LYAP_TOL = 1e-12`` (≈ 75 n ε at
+  n = 60). SciPy reaches ≤ 2e-14 on these distributions (1.3e-13 at spectral radius 0.999).
+- **Forward error** for n ≤ 12 against the Kronecker solution (and SciPy's, and python-control's):
+  ``X − X_ref = op⁻¹(r − r_ref)``, so ``‖X − X_ref‖_F ≤ (‖r‖_F + ‖r_ref‖_F + rounding) / σ_min(op)``
+  with ``op`` the Kronecker matrix of the equation. That bound is exact up to the rounding of the
+  residuals themselves, so a wrong solution cannot hide behind conditioning.
+- **Riccati**: the residual is at most ``max(1e-12, 10 × SciPy's)`` on the same problem (Riccati
+  backward errors grow with ``‖P‖``; SciPy's own is the yardstick), the gain is the formula of its
+  ``P`` and stabilizes, and for n ≤ 12 the distance to SciPy's ``P`` is within the first-order
+  perturbation bound through the closed-loop Lyapunov operator (the Riccati map's derivative).
+- Hard cases are never wrong silently: near-unstable and singular equations are solved to the
+  residual tolerance or refused with ValueError; NaN and bad shapes raise ValueError naming the
+  argument.
+"""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+import scipy.linalg as sla
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import rfswarm
+from reference.lyapunov import (
+    care_residual,
+    dare_residual,
+    dlqr_ref,
+    dlyap_ref,
+    dlyap_residual,
+    lqr_ref,
+    lyap_ref,
+    lyap_residual,
+    sylvester_ref,
+    sylvester_residual,
+)
+
+try:  # python-control is an optional, independent oracle
+    import control
+
+    HAVE_CONTROL = True
+except ImportError:  # pragma: no cover - depends on the environment
+    control = None
+    HAVE_CONTROL = False
+
+needs_control = pytest.mark.skipif(
+    not HAVE_CONTROL, reason="python-control is not installed (pip install control)"
+)
+
+EPS = np.finfo(float).eps
+LYAP_TOL = 1e-12
+RICCATI_FLOOR = 1e-12
+KRON_N = 12  # forward-error checks against the Kronecker reference up to this size
+
+KINDS = ("gaussian", "nonnormal", "rotations", "symmetric")
+Q_KINDS = ("psd", "spd", "lowrank", "general")
+
+seeds = st.integers(0, 2**32 - 1)
+
+
+# ----------------------------------------------------------------------------------------------
+# random matrices
+# ----------------------------------------------------------------------------------------------
+
+
+def random_matrix(rng, n, kind):
+    """A random n×n matrix of one of KINDS (unscaled)."""
+    if kind == "gaussian":
+        return rng.standard_normal((n, n))
+    Qo, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    if kind == "nonnormal":
+        # orthogonal similarity of a triangular matrix with a strong strictly upper part
+        T = np.triu(rng.standard_normal((n, n)), 1) / np.sqrt(n) + np.diag(rng.uniform(-1, 1, n))
+        return Qo @ T @ Qo.T
+    if kind == "rotations":
+        # complex-conjugate pairs r e^{±iθ} (real 2×2 rotation blocks), one real eigenvalue if n odd
+        D = np.zeros((n, n))
+        for k in range(0, n - 1, 2):
+            r, th = rng.uniform(0.2, 1.0), rng.uniform(0, np.pi)
+            D[k : k + 2, k : k + 2] = r * np.array([[np.cos(th), np.sin(th)], [-np.sin(th), np.cos(th)]])
+        if n % 2:
+            D[-1, -1] = rng.uniform(-1, 1)
+        return Qo @ D @ Qo.T
+    if kind == "symmetric":
+        return Qo @ np.diag(rng.uniform(-1, 1, n)) @ Qo.T
+    raise ValueError(kind)  # pragma: no cover
+
+
+def spectral_radius(a):
+    return float(np.max(np.abs(np.linalg.eigvals(a)))) if a.size else 0.0
+
+
+def spectral_abscissa(a):
+    return float(np.max(np.linalg.eigvals(a).real)) if a.size else -np.inf
+
+
+def with_radius(M, r):
+    """Scale M to spectral radius r."""
+    rho = spectral_radius(M)
+    if rho < 1e-12:
+        M, rho = np.eye(M.shape[0]), 1.0
+    return (r / rho) * M
+
+
+def with_abscissa(M, s):
+    """Shift M so that its spectral abscissa (max Re λ) is s."""
+    return M - (spectral_abscissa(M) - s) * np.eye(M.shape[0])
+
+
+def random_q(rng, n, kind, cols=None):
+    """Right-hand side: psd (G Gᵀ), spd (G Gᵀ/n + I), lowrank (g gᵀ), general (n×cols, any)."""
+    if kind == "psd":
+        G = rng.standard_normal((n, n))
+        return G @ G.T
+    if kind == "spd":
+        G = rng.standard_normal((n, n))
+        return G @ G.T / n + np.eye(n)
+    if kind == "lowrank":
+        g = rng.standard_normal((n, 1))
+        return g @ g.T
+    if kind == "general":
+        return rng.standard_normal((n, n if cols is None else cols))
+    raise ValueError(kind)  # pragma: no cover
+
+
+@st.composite
+def discrete_lyapunov_problems(draw, max_n=60, radius=(0.1, 0.99), q_kinds=Q_KINDS):
+    n = draw(st.integers(1, max_n))
+    kind = draw(st.sampled_from(KINDS))
+    r = draw(st.floats(*radius)) if isinstance(radius, tuple) else radius
+    qk = draw(st.sampled_from(q_kinds))
+    rng = np.random.default_rng(draw(seeds))
+    a = with_radius(random_matrix(rng, n, kind), r)
+    return a, random_q(rng, n, qk), f"n={n} kind={kind} radius={r:.4g} q={qk}"
+
+
+@st.composite
+def continuous_lyapunov_problems(draw, max_n=60, abscissa=(-2.0, -0.05), q_kinds=Q_KINDS):
+    n = draw(st.integers(1, max_n))
+    kind = draw(st.sampled_from(KINDS))
+    s = draw(st.floats(*abscissa)) if isinstance(abscissa, tuple) else abscissa
+    qk = draw(st.sampled_from(q_kinds))
+    rng = np.random.default_rng(draw(seeds))
+    a = with_abscissa(random_matrix(rng, n, kind), s)
+    return a, random_q(rng, n, qk), f"n={n} kind={kind} abscissa={s:.4g} q={qk}"
+
+
+@st.composite
+def sylvester_problems(draw, max_n=60):
+    """a, b both Hurwitz (so the spectra of a and −b are disjoint); q general n×m."""
+    n = draw(st.integers(1, max_n))
+    m = draw(st.integers(1, max_n))
+    ka, kb = draw(st.sampled_from(KINDS)), draw(st.sampled_from(KINDS))
+    sa, sb = draw(st.floats(-2.0, -0.05)), draw(st.floats(-2.0, -0.05))
+    rng = np.random.default_rng(draw(seeds))
+    a = with_abscissa(random_matrix(rng, n, ka), sa)
+    b = with_abscissa(random_matrix(rng, m, kb), sb)
+    q = rng.standard_normal((n, m))
+    return a, b, q, f"n={n} m={m} kinds={ka},{kb} abscissae={sa:.3g},{sb:.3g}"
+
+
+# ----------------------------------------------------------------------------------------------
+# checks
+# ----------------------------------------------------------------------------------------------
+
+
+def dlyap_op(a):
+    n = a.shape[0]
+    return np.eye(n * n) - np.kron(a, a)  # vec(x) - vec(a x aᵀ), row-major vec
+
+
+def lyap_op(a):
+    n = a.shape[0]
+    return np.kron(a, np.eye(n)) + np.kron(np.eye(n), a)  # vec(a x + x aᵀ)
+
+
+def sylvester_op(a, b):
+    return np.kron(a, np.eye(b.shape[0])) + np.kron(np.eye(a.shape[0]), b.T)  # vec(a x + x b)
+
+
+def assert_forward(op, rhs, x, x_ref, what):
+    """‖x − x_ref‖_F ≤ (‖op x − rhs‖ + ‖op x_ref − rhs‖ + rounding of both) / σ_min(op)."""
+    xv, xr, bv = x.ravel(), x_ref.ravel(), rhs.ravel()
+    smin = np.linalg.svd(op, compute_uv=False)[-1]
+    opn = np.linalg.norm(op, 2)
+    rounding = 4 * op.shape[0] * EPS * (opn * (np.linalg.norm(xv) + np.linalg.norm(xr)) + 2 * np.linalg.norm(bv))
+    bound = (np.linalg.norm(op @ xv - bv) + np.linalg.norm(op @ xr - bv) + rounding) / smin
+    err = np.linalg.norm(xv - xr)
+    assert err <= bound, f"{what}: ‖x − x_ref‖ = {err:.3e} > {bound:.3e} (σ_min(op) = {smin:.3e})"
+
+
+def assert_finite_shape(x, shape, what):
+    x = np.asarray(x)
+    assert x.shape == shape, f"{what}: shape {x.shape} != {shape}"
+    assert x.dtype == np.float64, f"{what}: dtype {x.dtype}"
+    assert np.all(np.isfinite(x)), f"{what}: non-finite entries"
+
+
+# ----------------------------------------------------------------------------------------------
+# discrete Lyapunov  a x aᵀ − x + q = 0
+# ----------------------------------------------------------------------------------------------
+
+
+@given(discrete_lyapunov_problems())
+def test_discrete_lyapunov_residual(prob):
+    a, q, desc = prob
+    x = rfswarm.solve_discrete_lyapunov(a, q)
+    assert_finite_shape(x, q.shape, desc)
+    res = dlyap_residual(a, q, x)
+    assert res <= LYAP_TOL, f"{desc}: backward error {res:.3e} (scipy: {dlyap_residual(a, q, sla.solve_discrete_lyapunov(a, q)):.3e})"
+
+
+@given(discrete_lyapunov_problems(max_n=KRON_N))
+def test_discrete_lyapunov_vs_kronecker_and_scipy(prob):
+    a, q, desc = prob
+    x = rfswarm.solve_discrete_lyapunov(a, q)
+    op = dlyap_op(a)
+    assert_forward(op, q, x, dlyap_ref(a, q), f"{desc} vs Kronecker")
+    assert_forward(op, q, x, sla.solve_discrete_lyapunov(a, q), f"{desc} vs scipy")
+
+
+@needs_control
+@given(discrete_lyapunov_problems(max_n=KRON_N, q_kinds=("psd", "spd", "lowrank")))
+def test_discrete_lyapunov_vs_control(prob):
+    a, q, desc = prob
+    x = rfswarm.solve_discrete_lyapunov(a, q)
+    assert_forward(dlyap_op(a), q, x, np.asarray(control.dlyap(a, q)), f"{desc} vs python-control")
+
+
+def test_discrete_lyapunov_symmetric_solution_for_symmetric_q():
+    rng = np.random.default_rng(7)
+    for n in (1, 5, 30, 60):
+        a = with_radius(rng.standard_normal((n, n)), 0.95)
+        q = random_q(rng, n, "spd")
+        x = rfswarm.solve_discrete_lyapunov(a, q)
+        assert np.linalg.norm(x - x.T) <= LYAP_TOL * np.linalg.norm(x), f"n={n}: x not symmetric"
+        assert np.min(np.linalg.eigvalsh(0.5 * (x + x.T))) > 0, f"n={n}: x not positive definite"
+
+
+# ----------------------------------------------------------------------------------------------
+# continuous Lyapunov  a x + x aᵀ = q
+# ----------------------------------------------------------------------------------------------
+
+
+@given(continuous_lyapunov_problems())
+def test_continuous_lyapunov_residual(prob):
+    a, q, desc = prob
+    x = rfswarm.solve_continuous_lyapunov(a, q)
+    assert_finite_shape(x, q.shape, desc)
+    res = lyap_residual(a, q, x)
+    assert res <= LYAP_TOL, f"{desc}: backward error {res:.3e} (scipy: {lyap_residual(a, q, sla.solve_continuous_lyapunov(a, q)):.3e})"
+
+
+@given(continuous_lyapunov_problems(max_n=KRON_N))
+def test_continuous_lyapunov_vs_kronecker_and_scipy(prob):
+    a, q, desc = prob
+    x = rfswarm.solve_continuous_lyapunov(a, q)
+    op = lyap_op(a)
+    assert_forward(op, q, x, lyap_ref(a, q), f"{desc} vs Kronecker")
+    assert_forward(op, q, x, sla.solve_continuous_lyapunov(a, q), f"{desc} vs scipy")
+
+
+@needs_control
+@given(continuous_lyapunov_problems(max_n=KRON_N, q_kinds=("psd", "spd", "lowrank")))
+def test_continuous_lyapunov_vs_control(prob):
+    a, q, desc = prob
+    x = rfswarm.solve_continuous_lyapunov(a, q)
+    # python-control: lyap(A, Q) solves A X + X Aᵀ + Q = 0
+    assert_forward(lyap_op(a), q, x, np.asarray(control.lyap(a, -q)), f"{desc} vs python-control")
+
+
+def test_continuous_lyapunov_sign_convention():
+    """a = −I: −2x = q, so x = −q/2 (SciPy's sign, not python-control's)."""
+    q = np.array([[2.0, 1.0], [1.0, 4.0]])
+    x = rfswarm.solve_continuous_lyapunov(-np.eye(2), q)
+    np.testing.assert_allclose(x, -q / 2, rtol=1e-14, atol=0)
+    # discrete: a = 0.5 I: 0.25 x − x + q = 0, x = q / 0.75
+    x = rfswarm.solve_discrete_lyapunov(0.5 * np.eye(2), q)
+    np.testing.assert_allclose(x, q / 0.75, rtol=1e-14, atol=0)
+
+
+# ----------------------------------------------------------------------------------------------
+# Sylvester  a x + x b = q
+# ----------------------------------------------------------------------------------------------
+
+
+@given(sylvester_problems())
+def test_sylvester_residual(prob):
+    a, b, q, desc = prob
+    x = rfswarm.solve_sylvester(a, b, q)
+    assert_finite_shape(x, q.shape, desc)
+    res = sylvester_residual(a, b, q, x)
+    assert res <= LYAP_TOL, f"{desc}: backward error {res:.3e} (scipy: {sylvester_residual(a, b, q, sla.solve_sylvester(a, b, q)):.3e})"
+
+
+@given(sylvester_problems(max_n=KRON_N))
+def test_sylvester_vs_kronecker_and_scipy(prob):
+    a, b, q, desc = prob
+    x = rfswarm.solve_sylvester(a, b, q)
+    op = sylvester_op(a, b)
+    assert_forward(op, q, x, sylvester_ref(a, b, q), f"{desc} vs Kronecker")
+    assert_forward(op, q, x, sla.solve_sylvester(a, b, q), f"{desc} vs scipy")
+
+
+@needs_control
+@given(sylvester_problems(max_n=KRON_N))
+def test_sylvester_vs_control(prob):
+    a, b, q, desc = prob
+    x = rfswarm.solve_sylvester(a, b, q)
+    # python-control: lyap(A, Q, C) solves A X + X Q + C = 0
+    assert_forward(sylvester_op(a, b), q, x, np.asarray(control.lyap(a, b, -q)), f"{desc} vs python-control")
+
+
+def test_sylvester_rectangular_orientation():
+    """a (1×1) = 1, b (3×3) = 2 I: x + 2x = q, q is 1×3."""
+    q = np.array([[3.0, 6.0, 9.0]])
+    x = rfswarm.solve_sylvester(np.array([[1.0]]), 2 * np.eye(3), q)
+    np.testing.assert_allclose(x, q / 3, rtol=1e-14, atol=0)
+
+
+# ----------------------------------------------------------------------------------------------
+# Riccati: dlqr and lqr
+# ----------------------------------------------------------------------------------------------
+
+
+@st.composite
+def riccati_problems(draw, time, max_n=60, max_m=6):
+    """(A, B, Q, R): A possibly unstable (discrete radius in [0.1, 1.2], continuous abscissa in
+    [−2, 1]), B random n×m (controllable almost surely), Q SPD or CᵀC (detectable almost surely),
+    R SPD."""
+    n = draw(st.integers(1, max_n))
+    m = draw(st.integers(1, min(n, max_m)))
+    kind = draw(st.sampled_from(KINDS))
+    qk = draw(st.sampled_from(("spd", "output")))
+    rng = np.random.default_rng(draw(seeds))
+    M = random_matrix(rng, n, kind)
+    if time == "discrete":
+        r = draw(st.floats(0.1, 1.2))
+        A, spec = with_radius(M, r), f"radius={r:.3g}"
+    else:
+        s = draw(st.floats(-2.0, 1.0))
+        A, spec = with_abscissa(M, s), f"abscissa={s:.3g}"
+    B = rng.standard_normal((n, m))
+    if qk == "spd":
+        Q = random_q(rng, n, "spd")
+    else:
+        C = rng.standard_normal((int(rng.integers(1, n + 1)), n))
+        Q = C.T @ C
+    H = rng.standard_normal((m, m))
+    R = H @ H.T / m + 0.5 * np.eye(m)
+    return A, B, Q, R, f"n={n} m={m} kind={kind} {spec} Q={qk}"
+
+
+def check_riccati(A, B, Q, R, K, P, P_ref, time, desc):
+    n, m = B.shape
+    assert_finite_shape(K, (m, n), f"{desc}: K")
+    assert_finite_shape(P, (n, n), f"{desc}: P")
+    residual = dare_residual if time == "discrete" else care_residual
+    res = residual(A, B, Q, R, P)
+    if P_ref is None:  # SciPy found nothing: the returned P must be accurate on its own
+        res_ref, tol = np.nan, WELL_POSED
+    else:
+        res_ref = residual(A, B, Q, R, P_ref)
+        tol = max(RICCATI_FLOOR, 10 * res_ref)
+    assert res <= tol, f"{desc}: Riccati residual {res:.3e} > {tol:.3e} (scipy {res_ref:.3e})"
+    pn = np.linalg.norm(P, 2)
+    assert np.linalg.norm(P - P.T, 2) <= 1e-10 * pn, f"{desc}: P not symmetric"
+    assert np.min(np.linalg.eigvalsh(0.5 * (P + P.T))) >= -1e-10 * pn, f"{desc}: P not PSD"
+    if time == "discrete":
+        K_of_P = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+    else:
+        K_of_P = np.linalg.solve(R, B.T @ P)
+    assert np.linalg.norm(K - K_of_P) <= 1e-9 * max(np.linalg.norm(K_of_P), 1e-300), (
+        f"{desc}: K is not the gain of the returned P"
+    )
+    Acl = A - B @ K
+    if time == "discrete":
+        assert spectral_radius(Acl) < 1, f"{desc}: A − BK not Schur stable (ρ = {spectral_radius(Acl)})"
+    else:
+        assert spectral_abscissa(Acl) < 0, f"{desc}: A − BK not Hurwitz"
+    if n <= KRON_N and P_ref is not None:
+        # first-order perturbation: the Riccati map's derivative at the stabilizing P is the
+        # closed-loop Lyapunov operator E ↦ Aclᵀ E Acl − E (discrete), Aclᵀ E + E Acl (continuous),
+        # so ‖P − P_ref‖_F ≲ (‖r‖_F + ‖r_ref‖_F) / σ_min(op); the factor 2 covers second order.
+        op = dlyap_op(Acl.T) if time == "discrete" else lyap_op(Acl.T)
+        smin = np.linalg.svd(op, compute_uv=False)[-1]
+        r, r_ref = riccati_residual_matrix(A, B, Q, R, P, time), riccati_residual_matrix(A, B, Q, R, P_ref, time)
+        scale = np.linalg.norm(A, 2) ** 2 * pn + pn + np.linalg.norm(Q, 2) + np.linalg.norm(R, 2)
+        rounding = 4 * n * EPS * np.sqrt(n) * scale
+        bound = 2 * (np.linalg.norm(r) + np.linalg.norm(r_ref) + rounding) / smin
+        err = np.linalg.norm(P - P_ref)
+        assert err <= bound, f"{desc}: ‖P − P_scipy‖ = {err:.3e} > first-order bound {bound:.3e}"
+
+
+def riccati_residual_matrix(A, B, Q, R, P, time):
+    if time == "discrete":
+        T = A.T @ P @ B
+        return A.T @ P @ A - P - T @ np.linalg.solve(R + B.T @ P @ B, T.T) + Q
+    return A.T @ P + P @ A - P @ B @ np.linalg.solve(R, B.T @ P) + Q
+
+
+WELL_POSED = 1e-10  # SciPy's residual below this: the problem is solvable to working accuracy
+
+
+def riccati_vs_scipy(A, B, Q, R, time, desc):
+    """rfswarm must solve every problem SciPy solves to ``WELL_POSED``; on the others (nearly
+    unstabilizable draws, where SciPy itself is inaccurate) it may refuse with ValueError or
+    ConvergenceError, but what it returns must still pass the checks."""
+    ref, solve = (dlqr_ref, rfswarm.dlqr) if time == "discrete" else (lqr_ref, rfswarm.lqr)
+    residual = dare_residual if time == "discrete" else care_residual
+    try:
+        _, P_ref = ref(A, B, Q, R)
+        res_ref = residual(A, B, Q, R, P_ref)
+    except (np.linalg.LinAlgError, ValueError):
+        P_ref, res_ref = None, np.inf
+    try:
+        K, P = solve(A, B, Q, R)
+    except (ValueError, rfswarm.ConvergenceError) as e:
+        assert res_ref > WELL_POSED, f"{desc}: refused ({e!r}) a problem SciPy solves to {res_ref:.2e}"
+        return
+    check_riccati(A, B, Q, R, K, P, P_ref, time, desc)
+
+
+@given(riccati_problems("discrete"))
+def test_dlqr_vs_scipy(prob):
+    A, B, Q, R, desc = prob
+    riccati_vs_scipy(A, B, Q, R, "discrete", desc)
+
+
+@given(riccati_problems("continuous"))
+def test_lqr_vs_scipy(prob):
+    A, B, Q, R, desc = prob
+    riccati_vs_scipy(A, B, Q, R, "continuous", desc)
+
+
+@needs_control
+@settings(max_examples=20)
+@given(riccati_problems("discrete", max_n=KRON_N))
+def test_dlqr_vs_control(prob):
+    A, B, Q, R, desc = prob
+    K, P = rfswarm.dlqr(A, B, Q, R)
+    _, S, _ = control.dlqr(A, B, Q, R)
+    check_riccati(A, B, Q, R, K, P, np.asarray(S), "discrete", desc + " (python-control)")
+
+
+@needs_control
+@settings(max_examples=20)
+@given(riccati_problems("continuous", max_n=KRON_N))
+def test_lqr_vs_control(prob):
+    A, B, Q, R, desc = prob
+    K, P = rfswarm.lqr(A, B, Q, R)
+    _, S, _ = control.lqr(A, B, Q, R)
+    check_riccati(A, B, Q, R, K, P, np.asarray(S), "continuous", desc + " (python-control)")
+
+
+def test_lqr_scalar_closed_form():
+    """ẋ = a x + b u, cost q x² + r u²: P = r (a + sqrt(a² + b² q / r)) / b², K = b P / r."""
+    a, b, q, r = 0.7, 2.0, 3.0, 0.5
+    P = r * (a + np.sqrt(a * a + b * b * q / r)) / (b * b)
+    K, Pr = rfswarm.lqr(np.array([[a]]), np.array([[b]]), np.array([[q]]), np.array([[r]]))
+    np.testing.assert_allclose(Pr, [[P]], rtol=1e-13)
+    np.testing.assert_allclose(K, [[b * P / r]], rtol=1e-13)
+
+
+def test_dlqr_scalar_closed_form():
+    """x⁺ = a x + b u: b² P² + (r − a² r − q b²) P − q r = 0 (positive root), K = a b P / (r + b² P)."""
+    a, b, q, r = 1.3, 0.5, 2.0, 0.7
+    c1 = r - a * a * r - q * b * b
+    P = (-c1 + np.sqrt(c1 * c1 + 4 * b * b * q * r)) / (2 * b * b)
+    K, Pr = rfswarm.dlqr(np.array([[a]]), np.array([[b]]), np.array([[q]]), np.array([[r]]))
+    np.testing.assert_allclose(Pr, [[P]], rtol=1e-13)
+    np.testing.assert_allclose(K, [[a * b * P / (r + b * b * P)]], rtol=1e-13)
+
+
+@pytest.mark.parametrize("time", ["discrete", "continuous"])
+def test_riccati_unstabilizable_is_refused(time):
+    """An unstable mode that B cannot reach: no stabilizing solution exists; never a silent answer."""
+    A = np.diag([2.0, 0.5]) if time == "discrete" else np.diag([1.0, -1.0])
+    rng = np.random.default_rng(3)
+    V = np.linalg.qr(rng.standard_normal((2, 2)))[0]
+    A = V @ A @ V.T
+    B = V @ np.array([[0.0], [1.0]])  # reaches only the stable mode
+    solver = rfswarm.dlqr if time == "discrete" else rfswarm.lqr
+    with pytest.raises((ValueError, rfswarm.ConvergenceError)):
+        solver(A, B, np.eye(2), np.eye(1))
+
+
+# ----------------------------------------------------------------------------------------------
+# near-unstable, unstable and singular equations: solved to tolerance or refused, never wrong
+# ----------------------------------------------------------------------------------------------
+
+
+def solved_or_refused(solve, residual, args, desc, refuse_words=None):
+    """Either a finite solution with backward error ≤ LYAP_TOL, or ValueError (mentioning one of
+    ``refuse_words`` when given)."""
+    try:
+        x = solve(*args)
+    except ValueError as e:
+        if refuse_words is not None:
+            msg = str(e).lower()
+            assert any(w in msg for w in refuse_words), f"{desc}: refusal {e!r} mentions none of {refuse_words}"
+        return None
+    x = np.asarray(x)
+    assert np.all(np.isfinite(x)), f"{desc}: non-finite solution returned"
+    res = residual(*args, x)
+    assert res <= LYAP_TOL, f"{desc}: returned a solution with backward error {res:.3e}"
+    return x
+
+
+def eig_blocks(rng, n, re, im):
+    """Real block-diagonal matrix with eigenvalues re ± i im[k] (2×2 blocks), real re if n odd,
+    hidden by an orthogonal similarity and a strictly upper-triangular coupling."""
+    D = np.zeros((n, n))
+    for k in range(0, n - 1, 2):
+        w = im[k // 2]
+        D[k : k + 2, k : k + 2] = [[re[k], w], [-w, re[k]]]
+    if n % 2:
+        D[-1, -1] = re[-1]
+    U = np.triu(rng.standard_normal((n, n)), 2) / np.sqrt(n)  # keeps the eigenvalues of D
+    Qo = np.linalg.qr(rng.standard_normal((n, n)))[0]
+    return Qo @ (D + U) @ Qo.T
+
+
+@settings(max_examples=30)
+@given(discrete_lyapunov_problems(max_n=30, radius=0.999))
+def test_discrete_lyapunov_near_unstable(prob):
+    a, q, desc = prob
+    solved_or_refused(rfswarm.solve_discrete_lyapunov, dlyap_residual, (a, q), desc)
+
+
+@settings(max_examples=30)
+@given(st.integers(1, 30), seeds)
+def test_continuous_lyapunov_near_unstable(n, seed):
+    """Some eigenvalues at real part −1e-6 (lightly damped oscillators, a slow real mode)."""
+    rng = np.random.default_rng(seed)
+    re = np.where(rng.random(n) < 0.5, -1e-6, -rng.uniform(1e-6, 2.0, n))
+    re[-1] = -1e-6
+    a = eig_blocks(rng, n, re, rng.uniform(0.1, 3.0, n))
+    q = random_q(rng, n, "psd")
+    solved_or_refused(rfswarm.solve_continuous_lyapunov, lyap_residual, (a, q), f"n={n} seed={seed}")
+
+
+@settings(max_examples=30)
+@given(discrete_lyapunov_problems(max_n=30, radius=(1.01, 3.0)))
+def test_discrete_lyapunov_unstable(prob):
+    """Unstable a: solved (the equation is uniquely solvable unless λ_i λ_j = 1) or refused with a
+    ValueError about stability (or singularity)."""
+    a, q, desc = prob
+    solved_or_refused(rfswarm.solve_discrete_lyapunov, dlyap_residual, (a, q), desc, ("stab", "singular"))
+
+
+@settings(max_examples=30)
+@given(continuous_lyapunov_problems(max_n=30, abscissa=(0.05, 2.0)))
+def test_continuous_lyapunov_unstable(prob):
+    a, q, desc = prob
+    solved_or_refused(rfswarm.solve_continuous_lyapunov, lyap_residual, (a, q), desc, ("stab", "singular"))
+
+
+def _hide(rng, d):
+    V = rng.standard_normal((len(d), len(d))) + 3 * np.eye(len(d))
+    return V @ np.diag(d) @ np.linalg.inv(V)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_singular_equations_are_refused(seed):
+    """λ_i λ_j = 1 (discrete), λ_i + λ_j = 0 (continuous), λ(a) ∩ λ(−b) ≠ ∅ (Sylvester): no solution
+    for a generic right-hand side, so the only right answer is an exception."""
+    rng = np.random.default_rng(seed)
+    a = _hide(rng, [2.0, 0.5, 0.3])
+    q = rng.standard_normal((3, 3))
+    q = q + q.T
+    solved_or_refused(rfswarm.solve_discrete_lyapunov, dlyap_residual, (a, q), "λ1 λ2 = 1")
+    a = _hide(rng, [1.0, -1.0, -0.3])
+    solved_or_refused(rfswarm.solve_continuous_lyapunov, lyap_residual, (a, q), "λ1 + λ2 = 0")
+    a, b = _hide(rng, [1.0, -2.0]), _hide(rng, [-1.0, 3.0, 4.0])
+    solved_or_refused(rfswarm.solve_sylvester, sylvester_residual, (a, b, rng.standard_normal((2, 3))), "λ(a) ∩ λ(−b)")
+
+
+# ----------------------------------------------------------------------------------------------
+# bad input: ValueError naming the argument
+# ----------------------------------------------------------------------------------------------
+
+
+def names_arg(msg, name):
+    """``name`` occurs in ``msg`` as a word; single-letter names must be marked as a name (followed
+    by ':', '=', ')', ',' or a quote, or quoted), so that e.g. 'expected a matrix' does not count."""
+    if len(name) > 1:
+        return re.search(rf"(?<![A-Za-z0-9_]){re.escape(name)}(?![A-Za-z0-9_])", msg) is not None
+    return re.search(rf"(^|[^A-Za-z0-9_]){name}\s*[:=),'\"`]|['\"`]{name}['\"`]", msg) is not None
+
+
+def raises_naming(exc, name, fun, *args):
+    with pytest.raises(exc) as info:
+        fun(*args)
+    msg = str(info.value)
+    assert names_arg(msg, name), f"message {msg!r} does not name {name!r}"
+
+
+def _nan_at(x, idx=(0, 0)):
+    x = np.array(x, dtype=float)
+    x[idx] = np.nan
+    return x
+
+
+def _inf_at(x, idx=(0, 0)):
+    x = np.array(x, dtype=float)
+    x[idx] = np.inf
+    return x
+
+
+_a3 = 0.5 * np.eye(3)
+_ac3 = -np.eye(3)
+_q3 = np.eye(3)
+_b2 = -np.eye(2)
+_q32 = np.ones((3, 2))
+
+LYAP_BAD = [
+    (rfswarm.solve_discrete_lyapunov, (_nan_at(_a3), _q3), "a"),
+    (rfswarm.solve_discrete_lyapunov, (_a3, _nan_at(_q3, (1, 2))), "q"),
+    (rfswarm.solve_discrete_lyapunov, (_a3, _inf_at(_q3)), "q"),
+    (rfswarm.solve_discrete_lyapunov, (np.ones((3, 2)), _q3), "a"),
+    (rfswarm.solve_discrete_lyapunov, (_a3, np.eye(2)), "q"),
+    (rfswarm.solve_discrete_lyapunov, (np.ones(3), _q3), "a"),
+    (rfswarm.solve_continuous_lyapunov, (_inf_at(_ac3), _q3), "a"),
+    (rfswarm.solve_continuous_lyapunov, (_ac3, _nan_at(_q3)), "q"),
+    (rfswarm.solve_continuous_lyapunov, (np.ones((2, 3)), _q3), "a"),
+    (rfswarm.solve_continuous_lyapunov, (_ac3, np.ones((3, 4))), "q"),
+    (rfswarm.solve_sylvester, (_nan_at(_ac3), _b2, _q32), "a"),
+    (rfswarm.solve_sylvester, (_ac3, _nan_at(_b2), _q32), "b"),
+    (rfswarm.solve_sylvester, (_ac3, _b2, _nan_at(_q32)), "q"),
+    (rfswarm.solve_sylvester, (np.ones((3, 2)), _b2, _q32), "a"),
+    (rfswarm.solve_sylvester, (_ac3, np.ones((2, 3)), _q32), "b"),
+    (rfswarm.solve_sylvester, (_ac3, _b2, np.ones((2, 3))), "q"),
+]
+
+
+@pytest.mark.parametrize("fun, args, name", LYAP_BAD, ids=lambda v: getattr(v, "__name__", None) or (v if isinstance(v, str) else ""))
+def test_lyapunov_bad_input(fun, args, name):
+    raises_naming(ValueError, name, fun, *args)
+
+
+_A = np.array([[1.1, 0.2], [0.0, 0.9]])
+_B = np.array([[0.0], [1.0]])
+_Q = np.eye(2)
+_R = np.eye(1)
+
+
+def _lqr_args(i, value):
+    args = [_A, _B, _Q, _R]
+    args[i] = value
+    return tuple(args)
+
+
+RICCATI_BAD = [
+    (_lqr_args(0, _nan_at(_A)), "A"),
+    (_lqr_args(1, _nan_at(_B)), "B"),
+    (_lqr_args(2, _inf_at(_Q)), "Q"),
+    (_lqr_args(3, _nan_at(_R)), "R"),
+    (_lqr_args(0, np.ones((2, 3))), "A"),
+    (_lqr_args(1, np.ones((3, 1))), "B"),
+    (_lqr_args(2, np.eye(3)), "Q"),
+    (_lqr_args(3, np.eye(2)), "R"),
+    (_lqr_args(2, np.array([[1.0, 0.5], [0.0, 1.0]])), "Q"),  # not symmetric
+    (_lqr_args(3, -np.eye(1)), "R"),  # not positive definite
+]
+
+
+@pytest.mark.parametrize("solver", ["dlqr", "lqr"])
+@pytest.mark.parametrize("args, name", RICCATI_BAD)
+def test_riccati_bad_input(solver, args, name):
+    raises_naming(ValueError, name, getattr(rfswarm, solver), *args)
