@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.linalg as sla
-from hypothesis import given, settings
+from hypothesis import Phase, given, settings
 from hypothesis import strategies as st
 
 import rfswarm
@@ -22,6 +22,9 @@ J_RTOL = 1e-6  # J of a gain vs the reference's (the polished J is flat: ~ε·co
 TIMES = ("discrete", "continuous")
 
 seeds = st.integers(0, 2**32 - 1)
+# Shrinking would rerun the (slow) NumPy reference hundreds of times; every failure message names
+# the problem's seed and sizes instead, which reproduce it exactly.
+NO_SHRINK = (Phase.explicit, Phase.reuse, Phase.generate)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -100,11 +103,22 @@ def assert_path_matches(path, ref, time, A, B, desc):
     assert len(path) == len(ref["gains"]), f"{desc}: {len(path)} gains, reference {len(ref['gains'])}"
     np.testing.assert_allclose(path.F_c, ref["F_c"], rtol=1e-8, atol=1e-10 * np.abs(ref["F_c"]).max(), err_msg=f"{desc}: F_c")
     assert abs(path.J_c - ref["J_c"]) <= 1e-9 * ref["J_c"], f"{desc}: J_c {path.J_c} vs {ref['J_c']}"
+    compared = 0
     for k, (g, h) in enumerate(zip(path, ref["gains"])):
         where = f"{desc}, γ[{k}] = {h['gamma']:.4g}"
         assert g.gamma == h["gamma"], where
         F = np.asarray(g.F)
         assert F.shape == h["F"].shape, f"{where}: F shape {F.shape}"
+        mine = margin_of(A, B, F, time)
+        assert abs(g.stability_margin - mine) <= 1e-8 * max(1.0, abs(mine)), (
+            f"{where}: stability_margin {g.stability_margin} vs eigenvalues {mine}"
+        )
+        if not h["converged"]:
+            # ADMM stopped at max_iter: G is a snapshot of a non-converged iteration, which
+            # amplifies rounding differences; only the fixed points of converged runs are comparable
+            continue
+        assert g.converged, f"{where}: the reference converged in {h['iterations']} ADMM iterations, rfswarm did not in {g.iterations}"
+        compared += 1
         pat, pat_ref = F != 0, h["F"] != 0
         assert np.array_equal(pat, pat_ref), (
             f"{where}: pattern differs at {np.argwhere(pat != pat_ref).tolist()} "
@@ -116,21 +130,18 @@ def assert_path_matches(path, ref, time, A, B, desc):
             assert abs(g.loss - (g.J - path.J_c) / path.J_c) <= 1e-12 * max(1.0, abs(g.loss)), f"{where}: loss"
         else:
             assert not np.isfinite(g.J), f"{where}: J {g.J} where the reference has none (not stabilizing)"
-        mine = margin_of(A, B, F, time)
-        assert abs(g.stability_margin - mine) <= 1e-8 * max(1.0, abs(mine)), (
-            f"{where}: stability_margin {g.stability_margin} vs eigenvalues {mine}"
-        )
+    return compared
 
 
 @pytest.mark.parametrize("time", TIMES)
-@settings(max_examples=8)
+@settings(max_examples=8, phases=NO_SHRINK)
 @given(data=st.data())
 def test_path_matches_reference(time, data):
     A, B, Q, R, B2, desc = data.draw(problems(time))
     gammas = relative_gammas(A, B, Q, R, B2, time, [0.0, 0.01, 0.1, 1.0])
     path = rfswarm.sparse_lqr(A, B, Q, R, gammas, B2=B2, time=time)
     ref = sparse_lqr_ref(A, B, Q, R, gammas, B2=B2, time=time)
-    assert_path_matches(path, ref, time, A, B, desc)
+    assert assert_path_matches(path, ref, time, A, B, desc) >= 1  # γ = 0 always converges
 
 
 OPTION_CASES = [

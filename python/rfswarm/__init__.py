@@ -8,6 +8,8 @@ from ._core import ConvergenceError, NotStabilizingError, __version__
 from .distance import cs_divergence, l2_distance, rfs_cost
 from .dynamics import MU_EARTH, cw_continuous, cw_discrete, mean_motion
 from .mixture import GaussianMixture
+from .control import IlqrSolution, RfsControlProblem, rfs_ilqr, simulate_policy
+from . import scenarios
 from .solvers import dlqr, lqr, lqr_cost, solve_continuous_lyapunov, solve_discrete_lyapunov, solve_sylvester
 from .sparse import SparseGain, SparseLqrPath, sparse_lqr
 
@@ -32,4 +34,9 @@ __all__ = [
     "SparseGain",
     "SparseLqrPath",
     "sparse_lqr",
+    "IlqrSolution",
+    "RfsControlProblem",
+    "rfs_ilqr",
+    "scenarios",
+    "simulate_policy",
 ]

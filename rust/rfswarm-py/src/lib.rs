@@ -566,6 +566,210 @@ fn prob_time(t: &str) -> PyResult<Time> {
     parse_time(t)
 }
 
+// ---------------------------------------------------------------- iLQR
+
+fn ilqr_problem(
+    a: &PyReadonlyArrayDyn<'_, f64>,
+    b: &PyReadonlyArrayDyn<'_, f64>,
+    r: &PyReadonlyArrayDyn<'_, f64>,
+    q: &PyReadonlyArrayDyn<'_, f64>,
+    w0: &PyReadonlyArrayDyn<'_, f64>,
+    m0: &PyReadonlyArrayDyn<'_, f64>,
+    c0: &PyReadonlyArrayDyn<'_, f64>,
+    dw: &PyReadonlyArrayDyn<'_, f64>,
+    dm: &PyReadonlyArrayDyn<'_, f64>,
+    dc: &PyReadonlyArrayDyn<'_, f64>,
+    alpha: f64,
+    terminal_weight: f64,
+    propagate: bool,
+) -> PyResult<rfswarm::ilqr::RfsControlProblem> {
+    let init = mixture("initial", w0, m0, c0)?;
+    let d = init.dim();
+    let (av, _, _) = mat("A", a, Some(d), Some(d))?;
+    let (bv, _, nu) = mat("B", b, Some(d), None)?;
+    let (rv, _, _) = mat("R", r, Some(nu), Some(nu))?;
+    let (qv, _, _) = mat("Q", q, Some(d), Some(d))?;
+    let (wv, ws) = take("desired.weights", dw, 2)?;
+    let (mv, ms) = take("desired.means", dm, 3)?;
+    let (cv, cs) = take("desired.covs", dc, 4)?;
+    let (t1, jg) = (ws[0], ws[1]);
+    if ms != [t1, jg, d] || cs != [t1, jg, d, d] {
+        return Err(PyValueError::new_err(format!(
+            "desired: expected weights (T+1, J), means (T+1, J, {d}), covs (T+1, J, {d}, {d}); got {}, {}, {}",
+            shape_str(&ws),
+            shape_str(&ms),
+            shape_str(&cs)
+        )));
+    }
+    let mut desired = Vec::with_capacity(t1);
+    for k in 0..t1 {
+        let g = core(GaussianMixture::new_named(
+            "desired",
+            d,
+            wv[k * jg..(k + 1) * jg].to_vec(),
+            mv[k * jg * d..(k + 1) * jg * d].to_vec(),
+            cv[k * jg * d * d..(k + 1) * jg * d * d].to_vec(),
+        ))?;
+        desired.push(g);
+    }
+    core(rfswarm::ilqr::RfsControlProblem::new(
+        &av,
+        &bv,
+        &rv,
+        &qv,
+        &init,
+        &desired,
+        alpha,
+        terminal_weight,
+        propagate,
+    ))
+}
+
+/// iLQR for the RFS control problem; returns a dict with X, U, K, k, cost_history, iterations, converged, mu.
+#[pyfunction]
+#[pyo3(signature = (a, b, r, q, w0, m0, c0, dw, dm, dc, alpha, terminal_weight, propagate, u0 = None, max_iter = 100, tol_cost = 1e-7, tol_grad = 1e-6, mu0 = 1.0))]
+fn rfs_ilqr<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArrayDyn<'py, f64>,
+    b: PyReadonlyArrayDyn<'py, f64>,
+    r: PyReadonlyArrayDyn<'py, f64>,
+    q: PyReadonlyArrayDyn<'py, f64>,
+    w0: PyReadonlyArrayDyn<'py, f64>,
+    m0: PyReadonlyArrayDyn<'py, f64>,
+    c0: PyReadonlyArrayDyn<'py, f64>,
+    dw: PyReadonlyArrayDyn<'py, f64>,
+    dm: PyReadonlyArrayDyn<'py, f64>,
+    dc: PyReadonlyArrayDyn<'py, f64>,
+    alpha: f64,
+    terminal_weight: f64,
+    propagate: bool,
+    u0: Option<PyReadonlyArrayDyn<'py, f64>>,
+    max_iter: usize,
+    tol_cost: f64,
+    tol_grad: f64,
+    mu0: f64,
+) -> PyResult<Bound<'py, pyo3::types::PyDict>> {
+    let prob = ilqr_problem(
+        &a,
+        &b,
+        &r,
+        &q,
+        &w0,
+        &m0,
+        &c0,
+        &dw,
+        &dm,
+        &dc,
+        alpha,
+        terminal_weight,
+        propagate,
+    )?;
+    let (t, n, m) = (
+        prob.horizon(),
+        prob.n_agents() * prob.nx(),
+        prob.n_agents() * prob.nu(),
+    );
+    let u0v = match &u0 {
+        Some(u) => {
+            let (v, s) = take("u0", u, 2)?;
+            if s != [t, m] {
+                return Err(PyValueError::new_err(format!(
+                    "u0: expected shape ({t}, {m}), got {}",
+                    shape_str(&s)
+                )));
+            }
+            core(rfswarm::error::check_finite_pub("u0", &v))?;
+            v
+        }
+        None => Vec::new(),
+    };
+    if !(tol_cost.is_finite() && tol_cost >= 0.0 && tol_grad.is_finite() && tol_grad >= 0.0) {
+        return Err(PyValueError::new_err(
+            "tol_cost, tol_grad: must be finite and >= 0",
+        ));
+    }
+    if !(mu0.is_finite() && mu0 >= 0.0) {
+        return Err(PyValueError::new_err("mu0: must be finite and >= 0"));
+    }
+    let opt = rfswarm::ilqr::IlqrOptions {
+        max_iter,
+        tol_cost,
+        tol_grad,
+        mu0,
+        ..Default::default()
+    };
+    let sol = core(py.detach(|| rfswarm::ilqr::solve(&prob, &u0v, &opt)))?;
+    let d = pyo3::types::PyDict::new(py);
+    d.set_item("X", to_2d(py, sol.x, t + 1, n)?)?;
+    d.set_item("U", to_2d(py, sol.u, t, m)?)?;
+    let mut kv = Vec::with_capacity(t * m * n);
+    for g in &sol.gains {
+        for i in 0..m {
+            for j in 0..n {
+                kv.push(g[(i, j)]);
+            }
+        }
+    }
+    d.set_item("K", to_3d(py, kv, t, m, n)?)?;
+    d.set_item("k", to_2d(py, sol.feedforward, t, m)?)?;
+    d.set_item("cost_history", PyArray1::from_vec(py, sol.cost_history))?;
+    d.set_item("iterations", sol.iterations)?;
+    d.set_item("converged", sol.converged)?;
+    d.set_item("mu", sol.mu)?;
+    Ok(d)
+}
+
+/// Total cost of a control sequence and its gradient w.r.t. the controls (adjoint method).
+#[pyfunction]
+fn rfs_control_cost<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArrayDyn<'py, f64>,
+    b: PyReadonlyArrayDyn<'py, f64>,
+    r: PyReadonlyArrayDyn<'py, f64>,
+    q: PyReadonlyArrayDyn<'py, f64>,
+    w0: PyReadonlyArrayDyn<'py, f64>,
+    m0: PyReadonlyArrayDyn<'py, f64>,
+    c0: PyReadonlyArrayDyn<'py, f64>,
+    dw: PyReadonlyArrayDyn<'py, f64>,
+    dm: PyReadonlyArrayDyn<'py, f64>,
+    dc: PyReadonlyArrayDyn<'py, f64>,
+    alpha: f64,
+    terminal_weight: f64,
+    propagate: bool,
+    u: PyReadonlyArrayDyn<'py, f64>,
+) -> PyResult<(f64, Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+    let prob = ilqr_problem(
+        &a,
+        &b,
+        &r,
+        &q,
+        &w0,
+        &m0,
+        &c0,
+        &dw,
+        &dm,
+        &dc,
+        alpha,
+        terminal_weight,
+        propagate,
+    )?;
+    let (t, n, m) = (
+        prob.horizon(),
+        prob.n_agents() * prob.nx(),
+        prob.n_agents() * prob.nu(),
+    );
+    let (uv, s) = take("U", &u, 2)?;
+    if s != [t, m] {
+        return Err(PyValueError::new_err(format!(
+            "U: expected shape ({t}, {m}), got {}",
+            shape_str(&s)
+        )));
+    }
+    let (x, j) = core(prob.rollout(&uv))?;
+    let g = core(prob.control_gradient(&uv))?;
+    Ok((j, to_2d(py, x, t + 1, n)?, to_2d(py, g, t, m)?))
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
@@ -589,5 +793,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(lqr, m)?)?;
     m.add_function(wrap_pyfunction!(lqr_cost, m)?)?;
     m.add_function(wrap_pyfunction!(sparse_lqr, m)?)?;
+    m.add_function(wrap_pyfunction!(rfs_ilqr, m)?)?;
+    m.add_function(wrap_pyfunction!(rfs_control_cost, m)?)?;
     Ok(())
 }

@@ -139,3 +139,8 @@ pub(crate) fn check_len(arg: &str, x: &[f64], len: usize, shape: impl Into<Strin
         Err(shape_err(arg, shape, alloc::format!("{} values", x.len())))
     }
 }
+
+/// Check that every value of `x` is finite (for bindings and other callers).
+pub fn check_finite_pub(arg: &str, x: &[f64]) -> Result<()> {
+    check_finite(arg, x)
+}

@@ -16,6 +16,7 @@ extern crate alloc;
 pub mod distance;
 pub mod dynamics;
 pub mod error;
+pub mod ilqr;
 pub mod lyapunov;
 pub(crate) mod math;
 pub mod mixture;

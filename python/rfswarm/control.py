@@ -1,0 +1,252 @@
+"""RFS control by iLQR: drive a Gaussian-mixture swarm into a desired (time-varying) formation.
+
+The component means follow identical per-agent linear dynamics ``m⁺ = A m + B u`` (CW), the
+controls minimize ``Σ_k u_kᵀ (I ⊗ R) u_k + D(ν_k, ν_des,k) + w_T D(ν_T, ν_des,T)`` with ``D`` the
+RFS cost (L2² + α·quadratic). The heavy lifting (backward/forward passes, cost Hessians) is the
+Rust core; this module holds the problem description and the policy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Optional, Sequence, Union
+
+import numpy as np
+
+from . import _core
+from ._validate import as_f64, as_scalar
+from .mixture import GaussianMixture
+
+
+@dataclass
+class RfsControlProblem:
+    """An RFS control problem over the horizon ``T = len(desired) − 1`` steps of ``dt`` seconds.
+
+    Attributes
+    ----------
+    A, B : per-agent discrete dynamics (nx×nx, nx×nu)
+    R : per-agent control weight (nu×nu, SPD)
+    initial : GaussianMixture — the swarm intensity at k = 0 (one component per agent)
+    desired : list of GaussianMixture — the desired intensity at k = 0..T (same number of
+        components at every k)
+    alpha : weight of the quadratic term of the RFS cost
+    Q : process noise of the covariance propagation ``P⁺ = A P Aᵀ + Q`` (used when
+        ``covariance == "propagate"``)
+    covariance : ``"fixed"`` (the covariances stay at their initial values, as for an observer
+        holding a steady-state covariance) or ``"propagate"`` (the paper's open-loop prediction)
+    terminal_weight : weight ``w_T`` of the terminal distance
+    dt : step length (s); n : mean motion (rad/s), for reference
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    R: np.ndarray
+    initial: GaussianMixture
+    desired: list
+    alpha: float = 1.0
+    Q: Optional[np.ndarray] = None
+    covariance: str = "fixed"
+    terminal_weight: float = 1.0
+    dt: float = 10.0
+    n: float = 0.0
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.A = as_f64(self.A, "A", 2)
+        self.B = as_f64(self.B, "B", 2)
+        self.R = as_f64(self.R, "R", 2)
+        nx = self.A.shape[0]
+        if self.Q is None:
+            self.Q = np.zeros((nx, nx))
+        self.Q = as_f64(self.Q, "Q", 2)
+        if not isinstance(self.initial, GaussianMixture):
+            raise TypeError("initial: expected a GaussianMixture")
+        self.desired = list(self.desired)
+        if len(self.desired) < 2:
+            raise ValueError("desired: need the desired mixture at k = 0..T with T >= 1")
+        for k, g in enumerate(self.desired):
+            if not isinstance(g, GaussianMixture):
+                raise TypeError(f"desired: entry {k} is not a GaussianMixture")
+        if self.covariance not in ("fixed", "propagate"):
+            raise ValueError(f'covariance: must be "fixed" or "propagate", got {self.covariance!r}')
+        self.alpha = as_scalar(self.alpha, "alpha")
+        self.terminal_weight = as_scalar(self.terminal_weight, "terminal_weight")
+
+    @property
+    def horizon(self) -> int:
+        """Number of steps T."""
+        return len(self.desired) - 1
+
+    @property
+    def n_agents(self) -> int:
+        return self.initial.n_components
+
+    @property
+    def nx(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def nu(self) -> int:
+        return self.B.shape[1]
+
+    @property
+    def times(self) -> np.ndarray:
+        """Times t_k = k·dt (s), k = 0..T."""
+        return np.arange(self.horizon + 1) * self.dt
+
+    def desired_means(self, k: int) -> np.ndarray:
+        """The desired component means at step k, shape (J, nx)."""
+        return self.desired[k].means
+
+    def with_initial(self, initial: GaussianMixture) -> "RfsControlProblem":
+        """The same problem from another initial intensity."""
+        return RfsControlProblem(self.A, self.B, self.R, initial, self.desired, self.alpha, self.Q, self.covariance,
+                                 self.terminal_weight, self.dt, self.n, dict(self.meta))
+
+    def _core_args(self):
+        dw = np.stack([g.weights for g in self.desired])
+        dm = np.stack([g.means for g in self.desired])
+        dc = np.stack([g.covs for g in self.desired])
+        i = self.initial
+        return (self.A, self.B, self.R, self.Q, i.weights, i.means, i.covs, dw, dm, dc, self.alpha,
+                self.terminal_weight, self.covariance == "propagate")
+
+    def cost(self, U) -> tuple[float, np.ndarray, np.ndarray]:
+        """``(J, X, ∇_U J)`` of the control sequence U (T × N·nu): the total cost, the rolled-out
+        stacked means and the gradient w.r.t. the controls (adjoint method)."""
+        return _core.rfs_control_cost(*self._core_args(), as_f64(U, "U", 2))
+
+    def stage_cost_hessian(self, k: int, X_k) -> tuple[float, np.ndarray, np.ndarray]:
+        """RFS cost value, gradient and Hessian at step k for stacked means ``X_k`` (N·nx)."""
+        from .distance import rfs_cost
+
+        f = self._mixture_at(k, X_k)
+        return rfs_cost(f, self.desired[k], self.alpha, 2)
+
+    def _mixture_at(self, k: int, X_k) -> GaussianMixture:
+        x = as_f64(X_k, "X_k").reshape(self.n_agents, self.nx)
+        covs = self.initial.covs
+        if self.covariance == "propagate":
+            for _ in range(k):
+                covs = np.einsum("ij,njk,lk->nil", self.A, covs, self.A) + self.Q
+        return GaussianMixture(self.initial.weights, x, covs)
+
+
+@dataclass(frozen=True)
+class IlqrSolution:
+    """iLQR result: nominal ``X`` (T+1 × N·nx), ``U`` (T × N·nu), gains ``K`` (T × N·nu × N·nx),
+    feedforward ``k`` (T × N·nu), ``cost_history``, ``iterations``, ``converged``.
+
+    Policy: ``u = ū_k + k_k + K_k (x − x̄_k)`` (the paper's sign).
+    """
+
+    X: np.ndarray
+    U: np.ndarray
+    K: np.ndarray
+    k: np.ndarray
+    cost_history: np.ndarray
+    iterations: int
+    converged: bool
+    mu: float
+
+    @property
+    def cost(self) -> float:
+        return float(self.cost_history[-1])
+
+    def policy(self, step: int, x) -> np.ndarray:
+        """The time-varying feedback law at ``step`` for the stacked state ``x``."""
+        return self.U[step] + self.K[step] @ (np.asarray(x, dtype=float) - self.X[step])
+
+
+def rfs_ilqr(problem: RfsControlProblem, *, U0=None, warm_start: str = "assignment", max_iter: int = 100,
+             tol_cost: float = 1e-7, tol_grad: float = 1e-6, mu0: float = 1.0) -> IlqrSolution:
+    """Solve the RFS control problem by iLQR (Rust core).
+
+    ``U0``: initial controls (T × N·nu). Without it, ``warm_start="assignment"`` (default) starts from
+    :func:`assignment_warm_start` — from zero controls the L2² term of far-apart narrow Gaussians has a
+    vanishing gradient and the quadratic term pulls every agent to the formation's centroid, so iLQR
+    crawls — and ``warm_start="zero"`` starts from zero controls.
+    """
+    if not isinstance(problem, RfsControlProblem):
+        raise TypeError("problem: expected an RfsControlProblem")
+    if warm_start not in ("assignment", "zero"):
+        raise ValueError(f'warm_start: must be "assignment" or "zero", got {warm_start!r}')
+    if U0 is None and warm_start == "assignment" and problem.n_agents > 1:
+        U0 = assignment_warm_start(problem)
+    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
+        raise ValueError(f"max_iter: must be a positive integer, got {max_iter!r}")
+    out = _core.rfs_ilqr(*problem._core_args(), None if U0 is None else as_f64(U0, "U0", 2), int(max_iter),
+                         as_scalar(tol_cost, "tol_cost"), as_scalar(tol_grad, "tol_grad"), as_scalar(mu0, "mu0"))
+    return IlqrSolution(**out)
+
+
+def simulate_policy(problem: RfsControlProblem, solution: IlqrSolution, x0=None, *, process_noise=None,
+                    rng: Optional[np.random.Generator] = None) -> tuple[np.ndarray, np.ndarray]:
+    """Apply ``u = ū_k + k_k + K_k (x − x̄_k)`` to the true agents from ``x0`` (default: the
+    initial means). ``process_noise`` (nx×nx covariance per agent) adds seeded Gaussian noise.
+    Returns states (T+1 × N·nx) and controls (T × N·nu)."""
+    N, nx = problem.n_agents, problem.nx
+    A = np.kron(np.eye(N), problem.A)
+    B = np.kron(np.eye(N), problem.B)
+    x = problem.initial.means.reshape(-1).copy() if x0 is None else as_f64(x0, "x0").reshape(-1).copy()
+    if x.shape[0] != N * nx:
+        raise ValueError(f"x0: expected {N * nx} values, got {x.shape[0]}")
+    T = problem.horizon
+    X = np.zeros((T + 1, N * nx))
+    U = np.zeros((T, N * problem.nu))
+    X[0] = x
+    L = None
+    if process_noise is not None:
+        L = np.linalg.cholesky(as_f64(process_noise, "process_noise", 2))
+        rng = rng if rng is not None else np.random.default_rng(0)
+    for k in range(T):
+        u = solution.policy(k, X[k])
+        U[k] = u
+        X[k + 1] = A @ X[k] + B @ u
+        if L is not None:
+            X[k + 1] += (L @ rng.standard_normal((nx, N))).T.reshape(-1)
+    return X, U
+
+
+def greedy_assignment(cost: np.ndarray) -> np.ndarray:
+    """Assign rows to columns greedily by increasing cost (row i gets column ``out[i]``; rows beyond
+    the number of columns get −1). A warm-start heuristic, not an optimal assignment."""
+    c = np.array(cost, dtype=float)
+    nr, nc = c.shape
+    out = -np.ones(nr, dtype=int)
+    order = np.argsort(c, axis=None)
+    used_r, used_c = set(), set()
+    for flat in order:
+        i, j = divmod(int(flat), nc)
+        if i in used_r or j in used_c:
+            continue
+        out[i] = j
+        used_r.add(i)
+        used_c.add(j)
+        if len(used_r) == min(nr, nc):
+            break
+    return out
+
+
+def assignment_warm_start(problem: RfsControlProblem, *, max_iter: int = 50) -> np.ndarray:
+    """An initial control sequence for :func:`rfs_ilqr`: assign each agent to a desired component
+    (greedy on the distance between initial and desired means at k = 0), solve the single-agent RFS
+    problem of every agent with its own target (each is well conditioned), and stack the controls.
+    The RFS cost itself is assignment-free; this only picks the basin iLQR starts in."""
+    N, nu = problem.n_agents, problem.nu
+    m0 = problem.initial.means
+    g0 = problem.desired[0].means
+    cost = np.linalg.norm(m0[:, None, :3] - g0[None, :, :3], axis=2) if problem.nx >= 3 else \
+        np.linalg.norm(m0[:, None, :] - g0[None, :, :], axis=2)
+    assign = greedy_assignment(cost)
+    U0 = np.zeros((problem.horizon, N * nu))
+    for i in range(N):
+        j = assign[i]
+        if j < 0:
+            continue
+        init = GaussianMixture(problem.initial.weights[i:i + 1], m0[i:i + 1], problem.initial.covs[i:i + 1])
+        des = [GaussianMixture(g.weights[j:j + 1], g.means[j:j + 1], g.covs[j:j + 1]) for g in problem.desired]
+        sub = RfsControlProblem(problem.A, problem.B, problem.R, init, des, problem.alpha, problem.Q,
+                                problem.covariance, problem.terminal_weight, problem.dt, problem.n)
+        U0[:, i * nu:(i + 1) * nu] = rfs_ilqr(sub, max_iter=max_iter).U
+    return U0

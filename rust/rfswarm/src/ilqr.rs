@@ -1,0 +1,638 @@
+//! iLQR (Tassa, Erez & Todorov 2012/2014) for RFS control: the component means of the swarm
+//! intensity follow identical, decoupled linear dynamics `m_{k+1} = A m_k + B u_k` per agent and the
+//! controls minimize
+//!
+//! ```text
+//! J(U) = Σ_{k=0}^{T−1} [ u_kᵀ (I_N ⊗ R) u_k + D(ν_k, ν_des,k) ] + w_T D(ν_T, ν_des,T)
+//! ```
+//!
+//! with `D` the RFS cost (L2² + α·quadratic) of [`crate::distance`]. The covariances
+//! `P_{k+1} = A P_k Aᵀ + Q` do not depend on the controls and are computed once.
+//!
+//! Structure: the swarm dynamics are `I_N ⊗ A`, so `Aᵀ V A`, `Bᵀ V A`, `Bᵀ V B` are formed block by
+//! block (N² small products) instead of as dense 6N×6N products. The cost Hessian is dense (the
+//! f–f coupling) and is the real cost of a backward pass.
+//!
+//! Policy convention (the paper's): `u = ū_k + k_k + K_k (x − x̄_k)`.
+
+use alloc::vec;
+use alloc::vec::Vec;
+use faer::linalg::solvers::Solve;
+use faer::{Mat, Side};
+
+use crate::distance::{Derivatives, RfsCost, SelfInner, self_inner};
+use crate::error::{Error, Result, check_finite, check_len, invalid, shape_err};
+use crate::mixture::GaussianMixture;
+
+/// Options of [`solve`]; defaults follow Tassa et al.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IlqrOptions {
+    /// iteration cap
+    pub max_iter: usize,
+    /// stop when the relative cost reduction of an accepted step is below this
+    pub tol_cost: f64,
+    /// stop when ‖k‖_∞ / (‖ū‖_∞ + 1e-12) is below this (feedforward vanishing)
+    pub tol_grad: f64,
+    /// initial regularization μ (μ·max(mean |diag Q_uu|, 2 mean diag R)·I is added to Q_uu)
+    pub mu0: f64,
+    /// μ below this is set to 0
+    pub mu_min: f64,
+    /// μ above this ends the solve (no convergence)
+    pub mu_max: f64,
+    /// μ schedule factor
+    pub mu_factor: f64,
+    /// line-search acceptance on actual / expected reduction
+    pub accept_ratio: f64,
+}
+
+impl Default for IlqrOptions {
+    fn default() -> Self {
+        Self {
+            max_iter: 100,
+            tol_cost: 1e-7,
+            tol_grad: 1e-6,
+            mu0: 1.0,
+            mu_min: 1e-6,
+            mu_max: 1e10,
+            mu_factor: 1.6,
+            accept_ratio: 1e-4,
+        }
+    }
+}
+
+/// The RFS control problem: N components with identical per-agent dynamics.
+#[derive(Debug, Clone)]
+pub struct RfsControlProblem {
+    nx: usize,
+    nu: usize,
+    n_agents: usize,
+    horizon: usize,
+    a: Vec<f64>,
+    b: Vec<f64>,
+    r: Vec<f64>,
+    alpha: f64,
+    terminal_weight: f64,
+    x0: Vec<f64>,
+    costs: Vec<RfsCost>,
+    /// 2·trace(R)/nu: the unit of the regularization μ
+    r_scale: f64,
+}
+
+/// Result of [`solve`].
+#[derive(Debug, Clone)]
+pub struct IlqrSolution {
+    /// nominal stacked means, (T+1) × (N·nx), row-major
+    pub x: Vec<f64>,
+    /// nominal controls, T × (N·nu)
+    pub u: Vec<f64>,
+    /// feedback gains K_k, each (N·nu) × (N·nx)
+    pub gains: Vec<Mat<f64>>,
+    /// feedforward k_k of the last backward pass, T × (N·nu)
+    pub feedforward: Vec<f64>,
+    /// cost after each accepted iteration (first entry: the initial guess)
+    pub cost_history: Vec<f64>,
+    /// iterations performed
+    pub iterations: usize,
+    /// met a convergence criterion
+    pub converged: bool,
+    /// final regularization
+    pub mu: f64,
+}
+
+impl RfsControlProblem {
+    /// Build the problem. `a` (nx×nx), `b` (nx×nu), `r` (nu×nu, SPD) are per agent, row-major;
+    /// `initial` is the swarm intensity at k = 0 (its means are the initial states, its
+    /// covariances propagate with `P⁺ = A P Aᵀ + q` when `propagate_covariance`, `q` nx×nx PSD or
+    /// empty, and stay fixed otherwise); `desired` holds the desired
+    /// mixture at k = 0..=T (so T = desired.len() − 1).
+    pub fn new(
+        a: &[f64],
+        b: &[f64],
+        r: &[f64],
+        q: &[f64],
+        initial: &GaussianMixture,
+        desired: &[GaussianMixture],
+        alpha: f64,
+        terminal_weight: f64,
+        propagate_covariance: bool,
+    ) -> Result<Self> {
+        let nx = initial.dim();
+        check_len("A", a, nx * nx, alloc::format!("({nx}, {nx})"))?;
+        check_finite("A", a)?;
+        if b.is_empty() || b.len() % nx != 0 {
+            return Err(shape_err(
+                "B",
+                alloc::format!("({nx}, nu)"),
+                alloc::format!("{} values", b.len()),
+            ));
+        }
+        check_finite("B", b)?;
+        let nu = b.len() / nx;
+        check_len("R", r, nu * nu, alloc::format!("({nu}, {nu})"))?;
+        crate::mixture::check_spd("R", 0, r, nu)?;
+        if !terminal_weight.is_finite() || terminal_weight < 0.0 {
+            return Err(invalid("terminal_weight", "must be finite and >= 0"));
+        }
+        if desired.len() < 2 {
+            return Err(invalid(
+                "desired",
+                "need the desired mixture at k = 0..=T with T >= 1",
+            ));
+        }
+        if let Some(k) = desired.iter().position(|g| g.dim() != nx) {
+            return Err(shape_err(
+                "desired",
+                alloc::format!("mixtures of dimension {nx}"),
+                alloc::format!("dimension {} at k = {k}", desired[k].dim()),
+            ));
+        }
+        let horizon = desired.len() - 1;
+        // covariance sequence, computed once (independent of the controls)
+        let mut f = initial.clone();
+        let mut costs = Vec::with_capacity(horizon + 1);
+        let mut cache: Option<(usize, SelfInner)> = None;
+        for (k, g) in desired.iter().enumerate() {
+            // the desired mixture is often the same object at every step; reuse ⟨g, g⟩ when equal
+            let si = match &cache {
+                Some((kk, si)) if desired[*kk] == *g => *si,
+                _ => {
+                    let si = self_inner(g)?;
+                    cache = Some((k, si));
+                    si
+                }
+            };
+            costs.push(RfsCost::with_self_inner(&f, g, alpha, Some(si))?);
+            if k < horizon && propagate_covariance {
+                f = f.propagate(a, &[], &[], q)?;
+            }
+        }
+        Ok(Self {
+            nx,
+            nu,
+            n_agents: initial.n_components(),
+            horizon,
+            a: a.to_vec(),
+            b: b.to_vec(),
+            r: r.to_vec(),
+            alpha,
+            terminal_weight,
+            x0: initial.means().to_vec(),
+            costs,
+            r_scale: 2.0 * (0..nu).map(|i| r[i * nu + i]).sum::<f64>() / nu as f64,
+        })
+    }
+
+    /// Horizon T.
+    pub fn horizon(&self) -> usize {
+        self.horizon
+    }
+    /// Number of agents (components) N.
+    pub fn n_agents(&self) -> usize {
+        self.n_agents
+    }
+    /// Per-agent state dimension.
+    pub fn nx(&self) -> usize {
+        self.nx
+    }
+    /// Per-agent control dimension.
+    pub fn nu(&self) -> usize {
+        self.nu
+    }
+    /// The quadratic weight α.
+    pub fn alpha(&self) -> f64 {
+        self.alpha
+    }
+    /// The prepared RFS cost at step k (0..=T).
+    pub fn stage_cost(&self, k: usize) -> &RfsCost {
+        &self.costs[k]
+    }
+
+    fn step_into(&self, x: &[f64], u: &[f64], out: &mut [f64]) {
+        let (nx, nu) = (self.nx, self.nu);
+        for i in 0..self.n_agents {
+            let xi = &x[i * nx..(i + 1) * nx];
+            let ui = &u[i * nu..(i + 1) * nu];
+            for r in 0..nx {
+                let mut acc = 0.0;
+                for c in 0..nx {
+                    acc += self.a[r * nx + c] * xi[c];
+                }
+                for c in 0..nu {
+                    acc += self.b[r * nu + c] * ui[c];
+                }
+                out[i * nx + r] = acc;
+            }
+        }
+    }
+
+    fn control_cost(&self, u: &[f64]) -> f64 {
+        let nu = self.nu;
+        let mut s = 0.0;
+        for i in 0..self.n_agents {
+            let ui = &u[i * nu..(i + 1) * nu];
+            for r in 0..nu {
+                for c in 0..nu {
+                    s += ui[r] * self.r[r * nu + c] * ui[c];
+                }
+            }
+        }
+        s
+    }
+
+    /// Roll out controls `u` (T × N·nu) from x0; returns the states and the total cost.
+    pub fn rollout(&self, u: &[f64]) -> Result<(Vec<f64>, f64)> {
+        let (n, m, t) = (
+            self.n_agents * self.nx,
+            self.n_agents * self.nu,
+            self.horizon,
+        );
+        check_len("U", u, t * m, alloc::format!("({t}, {m})"))?;
+        check_finite("U", u)?;
+        let mut x = vec![0.0; (t + 1) * n];
+        x[..n].copy_from_slice(&self.x0);
+        for k in 0..t {
+            let (cur, next) = x.split_at_mut((k + 1) * n);
+            self.step_into(&cur[k * n..], &u[k * m..(k + 1) * m], &mut next[..n]);
+        }
+        let j = self.total_cost(&x, u)?;
+        Ok((x, j))
+    }
+
+    /// Total cost of a trajectory.
+    pub fn total_cost(&self, x: &[f64], u: &[f64]) -> Result<f64> {
+        let (n, m, t) = (
+            self.n_agents * self.nx,
+            self.n_agents * self.nu,
+            self.horizon,
+        );
+        let mut j = 0.0;
+        for k in 0..t {
+            j += self.control_cost(&u[k * m..(k + 1) * m]);
+            j += self.costs[k].eval_into(
+                &x[k * n..(k + 1) * n],
+                Derivatives::Value,
+                &mut [],
+                &mut [],
+            )?;
+        }
+        j += self.terminal_weight
+            * self.costs[t].eval_into(
+                &x[t * n..(t + 1) * n],
+                Derivatives::Value,
+                &mut [],
+                &mut [],
+            )?;
+        Ok(j)
+    }
+
+    /// Gradient of the total cost w.r.t. the control sequence (adjoint method), T × N·nu.
+    pub fn control_gradient(&self, u: &[f64]) -> Result<Vec<f64>> {
+        let (x, _) = self.rollout(u)?;
+        let (n, m, t, nx, nu) = (
+            self.n_agents * self.nx,
+            self.n_agents * self.nu,
+            self.horizon,
+            self.nx,
+            self.nu,
+        );
+        let mut lam = vec![0.0; n];
+        let mut g = vec![0.0; n];
+        self.costs[t].eval_into(&x[t * n..], Derivatives::Gradient, &mut lam, &mut [])?;
+        for v in lam.iter_mut() {
+            *v *= self.terminal_weight;
+        }
+        let mut out = vec![0.0; t * m];
+        for k in (0..t).rev() {
+            // dJ/du_k = 2 R u_k + Bᵀ λ_{k+1}
+            for i in 0..self.n_agents {
+                for c in 0..nu {
+                    let mut acc = 0.0;
+                    for rr in 0..nu {
+                        acc += 2.0 * self.r[c * nu + rr] * u[k * m + i * nu + rr];
+                    }
+                    for rr in 0..nx {
+                        acc += self.b[rr * nu + c] * lam[i * nx + rr];
+                    }
+                    out[k * m + i * nu + c] = acc;
+                }
+            }
+            // λ_k = ∇D_k + Aᵀ λ_{k+1}
+            self.costs[k].eval_into(
+                &x[k * n..(k + 1) * n],
+                Derivatives::Gradient,
+                &mut g,
+                &mut [],
+            )?;
+            let mut nl = vec![0.0; n];
+            for i in 0..self.n_agents {
+                for c in 0..nx {
+                    let mut acc = g[i * nx + c];
+                    for rr in 0..nx {
+                        acc += self.a[rr * nx + c] * lam[i * nx + rr];
+                    }
+                    nl[i * nx + c] = acc;
+                }
+            }
+            lam = nl;
+        }
+        Ok(out)
+    }
+}
+
+/// Block products with the per-agent matrices: for V (n×n, n = N·nx) compute
+/// `Aᵀ V A` (n×n), `Bᵀ V A` (m×n) and `Bᵀ V B` (m×m) with A, B block diagonal.
+fn block_products(
+    p: &RfsControlProblem,
+    v: &Mat<f64>,
+    ava: &mut Mat<f64>,
+    bva: &mut Mat<f64>,
+    bvb: &mut Mat<f64>,
+) {
+    let (nx, nu, na) = (p.nx, p.nu, p.n_agents);
+    let mut va = vec![0.0; nx * nx]; // V_ij A
+    for i in 0..na {
+        for j in 0..na {
+            // V_ij A
+            for r in 0..nx {
+                for c in 0..nx {
+                    let mut acc = 0.0;
+                    for l in 0..nx {
+                        acc += v[(i * nx + r, j * nx + l)] * p.a[l * nx + c];
+                    }
+                    va[r * nx + c] = acc;
+                }
+            }
+            // Aᵀ (V_ij A), Bᵀ (V_ij A)
+            for r in 0..nx {
+                for c in 0..nx {
+                    let mut acc = 0.0;
+                    for l in 0..nx {
+                        acc += p.a[l * nx + r] * va[l * nx + c];
+                    }
+                    ava[(i * nx + r, j * nx + c)] = acc;
+                }
+            }
+            for r in 0..nu {
+                for c in 0..nx {
+                    let mut acc = 0.0;
+                    for l in 0..nx {
+                        acc += p.b[l * nu + r] * va[l * nx + c];
+                    }
+                    bva[(i * nu + r, j * nx + c)] = acc;
+                }
+            }
+            // Bᵀ V_ij B = (Bᵀ V_ij A) A⁻¹ B is not available; compute V_ij B directly
+            for r in 0..nu {
+                for c in 0..nu {
+                    let mut acc = 0.0;
+                    for l in 0..nx {
+                        for s in 0..nx {
+                            acc += p.b[l * nu + r] * v[(i * nx + l, j * nx + s)] * p.b[s * nu + c];
+                        }
+                    }
+                    bvb[(i * nu + r, j * nu + c)] = acc;
+                }
+            }
+        }
+    }
+}
+
+struct Backward {
+    gains: Vec<Mat<f64>>,
+    ff: Vec<f64>,
+    dv1: f64,
+    dv2: f64,
+}
+
+fn backward(p: &RfsControlProblem, x: &[f64], u: &[f64], mu: f64) -> Result<Option<Backward>> {
+    let (n, m, t, nu) = (p.n_agents * p.nx, p.n_agents * p.nu, p.horizon, p.nu);
+    let mut vx = vec![0.0; n];
+    let mut hess = vec![0.0; n * n];
+    p.costs[t].eval_into(
+        &x[t * n..(t + 1) * n],
+        Derivatives::Hessian,
+        &mut vx,
+        &mut hess,
+    )?;
+    let wt = p.terminal_weight;
+    for v in vx.iter_mut() {
+        *v *= wt;
+    }
+    let mut vxx = Mat::from_fn(n, n, |i, j| wt * hess[i * n + j]);
+    let mut lx = vec![0.0; n];
+    let mut ava = Mat::<f64>::zeros(n, n);
+    let mut bva = Mat::<f64>::zeros(m, n);
+    let mut bvb = Mat::<f64>::zeros(m, m);
+    let mut gains = vec![Mat::<f64>::zeros(0, 0); t];
+    let mut ff = vec![0.0; t * m];
+    let (mut dv1, mut dv2) = (0.0, 0.0);
+    for k in (0..t).rev() {
+        let xk = &x[k * n..(k + 1) * n];
+        let uk = &u[k * m..(k + 1) * m];
+        p.costs[k].eval_into(xk, Derivatives::Hessian, &mut lx, &mut hess)?;
+        block_products(p, &vxx, &mut ava, &mut bva, &mut bvb);
+        // Q_x = l_x + Aᵀ V_x, Q_u = 2 R u + Bᵀ V_x (block diagonal A, B)
+        let mut qx = lx.clone();
+        let mut qu = vec![0.0; m];
+        for i in 0..p.n_agents {
+            for c in 0..p.nx {
+                let mut acc = 0.0;
+                for r in 0..p.nx {
+                    acc += p.a[r * p.nx + c] * vx[i * p.nx + r];
+                }
+                qx[i * p.nx + c] += acc;
+            }
+            for c in 0..nu {
+                let mut acc = 0.0;
+                for r in 0..p.nx {
+                    acc += p.b[r * nu + c] * vx[i * p.nx + r];
+                }
+                for r in 0..nu {
+                    acc += 2.0 * p.r[c * nu + r] * uk[i * nu + r];
+                }
+                qu[i * nu + c] = acc;
+            }
+        }
+        let qxx = Mat::from_fn(n, n, |i, j| hess[i * n + j] + ava[(i, j)]);
+        let mut quu = bvb.clone();
+        for i in 0..p.n_agents {
+            for r in 0..nu {
+                for c in 0..nu {
+                    quu[(i * nu + r, i * nu + c)] += 2.0 * p.r[r * nu + c];
+                }
+            }
+        }
+        let quu = Mat::from_fn(m, m, |i, j| 0.5 * (quu[(i, j)] + quu[(j, i)]));
+        let qux = &bva;
+        // μ is relative to the mean |diagonal| of Q_uu (at least 2R's), so the schedule of Tassa et
+        // al. (μ₀ = 1, factor 1.6) works whatever the units of the problem
+        let diag_scale = (0..m).map(|i| quu[(i, i)].abs()).sum::<f64>() / m as f64;
+        let reg = mu * diag_scale.max(p.r_scale);
+        let quu_reg = Mat::from_fn(m, m, |i, j| quu[(i, j)] + if i == j { reg } else { 0.0 });
+        let Ok(llt) = quu_reg.llt(Side::Lower) else {
+            return Ok(None); // not positive definite: the caller raises μ
+        };
+        let qu_m = Mat::from_fn(m, 1, |i, _| qu[i]);
+        let kff = -llt.solve(&qu_m);
+        let kfb = -llt.solve(qux);
+        // V_x = Q_x + Kᵀ Q_uu k + Kᵀ Q_u + Q_uxᵀ k ; V_xx = Q_xx + Kᵀ Q_uu K + Kᵀ Q_ux + Q_uxᵀ K
+        let quu_k = &quu * &kff;
+        let vx_new = Mat::from_fn(n, 1, |i, _| qx[i])
+            + kfb.transpose() * &quu_k
+            + kfb.transpose() * &qu_m
+            + qux.transpose() * &kff;
+        let kt_quu = kfb.transpose() * &quu;
+        let t1 = &kt_quu * &kfb;
+        let t2 = kfb.transpose() * qux;
+        let vxx_new = &qxx + &t1 + &t2 + t2.transpose();
+        vxx = Mat::from_fn(n, n, |i, j| 0.5 * (vxx_new[(i, j)] + vxx_new[(j, i)]));
+        for i in 0..n {
+            vx[i] = vx_new[(i, 0)];
+        }
+        for i in 0..m {
+            ff[k * m + i] = kff[(i, 0)];
+        }
+        let mut a1 = 0.0;
+        for i in 0..m {
+            a1 += kff[(i, 0)] * qu[i];
+        }
+        dv1 += a1;
+        dv2 += 0.5 * (kff.transpose() * &quu_k)[(0, 0)];
+        gains[k] = kfb;
+    }
+    Ok(Some(Backward {
+        gains,
+        ff,
+        dv1,
+        dv2,
+    }))
+}
+
+/// Line-search step sizes 10^linspace(0, −3, 11).
+fn step_sizes() -> [f64; 11] {
+    let mut s = [0.0; 11];
+    for (i, v) in s.iter_mut().enumerate() {
+        *v = libm::pow(10.0, -3.0 * i as f64 / 10.0);
+    }
+    s
+}
+
+/// Solve the RFS control problem by iLQR from the control guess `u0` (T × N·nu; empty: zeros).
+pub fn solve(p: &RfsControlProblem, u0: &[f64], opt: &IlqrOptions) -> Result<IlqrSolution> {
+    let (n, m, t) = (p.n_agents * p.nx, p.n_agents * p.nu, p.horizon);
+    let mut u = if u0.is_empty() {
+        vec![0.0; t * m]
+    } else {
+        u0.to_vec()
+    };
+    let (mut x, mut j) = p.rollout(&u)?;
+    let mut history = vec![j];
+    let mut mu = opt.mu0;
+    let mut dmu = 1.0;
+    let mut converged = false;
+    let mut iterations = 0;
+    let mut last: Option<Backward> = None;
+    let mut xn = vec![0.0; (t + 1) * n];
+    let mut un = vec![0.0; t * m];
+    'outer: while iterations < opt.max_iter {
+        iterations += 1;
+        // backward pass, raising μ until Q_uu is positive definite
+        let bw = loop {
+            match backward(p, &x, &u, mu)? {
+                Some(b) => break b,
+                None => {
+                    dmu = (dmu * opt.mu_factor).max(opt.mu_factor);
+                    mu = (mu * dmu).max(opt.mu_min);
+                    if mu > opt.mu_max {
+                        break 'outer;
+                    }
+                }
+            }
+        };
+        // feedforward small relative to the controls: converged
+        let kmax = bw.ff.iter().fold(0.0_f64, |a, v| a.max(v.abs()));
+        let umax = u.iter().fold(0.0_f64, |a, v| a.max(v.abs()));
+        if kmax <= opt.tol_grad * (umax + 1e-12) && iterations > 1 {
+            converged = true;
+            last = Some(bw);
+            break;
+        }
+        // forward pass with line search
+        let mut accepted = false;
+        for alpha in step_sizes() {
+            xn[..n].copy_from_slice(&x[..n]);
+            for k in 0..t {
+                for i in 0..m {
+                    let mut acc = u[k * m + i] + alpha * bw.ff[k * m + i];
+                    let g = &bw.gains[k];
+                    for c in 0..n {
+                        acc += g[(i, c)] * (xn[k * n + c] - x[k * n + c]);
+                    }
+                    un[k * m + i] = acc;
+                }
+                let (cur, next) = xn.split_at_mut((k + 1) * n);
+                p.step_into(&cur[k * n..], &un[k * m..(k + 1) * m], &mut next[..n]);
+            }
+            let jn = p.total_cost(&xn, &un)?;
+            let expected = -alpha * (bw.dv1 + alpha * bw.dv2);
+            let ratio = if expected > 0.0 {
+                (j - jn) / expected
+            } else {
+                if jn < j { 1.0 } else { -1.0 }
+            };
+            if jn.is_finite() && ratio > opt.accept_ratio {
+                let rel = (j - jn) / j.abs().max(f64::MIN_POSITIVE);
+                core::mem::swap(&mut x, &mut xn);
+                core::mem::swap(&mut u, &mut un);
+                j = jn;
+                history.push(j);
+                accepted = true;
+                // decrease μ
+                dmu = (dmu / opt.mu_factor).min(1.0 / opt.mu_factor);
+                mu *= dmu;
+                if mu < opt.mu_min {
+                    mu = 0.0;
+                }
+                if rel < opt.tol_cost {
+                    converged = true;
+                    last = Some(bw);
+                    break 'outer;
+                }
+                break;
+            }
+        }
+        if !accepted {
+            dmu = (dmu * opt.mu_factor).max(opt.mu_factor);
+            mu = (mu * dmu).max(opt.mu_min);
+            if mu > opt.mu_max {
+                last = Some(bw);
+                break;
+            }
+        }
+        last = Some(bw);
+    }
+    // gains consistent with the final nominal trajectory
+    let bw = match backward(p, &x, &u, mu)? {
+        Some(b) => b,
+        None => match last {
+            Some(b) => b,
+            None => {
+                return Err(Error::NoConvergence {
+                    method: "iLQR backward pass (Q_uu not positive definite)".into(),
+                    iterations,
+                    residual: mu,
+                });
+            }
+        },
+    };
+    Ok(IlqrSolution {
+        x,
+        u,
+        gains: bw.gains,
+        feedforward: bw.ff,
+        cost_history: history,
+        iterations,
+        converged,
+        mu,
+    })
+}
