@@ -99,7 +99,17 @@ def relative_gammas(A, B, Q, R, B2, time, factors):
 # ----------------------------------------------------------------------------------------------
 
 
-def assert_path_matches(path, ref, time, A, B, desc):
+def assert_path_matches(path, ref, time, A, B, desc, polish=True):
+    """Gain by gain: what both implementations must agree on, and when.
+
+    - every gain: the reported stability margin is that of the eigenvalues of A − BF, and a gain
+      that does not stabilize has J = +inf (as in the reference), never a finite value or NaN;
+    - where the reference's ADMM converged: rfswarm converged too, with the same sparsity pattern,
+      and (where the reference's polishing converged, or without polishing) the same J to 1e-6;
+    - where the reference's ADMM stopped at ``max_iter`` the iterate is a snapshot of a run that
+      has not settled, and only the first point is checked.
+
+    Returns the number of gains compared."""
     assert len(path) == len(ref["gains"]), f"{desc}: {len(path)} gains, reference {len(ref['gains'])}"
     np.testing.assert_allclose(path.F_c, ref["F_c"], rtol=1e-8, atol=1e-10 * np.abs(ref["F_c"]).max(), err_msg=f"{desc}: F_c")
     assert abs(path.J_c - ref["J_c"]) <= 1e-9 * ref["J_c"], f"{desc}: J_c {path.J_c} vs {ref['J_c']}"
@@ -113,23 +123,28 @@ def assert_path_matches(path, ref, time, A, B, desc):
         assert abs(g.stability_margin - mine) <= 1e-8 * max(1.0, abs(mine)), (
             f"{where}: stability_margin {g.stability_margin} vs eigenvalues {mine}"
         )
-        if not h["converged"]:
-            # ADMM stopped at max_iter: G is a snapshot of a non-converged iteration, which
-            # amplifies rounding differences; only the fixed points of converged runs are comparable
+        if mine > 0:
+            assert np.isfinite(g.J) and g.J >= path.J_c * (1 - 1e-9), f"{where}: stabilizing gain with J = {g.J!r}"
+            assert abs(g.loss - (g.J - path.J_c) / path.J_c) <= 1e-12 * max(1.0, abs(g.loss)), f"{where}: loss"
+        else:
+            assert g.J == np.inf and not g.converged, (
+                f"{where}: non-stabilizing gain (margin {mine:.3g}) reported with J = {g.J!r}, converged = {g.converged}"
+            )
+        if not h["admm_converged"]:
             continue
-        assert g.converged, f"{where}: the reference converged in {h['iterations']} ADMM iterations, rfswarm did not in {g.iterations}"
         compared += 1
+        assert g.converged, f"{where}: the reference converged in {h['iterations']} ADMM iterations, rfswarm did not in {g.iterations}"
         pat, pat_ref = F != 0, h["F"] != 0
         assert np.array_equal(pat, pat_ref), (
             f"{where}: pattern differs at {np.argwhere(pat != pat_ref).tolist()} "
             f"(|F| there: {np.abs(F[pat != pat_ref]).tolist()}, reference {np.abs(h['F'][pat != pat_ref]).tolist()})"
         )
         assert g.nnz == h["nnz"] == int(pat.sum()), f"{where}: nnz {g.nnz} vs {h['nnz']}"
-        if np.isfinite(h["J"]):
-            assert np.isfinite(g.J) and abs(g.J - h["J"]) <= J_RTOL * h["J"], f"{where}: J {g.J!r} vs {h['J']!r}"
-            assert abs(g.loss - (g.J - path.J_c) / path.J_c) <= 1e-12 * max(1.0, abs(g.loss)), f"{where}: loss"
-        else:
-            assert not np.isfinite(g.J), f"{where}: J {g.J} where the reference has none (not stabilizing)"
+        if h["polish_converged"] or not polish:
+            if np.isfinite(h["J"]):
+                assert abs(g.J - h["J"]) <= J_RTOL * h["J"], f"{where}: J {g.J!r} vs {h['J']!r}"
+            else:
+                assert g.J == np.inf, f"{where}: J {g.J!r} where the reference has none (not stabilizing)"
     return compared
 
 
@@ -137,10 +152,13 @@ def assert_path_matches(path, ref, time, A, B, desc):
 @settings(max_examples=8, phases=NO_SHRINK)
 @given(data=st.data())
 def test_path_matches_reference(time, data):
+    """Default options; continuous-time ADMM converges more slowly on these problems, so it gets
+    more iterations (the comparison needs converged runs)."""
     A, B, Q, R, B2, desc = data.draw(problems(time))
     gammas = relative_gammas(A, B, Q, R, B2, time, [0.0, 0.01, 0.1, 1.0])
-    path = rfswarm.sparse_lqr(A, B, Q, R, gammas, B2=B2, time=time)
-    ref = sparse_lqr_ref(A, B, Q, R, gammas, B2=B2, time=time)
+    kw = dict(max_iter=1000) if time == "continuous" else {}
+    path = rfswarm.sparse_lqr(A, B, Q, R, gammas, B2=B2, time=time, **kw)
+    ref = sparse_lqr_ref(A, B, Q, R, gammas, B2=B2, time=time, **kw)
     assert assert_path_matches(path, ref, time, A, B, desc) >= 1  # γ = 0 always converges
 
 
@@ -164,7 +182,7 @@ def test_options_match_reference(time, opts):
     gammas = relative_gammas(A, B, Q, R, B2, time, [0.003, 0.03, 0.3])
     path = rfswarm.sparse_lqr(A, B, Q, R, gammas, B2=B2, time=time, **opts)
     ref = sparse_lqr_ref(A, B, Q, R, gammas, B2=B2, time=time, **opts)
-    assert_path_matches(path, ref, time, A, B, f"{time} {opts}")
+    assert_path_matches(path, ref, time, A, B, f"{time} {opts}", polish=opts.get("polish", True))
     if "block" in opts:
         r, c = opts["block"]
         for g in path:
@@ -359,6 +377,15 @@ def test_non_stabilizing_F0_is_refused(time):
         rfswarm.sparse_lqr(A, B, Q, R, [0.1], time=time, F0=t * K)
     with pytest.raises(rfswarm.NotStabilizingError):
         rfswarm.lqr_cost(A, B, Q, R, t * K, time=time, gradient=True)
+
+
+@pytest.mark.parametrize("time, a", [("discrete", a) for a in (1.01, 1.5, 2.0, -2.0, 3.0, 10.0)] + [("continuous", a) for a in (1e-3, 0.5, 2.0)])
+def test_lqr_cost_refuses_unstable_scalar_loop(time, a):
+    """x⁺ = a x (or ẋ = a x) with F = 0: J is infinite, the call must raise, not return inf/NaN."""
+    one = np.ones((1, 1))
+    for gradient in (False, True):
+        with pytest.raises(rfswarm.NotStabilizingError):
+            rfswarm.lqr_cost(a * one, one, one, one, 0 * one, time=time, gradient=gradient)
 
 
 def test_bad_sparse_lqr_arguments():

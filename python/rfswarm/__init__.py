@@ -10,6 +10,8 @@ from .dynamics import MU_EARTH, cw_continuous, cw_discrete, mean_motion
 from .mixture import GaussianMixture
 from .control import IlqrSolution, RfsControlProblem, rfs_ilqr, simulate_policy
 from . import scenarios
+from .metrics import ospa
+from .pipeline import DecentralizedSolution, decentralize
 from .solvers import dlqr, lqr, lqr_cost, solve_continuous_lyapunov, solve_discrete_lyapunov, solve_sylvester
 from .sparse import SparseGain, SparseLqrPath, sparse_lqr
 
@@ -39,4 +41,7 @@ __all__ = [
     "rfs_ilqr",
     "scenarios",
     "simulate_policy",
+    "ospa",
+    "decentralize",
+    "DecentralizedSolution",
 ]

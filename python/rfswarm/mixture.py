@@ -121,6 +121,8 @@ class GaussianMixture:
         if not items:
             raise ValueError("dims: expected a non-empty sequence of coordinate indices")
         for v in items:
+            if np.ndim(v) != 0:
+                raise ValueError(f"dims: expected a flat sequence of indices, got an element {v!r}")
             if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)):
                 raise TypeError(f"dims: indices must be integers, got {v!r}")
             if not 0 <= int(v) < self.dim:

@@ -36,14 +36,15 @@ import scipy.linalg as sla
 from .lyapunov import dlqr_ref, lqr_ref
 
 # constants of docs/sparse_lqr.md
-INNER_MAX_ITER = 50  # Anderson–Moore iterations of one F-step
-INNER_TOL = 1e-10  # F-step stops when ||∇φ|| <= INNER_TOL * max(1, ||F||)
+INNER_MAX_ITER = 10  # Anderson–Moore iterations of one F-step
+INNER_RTOL = 1e-2  # inexact F-step: stops when ||∇φ|| <= INNER_RTOL * ||∇φ at the F-step's start||
+INNER_TOL = 1e-10  # ... or when ||∇φ|| <= INNER_TOL * max(1, ||F||)
 ARMIJO_SIGMA = 1e-4
 ARMIJO_MAX_HALVINGS = 40
 STEP_TOL = 1e-14  # F-step stops when ||s D|| <= STEP_TOL * max(1, ||F||)
 CG_RTOL = 1e-12  # polishing: CG relative residual
-POLISH_TOL = 1e-8  # polishing: ||Π_S ∇J(F)|| / max(1, ||Π_S ∇J(F_start)||) <= POLISH_TOL
-POLISH_MAX_ITER = 100
+POLISH_TOL = 1e-6  # polishing: ||Π_S ∇J(F)|| / max(1, ||Π_S ∇J(F_start)||) <= POLISH_TOL
+POLISH_MAX_ITER = 50
 
 TIMES = ("discrete", "continuous")
 PENALTIES = ("weighted_l1", "l1", "cardinality")
@@ -154,10 +155,15 @@ def f_step(A, B, Q, R, B2, time, F, U, rho):
         return J + 0.5 * rho * float(np.sum((Fx - U) ** 2))
 
     info = {"iterations": 0, "stop": "max_iter"}
+    g0 = None
     for it in range(1, INNER_MAX_ITER + 1):
         P, L = gramians(A, B, Q, R, F, B2, time)
         grad = gradient(A, B, R, F, P, L, time) + rho * (F - U)
-        if np.linalg.norm(grad) <= INNER_TOL * max(1.0, np.linalg.norm(F)):
+        gnorm = float(np.linalg.norm(grad))
+        if g0 is None:
+            g0 = gnorm
+        # inexact F-step (ADMM permits it): a fixed relative reduction of ||∇φ||, or a floor
+        if gnorm <= INNER_RTOL * g0 or gnorm <= INNER_TOL * max(1.0, np.linalg.norm(F)):
             info["stop"] = "gradient"
             break
         M, C = stationarity_terms(A, B, R, P, L, time)

@@ -119,7 +119,7 @@ impl RfsControlProblem {
         let nx = initial.dim();
         check_len("A", a, nx * nx, alloc::format!("({nx}, {nx})"))?;
         check_finite("A", a)?;
-        if b.is_empty() || b.len() % nx != 0 {
+        if b.is_empty() || !b.len().is_multiple_of(nx) {
             return Err(shape_err(
                 "B",
                 alloc::format!("({nx}, nu)"),

@@ -232,7 +232,34 @@ pub fn solve_continuous_lyapunov(a: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Resu
         return Ok(Mat::zeros(0, 0));
     }
     let mut out = sign_sylvester_multi(a, a.transpose(), true, &[q], "solve_continuous_lyapunov")?;
-    let x = out.remove(0);
+    let mut x = out.remove(0);
+    // one step of iterative refinement when the backward error is above a few ulps
+    // (up to two steps) and a refusal when the equation is too ill-conditioned to meet 1e-12
+    let mut berr = 0.0;
+    for _ in 0..3 {
+        let res = q.to_owned() - (a * &x + &x * a.transpose());
+        berr =
+            res.norm_l2() / (2.0 * a.norm_l2() * x.norm_l2() + q.norm_l2()).max(f64::MIN_POSITIVE);
+        if berr <= 1e-14 {
+            break;
+        }
+        let mut d = sign_sylvester_multi(
+            a,
+            a.transpose(),
+            true,
+            &[res.as_ref()],
+            "solve_continuous_lyapunov",
+        )?;
+        x += d.remove(0);
+    }
+    if berr > 1e-12 {
+        return Err(Error::Singular {
+            what: alloc::format!(
+                "a x + x aᵀ = q is nearly singular (eigenvalues of a near the stability boundary / imaginary \
+                 axis): backward error {berr:.1e} after refinement"
+            ),
+        });
+    }
     Ok(if is_symmetric(q) { sym(&x) } else { x })
 }
 
@@ -269,6 +296,10 @@ fn smith(
             *y += inc;
         }
         let na = ak.norm_l2();
+        let finite = xs.iter().chain(ys.iter()).all(|x| x.norm_l2().is_finite());
+        if !finite {
+            return Ok(None);
+        }
         if small || na == 0.0 {
             return Ok(Some((xs, ys)));
         }
@@ -289,7 +320,15 @@ pub fn solve_discrete_lyapunov(a: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Result
     }
     let symmetric = is_symmetric(q);
     if let Some((mut xs, _)) = smith(a, &[q], &[])? {
-        let x = xs.remove(0);
+        let mut x = xs.remove(0);
+        // one step of iterative refinement when the backward error is above a few ulps
+        let res = &a.to_owned() * &x * a.transpose() - &x + q;
+        let scale = a.norm_l2() * a.norm_l2() * x.norm_l2() + q.norm_l2();
+        if res.norm_l2() > 1e-14 * scale {
+            if let Some((mut ds, _)) = smith(a, &[res.as_ref()], &[])? {
+                x += ds.remove(0);
+            }
+        }
         return Ok(if symmetric { sym(&x) } else { x });
     }
     // ρ(a) ≥ 1: bilinear transform c = (a − I)(a + I)⁻¹, c x + x cᵀ = −2 (a+I)⁻¹ q (a+I)⁻ᵀ
@@ -304,7 +343,8 @@ pub fn solve_discrete_lyapunov(a: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Result
         .map_err(|e| match e {
             Error::InvalidValue { .. } => invalid(
                 "a",
-                "no unique solution found: a has eigenvalues inside and outside (or on) the unit circle",
+                "a has eigenvalues both inside and outside (or on) the unit circle; this solver needs a stable a \
+                 (all |λ| < 1) or an anti-stable one (all |λ| > 1), or the equation is singular",
             ),
             other => other,
         })?;
@@ -537,7 +577,25 @@ pub fn dlqr(
             residual: last,
         });
     }
-    let p = hk;
+    let mut p = hk;
+    // Hewer (discrete Newton–Kleinman) polishing: P⁺ solves (A−BK)ᵀP⁺(A−BK) − P⁺ + Q + KᵀRK = 0
+    let mut prev = f64::INFINITY;
+    for _ in 0..5 {
+        let btp = b.transpose() * &p;
+        let k = (r.to_owned() + &btp * b).partial_piv_lu().solve(&btp * a);
+        let acl = a.to_owned() - b * &k;
+        let rhs = q.to_owned() + k.transpose() * r * &k;
+        let Some((mut ps, _)) = smith(acl.transpose(), &[rhs.as_ref()], &[])? else {
+            break;
+        };
+        let pn = sym(&ps.remove(0));
+        let ch = rel_change(&pn, &p);
+        p = pn;
+        if ch < 1e-15 || ch >= prev {
+            break;
+        }
+        prev = ch;
+    }
     let btp = b.transpose() * &p;
     let k = (r.to_owned() + &btp * b).partial_piv_lu().solve(&btp * a);
     let rho = spectral_radius((a.to_owned() - b * &k).as_ref())?;
@@ -615,14 +673,35 @@ pub fn lqr(
         }
     }
     let mut p = sym(&lhs.qr().solve_lstsq(&rhs));
-    // Newton–Kleinman polishing: (A − G P)ᵀ P⁺ + P⁺ (A − G P) + Q + P G P = 0
-    for _ in 0..3 {
+    // Newton–Kleinman polishing: (A − G P)ᵀ P⁺ + P⁺ (A − G P) + Q + P G P = 0; keep the iterate
+    // with the smallest CARE residual (Newton stagnates at rounding level)
+    let care_res = |p: &Mat<f64>| (a.transpose() * p + p * a - p * &g * p + q).norm_l2();
+    let mut best = care_res(&p);
+    let mut worse = 0;
+    for _ in 0..20 {
+        // Newton step in defect-correction form: (A − GP)ᵀ Δ + Δ (A − GP) = −Res(P)
         let acl = a.to_owned() - &g * &p;
-        let rhs = -(q.to_owned() + &p * &g * &p);
-        let pn = solve_continuous_lyapunov(acl.transpose(), rhs.as_ref())?;
-        let ch = rel_change(&pn, &p);
-        p = sym(&pn);
-        if ch < 1e-14 {
+        let res = a.transpose() * &p + &p * a - &p * &g * &p + q;
+        let mres = -res;
+        let Ok(mut ds) =
+            sign_sylvester_multi(acl.transpose(), acl.as_ref(), true, &[mres.as_ref()], "lqr")
+        else {
+            break;
+        };
+        let delta = ds.remove(0);
+        let pn = sym(&(&p + delta));
+        let r = care_res(&pn);
+        if r < best {
+            best = r;
+            p = pn;
+            worse = 0;
+        } else {
+            worse += 1;
+            if worse >= 2 {
+                break;
+            }
+        }
+        if best <= 1e-15 * p.norm_l2() {
             break;
         }
     }
