@@ -166,7 +166,7 @@ OPTION_CASES = [
     dict(penalty="l1"),
     dict(penalty="cardinality"),
     dict(polish=False),
-    dict(rho=10.0, eps=1e-5, max_iter=40),
+    dict(rho=30.0, eps=3e-5),
     dict(reweight_eps=1e-2),
     dict(block=(1, 2)),
     dict(block=(2, 2), penalty="cardinality"),
@@ -174,15 +174,30 @@ OPTION_CASES = [
 ]
 
 
+def option_gammas(A, B, Q, R, B2, time, opts, factors):
+    """γ on the scale where the penalty competes with J_c: weighted ℓ1 and cardinality cost ≈ 1
+    per non-zero block (entry), plain ℓ1 costs the blocks' norms: γ ∝ J_c / g(F_c)."""
+    F_c = lqr_gain_ref(A, B, Q, R, time)
+    J_c, _ = lqr_cost_ref(A, B, Q, R, F_c, B2=B2, time=time)
+    r, c = opts.get("block", (1, 1))
+    norms = [np.linalg.norm(F_c[i : i + r, j : j + c]) for i in range(0, F_c.shape[0], r) for j in range(0, F_c.shape[1], c)]
+    g_c = np.sum(norms) if opts.get("penalty") == "l1" else len(norms)
+    return J_c / g_c * np.asarray(factors, dtype=float)
+
+
 @pytest.mark.parametrize("time", TIMES)
 @pytest.mark.parametrize("opts", OPTION_CASES, ids=lambda o: ",".join(f"{k}={v}" for k, v in o.items()))
 def test_options_match_reference(time, opts):
-    """Every option of the API, on one fixed problem (n = 6, m = 4: tiled by every block size)."""
+    """Every option of the API, on one fixed problem (n = 6, m = 4: tiled by every block size).
+    ADMM gets up to 1000 iterations so that the runs converge and can be compared."""
     A, B, Q, R, B2 = random_problem(20261212, 6, 4, time, b2=True)
-    gammas = relative_gammas(A, B, Q, R, B2, time, [0.003, 0.03, 0.3])
-    path = rfswarm.sparse_lqr(A, B, Q, R, gammas, B2=B2, time=time, **opts)
-    ref = sparse_lqr_ref(A, B, Q, R, gammas, B2=B2, time=time, **opts)
-    assert_path_matches(path, ref, time, A, B, f"{time} {opts}", polish=opts.get("polish", True))
+    gammas = option_gammas(A, B, Q, R, B2, time, opts, [0.01, 0.3, 3.0])
+    kw = dict(max_iter=1000, **opts)
+    path = rfswarm.sparse_lqr(A, B, Q, R, gammas, B2=B2, time=time, **kw)
+    ref = sparse_lqr_ref(A, B, Q, R, gammas, B2=B2, time=time, **kw)
+    compared = assert_path_matches(path, ref, time, A, B, f"{time} {opts}", polish=opts.get("polish", True))
+    assert compared >= 1, f"{time} {opts}: no converged gain to compare"
+    assert path.gains[-1].nnz < np.count_nonzero(path.F_c), f"{time} {opts}: the path does not sparsify"
     if "block" in opts:
         r, c = opts["block"]
         for g in path:
@@ -195,13 +210,18 @@ def test_options_match_reference(time, opts):
 
 @pytest.mark.parametrize("time", TIMES)
 def test_user_F0_matches_reference(time):
-    """A stabilizing F0 other than F_c: the LQR gain of a different Q (same pattern class)."""
+    """A stabilizing F0 other than F_c: the LQR gain of a different Q."""
     A, B, Q, R, B2 = random_problem(77, 7, 3, time)
     F0 = lqr_gain_ref(A, B, 3.0 * Q + np.eye(7), R, time)
-    gammas = relative_gammas(A, B, Q, R, B2, time, [0.01, 0.1])
-    path = rfswarm.sparse_lqr(A, B, Q, R, gammas, time=time, F0=F0)
-    ref = sparse_lqr_ref(A, B, Q, R, gammas, time=time, F0=F0)
-    assert_path_matches(path, ref, time, A, B, f"{time} F0")
+    gammas = relative_gammas(A, B, Q, R, B2, time, [0.0, 0.01, 0.1])
+    # J_c ≈ 3 here: ρ = 1 (not 100) lets ADMM at γ = 0 travel from F0 to F_c in < 1000 iterations
+    path = rfswarm.sparse_lqr(A, B, Q, R, gammas, time=time, F0=F0, max_iter=1000, rho=1.0)
+    ref = sparse_lqr_ref(A, B, Q, R, gammas, time=time, F0=F0, max_iter=1000, rho=1.0)
+    assert assert_path_matches(path, ref, time, A, B, f"{time} F0") >= 1
+    # γ = 0 from F0 ≠ F_c: ADMM and polishing (on the full pattern) reach the LQR optimum
+    g = path.gains[0]
+    assert np.linalg.norm(F0 - path.F_c) > 0.01 * np.linalg.norm(path.F_c)
+    assert np.linalg.norm(g.F - path.F_c) <= 1e-6 * np.linalg.norm(path.F_c), f"γ = 0 from F0: ‖F − F_c‖ = {np.linalg.norm(g.F - path.F_c):.2e}"
 
 
 # ----------------------------------------------------------------------------------------------

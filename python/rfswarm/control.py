@@ -35,6 +35,7 @@ class RfsControlProblem:
     covariance : ``"fixed"`` (the covariances stay at their initial values, as for an observer
         holding a steady-state covariance) or ``"propagate"`` (the paper's open-loop prediction)
     terminal_weight : weight ``w_T`` of the terminal distance
+    l2_weight : weight λ of the L2² part of the RFS cost (1 in the paper; 0: pure quadratic tracking)
     dt : step length (s); n : mean motion (rad/s), for reference
     """
 
@@ -50,6 +51,7 @@ class RfsControlProblem:
     dt: float = 10.0
     n: float = 0.0
     meta: dict = field(default_factory=dict)
+    l2_weight: float = 1.0
 
     def __post_init__(self):
         self.A = as_f64(self.A, "A", 2)
@@ -71,6 +73,7 @@ class RfsControlProblem:
             raise ValueError(f'covariance: must be "fixed" or "propagate", got {self.covariance!r}')
         self.alpha = as_scalar(self.alpha, "alpha")
         self.terminal_weight = as_scalar(self.terminal_weight, "terminal_weight")
+        self.l2_weight = as_scalar(self.l2_weight, "l2_weight")
 
     @property
     def horizon(self) -> int:
@@ -101,7 +104,7 @@ class RfsControlProblem:
     def with_initial(self, initial: GaussianMixture) -> "RfsControlProblem":
         """The same problem from another initial intensity."""
         return RfsControlProblem(self.A, self.B, self.R, initial, self.desired, self.alpha, self.Q, self.covariance,
-                                 self.terminal_weight, self.dt, self.n, dict(self.meta))
+                                 self.terminal_weight, self.dt, self.n, dict(self.meta), self.l2_weight)
 
     def _core_args(self):
         dw = np.stack([g.weights for g in self.desired])
@@ -109,7 +112,7 @@ class RfsControlProblem:
         dc = np.stack([g.covs for g in self.desired])
         i = self.initial
         return (self.A, self.B, self.R, self.Q, i.weights, i.means, i.covs, dw, dm, dc, self.alpha,
-                self.terminal_weight, self.covariance == "propagate")
+                self.l2_weight, self.terminal_weight, self.covariance == "propagate")
 
     def cost(self, U) -> tuple[float, np.ndarray, np.ndarray]:
         """``(J, X, ∇_U J)`` of the control sequence U (T × N·nu): the total cost, the rolled-out
@@ -121,7 +124,7 @@ class RfsControlProblem:
         from .distance import rfs_cost
 
         f = self._mixture_at(k, X_k)
-        return rfs_cost(f, self.desired[k], self.alpha, 2)
+        return rfs_cost(f, self.desired[k], self.alpha, 2, l2_weight=self.l2_weight)
 
     def _mixture_at(self, k: int, X_k) -> GaussianMixture:
         x = as_f64(X_k, "X_k").reshape(self.n_agents, self.nx)
@@ -247,6 +250,7 @@ def assignment_warm_start(problem: RfsControlProblem, *, max_iter: int = 50) -> 
         init = GaussianMixture(problem.initial.weights[i:i + 1], m0[i:i + 1], problem.initial.covs[i:i + 1])
         des = [GaussianMixture(g.weights[j:j + 1], g.means[j:j + 1], g.covs[j:j + 1]) for g in problem.desired]
         sub = RfsControlProblem(problem.A, problem.B, problem.R, init, des, problem.alpha, problem.Q,
-                                problem.covariance, problem.terminal_weight, problem.dt, problem.n)
+                                problem.covariance, problem.terminal_weight, problem.dt, problem.n,
+                                l2_weight=problem.l2_weight)
         U0[:, i * nu:(i + 1) * nu] = rfs_ilqr(sub, max_iter=max_iter).U
     return U0

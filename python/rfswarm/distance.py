@@ -36,8 +36,11 @@ def _ret(out, k: int) -> CostReturn:
     return value, grad, hess
 
 
-def rfs_cost(f: GaussianMixture, g: GaussianMixture, alpha: float, derivatives: int = 2) -> CostReturn:
-    """The RFS cost ``D(f, g) = L2²(f, g) − α Σ_ij w_fi w_gj ln N(m_fi; m_gj, P_fi + P_gj)``.
+def rfs_cost(f: GaussianMixture, g: GaussianMixture, alpha: float, derivatives: int = 2, *,
+             l2_weight: float = 1.0) -> CostReturn:
+    """The RFS cost ``D(f, g) = λ L2²(f, g) − α Σ_ij w_fi w_gj ln N(m_fi; m_gj, P_fi + P_gj)``.
+
+    ``λ = l2_weight`` is 1 in the paper; 0 leaves the quadratic (LQ tracking) term alone.
 
     Paper eq. ``overalleqn``. Derivatives are w.r.t. the stacked means of ``f`` (agent-major,
     length ``J·d``). Returns the value (``derivatives=0``), ``(value, grad)`` (1) or
@@ -45,7 +48,8 @@ def rfs_cost(f: GaussianMixture, g: GaussianMixture, alpha: float, derivatives: 
     """
     k = _check(f, g, derivatives)
     a = as_scalar(alpha, "alpha")
-    out = _core.rfs_cost(f.weights, f.means, f.covs, g.weights, g.means, g.covs, a, k)
+    lam = as_scalar(l2_weight, "l2_weight")
+    out = _core.rfs_cost(f.weights, f.means, f.covs, g.weights, g.means, g.covs, a, k, lam)
     return _ret(out, k)
 
 

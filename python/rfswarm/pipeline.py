@@ -90,7 +90,7 @@ def fly(problem: RfsControlProblem, sol: IlqrSolution, F: np.ndarray, x0: np.nda
     R = problem.R
     for k in range(T + 1):
         f = GaussianMixture(problem.initial.weights, X[k].reshape(N, nx), problem.initial.covs)
-        d = rfs_cost(f, problem.desired[k], problem.alpha, 0)
+        d = rfs_cost(f, problem.desired[k], problem.alpha, 0, l2_weight=problem.l2_weight)
         cost += problem.terminal_weight * d if k == T else d
         if k < T:
             us = U[k].reshape(N, nu)
@@ -164,11 +164,11 @@ class DecentralizedSolution:
         return {"centralized": cen, "localized": loc, "decentralized": dec}
 
 
-def default_gammas(J_c: float, nnz_c: int, n: int = 28) -> np.ndarray:
-    """γ on a log scale relative to the problem: ``J_c / nnz(F_c) · 10^[−12, −2]`` (γ·nnz is then a
-    fraction of J_c; the losses of interest, 10⁻¹⁰ … 10⁻², sit in this range), with γ = 0 first."""
+def default_gammas(J_c: float, nnz_c: int, n: int = 25) -> np.ndarray:
+    """γ on a log scale relative to the problem: ``J_c / nnz(F_c) · 10^[−8, 1]`` (γ·nnz is then a
+    fraction of J_c; losses from 10⁻¹² to a few 10⁻² sit in this range), with γ = 0 first."""
     scale = J_c / max(nnz_c, 1)
-    return np.concatenate([[0.0], scale * np.logspace(-12, -2, n)])
+    return np.concatenate([[0.0], scale * np.logspace(-8, 1, n)])
 
 
 def decentralize(
@@ -178,7 +178,7 @@ def decentralize(
     design_point: str = "formation",
     ilqr_solution: Optional[IlqrSolution] = None,
     penalty: str = "weighted_l1",
-    rho: float = 100.0,
+    rho: float = 10.0,
     max_iter: int = 100,
     block: Optional[tuple] = None,
     seed: int = 0,
@@ -189,6 +189,8 @@ def decentralize(
 ) -> DecentralizedSolution:
     """Decentralize the RFS controller of ``problem`` (see the module docstring).
 
+    ``rho`` is relative: the ADMM penalty is ``rho · J_c / ‖F_c‖²_F``; γ values (default
+    :func:`default_gammas`) are absolute.
     ``design_point``: ``"formation"`` (default: the nominal swarm at the end of the horizon, in
     formation — where the RFS gain is applied to hold the formation and the inter-agent coupling is
     weak) or ``"initial"`` (the birth configuration, agents intermixed: strong coupling). The closed
@@ -212,7 +214,7 @@ def decentralize(
     # quadratize the RFS cost at the design point
     k_d = T if design_point == "formation" else 0
     f = GaussianMixture(problem.initial.weights, sol.X[k_d].reshape(N, nx), problem.initial.covs)
-    _, _, H = rfs_cost(f, problem.desired[k_d], problem.alpha, 2)
+    _, _, H = rfs_cost(f, problem.desired[k_d], problem.alpha, 2, l2_weight=problem.l2_weight)
     Hp, lmin, projected = nearest_psd(H)
     A_s = np.kron(np.eye(N), problem.A)
     B_s = np.kron(np.eye(N), problem.B)
@@ -231,7 +233,11 @@ def decentralize(
     fscale = float(np.abs(F_c).max())
     say(f"sparse LQR: {len(gammas)} values of γ on a {A_s.shape[0]}-state problem ...")
     t1 = time.perf_counter()
-    path = sparse_lqr(A_s, B_s, Qd, Rd, gammas, time="discrete", penalty=penalty, rho=rho / fscale**2,
+    # ADMM in the problem's own units: ρ relative to J_c/‖F_c‖² (Lin et al.'s ρ = 100 on problems with
+    # J ~ 10²–10³ and gains of order 1 is ρ ≈ 1–10 · J_c/‖F_c‖²), tolerances relative to |F_c|
+    J_c = float(np.trace(_dlyap_cost(A_s, B_s, Qd, Rd, F_c)))
+    rho_eff = rho * J_c / float(np.linalg.norm(F_c)) ** 2
+    path = sparse_lqr(A_s, B_s, Qd, Rd, gammas, time="discrete", penalty=penalty, rho=rho_eff,
                       eps=1e-4 * fscale, max_iter=max_iter, F0=F_c, block=block, reweight_eps=1e-3 * fscale)
     timings["sparse_lqr"] = time.perf_counter() - t1
     nnz_c = int(np.count_nonzero(path.F_c))

@@ -214,7 +214,31 @@ def rfs_cost_scale(fw, fm, fP, gw, gm, gP, alpha):
     v = sum(coef[k] * abs(t[k][0]) for k in t)
     g = sum(coef[k] * np.linalg.norm(t[k][1]) for k in t)
     h = sum(coef[k] * np.linalg.norm(t[k][2]) for k in t)
+    # A term's Hessian N (s sᵀ − S⁻¹) can cancel exactly (|s|² = 1/σ² in 1-D) while its parts,
+    # which the implementation computes and subtracts, do not: the floor must use the parts.
+    h = max(h, _hessian_parts_magnitude(fw, fm, fP, gw, gm, gP, alpha))
     return v, g, h
+
+
+def _hessian_parts_magnitude(fw, fm, fP, gw, gm, gP, alpha):
+    """Σ over pairs of |weight · N| (‖s sᵀ‖ + ‖S⁻¹‖): the size of what the Hessian is computed from."""
+    fw, fm, fP = _as_mixture(fw, fm, fP)
+    gw, gm, gP = _as_mixture(gw, gm, gP)
+    tot = 0.0
+    for i in range(fm.shape[0]):
+        for j in range(fm.shape[0]):
+            if i != j:
+                S = fP[i] + fP[j]
+                Si = np.linalg.inv(S)
+                sv = Si @ (fm[i] - fm[j])
+                tot += 2.0 * abs(fw[i] * fw[j]) * gauss(fm[i], fm[j], S) * (sv @ sv + np.linalg.norm(Si))
+        for j in range(gm.shape[0]):
+            S = fP[i] + gP[j]
+            Si = np.linalg.inv(S)
+            sv = Si @ (fm[i] - gm[j])
+            nv = abs(fw[i] * gw[j])
+            tot += 2.0 * nv * gauss(fm[i], gm[j], S) * (sv @ sv + np.linalg.norm(Si)) + abs(alpha) * nv * np.linalg.norm(Si)
+    return tot
 
 
 def rfs_cost_ref(fw, fm, fP, gw, gm, gP, alpha):

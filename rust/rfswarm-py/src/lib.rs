@@ -274,7 +274,7 @@ fn cost_out<'py>(
 
 /// RFS cost L2^2 + alpha * quadratic between f and g; returns (value, grad|None, hess|None).
 #[pyfunction]
-#[pyo3(signature = (fw, fm, fc, gw, gm, gc, alpha, derivatives = 2))]
+#[pyo3(signature = (fw, fm, fc, gw, gm, gc, alpha, derivatives = 2, l2_weight = 1.0))]
 fn rfs_cost<'py>(
     py: Python<'py>,
     fw: PyReadonlyArrayDyn<'py, f64>,
@@ -285,12 +285,17 @@ fn rfs_cost<'py>(
     gc: PyReadonlyArrayDyn<'py, f64>,
     alpha: f64,
     derivatives: i64,
+    l2_weight: f64,
 ) -> PyResult<CostTuple<'py>> {
     let k = core(Derivatives::from_order(derivatives))?;
     let f = mixture("f", &fw, &fm, &fc)?;
     let g = mixture("g", &gw, &gm, &gc)?;
     let n = f.n_components() * f.dim();
-    let v = py.detach(|| rfswarm::rfs_cost(&f, &g, alpha, k));
+    let v = py.detach(|| {
+        RfsCost::new(&f, &g, alpha)?
+            .with_l2_weight(l2_weight)?
+            .eval(f.means(), k)
+    });
     cost_out(py, core(v)?, n, k)
 }
 
@@ -580,6 +585,7 @@ fn ilqr_problem(
     dm: &PyReadonlyArrayDyn<'_, f64>,
     dc: &PyReadonlyArrayDyn<'_, f64>,
     alpha: f64,
+    l2_weight: f64,
     terminal_weight: f64,
     propagate: bool,
 ) -> PyResult<rfswarm::ilqr::RfsControlProblem> {
@@ -620,6 +626,7 @@ fn ilqr_problem(
         &init,
         &desired,
         alpha,
+        l2_weight,
         terminal_weight,
         propagate,
     ))
@@ -627,7 +634,7 @@ fn ilqr_problem(
 
 /// iLQR for the RFS control problem; returns a dict with X, U, K, k, cost_history, iterations, converged, mu.
 #[pyfunction]
-#[pyo3(signature = (a, b, r, q, w0, m0, c0, dw, dm, dc, alpha, terminal_weight, propagate, u0 = None, max_iter = 100, tol_cost = 1e-7, tol_grad = 1e-6, mu0 = 1.0))]
+#[pyo3(signature = (a, b, r, q, w0, m0, c0, dw, dm, dc, alpha, l2_weight, terminal_weight, propagate, u0 = None, max_iter = 100, tol_cost = 1e-7, tol_grad = 1e-6, mu0 = 1.0))]
 fn rfs_ilqr<'py>(
     py: Python<'py>,
     a: PyReadonlyArrayDyn<'py, f64>,
@@ -641,6 +648,7 @@ fn rfs_ilqr<'py>(
     dm: PyReadonlyArrayDyn<'py, f64>,
     dc: PyReadonlyArrayDyn<'py, f64>,
     alpha: f64,
+    l2_weight: f64,
     terminal_weight: f64,
     propagate: bool,
     u0: Option<PyReadonlyArrayDyn<'py, f64>>,
@@ -661,6 +669,7 @@ fn rfs_ilqr<'py>(
         &dm,
         &dc,
         alpha,
+        l2_weight,
         terminal_weight,
         propagate,
     )?;
@@ -734,6 +743,7 @@ fn rfs_control_cost<'py>(
     dm: PyReadonlyArrayDyn<'py, f64>,
     dc: PyReadonlyArrayDyn<'py, f64>,
     alpha: f64,
+    l2_weight: f64,
     terminal_weight: f64,
     propagate: bool,
     u: PyReadonlyArrayDyn<'py, f64>,
@@ -750,6 +760,7 @@ fn rfs_control_cost<'py>(
         &dm,
         &dc,
         alpha,
+        l2_weight,
         terminal_weight,
         propagate,
     )?;

@@ -158,6 +158,8 @@ pub fn self_inner(g: &GaussianMixture) -> Result<SelfInner> {
 pub struct RfsCost {
     dim: usize,
     alpha: f64,
+    /// weight λ of the L2² part (1 in the paper; 0 leaves the pure quadratic tracking cost)
+    l2: f64,
     fw: Vec<f64>,
     gw: Vec<f64>,
     gm: Vec<f64>,
@@ -287,6 +289,7 @@ impl RfsCost {
         Ok(Self {
             dim: d,
             alpha,
+            l2: 1.0,
             fw: f.weights().to_vec(),
             gw: g.weights().to_vec(),
             gm: g.means().to_vec(),
@@ -308,6 +311,21 @@ impl RfsCost {
     /// The quadratic weight α.
     pub fn alpha(&self) -> f64 {
         self.alpha
+    }
+
+    /// Weight λ of the L2² part: `D = λ L2² + α·quadratic` (λ = 1 is the paper's cost; λ = 0 leaves
+    /// the quadratic term alone, an LQ tracking cost). Finite and ≥ 0.
+    pub fn with_l2_weight(mut self, l2_weight: f64) -> Result<Self> {
+        if !l2_weight.is_finite() || l2_weight < 0.0 {
+            return Err(invalid("l2_weight", "must be finite and >= 0"));
+        }
+        self.l2 = l2_weight;
+        Ok(self)
+    }
+
+    /// Weight λ of the L2² part.
+    pub fn l2_weight(&self) -> f64 {
+        self.l2
     }
 
     fn check_means(&self, f_means: &[f64]) -> Result<usize> {
@@ -417,7 +435,7 @@ impl RfsCost {
                         .enumerate()
                         .for_each(|(i, v)| *v = self.row::<D>(i, fm, None, None));
                 }
-                return self.gg_value + rows.iter().sum::<f64>();
+                return self.l2 * self.gg_value + rows.iter().sum::<f64>();
             }
         }
         for i in 0..jf {
@@ -433,7 +451,7 @@ impl RfsCost {
             };
             rows[i] = self.row::<D>(i, fm, g, h);
         }
-        self.gg_value + rows.iter().sum::<f64>()
+        self.l2 * self.gg_value + rows.iter().sum::<f64>()
     }
 
     /// Row i of the evaluation: returns its share of the value (the f–f diagonal term, the f–f
@@ -477,10 +495,17 @@ impl RfsCost {
 
         let wi = self.fw[i];
         let mi = &fm[i * d..i * d + d];
+        let lam = self.l2;
         let (_, ln_ii) = self.ff.get(tri(i, i, jf), dd);
-        let mut value = wi * wi * exp(ln_ii);
-        // ---- f–f pairs (i, j), j ≠ i ----
-        for j in 0..jf {
+        let mut value = lam * wi * wi * exp(ln_ii);
+        // ---- f–f pairs (i, j), j ≠ i (absent when λ = 0) ----
+        let ff_end = if lam == 0.0 { 0 } else { jf };
+        if lam == 0.0 {
+            if let Some(h) = hrow.as_deref_mut() {
+                h[..d * n].fill(0.0);
+            }
+        }
+        for j in 0..ff_end {
             if j == i {
                 continue;
             }
@@ -493,7 +518,7 @@ impl RfsCost {
             }
             matvec::<D>(inv, diff, s, d);
             let q = dot::<D>(s, diff, d);
-            let c = 2.0 * wi * self.fw[j] * exp(lnn - 0.5 * q);
+            let c = lam * 2.0 * wi * self.fw[j] * exp(lnn - 0.5 * q);
             if j > i {
                 value += c;
             }
@@ -527,7 +552,7 @@ impl RfsCost {
             let q = dot::<D>(s, diff, d);
             let ww = wi * self.gw[j];
             let lnv = lnn - 0.5 * q;
-            let nv = ww * exp(lnv);
+            let nv = lam * ww * exp(lnv);
             value += -2.0 * nv - alpha * ww * lnv;
             let a2 = 2.0 * nv + alpha * ww;
             if want_g {

@@ -113,6 +113,7 @@ impl RfsControlProblem {
         initial: &GaussianMixture,
         desired: &[GaussianMixture],
         alpha: f64,
+        l2_weight: f64,
         terminal_weight: f64,
         propagate_covariance: bool,
     ) -> Result<Self> {
@@ -161,7 +162,8 @@ impl RfsControlProblem {
                     si
                 }
             };
-            costs.push(RfsCost::with_self_inner(&f, g, alpha, Some(si))?);
+            costs
+                .push(RfsCost::with_self_inner(&f, g, alpha, Some(si))?.with_l2_weight(l2_weight)?);
             if k < horizon && propagate_covariance {
                 f = f.propagate(a, &[], &[], q)?;
             }
