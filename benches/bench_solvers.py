@@ -236,10 +236,11 @@ def bench_paths(n_gammas, skip_reference, check):
         t0 = time.perf_counter()
         path = rfswarm.sparse_lqr(*args, gammas, **kw)
         tr = time.perf_counter() - t0
-        print(f"\n{name}: {len(gammas)} γ values, rust {tr:.2f} s", flush=True)
-        print(f"  {'γ':>10s} {'nnz':>6s} {'nnz %':>7s} {'loss %':>9s} {'ADMM it':>7s} {'conv':>5s}")
+        nnz_c = np.count_nonzero(path.F_c)
+        print(f"\n{name}: {len(gammas)} γ values, rust {tr:.2f} s; nnz(F_c) = {nnz_c} of {path.F_c.size}", flush=True)
+        print(f"  {'γ':>10s} {'nnz':>6s} {'card %':>7s} {'loss %':>9s} {'ADMM it':>7s} {'conv':>5s}")
         for g in path:
-            print(f"  {g.gamma:10.3e} {g.nnz:6d} {100 * g.nnz / g.F.size:7.2f} {100 * g.loss:9.4f} {g.iterations:7d} {str(g.converged):>5s}")
+            print(f"  {g.gamma:10.3e} {g.nnz:6d} {100 * g.nnz / nnz_c:7.2f} {100 * g.loss:9.4f} {g.iterations:7d} {str(g.converged):>5s}")
         row = dict(problem=name, n_gammas=len(gammas), rust_s=tr, nnz=[g.nnz for g in path], loss=[g.loss for g in path])
         if not skip_reference:
             t0 = time.perf_counter()

@@ -117,7 +117,10 @@ def test_lq_tracking_exact_newton_step(case):
     assert rel(sol.U, ref["U"]) <= 1e-8
     assert rel(sol.X, ref["X"]) <= 1e-8
     assert rel(sol.K, ref["K"]) <= 1e-8
-    assert rel(_feedforward_abs(sol), ref["d"]) <= 1e-8
+    # d_k can cancel to ~0 (symmetric targets pull every agent to their centroid): measure it
+    # against the terms it is made of
+    scale = np.linalg.norm(ref["U"]) + np.linalg.norm(np.einsum("kij,kj->ki", ref["K"], ref["X"][:-1]))
+    assert np.linalg.norm(_feedforward_abs(sol) - ref["d"]) <= 1e-8 * scale
     assert abs(sol.cost - ref["J"]) <= 1e-10 * abs(ref["J"])
     # the reported cost is the cost of the reported controls
     J, X, _ = p.cost(sol.U)

@@ -20,8 +20,10 @@ def mixture_propagate(
 ) -> tuple[_F, _F]: ...
 def mixture_evaluate(weights: _F, means: _F, covs: _F, points: _F) -> _F: ...
 def rfs_cost(
-    fw: _F, fm: _F, fc: _F, gw: _F, gm: _F, gc: _F, alpha: float, derivatives: int = 2, l2_weight: float = 1.0
+    fw: _F, fm: _F, fc: _F, gw: _F, gm: _F, gc: _F, alpha: float, derivatives: int = 2, l2_weight: float = 1.0,
+    g_self: Optional[tuple[float, float]] = None,
 ) -> tuple[float, Optional[_F], Optional[_F]]: ...
+def mixture_self_inner(weights: _F, means: _F, covs: _F) -> tuple[float, float]: ...
 def cs_divergence(
     fw: _F, fm: _F, fc: _F, gw: _F, gm: _F, gc: _F, derivatives: int = 0
 ) -> tuple[float, Optional[_F], Optional[_F]]: ...
@@ -40,7 +42,7 @@ def sparse_lqr(
 def rfs_ilqr(
     a: _F, b: _F, r: _F, q: _F, w0: _F, m0: _F, c0: _F, dw: _F, dm: _F, dc: _F, alpha: float,
     l2_weight: float, terminal_weight: float, propagate: bool, u0: Optional[_F] = None, max_iter: int = 100,
-    tol_cost: float = 1e-7, tol_grad: float = 1e-6, mu0: float = 1.0,
+    tol_cost: float = 1e-7, tol_grad: float = 1e-6, mu0: float = 1.0, u_max: Optional[float] = None,
 ) -> dict: ...
 def rfs_control_cost(
     a: _F, b: _F, r: _F, q: _F, w0: _F, m0: _F, c0: _F, dw: _F, dm: _F, dc: _F, alpha: float,

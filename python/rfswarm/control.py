@@ -162,24 +162,31 @@ class IlqrSolution:
 
 
 def rfs_ilqr(problem: RfsControlProblem, *, U0=None, warm_start: str = "assignment", max_iter: int = 100,
-             tol_cost: float = 1e-7, tol_grad: float = 1e-6, mu0: float = 1.0) -> IlqrSolution:
+             tol_cost: float = 1e-7, tol_grad: float = 1e-6, mu0: float = 1.0,
+             u_max: Optional[float] = None) -> IlqrSolution:
     """Solve the RFS control problem by iLQR (Rust core).
 
     ``U0``: initial controls (T × N·nu). Without it, ``warm_start="assignment"`` (default) starts from
     :func:`assignment_warm_start` — from zero controls the L2² term of far-apart narrow Gaussians has a
     vanishing gradient and the quadratic term pulls every agent to the formation's centroid, so iLQR
     crawls — and ``warm_start="zero"`` starts from zero controls.
+
+    ``u_max``: per-axis thrust bound ``|u| ≤ u_max`` (m/s²) on every control component, handled in the
+    backward pass by a box-constrained QP (projected Newton, Tassa, Mansard & Todorov 2014) with
+    feedback on the free subspace; the forward pass clamps to the box.
     """
     if not isinstance(problem, RfsControlProblem):
         raise TypeError("problem: expected an RfsControlProblem")
     if warm_start not in ("assignment", "zero"):
         raise ValueError(f'warm_start: must be "assignment" or "zero", got {warm_start!r}')
+    umax = None if u_max is None else as_scalar(u_max, "u_max")
     if U0 is None and warm_start == "assignment" and problem.n_agents > 1:
-        U0 = assignment_warm_start(problem)
+        U0 = assignment_warm_start(problem, u_max=umax)
     if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
         raise ValueError(f"max_iter: must be a positive integer, got {max_iter!r}")
     out = _core.rfs_ilqr(*problem._core_args(), None if U0 is None else as_f64(U0, "U0", 2), int(max_iter),
-                         as_scalar(tol_cost, "tol_cost"), as_scalar(tol_grad, "tol_grad"), as_scalar(mu0, "mu0"))
+                         as_scalar(tol_cost, "tol_cost"), as_scalar(tol_grad, "tol_grad"), as_scalar(mu0, "mu0"),
+                         umax)
     return IlqrSolution(**out)
 
 
@@ -231,7 +238,8 @@ def greedy_assignment(cost: np.ndarray) -> np.ndarray:
     return out
 
 
-def assignment_warm_start(problem: RfsControlProblem, *, max_iter: int = 50) -> np.ndarray:
+def assignment_warm_start(problem: RfsControlProblem, *, max_iter: int = 50,
+                          u_max: Optional[float] = None) -> np.ndarray:
     """An initial control sequence for :func:`rfs_ilqr`: assign each agent to a desired component
     (greedy on the distance between initial and desired means at k = 0), solve the single-agent RFS
     problem of every agent with its own target (each is well conditioned), and stack the controls.
@@ -252,5 +260,5 @@ def assignment_warm_start(problem: RfsControlProblem, *, max_iter: int = 50) -> 
         sub = RfsControlProblem(problem.A, problem.B, problem.R, init, des, problem.alpha, problem.Q,
                                 problem.covariance, problem.terminal_weight, problem.dt, problem.n,
                                 l2_weight=problem.l2_weight)
-        U0[:, i * nu:(i + 1) * nu] = rfs_ilqr(sub, max_iter=max_iter).U
+        U0[:, i * nu:(i + 1) * nu] = rfs_ilqr(sub, max_iter=max_iter, u_max=u_max).U
     return U0

@@ -25,7 +25,7 @@ class GaussianMixture:
     stored as read-only float64 copies. ``J = 0`` is allowed (an empty intensity).
     """
 
-    __slots__ = ("_weights", "_means", "_covs")
+    __slots__ = ("_weights", "_means", "_covs", "_self_inner")
 
     def __init__(self, weights, means, covs):
         w = as_f64(weights, "weights", 1)
@@ -39,12 +39,23 @@ class GaussianMixture:
         self._weights = _readonly(w)
         self._means = _readonly(m)
         self._covs = _readonly(c)
+        self._self_inner = None
 
     @classmethod
     def _trusted(cls, w: np.ndarray, m: np.ndarray, c: np.ndarray) -> "GaussianMixture":
         obj = cls.__new__(cls)
         obj._weights, obj._means, obj._covs = _readonly(w), _readonly(m), _readonly(c)
+        obj._self_inner = None
         return obj
+
+    def self_inner(self) -> tuple[float, float]:
+        """``(⟨g, g⟩, ln⟨g, g⟩)``: the f-independent term of the L2² distance to this mixture.
+
+        Computed once and cached (the arrays are read-only), so a fixed desired formation does not pay
+        for its own pairwise term at every cost evaluation."""
+        if self._self_inner is None:
+            self._self_inner = _core.mixture_self_inner(self._weights, self._means, self._covs)
+        return self._self_inner
 
     @classmethod
     def isotropic(cls, means, sigma: float, weights=None) -> "GaussianMixture":

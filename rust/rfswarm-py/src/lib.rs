@@ -274,7 +274,7 @@ fn cost_out<'py>(
 
 /// RFS cost L2^2 + alpha * quadratic between f and g; returns (value, grad|None, hess|None).
 #[pyfunction]
-#[pyo3(signature = (fw, fm, fc, gw, gm, gc, alpha, derivatives = 2, l2_weight = 1.0))]
+#[pyo3(signature = (fw, fm, fc, gw, gm, gc, alpha, derivatives = 2, l2_weight = 1.0, g_self = None))]
 fn rfs_cost<'py>(
     py: Python<'py>,
     fw: PyReadonlyArrayDyn<'py, f64>,
@@ -286,17 +286,32 @@ fn rfs_cost<'py>(
     alpha: f64,
     derivatives: i64,
     l2_weight: f64,
+    g_self: Option<(f64, f64)>,
 ) -> PyResult<CostTuple<'py>> {
     let k = core(Derivatives::from_order(derivatives))?;
     let f = mixture("f", &fw, &fm, &fc)?;
     let g = mixture("g", &gw, &gm, &gc)?;
     let n = f.n_components() * f.dim();
+    let gs = g_self.map(|(value, log)| rfswarm::SelfInner { value, log });
     let v = py.detach(|| {
-        RfsCost::new(&f, &g, alpha)?
+        RfsCost::with_self_inner(&f, &g, alpha, gs)?
             .with_l2_weight(l2_weight)?
             .eval(f.means(), k)
     });
     cost_out(py, core(v)?, n, k)
+}
+
+/// The self inner product <g, g> of a mixture and its logarithm (cached by the Python layer).
+#[pyfunction]
+fn mixture_self_inner(
+    py: Python<'_>,
+    weights: PyReadonlyArrayDyn<'_, f64>,
+    means: PyReadonlyArrayDyn<'_, f64>,
+    covs: PyReadonlyArrayDyn<'_, f64>,
+) -> PyResult<(f64, f64)> {
+    let g = mixture("", &weights, &means, &covs)?;
+    let si = core(py.detach(|| rfswarm::self_inner(&g)))?;
+    Ok((si.value, si.log))
 }
 
 /// Cauchy–Schwarz divergence between f and g; returns (value, grad|None, hess|None).
@@ -634,7 +649,7 @@ fn ilqr_problem(
 
 /// iLQR for the RFS control problem; returns a dict with X, U, K, k, cost_history, iterations, converged, mu.
 #[pyfunction]
-#[pyo3(signature = (a, b, r, q, w0, m0, c0, dw, dm, dc, alpha, l2_weight, terminal_weight, propagate, u0 = None, max_iter = 100, tol_cost = 1e-7, tol_grad = 1e-6, mu0 = 1.0))]
+#[pyo3(signature = (a, b, r, q, w0, m0, c0, dw, dm, dc, alpha, l2_weight, terminal_weight, propagate, u0 = None, max_iter = 100, tol_cost = 1e-7, tol_grad = 1e-6, mu0 = 1.0, u_max = None))]
 fn rfs_ilqr<'py>(
     py: Python<'py>,
     a: PyReadonlyArrayDyn<'py, f64>,
@@ -656,6 +671,7 @@ fn rfs_ilqr<'py>(
     tol_cost: f64,
     tol_grad: f64,
     mu0: f64,
+    u_max: Option<f64>,
 ) -> PyResult<Bound<'py, pyo3::types::PyDict>> {
     let prob = ilqr_problem(
         &a,
@@ -705,6 +721,7 @@ fn rfs_ilqr<'py>(
         tol_cost,
         tol_grad,
         mu0,
+        u_max,
         ..Default::default()
     };
     let sol = core(py.detach(|| rfswarm::ilqr::solve(&prob, &u0v, &opt)))?;
@@ -797,6 +814,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(mixture_evaluate, m)?)?;
     m.add_function(wrap_pyfunction!(rfs_cost, m)?)?;
     m.add_function(wrap_pyfunction!(cs_divergence, m)?)?;
+    m.add_function(wrap_pyfunction!(mixture_self_inner, m)?)?;
     m.add_function(wrap_pyfunction!(solve_continuous_lyapunov, m)?)?;
     m.add_function(wrap_pyfunction!(solve_discrete_lyapunov, m)?)?;
     m.add_function(wrap_pyfunction!(solve_sylvester, m)?)?;

@@ -95,6 +95,80 @@ fn factor_sum(
     Ok(())
 }
 
+/// Factor `a_i + b_j` for the pairs of each row `i` (`cols(i)` gives the j range of row i) into
+/// contiguous storage, rows in order; rows run in parallel with the `parallel` feature.
+fn factor_rows(
+    covs_a: &[f64],
+    covs_b: &[f64],
+    d: usize,
+    n_rows: usize,
+    cols: impl Fn(usize) -> core::ops::Range<usize> + Sync,
+) -> Result<(Vec<f64>, Vec<f64>)> {
+    let dd = d * d;
+    let total: usize = (0..n_rows).map(|i| cols(i).len()).sum();
+    let mut inv = vec![0.0; total * dd];
+    let mut lognorm = vec![0.0; total];
+    // split the outputs into per-row segments
+    let mut segs: Vec<(usize, &mut [f64], &mut [f64])> = Vec::with_capacity(n_rows);
+    {
+        let (mut ri, mut rl) = (&mut inv[..], &mut lognorm[..]);
+        for i in 0..n_rows {
+            let len = cols(i).len();
+            let (a, b) = core::mem::take(&mut ri).split_at_mut(len * dd);
+            let (c, e) = core::mem::take(&mut rl).split_at_mut(len);
+            segs.push((i, a, c));
+            ri = b;
+            rl = e;
+        }
+    }
+    let row = |(i, seg_inv, seg_ln): &mut (usize, &mut [f64], &mut [f64])| -> Result<()> {
+        let mut work = [0.0_f64; 64];
+        let mut work_v = vec![0.0; if dd > 64 { dd } else { 0 }];
+        let work: &mut [f64] = if dd > 64 {
+            &mut work_v[..]
+        } else {
+            &mut work[..]
+        };
+        let pa = &covs_a[*i * dd..(*i + 1) * dd];
+        for (k, j) in cols(*i).enumerate() {
+            let pb = &covs_b[j * dd..(j + 1) * dd];
+            let out = &mut seg_inv[k * dd..(k + 1) * dd];
+            for t in 0..dd {
+                out[t] = pa[t] + pb[t];
+            }
+            let logdet = match d {
+                1 => spd_inverse::<1>(out, d, work),
+                2 => spd_inverse::<2>(out, d, work),
+                3 => spd_inverse::<3>(out, d, work),
+                4 => spd_inverse::<4>(out, d, work),
+                5 => spd_inverse::<5>(out, d, work),
+                6 => spd_inverse::<6>(out, d, work),
+                _ => spd_inverse::<0>(out, d, work),
+            }
+            .ok_or(Error::NotPositiveDefinite {
+                arg: "covs (sum of a covariance pair)".into(),
+                index: j,
+            })?;
+            seg_ln[k] = -0.5 * (d as f64 * LN_2PI + logdet);
+        }
+        Ok(())
+    };
+    #[cfg(feature = "parallel")]
+    {
+        if total >= 2048 && rayon::current_num_threads() > 1 {
+            use rayon::prelude::*;
+            segs.par_iter_mut().map(row).collect::<Result<Vec<()>>>()?;
+            drop(segs);
+            return Ok((inv, lognorm));
+        }
+    }
+    for sgm in segs.iter_mut() {
+        row(sgm)?;
+    }
+    drop(segs);
+    Ok((inv, lognorm))
+}
+
 /// Below this many pair evaluations a call stays on one thread (rayon's overhead would dominate).
 #[cfg(feature = "parallel")]
 const PARALLEL_MIN_PAIRS: usize = 4096;
@@ -232,19 +306,9 @@ impl RfsCost {
                     &mut ff.lognorm,
                 )?;
             } else {
-                ff.inv.reserve(jf * (jf + 1) / 2 * dd);
-                for i in 0..jf {
-                    for j in i..jf {
-                        factor_sum(
-                            f.cov(i),
-                            f.cov(j),
-                            d,
-                            &mut work,
-                            &mut ff.inv,
-                            &mut ff.lognorm,
-                        )?;
-                    }
-                }
+                let (inv, ln) = factor_rows(f.covs(), f.covs(), d, jf, |i| i..jf)?;
+                ff.inv = inv;
+                ff.lognorm = ln;
             }
         }
         let shared_fg = f_eq && g_eq;
@@ -264,19 +328,9 @@ impl RfsCost {
                     &mut fg.lognorm,
                 )?;
             } else {
-                fg.inv.reserve(jf * jg * dd);
-                for i in 0..jf {
-                    for j in 0..jg {
-                        factor_sum(
-                            f.cov(i),
-                            g.cov(j),
-                            d,
-                            &mut work,
-                            &mut fg.inv,
-                            &mut fg.lognorm,
-                        )?;
-                    }
-                }
+                let (inv, ln) = factor_rows(f.covs(), g.covs(), d, jf, |_| 0..jg)?;
+                fg.inv = inv;
+                fg.lognorm = ln;
             }
         }
         let SelfInner {
@@ -492,6 +546,14 @@ impl RfsCost {
             Vec::new()
         };
         let mut hrow = hrow;
+        // Σ of the S⁻¹ coefficients, applied once per row when the factor is shared
+        let mut c_ff = 0.0;
+        let mut a2_fg = 0.0;
+        let mut rank1 = if hrow.is_some() {
+            vec![0.0; dd]
+        } else {
+            Vec::new()
+        };
 
         let wi = self.fw[i];
         let mi = &fm[i * d..i * d + d];
@@ -505,7 +567,9 @@ impl RfsCost {
                 h[..d * n].fill(0.0);
             }
         }
-        for j in 0..ff_end {
+        // value only: each pair once (j > i); with derivatives row i needs every j ≠ i
+        let ff_start = if want_g || hrow.is_some() { 0 } else { i + 1 };
+        for j in ff_start..ff_end {
             if j == i {
                 continue;
             }
@@ -528,14 +592,30 @@ impl RfsCost {
                 }
             }
             if let Some(h) = hrow.as_deref_mut() {
-                // M = c (s sᵀ − S⁻¹) adds to the diagonal block, −M is block (i, j)
-                for r in 0..d {
-                    let cs = c * s[r];
-                    let out = &mut h[r * n + j * d..r * n + j * d + d];
-                    for cc in 0..d {
-                        let m = cs * s[cc] - c * inv[r * d + cc];
-                        diag[r * d + cc] += m;
-                        out[cc] = -m;
+                // M = c (s sᵀ − S⁻¹) adds to the diagonal block, −M is block (i, j). With a shared
+                // S⁻¹ the diagonal gets Σ c s sᵀ here and −(Σ c) S⁻¹ once at the end.
+                if self.ff.shared {
+                    c_ff += c;
+                    for r in 0..d {
+                        let cs = c * s[r];
+                        let out = &mut h[r * n + j * d..r * n + j * d + d];
+                        for cc in 0..d {
+                            out[cc] = c * inv[r * d + cc] - cs * s[cc];
+                        }
+                        // upper triangle of the rank-one update; mirrored once at the end
+                        for cc in r..d {
+                            rank1[r * d + cc] += cs * s[cc];
+                        }
+                    }
+                } else {
+                    for r in 0..d {
+                        let cs = c * s[r];
+                        let out = &mut h[r * n + j * d..r * n + j * d + d];
+                        for cc in 0..d {
+                            let m = cs * s[cc] - c * inv[r * d + cc];
+                            diag[r * d + cc] += m;
+                            out[cc] = -m;
+                        }
                     }
                 }
             }
@@ -562,16 +642,50 @@ impl RfsCost {
             }
             if hrow.is_some() {
                 let a1 = -2.0 * nv;
-                for r in 0..d {
-                    let a1s = a1 * s[r];
-                    for cc in 0..d {
-                        diag[r * d + cc] += a1s * s[cc] + a2 * inv[r * d + cc];
+                if self.fg.shared {
+                    a2_fg += a2;
+                    for r in 0..d {
+                        let a1s = a1 * s[r];
+                        for cc in r..d {
+                            rank1[r * d + cc] += a1s * s[cc];
+                        }
+                    }
+                } else {
+                    for r in 0..d {
+                        let a1s = a1 * s[r];
+                        for cc in 0..d {
+                            diag[r * d + cc] += a1s * s[cc] + a2 * inv[r * d + cc];
+                        }
                     }
                 }
             }
         }
         if let Some(g) = grad_i {
             g.copy_from_slice(gacc);
+        }
+        if hrow.is_some() {
+            // the shared paths accumulated the upper triangle of their rank-one terms
+            for r in 0..d {
+                for cc in r..d {
+                    let v = rank1[r * d + cc];
+                    diag[r * d + cc] += v;
+                    if cc != r {
+                        diag[cc * d + r] += v;
+                    }
+                }
+            }
+            if self.ff.shared && c_ff != 0.0 {
+                let (inv, _) = self.ff.get(0, dd);
+                for t in 0..dd {
+                    diag[t] -= c_ff * inv[t];
+                }
+            }
+            if self.fg.shared && a2_fg != 0.0 {
+                let (inv, _) = self.fg.get(0, dd);
+                for t in 0..dd {
+                    diag[t] += a2_fg * inv[t];
+                }
+            }
         }
         if let Some(h) = hrow {
             for r in 0..d {
@@ -869,7 +983,20 @@ mod tests {
             lognorm: vec![fgl; 24],
         };
         let slow = c.eval(f.means(), Derivatives::Hessian).unwrap();
-        assert_eq!(fast, slow);
+        // the shared path factors S⁻¹ out of the sums: same value up to summation order
+        let close = |a: &[f64], b: &[f64]| {
+            let num: f64 = a
+                .iter()
+                .zip(b)
+                .map(|(x, y)| (x - y) * (x - y))
+                .sum::<f64>()
+                .sqrt();
+            let den: f64 = b.iter().map(|y| y * y).sum::<f64>().sqrt();
+            num <= 1e-13 * den.max(1e-300)
+        };
+        assert!((fast.value - slow.value).abs() <= 1e-13 * slow.value.abs());
+        assert!(close(&fast.grad, &slow.grad));
+        assert!(close(&fast.hess, &slow.hess));
     }
 
     #[test]

@@ -43,6 +43,8 @@ pub struct IlqrOptions {
     pub mu_factor: f64,
     /// line-search acceptance on actual / expected reduction
     pub accept_ratio: f64,
+    /// per-axis thrust bound `|u| ≤ u_max` on every control component (None: unbounded)
+    pub u_max: Option<f64>,
 }
 
 impl Default for IlqrOptions {
@@ -56,6 +58,7 @@ impl Default for IlqrOptions {
             mu_max: 1e10,
             mu_factor: 1.6,
             accept_ratio: 1e-4,
+            u_max: None,
         }
     }
 }
@@ -399,6 +402,94 @@ fn block_products(
     }
 }
 
+/// Result of [`box_qp`]: the minimizer and which components are clamped.
+struct BoxQp {
+    x: Vec<f64>,
+    clamped: Vec<bool>,
+}
+
+/// `min ½ xᵀ H x + qᵀ x` s.t. `lo ≤ x ≤ hi` by projected Newton (Tassa, Mansard & Todorov 2014):
+/// Newton steps on the free set with an Armijo search along the projection arc. `None` when the
+/// free block of H is not positive definite (the caller raises the regularization).
+fn box_qp(h: &Mat<f64>, q: &[f64], lo: &[f64], hi: &[f64], x0: &[f64]) -> Option<BoxQp> {
+    let m = q.len();
+    let clamp = |v: f64, i: usize| v.max(lo[i]).min(hi[i]);
+    let mut x: Vec<f64> = (0..m).map(|i| clamp(x0[i], i)).collect();
+    let value = |x: &[f64]| -> f64 {
+        let mut v = 0.0;
+        for i in 0..m {
+            let mut hx = 0.0;
+            for j in 0..m {
+                hx += h[(i, j)] * x[j];
+            }
+            v += x[i] * (0.5 * hx + q[i]);
+        }
+        v
+    };
+    let mut clamped = vec![false; m];
+    let mut fval = value(&x);
+    for _ in 0..BOX_QP_MAX_ITER {
+        let grad: Vec<f64> = (0..m)
+            .map(|i| q[i] + (0..m).map(|j| h[(i, j)] * x[j]).sum::<f64>())
+            .collect();
+        for i in 0..m {
+            clamped[i] = (x[i] <= lo[i] && grad[i] > 0.0) || (x[i] >= hi[i] && grad[i] < 0.0);
+        }
+        let free: Vec<usize> = (0..m).filter(|i| !clamped[*i]).collect();
+        if free.is_empty() {
+            break;
+        }
+        let gnorm = libm::sqrt(free.iter().map(|&i| grad[i] * grad[i]).sum::<f64>());
+        if gnorm < 1e-10 * (1.0 + q.iter().map(|v| v.abs()).fold(0.0, f64::max)) {
+            break;
+        }
+        // Newton direction on the free set: H_ff dx_f = −grad_f
+        let nf = free.len();
+        let hff = Mat::from_fn(nf, nf, |a, b| h[(free[a], free[b])]);
+        let llt = hff.llt(Side::Lower).ok()?;
+        let gf = Mat::from_fn(nf, 1, |a, _| -grad[free[a]]);
+        let dxf = llt.solve(&gf);
+        let mut dx = vec![0.0; m];
+        for (a, &i) in free.iter().enumerate() {
+            dx[i] = dxf[(a, 0)];
+        }
+        let slope: f64 = (0..m).map(|i| grad[i] * dx[i]).sum();
+        if slope >= 0.0 {
+            break;
+        }
+        let mut step = 1.0;
+        let mut accepted = false;
+        for _ in 0..60 {
+            let xt: Vec<f64> = (0..m).map(|i| clamp(x[i] + step * dx[i], i)).collect();
+            let ft = value(&xt);
+            if ft - fval <= 0.1 * step * slope {
+                let change: f64 = (0..m).map(|i| (xt[i] - x[i]).abs()).fold(0.0, f64::max);
+                x = xt;
+                fval = ft;
+                accepted = true;
+                if change <= 1e-14 * (1.0 + x.iter().map(|v| v.abs()).fold(0.0, f64::max)) {
+                    step = 0.0;
+                }
+                break;
+            }
+            step *= 0.6;
+        }
+        if !accepted || step == 0.0 {
+            break;
+        }
+    }
+    // final active set at the solution
+    let grad: Vec<f64> = (0..m)
+        .map(|i| q[i] + (0..m).map(|j| h[(i, j)] * x[j]).sum::<f64>())
+        .collect();
+    for i in 0..m {
+        clamped[i] = (x[i] <= lo[i] && grad[i] > 0.0) || (x[i] >= hi[i] && grad[i] < 0.0);
+    }
+    Some(BoxQp { x, clamped })
+}
+
+const BOX_QP_MAX_ITER: usize = 100;
+
 struct Backward {
     gains: Vec<Mat<f64>>,
     ff: Vec<f64>,
@@ -406,7 +497,13 @@ struct Backward {
     dv2: f64,
 }
 
-fn backward(p: &RfsControlProblem, x: &[f64], u: &[f64], mu: f64) -> Result<Option<Backward>> {
+fn backward(
+    p: &RfsControlProblem,
+    x: &[f64],
+    u: &[f64],
+    mu: f64,
+    u_max: Option<f64>,
+) -> Result<Option<Backward>> {
     let (n, m, t, nu) = (p.n_agents * p.nx, p.n_agents * p.nu, p.horizon, p.nu);
     let mut vx = vec![0.0; n];
     let mut hess = vec![0.0; n * n];
@@ -471,12 +568,43 @@ fn backward(p: &RfsControlProblem, x: &[f64], u: &[f64], mu: f64) -> Result<Opti
         let diag_scale = (0..m).map(|i| quu[(i, i)].abs()).sum::<f64>() / m as f64;
         let reg = mu * diag_scale.max(p.r_scale);
         let quu_reg = Mat::from_fn(m, m, |i, j| quu[(i, j)] + if i == j { reg } else { 0.0 });
-        let Ok(llt) = quu_reg.llt(Side::Lower) else {
-            return Ok(None); // not positive definite: the caller raises μ
-        };
         let qu_m = Mat::from_fn(m, 1, |i, _| qu[i]);
-        let kff = -llt.solve(&qu_m);
-        let kfb = -llt.solve(qux);
+        let (kff, kfb) = match u_max {
+            None => {
+                let Ok(llt) = quu_reg.llt(Side::Lower) else {
+                    return Ok(None); // not positive definite: the caller raises μ
+                };
+                (-llt.solve(&qu_m), -llt.solve(qux))
+            }
+            Some(umax) => {
+                // box-constrained step: −u_max − ū ≤ δu ≤ u_max − ū, warm-started from the last k
+                let lo: Vec<f64> = uk.iter().map(|v| -umax - v).collect();
+                let hi: Vec<f64> = uk.iter().map(|v| umax - v).collect();
+                let x0 = vec![0.0; m];
+                let Some(qp) = box_qp(&quu_reg, &qu, &lo, &hi, &x0) else {
+                    return Ok(None);
+                };
+                let kff = Mat::from_fn(m, 1, |i, _| qp.x[i]);
+                // feedback only on the free subspace: K_f = −H_ff⁻¹ Q_ux,f, clamped rows zero
+                let free: Vec<usize> = (0..m).filter(|i| !qp.clamped[*i]).collect();
+                let mut kfb = Mat::<f64>::zeros(m, n);
+                if !free.is_empty() {
+                    let nf = free.len();
+                    let hff = Mat::from_fn(nf, nf, |a, b| quu_reg[(free[a], free[b])]);
+                    let Ok(llt) = hff.llt(Side::Lower) else {
+                        return Ok(None);
+                    };
+                    let quxf = Mat::from_fn(nf, n, |a, c| qux[(free[a], c)]);
+                    let kf = -llt.solve(&quxf);
+                    for (a, &i) in free.iter().enumerate() {
+                        for c in 0..n {
+                            kfb[(i, c)] = kf[(a, c)];
+                        }
+                    }
+                }
+                (kff, kfb)
+            }
+        };
         // V_x = Q_x + Kᵀ Q_uu k + Kᵀ Q_u + Q_uxᵀ k ; V_xx = Q_xx + Kᵀ Q_uu K + Kᵀ Q_ux + Q_uxᵀ K
         let quu_k = &quu * &kff;
         let vx_new = Mat::from_fn(n, 1, |i, _| qx[i])
@@ -540,7 +668,7 @@ pub fn solve(p: &RfsControlProblem, u0: &[f64], opt: &IlqrOptions) -> Result<Ilq
         iterations += 1;
         // backward pass, raising μ until Q_uu is positive definite
         let bw = loop {
-            match backward(p, &x, &u, mu)? {
+            match backward(p, &x, &u, mu, opt.u_max)? {
                 Some(b) => break b,
                 None => {
                     dmu = (dmu * opt.mu_factor).max(opt.mu_factor);
@@ -570,7 +698,10 @@ pub fn solve(p: &RfsControlProblem, u0: &[f64], opt: &IlqrOptions) -> Result<Ilq
                     for c in 0..n {
                         acc += g[(i, c)] * (xn[k * n + c] - x[k * n + c]);
                     }
-                    un[k * m + i] = acc;
+                    un[k * m + i] = match opt.u_max {
+                        Some(umax) => acc.max(-umax).min(umax),
+                        None => acc,
+                    };
                 }
                 let (cur, next) = xn.split_at_mut((k + 1) * n);
                 p.step_into(&cur[k * n..], &un[k * m..(k + 1) * m], &mut next[..n]);
@@ -614,7 +745,7 @@ pub fn solve(p: &RfsControlProblem, u0: &[f64], opt: &IlqrOptions) -> Result<Ilq
         last = Some(bw);
     }
     // gains consistent with the final nominal trajectory
-    let bw = match backward(p, &x, &u, mu)? {
+    let bw = match backward(p, &x, &u, mu, opt.u_max)? {
         Some(b) => b,
         None => match last {
             Some(b) => b,
