@@ -180,6 +180,8 @@ def rfs_ilqr(problem: RfsControlProblem, *, U0=None, warm_start: str = "assignme
     if warm_start not in ("assignment", "zero"):
         raise ValueError(f'warm_start: must be "assignment" or "zero", got {warm_start!r}')
     umax = None if u_max is None else as_scalar(u_max, "u_max")
+    if umax is not None and not (np.isfinite(umax) and umax > 0):
+        raise ValueError(f"u_max: must be finite and > 0, got {umax}")
     if U0 is None and warm_start == "assignment" and problem.n_agents > 1:
         U0 = assignment_warm_start(problem, u_max=umax)
     if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:

@@ -650,11 +650,29 @@ fn step_sizes() -> [f64; 11] {
 /// Solve the RFS control problem by iLQR from the control guess `u0` (T × N·nu; empty: zeros).
 pub fn solve(p: &RfsControlProblem, u0: &[f64], opt: &IlqrOptions) -> Result<IlqrSolution> {
     let (n, m, t) = (p.n_agents * p.nx, p.n_agents * p.nu, p.horizon);
+    if let Some(umax) = opt.u_max {
+        if !umax.is_finite() || umax <= 0.0 {
+            return Err(invalid("u_max", "must be finite and > 0"));
+        }
+    }
+    if !u0.is_empty() && u0.len() != t * m {
+        return Err(shape_err(
+            "U0",
+            alloc::format!("({t}, {m})"),
+            alloc::format!("{} values", u0.len()),
+        ));
+    }
     let mut u = if u0.is_empty() {
         vec![0.0; t * m]
     } else {
         u0.to_vec()
     };
+    if let Some(umax) = opt.u_max {
+        // start inside the box
+        for v in u.iter_mut() {
+            *v = v.max(-umax).min(umax);
+        }
+    }
     let (mut x, mut j) = p.rollout(&u)?;
     let mut history = vec![j];
     let mut mu = opt.mu0;
