@@ -24,8 +24,10 @@ def test_bound_that_never_binds_gives_the_unbounded_solution():
     p = _small()
     free = rfswarm.rfs_ilqr(p)
     loose = rfswarm.rfs_ilqr(p, u_max=10 * np.abs(free.U).max())
-    np.testing.assert_array_equal(loose.U, free.U)
-    np.testing.assert_array_equal(loose.K, free.K)
+    # same iterates; the box QP refines its Newton step iteratively, so equal to rounding level
+    assert loose.iterations == free.iterations
+    assert np.linalg.norm(loose.U - free.U) <= 1e-10 * np.linalg.norm(free.U)
+    assert np.linalg.norm(loose.K - free.K) <= 1e-10 * np.linalg.norm(free.K)
 
 
 def test_kkt_conditions_of_the_bounded_problem():

@@ -69,6 +69,11 @@ class RfsControlProblem:
         for k, g in enumerate(self.desired):
             if not isinstance(g, GaussianMixture):
                 raise TypeError(f"desired: entry {k} is not a GaussianMixture")
+            if g.dim != self.initial.dim:
+                raise ValueError(f"desired: entry {k} has dimension {g.dim}, the initial intensity {self.initial.dim}")
+            if g.n_components != self.desired[0].n_components:
+                raise ValueError(f"desired: entry {k} has {g.n_components} components, entry 0 has "
+                                 f"{self.desired[0].n_components} (the number must not change with k)")
         if self.covariance not in ("fixed", "propagate"):
             raise ValueError(f'covariance: must be "fixed" or "propagate", got {self.covariance!r}')
         self.alpha = as_scalar(self.alpha, "alpha")
@@ -140,7 +145,8 @@ class IlqrSolution:
     """iLQR result: nominal ``X`` (T+1 × N·nx), ``U`` (T × N·nu), gains ``K`` (T × N·nu × N·nx),
     feedforward ``k`` (T × N·nu), ``cost_history``, ``iterations``, ``converged``.
 
-    Policy: ``u = ū_k + k_k + K_k (x − x̄_k)`` (the paper's sign).
+    Policy (the paper's sign): ``u = ū_k + K_k (x − x̄_k)`` about the nominal; the paper's iteration
+    update ``ū_k + k_k + K_k (x − x̄_k)`` is ``policy(k, x, feedforward=True)``.
     """
 
     X: np.ndarray
@@ -156,13 +162,17 @@ class IlqrSolution:
     def cost(self) -> float:
         return float(self.cost_history[-1])
 
-    def policy(self, step: int, x) -> np.ndarray:
-        """The time-varying feedback law at ``step`` for the stacked state ``x``."""
-        return self.U[step] + self.K[step] @ (np.asarray(x, dtype=float) - self.X[step])
+    def policy(self, step: int, x, *, feedforward: bool = False) -> np.ndarray:
+        """The time-varying feedback law at ``step`` for the stacked state ``x``:
+        ``ū_k + K_k (x − x̄_k)`` about the converged nominal, which it reproduces exactly when
+        ``x = x̄``. ``feedforward=True`` adds ``k_k`` (the paper's update ``ū + k + K(x − x̄)``, i.e.
+        one more full iLQR step; ``k ≈ 0`` at convergence)."""
+        u = self.U[step] + self.K[step] @ (np.asarray(x, dtype=float) - self.X[step])
+        return u + self.k[step] if feedforward else u
 
 
 def rfs_ilqr(problem: RfsControlProblem, *, U0=None, warm_start: str = "assignment", max_iter: int = 100,
-             tol_cost: float = 1e-7, tol_grad: float = 1e-6, mu0: float = 1.0,
+             tol_cost: float = 1e-7, tol_grad: float = 1e-6, mu0: float = 0.0,
              u_max: Optional[float] = None) -> IlqrSolution:
     """Solve the RFS control problem by iLQR (Rust core).
 
@@ -194,7 +204,7 @@ def rfs_ilqr(problem: RfsControlProblem, *, U0=None, warm_start: str = "assignme
 
 def simulate_policy(problem: RfsControlProblem, solution: IlqrSolution, x0=None, *, process_noise=None,
                     rng: Optional[np.random.Generator] = None) -> tuple[np.ndarray, np.ndarray]:
-    """Apply ``u = ū_k + k_k + K_k (x − x̄_k)`` to the true agents from ``x0`` (default: the
+    """Apply ``u = ū_k + K_k (x − x̄_k)`` to the true agents from ``x0`` (default: the
     initial means). ``process_noise`` (nx×nx covariance per agent) adds seeded Gaussian noise.
     Returns states (T+1 × N·nx) and controls (T × N·nu)."""
     N, nx = problem.n_agents, problem.nx

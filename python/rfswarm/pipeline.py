@@ -164,11 +164,11 @@ class DecentralizedSolution:
         return {"centralized": cen, "localized": loc, "decentralized": dec}
 
 
-def default_gammas(J_c: float, nnz_c: int, n: int = 25) -> np.ndarray:
-    """γ on a log scale relative to the problem: ``J_c / nnz(F_c) · 10^[−8, 1]`` (γ·nnz is then a
-    fraction of J_c; losses from 10⁻¹² to a few 10⁻² sit in this range), with γ = 0 first."""
+def default_gammas(J_c: float, nnz_c: int, n: int = 27) -> np.ndarray:
+    """γ on a log scale relative to the problem: ``J_c / nnz(F_c) · 10^[−12, 1]`` (γ·nnz is then a
+    fraction of J_c; losses from 10⁻¹⁶ to a few 10⁻² sit in this range), with γ = 0 first."""
     scale = J_c / max(nnz_c, 1)
-    return np.concatenate([[0.0], scale * np.logspace(-8, 1, n)])
+    return np.concatenate([[0.0], scale * np.logspace(-12, 1, n)])
 
 
 def decentralize(
@@ -191,7 +191,7 @@ def decentralize(
 
     ``rho`` is relative: the ADMM penalty is ``rho · J_c / ‖F_c‖²_F``; γ values (default
     :func:`default_gammas`) are absolute.
-    ``design_point``: ``"formation"`` (default: the nominal swarm at the end of the horizon, in
+    ``design_point``: ``"formation"`` (default: the nominal swarm at mid-horizon, in
     formation — where the RFS gain is applied to hold the formation and the inter-agent coupling is
     weak) or ``"initial"`` (the birth configuration, agents intermixed: strong coupling). The closed
     loops start from a true initial state drawn (seeded) from the initial intensity
@@ -212,7 +212,9 @@ def decentralize(
         sol = ilqr_solution
     timings["ilqr"] = time.perf_counter() - t0
     # quadratize the RFS cost at the design point
-    k_d = T if design_point == "formation" else 0
+    # formation: mid-horizon, where the swarm is in formation and T/2 steps remain, so that the
+    # iLQR gain there approximates the stationary gain it is checked against; initial: k = 0
+    k_d = T // 2 if design_point == "formation" else 0
     f = GaussianMixture(problem.initial.weights, sol.X[k_d].reshape(N, nx), problem.initial.covs)
     _, _, H = rfs_cost(f, problem.desired[k_d], problem.alpha, 2, l2_weight=problem.l2_weight)
     Hp, lmin, projected = nearest_psd(H)
@@ -221,7 +223,7 @@ def decentralize(
     Qd = 0.5 * Hp + 1e-12 * np.trace(Hp) / Hp.shape[0] * np.eye(Hp.shape[0])
     Rd = np.kron(np.eye(N), problem.R)
     F_c, _ = dlqr(A_s, B_s, Qd, Rd)
-    K_c = -sol.K[min(k_d, T - 1)]
+    K_c = -sol.K[k_d]
     mismatch = float(np.linalg.norm(K_c - F_c) / np.linalg.norm(F_c))
     timings["quadratize"] = time.perf_counter() - t0 - timings["ilqr"]
     # γ path (discrete), tolerances relative to the gain's scale

@@ -34,8 +34,8 @@ iteration
     −1); on acceptance lower μ and stop (converged) when the relative cost reduction
     ``(J − J_new)/|J|`` is below ``tol_cost``; when no ε is accepted raise μ (stop above μ_max).
 end
-    one more backward pass at the final trajectory and the final μ gives the returned gains (the last
-    successful pass if that one fails).
+    one more backward pass at the final trajectory with μ = 0 gives the returned gains (with the final
+    μ if Q_uu is not positive definite there; the last successful pass if that fails too).
 """
 
 from __future__ import annotations
@@ -217,7 +217,7 @@ def step_sizes_ref():
     return 10.0 ** np.linspace(0.0, -3.0, 11)
 
 
-def ilqr_ref(p: RefProblem, U0=None, *, max_iter=100, tol_cost=1e-7, tol_grad=1e-6, mu0=1.0, mu_min=1e-6,
+def ilqr_ref(p: RefProblem, U0=None, *, max_iter=100, tol_cost=1e-7, tol_grad=1e-6, mu0=0.0, mu_min=1e-6,
              mu_max=1e10, mu_factor=1.6, accept_ratio=1e-4):
     """iLQR from ``U0`` (default zeros); returns a dict with the keys of ``rfswarm.IlqrSolution``
     (``X``, ``U``, ``K``, ``k``, ``cost_history``, ``iterations``, ``converged``, ``mu``)."""
@@ -285,7 +285,9 @@ def ilqr_ref(p: RefProblem, U0=None, *, max_iter=100, tol_cost=1e-7, tol_grad=1e
             mu, dmu = raise_mu(mu, dmu)
             if mu > mu_max:
                 break
-    bw = backward_ref(p, X, U, mu)
+    bw = backward_ref(p, X, U, 0.0)
+    if bw is None:
+        bw = backward_ref(p, X, U, mu)
     if bw is None:
         bw = last
     if bw is None:

@@ -649,7 +649,7 @@ fn ilqr_problem(
 
 /// iLQR for the RFS control problem; returns a dict with X, U, K, k, cost_history, iterations, converged, mu.
 #[pyfunction]
-#[pyo3(signature = (a, b, r, q, w0, m0, c0, dw, dm, dc, alpha, l2_weight, terminal_weight, propagate, u0 = None, max_iter = 100, tol_cost = 1e-7, tol_grad = 1e-6, mu0 = 1.0, u_max = None))]
+#[pyo3(signature = (a, b, r, q, w0, m0, c0, dw, dm, dc, alpha, l2_weight, terminal_weight, propagate, u0 = None, max_iter = 100, tol_cost = 1e-7, tol_grad = 1e-6, mu0 = 0.0, u_max = None))]
 fn rfs_ilqr<'py>(
     py: Python<'py>,
     a: PyReadonlyArrayDyn<'py, f64>,

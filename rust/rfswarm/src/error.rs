@@ -86,7 +86,7 @@ impl fmt::Display for Error {
             }
             Error::NotStabilizing { arg, margin } => write!(
                 f,
-                "{arg}: closed loop is not stable (spectral radius/abscissa {margin:.6e})"
+                "{arg}: closed loop is not stable (spectral radius (discrete) or abscissa (continuous) {margin:.6e})"
             ),
             Error::NoConvergence {
                 method,

@@ -33,7 +33,8 @@ pub struct IlqrOptions {
     pub tol_cost: f64,
     /// stop when ‖k‖_∞ / (‖ū‖_∞ + 1e-12) is below this (feedforward vanishing)
     pub tol_grad: f64,
-    /// initial regularization μ (μ·max(mean |diag Q_uu|, 2 mean diag R)·I is added to Q_uu)
+    /// initial regularization μ (μ·max(mean |diag Q_uu|, 2 mean diag R)·I is added to Q_uu); 0 (plain
+    /// Newton steps until one fails) makes an LQ problem converge in one iteration
     pub mu0: f64,
     /// μ below this is set to 0
     pub mu_min: f64,
@@ -53,7 +54,7 @@ impl Default for IlqrOptions {
             max_iter: 100,
             tol_cost: 1e-7,
             tol_grad: 1e-6,
-            mu0: 1.0,
+            mu0: 0.0,
             mu_min: 1e-6,
             mu_max: 1e10,
             mu_factor: 1.6,
@@ -763,7 +764,13 @@ pub fn solve(p: &RfsControlProblem, u0: &[f64], opt: &IlqrOptions) -> Result<Ilq
         last = Some(bw);
     }
     // gains consistent with the final nominal trajectory
-    let bw = match backward(p, &x, &u, mu, opt.u_max)? {
+    // gains of the final nominal trajectory without leftover regularization (μ = 0), unless Q_uu
+    // is not positive definite there
+    let final_bw = match backward(p, &x, &u, 0.0, opt.u_max)? {
+        Some(b) => Some(b),
+        None => backward(p, &x, &u, mu, opt.u_max)?,
+    };
+    let bw = match final_bw {
         Some(b) => b,
         None => match last {
             Some(b) => b,

@@ -464,6 +464,9 @@ pub fn solve_continuous_lyapunov_stable(
 
 /// Spectral radius max |λ(a)|.
 pub fn spectral_radius(a: MatRef<'_, f64>) -> Result<f64> {
+    if check_finite_mat("a", a).is_err() {
+        return Ok(f64::NAN);
+    }
     let ev = a.eigenvalues().map_err(|_| Error::NoConvergence {
         method: "eigenvalues".into(),
         iterations: 0,
@@ -477,6 +480,9 @@ pub fn spectral_radius(a: MatRef<'_, f64>) -> Result<f64> {
 
 /// Spectral abscissa max Re λ(a).
 pub fn spectral_abscissa(a: MatRef<'_, f64>) -> Result<f64> {
+    if check_finite_mat("a", a).is_err() {
+        return Ok(f64::NAN);
+    }
     let ev = a.eigenvalues().map_err(|_| Error::NoConvergence {
         method: "eigenvalues".into(),
         iterations: 0,
@@ -704,6 +710,13 @@ pub fn lqr(
         if best <= 1e-15 * p.norm_l2() {
             break;
         }
+    }
+    if !p.norm_l2().is_finite() {
+        return Err(Error::NotStabilizing {
+            arg: "lqr: no stabilizing solution ((A, B) not stabilizable or (A, Q) not detectable)"
+                .into(),
+            margin: f64::NAN,
+        });
     }
     let k = &rinv * b.transpose() * &p;
     let abscissa = spectral_abscissa((a.to_owned() - b * &k).as_ref())?;

@@ -584,9 +584,14 @@ pub fn sparse_lqr(
             prob.check_f(f0, "F0")?;
             let margin = prob.stability_margin(f0)?;
             if margin.is_nan() || margin <= 0.0 || prob.cost(f0)?.is_none() {
+                // report the spectral radius (discrete) or abscissa (continuous), not the margin
+                let measure = match opt.time {
+                    Time::Discrete => 1.0 - margin,
+                    Time::Continuous => -margin,
+                };
                 return Err(Error::NotStabilizing {
                     arg: "F0".into(),
-                    margin,
+                    margin: measure,
                 });
             }
             f0.to_owned()
