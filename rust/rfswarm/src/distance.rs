@@ -540,20 +540,26 @@ impl RfsCost {
             &mut gacc[..d]
         };
         let want_g = grad_i.is_some();
-        let mut diag = if hrow.is_some() {
-            vec![0.0; dd]
+        // per-row accumulators on the stack for d ≤ 8 (no allocation in the hot loop)
+        let mut diag_a = [0.0_f64; 64];
+        let mut rank1_a = [0.0_f64; 64];
+        let big = dd > 64;
+        let mut diag_v = vec![0.0; if big && hrow.is_some() { dd } else { 0 }];
+        let mut rank1_v = vec![0.0; if big && hrow.is_some() { dd } else { 0 }];
+        let diag: &mut [f64] = if big {
+            &mut diag_v[..]
         } else {
-            Vec::new()
+            &mut diag_a[..dd]
+        };
+        let rank1: &mut [f64] = if big {
+            &mut rank1_v[..]
+        } else {
+            &mut rank1_a[..dd]
         };
         let mut hrow = hrow;
         // Σ of the S⁻¹ coefficients, applied once per row when the factor is shared
         let mut c_ff = 0.0;
         let mut a2_fg = 0.0;
-        let mut rank1 = if hrow.is_some() {
-            vec![0.0; dd]
-        } else {
-            Vec::new()
-        };
 
         let wi = self.fw[i];
         let mi = &fm[i * d..i * d + d];

@@ -346,60 +346,71 @@ impl RfsControlProblem {
 }
 
 /// Block products with the per-agent matrices: for V (n×n, n = N·nx) compute
-/// `Aᵀ V A` (n×n), `Bᵀ V A` (m×n) and `Bᵀ V B` (m×m) with A, B block diagonal.
+/// `Aᵀ V A` (n×n), `Bᵀ V A` (m×n) and `Bᵀ V B` (m×m) with A = I_N ⊗ A₁, B = I_N ⊗ B₁:
+/// 4N products of thin (n×nx or nx×n) blocks with the small per-agent matrices, O(N²) work,
+/// instead of dense O(N³) products.
 fn block_products(
     p: &RfsControlProblem,
     v: &Mat<f64>,
     ava: &mut Mat<f64>,
     bva: &mut Mat<f64>,
     bvb: &mut Mat<f64>,
+    va: &mut Mat<f64>,
+    vb: &mut Mat<f64>,
 ) {
+    use faer::linalg::matmul::matmul;
+    use faer::{Accum, Par};
     let (nx, nu, na) = (p.nx, p.nu, p.n_agents);
-    let mut va = vec![0.0; nx * nx]; // V_ij A
+    let n = na * nx;
+    let m = na * nu;
+    let a1 = Mat::from_fn(nx, nx, |r, c| p.a[r * nx + c]);
+    let b1 = Mat::from_fn(nx, nu, |r, c| p.b[r * nu + c]);
+    for j in 0..na {
+        let vj = v.as_ref().submatrix(0, j * nx, n, nx);
+        matmul(
+            va.as_mut().submatrix_mut(0, j * nx, n, nx),
+            Accum::Replace,
+            vj,
+            a1.as_ref(),
+            1.0,
+            Par::Seq,
+        );
+        matmul(
+            vb.as_mut().submatrix_mut(0, j * nu, n, nu),
+            Accum::Replace,
+            vj,
+            b1.as_ref(),
+            1.0,
+            Par::Seq,
+        );
+    }
     for i in 0..na {
-        for j in 0..na {
-            // V_ij A
-            for r in 0..nx {
-                for c in 0..nx {
-                    let mut acc = 0.0;
-                    for l in 0..nx {
-                        acc += v[(i * nx + r, j * nx + l)] * p.a[l * nx + c];
-                    }
-                    va[r * nx + c] = acc;
-                }
-            }
-            // Aᵀ (V_ij A), Bᵀ (V_ij A)
-            for r in 0..nx {
-                for c in 0..nx {
-                    let mut acc = 0.0;
-                    for l in 0..nx {
-                        acc += p.a[l * nx + r] * va[l * nx + c];
-                    }
-                    ava[(i * nx + r, j * nx + c)] = acc;
-                }
-            }
-            for r in 0..nu {
-                for c in 0..nx {
-                    let mut acc = 0.0;
-                    for l in 0..nx {
-                        acc += p.b[l * nu + r] * va[l * nx + c];
-                    }
-                    bva[(i * nu + r, j * nx + c)] = acc;
-                }
-            }
-            // Bᵀ V_ij B = (Bᵀ V_ij A) A⁻¹ B is not available; compute V_ij B directly
-            for r in 0..nu {
-                for c in 0..nu {
-                    let mut acc = 0.0;
-                    for l in 0..nx {
-                        for s in 0..nx {
-                            acc += p.b[l * nu + r] * v[(i * nx + l, j * nx + s)] * p.b[s * nu + c];
-                        }
-                    }
-                    bvb[(i * nu + r, j * nu + c)] = acc;
-                }
-            }
-        }
+        let vai = va.as_ref().submatrix(i * nx, 0, nx, n);
+        matmul(
+            ava.as_mut().submatrix_mut(i * nx, 0, nx, n),
+            Accum::Replace,
+            a1.transpose(),
+            vai,
+            1.0,
+            Par::Seq,
+        );
+        matmul(
+            bva.as_mut().submatrix_mut(i * nu, 0, nu, n),
+            Accum::Replace,
+            b1.transpose(),
+            vai,
+            1.0,
+            Par::Seq,
+        );
+        let vbi = vb.as_ref().submatrix(i * nx, 0, nx, m);
+        matmul(
+            bvb.as_mut().submatrix_mut(i * nu, 0, nu, m),
+            Accum::Replace,
+            b1.transpose(),
+            vbi,
+            1.0,
+            Par::Seq,
+        );
     }
 }
 
@@ -523,6 +534,10 @@ fn backward(
     let mut ava = Mat::<f64>::zeros(n, n);
     let mut bva = Mat::<f64>::zeros(m, n);
     let mut bvb = Mat::<f64>::zeros(m, m);
+    let mut va_buf = Mat::<f64>::zeros(n, n);
+    let mut vb_buf = Mat::<f64>::zeros(n, m);
+    let mut kt_quu = Mat::<f64>::zeros(n, m);
+    let mut t2 = Mat::<f64>::zeros(n, n);
     let mut gains = vec![Mat::<f64>::zeros(0, 0); t];
     let mut ff = vec![0.0; t * m];
     let (mut dv1, mut dv2) = (0.0, 0.0);
@@ -530,7 +545,15 @@ fn backward(
         let xk = &x[k * n..(k + 1) * n];
         let uk = &u[k * m..(k + 1) * m];
         p.costs[k].eval_into(xk, Derivatives::Hessian, &mut lx, &mut hess)?;
-        block_products(p, &vxx, &mut ava, &mut bva, &mut bvb);
+        block_products(
+            p,
+            &vxx,
+            &mut ava,
+            &mut bva,
+            &mut bvb,
+            &mut va_buf,
+            &mut vb_buf,
+        );
         // Q_x = l_x + Aᵀ V_x, Q_u = 2 R u + Bᵀ V_x (block diagonal A, B)
         let mut qx = lx.clone();
         let mut qu = vec![0.0; m];
@@ -612,11 +635,43 @@ fn backward(
             + kfb.transpose() * &quu_k
             + kfb.transpose() * &qu_m
             + qux.transpose() * &kff;
-        let kt_quu = kfb.transpose() * &quu;
-        let t1 = &kt_quu * &kfb;
-        let t2 = kfb.transpose() * qux;
-        let vxx_new = &qxx + &t1 + &t2 + t2.transpose();
-        vxx = Mat::from_fn(n, n, |i, j| 0.5 * (vxx_new[(i, j)] + vxx_new[(j, i)]));
+        // into preallocated buffers: A = Q_xx + Kᵀ Q_uu K, T2 = Kᵀ Q_ux; V_xx = sym(A) + T2 + T2ᵀ
+        {
+            use faer::linalg::matmul::matmul;
+            use faer::{Accum, Par};
+            matmul(
+                kt_quu.as_mut(),
+                Accum::Replace,
+                kfb.transpose(),
+                quu.as_ref(),
+                1.0,
+                Par::Seq,
+            );
+            vxx.copy_from(&qxx);
+            matmul(
+                vxx.as_mut(),
+                Accum::Add,
+                kt_quu.as_ref(),
+                kfb.as_ref(),
+                1.0,
+                Par::Seq,
+            );
+            matmul(
+                t2.as_mut(),
+                Accum::Replace,
+                kfb.transpose(),
+                qux.as_ref(),
+                1.0,
+                Par::Seq,
+            );
+            for j in 0..n {
+                for i in 0..=j {
+                    let v = 0.5 * (vxx[(i, j)] + vxx[(j, i)]) + t2[(i, j)] + t2[(j, i)];
+                    vxx[(i, j)] = v;
+                    vxx[(j, i)] = v;
+                }
+            }
+        }
         for i in 0..n {
             vx[i] = vx_new[(i, 0)];
         }
