@@ -593,6 +593,59 @@ fn backward(
         let reg = mu * diag_scale.max(p.r_scale);
         let quu_reg = Mat::from_fn(m, m, |i, j| quu[(i, j)] + if i == j { reg } else { 0.0 });
         let qu_m = Mat::from_fn(m, 1, |i, _| qu[i]);
+        if reg == 0.0 && u_max.is_none() {
+            // exact Newton step (μ = 0): with Q_uu = L Lᵀ, W = L⁻¹ Q_ux, w = L⁻¹ Q_u,
+            // K = −L⁻ᵀ W, k = −L⁻ᵀ w, V_xx = Q_xx − WᵀW, V_x = Q_x − Wᵀ w, ΔV = (−wᵀw, ½ wᵀw):
+            // Tassa's formulas with Q̃_uu = Q_uu, at about half the flops
+            use faer::linalg::matmul::matmul;
+            use faer::linalg::triangular_solve::{
+                solve_lower_triangular_in_place, solve_upper_triangular_in_place,
+            };
+            use faer::{Accum, Par};
+            let Ok(llt) = quu.llt(Side::Lower) else {
+                return Ok(None); // not positive definite: the caller raises μ
+            };
+            let l = llt.L();
+            let mut w = qux.clone();
+            solve_lower_triangular_in_place(l, w.as_mut(), Par::Seq);
+            let mut wu = qu_m.clone();
+            solve_lower_triangular_in_place(l, wu.as_mut(), Par::Seq);
+            let mut kfb = -w.clone();
+            solve_upper_triangular_in_place(l.transpose(), kfb.as_mut(), Par::Seq);
+            let mut kff = -wu.clone();
+            solve_upper_triangular_in_place(l.transpose(), kff.as_mut(), Par::Seq);
+            vxx.copy_from(&qxx);
+            matmul(
+                vxx.as_mut(),
+                Accum::Add,
+                w.transpose(),
+                w.as_ref(),
+                -1.0,
+                Par::Seq,
+            );
+            for j in 0..n {
+                for i in 0..j {
+                    let v = 0.5 * (vxx[(i, j)] + vxx[(j, i)]);
+                    vxx[(i, j)] = v;
+                    vxx[(j, i)] = v;
+                }
+            }
+            let wtw = w.transpose() * &wu;
+            let mut ww = 0.0;
+            for i in 0..m {
+                ww += wu[(i, 0)] * wu[(i, 0)];
+            }
+            for i in 0..n {
+                vx[i] = qx[i] - wtw[(i, 0)];
+            }
+            for i in 0..m {
+                ff[k * m + i] = kff[(i, 0)];
+            }
+            dv1 += -ww;
+            dv2 += 0.5 * ww;
+            gains[k] = kfb;
+            continue;
+        }
         let (kff, kfb) = match u_max {
             None => {
                 let Ok(llt) = quu_reg.llt(Side::Lower) else {
