@@ -95,6 +95,53 @@ fn rel_change(new: &Mat<f64>, old: &Mat<f64>) -> f64 {
     (new - old).norm_l2() / new.norm_l2().max(f64::MIN_POSITIVE)
 }
 
+/// Scaling and stopping rule shared by the Newton iterations for the matrix sign function:
+/// norm scaling until the relative change drops below 1e-2 (then unscaled, quadratic Newton), one
+/// more step after it drops below 1e-11, at most [`MAX_ITER`] steps.
+struct SignSchedule {
+    scaling: bool,
+    done: bool,
+}
+
+impl SignSchedule {
+    fn new() -> Self {
+        Self {
+            scaling: true,
+            done: false,
+        }
+    }
+
+    /// The scaling factor `sqrt(num/den)` (norms of the inverse over the iterate), or 1.
+    fn factor(&self, num: f64, den: f64) -> f64 {
+        if self.scaling {
+            crate::math::sqrt(num / den)
+        } else {
+            1.0
+        }
+    }
+
+    /// After step `it` with relative change `ch`: `Ok(true)` when the iteration should stop.
+    fn advance(&mut self, ch: f64, it: usize, method: &str) -> Result<bool> {
+        if self.done {
+            return Ok(true);
+        }
+        if ch < 1e-2 {
+            self.scaling = false;
+        }
+        if ch < 1e-11 {
+            self.done = true;
+        }
+        if it + 1 == MAX_ITER {
+            return Err(Error::NoConvergence {
+                method: method.into(),
+                iterations: MAX_ITER,
+                residual: ch,
+            });
+        }
+        Ok(false)
+    }
+}
+
 /// Which half-plane the spectra lie in, as found by the sign iteration.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Half {
@@ -146,8 +193,7 @@ fn sign_core(
     let mut ak = a.to_owned();
     let mut bk = b.to_owned();
     let mut cs: Vec<Mat<f64>> = qs.iter().map(|q| -q.to_owned()).collect();
-    let mut scaling = true;
-    let mut done = false;
+    let mut sched = SignSchedule::new();
     for it in 0..MAX_ITER {
         let ai = inverse(
             ak.as_ref(),
@@ -161,13 +207,9 @@ fn sign_core(
                 "b (matrix sign iteration): eigenvalue on or near the imaginary axis",
             )?
         };
-        let c = if scaling {
-            let num = ai.norm_l2() + if b_is_at { ai.norm_l2() } else { bi.norm_l2() };
-            let den = ak.norm_l2() + if b_is_at { ak.norm_l2() } else { bk.norm_l2() };
-            crate::math::sqrt(num / den)
-        } else {
-            1.0
-        };
+        let num = ai.norm_l2() + if b_is_at { ai.norm_l2() } else { bi.norm_l2() };
+        let den = ak.norm_l2() + if b_is_at { ak.norm_l2() } else { bk.norm_l2() };
+        let c = sched.factor(num, den);
         let an = (&ak * c + &ai * (1.0 / c)) * 0.5;
         let bn = if b_is_at {
             an.transpose().to_owned()
@@ -181,21 +223,8 @@ fn sign_core(
         let ch = rel_change(&an, &ak).max(if b_is_at { 0.0 } else { rel_change(&bn, &bk) });
         ak = an;
         bk = bn;
-        if done {
+        if sched.advance(ch, it, method)? {
             break;
-        }
-        if ch < 1e-2 {
-            scaling = false; // quadratic convergence phase: unscaled Newton
-        }
-        if ch < 1e-11 {
-            done = true; // one more step squares the remaining error
-        }
-        if it + 1 == MAX_ITER {
-            return Err(Error::NoConvergence {
-                method: method.into(),
-                iterations: MAX_ITER,
-                residual: ch,
-            });
         }
     }
     let ha = sign_limit(&ak);
@@ -369,18 +398,13 @@ pub fn gramians_continuous(
     let mut ak = acl.to_owned();
     let mut cl = -mql; // C0 = −rhs
     let mut cp = -mqp;
-    let mut scaling = true;
-    let mut done = false;
+    let mut sched = SignSchedule::new();
     for it in 0..MAX_ITER {
         let ai = inverse(
             ak.as_ref(),
             "closed loop (not stable: eigenvalue on or near the imaginary axis)",
         )?;
-        let c = if scaling {
-            crate::math::sqrt(ai.norm_l2() / ak.norm_l2())
-        } else {
-            1.0
-        };
+        let c = sched.factor(ai.norm_l2(), ak.norm_l2());
         let an = (&ak * c + &ai * (1.0 / c)) * 0.5;
         let tl = &ai * &cl * ai.transpose();
         cl = (&cl * c + tl * (1.0 / c)) * 0.5;
@@ -388,21 +412,8 @@ pub fn gramians_continuous(
         cp = (&cp * c + tp * (1.0 / c)) * 0.5;
         let ch = rel_change(&an, &ak);
         ak = an;
-        if done {
+        if sched.advance(ch, it, "gramians_continuous")? {
             break;
-        }
-        if ch < 1e-2 {
-            scaling = false;
-        }
-        if ch < 1e-11 {
-            done = true;
-        }
-        if it + 1 == MAX_ITER {
-            return Err(Error::NoConvergence {
-                method: "gramians_continuous".into(),
-                iterations: MAX_ITER,
-                residual: ch,
-            });
         }
     }
     if sign_limit(&ak) != Some(Half::Left) {
@@ -635,36 +646,18 @@ pub fn lqr(
             h[(n + i, n + j)] = -a[(j, i)];
         }
     }
-    let mut scaling = true;
-    let mut done = false;
+    let mut sched = SignSchedule::new();
     for it in 0..MAX_ITER {
         let hi = inverse(
             h.as_ref(),
             "Hamiltonian (eigenvalues on the imaginary axis: (A, B) not stabilizable or (A, Q) not detectable)",
         )?;
-        let c = if scaling {
-            crate::math::sqrt(hi.norm_l2() / h.norm_l2())
-        } else {
-            1.0
-        };
+        let c = sched.factor(hi.norm_l2(), h.norm_l2());
         let hn = (&h * c + &hi * (1.0 / c)) * 0.5;
         let ch = rel_change(&hn, &h);
         h = hn;
-        if done {
+        if sched.advance(ch, it, "lqr (Hamiltonian sign function)")? {
             break;
-        }
-        if ch < 1e-2 {
-            scaling = false;
-        }
-        if ch < 1e-11 {
-            done = true;
-        }
-        if it + 1 == MAX_ITER {
-            return Err(Error::NoConvergence {
-                method: "lqr (Hamiltonian sign function)".into(),
-                iterations: MAX_ITER,
-                residual: ch,
-            });
         }
     }
     // [W12; W22 + I] X = −[W11 + I; W21]
