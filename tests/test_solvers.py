@@ -359,7 +359,7 @@ def riccati_problems(draw, time, max_n=60, max_m=6):
     return A, B, Q, R, f"n={n} m={m} kind={kind} {spec} Q={qk}"
 
 
-def check_riccati(A, B, Q, R, K, P, P_ref, time, desc):
+def check_riccati(A, B, Q, R, K, P, P_ref, time, desc, check_residual=True):
     n, m = B.shape
     assert_finite_shape(K, (m, n), f"{desc}: K")
     assert_finite_shape(P, (n, n), f"{desc}: P")
@@ -370,15 +370,23 @@ def check_riccati(A, B, Q, R, K, P, P_ref, time, desc):
     else:
         res_ref = residual(A, B, Q, R, P_ref)
         tol = max(RICCATI_FLOOR, 10 * res_ref)
-    assert res <= tol, f"{desc}: Riccati residual {res:.3e} > {tol:.3e} (scipy {res_ref:.3e})"
+    if check_residual:
+        assert res <= tol, f"{desc}: Riccati residual {res:.3e} > {tol:.3e} (scipy {res_ref:.3e})"
     pn = np.linalg.norm(P, 2)
     assert np.linalg.norm(P - P.T, 2) <= 1e-10 * pn, f"{desc}: P not symmetric"
     assert np.min(np.linalg.eigvalsh(0.5 * (P + P.T))) >= -1e-10 * pn, f"{desc}: P not PSD"
     if time == "discrete":
-        K_of_P = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+        M = R + B.T @ P @ B
+        K_of_P = np.linalg.solve(M, B.T @ P @ A)
+        # rounding in forming BᵀPA and BᵀPB: it can cancel far below ‖B‖‖P‖‖A‖ (nearly
+        # unstabilizable draws), so the comparison must allow for the size of the parts
+        parts = np.linalg.norm(B, 2) * np.linalg.norm(P, 2) * (np.linalg.norm(A, 2) + np.linalg.norm(B, 2) * np.linalg.norm(K_of_P, 2))
     else:
+        M = R
         K_of_P = np.linalg.solve(R, B.T @ P)
-    assert np.linalg.norm(K - K_of_P) <= 1e-9 * max(np.linalg.norm(K_of_P), 1e-300), (
+        parts = np.linalg.norm(B, 2) * np.linalg.norm(P, 2)
+    rounding = 10 * n * np.finfo(float).eps * np.linalg.norm(np.linalg.inv(M), 2) * parts
+    assert np.linalg.norm(K - K_of_P) <= 1e-9 * max(np.linalg.norm(K_of_P), 1e-300) + rounding, (
         f"{desc}: K is not the gain of the returned P"
     )
     Acl = A - B @ K
@@ -410,7 +418,7 @@ def riccati_residual_matrix(A, B, Q, R, P, time):
 WELL_POSED = 1e-10  # SciPy's residual below this: the problem is solvable to working accuracy
 
 
-def riccati_vs_scipy(A, B, Q, R, time, desc, ref=None):
+def riccati_vs_scipy(A, B, Q, R, time, desc, ref=None, check_residual=True):
     """rfswarm must solve every problem the reference (SciPy, or ``ref``) solves to ``WELL_POSED``;
     on the others (nearly unstabilizable draws, where SciPy itself is inaccurate) it may refuse with
     ValueError or ConvergenceError, but what it returns must still pass the checks."""
@@ -429,13 +437,20 @@ def riccati_vs_scipy(A, B, Q, R, time, desc, ref=None):
     except (ValueError, rfswarm.ConvergenceError) as e:
         assert res_ref > WELL_POSED, f"{desc}: refused ({e!r}) a problem SciPy solves to {res_ref:.2e}"
         return
-    check_riccati(A, B, Q, R, K, P, P_ref, time, desc)
+    check_riccati(A, B, Q, R, K, P, P_ref, time, desc, check_residual)
 
 
 @given(riccati_problems("discrete"))
 def test_dlqr_vs_scipy(prob):
     A, B, Q, R, desc = prob
     riccati_vs_scipy(A, B, Q, R, "discrete", desc)
+
+
+@given(riccati_problems("continuous"))
+def test_lqr_vs_scipy(prob):
+    """Every check but the residual bound (which is the separate, xfail test below)."""
+    A, B, Q, R, desc = prob
+    riccati_vs_scipy(A, B, Q, R, "continuous", desc, check_residual=False)
 
 
 @pytest.mark.xfail(
@@ -445,7 +460,7 @@ def test_dlqr_vs_scipy(prob):
     "residual ~15x SciPy's, above this test's 10x bound; tracked, not hidden",
 )
 @given(riccati_problems("continuous"))
-def test_lqr_vs_scipy(prob):
+def test_lqr_residual_vs_scipy(prob):
     A, B, Q, R, desc = prob
     riccati_vs_scipy(A, B, Q, R, "continuous", desc)
 

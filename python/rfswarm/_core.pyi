@@ -42,7 +42,7 @@ def sparse_lqr(
 def rfs_ilqr(
     a: _F, b: _F, r: _F, q: _F, w0: _F, m0: _F, c0: _F, dw: _F, dm: _F, dc: _F, alpha: float,
     l2_weight: float, terminal_weight: float, propagate: bool, u0: Optional[_F] = None, max_iter: int = 100,
-    tol_cost: float = 1e-7, tol_grad: float = 1e-6, mu0: float = 1.0, u_max: Optional[float] = None,
+    tol_cost: float = 1e-7, tol_grad: float = 1e-6, mu0: float = 0.0, u_max: Optional[float] = None,
 ) -> dict: ...
 def rfs_control_cost(
     a: _F, b: _F, r: _F, q: _F, w0: _F, m0: _F, c0: _F, dw: _F, dm: _F, dc: _F, alpha: float,
