@@ -109,7 +109,8 @@ class RfsControlProblem:
     def with_initial(self, initial: GaussianMixture) -> "RfsControlProblem":
         """The same problem from another initial intensity."""
         return RfsControlProblem(self.A, self.B, self.R, initial, self.desired, self.alpha, self.Q, self.covariance,
-                                 self.terminal_weight, self.dt, self.n, dict(self.meta), self.l2_weight)
+                                 self.terminal_weight, self.dt, self.n,
+                                 {k: v for k, v in self.meta.items() if k != "_cov_cache"}, self.l2_weight)
 
     def _core_args(self):
         dw = np.stack([g.weights for g in self.desired])
@@ -131,13 +132,25 @@ class RfsControlProblem:
         f = self._mixture_at(k, X_k)
         return rfs_cost(f, self.desired[k], self.alpha, 2, l2_weight=self.l2_weight)
 
+    def covariances_at(self, k: int) -> np.ndarray:
+        """Component covariances at step k (J, nx, nx): the initial ones, or propagated
+        ``P⁺ = A P Aᵀ + Q`` when ``covariance == "propagate"`` (cached)."""
+        if self.covariance != "propagate":
+            return self.initial.covs
+        key = (id(self.initial.covs), id(self.A), id(self.Q))
+        entry = self.meta.get("_cov_cache")
+        if entry is None or entry[0] != key:
+            entry = (key, [self.initial.covs])
+            self.meta["_cov_cache"] = entry
+        cache = entry[1]
+        while len(cache) <= k:
+            P = cache[-1]
+            cache.append(np.einsum("ij,njk,lk->nil", self.A, P, self.A) + self.Q)
+        return cache[k]
+
     def _mixture_at(self, k: int, X_k) -> GaussianMixture:
         x = as_f64(X_k, "X_k").reshape(self.n_agents, self.nx)
-        covs = self.initial.covs
-        if self.covariance == "propagate":
-            for _ in range(k):
-                covs = np.einsum("ij,njk,lk->nil", self.A, covs, self.A) + self.Q
-        return GaussianMixture(self.initial.weights, x, covs)
+        return GaussianMixture(self.initial.weights, x, self.covariances_at(k))
 
 
 @dataclass(frozen=True)

@@ -89,7 +89,7 @@ def fly(problem: RfsControlProblem, sol: IlqrSolution, F: np.ndarray, x0: np.nda
     cost = 0.0
     R = problem.R
     for k in range(T + 1):
-        f = GaussianMixture(problem.initial.weights, X[k].reshape(N, nx), problem.initial.covs)
+        f = problem._mixture_at(k, X[k])  # the intensity's covariances at step k ("fixed" or propagated)
         d = rfs_cost(f, problem.desired[k], problem.alpha, 0, l2_weight=problem.l2_weight)
         cost += problem.terminal_weight * d if k == T else d
         if k < T:
@@ -215,7 +215,7 @@ def decentralize(
     # formation: mid-horizon, where the swarm is in formation and T/2 steps remain, so that the
     # iLQR gain there approximates the stationary gain it is checked against; initial: k = 0
     k_d = T // 2 if design_point == "formation" else 0
-    f = GaussianMixture(problem.initial.weights, sol.X[k_d].reshape(N, nx), problem.initial.covs)
+    f = problem._mixture_at(k_d, sol.X[k_d])
     _, _, H = rfs_cost(f, problem.desired[k_d], problem.alpha, 2, l2_weight=problem.l2_weight)
     Hp, lmin, projected = nearest_psd(H)
     A_s = np.kron(np.eye(N), problem.A)
