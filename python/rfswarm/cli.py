@@ -8,7 +8,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 
 PAPER = {"localized": {"nnz_ratio": 0.302, "loss": 6e-10}, "decentralized": {"nnz_ratio": 0.028, "loss": 0.004}}
 

@@ -9,7 +9,7 @@ Rust core; this module holds the problem description and the policy.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable, Optional, Sequence, Union
+from typing import Optional
 
 import numpy as np
 

@@ -19,7 +19,6 @@ import numpy as np
 from .control import IlqrSolution, RfsControlProblem, rfs_ilqr
 from .distance import rfs_cost
 from .metrics import ospa
-from .mixture import GaussianMixture
 from .solvers import dlqr
 from .sparse import SparseLqrPath, sparse_lqr
 
