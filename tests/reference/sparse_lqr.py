@@ -25,7 +25,7 @@ Points where the doc leaves a choice, and what this reference does (the Rust cor
 - Polishing also stops (not converged) when the Anderson–Moore direction is not a descent
   direction (``⟨Π_S ∇J, D⟩ ≥ 0``).
 - Conjugate gradients start from the current gain restricted to the pattern.
-- ``nnz`` counts the non-zero entries of the reported gain.
+- ``nnz`` is the size of the pattern S (the free entries of the structured gain).
 """
 
 from __future__ import annotations
@@ -387,6 +387,11 @@ def sparse_lqr_ref(
                 break
 
         S = G != 0.0
+        if block is not None:  # whole blocks in which G is non-zero
+            br, bc = block
+            m_, n_ = G.shape
+            nz = np.linalg.norm(G.reshape(m_ // br, br, n_ // bc, bc), axis=(1, 3)) != 0.0
+            S = np.kron(nz, np.ones((br, bc), dtype=bool))
         entry = {
             "gamma": gamma,
             "pattern": S,
@@ -424,7 +429,7 @@ def sparse_lqr_ref(
             )
         if np.isfinite(entry["J"]):
             entry["loss"] = (entry["J"] - J_c) / J_c
-        entry["nnz"] = int(np.count_nonzero(entry["F"]))
+        entry["nnz"] = int(S.sum())
         entry["stability_margin"] = stability_margin(A, B, entry["F"], time)
         entry["converged"] = admm_converged and entry["stability_margin"] > 0.0
         gains.append(entry)

@@ -81,7 +81,8 @@ pub struct SparseGain {
     pub gamma: f64,
     /// the gain (polished when requested), m×n
     pub f: Mat<f64>,
-    /// number of non-zero entries of `f`
+    /// size of the sparsity pattern: the free entries of the structured gain (the non-zeros of the
+    /// ADMM iterate G, or the entries of its non-zero blocks with block sparsity)
     pub nnz: usize,
     /// number of non-zero blocks (when block sparsity is used; else equals nnz)
     pub nnz_blocks: usize,
@@ -433,6 +434,19 @@ fn pattern(g: &Mat<f64>) -> Vec<bool> {
     s
 }
 
+/// Pattern (column-major, like [`pattern`]) of the whole `br × bc` blocks in which `g` is non-zero.
+fn block_pattern_full(g: &Mat<f64>, br: usize, bc: usize) -> Vec<bool> {
+    let (m, n) = (g.nrows(), g.ncols());
+    let bn = block_norms(g, br, bc);
+    let mut s = Vec::with_capacity(m * n);
+    for j in 0..n {
+        for i in 0..m {
+            s.push(bn[(i / br, j / bc)] != 0.0);
+        }
+    }
+    s
+}
+
 fn project(x: &Mat<f64>, s: &[bool]) -> Mat<f64> {
     let m = x.nrows();
     Mat::from_fn(x.nrows(), x.ncols(), |i, j| {
@@ -655,7 +669,13 @@ pub fn sparse_lqr(
                 break;
             }
         }
-        let s = pattern(&g);
+        // the sparsity pattern: the non-zero entries of G, or with block sparsity the whole blocks in
+        // which G is non-zero (the structured problem is then over which agents talk to which)
+        let s = if opt.block.is_some() {
+            block_pattern_full(&g, br, bc)
+        } else {
+            pattern(&g)
+        };
         let nnz = s.iter().filter(|v| **v).count();
         let nnz_blocks = {
             let bn = block_norms(&g, br, bc);
@@ -704,11 +724,10 @@ pub fn sparse_lqr(
                     (st, j, pg, 0, false)
                 };
                 let margin = prob.stability_margin(fp.as_ref())?;
-                let fin_nnz = pattern(&fp).iter().filter(|v| **v).count();
                 SparseGain {
                     gamma,
                     f: fp,
-                    nnz: fin_nnz,
+                    nnz,
                     nnz_blocks,
                     j: jp,
                     loss: (jp - j_c) / j_c,
