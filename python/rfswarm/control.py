@@ -63,6 +63,10 @@ class RfsControlProblem:
         self.Q = as_f64(self.Q, "Q", 2)
         if not isinstance(self.initial, GaussianMixture):
             raise TypeError("initial: expected a GaussianMixture")
+        if self.initial.n_components < 1:
+            raise ValueError("initial: the swarm intensity needs at least one component")
+        if self.initial.dim != nx:
+            raise ValueError(f"initial: dimension {self.initial.dim} does not match A ({nx}×{nx})")
         self.desired = list(self.desired)
         if len(self.desired) < 2:
             raise ValueError("desired: need the desired mixture at k = 0..T with T >= 1")
