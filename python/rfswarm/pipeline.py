@@ -153,10 +153,11 @@ class DecentralizedSolution:
     timings: dict
 
     def named_cases(self, target_ratio: float = 0.302) -> dict:
-        """The paper's three cases: centralized (γ = 0), localized (nnz ratio nearest 30.2 %),
-        decentralized (smallest γ with a block-diagonal gain)."""
+        """The paper's three cases among the stabilizing gains: centralized (γ = 0), localized (nnz
+        ratio nearest 30.2 %), decentralized (smallest γ with a block-diagonal gain; None if the path
+        has no stabilizing block-diagonal gain)."""
         cen = self.cases[0]
-        rest = self.cases[1:]
+        rest = [c for c in self.cases[1:] if c.stability_margin > 0]  # only gains that can fly
         loc = min(rest, key=lambda c: abs(c.nnz_ratio - target_ratio)) if rest else cen
         bd = [c for c in rest if c.block_diagonal and c.stability_margin > 0]
         dec = min(bd, key=lambda c: c.gamma) if bd else None
