@@ -6,7 +6,36 @@
 //! with `alloc`.
 //!
 //! Conventions: agent state `[x, y, z, ẋ, ẏ, ż]` (LVLH, SI units), swarm vectors stacked
-//! agent-major, matrices row-major flat slices unless a type says otherwise.
+//! agent-major, matrices row-major flat slices unless a type says otherwise (faer `Mat` for the
+//! swarm-size solvers).
+//!
+//! ```
+//! use rfswarm::{Derivatives, GaussianMixture, RfsCost, cw_discrete, mean_motion, MU_EARTH};
+//!
+//! # fn main() -> Result<(), rfswarm::Error> {
+//! // CW dynamics of a chief at 405 km altitude, 10 s steps
+//! let n = mean_motion(6_778_137.0, MU_EARTH)?;
+//! let (a, _b) = cw_discrete(n, 10.0)?;
+//! assert!((a[0][0] - (4.0 - 3.0 * (n * 10.0).cos())).abs() < 1e-15);
+//!
+//! // two agents and a two-point desired formation, unit weights, covariance 0.25 I
+//! let cov: Vec<f64> = (0..36).map(|k| if k % 7 == 0 { 0.25 } else { 0.0 }).collect();
+//! let covs2 = [cov.clone(), cov].concat();
+//! let f = GaussianMixture::new(6, vec![1.0; 2], vec![0.0; 12], covs2.clone())?;
+//! let mut goal = vec![0.0; 12];
+//! goal[0] = 2.0; // first desired point 2 m radial
+//! goal[6 + 1] = -2.0; // second 2 m behind along-track
+//! let g = GaussianMixture::new(6, vec![1.0; 2], goal, covs2)?;
+//!
+//! // prepare once (covariance sums factored), evaluate for any means of f without allocating
+//! let cost = RfsCost::new(&f, &g, 1.0)?;
+//! let mut grad = vec![0.0; 12];
+//! let mut hess = vec![0.0; 144];
+//! let d = cost.eval_into(f.means(), Derivatives::Hessian, &mut grad, &mut hess)?;
+//! assert!(d.is_finite() && grad.iter().any(|v| *v != 0.0));
+//! # Ok(())
+//! # }
+//! ```
 #![cfg_attr(not(feature = "std"), no_std)]
 #![warn(missing_docs)]
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
