@@ -35,7 +35,7 @@ pub enum Penalty {
 /// Options of [`sparse_lqr`]; defaults are those of Lin et al. and `docs/sparse_lqr.md`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SparseLqrOptions {
-    /// time domain
+    /// time domain (informational: the algorithm follows the [`LqrProblem`]'s own time domain)
     pub time: Time,
     /// penalty
     pub penalty: Penalty,
@@ -599,7 +599,7 @@ pub fn sparse_lqr(
             let margin = prob.stability_margin(f0)?;
             if margin.is_nan() || margin <= 0.0 || prob.cost(f0)?.is_none() {
                 // report the spectral radius (discrete) or abscissa (continuous), not the margin
-                let measure = match opt.time {
+                let measure = match prob.time {
                     Time::Discrete => 1.0 - margin,
                     Time::Continuous => -margin,
                 };
