@@ -19,7 +19,7 @@ import numpy as np
 from .control import IlqrSolution, RfsControlProblem, rfs_ilqr
 from .distance import rfs_cost
 from .metrics import ospa
-from .solvers import dlqr
+from .solvers import dlqr, lqr_cost
 from .sparse import SparseLqrPath, sparse_lqr
 
 DESIGN_POINTS = ("formation", "initial")
@@ -228,16 +228,15 @@ def decentralize(
     timings["quadratize"] = time.perf_counter() - t0 - timings["ilqr"]
     # γ path (discrete), tolerances relative to the gain's scale
     nnz_c = int(np.count_nonzero(F_c))
+    J_c = lqr_cost(A_s, B_s, Qd, Rd, F_c)  # trace(P(F_c)), B2 = I
     if gammas is None:
-        J_c0 = float(np.trace(_dlyap_cost(A_s, B_s, Qd, Rd, F_c)))
-        gammas = default_gammas(J_c0, nnz_c)
+        gammas = default_gammas(J_c, nnz_c)
     gammas = np.sort(np.asarray(gammas, dtype=float))
     fscale = float(np.abs(F_c).max())
     say(f"sparse LQR: {len(gammas)} values of γ on a {A_s.shape[0]}-state problem ...")
     t1 = time.perf_counter()
     # ADMM in the problem's own units: ρ relative to J_c/‖F_c‖² (Lin et al.'s ρ = 100 on problems with
     # J ~ 10²–10³ and gains of order 1 is ρ ≈ 1–10 · J_c/‖F_c‖²), tolerances relative to |F_c|
-    J_c = float(np.trace(_dlyap_cost(A_s, B_s, Qd, Rd, F_c)))
     rho_eff = rho * J_c / float(np.linalg.norm(F_c)) ** 2
     path = sparse_lqr(A_s, B_s, Qd, Rd, gammas, time="discrete", penalty=penalty, rho=rho_eff,
                       eps=1e-4 * fscale, max_iter=max_iter, F0=F_c, block=block, reweight_eps=1e-3 * fscale)
@@ -280,10 +279,3 @@ def decentralize(
     timings["total"] = time.perf_counter() - t0
     return DecentralizedSolution(problem, sol, design_point, k_d, lmin, projected, Qd, Rd, K_c, mismatch, path,
                                  cases, timings)
-
-
-def _dlyap_cost(A, B, Q, R, F):
-    from .solvers import solve_discrete_lyapunov
-
-    Acl = A - B @ F
-    return solve_discrete_lyapunov(Acl.T, Q + F.T @ R @ F)

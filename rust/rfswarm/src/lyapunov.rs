@@ -502,7 +502,8 @@ pub fn spectral_abscissa(a: MatRef<'_, f64>) -> Result<f64> {
     Ok(ev.iter().map(|z| z.re).fold(f64::NEG_INFINITY, f64::max))
 }
 
-fn check_lqr_data(
+/// Shapes and finiteness of LQR data `A` (n×n), `B` (n×m), `Q` (n×n), `R` (m×m); returns `(n, m)`.
+pub(crate) fn check_lqr_shapes(
     a: MatRef<'_, f64>,
     b: MatRef<'_, f64>,
     q: MatRef<'_, f64>,
@@ -520,6 +521,16 @@ fn check_lqr_data(
     let m = b.ncols();
     check_shape("Q", q, n, n)?;
     check_shape("R", r, m, m)?;
+    Ok((n, m))
+}
+
+fn check_lqr_data(
+    a: MatRef<'_, f64>,
+    b: MatRef<'_, f64>,
+    q: MatRef<'_, f64>,
+    r: MatRef<'_, f64>,
+) -> Result<(usize, usize)> {
+    let (n, m) = check_lqr_shapes(a, b, q, r)?;
     if !is_symmetric(q) {
         return Err(Error::NotSymmetric {
             arg: "Q".into(),
@@ -549,6 +560,12 @@ fn check_lqr_data(
         return Err(invalid("Q", "must be symmetric positive semidefinite"));
     }
     Ok((n, m))
+}
+
+/// The DARE gain of `P`: `K = (R + BᵀPB)⁻¹ BᵀPA`.
+fn dare_gain(a: MatRef<'_, f64>, b: MatRef<'_, f64>, r: MatRef<'_, f64>, p: &Mat<f64>) -> Mat<f64> {
+    let btp = b.transpose() * p;
+    (r.to_owned() + &btp * b).partial_piv_lu().solve(&btp * a)
 }
 
 /// Discrete-time LQR: `(K, P)` with `u = −K x`, by the structure-preserving doubling algorithm.
@@ -598,8 +615,7 @@ pub fn dlqr(
     // Hewer (discrete Newton–Kleinman) polishing: P⁺ solves (A−BK)ᵀP⁺(A−BK) − P⁺ + Q + KᵀRK = 0
     let mut prev = f64::INFINITY;
     for _ in 0..5 {
-        let btp = b.transpose() * &p;
-        let k = (r.to_owned() + &btp * b).partial_piv_lu().solve(&btp * a);
+        let k = dare_gain(a, b, r, &p);
         let acl = a.to_owned() - b * &k;
         let rhs = q.to_owned() + k.transpose() * r * &k;
         let Some((mut ps, _)) = smith(acl.transpose(), &[rhs.as_ref()], &[])? else {
@@ -613,8 +629,7 @@ pub fn dlqr(
         }
         prev = ch;
     }
-    let btp = b.transpose() * &p;
-    let k = (r.to_owned() + &btp * b).partial_piv_lu().solve(&btp * a);
+    let k = dare_gain(a, b, r, &p);
     let rho = spectral_radius((a.to_owned() - b * &k).as_ref())?;
     if rho.is_nan() || rho >= 1.0 {
         return Err(Error::NotStabilizing {

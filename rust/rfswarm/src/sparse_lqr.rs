@@ -8,8 +8,8 @@ use faer::{Mat, MatRef, Side};
 
 use crate::error::{Error, Result, invalid, shape_err};
 use crate::lyapunov::{
-    check_finite_mat, dlqr, gramians_continuous, gramians_discrete, lqr, spectral_abscissa,
-    spectral_radius,
+    check_finite_mat, check_lqr_shapes, dlqr, gramians_continuous, gramians_discrete, lqr,
+    spectral_abscissa, spectral_radius,
 };
 
 /// Time domain of the LQR problem.
@@ -140,40 +140,7 @@ impl LqrProblem {
         b2: Option<MatRef<'_, f64>>,
         time: Time,
     ) -> Result<Self> {
-        let n = a.nrows();
-        if a.ncols() != n {
-            return Err(shape_err(
-                "A",
-                "a square matrix",
-                alloc::format!("({}, {})", a.nrows(), a.ncols()),
-            ));
-        }
-        check_finite_mat("A", a)?;
-        if b.nrows() != n {
-            return Err(shape_err(
-                "B",
-                alloc::format!("({n}, m)"),
-                alloc::format!("({}, {})", b.nrows(), b.ncols()),
-            ));
-        }
-        check_finite_mat("B", b)?;
-        let m = b.ncols();
-        if q.nrows() != n || q.ncols() != n {
-            return Err(shape_err(
-                "Q",
-                alloc::format!("({n}, {n})"),
-                alloc::format!("({}, {})", q.nrows(), q.ncols()),
-            ));
-        }
-        check_finite_mat("Q", q)?;
-        if r.nrows() != m || r.ncols() != m {
-            return Err(shape_err(
-                "R",
-                alloc::format!("({m}, {m})"),
-                alloc::format!("({}, {})", r.nrows(), r.ncols()),
-            ));
-        }
-        check_finite_mat("R", r)?;
+        let (n, _m) = check_lqr_shapes(a, b, q, r)?;
         if r.llt(Side::Lower).is_err() {
             return Err(Error::NotPositiveDefinite {
                 arg: "R".into(),
