@@ -101,6 +101,7 @@ fn rel_change(new: &Mat<f64>, old: &Mat<f64>) -> f64 {
 struct SignSchedule {
     scaling: bool,
     done: bool,
+    prev: f64,
 }
 
 impl SignSchedule {
@@ -108,6 +109,7 @@ impl SignSchedule {
         Self {
             scaling: true,
             done: false,
+            prev: f64::INFINITY,
         }
     }
 
@@ -128,9 +130,11 @@ impl SignSchedule {
         if ch < 1e-2 {
             self.scaling = false;
         }
-        if ch < 1e-11 {
+        // converged, or stagnating at rounding level (ill-conditioned iterates): one more step
+        if ch < 1e-11 || (ch < 1e-8 && ch >= self.prev) {
             self.done = true;
         }
+        self.prev = ch;
         if it + 1 == MAX_ITER {
             return Err(Error::NoConvergence {
                 method: method.into(),
@@ -367,17 +371,39 @@ pub fn solve_discrete_lyapunov(a: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Result
         "a + I (a has an eigenvalue at −1)",
     )?;
     let c = (a.to_owned() - &i) * &api;
-    let rhs = (&api * q * api.transpose()) * -2.0;
-    let mut out = sign_sylvester_multi(c.as_ref(), c.transpose(), true, &[rhs.as_ref()], "solve_discrete_lyapunov")
-        .map_err(|e| match e {
-            Error::InvalidValue { .. } => invalid(
-                "a",
-                "a has eigenvalues both inside and outside (or on) the unit circle; this solver needs a stable a \
-                 (all |λ| < 1) or an anti-stable one (all |λ| > 1), or the equation is singular",
+    let solve_t = |q: MatRef<'_, f64>| -> Result<Mat<f64>> {
+        let rhs = (&api * q * api.transpose()) * -2.0;
+        let mut out = sign_sylvester_multi(c.as_ref(), c.transpose(), true, &[rhs.as_ref()], "solve_discrete_lyapunov")
+            .map_err(|e| match e {
+                Error::InvalidValue { .. } => invalid(
+                    "a",
+                    "a has eigenvalues both inside and outside (or on) the unit circle; this solver needs a stable a \
+                     (all |λ| < 1) or an anti-stable one (all |λ| > 1), or the equation is singular",
+                ),
+                other => other,
+            })?;
+        Ok(out.remove(0))
+    };
+    let mut x = solve_t(q)?;
+    // iterative refinement (up to two steps) and a refusal when 1e-12 cannot be met
+    let mut berr = 0.0;
+    for _ in 0..3 {
+        let res = &a.to_owned() * &x * a.transpose() - &x + q;
+        let scale = a.norm_l2() * a.norm_l2() * x.norm_l2() + q.norm_l2();
+        berr = res.norm_l2() / scale.max(f64::MIN_POSITIVE);
+        if berr <= 1e-14 {
+            break;
+        }
+        x += solve_t(res.as_ref())?;
+    }
+    if berr.is_nan() || berr > 1e-12 {
+        return Err(Error::Singular {
+            what: alloc::format!(
+                "a x aᵀ − x + q = 0 is nearly singular (eigenvalue products of a near 1): backward error \
+                 {berr:.1e} after refinement"
             ),
-            other => other,
-        })?;
-    let x = out.remove(0);
+        });
+    }
     Ok(if symmetric { sym(&x) } else { x })
 }
 
