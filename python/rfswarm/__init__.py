@@ -10,7 +10,9 @@ from .dynamics import MU_EARTH, cw_continuous, cw_discrete, mean_motion
 from .mixture import GaussianMixture
 from .control import IlqrSolution, RfsControlProblem, rfs_ilqr, simulate_policy
 from . import scenarios
-from .metrics import ospa
+from .metrics import linear_sum_assignment, ospa
+from .phd import GmPhdFilter, PhdModel, SpawnTerm, uniform_clutter
+from . import phd
 from .pipeline import DecentralizedSolution, decentralize
 from .solvers import dlqr, lqr, lqr_cost, solve_continuous_lyapunov, solve_discrete_lyapunov, solve_sylvester
 from .sparse import SparseGain, SparseLqrPath, sparse_lqr
@@ -42,6 +44,12 @@ __all__ = [
     "scenarios",
     "simulate_policy",
     "ospa",
+    "linear_sum_assignment",
+    "GmPhdFilter",
+    "PhdModel",
+    "SpawnTerm",
+    "uniform_clutter",
+    "phd",
     "decentralize",
     "DecentralizedSolution",
 ]

@@ -798,6 +798,389 @@ fn rfs_control_cost<'py>(
     Ok((j, to_2d(py, x, t + 1, n)?, to_2d(py, g, t, m)?))
 }
 
+// ---------------------------------------------------------------------------------------------
+// GM-PHD filter and OSPA
+
+fn mixture_out<'py>(
+    py: Python<'py>,
+    mix: &GaussianMixture,
+) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+    let (j, d) = (mix.n_components(), mix.dim());
+    Ok((
+        PyArray1::from_vec(py, mix.weights().to_vec()).into_any(),
+        to_2d(py, mix.means().to_vec(), j, d)?,
+        to_3d(py, mix.covs().to_vec(), j, d, d)?,
+    ))
+}
+
+type MixOut<'py> = (Bound<'py, PyAny>, Bound<'py, PyAny>, Bound<'py, PyAny>);
+/// A mixture and a dropped weight.
+type MixDropped<'py> = (Bound<'py, PyAny>, Bound<'py, PyAny>, Bound<'py, PyAny>, f64);
+/// A spawn term as passed from Python: (weight, F, d, Q).
+type SpawnIn<'a> = (
+    f64,
+    PyReadonlyArrayDyn<'a, f64>,
+    PyReadonlyArrayDyn<'a, f64>,
+    PyReadonlyArrayDyn<'a, f64>,
+);
+
+/// A validated linear-Gaussian GM-PHD model (built by `rfswarm.PhdModel`).
+#[pyclass(module = "rfswarm._core", frozen)]
+struct PhdModelCore {
+    inner: rfswarm::PhdModel,
+}
+
+#[pymethods]
+impl PhdModelCore {
+    #[new]
+    #[pyo3(signature = (f, q, h, r, p_survival, p_detection, birth_weights, birth_means, birth_covs, spawn))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        f: PyReadonlyArrayDyn<'_, f64>,
+        q: PyReadonlyArrayDyn<'_, f64>,
+        h: PyReadonlyArrayDyn<'_, f64>,
+        r: PyReadonlyArrayDyn<'_, f64>,
+        p_survival: f64,
+        p_detection: f64,
+        birth_weights: PyReadonlyArrayDyn<'_, f64>,
+        birth_means: PyReadonlyArrayDyn<'_, f64>,
+        birth_covs: PyReadonlyArrayDyn<'_, f64>,
+        spawn: Vec<SpawnIn<'_>>,
+    ) -> PyResult<Self> {
+        let (fv, dx, _) = mat("F", &f, None, None)?;
+        if f.shape()[1] != dx {
+            return Err(PyValueError::new_err(format!(
+                "F: expected a square matrix, got shape {}",
+                shape_str(f.shape())
+            )));
+        }
+        let (qv, _, _) = mat("Q", &q, Some(dx), Some(dx))?;
+        let (hv, dz, _) = mat("H", &h, None, Some(dx))?;
+        let (rv, _, _) = mat("R", &r, Some(dz), Some(dz))?;
+        let birth = mixture("birth", &birth_weights, &birth_means, &birth_covs)?;
+        let mut terms = Vec::with_capacity(spawn.len());
+        for (k, (w, sf, sd, sq)) in spawn.iter().enumerate() {
+            let (fv, _, _) = mat(&format!("spawn[{k}].F"), sf, Some(dx), Some(dx))?;
+            let (dv, ds) = take(&format!("spawn[{k}].d"), sd, 1)?;
+            if ds[0] != dx {
+                return Err(PyValueError::new_err(format!(
+                    "spawn[{k}].d: expected shape ({dx},), got {}",
+                    shape_str(&ds)
+                )));
+            }
+            let (qv, _, _) = mat(&format!("spawn[{k}].Q"), sq, Some(dx), Some(dx))?;
+            terms.push(rfswarm::SpawnTerm {
+                weight: *w,
+                f: fv,
+                d: dv,
+                q: qv,
+            });
+        }
+        let inner = core(rfswarm::PhdModel::new(
+            dx,
+            dz,
+            fv,
+            qv,
+            hv,
+            rv,
+            p_survival,
+            p_detection,
+            birth,
+            terms,
+        ))?;
+        Ok(Self { inner })
+    }
+
+    #[getter]
+    fn dim_x(&self) -> usize {
+        self.inner.dim_x()
+    }
+
+    #[getter]
+    fn dim_z(&self) -> usize {
+        self.inner.dim_z()
+    }
+}
+
+fn measurements(z: &PyReadonlyArrayDyn<'_, f64>, dz: usize) -> PyResult<Vec<f64>> {
+    let sh = z.shape().to_vec();
+    if sh.len() != 2 || sh[1] != dz {
+        return Err(PyValueError::new_err(format!(
+            "Z: expected shape (M, {dz}), got {}",
+            shape_str(&sh)
+        )));
+    }
+    let (v, _) = take("Z", z, 2)?;
+    Ok(v)
+}
+
+fn clutter_of<'a>(kappa: f64, per: &'a Option<Vec<f64>>) -> rfswarm::Clutter<'a> {
+    match per {
+        Some(v) => rfswarm::Clutter::PerMeasurement(v),
+        None => rfswarm::Clutter::Constant(kappa),
+    }
+}
+
+fn vec1(name: &str, a: &Option<PyReadonlyArrayDyn<'_, f64>>) -> PyResult<Option<Vec<f64>>> {
+    match a {
+        Some(a) => Ok(Some(take(name, a, 1)?.0)),
+        None => Ok(None),
+    }
+}
+
+/// GM-PHD prediction of the mixture (weights, means, covs) under `model`.
+#[pyfunction]
+fn phd_predict<'py>(
+    py: Python<'py>,
+    model: &PhdModelCore,
+    weights: PyReadonlyArrayDyn<'py, f64>,
+    means: PyReadonlyArrayDyn<'py, f64>,
+    covs: PyReadonlyArrayDyn<'py, f64>,
+) -> PyResult<MixOut<'py>> {
+    let mix = mixture("intensity", &weights, &means, &covs)?;
+    let out = core(py.detach(|| rfswarm::phd::predict(&mix, &model.inner)))?;
+    mixture_out(py, &out)
+}
+
+/// GM-PHD update; returns (weights, means, covs, pruned_weight).
+#[pyfunction]
+#[pyo3(signature = (model, weights, means, covs, z, kappa, clutter = None, gate_probability = None, prune_threshold = None))]
+#[allow(clippy::too_many_arguments)]
+fn phd_update<'py>(
+    py: Python<'py>,
+    model: &PhdModelCore,
+    weights: PyReadonlyArrayDyn<'py, f64>,
+    means: PyReadonlyArrayDyn<'py, f64>,
+    covs: PyReadonlyArrayDyn<'py, f64>,
+    z: PyReadonlyArrayDyn<'py, f64>,
+    kappa: f64,
+    clutter: Option<PyReadonlyArrayDyn<'py, f64>>,
+    gate_probability: Option<f64>,
+    prune_threshold: Option<f64>,
+) -> PyResult<MixDropped<'py>> {
+    let mix = mixture("intensity", &weights, &means, &covs)?;
+    let zv = measurements(&z, model.inner.dim_z())?;
+    let per = vec1("clutter", &clutter)?;
+    let opts = rfswarm::UpdateOptions {
+        gate_probability,
+        prune_threshold,
+    };
+    let up =
+        core(py.detach(|| {
+            rfswarm::phd::update(&mix, &model.inner, &zv, clutter_of(kappa, &per), opts)
+        }))?;
+    let (w, m, c) = mixture_out(py, &up.intensity)?;
+    Ok((w, m, c, up.pruned_weight))
+}
+
+/// Prune (w > threshold kept); returns (weights, means, covs, dropped weight).
+#[pyfunction]
+fn phd_prune<'py>(
+    py: Python<'py>,
+    weights: PyReadonlyArrayDyn<'py, f64>,
+    means: PyReadonlyArrayDyn<'py, f64>,
+    covs: PyReadonlyArrayDyn<'py, f64>,
+    threshold: f64,
+) -> PyResult<MixDropped<'py>> {
+    let mix = mixture("mixture", &weights, &means, &covs)?;
+    let (out, dropped) = core(rfswarm::phd::prune(&mix, threshold))?;
+    let (w, m, c) = mixture_out(py, &out)?;
+    Ok((w, m, c, dropped))
+}
+
+/// Greedy merge (Vo & Ma) with threshold U.
+#[pyfunction]
+fn phd_merge<'py>(
+    py: Python<'py>,
+    weights: PyReadonlyArrayDyn<'py, f64>,
+    means: PyReadonlyArrayDyn<'py, f64>,
+    covs: PyReadonlyArrayDyn<'py, f64>,
+    threshold: f64,
+) -> PyResult<MixOut<'py>> {
+    let mix = mixture("mixture", &weights, &means, &covs)?;
+    let out = core(py.detach(|| rfswarm::phd::merge(&mix, threshold)))?;
+    mixture_out(py, &out)
+}
+
+/// Cap at max_components; returns (weights, means, covs, dropped weight).
+#[pyfunction]
+fn phd_cap<'py>(
+    py: Python<'py>,
+    weights: PyReadonlyArrayDyn<'py, f64>,
+    means: PyReadonlyArrayDyn<'py, f64>,
+    covs: PyReadonlyArrayDyn<'py, f64>,
+    max_components: usize,
+) -> PyResult<MixDropped<'py>> {
+    let mix = mixture("mixture", &weights, &means, &covs)?;
+    let (out, dropped) = rfswarm::phd::cap(&mix, max_components);
+    let (w, m, c) = mixture_out(py, &out)?;
+    Ok((w, m, c, dropped))
+}
+
+/// State extraction: (n, d) array.
+#[pyfunction]
+fn phd_extract<'py>(
+    py: Python<'py>,
+    weights: PyReadonlyArrayDyn<'py, f64>,
+    means: PyReadonlyArrayDyn<'py, f64>,
+    covs: PyReadonlyArrayDyn<'py, f64>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let mix = mixture("mixture", &weights, &means, &covs)?;
+    let d = mix.dim();
+    let x = rfswarm::phd::extract(&mix);
+    let n = x.len() / d;
+    to_2d(py, x, n, d)
+}
+
+/// The GM-PHD filter state (built by `rfswarm.GmPhdFilter`).
+#[pyclass(module = "rfswarm._core")]
+struct GmPhdFilterCore {
+    inner: rfswarm::GmPhdFilter,
+}
+
+#[pymethods]
+impl GmPhdFilterCore {
+    #[new]
+    #[pyo3(signature = (model, prune_threshold, merge_threshold, max_components, gate_probability = None, initial = None))]
+    fn new(
+        model: &PhdModelCore,
+        prune_threshold: f64,
+        merge_threshold: f64,
+        max_components: usize,
+        gate_probability: Option<f64>,
+        initial: Option<(
+            PyReadonlyArrayDyn<'_, f64>,
+            PyReadonlyArrayDyn<'_, f64>,
+            PyReadonlyArrayDyn<'_, f64>,
+        )>,
+    ) -> PyResult<Self> {
+        let init = match &initial {
+            Some((w, m, c)) => Some(mixture("initial", w, m, c)?),
+            None => None,
+        };
+        let inner = core(rfswarm::GmPhdFilter::new(
+            model.inner.clone(),
+            prune_threshold,
+            merge_threshold,
+            max_components,
+            gate_probability,
+            init,
+        ))?;
+        Ok(Self { inner })
+    }
+
+    fn predict(&mut self, py: Python<'_>) -> PyResult<()> {
+        let f = &mut self.inner;
+        core(py.detach(|| f.predict()))
+    }
+
+    #[pyo3(signature = (z, kappa, clutter = None, reduce = true))]
+    fn update(
+        &mut self,
+        py: Python<'_>,
+        z: PyReadonlyArrayDyn<'_, f64>,
+        kappa: f64,
+        clutter: Option<PyReadonlyArrayDyn<'_, f64>>,
+        reduce: bool,
+    ) -> PyResult<()> {
+        let zv = measurements(&z, self.inner.model().dim_z())?;
+        let per = vec1("clutter", &clutter)?;
+        let f = &mut self.inner;
+        core(py.detach(|| f.update(&zv, clutter_of(kappa, &per), reduce)))
+    }
+
+    fn reduce(&mut self, py: Python<'_>) -> PyResult<()> {
+        let f = &mut self.inner;
+        core(py.detach(|| f.reduce()))
+    }
+
+    fn intensity<'py>(&self, py: Python<'py>) -> PyResult<MixOut<'py>> {
+        mixture_out(py, self.inner.intensity())
+    }
+
+    fn set_intensity(
+        &mut self,
+        weights: PyReadonlyArrayDyn<'_, f64>,
+        means: PyReadonlyArrayDyn<'_, f64>,
+        covs: PyReadonlyArrayDyn<'_, f64>,
+    ) -> PyResult<()> {
+        let mix = mixture("intensity", &weights, &means, &covs)?;
+        core(self.inner.set_intensity(mix))
+    }
+
+    #[getter]
+    fn cardinality(&self) -> f64 {
+        self.inner.cardinality()
+    }
+
+    #[getter]
+    fn pruned_weight(&self) -> f64 {
+        self.inner.pruned_weight()
+    }
+
+    #[getter]
+    fn n_components(&self) -> usize {
+        self.inner.intensity().n_components()
+    }
+
+    fn extract<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let d = self.inner.model().dim_x();
+        let x = self.inner.extract();
+        let n = x.len() / d;
+        to_2d(py, x, n, d)
+    }
+}
+
+/// Uniform clutter intensity rate / volume of the box [low, high].
+#[pyfunction]
+fn uniform_clutter(
+    rate: f64,
+    low: PyReadonlyArrayDyn<'_, f64>,
+    high: PyReadonlyArrayDyn<'_, f64>,
+) -> PyResult<f64> {
+    let (lo, _) = take("low", &low, 1)?;
+    let (hi, _) = take("high", &high, 1)?;
+    core(rfswarm::phd::uniform_clutter(rate, &lo, &hi))
+}
+
+/// χ² quantile (gate threshold) for `dof` degrees of freedom.
+#[pyfunction]
+fn chi2_quantile(p: f64, dof: usize) -> PyResult<f64> {
+    core(rfswarm::stats::chi2_quantile(p, dof))
+}
+
+/// OSPA: returns (ospa, localization, cardinality).
+#[pyfunction]
+fn ospa(
+    py: Python<'_>,
+    x: PyReadonlyArrayDyn<'_, f64>,
+    y: PyReadonlyArrayDyn<'_, f64>,
+    c: f64,
+    p: f64,
+) -> PyResult<(f64, f64, f64)> {
+    let (xv, xs) = take("X", &x, 2)?;
+    let (yv, ys) = take("Y", &y, 2)?;
+    let d = xs[1].max(ys[1]);
+    if xs[0] > 0 && ys[0] > 0 && xs[1] != ys[1] {
+        return Err(PyValueError::new_err(format!(
+            "Y: dimension {} does not match X's {}",
+            ys[1], xs[1]
+        )));
+    }
+    let r = core(py.detach(|| rfswarm::ospa(&xv, &yv, d.max(1), c, p)))?;
+    Ok((r.ospa, r.localization, r.cardinality))
+}
+
+/// Minimum-cost assignment of a (rows <= cols) cost matrix: column of each row.
+#[pyfunction]
+fn linear_sum_assignment(
+    py: Python<'_>,
+    cost: PyReadonlyArrayDyn<'_, f64>,
+) -> PyResult<Vec<usize>> {
+    let (v, s) = take("cost", &cost, 2)?;
+    core(py.detach(|| rfswarm::linear_sum_assignment(&v, s[0], s[1])))
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
@@ -824,5 +1207,17 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(sparse_lqr, m)?)?;
     m.add_function(wrap_pyfunction!(rfs_ilqr, m)?)?;
     m.add_function(wrap_pyfunction!(rfs_control_cost, m)?)?;
+    m.add_class::<PhdModelCore>()?;
+    m.add_class::<GmPhdFilterCore>()?;
+    m.add_function(wrap_pyfunction!(phd_predict, m)?)?;
+    m.add_function(wrap_pyfunction!(phd_update, m)?)?;
+    m.add_function(wrap_pyfunction!(phd_prune, m)?)?;
+    m.add_function(wrap_pyfunction!(phd_merge, m)?)?;
+    m.add_function(wrap_pyfunction!(phd_cap, m)?)?;
+    m.add_function(wrap_pyfunction!(phd_extract, m)?)?;
+    m.add_function(wrap_pyfunction!(uniform_clutter, m)?)?;
+    m.add_function(wrap_pyfunction!(chi2_quantile, m)?)?;
+    m.add_function(wrap_pyfunction!(ospa, m)?)?;
+    m.add_function(wrap_pyfunction!(linear_sum_assignment, m)?)?;
     Ok(())
 }

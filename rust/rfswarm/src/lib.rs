@@ -46,11 +46,15 @@ pub mod distance;
 pub mod dynamics;
 pub mod error;
 pub mod ilqr;
+pub mod kdtree;
 pub mod lyapunov;
 pub(crate) mod math;
 pub mod mixture;
+pub mod ospa;
+pub mod phd;
 pub(crate) mod small;
 pub mod sparse_lqr;
+pub mod stats;
 
 pub use distance::{
     CostValue, Derivatives, RfsCost, SelfInner, cs_divergence, l2_distance, rfs_cost, self_inner,
@@ -58,3 +62,5 @@ pub use distance::{
 pub use dynamics::{MU_EARTH, cw_continuous, cw_discrete, mean_motion};
 pub use error::{Error, Result};
 pub use mixture::GaussianMixture;
+pub use ospa::{Ospa, linear_sum_assignment, ospa};
+pub use phd::{Clutter, GmPhdFilter, PhdModel, SpawnTerm, UpdateOptions, Updated};

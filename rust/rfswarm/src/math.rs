@@ -43,3 +43,24 @@ pub(crate) fn sin_cos(x: f64) -> (f64, f64) {
 
 /// ln(2π)
 pub(crate) const LN_2PI: f64 = 1.837_877_066_409_345_5;
+
+#[cfg(feature = "std")]
+#[inline(always)]
+pub(crate) fn powf(x: f64, y: f64) -> f64 {
+    x.powf(y)
+}
+#[cfg(not(feature = "std"))]
+#[inline(always)]
+pub(crate) fn powf(x: f64, y: f64) -> f64 {
+    libm::pow(x, y)
+}
+#[cfg(feature = "std")]
+#[inline(always)]
+pub(crate) fn floor(x: f64) -> f64 {
+    x.floor()
+}
+#[cfg(not(feature = "std"))]
+#[inline(always)]
+pub(crate) fn floor(x: f64) -> f64 {
+    libm::floor(x)
+}

@@ -1,0 +1,277 @@
+//! A static k-d tree over points with optional per-point reach, for the two neighbour searches of
+//! the GM-PHD filter:
+//!
+//! - gating: which measurements lie within a component's gate ball (points = measurements, no
+//!   per-point reach, query radius from the component);
+//! - merging: which components are within the merge threshold of the heaviest one, in each
+//!   candidate's *own* metric (points = means, each with reach `r_i = sqrt(U·λ̄_i)` where `λ̄_i`
+//!   bounds the largest eigenvalue of `P_i`; a node is visited only if it could hold a point whose
+//!   reach covers the query). Removed points are skipped and pruned by a per-node live count.
+//!
+//! Both searches return a *superset* of the exact answer, filtered by the exact test in the caller,
+//! so results equal the brute-force algorithms exactly (same sets, visited in index order).
+
+use alloc::vec;
+use alloc::vec::Vec;
+
+const LEAF: usize = 8;
+
+#[derive(Debug, Clone)]
+struct Node {
+    /// range into `perm`
+    start: usize,
+    end: usize,
+    /// children (usize::MAX for a leaf)
+    left: usize,
+    right: usize,
+    /// largest reach in the subtree (0 when there are no reaches)
+    reach: f64,
+    /// live points in the subtree
+    live: usize,
+}
+
+/// A k-d tree built once over `n` points of dimension `k` (row-major `points`, n·k values).
+#[derive(Debug, Clone)]
+pub struct KdTree {
+    k: usize,
+    points: Vec<f64>,
+    reach: Vec<f64>,
+    perm: Vec<usize>,
+    /// position of each point's leaf node, for removal
+    leaf_of: Vec<usize>,
+    parent: Vec<usize>,
+    nodes: Vec<Node>,
+    /// node bounding boxes: `lo` then `hi`, k values each, per node
+    bbox: Vec<f64>,
+    removed: Vec<bool>,
+}
+
+impl KdTree {
+    /// Build over `points` (n·k). `reach` is empty (plain ball queries) or has n non-negative values.
+    pub fn new(points: &[f64], k: usize, reach: &[f64]) -> Self {
+        let n = points.len().checked_div(k).unwrap_or(0);
+        let mut t = KdTree {
+            k,
+            points: points[..n * k].to_vec(),
+            reach: reach.to_vec(),
+            perm: (0..n).collect(),
+            leaf_of: vec![0; n],
+            parent: Vec::new(),
+            nodes: Vec::new(),
+            bbox: Vec::new(),
+            removed: vec![false; n],
+        };
+        if n > 0 {
+            t.build(0, n, usize::MAX);
+        }
+        t
+    }
+
+    fn build(&mut self, start: usize, end: usize, parent: usize) -> usize {
+        let k = self.k;
+        let id = self.nodes.len();
+        self.nodes.push(Node {
+            start,
+            end,
+            left: usize::MAX,
+            right: usize::MAX,
+            reach: 0.0,
+            live: end - start,
+        });
+        self.parent.push(parent);
+        // bounding box
+        let mut lo = vec![f64::INFINITY; k];
+        let mut hi = vec![f64::NEG_INFINITY; k];
+        let mut reach = 0.0_f64;
+        for &p in &self.perm[start..end] {
+            for a in 0..k {
+                let v = self.points[p * k + a];
+                lo[a] = lo[a].min(v);
+                hi[a] = hi[a].max(v);
+            }
+            if !self.reach.is_empty() {
+                reach = reach.max(self.reach[p]);
+            }
+        }
+        self.nodes[id].reach = reach;
+        self.bbox.extend_from_slice(&lo);
+        self.bbox.extend_from_slice(&hi);
+        if end - start <= LEAF {
+            for &p in &self.perm[start..end] {
+                self.leaf_of[p] = id;
+            }
+            return id;
+        }
+        // split on the widest axis at the median
+        let mut axis = 0;
+        let mut width = -1.0;
+        for a in 0..k {
+            if hi[a] - lo[a] > width {
+                width = hi[a] - lo[a];
+                axis = a;
+            }
+        }
+        let mid = start + (end - start) / 2;
+        let pts = &self.points;
+        self.perm[start..end].select_nth_unstable_by(mid - start, |&x, &y| {
+            pts[x * k + axis].total_cmp(&pts[y * k + axis])
+        });
+        let l = self.build(start, mid, id);
+        let r = self.build(mid, end, id);
+        self.nodes[id].left = l;
+        self.nodes[id].right = r;
+        id
+    }
+
+    /// Squared distance from `q` to the bounding box of node `id`.
+    #[inline]
+    fn box_dist2(&self, id: usize, q: &[f64]) -> f64 {
+        let k = self.k;
+        let lo = &self.bbox[2 * k * id..2 * k * id + k];
+        let hi = &self.bbox[2 * k * id + k..2 * k * id + 2 * k];
+        let mut s = 0.0;
+        for a in 0..k {
+            let v = q[a];
+            let e = if v < lo[a] {
+                lo[a] - v
+            } else if v > hi[a] {
+                v - hi[a]
+            } else {
+                0.0
+            };
+            s += e * e;
+        }
+        s
+    }
+
+    #[inline]
+    fn dist2(&self, p: usize, q: &[f64]) -> f64 {
+        let k = self.k;
+        let x = &self.points[p * k..p * k + k];
+        let mut s = 0.0;
+        for a in 0..k {
+            let e = x[a] - q[a];
+            s += e * e;
+        }
+        s
+    }
+
+    /// Indices (appended to `out`, unsorted) of live points within Euclidean distance `radius`
+    /// of `q`. `stack` is scratch.
+    pub fn within(&self, q: &[f64], radius: f64, out: &mut Vec<usize>, stack: &mut Vec<usize>) {
+        if self.nodes.is_empty() {
+            return;
+        }
+        let r2 = radius * radius;
+        stack.clear();
+        stack.push(0);
+        while let Some(id) = stack.pop() {
+            let node = &self.nodes[id];
+            if node.live == 0
+                || self.box_dist2(id, q).partial_cmp(&r2) == Some(core::cmp::Ordering::Greater)
+            {
+                continue;
+            }
+            if node.left == usize::MAX {
+                for &p in &self.perm[node.start..node.end] {
+                    if !self.removed[p] && self.dist2(p, q) <= r2 {
+                        out.push(p);
+                    }
+                }
+            } else {
+                stack.push(node.right);
+                stack.push(node.left);
+            }
+        }
+    }
+
+    /// Indices (appended to `out`, unsorted) of live points `p` with `‖x_p − q‖ ≤ reach_p`.
+    pub fn reaching(&self, q: &[f64], out: &mut Vec<usize>, stack: &mut Vec<usize>) {
+        if self.nodes.is_empty() {
+            return;
+        }
+        stack.clear();
+        stack.push(0);
+        while let Some(id) = stack.pop() {
+            let node = &self.nodes[id];
+            let r = node.reach;
+            if node.live == 0
+                || self.box_dist2(id, q).partial_cmp(&(r * r)) == Some(core::cmp::Ordering::Greater)
+            {
+                continue;
+            }
+            if node.left == usize::MAX {
+                for &p in &self.perm[node.start..node.end] {
+                    let rp = self.reach[p];
+                    if !self.removed[p] && self.dist2(p, q) <= rp * rp {
+                        out.push(p);
+                    }
+                }
+            } else {
+                stack.push(node.right);
+                stack.push(node.left);
+            }
+        }
+    }
+
+    /// Mark point `p` removed (idempotent).
+    pub fn remove(&mut self, p: usize) {
+        if p >= self.removed.len() || self.removed[p] {
+            return;
+        }
+        self.removed[p] = true;
+        let mut id = self.leaf_of[p];
+        while id != usize::MAX {
+            self.nodes[id].live -= 1;
+            id = self.parent[id];
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn lcg(seed: &mut u64) -> f64 {
+        *seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((*seed >> 11) as f64) / ((1u64 << 53) as f64)
+    }
+
+    #[test]
+    fn queries_equal_brute_force() {
+        let mut s = 7u64;
+        for &(n, k) in &[(1usize, 1usize), (5, 2), (100, 3), (700, 6)] {
+            let pts: Vec<f64> = (0..n * k).map(|_| lcg(&mut s) * 10.0 - 5.0).collect();
+            let reach: Vec<f64> = (0..n).map(|_| lcg(&mut s) * 2.0).collect();
+            let mut t = KdTree::new(&pts, k, &reach);
+            let mut out = Vec::new();
+            let mut st = Vec::new();
+            for trial in 0..40 {
+                let q: Vec<f64> = (0..k).map(|_| lcg(&mut s) * 10.0 - 5.0).collect();
+                let rad = lcg(&mut s) * 3.0;
+                let d2 = |p: usize| -> f64 {
+                    (0..k).map(|a| (pts[p * k + a] - q[a]).powi(2)).sum::<f64>()
+                };
+                out.clear();
+                t.within(&q, rad, &mut out, &mut st);
+                out.sort_unstable();
+                let want: Vec<usize> = (0..n)
+                    .filter(|&p| !t.removed[p] && d2(p) <= rad * rad)
+                    .collect();
+                assert_eq!(out, want);
+                out.clear();
+                t.reaching(&q, &mut out, &mut st);
+                out.sort_unstable();
+                let want: Vec<usize> = (0..n)
+                    .filter(|&p| !t.removed[p] && d2(p) <= reach[p] * reach[p])
+                    .collect();
+                assert_eq!(out, want);
+                if trial % 3 == 0 {
+                    t.remove((lcg(&mut s) * n as f64) as usize % n);
+                }
+            }
+        }
+    }
+}
