@@ -243,9 +243,55 @@ pub fn uniform_clutter(rate: f64, low: &[f64], high: &[f64]) -> Result<f64> {
     Ok(rate / vol)
 }
 
+/// Components per parallel task.
+const CHUNK: usize = 64;
+
+/// Run `f(first_component, a_chunk, b_chunk)` over chunks of [`CHUNK`] components of two
+/// per-component arrays (`la`, `lb` values per component), in parallel when the work is large.
+fn for_chunks2<F>(
+    a: &mut [f64],
+    la: usize,
+    b: &mut [f64],
+    lb: usize,
+    work: usize,
+    f: F,
+) -> Result<()>
+where
+    F: Fn(usize, &mut [f64], &mut [f64]) -> Result<()> + Sync + Send,
+{
+    let (ca, cb) = (CHUNK * la.max(1), CHUNK * lb.max(1));
+    #[cfg(feature = "parallel")]
+    {
+        if work >= PAR_MIN && rayon::current_num_threads() > 1 {
+            use rayon::prelude::*;
+            return a
+                .par_chunks_mut(ca)
+                .zip(b.par_chunks_mut(cb))
+                .enumerate()
+                .try_for_each(|(c, (x, y))| f(c * CHUNK, x, y));
+        }
+    }
+    let _ = work;
+    for (c, (x, y)) in a.chunks_mut(ca).zip(b.chunks_mut(cb)).enumerate() {
+        f(c * CHUNK, x, y)?;
+    }
+    Ok(())
+}
+
 /// `out = A X Aᵀ + (Q + Qᵀ)/2` (all d×d row-major), exactly symmetric (the upper triangle is
 /// computed and mirrored); `tmp` d×d scratch.
-fn congruence(a: &[f64], x: &[f64], q: &[f64], out: &mut [f64], tmp: &mut [f64], d: usize) {
+#[inline(always)]
+fn congruence<const D: usize>(
+    a: &[f64],
+    x: &[f64],
+    q: &[f64],
+    out: &mut [f64],
+    tmp: &mut [f64],
+    d: usize,
+) {
+    let d = dsz::<D>(d);
+    let (a, x, q) = (&a[..d * d], &x[..d * d], &q[..d * d]);
+    let (out, tmp) = (&mut out[..d * d], &mut tmp[..d * d]);
     for r in 0..d {
         for c in 0..d {
             let mut s = 0.0;
@@ -268,6 +314,43 @@ fn congruence(a: &[f64], x: &[f64], q: &[f64], out: &mut [f64], tmp: &mut [f64],
     }
 }
 
+/// Affine image of every prior component into `means`/`covs` (J·dx, J·dx²).
+fn affine_all<const D: usize>(
+    prior: &GaussianMixture,
+    fm: &[f64],
+    off: Option<&[f64]>,
+    q: &[f64],
+    means: &mut [f64],
+    covs: &mut [f64],
+) -> Result<()> {
+    let dx = dsz::<D>(prior.dim());
+    let dd = dx * dx;
+    let (pm, pp) = (prior.means(), prior.covs());
+    for_chunks2(
+        means,
+        dx,
+        covs,
+        dd,
+        prior.n_components() * dd * dx,
+        |first, mc, cc| {
+            let mut tmp = vec![0.0; dd];
+            for (k, (mo, co)) in mc.chunks_mut(dx).zip(cc.chunks_mut(dd)).enumerate() {
+                let i = first + k;
+                let mi = &pm[i * dx..(i + 1) * dx];
+                for r in 0..dx {
+                    let mut s = off.map_or(0.0, |o| o[r]);
+                    for c in 0..dx {
+                        s += fm[r * dx + c] * mi[c];
+                    }
+                    mo[r] = s;
+                }
+                congruence::<D>(fm, &pp[i * dd..(i + 1) * dd], q, co, &mut tmp, dx);
+            }
+            Ok(())
+        },
+    )
+}
+
 /// The GM-PHD prediction (births, spawns, survivors — in that order).
 pub fn predict(prior: &GaussianMixture, model: &PhdModel) -> Result<GaussianMixture> {
     let dx = model.dim_x;
@@ -280,255 +363,439 @@ pub fn predict(prior: &GaussianMixture, model: &PhdModel) -> Result<GaussianMixt
     }
     let j = prior.n_components();
     let nb = model.birth.n_components();
-    let ns = model.spawn.len() * j;
-    let total = nb + ns + j;
     let dd = dx * dx;
+    let blocks = model.spawn.len() + 1;
+    let total = nb + blocks * j;
     let mut w = Vec::with_capacity(total);
-    let mut m = Vec::with_capacity(total * dx);
-    let mut p = Vec::with_capacity(total * dd);
+    let mut m = vec![0.0; total * dx];
+    let mut p = vec![0.0; total * dd];
     w.extend_from_slice(model.birth.weights());
-    m.extend_from_slice(model.birth.means());
-    p.extend_from_slice(model.birth.covs());
-    let mut affine = |fm: &[f64], off: Option<&[f64]>, q: &[f64], scale: f64| {
-        let (pw, pm, pp) = (prior.weights(), prior.means(), prior.covs());
-        let rows = par_map(j, j * dd, |i| {
-            let mut mean = vec![0.0; dx];
-            for r in 0..dx {
-                let mut s = off.map_or(0.0, |o| o[r]);
-                for c in 0..dx {
-                    s += fm[r * dx + c] * pm[i * dx + c];
-                }
-                mean[r] = s;
-            }
-            let mut cov = vec![0.0; dd];
-            let mut tmp = vec![0.0; dd];
-            congruence(fm, &pp[i * dd..(i + 1) * dd], q, &mut cov, &mut tmp, dx);
-            (scale * pw[i], mean, cov)
-        });
-        for (wi, mi, ci) in rows {
-            w.push(wi);
-            m.extend_from_slice(&mi);
-            p.extend_from_slice(&ci);
+    m[..nb * dx].copy_from_slice(model.birth.means());
+    p[..nb * dd].copy_from_slice(model.birth.covs());
+    let terms = model
+        .spawn
+        .iter()
+        .map(|s| (&s.f[..], Some(&s.d[..]), &s.q[..], s.weight))
+        .chain(core::iter::once((
+            &model.f[..],
+            None,
+            &model.q[..],
+            model.p_survival,
+        )));
+    for (b, (fm, off, q, scale)) in terms.enumerate() {
+        let o = nb + b * j;
+        let (mb, pb) = (&mut m[o * dx..(o + j) * dx], &mut p[o * dd..(o + j) * dd]);
+        match dx {
+            2 => affine_all::<2>(prior, fm, off, q, mb, pb)?,
+            4 => affine_all::<4>(prior, fm, off, q, mb, pb)?,
+            6 => affine_all::<6>(prior, fm, off, q, mb, pb)?,
+            _ => affine_all::<0>(prior, fm, off, q, mb, pb)?,
         }
-    };
-    for s in &model.spawn {
-        affine(&s.f, Some(&s.d), &s.q, s.weight);
+        w.extend(prior.weights().iter().map(|wi| scale * wi));
     }
-    affine(&model.f, None, &model.q, model.p_survival);
     Ok(GaussianMixture::from_parts_unchecked(dx, w, m, p))
 }
 
-/// Per-component quantities of an update that do not depend on z.
+/// Per-component quantities of an update that do not depend on z, in two arrays:
+/// `hot` (read in the component × measurement loop): `η = H m` (dz), `L⁻¹` with `S = L Lᵀ`
+/// (dz², lower, row-major), `ln(p_d w) − ½ ln det S − ½ dz ln 2π` (−∞ when `p_d w = 0`) and the
+/// Euclidean bound `sqrt(γ λ̄(S))` of the gate ellipsoid; `cold`: `K` (dx·dz) and `P⁺` (dx²).
 struct Prepared {
     dz: usize,
-    /// η_j = H m_j (J·dz)
-    eta: Vec<f64>,
-    /// lower Cholesky factor of S_j (J·dz², row-major, strict upper zero)
-    chol: Vec<f64>,
-    /// K_j (J·dx·dz)
-    gain: Vec<f64>,
-    /// P_j⁺ (J·dx²)
-    post: Vec<f64>,
-    /// ln(p_d w_j) − ½ ln det S_j − ½ dz ln 2π (−∞ when p_d w_j = 0)
-    lognorm: Vec<f64>,
-    /// Euclidean bound of the gate ellipsoid: sqrt(γ λ̄(S_j))
-    reach: Vec<f64>,
+    dx: usize,
+    hot: Vec<f64>,
+    cold: Vec<f64>,
+}
+
+impl Prepared {
+    #[inline(always)]
+    fn hot_len(dz: usize) -> usize {
+        dz + dz * dz + 2
+    }
+    #[inline(always)]
+    fn cold_len(dx: usize, dz: usize) -> usize {
+        dx * dz + dx * dx
+    }
+    #[inline(always)]
+    fn n(&self) -> usize {
+        self.hot.len() / Self::hot_len(self.dz)
+    }
+    #[inline(always)]
+    fn hot(&self, i: usize) -> &[f64] {
+        let l = Self::hot_len(self.dz);
+        &self.hot[i * l..(i + 1) * l]
+    }
+    #[inline(always)]
+    fn eta(&self, i: usize) -> &[f64] {
+        &self.hot(i)[..self.dz]
+    }
+    #[inline(always)]
+    fn lognorm(&self, i: usize) -> f64 {
+        self.hot(i)[self.dz + self.dz * self.dz]
+    }
+    #[inline(always)]
+    fn reach(&self, i: usize) -> f64 {
+        self.hot(i)[self.dz + self.dz * self.dz + 1]
+    }
+    #[inline(always)]
+    fn gain(&self, i: usize) -> &[f64] {
+        let l = Self::cold_len(self.dx, self.dz);
+        &self.cold[i * l..i * l + self.dx * self.dz]
+    }
+    #[inline(always)]
+    fn post(&self, i: usize) -> &[f64] {
+        let l = Self::cold_len(self.dx, self.dz);
+        &self.cold[i * l + self.dx * self.dz..(i + 1) * l]
+    }
+}
+
+/// Fill one component's hot and cold records. `sc` is scratch of at least 4·dx² + 3·dx·dz + 2·dz²
+/// values. Returns false if `S` is not positive definite.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn prepare_one<const DX: usize, const DZ: usize>(
+    h: &[f64],
+    r: &[f64],
+    m: &[f64],
+    p: &[f64],
+    wpd: f64,
+    gamma: f64,
+    hot: &mut [f64],
+    cold: &mut [f64],
+    sc: &mut [f64],
+    dx: usize,
+    dz: usize,
+) -> bool {
+    let (dx, dz) = (dsz::<DX>(dx), dsz::<DZ>(dz));
+    let (h, r, m, p) = (&h[..dz * dx], &r[..dz * dz], &m[..dx], &p[..dx * dx]);
+    let (pht, rest) = sc.split_at_mut(dx * dz);
+    let (s, rest) = rest.split_at_mut(dz * dz);
+    let (a_m, rest) = rest.split_at_mut(dx * dx);
+    let (krk, rest) = rest.split_at_mut(dx * dx);
+    let (tmp, _) = rest.split_at_mut(dx * dx);
+    let (eta, rest) = hot.split_at_mut(dz);
+    let (linv, tail) = rest.split_at_mut(dz * dz);
+    for a in 0..dz {
+        let mut v = 0.0;
+        for c in 0..dx {
+            v += h[a * dx + c] * m[c];
+        }
+        eta[a] = v;
+    }
+    for a in 0..dx {
+        for b in 0..dz {
+            let mut v = 0.0;
+            for c in 0..dx {
+                v += p[a * dx + c] * h[b * dx + c];
+            }
+            pht[a * dz + b] = v;
+        }
+    }
+    for a in 0..dz {
+        for b in a..dz {
+            let mut v = 0.0;
+            for c in 0..dx {
+                v += h[a * dx + c] * pht[c * dz + b];
+            }
+            v += 0.5 * (r[a * dz + b] + r[b * dz + a]);
+            s[a * dz + b] = v;
+            s[b * dz + a] = v;
+        }
+    }
+    let mut lam = 0.0_f64; // λ_max bound: min(trace, max absolute row sum)
+    let mut tr = 0.0;
+    for a in 0..dz {
+        tr += s[a * dz + a];
+        let mut rs = 0.0;
+        for b in 0..dz {
+            rs += s[a * dz + b].abs();
+        }
+        lam = lam.max(rs);
+    }
+    let lam = lam.min(tr);
+    let Some(logdet) = cholesky::<DZ>(s, dz) else {
+        return false;
+    };
+    // L⁻¹ (lower), by forward substitution column by column
+    linv.fill(0.0);
+    for c in 0..dz {
+        linv[c * dz + c] = 1.0 / s[c * dz + c];
+        for rr in (c + 1)..dz {
+            let mut v = 0.0;
+            for k in c..rr {
+                v -= s[rr * dz + k] * linv[k * dz + c];
+            }
+            linv[rr * dz + c] = v / s[rr * dz + rr];
+        }
+    }
+    tail[0] = if wpd > 0.0 {
+        ln(wpd) - 0.5 * logdet - 0.5 * dz as f64 * LN_2PI
+    } else {
+        f64::NEG_INFINITY
+    };
+    tail[1] = if gamma.is_finite() {
+        sqrt(gamma * lam)
+    } else {
+        f64::INFINITY
+    };
+    // K = PHt S⁻¹ = PHt L⁻ᵀ L⁻¹
+    let (gain, post) = cold.split_at_mut(dx * dz);
+    for a in 0..dx {
+        let row = &pht[a * dz..(a + 1) * dz];
+        for b in 0..dz {
+            // (S⁻¹)_{cb} = Σ_t Linv[t,c] Linv[t,b], t ≥ max(c, b)
+            let mut v = 0.0;
+            for c in 0..dz {
+                let mut sinv = 0.0;
+                for t in c.max(b)..dz {
+                    sinv += linv[t * dz + c] * linv[t * dz + b];
+                }
+                v += row[c] * sinv;
+            }
+            gain[a * dz + b] = v;
+        }
+    }
+    // Joseph form P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ
+    for a in 0..dx {
+        for c in 0..dx {
+            let mut kh = 0.0;
+            for b in 0..dz {
+                kh += gain[a * dz + b] * h[b * dx + c];
+            }
+            a_m[a * dx + c] = if a == c { 1.0 - kh } else { -kh };
+        }
+    }
+    for a in 0..dx {
+        for c in a..dx {
+            let mut v = 0.0;
+            for b in 0..dz {
+                let mut rk = 0.0;
+                for e in 0..dz {
+                    rk += r[b * dz + e] * gain[c * dz + e];
+                }
+                v += gain[a * dz + b] * rk;
+            }
+            krk[a * dx + c] = v;
+            krk[c * dx + a] = v;
+        }
+    }
+    congruence::<DX>(a_m, p, krk, post, tmp, dx);
+    true
+}
+
+fn prepare_dims<const DX: usize, const DZ: usize>(
+    pred: &GaussianMixture,
+    model: &PhdModel,
+    gamma: f64,
+) -> Result<Prepared> {
+    let (dx, dz) = (model.dim_x, model.dim_z);
+    let j = pred.n_components();
+    let (hl, cl) = (Prepared::hot_len(dz), Prepared::cold_len(dx, dz));
+    let mut hot = vec![0.0; j * hl];
+    let mut cold = vec![0.0; j * cl];
+    let (pw, pm, pp) = (pred.weights(), pred.means(), pred.covs());
+    let pd = model.p_detection;
+    let (h, r) = (&model.h[..], &model.r[..]);
+    for_chunks2(
+        &mut hot,
+        hl,
+        &mut cold,
+        cl,
+        j * dx * dx * dx,
+        |first, hc, cc| {
+            let mut sc = vec![0.0; 4 * dx * dx + 3 * dx * dz + 2 * dz * dz];
+            for (k, (ho, co)) in hc.chunks_mut(hl).zip(cc.chunks_mut(cl)).enumerate() {
+                let i = first + k;
+                let ok = prepare_one::<DX, DZ>(
+                    h,
+                    r,
+                    &pm[i * dx..(i + 1) * dx],
+                    &pp[i * dx * dx..(i + 1) * dx * dx],
+                    pd * pw[i],
+                    gamma,
+                    ho,
+                    co,
+                    &mut sc,
+                    dx,
+                    dz,
+                );
+                if !ok {
+                    return Err(Error::NotPositiveDefinite {
+                        arg: "innovation covariance H P Hᵀ + R of component".into(),
+                        index: i,
+                    });
+                }
+            }
+            Ok(())
+        },
+    )?;
+    Ok(Prepared { dz, dx, hot, cold })
 }
 
 fn prepare(pred: &GaussianMixture, model: &PhdModel, gamma: f64) -> Result<Prepared> {
-    let (dx, dz) = (model.dim_x, model.dim_z);
-    let j = pred.n_components();
-    let (h, r) = (&model.h, &model.r);
-    let (pw, pm, pp) = (pred.weights(), pred.means(), pred.covs());
-    let pd = model.p_detection;
-    let rows = par_map(j, j * dx * dx * dx, |i| -> Result<_> {
-        let m = &pm[i * dx..(i + 1) * dx];
-        let p = &pp[i * dx * dx..(i + 1) * dx * dx];
-        let mut eta = vec![0.0; dz];
-        for a in 0..dz {
-            eta[a] = (0..dx).map(|c| h[a * dx + c] * m[c]).sum();
-        }
-        // PHt = P Hᵀ (dx×dz)
-        let mut pht = vec![0.0; dx * dz];
-        for a in 0..dx {
-            for b in 0..dz {
-                pht[a * dz + b] = (0..dx).map(|c| p[a * dx + c] * h[b * dx + c]).sum();
-            }
-        }
-        // S = H PHt + R, symmetrized
-        let mut s = vec![0.0; dz * dz];
-        for a in 0..dz {
-            for b in a..dz {
-                let mut v: f64 = (0..dx).map(|c| h[a * dx + c] * pht[c * dz + b]).sum();
-                v += 0.5 * (r[a * dz + b] + r[b * dz + a]);
-                s[a * dz + b] = v;
-                s[b * dz + a] = v;
-            }
-        }
-        let mut lam = 0.0_f64; // λ_max bound: min(trace, max absolute row sum)
-        let mut tr = 0.0;
-        for a in 0..dz {
-            tr += s[a * dz + a];
-            lam = lam.max((0..dz).map(|b| s[a * dz + b].abs()).sum());
-        }
-        let lam = lam.min(tr);
-        let logdet = cholesky::<0>(&mut s, dz).ok_or_else(|| Error::NotPositiveDefinite {
-            arg: "innovation covariance H P Hᵀ + R of component".into(),
-            index: i,
-        })?;
-        // K = PHt S⁻¹: each row k of K solves S kᵀ = PHt_rowᵀ
-        let mut gain = vec![0.0; dx * dz];
-        for a in 0..dx {
-            let row = &mut gain[a * dz..(a + 1) * dz];
-            row.copy_from_slice(&pht[a * dz..(a + 1) * dz]);
-            for t in 0..dz {
-                let mut v = row[t];
-                for u in 0..t {
-                    v -= s[t * dz + u] * row[u];
-                }
-                row[t] = v / s[t * dz + t];
-            }
-            for t in (0..dz).rev() {
-                let mut v = row[t];
-                for u in (t + 1)..dz {
-                    v -= s[u * dz + t] * row[u];
-                }
-                row[t] = v / s[t * dz + t];
-            }
-        }
-        // Joseph form P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ
-        let mut a_m = vec![0.0; dx * dx];
-        for a in 0..dx {
-            for c in 0..dx {
-                let kh: f64 = (0..dz).map(|b| gain[a * dz + b] * h[b * dx + c]).sum();
-                a_m[a * dx + c] = if a == c { 1.0 - kh } else { -kh };
-            }
-        }
-        let mut krk = vec![0.0; dx * dx];
-        for a in 0..dx {
-            for c in a..dx {
-                let mut v = 0.0;
-                for b in 0..dz {
-                    for e in 0..dz {
-                        v += gain[a * dz + b] * r[b * dz + e] * gain[c * dz + e];
-                    }
-                }
-                krk[a * dx + c] = v;
-                krk[c * dx + a] = v;
-            }
-        }
-        let mut post = vec![0.0; dx * dx];
-        let mut tmp = vec![0.0; dx * dx];
-        congruence(&a_m, p, &krk, &mut post, &mut tmp, dx);
-        let wpd = pd * pw[i];
-        let lognorm = if wpd > 0.0 {
-            ln(wpd) - 0.5 * logdet - 0.5 * dz as f64 * LN_2PI
-        } else {
-            f64::NEG_INFINITY
-        };
-        let reach = if gamma.is_finite() {
-            sqrt(gamma * lam)
-        } else {
-            f64::INFINITY
-        };
-        Ok((eta, s, gain, post, lognorm, reach))
-    });
-    let mut out = Prepared {
-        dz,
-        eta: Vec::with_capacity(j * dz),
-        chol: Vec::with_capacity(j * dz * dz),
-        gain: Vec::with_capacity(j * dx * dz),
-        post: Vec::with_capacity(j * dx * dx),
-        lognorm: Vec::with_capacity(j),
-        reach: Vec::with_capacity(j),
-    };
-    for row in rows {
-        let (eta, s, gain, post, lognorm, reach) = row?;
-        out.eta.extend_from_slice(&eta);
-        out.chol.extend_from_slice(&s);
-        out.gain.extend_from_slice(&gain);
-        out.post.extend_from_slice(&post);
-        out.lognorm.push(lognorm);
-        out.reach.push(reach);
+    match (model.dim_x, model.dim_z) {
+        (6, 3) => prepare_dims::<6, 3>(pred, model, gamma),
+        (4, 2) => prepare_dims::<4, 2>(pred, model, gamma),
+        (2, 1) => prepare_dims::<2, 1>(pred, model, gamma),
+        (6, _) => prepare_dims::<6, 0>(pred, model, gamma),
+        _ => prepare_dims::<0, 0>(pred, model, gamma),
     }
-    Ok(out)
 }
 
-/// Squared Mahalanobis distance `(z − η)ᵀ S⁻¹ (z − η)` with `S = L Lᵀ`.
+/// `L⁻¹` of a lower-triangular `L` (d×d row-major), by forward substitution.
+fn lower_inverse(l: &[f64], d: usize) -> Vec<f64> {
+    let mut inv = vec![0.0; d * d];
+    for c in 0..d {
+        inv[c * d + c] = 1.0 / l[c * d + c];
+        for r in (c + 1)..d {
+            let mut v = 0.0;
+            for k in c..r {
+                v -= l[r * d + k] * inv[k * d + c];
+            }
+            inv[r * d + c] = v / l[r * d + r];
+        }
+    }
+    inv
+}
+
+/// Squared Mahalanobis distance `‖L⁻¹ (z − η)‖²` (`linv` = L⁻¹, lower, row-major).
 #[inline(always)]
-fn mahal2<const DZ: usize>(z: &[f64], eta: &[f64], l: &[f64], dz: usize) -> f64 {
+fn mahal2<const DZ: usize>(z: &[f64], eta: &[f64], linv: &[f64], dz: usize) -> f64 {
     let dz = dsz::<DZ>(dz);
-    let mut y = [0.0_f64; 8];
-    if dz <= 8 {
-        let mut acc = 0.0;
-        for t in 0..dz {
-            let mut v = z[t] - eta[t];
-            for u in 0..t {
-                v -= l[t * dz + u] * y[u];
-            }
-            let yt = v / l[t * dz + t];
-            y[t] = yt;
-            acc += yt * yt;
+    let (z, eta, linv) = (&z[..dz], &eta[..dz], &linv[..dz * dz]);
+    let mut acc = 0.0;
+    for t in 0..dz {
+        let mut y = 0.0;
+        for u in 0..=t {
+            y += linv[t * dz + u] * (z[u] - eta[u]);
         }
-        acc
+        acc += y * y;
+    }
+    acc
+}
+
+/// Pairs (component j, log numerator, later weight) of one measurement, j ascending.
+type Pairs = Vec<(u32, f64)>;
+
+/// One measurement's normalization: from the log numerators `lw` of its pairs and κ, the log
+/// denominator `ln(κ + Σ exp lw)` and the total detection weight `Σ w` of the measurement.
+#[inline]
+fn log_denominator(kappa: f64, mx_in: f64, sum_terms: impl Fn(f64) -> f64) -> (f64, f64) {
+    let lk = if kappa > 0.0 {
+        ln(kappa)
     } else {
-        let mut yv = vec![0.0; dz];
-        let mut acc = 0.0;
-        for t in 0..dz {
-            let mut v = z[t] - eta[t];
-            for u in 0..t {
-                v -= l[t * dz + u] * yv[u];
+        f64::NEG_INFINITY
+    };
+    let mx = mx_in.max(lk);
+    if mx == f64::NEG_INFINITY {
+        // κ = 0 and every numerator 0: nothing explains z; its detection terms get weight 0
+        return (f64::INFINITY, 0.0);
+    }
+    let s = sum_terms(mx);
+    let k = if kappa > 0.0 { exp(lk - mx) } else { 0.0 };
+    let total = s + k;
+    (mx + ln(total), s / total)
+}
+
+/// Turn log numerators into weights in place; with `prune`, keep only `w > prune` and return the
+/// dropped weight.
+fn finalize(pairs: &mut Pairs, kappa: f64, prune: Option<f64>) -> f64 {
+    let mx = pairs.iter().fold(f64::NEG_INFINITY, |a, p| a.max(p.1));
+    let (logden, total) = log_denominator(kappa, mx, |mx| {
+        pairs
+            .iter()
+            .map(|p| if p.1 > mx - 746.0 { exp(p.1 - mx) } else { 0.0 })
+            .sum()
+    });
+    match prune {
+        None => {
+            for p in pairs.iter_mut() {
+                p.1 = if logden.is_finite() {
+                    exp(p.1 - logden)
+                } else {
+                    0.0
+                };
             }
-            let yt = v / l[t * dz + t];
-            yv[t] = yt;
-            acc += yt * yt;
+            0.0
         }
-        acc
+        Some(t) => {
+            // w > t  ⇔ (up to rounding) lw − logden > ln t: skip the exp for clear rejects
+            let cut = if t > 0.0 {
+                ln(t) - 1e-9
+            } else {
+                f64::NEG_INFINITY
+            };
+            let mut kept = 0.0;
+            pairs.retain_mut(|p| {
+                if !logden.is_finite() || p.1 - logden <= cut {
+                    return false;
+                }
+                let w = exp(p.1 - logden);
+                p.1 = w;
+                if w > t {
+                    kept += w;
+                    true
+                } else {
+                    false
+                }
+            });
+            (total - kept).max(0.0)
+        }
     }
 }
 
-/// Pairs (component j, log numerator) of one measurement, j ascending.
-type Pairs = Vec<(usize, f64)>;
-
-fn pairs_plain<const DZ: usize>(prep: &Prepared, z: &[f64], gamma: f64) -> Vec<Pairs> {
+fn pairs_plain<const DZ: usize>(
+    prep: &Prepared,
+    z: &[f64],
+    gamma: f64,
+    kappa: &(dyn Fn(usize) -> f64 + Sync),
+    prune: Option<f64>,
+) -> Vec<(Pairs, f64)> {
     let dz = dsz::<DZ>(prep.dz);
-    let j = prep.lognorm.len();
+    let j = prep.n();
     let m = z.len() / dz;
+    let hl = Prepared::hot_len(dz);
     par_map(m, m * j, |l| {
         let zl = &z[l * dz..(l + 1) * dz];
-        let mut out = Vec::with_capacity(if gamma.is_finite() { 8 } else { j });
-        for i in 0..j {
-            let d2 = mahal2::<DZ>(
-                zl,
-                &prep.eta[i * dz..(i + 1) * dz],
-                &prep.chol[i * dz * dz..(i + 1) * dz * dz],
-                dz,
-            );
+        let mut out: Pairs = Vec::with_capacity(if gamma.is_finite() || prune.is_some() {
+            8
+        } else {
+            j
+        });
+        for (i, rec) in prep.hot.chunks_exact(hl).enumerate() {
+            let d2 = mahal2::<DZ>(zl, &rec[..dz], &rec[dz..dz + dz * dz], dz);
             if d2 <= gamma {
-                out.push((i, prep.lognorm[i] - 0.5 * d2));
+                out.push((i as u32, rec[dz + dz * dz] - 0.5 * d2));
             }
         }
-        out
+        let dropped = finalize(&mut out, kappa(l), prune);
+        (out, dropped)
     })
 }
 
-fn pairs_tree<const DZ: usize>(prep: &Prepared, z: &[f64], gamma: f64) -> Vec<Pairs> {
+fn pairs_tree<const DZ: usize>(
+    prep: &Prepared,
+    z: &[f64],
+    gamma: f64,
+    kappa: &(dyn Fn(usize) -> f64 + Sync),
+    prune: Option<f64>,
+) -> Vec<(Pairs, f64)> {
     let dz = dsz::<DZ>(prep.dz);
-    let j = prep.lognorm.len();
+    let j = prep.n();
     let m = z.len() / dz;
     let tree = KdTree::new(z, dz, &[]);
     // per component (parallel, in order): its measurements inside the gate
-    let per_comp: Vec<Vec<(usize, f64)>> = par_map(j, j * 16, |i| {
-        let eta = &prep.eta[i * dz..(i + 1) * dz];
-        let l_i = &prep.chol[i * dz * dz..(i + 1) * dz * dz];
+    let per_comp: Vec<Vec<(u32, f64)>> = par_map(j, j * 16, |i| {
+        let rec = prep.hot(i);
+        let (eta, linv) = (&rec[..dz], &rec[dz..dz + dz * dz]);
         let mut cand = Vec::new();
         let mut stack = Vec::new();
-        tree.within(eta, prep.reach[i], &mut cand, &mut stack);
+        tree.within(eta, prep.reach(i), &mut cand, &mut stack);
         cand.sort_unstable();
         cand.into_iter()
             .filter_map(|l| {
-                let d2 = mahal2::<DZ>(&z[l * dz..(l + 1) * dz], eta, l_i, dz);
-                (d2 <= gamma).then(|| (l, prep.lognorm[i] - 0.5 * d2))
+                let d2 = mahal2::<DZ>(&z[l * dz..(l + 1) * dz], eta, linv, dz);
+                (d2 <= gamma).then(|| (l as u32, prep.lognorm(i) - 0.5 * d2))
             })
             .collect()
     });
@@ -536,53 +803,30 @@ fn pairs_tree<const DZ: usize>(prep: &Prepared, z: &[f64], gamma: f64) -> Vec<Pa
     let mut out: Vec<Pairs> = vec![Vec::new(); m];
     for (i, list) in per_comp.into_iter().enumerate() {
         for (l, lw) in list {
-            out[l].push((i, lw));
+            out[l as usize].push((i as u32, lw));
         }
     }
-    out
-}
-
-/// Normalize one measurement's pairs in place (log numerators → weights); drop those `≤ prune`
-/// (when given) and return the dropped weight.
-fn normalize(pairs: &mut Pairs, kappa: f64, prune: Option<f64>) -> f64 {
-    let mut mx = if kappa > 0.0 {
-        ln(kappa)
-    } else {
-        f64::NEG_INFINITY
-    };
-    for &(_, lw) in pairs.iter() {
-        mx = mx.max(lw);
-    }
-    if mx == f64::NEG_INFINITY {
-        // κ = 0 and every numerator 0: nothing explains z; the detection terms get weight 0
-        for p in pairs.iter_mut() {
-            p.1 = 0.0;
-        }
-    } else {
-        let mut sum = if kappa > 0.0 {
-            exp(ln(kappa) - mx)
-        } else {
-            0.0
-        };
-        for &(_, lw) in pairs.iter() {
-            sum += exp(lw - mx);
-        }
-        let logden = mx + ln(sum);
-        for p in pairs.iter_mut() {
-            p.1 = exp(p.1 - logden);
+    #[cfg(feature = "parallel")]
+    {
+        if j * m >= PAR_MIN && rayon::current_num_threads() > 1 {
+            use rayon::prelude::*;
+            return out
+                .into_par_iter()
+                .enumerate()
+                .map(|(l, mut p)| {
+                    let d = finalize(&mut p, kappa(l), prune);
+                    (p, d)
+                })
+                .collect();
         }
     }
-    let mut dropped = 0.0;
-    if let Some(t) = prune {
-        pairs.retain(|&(_, w)| {
-            let keep = w > t;
-            if !keep {
-                dropped += w;
-            }
-            keep
-        });
-    }
-    dropped
+    out.into_iter()
+        .enumerate()
+        .map(|(l, mut p)| {
+            let d = finalize(&mut p, kappa(l), prune);
+            (p, d)
+        })
+        .collect()
 }
 
 /// Options of one update.
@@ -668,46 +912,20 @@ pub fn update(
     let j = pred.n_components();
     let prep = prepare(pred, model, gamma)?;
     let use_tree = gamma.is_finite() && j * m >= TREE_GATE_MIN_PAIRS;
-    let mut pairs = match (dz, use_tree) {
-        (1, false) => pairs_plain::<1>(&prep, z, gamma),
-        (2, false) => pairs_plain::<2>(&prep, z, gamma),
-        (3, false) => pairs_plain::<3>(&prep, z, gamma),
-        (_, false) => pairs_plain::<0>(&prep, z, gamma),
-        (1, true) => pairs_tree::<1>(&prep, z, gamma),
-        (2, true) => pairs_tree::<2>(&prep, z, gamma),
-        (3, true) => pairs_tree::<3>(&prep, z, gamma),
-        (_, true) => pairs_tree::<0>(&prep, z, gamma),
-    };
-    let kappa = |l: usize| match clutter {
+    let kappa = move |l: usize| match clutter {
         Clutter::Constant(k) => k,
         Clutter::PerMeasurement(k) => k[l],
     };
-    let dropped_per_z: Vec<f64> = {
-        #[cfg(feature = "parallel")]
-        {
-            if j * m >= PAR_MIN && rayon::current_num_threads() > 1 {
-                use rayon::prelude::*;
-                pairs
-                    .par_iter_mut()
-                    .enumerate()
-                    .map(|(l, p)| normalize(p, kappa(l), opts.prune_threshold))
-                    .collect()
-            } else {
-                pairs
-                    .iter_mut()
-                    .enumerate()
-                    .map(|(l, p)| normalize(p, kappa(l), opts.prune_threshold))
-                    .collect()
-            }
-        }
-        #[cfg(not(feature = "parallel"))]
-        {
-            pairs
-                .iter_mut()
-                .enumerate()
-                .map(|(l, p)| normalize(p, kappa(l), opts.prune_threshold))
-                .collect()
-        }
+    let pr = opts.prune_threshold;
+    let pairs = match (dz, use_tree) {
+        (1, false) => pairs_plain::<1>(&prep, z, gamma, &kappa, pr),
+        (2, false) => pairs_plain::<2>(&prep, z, gamma, &kappa, pr),
+        (3, false) => pairs_plain::<3>(&prep, z, gamma, &kappa, pr),
+        (_, false) => pairs_plain::<0>(&prep, z, gamma, &kappa, pr),
+        (1, true) => pairs_tree::<1>(&prep, z, gamma, &kappa, pr),
+        (2, true) => pairs_tree::<2>(&prep, z, gamma, &kappa, pr),
+        (3, true) => pairs_tree::<3>(&prep, z, gamma, &kappa, pr),
+        (_, true) => pairs_tree::<0>(&prep, z, gamma, &kappa, pr),
     };
     let mut pruned_weight = 0.0;
     // missed detections
@@ -717,7 +935,7 @@ pub fn update(
     let keep_missed: Vec<usize> = (0..j)
         .filter(|&i| {
             let w = q * pw[i];
-            match opts.prune_threshold {
+            match pr {
                 Some(t) if w <= t => {
                     pruned_weight += w;
                     false
@@ -726,37 +944,53 @@ pub fn update(
             }
         })
         .collect();
-    for d in &dropped_per_z {
+    for (_, d) in &pairs {
         pruned_weight += d;
     }
-    let n_out = keep_missed.len() + pairs.iter().map(|p| p.len()).sum::<usize>();
+    let n_missed = keep_missed.len();
+    let n_out = n_missed + pairs.iter().map(|p| p.0.len()).sum::<usize>();
     let mut w = Vec::with_capacity(n_out);
-    let mut mean = Vec::with_capacity(n_out * dx);
-    let mut cov = Vec::with_capacity(n_out * dd);
-    for &i in &keep_missed {
+    let mut mean = vec![0.0; n_out * dx];
+    let mut cov = vec![0.0; n_out * dd];
+    for (k, &i) in keep_missed.iter().enumerate() {
         w.push(q * pw[i]);
-        mean.extend_from_slice(&pm[i * dx..(i + 1) * dx]);
-        cov.extend_from_slice(&pp[i * dd..(i + 1) * dd]);
+        mean[k * dx..(k + 1) * dx].copy_from_slice(&pm[i * dx..(i + 1) * dx]);
+        cov[k * dd..(k + 1) * dd].copy_from_slice(&pp[i * dd..(i + 1) * dd]);
     }
-    let mut nu = vec![0.0; dz];
-    for (l, list) in pairs.iter().enumerate() {
-        let zl = &z[l * dz..(l + 1) * dz];
+    // detection terms, in (measurement, component) order
+    let mut src: Vec<(u32, u32)> = Vec::with_capacity(n_out - n_missed);
+    for (l, (list, _)) in pairs.iter().enumerate() {
         for &(i, wi) in list {
             w.push(wi);
-            for a in 0..dz {
-                nu[a] = zl[a] - prep.eta[i * dz + a];
-            }
-            let g = &prep.gain[i * dx * dz..(i + 1) * dx * dz];
+            src.push((l as u32, i));
+        }
+    }
+    let fill = |first: usize, mc: &mut [f64], cc: &mut [f64]| -> Result<()> {
+        for (k, (mo, co)) in mc.chunks_mut(dx).zip(cc.chunks_mut(dd)).enumerate() {
+            let (l, i) = src[first + k];
+            let (l, i) = (l as usize, i as usize);
+            let zl = &z[l * dz..(l + 1) * dz];
+            let eta = prep.eta(i);
+            let g = prep.gain(i);
             for a in 0..dx {
                 let mut s = pm[i * dx + a];
                 for b in 0..dz {
-                    s += g[a * dz + b] * nu[b];
+                    s += g[a * dz + b] * (zl[b] - eta[b]);
                 }
-                mean.push(s);
+                mo[a] = s;
             }
-            cov.extend_from_slice(&prep.post[i * dd..(i + 1) * dd]);
+            co.copy_from_slice(prep.post(i));
         }
-    }
+        Ok(())
+    };
+    for_chunks2(
+        &mut mean[n_missed * dx..],
+        dx,
+        &mut cov[n_missed * dd..],
+        dd,
+        src.len() * dd,
+        fill,
+    )?;
     Ok(Updated {
         intensity: GaussianMixture::from_parts_unchecked(dx, w, mean, cov),
         pruned_weight,
@@ -824,13 +1058,13 @@ pub fn merge(mix: &GaussianMixture, threshold: f64) -> Result<GaussianMixture> {
             arg: "intensity.covs".into(),
             index: i,
         })?;
-        Ok((l, lam.min(tr)))
+        Ok((lower_inverse(&l, d), lam.min(tr)))
     });
-    let mut chol = Vec::with_capacity(n * dd);
+    let mut linv = Vec::with_capacity(n * dd);
     let mut reach = Vec::with_capacity(n);
     for f in facs {
         let (l, lam) = f?;
-        chol.extend_from_slice(&l);
+        linv.extend_from_slice(&l);
         reach.push(if threshold.is_finite() {
             sqrt(threshold * lam)
         } else {
@@ -853,8 +1087,8 @@ pub fn merge(mix: &GaussianMixture, threshold: f64) -> Result<GaussianMixture> {
     let mut w_out = Vec::new();
     let mut m_out = Vec::new();
     let mut p_out = Vec::new();
-    let mut diff = vec![0.0; d];
-    let mut y = vec![0.0; d];
+    let mut mbar = vec![0.0; d];
+    let mut pbar = vec![0.0; dd];
     for &jh in &order {
         if removed[jh] {
             continue;
@@ -867,21 +1101,12 @@ pub fn merge(mix: &GaussianMixture, threshold: f64) -> Result<GaussianMixture> {
         }
         group.clear();
         for &i in &cand {
-            let mi = mix.mean(i);
-            for a in 0..d {
-                diff[a] = mi[a] - mj[a];
-            }
-            // ‖L_i⁻¹ (m_i − m_j)‖²
-            let l = &chol[i * dd..(i + 1) * dd];
-            let mut acc = 0.0;
-            for t in 0..d {
-                let mut v = diff[t];
-                for u in 0..t {
-                    v -= l[t * d + u] * y[u];
-                }
-                y[t] = v / l[t * d + t];
-                acc += y[t] * y[t];
-            }
+            let acc = match d {
+                6 => mahal2::<6>(mix.mean(i), mj, &linv[i * dd..(i + 1) * dd], d),
+                4 => mahal2::<4>(mix.mean(i), mj, &linv[i * dd..(i + 1) * dd], d),
+                2 => mahal2::<2>(mix.mean(i), mj, &linv[i * dd..(i + 1) * dd], d),
+                _ => mahal2::<0>(mix.mean(i), mj, &linv[i * dd..(i + 1) * dd], d),
+            };
             if acc <= threshold || i == jh {
                 group.push(i);
             }
@@ -896,14 +1121,14 @@ pub fn merge(mix: &GaussianMixture, threshold: f64) -> Result<GaussianMixture> {
                 1.0 / group.len() as f64
             }
         };
-        let mut mbar = vec![0.0; d];
+        mbar.fill(0.0);
         for &i in &group {
             let c = coef(i);
             for a in 0..d {
                 mbar[a] += c * mix.mean(i)[a];
             }
         }
-        let mut pbar = vec![0.0; dd];
+        pbar.fill(0.0);
         for &i in &group {
             let c = coef(i);
             let (mi, pi) = (mix.mean(i), mix.cov(i));
@@ -1201,9 +1426,12 @@ mod tests {
         // plain path, forced: call the plain pair builder directly
         let gamma = chi2_quantile(0.999, 1).unwrap();
         let prep = prepare(&pred, &model, gamma).unwrap();
-        let a = pairs_plain::<1>(&prep, &z, gamma);
-        let b = pairs_tree::<1>(&prep, &z, gamma);
-        assert_eq!(a, b);
+        let kappa = |_: usize| 1e-3;
+        for pr in [None, Some(1e-5)] {
+            let a = pairs_plain::<1>(&prep, &z, gamma, &kappa, pr);
+            let b = pairs_tree::<1>(&prep, &z, gamma, &kappa, pr);
+            assert_eq!(a, b);
+        }
         assert!(tree.intensity.n_components() > n);
     }
 

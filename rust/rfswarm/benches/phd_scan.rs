@@ -1,0 +1,124 @@
+//! Criterion bench of one GM-PHD scan (predict + gated update + prune/merge/cap) at N = 1000 and
+//! N = 5000 targets: 6-state constant velocity, 3-D position measurements, p_d 0.98, p_s 0.99,
+//! 10 clutter points per scan, gate probability 0.9999, one posterior component per target and
+//! 100 birth components. Also the same scan without gating, at N = 1000.
+#![allow(clippy::unwrap_used)]
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use rfswarm::{Clutter, GaussianMixture, GmPhdFilter, PhdModel};
+use std::hint::black_box;
+
+struct Lcg(u64);
+impl Lcg {
+    fn next(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((self.0 >> 11) as f64) / ((1u64 << 53) as f64)
+    }
+    fn normal(&mut self) -> f64 {
+        let (u, v) = (self.next().max(1e-300), self.next());
+        (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
+    }
+}
+
+fn diag(v: &[f64]) -> Vec<f64> {
+    let d = v.len();
+    (0..d * d)
+        .map(|k| if k % (d + 1) == 0 { v[k / d] } else { 0.0 })
+        .collect()
+}
+
+fn setup(n: usize, gate: Option<f64>) -> (GmPhdFilter, Vec<f64>) {
+    let mut rng = Lcg(42);
+    let mut f = diag(&[1.0; 6]);
+    for a in 0..3 {
+        f[a * 6 + a + 3] = 1.0;
+    }
+    let q0 = 0.1;
+    let mut q = vec![0.0; 36];
+    for a in 0..3 {
+        q[a * 6 + a] = q0 / 3.0;
+        q[a * 6 + a + 3] = q0 / 2.0;
+        q[(a + 3) * 6 + a] = q0 / 2.0;
+        q[(a + 3) * 6 + a + 3] = q0;
+    }
+    let mut h = vec![0.0; 18];
+    for a in 0..3 {
+        h[a * 6 + a] = 1.0;
+    }
+    let r = diag(&[1.0; 3]);
+    let p0 = diag(&[4.0, 4.0, 4.0, 1.0, 1.0, 1.0]);
+    let pos = |rng: &mut Lcg| -> Vec<f64> {
+        (0..6)
+            .map(|k| {
+                if k < 3 {
+                    2000.0 * rng.next() - 1000.0
+                } else {
+                    rng.normal()
+                }
+            })
+            .collect()
+    };
+    let nb = 100;
+    let bm: Vec<f64> = (0..nb).flat_map(|_| pos(&mut rng)).collect();
+    let birth = GaussianMixture::new(
+        6,
+        vec![0.01; nb],
+        bm,
+        (0..nb)
+            .flat_map(|_| diag(&[100.0, 100.0, 100.0, 4.0, 4.0, 4.0]))
+            .collect(),
+    )
+    .unwrap();
+    let model = PhdModel::new(6, 3, f.clone(), q, h, r, 0.99, 0.98, birth, vec![]).unwrap();
+    let x: Vec<f64> = (0..n).flat_map(|_| pos(&mut rng)).collect();
+    let init = GaussianMixture::new(
+        6,
+        vec![1.0; n],
+        x.clone(),
+        (0..n).flat_map(|_| p0.clone()).collect(),
+    )
+    .unwrap();
+    let filt = GmPhdFilter::new(model, 1e-5, 4.0, 2 * n + 200, gate, Some(init)).unwrap();
+    // measurements of the predicted truth, 98% detected, plus 10 clutter points
+    let mut z = Vec::new();
+    for i in 0..n {
+        if rng.next() < 0.98 {
+            for a in 0..3 {
+                z.push(x[i * 6 + a] + x[i * 6 + a + 3] + rng.normal());
+            }
+        }
+    }
+    for _ in 0..10 {
+        for _ in 0..3 {
+            z.push(2200.0 * rng.next() - 1100.0);
+        }
+    }
+    (filt, z)
+}
+
+fn bench(c: &mut Criterion) {
+    let mut group = c.benchmark_group("phd_scan");
+    group.sample_size(10);
+    let kappa = Clutter::Constant(10.0 / 2200f64.powi(3));
+    for &(n, gate) in &[
+        (1000usize, Some(0.9999)),
+        (5000, Some(0.9999)),
+        (1000, None),
+    ] {
+        let (filt, z) = setup(n, gate);
+        let name = if gate.is_some() { "gated" } else { "no_gate" };
+        group.bench_with_input(BenchmarkId::new(name, n), &n, |b, _| {
+            b.iter(|| {
+                let mut f = filt.clone();
+                f.step(black_box(&z), kappa).unwrap();
+                black_box(f.cardinality())
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
