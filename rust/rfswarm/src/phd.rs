@@ -726,6 +726,7 @@ fn finalize(pairs: &mut Pairs, kappa: f64, prune: Option<f64>) -> f64 {
                 f64::NEG_INFINITY
             };
             let mut kept = 0.0;
+            let before = pairs.len();
             pairs.retain_mut(|p| {
                 if !logden.is_finite() || p.1 - logden <= cut {
                     return false;
@@ -739,7 +740,13 @@ fn finalize(pairs: &mut Pairs, kappa: f64, prune: Option<f64>) -> f64 {
                     false
                 }
             });
-            (total - kept).max(0.0)
+            // dropped mass = this measurement's detection mass minus what was kept (exactly 0 when
+            // nothing was dropped, not a rounding residue)
+            if pairs.len() == before {
+                0.0
+            } else {
+                (total - kept).max(0.0)
+            }
         }
     }
 }
