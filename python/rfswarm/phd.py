@@ -136,10 +136,13 @@ def _check_mixture(mixture, dim: int | None = None, name: str = "mixture") -> Ga
     return mixture
 
 
-def predict(mixture: GaussianMixture, model: PhdModel) -> GaussianMixture:
-    """GM-PHD prediction: births, then spawns, then survivors (``docs/phd.md``)."""
+def predict(mixture: GaussianMixture, model: PhdModel, *, offsets=None) -> GaussianMixture:
+    """GM-PHD prediction: births, then spawns, then survivors (``docs/phd.md``). ``offsets``
+    (J, dx): a known input per prior component added to its survivor's mean, ``F m_j + offset_j``
+    (e.g. ``B u_j`` for an agent whose command is known)."""
     _check_mixture(mixture, model.dim_x)
-    return _mix(_core.phd_predict(model._core, mixture.weights, mixture.means, mixture.covs))
+    off = None if offsets is None else as_f64(offsets, "offsets", 2)
+    return _mix(_core.phd_predict(model._core, mixture.weights, mixture.means, mixture.covs, off))
 
 
 def update(mixture: GaussianMixture, model: PhdModel, Z, *, gate_probability: float | None = None,
@@ -220,9 +223,16 @@ class GmPhdFilter:
                                            self.max_components, self.gate_probability, init)
         self._intensity = None
 
-    def predict(self) -> None:
-        self._core.predict()
+    def predict(self, *, offsets=None) -> None:
+        """Prediction step. ``offsets`` (J, dx): known input per current component, added to its
+        survivor's predicted mean (see :func:`rfswarm.phd.predict`)."""
+        self._core.predict(None if offsets is None else as_f64(offsets, "offsets", 2))
         self._intensity = None
+
+    @property
+    def means(self) -> np.ndarray:
+        """Component means (J, dx) of the current intensity (cheaper than ``intensity``)."""
+        return self._core.means()
 
     def update(self, Z, *, reduce: bool = True, clutter=None) -> None:
         Z = self.model._measurements(Z)

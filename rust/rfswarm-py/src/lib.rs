@@ -928,17 +928,36 @@ fn vec1(name: &str, a: &Option<PyReadonlyArrayDyn<'_, f64>>) -> PyResult<Option<
     }
 }
 
-/// GM-PHD prediction of the mixture (weights, means, covs) under `model`.
+/// GM-PHD prediction of the mixture (weights, means, covs) under `model`; `offsets` (J, dx) is a
+/// known input added to the survivors' means.
 #[pyfunction]
+#[pyo3(signature = (model, weights, means, covs, offsets = None))]
 fn phd_predict<'py>(
     py: Python<'py>,
     model: &PhdModelCore,
     weights: PyReadonlyArrayDyn<'py, f64>,
     means: PyReadonlyArrayDyn<'py, f64>,
     covs: PyReadonlyArrayDyn<'py, f64>,
+    offsets: Option<PyReadonlyArrayDyn<'py, f64>>,
 ) -> PyResult<MixOut<'py>> {
     let mix = mixture("intensity", &weights, &means, &covs)?;
-    let out = core(py.detach(|| rfswarm::phd::predict(&mix, &model.inner)))?;
+    let off = match &offsets {
+        Some(o) => {
+            let (v, sh) = take("offsets", o, 2)?;
+            if sh != [mix.n_components(), mix.dim()] {
+                return Err(PyValueError::new_err(format!(
+                    "offsets: expected shape ({}, {}), got {}",
+                    mix.n_components(),
+                    mix.dim(),
+                    shape_str(&sh)
+                )));
+            }
+            Some(v)
+        }
+        None => None,
+    };
+    let out =
+        core(py.detach(|| rfswarm::phd::predict_with_input(&mix, &model.inner, off.as_deref())))?;
     mixture_out(py, &out)
 }
 
@@ -1069,9 +1088,32 @@ impl GmPhdFilterCore {
         Ok(Self { inner })
     }
 
-    fn predict(&mut self, py: Python<'_>) -> PyResult<()> {
+    #[pyo3(signature = (offsets = None))]
+    fn predict(
+        &mut self,
+        py: Python<'_>,
+        offsets: Option<PyReadonlyArrayDyn<'_, f64>>,
+    ) -> PyResult<()> {
         let f = &mut self.inner;
-        core(py.detach(|| f.predict()))
+        match offsets {
+            None => core(py.detach(|| f.predict())),
+            Some(o) => {
+                let (j, d) = (f.intensity().n_components(), f.intensity().dim());
+                let (v, sh) = take("offsets", &o, 2)?;
+                if sh != [j, d] {
+                    return Err(PyValueError::new_err(format!(
+                        "offsets: expected shape ({j}, {d}) (one row per component), got {}",
+                        shape_str(&sh)
+                    )));
+                }
+                core(py.detach(|| f.predict_with_input(&v)))
+            }
+        }
+    }
+
+    fn means<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let m = self.inner.intensity();
+        to_2d(py, m.means().to_vec(), m.n_components(), m.dim())
     }
 
     #[pyo3(signature = (z, kappa, clutter = None, reduce = true))]

@@ -353,6 +353,17 @@ fn affine_all<const D: usize>(
 
 /// The GM-PHD prediction (births, spawns, survivors — in that order).
 pub fn predict(prior: &GaussianMixture, model: &PhdModel) -> Result<GaussianMixture> {
+    predict_with_input(prior, model, None)
+}
+
+/// The GM-PHD prediction with a known input per prior component: `offsets` (J·dx) is added to
+/// the survivors' predicted means, `m_j' = F m_j + offset_j` (e.g. `B u_j` for a controlled agent
+/// whose command is known). Births and spawns are unaffected.
+pub fn predict_with_input(
+    prior: &GaussianMixture,
+    model: &PhdModel,
+    offsets: Option<&[f64]>,
+) -> Result<GaussianMixture> {
     let dx = model.dim_x;
     if prior.dim() != dx {
         return Err(shape_err(
@@ -362,6 +373,10 @@ pub fn predict(prior: &GaussianMixture, model: &PhdModel) -> Result<GaussianMixt
         ));
     }
     let j = prior.n_components();
+    if let Some(o) = offsets {
+        check_len("offsets", o, j * dx, format!("({j}, {dx})"))?;
+        check_finite("offsets", o)?;
+    }
     let nb = model.birth.n_components();
     let dd = dx * dx;
     let blocks = model.spawn.len() + 1;
@@ -392,6 +407,12 @@ pub fn predict(prior: &GaussianMixture, model: &PhdModel) -> Result<GaussianMixt
             _ => affine_all::<0>(prior, fm, off, q, mb, pb)?,
         }
         w.extend(prior.weights().iter().map(|wi| scale * wi));
+    }
+    if let Some(o) = offsets {
+        let surv = &mut m[(nb + model.spawn.len() * j) * dx..];
+        for (a, b) in surv.iter_mut().zip(o) {
+            *a += b;
+        }
     }
     Ok(GaussianMixture::from_parts_unchecked(dx, w, m, p))
 }
@@ -1307,6 +1328,11 @@ impl GmPhdFilter {
     /// Prediction step.
     pub fn predict(&mut self) -> Result<()> {
         self.intensity = predict(&self.intensity, &self.model)?;
+        Ok(())
+    }
+    /// Prediction step with a known input per component (see [`predict_with_input`]).
+    pub fn predict_with_input(&mut self, offsets: &[f64]) -> Result<()> {
+        self.intensity = predict_with_input(&self.intensity, &self.model, Some(offsets))?;
         Ok(())
     }
     /// Update with `z` (M·dz); with `reduce`, prune (fused), merge and cap.

@@ -1,0 +1,457 @@
+"""Closing the loop (the paper's Fig. "closedloop"): true agents → sensor → GM-PHD observer → RFS
+controller → true agents, with agents that fail and agents that join, clutter and missed detections.
+
+One step k of :func:`simulate`:
+
+1. **Sensor.** Every alive agent is detected with probability ``p_detection``; a detection is its
+   state (position and, by default, velocity — relative navigation by carrier-phase differential GNSS
+   gives both) plus Gaussian noise; Poisson clutter, uniform over a box about the chief, is added.
+2. **Observer.** The GM-PHD filter (Rust core) updates the swarm intensity with the scan. Its motion
+   model is the CW dynamics with the true process noise plus a manoeuvre noise ``B (σ_a² I) Bᵀ`` that
+   covers the (unlabelled) agents' controls; births at the deployment point.
+3. **Planner** (receding horizon). The estimated number of agents ``N̂`` is the number of extracted
+   states. When ``N̂`` differs from the plan's agent count for ``confirm_steps`` consecutive scans, or
+   the plan runs out, the controller re-plans from the estimate: a new desired formation — the star
+   re-generated for ``N̂`` points, its rotation phase continued — and a warm-started iLQR on
+   ``min(replan_horizon, remaining)`` steps, quadratized and decentralized (sparse LQR at the plan's
+   design point, γ relative to ``J_c / nnz(F_c)``, see :class:`ClosedLoopConfig`). Each alive agent
+   takes the slot whose nominal initial state is nearest its own (optimal assignment); agents not in
+   the plan (newcomers) drift uncontrolled until the next plan.
+4. **Control.** Agent ``i`` in slot ``s`` applies ``u_i = ū_s,k − Σ_{j ∈ in(s)} F_sj (x_j − x̄_j,k)``
+   where ``x_s`` is its own state (agents know their own state) and ``x_j``, ``j ≠ s``, is the observer's
+   estimate assigned to slot ``j`` (optimal assignment of the extracted states to the nominal
+   ``x̄_k``, gated at ``association_gate`` m); a slot without an estimate contributes ``x̄_j,k`` (no
+   correction). For ``control="centralized"`` ``in(s)`` is every slot; for ``"localized"`` and
+   ``"decentralized"`` it is the sparsity pattern of the sparse gain — the agent reads nothing else.
+   ``perfect_information=True`` replaces the estimates by the true states of the agents in the slots.
+5. **Truth.** ``x⁺ = A x + B u + w``; deaths and births (scheduled times and/or Poisson rates).
+
+Every agent running its own PHD observer on the shared scan computes the same intensity as the one
+filter run here; the decentralized variant differs in what each agent *uses* (its in-neighbours).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Callable, Optional, Sequence
+
+import numpy as np
+
+from .control import IlqrSolution, RfsControlProblem, rfs_ilqr
+from .dynamics import cw_discrete
+from .metrics import linear_sum_assignment, ospa
+from .mixture import GaussianMixture
+from .phd import GmPhdFilter, PhdModel
+from .scenarios import PAPER_MEAN_MOTION, rotating_formation, star_points
+
+CONTROLS = ("centralized", "localized", "decentralized")
+
+
+@dataclass
+class ClosedLoopConfig:
+    """Settings of a closed-loop run (defaults: the paper's 12-agent star with one failure at
+    800 s, one newcomer at 1400 s, clutter and missed detections).
+
+    Relative γ of the sparse gains: ``γ = gamma_rel · J_c / nnz(F_c)`` of each plan's quadratized
+    LQR problem. The defaults are where :func:`rfswarm.pipeline.decentralize` finds the paper's
+    localized (≈30 % of the entries) and first block-diagonal gain on the 12-agent star
+    (``rfswarm reproduce``); carried over to every re-plan so that a plan costs two sparse-LQR solves,
+    not a γ path.
+    """
+
+    n_agents: int = 12
+    dt: float = 10.0
+    duration: float = 2400.0
+    mean_motion: float = PAPER_MEAN_MOTION
+    # events: scheduled times (s) and Poisson rates (per second, whole swarm)
+    death_times: tuple = (800.0,)
+    birth_times: tuple = (1400.0,)
+    death_rate: float = 0.0
+    birth_rate: float = 0.0
+    deploy_point: tuple = (0.0, -8.0, 0.0)
+    deploy_sigma: float = 0.5
+    spread: float = 1.0
+    # sensor
+    p_detection: float = 0.98
+    clutter_rate: float = 2.0
+    clutter_box: tuple = (20.0, 20.0, 20.0, 0.05, 0.05, 0.05)
+    measure_velocity: bool = True
+    sigma_position: float = 0.05
+    sigma_velocity: float = 5e-4
+    # truth process noise (per step standard deviations)
+    process_noise_position: float = 1e-4
+    process_noise_velocity: float = 1e-6
+    # observer
+    p_survival: float = 0.999
+    birth_weight: float = 0.02
+    maneuver_sigma: float = 2e-5
+    prune_threshold: float = 1e-5
+    merge_threshold: float = 4.0
+    max_components: int = 200
+    gate_probability: Optional[float] = 0.99999
+    # planner / controller
+    replan_horizon: float = 2400.0
+    confirm_steps: int = 8
+    association_gate: float = 3.0
+    sigma_pos_component: float = 0.5
+    sigma_vel_component: float = 0.005
+    control_weight: float = 1e9
+    alpha: float = 1.0
+    outer_radius: float = 5.0
+    inner_radius: float = 2.0
+    gamma_localized_rel: float = 10**-8.5
+    gamma_decentralized_rel: float = 10**-1.5
+    ilqr_max_iter: int = 100
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.duration / self.dt))
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class Plan:
+    """One plan: start step, nominal (X̄, Ū) over its horizon, the gain flown, its in-neighbour pattern."""
+
+    start: int
+    n_slots: int
+    X: np.ndarray
+    U: np.ndarray
+    F: np.ndarray
+    pattern: np.ndarray
+    desired_positions: np.ndarray  # (T+1, n, 3)
+    gamma: float
+    nnz_ratio: float
+    reason: str
+    solve_time: float
+
+    @property
+    def horizon(self) -> int:
+        return self.U.shape[0]
+
+
+@dataclass
+class ClosedLoopResult:
+    """Time series and per-agent metrics of one run (see :meth:`summary`)."""
+
+    control: str
+    seed: int
+    t: np.ndarray
+    cardinality_true: np.ndarray
+    cardinality_estimated: np.ndarray
+    n_extracted: np.ndarray
+    ospa_formation: np.ndarray
+    ospa_estimate: np.ndarray
+    delta_v: dict  # agent id -> m/s
+    positions: list  # per step: dict id -> (6,) true state
+    estimates: list  # per step: (n, 6) extracted
+    controls: list  # per step: dict id -> (3,) control applied
+    used_slots: list  # per step: dict id -> sorted slots whose information agent id used
+    plans: list
+    events: list
+    config: ClosedLoopConfig
+    wall_time: float
+
+    def summary(self) -> dict:
+        dv = np.array(list(self.delta_v.values())) if self.delta_v else np.zeros(0)
+        k_end = len(self.t) - 1
+        return {
+            "control": self.control,
+            "seed": self.seed,
+            "t": self.t.tolist(),
+            "cardinality_true": self.cardinality_true.tolist(),
+            "cardinality_estimated": self.cardinality_estimated.tolist(),
+            "n_extracted": self.n_extracted.tolist(),
+            "ospa_formation": self.ospa_formation.tolist(),
+            "ospa_estimate": self.ospa_estimate.tolist(),
+            "delta_v": {str(k): float(v) for k, v in self.delta_v.items()},
+            "delta_v_total": float(dv.sum()),
+            "delta_v_mean": float(dv.mean()) if dv.size else 0.0,
+            "ospa_formation_final": float(self.ospa_formation[k_end]),
+            "ospa_formation_mean": float(np.mean(self.ospa_formation)),
+            "ospa_estimate_mean": float(np.mean(self.ospa_estimate)),
+            "events": self.events,
+            "plans": [{"start_step": p.start, "t": p.start * self.config.dt, "agents": p.n_slots,
+                       "horizon_steps": p.horizon, "gamma": p.gamma, "nnz_ratio": p.nnz_ratio,
+                       "reason": p.reason, "solve_time_s": p.solve_time} for p in self.plans],
+            "wall_time_s": self.wall_time,
+        }
+
+
+def _observer_model(cfg: ClosedLoopConfig, A: np.ndarray, B: np.ndarray) -> PhdModel:
+    q = np.diag([cfg.process_noise_position**2] * 3 + [cfg.process_noise_velocity**2] * 3)
+    Qf = q + (cfg.maneuver_sigma**2) * (B @ B.T) + 1e-12 * np.eye(6)
+    if cfg.measure_velocity:
+        H = np.eye(6)
+        R = np.diag([cfg.sigma_position**2] * 3 + [cfg.sigma_velocity**2] * 3)
+    else:
+        H = np.hstack([np.eye(3), np.zeros((3, 3))])
+        R = np.diag([cfg.sigma_position**2] * 3)
+    dz = H.shape[0]
+    box = np.asarray(cfg.clutter_box[:dz], dtype=float)
+    vol = float(np.prod(2 * box))
+    kappa = cfg.clutter_rate / vol
+    bm = np.zeros((1, 6))
+    bm[0, :3] = cfg.deploy_point
+    bP = np.diag([max(cfg.deploy_sigma, 0.1) ** 2 * 4] * 3 + [0.01**2] * 3)[None]
+    birth = GaussianMixture(np.array([cfg.birth_weight]), bm, bP)
+    return PhdModel(A, Qf, H, R, p_survival=cfg.p_survival, p_detection=cfg.p_detection,
+                    clutter_intensity=kappa, birth=birth)
+
+
+def _desired(cfg: ClosedLoopConfig, n_slots: int, k0: int, T: int) -> tuple[list, np.ndarray]:
+    pts = star_points(n_slots, cfg.outer_radius, cfg.inner_radius)
+    P = np.diag([cfg.sigma_pos_component**2] * 3 + [cfg.sigma_vel_component**2] * 3)
+    covs = np.broadcast_to(P, (n_slots, 6, 6))
+    states = [rotating_formation(pts, cfg.mean_motion, (k0 + i) * cfg.dt) for i in range(T + 1)]
+    return [GaussianMixture(np.ones(n_slots), s, covs) for s in states], np.array([s[:, :3] for s in states])
+
+
+def plan_problem(cfg: ClosedLoopConfig, start: int, initial_states: np.ndarray) -> tuple[RfsControlProblem, np.ndarray]:
+    """The RFS control problem of a plan from ``initial_states`` (n, 6) at step ``start`` over
+    ``min(replan_horizon, remaining)`` steps, and the desired positions (T+1, n, 3)."""
+    A, B = cw_discrete(cfg.mean_motion, cfg.dt)
+    n = initial_states.shape[0]
+    T = min(int(round(cfg.replan_horizon / cfg.dt)), cfg.steps - start)
+    P = np.diag([cfg.sigma_pos_component**2] * 3 + [cfg.sigma_vel_component**2] * 3)
+    init = GaussianMixture(np.ones(n), initial_states, np.broadcast_to(P, (n, 6, 6)))
+    desired, dpos = _desired(cfg, n, start, T)
+    problem = RfsControlProblem(A=A, B=B, R=cfg.control_weight * np.eye(3), initial=init, desired=desired,
+                                alpha=cfg.alpha, Q=np.zeros((6, 6)), covariance="fixed", dt=cfg.dt,
+                                n=cfg.mean_motion)
+    return problem, dpos
+
+
+def make_plan(cfg: ClosedLoopConfig, control: str, start: int, initial_states: np.ndarray,
+              reason: str, solution: Optional[IlqrSolution] = None) -> Plan:
+    """Plan from ``initial_states`` (n, 6) at step ``start``: iLQR (warm-started by assignment) on
+    the desired formation for n agents, then the gain of ``control`` at the plan's design point.
+    ``solution``: a precomputed iLQR solution of the same problem (shared between controls)."""
+    from .pipeline import block_pattern, decentralize
+
+    t0 = time.perf_counter()
+    problem, dpos = plan_problem(cfg, start, initial_states)
+    sol = solution if solution is not None else rfs_ilqr(problem, max_iter=cfg.ilqr_max_iter)
+    F, gamma, ratio = _decentralize_rel(problem, sol, cfg, control, decentralize)
+    pat = block_pattern(F, 3, 6)
+    return Plan(start, initial_states.shape[0], sol.X, sol.U, F, pat, dpos, gamma, ratio, reason,
+                time.perf_counter() - t0)
+
+
+def agent_control(plan: Plan, slot: int, step: int, own_state: np.ndarray, slot_states: dict) -> tuple[np.ndarray, list]:
+    """Control of the agent in ``slot`` at plan step ``step``:
+    ``ū_s − Σ_{j ∈ in(s)} F_sj (x_j − x̄_j)`` with ``x_s = own_state`` and ``x_j = slot_states[j]``
+    (``x̄_j`` when absent). Reads ``slot_states`` only at the in-neighbours of ``slot``; returns the
+    control and the slots read."""
+    xbar = plan.X[step].reshape(-1, 6)
+    u = plan.U[step].reshape(-1, 3)[slot].copy()
+    nb = [int(j) for j in np.flatnonzero(plan.pattern[slot])]
+    for j in nb:
+        xj = own_state if j == slot else slot_states.get(j, xbar[j])
+        u -= plan.F[slot * 3:(slot + 1) * 3, j * 6:(j + 1) * 6] @ (xj - xbar[j])
+    return u, nb
+
+
+def _decentralize_rel(problem, sol, cfg, control, decentralize):
+    """(F, γ, nnz ratio) of the requested control at relative γ; falls back to the sparsest
+    stabilizing gain found if the requested one does not stabilize."""
+    first = decentralize(problem, gammas=[0.0], ilqr_solution=sol, simulate=False)
+    c0 = first.cases[0]
+    if control == "centralized":
+        return c0.F, 0.0, 1.0
+    scale = first.path.J_c / max(int(np.count_nonzero(first.path.F_c)), 1)
+    rels = [cfg.gamma_localized_rel]
+    if control == "decentralized":
+        rels.append(cfg.gamma_decentralized_rel)
+    dec = decentralize(problem, gammas=[0.0] + [r * scale for r in rels], ilqr_solution=sol, simulate=False)
+    want = dec.cases[-1]
+    if want.stability_margin > 0:
+        return want.F, want.gamma, want.nnz_ratio
+    ok = [c for c in dec.cases if c.stability_margin > 0]
+    best = min(ok, key=lambda c: c.nnz)
+    return best.F, best.gamma, best.nnz_ratio
+
+
+def _assign(rows: np.ndarray, cols: np.ndarray, gate: float) -> dict:
+    """Optimal assignment of points ``rows`` (a, 3) to ``cols`` (b, 3) on min(d, gate); pairs at
+    distance ≥ gate are dropped. Returns {row: col}."""
+    if rows.shape[0] == 0 or cols.shape[0] == 0:
+        return {}
+    D = np.linalg.norm(rows[:, None, :] - cols[None, :, :], axis=2)
+    C = np.minimum(D, gate)
+    if C.shape[0] <= C.shape[1]:
+        col = linear_sum_assignment(C)
+        pairs = {i: int(col[i]) for i in range(C.shape[0])}
+    else:
+        row = linear_sum_assignment(C.T)
+        pairs = {int(row[j]): j for j in range(C.shape[1])}
+    return {i: j for i, j in pairs.items() if D[i, j] < gate}
+
+
+def deployment(cfg: ClosedLoopConfig, rng: np.random.Generator) -> np.ndarray:
+    """Initial states (n, 6): positions uniform in ``[−spread, spread]³`` m, at rest (the paper's birth)."""
+    x0 = np.zeros((cfg.n_agents, 6))
+    x0[:, :3] = rng.uniform(-cfg.spread, cfg.spread, size=(cfg.n_agents, 3))
+    return x0
+
+
+def initial_solution(config: Optional[ClosedLoopConfig] = None, seed: int = 0) -> IlqrSolution:
+    """The iLQR solution of the k = 0 plan of ``seed`` (the same for every control)."""
+    cfg = config or ClosedLoopConfig()
+    x0 = deployment(cfg, np.random.default_rng(seed))
+    problem, _ = plan_problem(cfg, 0, x0)
+    return rfs_ilqr(problem, max_iter=cfg.ilqr_max_iter)
+
+
+def simulate(config: Optional[ClosedLoopConfig] = None, *, control: str = "decentralized", seed: int = 0,
+             perfect_information: bool = False, initial_solution: Optional[IlqrSolution] = None,
+             progress: Optional[Callable[[str], None]] = None) -> ClosedLoopResult:
+    """Run one closed loop (see the module docstring). ``initial_solution``: the iLQR solution of
+    the k = 0 plan (:func:`initial_solution`), shared by controls run on the same seed."""
+    cfg = config or ClosedLoopConfig()
+    if control not in CONTROLS:
+        raise ValueError(f"control: must be one of {CONTROLS}, got {control!r}")
+    if cfg.n_agents < 1:
+        raise ValueError("n_agents: must be >= 1")
+    say = progress or (lambda s: None)
+    wall0 = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    A, B = cw_discrete(cfg.mean_motion, cfg.dt)
+    T = cfg.steps
+    model = _observer_model(cfg, A, B)
+    H, R = model.H, model.R
+    dz = H.shape[0]
+    Lr = np.linalg.cholesky(R)
+    Lw = np.diag([cfg.process_noise_position] * 3 + [cfg.process_noise_velocity] * 3)
+    box = np.asarray(cfg.clutter_box[:dz], dtype=float)
+    # deployment: the known initial intensity (as in the paper: agents birthed at t = 0)
+    x0 = deployment(cfg, rng)
+    Pc = np.diag([cfg.sigma_pos_component**2] * 3 + [cfg.sigma_vel_component**2] * 3)
+    truth = {i: x0[i].copy() for i in range(cfg.n_agents)}
+    next_id = cfg.n_agents
+    filt = GmPhdFilter(model, prune_threshold=cfg.prune_threshold, merge_threshold=cfg.merge_threshold,
+                       max_components=cfg.max_components, gate_probability=cfg.gate_probability,
+                       initial=GaussianMixture(np.ones(cfg.n_agents), x0, np.broadcast_to(Pc, (cfg.n_agents, 6, 6))))
+    plan = make_plan(cfg, control, 0, x0, "initial", solution=initial_solution)
+    say(f"plan at t = 0: {plan.n_slots} agents, {plan.horizon} steps, γ = {plan.gamma:.3g} ({plan.solve_time:.1f} s)")
+    plans = [plan]
+    slot_of = {int(a): int(s) for a, s in _assign(x0[:, :3], plan.X[0].reshape(-1, 6)[:, :3], np.inf).items()}
+    death_steps = sorted(int(round(t / cfg.dt)) for t in cfg.death_times)
+    birth_steps = sorted(int(round(t / cfg.dt)) for t in cfg.birth_times)
+    events = []
+    series = {k: np.zeros(T + 1) for k in ("card_true", "card_est", "n_ext", "ospa_form", "ospa_est")}
+    delta_v = {i: 0.0 for i in truth}
+    positions, estimates, controls, used = [], [], [], []
+    mismatch_count = 0
+    offsets = None
+    for k in range(T + 1):
+        # 1. sensor
+        ids = sorted(truth)
+        X = np.array([truth[i] for i in ids]).reshape(-1, 6)
+        det = rng.random(len(ids)) < cfg.p_detection
+        Zd = X[det] @ H.T + rng.standard_normal((int(det.sum()), dz)) @ Lr.T
+        nc = rng.poisson(cfg.clutter_rate)
+        Zc = rng.uniform(-box, box, size=(nc, dz))
+        Z = np.vstack([Zd, Zc])
+        Z = Z[rng.permutation(Z.shape[0])]
+        # 2. observer (k = 0: the deployment intensity is the prior; update only)
+        if k > 0:
+            filt.predict(offsets=offsets)
+        filt.update(Z)
+        est = filt.extract()
+        series["card_true"][k] = len(ids)
+        series["card_est"][k] = filt.cardinality
+        series["n_ext"][k] = est.shape[0]
+        series["ospa_est"][k] = ospa(est[:, :3], X[:, :3], c=5.0, p=2.0)["ospa"]
+        kk = k - plan.start
+        series["ospa_form"][k] = ospa(X[:, :3], plan.desired_positions[min(kk, plan.horizon)], c=10.0, p=2.0)["ospa"]
+        positions.append({i: truth[i].copy() for i in ids})
+        estimates.append(est.copy())
+        if k == T:
+            break
+        # 3. planner
+        n_hat = est.shape[0]
+        mismatch_count = mismatch_count + 1 if n_hat != plan.n_slots else 0
+        reason = None
+        if mismatch_count >= cfg.confirm_steps and n_hat > 0:
+            reason = f"estimated agents {plan.n_slots} -> {n_hat}"
+        elif kk >= plan.horizon:
+            reason = "horizon"
+        if reason is not None:
+            plan = make_plan(cfg, control, k, est, reason)
+            plans.append(plan)
+            mismatch_count = 0
+            kk = 0
+            # each alive agent takes the slot nearest its own state
+            own = np.array([truth[i][:3] for i in ids]).reshape(-1, 3)
+            a = _assign(own, plan.X[0].reshape(-1, 6)[:, :3], np.inf)
+            slot_of = {ids[r]: int(c) for r, c in a.items()}
+            say(f"re-plan at t = {k * cfg.dt:.0f} s ({reason}): {plan.n_slots} agents, {plan.horizon} steps, "
+                f"γ = {plan.gamma:.3g} ({plan.solve_time:.1f} s)")
+        # 4. control
+        xbar = plan.X[kk].reshape(-1, 6)
+        ubar = plan.U[kk].reshape(-1, 3)
+        if perfect_information:
+            slot_state = {s: truth[a] for a, s in slot_of.items()}
+        else:
+            ae = _assign(est[:, :3], xbar[:, :3], cfg.association_gate)
+            slot_state = {s: est[e] for e, s in ae.items()}
+        u_all, used_k = {}, {}
+        for a in ids:
+            s = slot_of.get(a)
+            if s is None:  # not in the plan (a newcomer): uncontrolled until the next plan
+                u_all[a], used_k[a] = np.zeros(3), []
+                continue
+            u_all[a], used_k[a] = agent_control(plan, s, kk, truth[a], slot_state)
+        # the observer's known input: agents broadcast their commanded thrust; each component
+        # takes the command of the agent in the slot whose nominal position is nearest (within the
+        # association gate), B u_s (the nominal ū_s for a slot without an agent)
+        cm = filt.means
+        offsets = np.zeros_like(cm)
+        if cm.shape[0] and xbar.shape[0]:
+            u_slot = ubar.copy()
+            for a, s_ in slot_of.items():
+                if a in u_all:
+                    u_slot[s_] = u_all[a]
+            D = np.linalg.norm(cm[:, None, :3] - xbar[None, :, :3], axis=2)
+            near = np.argmin(D, axis=1)
+            ok = D[np.arange(cm.shape[0]), near] < cfg.association_gate
+            offsets[ok] = u_slot[near[ok]] @ B.T
+        controls.append({a: u_all[a].copy() for a in ids})
+        used.append(used_k)
+        # 5. truth
+        for a in ids:
+            truth[a] = A @ truth[a] + B @ u_all[a] + Lw @ rng.standard_normal(6)
+            delta_v[a] += float(np.linalg.norm(u_all[a])) * cfg.dt
+        n_death = death_steps.count(k + 1) + rng.poisson(cfg.death_rate * cfg.dt)
+        for _ in range(min(n_death, len(truth))):
+            victim = int(rng.choice(sorted(truth)))
+            del truth[victim]
+            slot_of.pop(victim, None)
+            events.append({"t": (k + 1) * cfg.dt, "step": k + 1, "event": "death", "agent": victim})
+            say(f"t = {(k + 1) * cfg.dt:.0f} s: agent {victim} fails")
+        n_birth = birth_steps.count(k + 1) + rng.poisson(cfg.birth_rate * cfg.dt)
+        for _ in range(n_birth):
+            xb = np.zeros(6)
+            xb[:3] = np.asarray(cfg.deploy_point) + cfg.deploy_sigma * rng.standard_normal(3)
+            truth[next_id] = xb
+            delta_v[next_id] = 0.0
+            events.append({"t": (k + 1) * cfg.dt, "step": k + 1, "event": "birth", "agent": next_id})
+            say(f"t = {(k + 1) * cfg.dt:.0f} s: agent {next_id} joins")
+            next_id += 1
+    t = np.arange(T + 1) * cfg.dt
+    return ClosedLoopResult(control, seed, t, series["card_true"], series["card_est"], series["n_ext"],
+                            series["ospa_form"], series["ospa_est"], delta_v, positions, estimates, controls,
+                            used, plans, events, cfg, time.perf_counter() - wall0)
+
+
+def simulate_cases(config: Optional[ClosedLoopConfig] = None, *, seed: int = 0,
+                   controls: Sequence[str] = CONTROLS, progress=None) -> dict:
+    """The three controls on the same seed (common random numbers: same deployment, noise, clutter
+    and events as long as the runs see the same draws; the k = 0 plan's iLQR is shared)."""
+    sol0 = initial_solution(config, seed)
+    return {c: simulate(config, control=c, seed=seed, initial_solution=sol0, progress=progress) for c in controls}
