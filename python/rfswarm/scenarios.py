@@ -9,6 +9,15 @@ import numpy as np
 from .control import RfsControlProblem
 from .dynamics import cw_discrete
 from .mixture import GaussianMixture
+from .targets import (  # noqa: F401  (multi-target scenarios for the GM-PHD observer)
+    TargetBirth,
+    TargetScenario,
+    TargetSpawn,
+    constant_velocity_3d,
+    simulate_targets,
+    vo_ma_linear_2d,
+    vo_ma_model,
+)
 
 #: mean motion of the paper's chief (rad/s), a circular orbit of about 405 km altitude
 PAPER_MEAN_MOTION = 0.00113
