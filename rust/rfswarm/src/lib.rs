@@ -50,6 +50,7 @@ pub mod kdtree;
 pub mod lyapunov;
 pub(crate) mod math;
 pub mod mixture;
+pub mod onboard;
 pub mod ospa;
 pub mod phd;
 pub(crate) mod small;

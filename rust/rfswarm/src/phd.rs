@@ -65,16 +65,16 @@ pub struct SpawnTerm {
 /// The linear-Gaussian GM-PHD model.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PhdModel {
-    dim_x: usize,
-    dim_z: usize,
-    f: Vec<f64>,
-    q: Vec<f64>,
-    h: Vec<f64>,
-    r: Vec<f64>,
-    p_survival: f64,
-    p_detection: f64,
-    birth: GaussianMixture,
-    spawn: Vec<SpawnTerm>,
+    pub(crate) dim_x: usize,
+    pub(crate) dim_z: usize,
+    pub(crate) f: Vec<f64>,
+    pub(crate) q: Vec<f64>,
+    pub(crate) h: Vec<f64>,
+    pub(crate) r: Vec<f64>,
+    pub(crate) p_survival: f64,
+    pub(crate) p_detection: f64,
+    pub(crate) birth: GaussianMixture,
+    pub(crate) spawn: Vec<SpawnTerm>,
 }
 
 /// Check that `m` (d×d) is symmetric positive semidefinite (eigenvalues ≥ −1e-12·scale).
@@ -281,7 +281,7 @@ where
 /// `out = A X Aᵀ + (Q + Qᵀ)/2` (all d×d row-major), exactly symmetric (the upper triangle is
 /// computed and mirrored); `tmp` d×d scratch.
 #[inline(always)]
-fn congruence<const D: usize>(
+pub(crate) fn congruence<const D: usize>(
     a: &[f64],
     x: &[f64],
     q: &[f64],
@@ -474,7 +474,7 @@ impl Prepared {
 /// values. Returns false if `S` is not positive definite.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn prepare_one<const DX: usize, const DZ: usize>(
+pub(crate) fn prepare_one<const DX: usize, const DZ: usize>(
     h: &[f64],
     r: &[f64],
     m: &[f64],
@@ -663,9 +663,58 @@ fn prepare(pred: &GaussianMixture, model: &PhdModel, gamma: f64) -> Result<Prepa
     }
 }
 
-/// `L⁻¹` of a lower-triangular `L` (d×d row-major), by forward substitution.
-fn lower_inverse(l: &[f64], d: usize) -> Vec<f64> {
-    let mut inv = vec![0.0; d * d];
+/// Moment-matched merge of the components `group` (ascending indices) of a mixture stored flat
+/// (`w`, `m` (·d), `p` (·d²)): writes the mean and covariance (with the spread-of-means term,
+/// exactly symmetric) and returns the total weight. All-zero weights give the unweighted average.
+pub(crate) fn merge_group(
+    d: usize,
+    group: &[usize],
+    w: &[f64],
+    m: &[f64],
+    p: &[f64],
+    mbar: &mut [f64],
+    pbar: &mut [f64],
+) -> f64 {
+    let dd = d * d;
+    let wsum: f64 = group.iter().map(|&i| w[i]).sum();
+    let coef = |i: usize| {
+        if wsum > 0.0 {
+            w[i] / wsum
+        } else {
+            1.0 / group.len() as f64
+        }
+    };
+    mbar[..d].fill(0.0);
+    for &i in group {
+        let c = coef(i);
+        for a in 0..d {
+            mbar[a] += c * m[i * d + a];
+        }
+    }
+    pbar[..dd].fill(0.0);
+    for &i in group {
+        let c = coef(i);
+        let (mi, pi) = (&m[i * d..(i + 1) * d], &p[i * dd..(i + 1) * dd]);
+        for a in 0..d {
+            let ea = mbar[a] - mi[a];
+            for b in 0..d {
+                pbar[a * d + b] += c * (pi[a * d + b] + ea * (mbar[b] - mi[b]));
+            }
+        }
+    }
+    for a in 0..d {
+        for b in (a + 1)..d {
+            let v = 0.5 * (pbar[a * d + b] + pbar[b * d + a]);
+            pbar[a * d + b] = v;
+            pbar[b * d + a] = v;
+        }
+    }
+    wsum
+}
+
+/// `L⁻¹` of a lower-triangular `L` (d×d row-major) into `inv`, by forward substitution.
+pub(crate) fn lower_inverse_into(l: &[f64], d: usize, inv: &mut [f64]) {
+    inv[..d * d].fill(0.0);
     for c in 0..d {
         inv[c * d + c] = 1.0 / l[c * d + c];
         for r in (c + 1)..d {
@@ -676,12 +725,11 @@ fn lower_inverse(l: &[f64], d: usize) -> Vec<f64> {
             inv[r * d + c] = v / l[r * d + r];
         }
     }
-    inv
 }
 
 /// Squared Mahalanobis distance `‖L⁻¹ (z − η)‖²` (`linv` = L⁻¹, lower, row-major).
 #[inline(always)]
-fn mahal2<const DZ: usize>(z: &[f64], eta: &[f64], linv: &[f64], dz: usize) -> f64 {
+pub(crate) fn mahal2<const DZ: usize>(z: &[f64], eta: &[f64], linv: &[f64], dz: usize) -> f64 {
     let dz = dsz::<DZ>(dz);
     let (z, eta, linv) = (&z[..dz], &eta[..dz], &linv[..dz * dz]);
     let mut acc = 0.0;
@@ -701,7 +749,11 @@ type Pairs = Vec<(u32, f64)>;
 /// One measurement's normalization: from the log numerators `lw` of its pairs and κ, the log
 /// denominator `ln(κ + Σ exp lw)` and the total detection weight `Σ w` of the measurement.
 #[inline]
-fn log_denominator(kappa: f64, mx_in: f64, sum_terms: impl Fn(f64) -> f64) -> (f64, f64) {
+pub(crate) fn log_denominator(
+    kappa: f64,
+    mx_in: f64,
+    sum_terms: impl Fn(f64) -> f64,
+) -> (f64, f64) {
     let lk = if kappa > 0.0 {
         ln(kappa)
     } else {
@@ -1072,33 +1124,40 @@ pub fn merge(mix: &GaussianMixture, threshold: f64) -> Result<GaussianMixture> {
     if n == 0 {
         return Ok(mix.clone());
     }
-    // one Cholesky factor per component
-    let facs = par_map(n, n * dd * d, |i| -> Result<(Vec<f64>, f64)> {
-        let p = mix.cov(i);
-        let mut lam = 0.0_f64;
-        let mut tr = 0.0;
-        for a in 0..d {
-            tr += p[a * d + a];
-            lam = lam.max((0..d).map(|b| p[a * d + b].abs()).sum());
+    // one Cholesky factor (stored as L⁻¹) per component, and its reach bound; chunked, in place
+    let mut linv = vec![0.0; n * dd];
+    let mut lam = vec![0.0; n];
+    for_chunks2(&mut linv, dd, &mut lam, 1, n * dd * d, |first, lc, wc| {
+        let mut l = vec![0.0; dd];
+        for (k, (li, lm)) in lc.chunks_mut(dd).zip(wc.iter_mut()).enumerate() {
+            let i = first + k;
+            let p = mix.cov(i);
+            let mut bound = 0.0_f64;
+            let mut tr = 0.0;
+            for a in 0..d {
+                tr += p[a * d + a];
+                bound = bound.max((0..d).map(|b| p[a * d + b].abs()).sum());
+            }
+            l.copy_from_slice(p);
+            cholesky::<0>(&mut l, d).ok_or_else(|| Error::NotPositiveDefinite {
+                arg: "intensity.covs".into(),
+                index: i,
+            })?;
+            lower_inverse_into(&l, d, li);
+            *lm = bound.min(tr);
         }
-        let mut l = p.to_vec();
-        cholesky::<0>(&mut l, d).ok_or_else(|| Error::NotPositiveDefinite {
-            arg: "intensity.covs".into(),
-            index: i,
-        })?;
-        Ok((lower_inverse(&l, d), lam.min(tr)))
-    });
-    let mut linv = Vec::with_capacity(n * dd);
-    let mut reach = Vec::with_capacity(n);
-    for f in facs {
-        let (l, lam) = f?;
-        linv.extend_from_slice(&l);
-        reach.push(if threshold.is_finite() {
-            sqrt(threshold * lam)
-        } else {
-            f64::INFINITY
-        });
-    }
+        Ok(())
+    })?;
+    let reach: Vec<f64> = lam
+        .iter()
+        .map(|&l| {
+            if threshold.is_finite() {
+                sqrt(threshold * l)
+            } else {
+                f64::INFINITY
+            }
+        })
+        .collect();
     let wts = mix.weights();
     let mut order: Vec<usize> = (0..n).collect();
     order.sort_by(|&a, &b| wts[b].total_cmp(&wts[a])); // stable: ties keep index order
@@ -1140,40 +1199,15 @@ pub fn merge(mix: &GaussianMixture, threshold: f64) -> Result<GaussianMixture> {
             }
         }
         group.sort_unstable();
-        let wsum: f64 = group.iter().map(|&i| wts[i]).sum();
-        // all-zero weights: an unweighted average (the weighted one is 0/0)
-        let coef = |i: usize| {
-            if wsum > 0.0 {
-                wts[i] / wsum
-            } else {
-                1.0 / group.len() as f64
-            }
-        };
-        mbar.fill(0.0);
-        for &i in &group {
-            let c = coef(i);
-            for a in 0..d {
-                mbar[a] += c * mix.mean(i)[a];
-            }
-        }
-        pbar.fill(0.0);
-        for &i in &group {
-            let c = coef(i);
-            let (mi, pi) = (mix.mean(i), mix.cov(i));
-            for a in 0..d {
-                let ea = mbar[a] - mi[a];
-                for b in 0..d {
-                    pbar[a * d + b] += c * (pi[a * d + b] + ea * (mbar[b] - mi[b]));
-                }
-            }
-        }
-        for a in 0..d {
-            for b in (a + 1)..d {
-                let v = 0.5 * (pbar[a * d + b] + pbar[b * d + a]);
-                pbar[a * d + b] = v;
-                pbar[b * d + a] = v;
-            }
-        }
+        let wsum = merge_group(
+            d,
+            &group,
+            wts,
+            mix.means(),
+            mix.covs(),
+            &mut mbar,
+            &mut pbar,
+        );
         for &i in &group {
             removed[i] = true;
             if let Some(t) = tree.as_mut() {

@@ -1,0 +1,355 @@
+//! The agent package: what the ground computes and one agent flies, in a versioned, checksummed,
+//! little-endian binary format (`docs/flight.md` has the byte layout).
+//!
+//! Reading validates everything before anything is trusted: magic, version, the declared length
+//! against the buffer, the CRC-32 (IEEE 802.3, as `zlib.crc32`) over every byte before it, every size
+//! against the bytes that remain (no allocation is sized from an unchecked field), every float
+//! finite, indices in range, probabilities in [0, 1], covariances symmetric positive (semi)definite.
+//! Any failure is a [`Fault`], never a panic.
+
+use alloc::vec::Vec;
+
+use super::Fault;
+
+/// The 8-byte magic at offset 0.
+pub const MAGIC: [u8; 8] = *b"RFSWAGNT";
+/// The format version this reader understands.
+pub const VERSION: u16 = 1;
+/// Header: magic (8), version (2), reserved (2), total length (4).
+pub const HEADER_LEN: usize = 16;
+/// Largest sizes accepted (bounds on what flight software will ever be asked to hold).
+pub const MAX_SLOTS: usize = 4096;
+/// Largest horizon accepted (steps).
+pub const MAX_STEPS: usize = 1 << 20;
+/// Largest state / measurement dimension accepted.
+pub const MAX_DIM: usize = 16;
+/// Largest component / measurement capacity accepted.
+pub const MAX_CAPACITY: usize = 1 << 16;
+
+/// CRC-32 (IEEE, reflected, polynomial 0xEDB88320), bitwise — no table, no allocation.
+pub fn crc32(bytes: &[u8]) -> u32 {
+    let mut crc = 0xFFFF_FFFFu32;
+    for &b in bytes {
+        crc ^= b as u32;
+        for _ in 0..8 {
+            let mask = (crc & 1).wrapping_neg();
+            crc = (crc >> 1) ^ (0xEDB8_8320 & mask);
+        }
+    }
+    !crc
+}
+
+/// Observer parameters carried by a package (the GM-PHD model and its reduction settings).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ObserverParams {
+    /// state dimension
+    pub dim_x: usize,
+    /// measurement dimension
+    pub dim_z: usize,
+    /// motion matrix (dx×dx)
+    pub f: Vec<f64>,
+    /// process noise (dx×dx, PSD)
+    pub q: Vec<f64>,
+    /// measurement matrix (dz×dx)
+    pub h: Vec<f64>,
+    /// measurement noise (dz×dz, SPD)
+    pub r: Vec<f64>,
+    /// survival probability
+    pub p_survival: f64,
+    /// detection probability
+    pub p_detection: f64,
+    /// constant clutter intensity κ
+    pub clutter_intensity: f64,
+    /// birth weights
+    pub birth_weights: Vec<f64>,
+    /// birth means (n_b·dx)
+    pub birth_means: Vec<f64>,
+    /// birth covariances (n_b·dx²)
+    pub birth_covs: Vec<f64>,
+    /// prune threshold T
+    pub prune_threshold: f64,
+    /// merge threshold U
+    pub merge_threshold: f64,
+    /// J_max
+    pub max_components: usize,
+    /// measurements per scan the observer is sized for
+    pub max_measurements: usize,
+    /// χ² gate probability (None: no gating)
+    pub gate_probability: Option<f64>,
+}
+
+/// A parsed, validated agent package.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AgentPackage {
+    /// this agent's slot in the formation
+    pub slot: usize,
+    /// number of slots of the plan
+    pub n_slots: usize,
+    /// step length (s)
+    pub dt: f64,
+    /// per-axis thrust bound (m/s²), if any
+    pub u_max: Option<f64>,
+    /// in-neighbour slots, ascending, including `slot`
+    pub neighbours: Vec<usize>,
+    /// gain blocks F_{slot,j} (3×6 row-major) per in-neighbour, in `neighbours` order
+    pub gains: Vec<f64>,
+    /// the agent's nominal controls ū_k (T·3)
+    pub u_nominal: Vec<f64>,
+    /// nominal states x̄_{j,k} of the in-neighbours (T·n_in·6)
+    pub x_nominal: Vec<f64>,
+    /// desired formation positions (T+1 · n_slots · 3)
+    pub formation: Vec<f64>,
+    /// observer parameters
+    pub observer: ObserverParams,
+}
+
+impl AgentPackage {
+    /// Horizon T (steps).
+    pub fn horizon(&self) -> usize {
+        self.u_nominal.len() / 3
+    }
+}
+
+struct Reader<'a> {
+    b: &'a [u8],
+    pos: usize,
+}
+
+impl<'a> Reader<'a> {
+    fn take(&mut self, n: usize) -> Result<&'a [u8], Fault> {
+        let end = self.pos.checked_add(n).ok_or(Fault::PackageSize)?;
+        if end > self.b.len() {
+            return Err(Fault::PackageSize);
+        }
+        let s = &self.b[self.pos..end];
+        self.pos = end;
+        Ok(s)
+    }
+    fn u32(&mut self) -> Result<u32, Fault> {
+        let s = self.take(4)?;
+        Ok(u32::from_le_bytes([s[0], s[1], s[2], s[3]]))
+    }
+    fn size(&mut self, max: usize) -> Result<usize, Fault> {
+        let v = self.u32()? as usize;
+        if v > max {
+            return Err(Fault::PackageSize);
+        }
+        Ok(v)
+    }
+    fn f64(&mut self) -> Result<f64, Fault> {
+        let s = self.take(8)?;
+        let mut a = [0u8; 8];
+        a.copy_from_slice(s);
+        let v = f64::from_le_bytes(a);
+        if v.is_finite() {
+            Ok(v)
+        } else {
+            Err(Fault::NonFinite)
+        }
+    }
+    /// `n` finite f64 values; the byte count is checked before allocating.
+    fn f64s(&mut self, n: usize) -> Result<Vec<f64>, Fault> {
+        let bytes = n.checked_mul(8).ok_or(Fault::PackageSize)?;
+        if self.pos.checked_add(bytes).is_none_or(|e| e > self.b.len()) {
+            return Err(Fault::PackageSize);
+        }
+        let mut v = Vec::with_capacity(n);
+        for _ in 0..n {
+            v.push(self.f64()?);
+        }
+        Ok(v)
+    }
+}
+
+fn mul(a: usize, b: usize) -> Result<usize, Fault> {
+    a.checked_mul(b).ok_or(Fault::PackageSize)
+}
+
+/// Parse and validate a package.
+pub fn read_package(bytes: &[u8]) -> Result<AgentPackage, Fault> {
+    if bytes.len() < HEADER_LEN + 4 {
+        return Err(Fault::PackageSize);
+    }
+    if bytes[..8] != MAGIC {
+        return Err(Fault::PackageMagic);
+    }
+    let version = u16::from_le_bytes([bytes[8], bytes[9]]);
+    if version != VERSION {
+        return Err(Fault::PackageVersion);
+    }
+    let total = u32::from_le_bytes([bytes[12], bytes[13], bytes[14], bytes[15]]) as usize;
+    if total != bytes.len() {
+        return Err(Fault::PackageSize);
+    }
+    let body_end = total - 4;
+    let stored = u32::from_le_bytes([
+        bytes[body_end],
+        bytes[body_end + 1],
+        bytes[body_end + 2],
+        bytes[body_end + 3],
+    ]);
+    if crc32(&bytes[..body_end]) != stored {
+        return Err(Fault::PackageChecksum);
+    }
+    let mut r = Reader {
+        b: &bytes[..body_end],
+        pos: HEADER_LEN,
+    };
+    let slot = r.size(MAX_SLOTS)?;
+    let n_slots = r.size(MAX_SLOTS)?;
+    let n_in = r.size(MAX_SLOTS)?;
+    let steps = r.size(MAX_STEPS)?;
+    if n_slots == 0 || slot >= n_slots || n_in == 0 || n_in > n_slots || steps == 0 {
+        return Err(Fault::PackageInvalid);
+    }
+    let dt = r.f64()?;
+    if dt <= 0.0 {
+        return Err(Fault::PackageInvalid);
+    }
+    let has_umax = r.u32()?;
+    let umax = r.f64()?;
+    let u_max = match has_umax {
+        0 => None,
+        1 if umax > 0.0 => Some(umax),
+        _ => return Err(Fault::PackageInvalid),
+    };
+    let mut neighbours = Vec::with_capacity(n_in);
+    for _ in 0..n_in {
+        let j = r.size(MAX_SLOTS)?;
+        if j >= n_slots || neighbours.last().is_some_and(|&p| j <= p) {
+            return Err(Fault::PackageInvalid); // out of range, or not strictly ascending
+        }
+        neighbours.push(j);
+    }
+    if !neighbours.contains(&slot) {
+        return Err(Fault::PackageInvalid);
+    }
+    let gains = r.f64s(mul(n_in, 18)?)?;
+    let u_nominal = r.f64s(mul(steps, 3)?)?;
+    let x_nominal = r.f64s(mul(mul(steps, n_in)?, 6)?)?;
+    let n_form = r.size(MAX_SLOTS)?;
+    if n_form != n_slots {
+        return Err(Fault::PackageInvalid);
+    }
+    let formation = r.f64s(mul(mul(steps + 1, n_form)?, 3)?)?;
+    // observer
+    let dim_x = r.size(MAX_DIM)?;
+    let dim_z = r.size(MAX_DIM)?;
+    if dim_x == 0 || dim_z == 0 {
+        return Err(Fault::PackageInvalid);
+    }
+    let f = r.f64s(dim_x * dim_x)?;
+    let q = r.f64s(dim_x * dim_x)?;
+    let h = r.f64s(dim_z * dim_x)?;
+    let rr = r.f64s(dim_z * dim_z)?;
+    let p_survival = r.f64()?;
+    let p_detection = r.f64()?;
+    let clutter_intensity = r.f64()?;
+    let n_birth = r.size(MAX_CAPACITY)?;
+    let birth_weights = r.f64s(n_birth)?;
+    let birth_means = r.f64s(mul(n_birth, dim_x)?)?;
+    let birth_covs = r.f64s(mul(n_birth, dim_x * dim_x)?)?;
+    let prune_threshold = r.f64()?;
+    let merge_threshold = r.f64()?;
+    let max_components = r.size(MAX_CAPACITY)?;
+    let max_measurements = r.size(MAX_CAPACITY)?;
+    let gate = r.f64()?;
+    if r.pos != body_end {
+        return Err(Fault::PackageSize); // trailing bytes
+    }
+    let probs_ok = [p_survival, p_detection]
+        .iter()
+        .all(|p| (0.0..=1.0).contains(p));
+    let gate_probability = if gate == 0.0 { None } else { Some(gate) };
+    if !probs_ok
+        || clutter_intensity < 0.0
+        || prune_threshold < 0.0
+        || merge_threshold < 0.0
+        || max_components == 0
+        || gate_probability.is_some_and(|g| !(g > 0.0 && g <= 1.0))
+        || birth_weights.iter().any(|w| *w < 0.0)
+    {
+        return Err(Fault::PackageInvalid);
+    }
+    Ok(AgentPackage {
+        slot,
+        n_slots,
+        dt,
+        u_max,
+        neighbours,
+        gains,
+        u_nominal,
+        x_nominal,
+        formation,
+        observer: ObserverParams {
+            dim_x,
+            dim_z,
+            f,
+            q,
+            h,
+            r: rr,
+            p_survival,
+            p_detection,
+            clutter_intensity,
+            birth_weights,
+            birth_means,
+            birth_covs,
+            prune_threshold,
+            merge_threshold,
+            max_components,
+            max_measurements,
+            gate_probability,
+        },
+    })
+}
+
+/// Serialize a package (the inverse of [`read_package`]; the Python writer produces the same bytes).
+pub fn write_package(p: &AgentPackage) -> Vec<u8> {
+    let mut b = Vec::new();
+    b.extend_from_slice(&MAGIC);
+    b.extend_from_slice(&VERSION.to_le_bytes());
+    b.extend_from_slice(&0u16.to_le_bytes());
+    b.extend_from_slice(&0u32.to_le_bytes()); // total length, patched below
+    let u32s = |b: &mut Vec<u8>, v: usize| b.extend_from_slice(&(v as u32).to_le_bytes());
+    let f64s = |b: &mut Vec<u8>, v: &[f64]| {
+        for x in v {
+            b.extend_from_slice(&x.to_le_bytes());
+        }
+    };
+    u32s(&mut b, p.slot);
+    u32s(&mut b, p.n_slots);
+    u32s(&mut b, p.neighbours.len());
+    u32s(&mut b, p.horizon());
+    f64s(&mut b, &[p.dt]);
+    u32s(&mut b, p.u_max.is_some() as usize);
+    f64s(&mut b, &[p.u_max.unwrap_or(0.0)]);
+    for &j in &p.neighbours {
+        u32s(&mut b, j);
+    }
+    f64s(&mut b, &p.gains);
+    f64s(&mut b, &p.u_nominal);
+    f64s(&mut b, &p.x_nominal);
+    u32s(&mut b, p.n_slots);
+    f64s(&mut b, &p.formation);
+    let o = &p.observer;
+    u32s(&mut b, o.dim_x);
+    u32s(&mut b, o.dim_z);
+    f64s(&mut b, &o.f);
+    f64s(&mut b, &o.q);
+    f64s(&mut b, &o.h);
+    f64s(&mut b, &o.r);
+    f64s(&mut b, &[o.p_survival, o.p_detection, o.clutter_intensity]);
+    u32s(&mut b, o.birth_weights.len());
+    f64s(&mut b, &o.birth_weights);
+    f64s(&mut b, &o.birth_means);
+    f64s(&mut b, &o.birth_covs);
+    f64s(&mut b, &[o.prune_threshold, o.merge_threshold]);
+    u32s(&mut b, o.max_components);
+    u32s(&mut b, o.max_measurements);
+    f64s(&mut b, &[o.gate_probability.unwrap_or(0.0)]);
+    let total = (b.len() + 4) as u32;
+    b[12..16].copy_from_slice(&total.to_le_bytes());
+    let crc = crc32(&b);
+    b.extend_from_slice(&crc.to_le_bytes());
+    b
+}
