@@ -13,6 +13,7 @@ from . import scenarios
 from .metrics import linear_sum_assignment, ospa
 from .phd import GmPhdFilter, PhdModel, SpawnTerm, uniform_clutter
 from . import phd
+from .flight import AgentController, OnboardObserver, export_agent_package, read_agent_package
 from .pipeline import DecentralizedSolution, decentralize
 from .solvers import dlqr, lqr, lqr_cost, solve_continuous_lyapunov, solve_discrete_lyapunov, solve_sylvester
 from .sparse import SparseGain, SparseLqrPath, sparse_lqr
@@ -50,6 +51,10 @@ __all__ = [
     "SpawnTerm",
     "uniform_clutter",
     "phd",
+    "AgentController",
+    "OnboardObserver",
+    "export_agent_package",
+    "read_agent_package",
     "decentralize",
     "DecentralizedSolution",
 ]

@@ -1223,6 +1223,238 @@ fn linear_sum_assignment(
     core(py.detach(|| rfswarm::linear_sum_assignment(&v, s[0], s[1])))
 }
 
+// ---------------------------------------------------------------------------------------------
+// On-board (flight-software) path
+
+fn fault(f: rfswarm::onboard::Fault) -> PyErr {
+    PyValueError::new_err(format!("{f} (fault code {})", f.code()))
+}
+
+fn package_bytes(b: &[u8]) -> PyResult<rfswarm::onboard::AgentPackage> {
+    rfswarm::onboard::read_package(b)
+        .map_err(|f| PyValueError::new_err(format!("package: {f} (fault code {})", f.code())))
+}
+
+/// Parse and validate an agent package; returns a dict of its fields.
+#[pyfunction]
+fn read_agent_package<'py>(
+    py: Python<'py>,
+    data: &[u8],
+) -> PyResult<Bound<'py, pyo3::types::PyDict>> {
+    use pyo3::types::PyDict;
+    let p = package_bytes(data)?;
+    let d = PyDict::new(py);
+    let t = p.horizon();
+    let n_in = p.neighbours.len();
+    d.set_item("slot", p.slot)?;
+    d.set_item("n_slots", p.n_slots)?;
+    d.set_item("dt", p.dt)?;
+    d.set_item("u_max", p.u_max)?;
+    d.set_item("neighbours", p.neighbours.clone())?;
+    d.set_item("gains", to_3d(py, p.gains.clone(), n_in, 3, 6)?)?;
+    d.set_item("u_nominal", to_2d(py, p.u_nominal.clone(), t, 3)?)?;
+    d.set_item("x_nominal", to_3d(py, p.x_nominal.clone(), t, n_in, 6)?)?;
+    d.set_item(
+        "formation",
+        to_3d(py, p.formation.clone(), t + 1, p.n_slots, 3)?,
+    )?;
+    let o = &p.observer;
+    let obs = PyDict::new(py);
+    obs.set_item("F", to_2d(py, o.f.clone(), o.dim_x, o.dim_x)?)?;
+    obs.set_item("Q", to_2d(py, o.q.clone(), o.dim_x, o.dim_x)?)?;
+    obs.set_item("H", to_2d(py, o.h.clone(), o.dim_z, o.dim_x)?)?;
+    obs.set_item("R", to_2d(py, o.r.clone(), o.dim_z, o.dim_z)?)?;
+    obs.set_item("p_survival", o.p_survival)?;
+    obs.set_item("p_detection", o.p_detection)?;
+    obs.set_item("clutter_intensity", o.clutter_intensity)?;
+    let nb = o.birth_weights.len();
+    obs.set_item(
+        "birth_weights",
+        PyArray1::from_vec(py, o.birth_weights.clone()),
+    )?;
+    obs.set_item(
+        "birth_means",
+        to_2d(py, o.birth_means.clone(), nb, o.dim_x)?,
+    )?;
+    obs.set_item(
+        "birth_covs",
+        to_3d(py, o.birth_covs.clone(), nb, o.dim_x, o.dim_x)?,
+    )?;
+    obs.set_item("prune_threshold", o.prune_threshold)?;
+    obs.set_item("merge_threshold", o.merge_threshold)?;
+    obs.set_item("max_components", o.max_components)?;
+    obs.set_item("max_measurements", o.max_measurements)?;
+    obs.set_item("gate_probability", o.gate_probability)?;
+    d.set_item("observer", obs)?;
+    Ok(d)
+}
+
+/// The on-board controller of one agent, loaded from a package.
+#[pyclass(module = "rfswarm._core", frozen)]
+struct AgentControllerCore {
+    inner: rfswarm::onboard::AgentController,
+}
+
+#[pymethods]
+impl AgentControllerCore {
+    #[new]
+    fn new(data: &[u8]) -> PyResult<Self> {
+        let p = package_bytes(data)?;
+        Ok(Self {
+            inner: rfswarm::onboard::AgentController::new(&p),
+        })
+    }
+
+    #[getter]
+    fn slot(&self) -> usize {
+        self.inner.slot()
+    }
+
+    #[getter]
+    fn neighbours(&self) -> Vec<usize> {
+        self.inner.neighbours().to_vec()
+    }
+
+    #[getter]
+    fn horizon(&self) -> usize {
+        self.inner.horizon()
+    }
+
+    /// u (3,) at step k from the own state (6,), in-neighbour states (n_in, 6), availability (n_in,).
+    fn control<'py>(
+        &self,
+        py: Python<'py>,
+        k: usize,
+        own: PyReadonlyArrayDyn<'py, f64>,
+        states: PyReadonlyArrayDyn<'py, f64>,
+        available: Vec<bool>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let (ov, os) = take("own", &own, 1)?;
+        if os != [6] {
+            return Err(PyValueError::new_err(format!(
+                "own: expected shape (6,), got {}",
+                shape_str(&os)
+            )));
+        }
+        let n_in = self.inner.neighbours().len();
+        let (sv, ss) = take("states", &states, 2)?;
+        if ss != [n_in, 6] {
+            return Err(PyValueError::new_err(format!(
+                "states: expected shape ({n_in}, 6), got {}",
+                shape_str(&ss)
+            )));
+        }
+        if available.len() != n_in {
+            return Err(PyValueError::new_err(format!(
+                "available: expected {n_in} values, got {}",
+                available.len()
+            )));
+        }
+        let own6: [f64; 6] = core::array::from_fn(|i| ov[i]);
+        let rows: Vec<[f64; 6]> = (0..n_in)
+            .map(|i| core::array::from_fn(|c| sv[i * 6 + c]))
+            .collect();
+        let u = self
+            .inner
+            .control(k, &own6, &rows, &available)
+            .map_err(fault)?;
+        Ok(PyArray1::from_vec(py, u.to_vec()).into_any())
+    }
+}
+
+/// The fixed-capacity on-board GM-PHD observer, from a package.
+#[pyclass(module = "rfswarm._core")]
+struct FixedPhdCore {
+    inner: rfswarm::onboard::FixedPhd,
+}
+
+#[pymethods]
+impl FixedPhdCore {
+    #[new]
+    fn new(data: &[u8]) -> PyResult<Self> {
+        let p = package_bytes(data)?;
+        Ok(Self {
+            inner: core(rfswarm::onboard::FixedPhd::from_params(&p.observer))?,
+        })
+    }
+
+    fn set_intensity(
+        &mut self,
+        weights: PyReadonlyArrayDyn<'_, f64>,
+        means: PyReadonlyArrayDyn<'_, f64>,
+        covs: PyReadonlyArrayDyn<'_, f64>,
+    ) -> PyResult<()> {
+        let mix = mixture("intensity", &weights, &means, &covs)?;
+        self.inner
+            .set_intensity(mix.weights(), mix.means(), mix.covs())
+            .map_err(fault)
+    }
+
+    /// One scan (predict, update, reduce); returns the scan report as a dict.
+    #[pyo3(signature = (z, predict = true))]
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        z: PyReadonlyArrayDyn<'py, f64>,
+        predict: bool,
+    ) -> PyResult<Bound<'py, pyo3::types::PyDict>> {
+        let zv = measurements(&z, self.inner.dim_z())?;
+        let rep = if predict {
+            self.inner.step(&zv)
+        } else {
+            self.inner.update(&zv)
+        }
+        .map_err(fault)?;
+        let d = pyo3::types::PyDict::new(py);
+        d.set_item("measurements_used", rep.measurements_used)?;
+        d.set_item("measurements_dropped", rep.measurements_dropped)?;
+        d.set_item("components", rep.components)?;
+        d.set_item("capacity_dropped", rep.capacity_dropped)?;
+        d.set_item("capacity_dropped_weight", rep.capacity_dropped_weight)?;
+        d.set_item("pruned_weight", rep.pruned_weight)?;
+        Ok(d)
+    }
+
+    fn intensity<'py>(&self, py: Python<'py>) -> PyResult<MixOut<'py>> {
+        let (n, d) = (self.inner.n_components(), self.inner.dim_x());
+        Ok((
+            PyArray1::from_vec(py, self.inner.weights().to_vec()).into_any(),
+            to_2d(py, self.inner.means().to_vec(), n, d)?,
+            to_3d(py, self.inner.covs().to_vec(), n, d, d)?,
+        ))
+    }
+
+    #[getter]
+    fn cardinality(&self) -> f64 {
+        self.inner.cardinality()
+    }
+
+    #[getter]
+    fn work_capacity(&self) -> usize {
+        self.inner.work_capacity()
+    }
+
+    fn extract<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let d = self.inner.dim_x();
+        let cap = self
+            .inner
+            .weights()
+            .iter()
+            .map(|w| (w + 0.5).floor().max(0.0) as usize)
+            .sum::<usize>();
+        let mut out = vec![0.0; cap.max(1) * d];
+        let n = self.inner.extract_into(&mut out).map_err(fault)?;
+        out.truncate(n * d);
+        to_2d(py, out, n, d)
+    }
+}
+
+/// CRC-32 (IEEE) as used by the package format.
+#[pyfunction]
+fn package_crc32(data: &[u8]) -> u32 {
+    rfswarm::onboard::crc32(data)
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
@@ -1261,5 +1493,9 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(chi2_quantile, m)?)?;
     m.add_function(wrap_pyfunction!(ospa, m)?)?;
     m.add_function(wrap_pyfunction!(linear_sum_assignment, m)?)?;
+    m.add_function(wrap_pyfunction!(read_agent_package, m)?)?;
+    m.add_function(wrap_pyfunction!(package_crc32, m)?)?;
+    m.add_class::<AgentControllerCore>()?;
+    m.add_class::<FixedPhdCore>()?;
     Ok(())
 }

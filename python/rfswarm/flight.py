@@ -1,0 +1,183 @@
+"""The flight-software profile from Python: write agent packages, and run the on-board code.
+
+:func:`export_agent_package` writes what the ground computes and one agent flies — its row of the
+sparse gain (in-neighbour blocks only), its nominal control schedule, its in-neighbours' nominal
+states, the desired formation and the observer's GM-PHD parameters — in the versioned, CRC-32
+checked little-endian format of ``docs/flight.md``. The Rust core (``rfswarm::onboard``), the C
+interface (``rust/rfswarm-ffi``) and :class:`AgentController` / :class:`OnboardObserver` here read
+the same bytes.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from pathlib import Path
+from typing import Optional, Union
+
+import numpy as np
+
+from . import _core
+from .mixture import GaussianMixture
+from .phd import PhdModel
+
+MAGIC = b"RFSWAGNT"
+VERSION = 1
+
+
+def _f64(a) -> bytes:
+    a = np.asarray(a, dtype=np.float64)
+    if not np.all(np.isfinite(a)):
+        raise ValueError("package: every number must be finite")
+    return a.astype("<f8").tobytes()
+
+
+def _plan_arrays(solution, case: str):
+    """(X̄ (T+1, N·6), Ū (T, N·3), F (N·3, N·6), formation positions (T+1, N, 3), dt, n) of a
+    decentralized solution (:func:`rfswarm.decentralize`) or a closed-loop plan."""
+    if hasattr(solution, "ilqr") and hasattr(solution, "named_cases"):
+        named = solution.named_cases()
+        if case not in named:
+            raise ValueError(f"case: must be one of {tuple(named)}, got {case!r}")
+        c = named[case]
+        if c is None:
+            raise ValueError(f"case: the solution has no {case!r} gain (none stabilizing on its γ path)")
+        prob = solution.problem
+        form = np.array([g.means[:, :3] for g in prob.desired])
+        return solution.ilqr.X, solution.ilqr.U, c.F, form, prob.dt, prob.n, prob
+    if hasattr(solution, "F") and hasattr(solution, "desired_positions"):
+        return solution.X, solution.U, solution.F, solution.desired_positions, None, None, None
+    raise TypeError("solution: expected a DecentralizedSolution (rfswarm.decentralize) or a closed-loop Plan")
+
+
+def export_agent_package(solution, slot: int, *, case: str = "decentralized", observer: Optional[PhdModel] = None,
+                         prune_threshold: float = 1e-5, merge_threshold: float = 4.0, max_components: int = 100,
+                         max_measurements: int = 50, gate_probability: Optional[float] = 0.99999,
+                         u_max: Optional[float] = None, dt: Optional[float] = None,
+                         path: Union[str, Path, None] = None) -> bytes:
+    """The agent package of ``slot`` (bytes; also written to ``path`` if given).
+
+    ``solution``: a :class:`~rfswarm.pipeline.DecentralizedSolution` (``case`` picks its
+    centralized / localized / decentralized gain) or a closed-loop ``Plan``. ``observer``: the
+    on-board GM-PHD model (constant clutter intensity, no spawn terms); default the closed-loop
+    observer of :class:`~rfswarm.closed_loop.ClosedLoopConfig` on the solution's CW dynamics.
+    ``u_max``: per-axis thrust bound (m/s²) the controller clamps to (None: no clamp).
+    """
+    X, U, F, form, sdt, n_mean, prob = _plan_arrays(solution, case)
+    X, U, F = (np.asarray(a, dtype=float) for a in (X, U, F))
+    T = U.shape[0]
+    N = F.shape[0] // 3
+    if F.shape != (3 * N, 6 * N) or X.shape != (T + 1, 6 * N) or U.shape != (T, 3 * N):
+        raise ValueError(f"solution: inconsistent shapes X {X.shape}, U {U.shape}, F {F.shape}")
+    if isinstance(slot, bool) or not isinstance(slot, (int, np.integer)) or not 0 <= slot < N:
+        raise ValueError(f"slot: must be an integer in [0, {N}), got {slot!r}")
+    slot = int(slot)
+    step = dt if dt is not None else sdt
+    if step is None:
+        raise ValueError("dt: required for a plan without a problem (the step length, s)")
+    if observer is None:
+        from .closed_loop import ClosedLoopConfig, _observer_model
+        from .dynamics import cw_discrete
+
+        cfg = ClosedLoopConfig()
+        A, B = cw_discrete(n_mean if n_mean is not None else cfg.mean_motion, step)
+        observer = _observer_model(cfg, A, B)
+    if not isinstance(observer, PhdModel):
+        raise TypeError(f"observer: expected a PhdModel, got {type(observer).__name__}")
+    if callable(observer.clutter_intensity):
+        raise ValueError("observer: the on-board observer takes a constant clutter intensity, not a callable")
+    if observer.spawn:
+        raise ValueError("observer: spawn terms are not part of the on-board observer")
+    if u_max is not None and not (np.isfinite(u_max) and u_max > 0):
+        raise ValueError(f"u_max: must be finite and > 0, got {u_max}")
+    blocks = np.abs(F[3 * slot:3 * slot + 3].reshape(3, N, 6)).sum(axis=(0, 2)) > 0
+    blocks[slot] = True
+    nb = np.flatnonzero(blocks)
+    gains = np.stack([F[3 * slot:3 * slot + 3, 6 * j:6 * j + 6] for j in nb])
+    u_nom = U[:, 3 * slot:3 * slot + 3]
+    x_nom = np.stack([X[:T, 6 * j:6 * j + 6] for j in nb], axis=1)  # (T, n_in, 6)
+    form = np.asarray(form, dtype=float)[:, :, :3]
+    if form.shape != (T + 1, N, 3):
+        raise ValueError(f"solution: formation of shape {form.shape}, expected {(T + 1, N, 3)}")
+    b = observer.birth
+    parts = [
+        struct.pack("<4I", slot, N, len(nb), T),
+        _f64([step]),
+        struct.pack("<I", 0 if u_max is None else 1),
+        _f64([0.0 if u_max is None else u_max]),
+        struct.pack(f"<{len(nb)}I", *map(int, nb)),
+        _f64(gains), _f64(u_nom), _f64(x_nom),
+        struct.pack("<I", N), _f64(form),
+        struct.pack("<2I", observer.dim_x, observer.dim_z),
+        _f64(observer.F), _f64(observer.Q), _f64(observer.H), _f64(observer.R),
+        _f64([observer.p_survival, observer.p_detection, observer._kappa]),
+        struct.pack("<I", b.n_components), _f64(b.weights), _f64(b.means), _f64(b.covs),
+        _f64([prune_threshold, merge_threshold]),
+        struct.pack("<2I", int(max_components), int(max_measurements)),
+        _f64([0.0 if gate_probability is None else gate_probability]),
+    ]
+    body = b"".join(parts)
+    total = 16 + len(body) + 4
+    head = MAGIC + struct.pack("<HHI", VERSION, 0, total)
+    data = head + body
+    data += struct.pack("<I", zlib.crc32(data) & 0xFFFFFFFF)
+    read_agent_package(data)  # the core validates what we wrote (SPD, ranges, ...)
+    if path is not None:
+        Path(path).write_bytes(data)
+    return data
+
+
+def read_agent_package(data: bytes) -> dict:
+    """Parse and validate a package with the Rust reader (ValueError naming the fault otherwise)."""
+    if isinstance(data, (str, Path)):
+        data = Path(data).read_bytes()
+    return _core.read_agent_package(bytes(data))
+
+
+class AgentController:
+    """The on-board controller of one agent (Rust ``rfswarm::onboard::AgentController``):
+    ``control(k, own, states, available)`` → u (3,), with ``states`` (n_in, 6) in the order of
+    ``neighbours`` (the own slot's row is ignored) and ``available`` (n_in,) booleans."""
+
+    def __init__(self, data: bytes):
+        self._core = _core.AgentControllerCore(bytes(data))
+
+    @property
+    def slot(self) -> int:
+        return self._core.slot
+
+    @property
+    def neighbours(self) -> list:
+        return self._core.neighbours
+
+    @property
+    def horizon(self) -> int:
+        return self._core.horizon
+
+    def control(self, k: int, own, states, available=None) -> np.ndarray:
+        st = np.ascontiguousarray(states, dtype=np.float64)
+        av = [True] * len(self.neighbours) if available is None else [bool(a) for a in available]
+        return self._core.control(int(k), np.ascontiguousarray(own, dtype=np.float64), st, av)
+
+
+class OnboardObserver:
+    """The fixed-capacity on-board GM-PHD observer of a package (Rust ``FixedPhd``)."""
+
+    def __init__(self, data: bytes, initial: Optional[GaussianMixture] = None):
+        self._core = _core.FixedPhdCore(bytes(data))
+        if initial is not None:
+            self._core.set_intensity(initial.weights, initial.means, initial.covs)
+
+    def step(self, Z, *, predict: bool = True) -> dict:
+        return self._core.step(np.ascontiguousarray(Z, dtype=np.float64), predict)
+
+    @property
+    def intensity(self) -> GaussianMixture:
+        return GaussianMixture._trusted(*self._core.intensity())
+
+    @property
+    def cardinality(self) -> float:
+        return self._core.cardinality
+
+    def extract(self) -> np.ndarray:
+        return self._core.extract()
