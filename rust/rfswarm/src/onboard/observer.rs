@@ -83,6 +83,7 @@ pub struct FixedPhd {
     wp: Vec<f64>,
     // merge
     linv: Vec<f64>,
+    reach2: Vec<f64>,
     order: Vec<usize>,
     removed: Vec<bool>,
     group: Vec<usize>,
@@ -180,6 +181,7 @@ impl FixedPhd {
             wm: vec![0.0; wcap * dx],
             wp: vec![0.0; wcap * dd],
             linv: vec![0.0; wcap * dd],
+            reach2: vec![0.0; wcap],
             order: vec![0; wcap],
             removed: vec![false; wcap],
             group: vec![0; wcap],
@@ -328,7 +330,13 @@ impl FixedPhd {
         let (hl, cl) = (dz + dz * dz + 2, dx * dz + dx * dx);
         let pd = self.model.p_detection;
         for j in 0..np {
-            let ok = prepare_one::<0, 0>(
+            let prep = match (dx, dz) {
+                (6, 3) => prepare_one::<6, 3>,
+                (6, 6) => prepare_one::<6, 6>,
+                (4, 2) => prepare_one::<4, 2>,
+                _ => prepare_one::<0, 0>,
+            };
+            let ok = prep(
                 &self.model.h,
                 &self.model.r,
                 &self.pm[j * dx..(j + 1) * dx],
@@ -369,7 +377,13 @@ impl FixedPhd {
             let mut n_in = 0usize;
             for j in 0..np {
                 let rec = &self.hot[j * hl..(j + 1) * hl];
-                let d2 = mahal2::<0>(zl, &rec[..dz], &rec[dz..dz + dz * dz], dz);
+                let (eta, li) = (&rec[..dz], &rec[dz..dz + dz * dz]);
+                let d2 = match dz {
+                    3 => mahal2::<3>(zl, eta, li, dz),
+                    2 => mahal2::<2>(zl, eta, li, dz),
+                    6 => mahal2::<6>(zl, eta, li, dz),
+                    _ => mahal2::<0>(zl, eta, li, dz),
+                };
                 let inside = d2 <= self.gamma;
                 self.ingate[j] = inside;
                 if inside {
@@ -530,7 +544,16 @@ impl FixedPhd {
     fn merge_work(&mut self, nw: usize) -> Result<usize, Fault> {
         let (d, dd) = (self.dx, self.dx * self.dx);
         for i in 0..nw {
-            self.tmp.copy_from_slice(&self.wp[i * dd..(i + 1) * dd]);
+            let p = &self.wp[i * dd..(i + 1) * dd];
+            // Euclidean pre-check: (m_i − m_j)ᵀ P_i⁻¹ (m_i − m_j) ≤ U implies
+            // ‖m_i − m_j‖² ≤ U λ_max(P_i) ≤ U min(trace, max row sum) — exact results, fewer solves
+            let (mut tr, mut rs) = (0.0_f64, 0.0_f64);
+            for a in 0..d {
+                tr += p[a * d + a];
+                rs = rs.max((0..d).map(|b| p[a * d + b].abs()).sum());
+            }
+            self.reach2[i] = self.merge_u * tr.min(rs);
+            self.tmp.copy_from_slice(p);
             if cholesky::<0>(&mut self.tmp, d).is_none() {
                 return Err(Fault::NotPositiveDefinite);
             }
@@ -554,8 +577,12 @@ impl FixedPhd {
                 if self.removed[i] {
                     continue;
                 }
-                let linv = &self.linv[i * dd..(i + 1) * dd];
                 let (mi, mj) = (&self.wm[i * d..(i + 1) * d], &self.wm[jh * d..(jh + 1) * d]);
+                let e2: f64 = mi.iter().zip(mj).map(|(a, b)| (a - b) * (a - b)).sum();
+                if e2 > self.reach2[i] && i != jh {
+                    continue;
+                }
+                let linv = &self.linv[i * dd..(i + 1) * dd];
                 let acc = match d {
                     6 => mahal2::<6>(mi, mj, linv, d),
                     4 => mahal2::<4>(mi, mj, linv, d),
