@@ -9,7 +9,7 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 use std::time::Instant;
 
-include!("../examples/onboard_common.rs");
+include!("../examples/common/onboard_setup.rs");
 
 fn max_over(runs: usize, mut f: impl FnMut()) -> (f64, f64, f64) {
     let mut t: Vec<f64> = (0..runs)

@@ -8,7 +8,7 @@
 //! The difference of the two totals divided by 1000 is the count per call (set-up cancels).
 //! Modes: `control`, `scan` (separated agents), `scan-dense` (one cluster, work set 400).
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
-include!("onboard_common.rs");
+include!("common/onboard_setup.rs");
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
