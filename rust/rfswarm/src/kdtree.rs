@@ -62,12 +62,24 @@ impl KdTree {
             removed: vec![false; n],
         };
         if n > 0 {
-            t.build(0, n, usize::MAX);
+            let mut lo = vec![f64::INFINITY; k];
+            let mut hi = vec![f64::NEG_INFINITY; k];
+            for p in 0..n {
+                for a in 0..k {
+                    let v = t.points[p * k + a];
+                    lo[a] = lo[a].min(v);
+                    hi[a] = hi[a].max(v);
+                }
+            }
+            t.build(0, n, usize::MAX, &lo, &hi);
         }
         t
     }
 
-    fn build(&mut self, start: usize, end: usize, parent: usize) -> usize {
+    /// Build the subtree over `perm[start..end]`. `lo`/`hi` bound its points (the parent's box cut
+    /// at the split: loose, used only to choose the split axis); the stored boxes are tight,
+    /// computed at the leaves and merged upwards, so no level rescans all of its points.
+    fn build(&mut self, start: usize, end: usize, parent: usize, lo: &[f64], hi: &[f64]) -> usize {
         let k = self.k;
         let id = self.nodes.len();
         self.nodes.push(Node {
@@ -79,30 +91,28 @@ impl KdTree {
             live: end - start,
         });
         self.parent.push(parent);
-        // bounding box
-        let mut lo = vec![f64::INFINITY; k];
-        let mut hi = vec![f64::NEG_INFINITY; k];
-        let mut reach = 0.0_f64;
-        for &p in &self.perm[start..end] {
-            for a in 0..k {
-                let v = self.points[p * k + a];
-                lo[a] = lo[a].min(v);
-                hi[a] = hi[a].max(v);
-            }
-            if !self.reach.is_empty() {
-                reach = reach.max(self.reach[p]);
-            }
-        }
-        self.nodes[id].reach = reach;
-        self.bbox.extend_from_slice(&lo);
-        self.bbox.extend_from_slice(&hi);
+        self.bbox.extend(core::iter::repeat_n(0.0, 2 * k));
         if end - start <= LEAF {
+            let mut blo = vec![f64::INFINITY; k];
+            let mut bhi = vec![f64::NEG_INFINITY; k];
+            let mut reach = 0.0_f64;
             for &p in &self.perm[start..end] {
+                for a in 0..k {
+                    let v = self.points[p * k + a];
+                    blo[a] = blo[a].min(v);
+                    bhi[a] = bhi[a].max(v);
+                }
+                if !self.reach.is_empty() {
+                    reach = reach.max(self.reach[p]);
+                }
                 self.leaf_of[p] = id;
             }
+            self.nodes[id].reach = reach;
+            self.bbox[2 * k * id..2 * k * id + k].copy_from_slice(&blo);
+            self.bbox[2 * k * id + k..2 * k * (id + 1)].copy_from_slice(&bhi);
             return id;
         }
-        // split on the widest axis at the median
+        // split on the widest axis of the (loose) box, at the median
         let mut axis = 0;
         let mut width = -1.0;
         for a in 0..k {
@@ -116,10 +126,22 @@ impl KdTree {
         self.perm[start..end].select_nth_unstable_by(mid - start, |&x, &y| {
             pts[x * k + axis].total_cmp(&pts[y * k + axis])
         });
-        let l = self.build(start, mid, id);
-        let r = self.build(mid, end, id);
+        let cut = self.points[self.perm[mid] * k + axis];
+        let mut hi_l = hi.to_vec();
+        hi_l[axis] = cut;
+        let mut lo_r = lo.to_vec();
+        lo_r[axis] = cut;
+        let l = self.build(start, mid, id, lo, &hi_l);
+        let r = self.build(mid, end, id, &lo_r, hi);
         self.nodes[id].left = l;
         self.nodes[id].right = r;
+        self.nodes[id].reach = self.nodes[l].reach.max(self.nodes[r].reach);
+        for a in 0..k {
+            let lo_v = self.bbox[2 * k * l + a].min(self.bbox[2 * k * r + a]);
+            let hi_v = self.bbox[2 * k * l + k + a].max(self.bbox[2 * k * r + k + a]);
+            self.bbox[2 * k * id + a] = lo_v;
+            self.bbox[2 * k * id + k + a] = hi_v;
+        }
         id
     }
 
