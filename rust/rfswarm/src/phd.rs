@@ -935,6 +935,27 @@ pub fn update(
     clutter: Clutter<'_>,
     opts: UpdateOptions,
 ) -> Result<Updated> {
+    let gamma = match opts.gate_probability {
+        None => f64::INFINITY,
+        Some(pg) => chi2_quantile(pg, model.dim_z)?,
+    };
+    update_gamma(pred, model, z, clutter, opts.prune_threshold, gamma)
+}
+
+/// [`update`] with the gate given as the χ² threshold `gamma` (∞: no gating), so that a filter
+/// computes the quantile once, not every scan.
+fn update_gamma(
+    pred: &GaussianMixture,
+    model: &PhdModel,
+    z: &[f64],
+    clutter: Clutter<'_>,
+    prune_threshold: Option<f64>,
+    gamma: f64,
+) -> Result<Updated> {
+    let opts = UpdateOptions {
+        gate_probability: None,
+        prune_threshold,
+    };
     let (dx, dz) = (model.dim_x, model.dim_z);
     if pred.dim() != dx {
         return Err(shape_err(
@@ -985,10 +1006,6 @@ pub fn update(
             ));
         }
     }
-    let gamma = match opts.gate_probability {
-        None => f64::INFINITY,
-        Some(pg) => chi2_quantile(pg, dz)?,
-    };
     let j = pred.n_components();
     let prep = prepare(pred, model, gamma)?;
     let use_tree = gamma.is_finite() && j * m >= TREE_GATE_MIN_PAIRS;
@@ -1274,6 +1291,7 @@ pub struct GmPhdFilter {
     merge_threshold: f64,
     max_components: usize,
     gate_probability: Option<f64>,
+    gamma: f64,
     intensity: GaussianMixture,
     pruned_weight: f64,
 }
@@ -1303,9 +1321,10 @@ impl GmPhdFilter {
         if max_components == 0 {
             return Err(invalid("max_components", "must be >= 1"));
         }
-        if let Some(p) = gate_probability {
-            chi2_quantile(p, model.dim_z)?;
-        }
+        let gamma = match gate_probability {
+            Some(p) => chi2_quantile(p, model.dim_z)?,
+            None => f64::INFINITY,
+        };
         let dx = model.dim_x;
         let intensity = match initial {
             Some(m) => {
@@ -1326,6 +1345,7 @@ impl GmPhdFilter {
             merge_threshold,
             max_components,
             gate_probability,
+            gamma,
             intensity,
             pruned_weight: 0.0,
         })
@@ -1334,6 +1354,10 @@ impl GmPhdFilter {
     /// The model.
     pub fn model(&self) -> &PhdModel {
         &self.model
+    }
+    /// The χ² gate probability (None: no gating).
+    pub fn gate_probability(&self) -> Option<f64> {
+        self.gate_probability
     }
     /// The current intensity.
     pub fn intensity(&self) -> &GaussianMixture {
@@ -1371,11 +1395,14 @@ impl GmPhdFilter {
     }
     /// Update with `z` (M·dz); with `reduce`, prune (fused), merge and cap.
     pub fn update(&mut self, z: &[f64], clutter: Clutter<'_>, reduce: bool) -> Result<()> {
-        let opts = UpdateOptions {
-            gate_probability: self.gate_probability,
-            prune_threshold: reduce.then_some(self.prune_threshold),
-        };
-        let up = update(&self.intensity, &self.model, z, clutter, opts)?;
+        let up = update_gamma(
+            &self.intensity,
+            &self.model,
+            z,
+            clutter,
+            reduce.then_some(self.prune_threshold),
+            self.gamma,
+        )?;
         if reduce {
             let merged = merge(&up.intensity, self.merge_threshold)?;
             let (capped, dropped) = cap(&merged, self.max_components);
