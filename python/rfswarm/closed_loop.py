@@ -6,17 +6,24 @@ One step k of :func:`simulate`:
 1. **Sensor.** Every alive agent is detected with probability ``p_detection``; a detection is its
    state (position and, by default, velocity — relative navigation by carrier-phase differential GNSS
    gives both) plus Gaussian noise; Poisson clutter, uniform over a box about the chief, is added.
-2. **Observer.** The GM-PHD filter (Rust core) updates the swarm intensity with the scan. Its motion
-   model is the CW dynamics with the true process noise plus a manoeuvre noise ``B (σ_a² I) Bᵀ`` that
-   covers the (unlabelled) agents' controls; births at the deployment point.
-3. **Planner** (receding horizon). The estimated number of agents ``N̂`` is the number of extracted
-   states. When ``N̂`` differs from the plan's agent count for ``confirm_steps`` consecutive scans, or
-   the plan runs out, the controller re-plans from the estimate: a new desired formation — the star
-   re-generated for ``N̂`` points, its rotation phase continued — and a warm-started iLQR on
-   ``min(replan_horizon, remaining)`` steps, quadratized and decentralized (sparse LQR at the plan's
-   design point, γ relative to ``J_c / nnz(F_c)``, see :class:`ClosedLoopConfig`). Each alive agent
-   takes the slot whose nominal initial state is nearest its own (optimal assignment); agents not in
-   the plan (newcomers) drift uncontrolled until the next plan.
+2. **Observer.** The GM-PHD filter (Rust core) updates the swarm intensity with the scan. Its prior is
+   the known deployment (to about the sensor's accuracy); its motion model is the CW dynamics with the
+   true process noise plus a small manoeuvre noise, and the *known input*: agents broadcast their
+   commanded thrust, and each component is predicted with ``B u_s`` of its slot (an extracted
+   component: the slot its estimate is assigned to; a light one — a missed agent's remnant, a
+   newcomer — the nearest slot without an observed agent). Births at the deployment point, and
+   measurement-driven births: a measurement no component explains seeds a light component, so a
+   lost agent is re-acquired within a scan or two.
+3. **Planner** (receding horizon). The estimated number of agents ``N̂`` is the most frequent
+   extracted count over the last ``confirm_steps`` scans (a missed detection or a clutter-born
+   estimate changes a single scan's count, not the mode). When ``N̂`` differs from the plan's agent
+   count, or the plan runs out, the controller re-plans from the ``N̂`` heaviest components of the
+   current intensity: a new desired formation — the star re-generated for ``N̂`` points, its
+   rotation phase continued — and a warm-started iLQR on ``min(replan_horizon, remaining)`` steps,
+   quadratized and decentralized (sparse LQR at the plan's design point, γ relative to
+   ``J_c / nnz(F_c)``, see :class:`ClosedLoopConfig`). Each alive agent takes the slot whose
+   nominal initial state is nearest its own (optimal assignment); agents not in the plan
+   (newcomers) drift uncontrolled until the next plan.
 4. **Control.** Agent ``i`` in slot ``s`` applies ``u_i = ū_s,k − Σ_{j ∈ in(s)} F_sj (x_j − x̄_j,k)``
    where ``x_s`` is its own state (agents know their own state) and ``x_j``, ``j ≠ s``, is the observer's
    estimate assigned to slot ``j`` (optimal assignment of the extracted states to the nominal
@@ -85,6 +92,9 @@ class ClosedLoopConfig:
     process_noise_velocity: float = 1e-6
     # observer
     p_survival: float = 0.999
+    adaptive_birth_weight: float = 0.01
+    initial_sigma_position: float = 0.1
+    initial_sigma_velocity: float = 1e-3
     birth_weight: float = 0.02
     maneuver_sigma: float = 2e-5
     prune_threshold: float = 1e-5
@@ -292,6 +302,31 @@ def _assign(rows: np.ndarray, cols: np.ndarray, gate: float) -> dict:
     return {i: j for i, j in pairs.items() if D[i, j] < gate}
 
 
+def _adaptive_birth(filt: GmPhdFilter, Z: np.ndarray, cfg: ClosedLoopConfig) -> None:
+    """Measurement-driven birth (after Ristic, Clark, Vo & Vo 2012): a measurement that no
+    component of weight > 0.2 explains (position within 5 σ_p and velocity within 5 σ_v of the
+    sensor) seeds a light component at the measured state, so that an agent the observer lost —
+    or one that joins away from the deployment point — is re-acquired within a scan or two. A
+    clutter measurement's seed is missed at the next scan and pruned."""
+    mix = filt.intensity
+    heavy = mix.weights > 0.2
+    M = mix.means[heavy]
+    dp = np.linalg.norm(Z[:, None, :3] - M[None, :, :3], axis=2) if M.shape[0] else np.full((Z.shape[0], 1), np.inf)
+    dv = np.linalg.norm(Z[:, None, 3:6] - M[None, :, 3:6], axis=2) if M.shape[0] else np.full((Z.shape[0], 1), np.inf)
+    explained = ((dp < 5 * cfg.sigma_position) & (dv < 5 * cfg.sigma_velocity)).any(axis=1)
+    new = Z[~explained]
+    if new.shape[0] == 0:
+        return
+    P = np.diag([(2 * cfg.sigma_position) ** 2] * 3 + [(2 * cfg.sigma_velocity) ** 2] * 3)
+    w = np.concatenate([mix.weights, np.full(new.shape[0], cfg.adaptive_birth_weight)])
+    m = np.vstack([mix.means, new])
+    c = np.concatenate([mix.covs, np.broadcast_to(P, (new.shape[0], 6, 6))])
+    if w.shape[0] > cfg.max_components:  # keep the observer's cap
+        keep = np.sort(np.argsort(-w, kind="stable")[:cfg.max_components])
+        w, m, c = w[keep], m[keep], c[keep]
+    filt.intensity = GaussianMixture(w, m, c)
+
+
 def deployment(cfg: ClosedLoopConfig, rng: np.random.Generator) -> np.ndarray:
     """Initial states (n, 6): positions uniform in ``[−spread, spread]³`` m, at rest (the paper's birth)."""
     x0 = np.zeros((cfg.n_agents, 6))
@@ -302,6 +337,8 @@ def deployment(cfg: ClosedLoopConfig, rng: np.random.Generator) -> np.ndarray:
 def initial_solution(config: Optional[ClosedLoopConfig] = None, seed: int = 0) -> IlqrSolution:
     """The iLQR solution of the k = 0 plan of ``seed`` (the same for every control)."""
     cfg = config or ClosedLoopConfig()
+    if cfg.n_agents < 1:
+        raise ValueError("n_agents: must be >= 1")
     x0 = deployment(cfg, np.random.default_rng(seed))
     problem, _ = plan_problem(cfg, 0, x0)
     return rfs_ilqr(problem, max_iter=cfg.ilqr_max_iter)
@@ -330,12 +367,16 @@ def simulate(config: Optional[ClosedLoopConfig] = None, *, control: str = "decen
     box = np.asarray(cfg.clutter_box[:dz], dtype=float)
     # deployment: the known initial intensity (as in the paper: agents birthed at t = 0)
     x0 = deployment(cfg, rng)
-    Pc = np.diag([cfg.sigma_pos_component**2] * 3 + [cfg.sigma_vel_component**2] * 3)
+    # the observer's prior: the deployment is known to the ground to about the sensor's accuracy
+    # (not the RFS cost's component covariance, which is a shape parameter of the formation cost and,
+    # at σ_p = 0.5 m, wider than the spacing of agents birthed in a 2 m cube — the first update would
+    # merge neighbours)
+    P0 = np.diag([cfg.initial_sigma_position**2] * 3 + [cfg.initial_sigma_velocity**2] * 3)
     truth = {i: x0[i].copy() for i in range(cfg.n_agents)}
     next_id = cfg.n_agents
     filt = GmPhdFilter(model, prune_threshold=cfg.prune_threshold, merge_threshold=cfg.merge_threshold,
                        max_components=cfg.max_components, gate_probability=cfg.gate_probability,
-                       initial=GaussianMixture(np.ones(cfg.n_agents), x0, np.broadcast_to(Pc, (cfg.n_agents, 6, 6))))
+                       initial=GaussianMixture(np.ones(cfg.n_agents), x0, np.broadcast_to(P0, (cfg.n_agents, 6, 6))))
     plan = make_plan(cfg, control, 0, x0, "initial", solution=initial_solution)
     say(f"plan at t = 0: {plan.n_slots} agents, {plan.horizon} steps, γ = {plan.gamma:.3g} ({plan.solve_time:.1f} s)")
     plans = [plan]
@@ -346,7 +387,7 @@ def simulate(config: Optional[ClosedLoopConfig] = None, *, control: str = "decen
     series = {k: np.zeros(T + 1) for k in ("card_true", "card_est", "n_ext", "ospa_form", "ospa_est")}
     delta_v = {i: 0.0 for i in truth}
     positions, estimates, controls, used = [], [], [], []
-    mismatch_count = 0
+    counts: list = []
     offsets = None
     for k in range(T + 1):
         # 1. sensor
@@ -362,6 +403,8 @@ def simulate(config: Optional[ClosedLoopConfig] = None, *, control: str = "decen
         if k > 0:
             filt.predict(offsets=offsets)
         filt.update(Z)
+        if cfg.adaptive_birth_weight > 0 and Z.shape[0] and cfg.measure_velocity:
+            _adaptive_birth(filt, Z, cfg)
         est = filt.extract()
         series["card_true"][k] = len(ids)
         series["card_est"][k] = filt.cardinality
@@ -374,17 +417,26 @@ def simulate(config: Optional[ClosedLoopConfig] = None, *, control: str = "decen
         if k == T:
             break
         # 3. planner
-        n_hat = est.shape[0]
-        mismatch_count = mismatch_count + 1 if n_hat != plan.n_slots else 0
+        # N̂: the most frequent extracted count over the last confirm_steps scans (a missed
+        # detection removes one agent from a single scan's extraction, a clutter-born estimate adds
+        # one; neither lasts), ties to the larger count
+        counts.append(est.shape[0])
+        window = counts[-cfg.confirm_steps:]
+        n_hat = max(set(window), key=lambda c: (window.count(c), c))
         reason = None
-        if mismatch_count >= cfg.confirm_steps and n_hat > 0:
+        if len(window) >= cfg.confirm_steps and n_hat != plan.n_slots and n_hat > 0:
             reason = f"estimated agents {plan.n_slots} -> {n_hat}"
         elif kk >= plan.horizon:
             reason = "horizon"
         if reason is not None:
-            plan = make_plan(cfg, control, k, est, reason)
+            # plan from the N̂ heaviest components of the current intensity (an agent missed in this
+            # very scan keeps a light component that extraction would skip)
+            w_now, m_now = filt.intensity.weights, filt.intensity.means
+            top = np.argsort(-w_now, kind="stable")[:n_hat]
+            start_states = m_now[np.sort(top)] if reason != "horizon" else est
+            plan = make_plan(cfg, control, k, start_states, reason)
             plans.append(plan)
-            mismatch_count = 0
+            counts = []
             kk = 0
             # each alive agent takes the slot nearest its own state
             own = np.array([truth[i][:3] for i in ids]).reshape(-1, 3)
@@ -395,10 +447,10 @@ def simulate(config: Optional[ClosedLoopConfig] = None, *, control: str = "decen
         # 4. control
         xbar = plan.X[kk].reshape(-1, 6)
         ubar = plan.U[kk].reshape(-1, 3)
+        ae = _assign(est[:, :3], xbar[:, :3], cfg.association_gate)
         if perfect_information:
             slot_state = {s: truth[a] for a, s in slot_of.items()}
         else:
-            ae = _assign(est[:, :3], xbar[:, :3], cfg.association_gate)
             slot_state = {s: est[e] for e, s in ae.items()}
         u_all, used_k = {}, {}
         for a in ids:
@@ -407,9 +459,12 @@ def simulate(config: Optional[ClosedLoopConfig] = None, *, control: str = "decen
                 u_all[a], used_k[a] = np.zeros(3), []
                 continue
             u_all[a], used_k[a] = agent_control(plan, s, kk, truth[a], slot_state)
-        # the observer's known input: agents broadcast their commanded thrust; each component
-        # takes the command of the agent in the slot whose nominal position is nearest (within the
-        # association gate), B u_s (the nominal ū_s for a slot without an agent)
+        # the observer's known input: agents broadcast their commanded thrust. Each component takes
+        # B u_s of the slot s that the one-to-one estimate assignment above gave its nearest extracted
+        # estimate (an extracted component is its own nearest, at distance 0); a component with no
+        # assigned estimate within the gate takes the slot whose nominal position is nearest.
+        # (Nearest-nominal alone confuses agents that are closer to each other than to their
+        # nominals — e.g. at birth in a 2 m cube — and a wrong command loses the track.)
         cm = filt.means
         offsets = np.zeros_like(cm)
         if cm.shape[0] and xbar.shape[0]:
@@ -417,10 +472,25 @@ def simulate(config: Optional[ClosedLoopConfig] = None, *, control: str = "decen
             for a, s_ in slot_of.items():
                 if a in u_all:
                     u_slot[s_] = u_all[a]
-            D = np.linalg.norm(cm[:, None, :3] - xbar[None, :, :3], axis=2)
-            near = np.argmin(D, axis=1)
-            ok = D[np.arange(cm.shape[0]), near] < cfg.association_gate
-            offsets[ok] = u_slot[near[ok]] @ B.T
+            comp_slot = np.full(cm.shape[0], -1)
+            for e, s_ in ae.items():  # extracted components: exactly their estimate's slot
+                hit = np.flatnonzero(np.all(cm == est[e], axis=1))
+                comp_slot[hit] = s_
+            rest = np.flatnonzero(comp_slot < 0)
+            if rest.size:
+                # the others (a missed agent's light remnant, a newborn): the nearest slot without
+                # an observed agent this scan, else the nearest slot
+                free = np.array(sorted(set(range(xbar.shape[0])) - set(ae.values())), dtype=int)
+                for pool in (free, np.arange(xbar.shape[0])):
+                    if rest.size == 0 or pool.size == 0:
+                        continue
+                    Dn = np.linalg.norm(cm[rest, None, :3] - xbar[pool][None, :, :3], axis=2)
+                    nn = np.argmin(Dn, axis=1)
+                    ok = Dn[np.arange(rest.size), nn] < cfg.association_gate
+                    comp_slot[rest[ok]] = pool[nn[ok]]
+                    rest = rest[~ok]
+            has = comp_slot >= 0
+            offsets[has] = u_slot[comp_slot[has]] @ B.T
         controls.append({a: u_all[a].copy() for a in ids})
         used.append(used_k)
         # 5. truth

@@ -89,3 +89,185 @@ def nnz_loss(ratios, losses, path, named=None):
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+# --- closed loop (``rfswarm closed-loop``) -------------------------------------------------------
+
+_EVENT_STYLE = {"death": ("C3", "agent fails"), "birth": ("C2", "agent joins")}
+
+
+def _events(ax, events):
+    """Vertical dashed lines at the deaths (red) and births (green); one legend entry per kind."""
+    seen = set()
+    for e in events or []:
+        color, label = _EVENT_STYLE.get(e["event"], ("0.5", e["event"]))
+        ax.axvline(e["t"], color=color, ls="--", lw=0.9, alpha=0.8,
+                   label=None if e["event"] in seen else label)
+        seen.add(e["event"])
+
+
+def closed_loop_ospa(t, ospa_formation, ospa_estimate, path, events=(), floor=1e-4):
+    """OSPA (p = 2) of the true agents to the desired formation (top, c = 10 m) and of the observer's
+    estimate to the true agents (bottom, c = 5 m) against time, one line per control
+    (``{control: series}``), with the events."""
+    plt = _plt()
+    fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for ax, data, lab in ((axes[0], ospa_formation, "OSPA to formation (m)"),
+                          (axes[1], ospa_estimate, "OSPA estimate vs truth (m)")):
+        for i, (name, y) in enumerate(data.items()):
+            ax.semilogy(t, np.maximum(np.asarray(y, float), floor), lw=1.2, ls=["-", "--", ":"][i % 3], label=name)
+        _events(ax, events)
+        ax.set_ylabel(lab)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(fontsize=8)
+    axes[1].set_xlabel("time (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def closed_loop_cardinality(t, cardinality_true, cardinality_estimated, path, events=(), n_extracted=None):
+    """True number of agents, the observer's expected number Σw (``{control: series}``) and,
+    optionally, the number of extracted states (the planner's N̂) against time."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8, 3.6))
+    ax.step(t, cardinality_true, where="post", color="k", lw=2, label="true")
+    for i, (name, y) in enumerate(cardinality_estimated.items()):
+        ax.plot(t, y, lw=1, ls=["-", "--", ":"][i % 3], label=f"estimated Σw ({name})")
+    if n_extracted is not None:
+        ax.step(t, n_extracted, where="post", color="C4", lw=0.8, alpha=0.8, label="extracted (N̂)")
+    _events(ax, events)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("number of agents")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _snapshot_steps(result):
+    T = len(result.t) - 1
+    deaths = [e["step"] for e in result.events if e["event"] == "death"]
+    births = [e["step"] for e in result.events if e["event"] == "birth"]
+    ks = [0, max(deaths[0] - 1, 0) if deaths else T // 3, (births[-1] + T) // 2 if births else 2 * T // 3, T]
+    return sorted(set(min(max(k, 0), T) for k in ks))
+
+
+def closed_loop_snapshots(result, path, steps=None, title=""):
+    """x–y positions of the true agents (dots; newcomers as stars), the observer's extracted states
+    (circles) and the desired formation of the plan in force (crosses) at a few steps (default: the
+    start, just before the first failure, halfway from the last newcomer to the end, the end)."""
+    plt = _plt()
+    steps = _snapshot_steps(result) if steps is None else list(steps)
+    born = {e["agent"] for e in result.events if e["event"] == "birth"}
+    dying = {e["agent"] for e in result.events if e["event"] == "death"}
+    fig, axes = plt.subplots(1, len(steps), figsize=(3.6 * len(steps), 4.2), sharex=True, sharey=True,
+                             squeeze=False)
+    axes = axes[0]
+    cfg = result.config
+    lim = 1.25 * max(cfg.outer_radius, abs(cfg.deploy_point[1]) if len(cfg.deploy_point) > 1 else 0, 1.0)
+    for ax, k in zip(axes, steps):
+        plan = [p for p in result.plans if p.start <= k][-1]
+        d = plan.desired_positions[min(k - plan.start, plan.horizon)]
+        ax.plot(d[:, 0], d[:, 1], "kx", ms=7, label="desired")
+        E = result.estimates[k]
+        if E.shape[0]:
+            ax.plot(E[:, 0], E[:, 1], "o", mfc="none", mec="C1", ms=8, label="estimated")
+        pos = result.positions[k]
+        for a, x in pos.items():
+            mk, col = ("*", "C2") if a in born else (".", "C3" if a in dying else "C0")
+            ax.plot(x[0], x[1], mk, color=col, ms=11 if mk == "*" else 8)
+        ax.set_title(f"t = {result.t[k]:.0f} s: {len(pos)} agents, N̂ = {E.shape[0]}", fontsize=9)
+        ax.set_xlabel("x radial (m)")
+        ax.set_xlim(-lim, lim)
+        ax.set_ylim(-lim, lim)
+        ax.locator_params(nbins=5)
+        ax.set_aspect("equal")
+        ax.grid(True, alpha=0.3)
+    axes[0].set_ylabel("y along-track (m)")
+    axes[0].legend(fontsize=7, loc="upper left")
+    fig.suptitle(f"{title}  (dots: agents; red: fails later; green stars: newcomers)".strip(), fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def delta_v_per_agent(delta_v, path, events=()):
+    """Grouped bars of the Δv (m/s) of each agent, one bar per control (``{control: {id: dv}}``);
+    agents that fail are marked †, newcomers +."""
+    plt = _plt()
+    ids = sorted({int(a) for dv in delta_v.values() for a in dv})
+    died = {int(e["agent"]) for e in events or [] if e["event"] == "death"}
+    born = {int(e["agent"]) for e in events or [] if e["event"] == "birth"}
+    names = list(delta_v)
+    w = 0.8 / max(len(names), 1)
+    fig, ax = plt.subplots(figsize=(max(6, 0.55 * len(ids) + 2), 3.6))
+    x = np.arange(len(ids))
+    for i, name in enumerate(names):
+        dv = {int(a): float(v) for a, v in delta_v[name].items()}
+        ax.bar(x + (i - (len(names) - 1) / 2) * w, [dv.get(a, 0.0) for a in ids], w, label=name)
+    ax.set_xticks(x, [f"{a}{'†' if a in died else ''}{'+' if a in born else ''}" for a in ids])
+    ax.set_xlabel("agent († fails, + joins)")
+    ax.set_ylabel("Δv (m/s)")
+    ax.grid(True, axis="y", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def mc_ospa_band(series, path, events=(), n_runs=None, floor=1e-4):
+    """Monte Carlo, per control (``{control: MonteCarloResult.series[control]}``): mean ± one standard
+    deviation over runs of the formation OSPA (top, linear), its median with the 5–95 % band (middle,
+    log scale, clipped at ``floor``; drawn when the series has percentiles) and the mean ± std of the
+    cardinality error Σw − N (bottom)."""
+    plt = _plt()
+    pct = all("ospa_formation_median" in s for s in series.values())
+    fig, axes = plt.subplots(3 if pct else 2, 1, figsize=(8, 8.4 if pct else 6), sharex=True)
+    for i, (name, s) in enumerate(series.items()):
+        t = np.asarray(s["t"])
+        col = f"C{i}"
+        for ax, key in ((axes[0], "ospa_formation"), (axes[-1], "cardinality_error")):
+            m, sd = np.asarray(s[f"{key}_mean"]), np.asarray(s[f"{key}_std"])
+            ax.plot(t, m, lw=1.2, color=col, ls=["-", "--", ":"][i % 3], label=name)
+            ax.fill_between(t, m - sd, m + sd, color=col, alpha=0.12, lw=0)
+        if pct:
+            med = np.maximum(np.asarray(s["ospa_formation_median"]), floor)
+            axes[1].semilogy(t, med, lw=1.2, color=col, ls=["-", "--", ":"][i % 3], label=name)
+            axes[1].fill_between(t, np.maximum(s["ospa_formation_p05"], floor), np.maximum(s["ospa_formation_p95"], floor),
+                                 color=col, alpha=0.12, lw=0)
+    for ax in axes:
+        _events(ax, events)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].set_ylabel("OSPA to formation (m)\nmean ± std")
+    if pct:
+        axes[1].set_ylabel("OSPA to formation (m)\nmedian, 5–95 %")
+    axes[-1].set_ylabel("Σw − true count\nmean ± std")
+    axes[-1].set_xlabel("time (s)")
+    axes[0].legend(fontsize=8)
+    axes[0].set_title(f"{n_runs} runs" if n_runs else "", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def mc_boxplots(runs, controls, path):
+    """Monte Carlo: box plots over runs of the total Δv and of the final formation OSPA (log
+    scale) per control; ``runs``: the per-run records of :class:`rfswarm.montecarlo.MonteCarloResult`."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.8))
+    dv = [[r["controls"][c]["delta_v_total"] for r in runs] for c in controls]
+    fo = [[max(r["controls"][c]["ospa_formation_final"], 1e-6) for r in runs] for c in controls]
+    axes[0].boxplot(dv)
+    axes[0].set_ylabel("total Δv (m/s)")
+    axes[1].boxplot(fo)
+    axes[1].set_yscale("log")
+    axes[1].set_ylabel("final OSPA to formation (m)")
+    for ax in axes:
+        ax.set_xticks(range(1, len(controls) + 1), list(controls))
+        ax.grid(True, axis="y", which="both", alpha=0.3)
+    fig.suptitle(f"{len(runs)} runs", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
