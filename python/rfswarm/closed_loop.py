@@ -39,9 +39,8 @@ filter run here; the decentralized variant differs in what each agent *uses* (it
 
 from __future__ import annotations
 
-import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import Callable, Optional, Sequence
 
 import numpy as np
