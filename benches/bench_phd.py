@@ -40,9 +40,15 @@ from __future__ import annotations
 
 import os
 
+import sys
+
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "VECLIB_MAXIMUM_THREADS",
              "RAYON_NUM_THREADS"):
     os.environ[_var] = "1"
+# rfswarm's own threads (rayon) may be raised with --rayon-threads N; the Python baselines stay on one
+# BLAS thread (parsed here because the variable must be set before rfswarm is imported)
+if "--rayon-threads" in sys.argv:
+    os.environ["RAYON_NUM_THREADS"] = sys.argv[sys.argv.index("--rayon-threads") + 1]
 
 import argparse  # noqa: E402
 import datetime  # noqa: E402
@@ -234,6 +240,8 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="sizes 10 100, 20 scans")
     ap.add_argument("--skip-stonesoup", action="store_true")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--rayon-threads", type=int, default=1,
+                    help="rfswarm's worker threads (default 1; the baselines always use one BLAS thread)")
     ap.add_argument("--out", type=Path, default=Path("/tmp/rfswarm_bench_phd.json"))
     args = ap.parse_args(argv)
     sizes = args.sizes or ([10, 100] if args.quick else [10, 100, 1000])
@@ -297,7 +305,7 @@ def main(argv=None):
           f"time = median over scans after the first {WARMUP}; OSPA c = {OSPA_C:g} m, p = {OSPA_P:g}, positions; "
           f"gate P_G = {GATE_P} (γ = {chi2.ppf(GATE_P, 3):.3f}) for all three; T = {PRUNE_T:g}, U = {MERGE_U:g}, "
           f"J_max = 2N + 100; rfswarm = NumPy to within {agree:.1e} relative on every scan; "
-          f"BLAS and rayon threads = 1; numpy {np.__version__}, Stone Soup {ss_version}, "
+          f"BLAS threads = 1, rayon threads = {os.environ['RAYON_NUM_THREADS']}; numpy {np.__version__}, Stone Soup {ss_version}, "
           f"{platform.processor() or platform.machine()}"
           + ("" if HAVE_RFSWARM else "\nrfswarm.GmPhdFilter is not available in this build: rfswarm not run"))
 
