@@ -23,7 +23,7 @@ use crate::error::{Error, Result, check_finite, check_len, invalid, shape_err};
 use crate::kdtree::KdTree;
 use crate::math::{LN_2PI, exp, floor, ln, sqrt};
 use crate::mixture::{GaussianMixture, check_spd, check_symmetric};
-use crate::small::{cholesky, dsz};
+use crate::small::{cholesky, dsz, lower_inverse};
 use crate::stats::chi2_quantile;
 
 /// Below this many component–measurement pairs, gating scans all pairs (the tree costs more).
@@ -537,18 +537,7 @@ pub(crate) fn prepare_one<const DX: usize, const DZ: usize>(
     let Some(logdet) = cholesky::<DZ>(s, dz) else {
         return false;
     };
-    // L⁻¹ (lower), by forward substitution column by column
-    linv.fill(0.0);
-    for c in 0..dz {
-        linv[c * dz + c] = 1.0 / s[c * dz + c];
-        for rr in (c + 1)..dz {
-            let mut v = 0.0;
-            for k in c..rr {
-                v -= s[rr * dz + k] * linv[k * dz + c];
-            }
-            linv[rr * dz + c] = v / s[rr * dz + rr];
-        }
-    }
+    lower_inverse::<DZ>(s, dz, linv);
     tail[0] = if wpd > 0.0 {
         ln(wpd) - 0.5 * logdet - 0.5 * dz as f64 * LN_2PI
     } else {
@@ -710,21 +699,6 @@ pub(crate) fn merge_group(
         }
     }
     wsum
-}
-
-/// `L⁻¹` of a lower-triangular `L` (d×d row-major) into `inv`, by forward substitution.
-pub(crate) fn lower_inverse_into(l: &[f64], d: usize, inv: &mut [f64]) {
-    inv[..d * d].fill(0.0);
-    for c in 0..d {
-        inv[c * d + c] = 1.0 / l[c * d + c];
-        for r in (c + 1)..d {
-            let mut v = 0.0;
-            for k in c..r {
-                v -= l[r * d + k] * inv[k * d + c];
-            }
-            inv[r * d + c] = v / l[r * d + r];
-        }
-    }
 }
 
 /// Squared Mahalanobis distance `‖L⁻¹ (z − η)‖²` (`linv` = L⁻¹, lower, row-major).
@@ -1160,7 +1134,7 @@ pub fn merge(mix: &GaussianMixture, threshold: f64) -> Result<GaussianMixture> {
                 arg: "intensity.covs".into(),
                 index: i,
             })?;
-            lower_inverse_into(&l, d, li);
+            lower_inverse::<0>(&l, d, li);
             *lm = bound.min(tr);
         }
         Ok(())

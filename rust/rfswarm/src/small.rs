@@ -56,19 +56,8 @@ pub(crate) fn spd_inverse<const D: usize>(
 ) -> Option<f64> {
     let d = dsz::<D>(d);
     let logdet = cholesky::<D>(s, d)?;
-    // work ← L⁻¹ (lower triangular), by forward substitution column by column
     let w = &mut work[..d * d];
-    w.fill(0.0);
-    for c in 0..d {
-        w[c * d + c] = 1.0 / s[c * d + c];
-        for r in (c + 1)..d {
-            let mut v = 0.0;
-            for k in c..r {
-                v -= s[r * d + k] * w[k * d + c];
-            }
-            w[r * d + c] = v / s[r * d + r];
-        }
-    }
+    lower_inverse::<D>(s, d, w);
     // S⁻¹ = L⁻ᵀ L⁻¹
     for r in 0..d {
         for c in r..d {
@@ -81,6 +70,25 @@ pub(crate) fn spd_inverse<const D: usize>(
         }
     }
     Some(logdet)
+}
+
+/// `inv ← L⁻¹` of a lower-triangular row-major d×d `L` (strict upper triangle of `inv` zeroed), by
+/// forward substitution column by column.
+#[inline]
+pub(crate) fn lower_inverse<const D: usize>(l: &[f64], d: usize, inv: &mut [f64]) {
+    let d = dsz::<D>(d);
+    let (l, inv) = (&l[..d * d], &mut inv[..d * d]);
+    inv.fill(0.0);
+    for c in 0..d {
+        inv[c * d + c] = 1.0 / l[c * d + c];
+        for r in (c + 1)..d {
+            let mut v = 0.0;
+            for k in c..r {
+                v -= l[r * d + k] * inv[k * d + c];
+            }
+            inv[r * d + c] = v / l[r * d + r];
+        }
+    }
 }
 
 /// `y = M x` for row-major d×d `M`.

@@ -23,10 +23,8 @@ use alloc::vec::Vec;
 use super::{Fault, ObserverParams};
 use crate::math::{LN_2PI, exp, floor, ln};
 use crate::mixture::GaussianMixture;
-use crate::phd::{
-    PhdModel, congruence, log_denominator, lower_inverse_into, mahal2, merge_group, prepare_one,
-};
-use crate::small::cholesky;
+use crate::phd::{PhdModel, congruence, log_denominator, mahal2, merge_group, prepare_one};
+use crate::small::{cholesky, lower_inverse};
 use crate::stats::chi2_quantile;
 
 /// What one scan did.
@@ -557,7 +555,7 @@ impl FixedPhd {
             if cholesky::<0>(&mut self.tmp, d).is_none() {
                 return Err(Fault::NotPositiveDefinite);
             }
-            lower_inverse_into(&self.tmp, d, &mut self.linv[i * dd..(i + 1) * dd]);
+            lower_inverse::<0>(&self.tmp, d, &mut self.linv[i * dd..(i + 1) * dd]);
         }
         let ww = &self.ww;
         let order = &mut self.order[..nw];
