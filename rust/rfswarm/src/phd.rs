@@ -926,10 +926,6 @@ fn update_gamma(
     prune_threshold: Option<f64>,
     gamma: f64,
 ) -> Result<Updated> {
-    let opts = UpdateOptions {
-        gate_probability: None,
-        prune_threshold,
-    };
     let (dx, dz) = (model.dim_x, model.dim_z);
     if pred.dim() != dx {
         return Err(shape_err(
@@ -972,7 +968,7 @@ fn update_gamma(
             }
         }
     }
-    if let Some(t) = opts.prune_threshold {
+    if let Some(t) = prune_threshold {
         if !(t.is_finite() && t >= 0.0) {
             return Err(invalid(
                 "prune_threshold",
@@ -987,16 +983,15 @@ fn update_gamma(
         Clutter::Constant(k) => k,
         Clutter::PerMeasurement(k) => k[l],
     };
-    let pr = opts.prune_threshold;
     let pairs = match (dz, use_tree) {
-        (1, false) => pairs_plain::<1>(&prep, z, gamma, &kappa, pr),
-        (2, false) => pairs_plain::<2>(&prep, z, gamma, &kappa, pr),
-        (3, false) => pairs_plain::<3>(&prep, z, gamma, &kappa, pr),
-        (_, false) => pairs_plain::<0>(&prep, z, gamma, &kappa, pr),
-        (1, true) => pairs_tree::<1>(&prep, z, gamma, &kappa, pr),
-        (2, true) => pairs_tree::<2>(&prep, z, gamma, &kappa, pr),
-        (3, true) => pairs_tree::<3>(&prep, z, gamma, &kappa, pr),
-        (_, true) => pairs_tree::<0>(&prep, z, gamma, &kappa, pr),
+        (1, false) => pairs_plain::<1>(&prep, z, gamma, &kappa, prune_threshold),
+        (2, false) => pairs_plain::<2>(&prep, z, gamma, &kappa, prune_threshold),
+        (3, false) => pairs_plain::<3>(&prep, z, gamma, &kappa, prune_threshold),
+        (_, false) => pairs_plain::<0>(&prep, z, gamma, &kappa, prune_threshold),
+        (1, true) => pairs_tree::<1>(&prep, z, gamma, &kappa, prune_threshold),
+        (2, true) => pairs_tree::<2>(&prep, z, gamma, &kappa, prune_threshold),
+        (3, true) => pairs_tree::<3>(&prep, z, gamma, &kappa, prune_threshold),
+        (_, true) => pairs_tree::<0>(&prep, z, gamma, &kappa, prune_threshold),
     };
     let mut pruned_weight = 0.0;
     // missed detections
@@ -1006,7 +1001,7 @@ fn update_gamma(
     let keep_missed: Vec<usize> = (0..j)
         .filter(|&i| {
             let w = q * pw[i];
-            match pr {
+            match prune_threshold {
                 Some(t) if w <= t => {
                     pruned_weight += w;
                     false
