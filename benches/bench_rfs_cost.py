@@ -1,10 +1,11 @@
 """RFS cost (value; value + gradient + Hessian w.r.t. the means of f): rfswarm's Rust core vs the
 vectorized NumPy baseline (tests/reference/rfs_cost_vectorized.py), side by side in one run.
 
-    python benches/bench_rfs_cost.py [--json PATH] [--sizes 12 100 300] [--repeat 7]
+    python benches/bench_rfs_cost.py [--json PATH] [--sizes 12 100 300] [--repeat 7] [--rayon-threads N]
 
-BLAS is pinned to one thread before NumPy is imported, so the baseline is single-threaded like the
-core's kernels. Results are checked to agree (value, gradient, Hessian, 1e-8 norm-relative) before
+BLAS and rayon are pinned to one thread before NumPy and rfswarm are imported, so both sides are
+single-threaded; ``--rayon-threads N`` lets the core's row-parallel kernel use N threads (the
+baseline stays on one BLAS thread). Results are checked to agree (value, gradient, Hessian, 1e-8 norm-relative) before
 anything is timed. Each timing is the best of ``--repeat`` runs of an auto-ranged loop (at least
 0.2 s per run); the median over the runs is reported in the JSON as well.
 """
@@ -13,14 +14,18 @@ from __future__ import annotations
 
 import os
 
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+import sys
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "RAYON_NUM_THREADS"):
     os.environ[_var] = "1"
+# parsed here: the variable must be set before rfswarm is imported
+if "--rayon-threads" in sys.argv:
+    os.environ["RAYON_NUM_THREADS"] = sys.argv[sys.argv.index("--rayon-threads") + 1]
 
 import argparse  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
 import statistics  # noqa: E402
-import sys  # noqa: E402
 import timeit  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -75,6 +80,8 @@ def main(argv=None):
     ap.add_argument("--json", type=Path, help="write the results to this file")
     ap.add_argument("--sizes", type=int, nargs="+", default=[12, 100, 300])
     ap.add_argument("--repeat", type=int, default=7)
+    ap.add_argument("--rayon-threads", type=int, default=1,
+                    help="threads of the core's kernel (read before import; the baseline stays on one)")
     args = ap.parse_args(argv)
 
     rows = []
@@ -115,12 +122,12 @@ def main(argv=None):
         print(f"| {r['N']} | {r['covariances']} | {r['derivatives']} | {r['rust_ms']:.4g} | "
               f"{r['numpy_ms']:.4g} | {r['ratio']:.1f} |")
     print(f"\nratio = numpy_ms / rust_ms (best of {args.repeat}); d = {D}, alpha = {ALPHA}, "
-          f"BLAS threads = 1, numpy {np.__version__}, {platform.processor() or platform.machine()}")
+          f"BLAS threads = 1, rayon threads = {os.environ['RAYON_NUM_THREADS']}, numpy {np.__version__}, {platform.processor() or platform.machine()}")
 
     if args.json:
         meta = dict(numpy=np.__version__, python=platform.python_version(),
                     machine=platform.machine(), d=D, alpha=ALPHA, repeat=args.repeat,
-                    blas_threads=1, rfswarm=getattr(rfswarm, "__version__", None))
+                    blas_threads=1, rayon_threads=int(os.environ['RAYON_NUM_THREADS']), rfswarm=getattr(rfswarm, "__version__", None))
         args.json.write_text(json.dumps(dict(meta=meta, results=rows), indent=2) + "\n")
 
 

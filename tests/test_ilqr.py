@@ -183,9 +183,12 @@ FULL_CASES = {
 @pytest.mark.parametrize("case", sorted(FULL_CASES))
 def test_cost_history_nonincreasing_and_consistent(case, warm_start):
     p = FULL_CASES[case]()
-    sol = rfswarm.rfs_ilqr(p, warm_start=warm_start)
+    # From a zero warm start the 3-agent star first crawls along the flat L2² landscape and needs
+    # ~100 iterations (97 or 106, depending on the last bits of the exponentials), right at the
+    # default cap; this test is about monotone decrease and consistency, so it allows 300.
+    sol = rfswarm.rfs_ilqr(p, warm_start=warm_start, max_iter=300)
     h = np.asarray(sol.cost_history)
-    assert sol.converged
+    assert sol.converged, (sol.iterations, h[-5:])
     assert h.ndim == 1 and 1 <= len(h) <= sol.iterations + 1
     assert np.all(np.isfinite(h))
     assert np.all(np.diff(h) <= 0.0), h

@@ -19,7 +19,7 @@ use alloc::vec;
 use alloc::vec::Vec;
 
 use crate::error::{Error, Result, check_finite, invalid, shape_err};
-use crate::math::{LN_2PI, exp, ln};
+use crate::math::{LN_2PI, cpu_has_avx2, exp, exp_in_place, ln};
 use crate::mixture::GaussianMixture;
 use crate::small::{dot, dsz, matvec, spd_inverse};
 
@@ -73,6 +73,24 @@ impl PairFactors {
     fn get(&self, p: usize, dd: usize) -> (&[f64], f64) {
         let p = if self.shared { 0 } else { p };
         (&self.inv[p * dd..(p + 1) * dd], self.lognorm[p])
+    }
+}
+
+/// Per-row work space of the shared-factor kernel: `s = S⁻¹(m_i − m_j)` and the exponent (then the
+/// coefficient) of every pair of a row, and the row's rank-one sums.
+struct Scratch {
+    s: Vec<f64>,
+    e: Vec<f64>,
+    rank1: Vec<f64>,
+}
+
+impl Scratch {
+    fn new(pairs: usize, d: usize) -> Self {
+        Self {
+            s: vec![0.0; pairs * d],
+            e: vec![0.0; pairs],
+            rank1: vec![0.0; d * d],
+        }
     }
 }
 
@@ -468,12 +486,35 @@ impl RfsCost {
         let grad = &mut grad[..if want_g { n } else { 0 }];
         let hess = &mut hess[..if want_h { n * n } else { 0 }];
         let mut rows = vec![0.0; jf];
+        let wide = cpu_has_avx2();
         #[cfg(feature = "parallel")]
         {
             let work = jf * (jf + self.gw.len()) * if want_h { 4 } else { 1 };
             if work >= PARALLEL_MIN_PAIRS && rayon::current_num_threads() > 1 {
                 use rayon::prelude::*;
-                if want_h {
+                if self.is_shared() {
+                    let init = || Scratch::new(jf.max(self.gw.len()), d);
+                    if want_h {
+                        rows.par_iter_mut()
+                            .zip(grad.par_chunks_mut(d))
+                            .zip(hess.par_chunks_mut(d * n))
+                            .enumerate()
+                            .for_each_init(init, |sc, (i, ((v, g), h))| {
+                                *v = self.row_shared::<D>(i, fm, Some(g), Some(h), sc, wide)
+                            });
+                    } else if want_g {
+                        rows.par_iter_mut()
+                            .zip(grad.par_chunks_mut(d))
+                            .enumerate()
+                            .for_each_init(init, |sc, (i, (v, g))| {
+                                *v = self.row_shared::<D>(i, fm, Some(g), None, sc, wide)
+                            });
+                    } else {
+                        rows.par_iter_mut().enumerate().for_each_init(init, |sc, (i, v)| {
+                            *v = self.row_shared::<D>(i, fm, None, None, sc, wide)
+                        });
+                    }
+                } else if want_h {
                     rows.par_iter_mut()
                         .zip(grad.par_chunks_mut(d))
                         .zip(hess.par_chunks_mut(d * n))
@@ -492,6 +533,11 @@ impl RfsCost {
                 return self.l2 * self.gg_value + rows.iter().sum::<f64>();
             }
         }
+        let mut scratch = if self.is_shared() {
+            Some(Scratch::new(jf.max(self.gw.len()), d))
+        } else {
+            None
+        };
         for i in 0..jf {
             let g = if want_g {
                 Some(&mut grad[i * d..(i + 1) * d])
@@ -503,9 +549,236 @@ impl RfsCost {
             } else {
                 None
             };
-            rows[i] = self.row::<D>(i, fm, g, h);
+            rows[i] = match scratch.as_mut() {
+                Some(sc) => self.row_shared::<D>(i, fm, g, h, sc, wide),
+                None => self.row::<D>(i, fm, g, h),
+            };
         }
         self.l2 * self.gg_value + rows.iter().sum::<f64>()
+    }
+
+    /// Both pair families share one factor (all covariances of `f` equal, all of `g` equal: the
+    /// paper's case).
+    #[inline]
+    fn is_shared(&self) -> bool {
+        self.ff.shared && self.fg.shared
+    }
+
+    /// Row i when both families share their factor: the same sums as [`RfsCost::row`], in two
+    /// passes per family — first every pair's `s = S⁻¹(m_i − m_j)` and exponent, then one
+    /// vectorized exponential over the row, then the accumulation. The off-diagonal Hessian block
+    /// `c (S⁻¹ − s sᵀ)` is written straight from the shared `S⁻¹`.
+    ///
+    /// `wide`: run the 256-bit (AVX2) build of the same code; the caller has checked the CPU
+    /// ([`cpu_has_avx2`]). The arithmetic is the same operation by operation (no FMA contraction),
+    /// only the vector width differs.
+    #[inline]
+    fn row_shared<const D: usize>(
+        &self,
+        i: usize,
+        fm: &[f64],
+        grad_i: Option<&mut [f64]>,
+        hrow: Option<&mut [f64]>,
+        sc: &mut Scratch,
+        wide: bool,
+    ) -> f64 {
+        #[cfg(all(feature = "std", target_arch = "x86_64"))]
+        if wide {
+            // SAFETY: `wide` is only true when `cpu_has_avx2()` reported AVX2 on this CPU, the
+            // one requirement of a `#[target_feature(enable = "avx2")]` function.
+            #[allow(unsafe_code)]
+            return unsafe { self.row_shared_avx2::<D>(i, fm, grad_i, hrow, sc) };
+        }
+        let _ = wide;
+        self.row_shared_body::<D>(i, fm, grad_i, hrow, sc)
+    }
+
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    #[target_feature(enable = "avx2")]
+    fn row_shared_avx2<const D: usize>(
+        &self,
+        i: usize,
+        fm: &[f64],
+        grad_i: Option<&mut [f64]>,
+        hrow: Option<&mut [f64]>,
+        sc: &mut Scratch,
+    ) -> f64 {
+        self.row_shared_body::<D>(i, fm, grad_i, hrow, sc)
+    }
+
+    #[inline(always)]
+    fn row_shared_body<const D: usize>(
+        &self,
+        i: usize,
+        fm: &[f64],
+        grad_i: Option<&mut [f64]>,
+        hrow: Option<&mut [f64]>,
+        sc: &mut Scratch,
+    ) -> f64 {
+        let d = dsz::<D>(self.dim);
+        let dd = d * d;
+        let jf = self.fw.len();
+        let jg = self.gw.len();
+        let n = jf * d;
+        let want_g = grad_i.is_some();
+        let want_h = hrow.is_some();
+        let mut hrow = hrow;
+        let wi = self.fw[i];
+        let mi = &fm[i * d..i * d + d];
+        let lam = self.l2;
+        let mut gacc = [0.0_f64; 16];
+        let mut gacc_v = vec![0.0; if d > 16 { d } else { 0 }];
+        let gacc: &mut [f64] = if d > 16 {
+            &mut gacc_v[..]
+        } else {
+            &mut gacc[..d]
+        };
+        // Σ c s sᵀ of both families (upper triangle) and Σ c of each, for the diagonal block
+        let rank1 = &mut sc.rank1[..dd];
+        rank1.fill(0.0);
+        let (inv_ff, ln_ff) = self.ff.get(0, dd);
+        let mut value = lam * wi * wi * exp(ln_ff);
+        let mut c_ff = 0.0;
+
+        // ---- f–f pairs (i, j), j ≠ i (absent when λ = 0) ----
+        if lam == 0.0 {
+            if let Some(h) = hrow.as_deref_mut() {
+                h[..d * n].fill(0.0);
+            }
+        } else {
+            // value only: each pair once (j > i); with derivatives row i needs every j ≠ i
+            let j0 = if want_g || want_h { 0 } else { i + 1 };
+            let (sb, eb) = (&mut sc.s[..jf * d], &mut sc.e[..jf]);
+            for j in j0..jf {
+                let mj = &fm[j * d..j * d + d];
+                let s = &mut sb[j * d..j * d + d];
+                let mut diff = [0.0_f64; 16];
+                let mut diff_v = vec![0.0; if d > 16 { d } else { 0 }];
+                let diff: &mut [f64] = if d > 16 {
+                    &mut diff_v[..]
+                } else {
+                    &mut diff[..d]
+                };
+                for k in 0..d {
+                    diff[k] = mi[k] - mj[k];
+                }
+                matvec::<D>(inv_ff, diff, s, d);
+                eb[j] = ln_ff - 0.5 * dot::<D>(s, diff, d);
+            }
+            if j0 <= i {
+                eb[i] = f64::NEG_INFINITY;
+            }
+            exp_in_place(&mut eb[j0..jf]);
+            for j in j0..jf {
+                let c = lam * 2.0 * wi * self.fw[j] * eb[j];
+                eb[j] = c;
+                if j > i {
+                    value += c;
+                }
+            }
+            if want_g {
+                for j in j0..jf {
+                    let c = eb[j];
+                    let s = &sb[j * d..j * d + d];
+                    for k in 0..d {
+                        gacc[k] -= c * s[k];
+                    }
+                }
+            }
+            if let Some(h) = hrow.as_deref_mut() {
+                for j in 0..jf {
+                    if j == i {
+                        continue;
+                    }
+                    let c = eb[j];
+                    c_ff += c;
+                    let s = &sb[j * d..j * d + d];
+                    for r in 0..d {
+                        let cs = c * s[r];
+                        let out = &mut h[r * n + j * d..r * n + j * d + d];
+                        for cc in 0..d {
+                            out[cc] = c * inv_ff[r * d + cc] - cs * s[cc];
+                        }
+                        for cc in r..d {
+                            rank1[r * d + cc] += cs * s[cc];
+                        }
+                    }
+                }
+            }
+        }
+
+        // ---- f–g cross term and the quadratic (log) term: block diagonal ----
+        let alpha = self.alpha;
+        // (an empty g has no f–g factor)
+        let (inv_fg, ln_fg) = if jg > 0 {
+            self.fg.get(0, dd)
+        } else {
+            (inv_ff, 0.0)
+        };
+        let mut a2_fg = 0.0;
+        if jg > 0 {
+            let (sb, eb) = (&mut sc.s[..jg * d], &mut sc.e[..jg]);
+            for j in 0..jg {
+                let gj = &self.gm[j * d..j * d + d];
+                let s = &mut sb[j * d..j * d + d];
+                let mut diff = [0.0_f64; 16];
+                let mut diff_v = vec![0.0; if d > 16 { d } else { 0 }];
+                let diff: &mut [f64] = if d > 16 {
+                    &mut diff_v[..]
+                } else {
+                    &mut diff[..d]
+                };
+                for k in 0..d {
+                    diff[k] = mi[k] - gj[k];
+                }
+                matvec::<D>(inv_fg, diff, s, d);
+                let lnv = ln_fg - 0.5 * dot::<D>(s, diff, d);
+                // the quadratic (log) term needs no exponential
+                value -= alpha * wi * self.gw[j] * lnv;
+                eb[j] = lnv;
+            }
+            exp_in_place(eb);
+            for j in 0..jg {
+                let ww = wi * self.gw[j];
+                let nv = lam * ww * eb[j];
+                value -= 2.0 * nv;
+                let a2 = 2.0 * nv + alpha * ww;
+                let s = &sb[j * d..j * d + d];
+                if want_g {
+                    for k in 0..d {
+                        gacc[k] += a2 * s[k];
+                    }
+                }
+                if want_h {
+                    a2_fg += a2;
+                    let a1 = -2.0 * nv;
+                    for r in 0..d {
+                        let a1s = a1 * s[r];
+                        for cc in r..d {
+                            rank1[r * d + cc] += a1s * s[cc];
+                        }
+                    }
+                }
+            }
+        }
+        if let Some(g) = grad_i {
+            g.copy_from_slice(gacc);
+        }
+        if let Some(h) = hrow {
+            // diagonal block: the mirrored rank-one sums − (Σ c_ff) S_ff⁻¹ + (Σ a2) S_fg⁻¹
+            for r in 0..d {
+                let out = &mut h[r * n + i * d..r * n + i * d + d];
+                for cc in 0..d {
+                    let v = if cc >= r {
+                        rank1[r * d + cc]
+                    } else {
+                        rank1[cc * d + r]
+                    };
+                    out[cc] = v - c_ff * inv_ff[r * d + cc] + a2_fg * inv_fg[r * d + cc];
+                }
+            }
+        }
+        value
     }
 
     /// Row i of the evaluation: returns its share of the value (the f–f diagonal term, the f–f

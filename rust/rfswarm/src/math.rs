@@ -64,3 +64,93 @@ pub(crate) fn floor(x: f64) -> f64 {
 pub(crate) fn floor(x: f64) -> f64 {
     libm::floor(x)
 }
+
+/// Whether the running CPU has AVX2 (checked once, then cached by `std`); kernels with a
+/// `#[target_feature(enable = "avx2")]` build of their hot loop call it only when this is true.
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+#[inline]
+pub(crate) fn cpu_has_avx2() -> bool {
+    std::is_x86_feature_detected!("avx2")
+}
+/// No runtime dispatch without `std` or off x86-64: the portable build of every kernel runs.
+#[cfg(not(all(feature = "std", target_arch = "x86_64")))]
+#[inline]
+pub(crate) fn cpu_has_avx2() -> bool {
+    false
+}
+
+/// `exp` of every entry of `xs`, in place, written so that the compiler vectorizes it (no calls,
+/// no branches: Cody–Waite reduction `x = n ln 2 + r`, |r| ≤ ln 2 / 2, a degree-13 Taylor
+/// polynomial for `e^r` (truncation < 5·10⁻¹⁸), and `2ⁿ` built from its bits).
+///
+/// Within 2 ulp of the correctly rounded `exp` for `x ∈ [−708, 709.7]`; `+∞` above, and `0` below
+/// −708 (where `exp` is below 3.3·10⁻³⁰⁸ and the libm result would be subnormal); NaN stays NaN.
+/// The RFS cost evaluates one exponential per Gaussian pair, and a libm call per pair was a third
+/// of its time.
+#[inline(always)]
+pub(crate) fn exp_in_place(xs: &mut [f64]) {
+    for x in xs.iter_mut() {
+        *x = exp_branchless(*x);
+    }
+}
+
+#[inline(always)]
+fn exp_branchless(x: f64) -> f64 {
+    const LOG2E: f64 = core::f64::consts::LOG2_E;
+    // ln 2 split so that n·LN2_HI is exact for |n| < 2²⁰ (fdlibm's constants)
+    const LN2_HI: f64 = 6.931_471_803_691_238_164_9e-1;
+    const LN2_LO: f64 = 1.908_214_929_270_587_700_02e-10;
+    // 1.5·2⁵²: adding it rounds to an integer held in the low mantissa bits
+    const SHIFTER: f64 = 6_755_399_441_055_744.0;
+    const LO: f64 = -708.0;
+    const HI: f64 = 709.7;
+    let xc = x.clamp(LO, HI);
+    let t = xc * LOG2E + SHIFTER;
+    let nf = t - SHIFTER;
+    let r = (xc - nf * LN2_HI) - nf * LN2_LO;
+    // e^r = Σ_{k ≤ 13} r^k / k!  (Horner)
+    let mut p = 1.0 / 6_227_020_800.0;
+    p = p * r + 1.0 / 479_001_600.0;
+    p = p * r + 1.0 / 39_916_800.0;
+    p = p * r + 1.0 / 3_628_800.0;
+    p = p * r + 1.0 / 362_880.0;
+    p = p * r + 1.0 / 40_320.0;
+    p = p * r + 1.0 / 5_040.0;
+    p = p * r + 1.0 / 720.0;
+    p = p * r + 1.0 / 120.0;
+    p = p * r + 1.0 / 24.0;
+    p = p * r + 1.0 / 6.0;
+    p = p * r + 0.5;
+    p = p * r + 1.0;
+    p = p * r + 1.0;
+    // n = round(x / ln 2) ∈ [−1021, 1024]; 2^(n−1) is a normal number over that whole range
+    let n = (t.to_bits() as i64).wrapping_sub(SHIFTER.to_bits() as i64);
+    let scale = f64::from_bits(((n + 1022) as u64) << 52);
+    let y = (2.0 * p) * scale;
+    let y = if x > HI { f64::INFINITY } else { y };
+    let y = if x < LO { 0.0 } else { y };
+    if x.is_nan() { x } else { y }
+}
+
+#[cfg(all(test, feature = "std"))]
+mod tests {
+    use super::exp_in_place;
+
+    #[test]
+    fn vector_exp_matches_libm() {
+        // a dense sweep of the whole finite range plus the edges
+        let mut xs: Vec<f64> = (0..200_001).map(|k| -708.0 + 1417.7 * k as f64 / 200_000.0).collect();
+        xs.extend([0.0, -0.0, 1e-300, -1e-300, 0.5 * core::f64::consts::LN_2, -0.5 * core::f64::consts::LN_2]);
+        let want: Vec<f64> = xs.iter().map(|x| x.exp()).collect();
+        let mut got = xs.clone();
+        exp_in_place(&mut got);
+        for ((x, g), w) in xs.iter().zip(&got).zip(&want) {
+            let rel = ((g - w) / w).abs();
+            assert!(rel <= 4.5e-16, "exp({x}) = {g}, libm {w}, rel {rel:e}");
+        }
+        let mut edge = [-708.5, -1e4, 709.8, 1e4, f64::NEG_INFINITY, f64::INFINITY, f64::NAN];
+        exp_in_place(&mut edge);
+        assert_eq!(&edge[..6], &[0.0, 0.0, f64::INFINITY, f64::INFINITY, 0.0, f64::INFINITY]);
+        assert!(edge[6].is_nan());
+    }
+}

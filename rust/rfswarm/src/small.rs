@@ -20,7 +20,11 @@ pub(crate) const fn dsz<const D: usize>(d: usize) -> usize {
 pub(crate) fn cholesky<const D: usize>(s: &mut [f64], d: usize) -> Option<f64> {
     let d = dsz::<D>(d);
     let s = &mut s[..d * d];
-    let mut logdet = 0.0;
+    // ln det S = 2 ln Π l_jj: one logarithm per factorization (a logarithm per diagonal entry
+    // was the largest single cost of factoring many small covariance sums); the running product
+    // is folded into `logsum` before it could over- or underflow.
+    let mut logsum = 0.0;
+    let mut prod = 1.0;
     for j in 0..d {
         let mut diag = s[j * d + j];
         for k in 0..j {
@@ -31,7 +35,11 @@ pub(crate) fn cholesky<const D: usize>(s: &mut [f64], d: usize) -> Option<f64> {
         }
         let ljj = crate::math::sqrt(diag);
         s[j * d + j] = ljj;
-        logdet += 2.0 * ln(ljj);
+        prod *= ljj;
+        if !(1e-150..=1e150).contains(&prod) {
+            logsum += ln(prod);
+            prod = 1.0;
+        }
         for i in (j + 1)..d {
             let mut v = s[i * d + j];
             for k in 0..j {
@@ -43,7 +51,7 @@ pub(crate) fn cholesky<const D: usize>(s: &mut [f64], d: usize) -> Option<f64> {
             s[i * d + j] = 0.0;
         }
     }
-    Some(logdet)
+    Some(2.0 * (logsum + ln(prod)))
 }
 
 /// Inverse of an SPD matrix by Cholesky: on return `s` holds `S⁻¹` (full, symmetric) and the
@@ -141,6 +149,23 @@ mod tests {
                 assert!((flat[k] - inv[(k / d, k % d)]).abs() < 1e-12 * (1.0 + inv.amax()));
             }
             assert!((logdet - s.determinant().ln()).abs() < 1e-12 * (1.0 + logdet.abs()));
+        }
+    }
+
+    #[test]
+    fn log_determinant_at_extreme_scales() {
+        // diagonal entries whose product over- or underflows f64 (1e±200 each, d = 6)
+        for scale in [1e-200_f64, 1e-60, 1.0, 1e60, 1e200] {
+            let d = 6;
+            let mut m = vec![0.0; d * d];
+            let mut want = 0.0;
+            for j in 0..d {
+                let v = scale * (1.0 + j as f64);
+                m[j * d + j] = v;
+                want += v.ln();
+            }
+            let got = cholesky::<6>(&mut m, d).unwrap();
+            assert!((got - want).abs() <= 1e-13 * want.abs().max(1.0), "{scale}: {got} vs {want}");
         }
     }
 
