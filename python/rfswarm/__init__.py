@@ -4,7 +4,7 @@ A fast Rust core (``rfswarm._core``) with a thin NumPy front. Conventions: agent
 ``[x, y, z, ẋ, ẏ, ż]`` in the LVLH frame, SI units; swarm vectors stacked agent-major.
 """
 
-from ._core import ConvergenceError, NotStabilizingError, __version__
+from ._core import ConvergenceError, NotStabilizingError, __version__, threads
 from .distance import cs_divergence, l2_distance, rfs_cost
 from .dynamics import MU_EARTH, cw_continuous, cw_discrete, mean_motion
 from .mixture import GaussianMixture
@@ -19,6 +19,7 @@ from .solvers import dlqr, lqr, lqr_cost, solve_continuous_lyapunov, solve_discr
 from .sparse import SparseGain, SparseLqrPath, sparse_lqr
 
 __all__ = [
+    "threads",
     "ConvergenceError",
     "GaussianMixture",
     "MU_EARTH",

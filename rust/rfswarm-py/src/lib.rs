@@ -1185,6 +1185,12 @@ fn uniform_clutter(
     core(rfswarm::phd::uniform_clutter(rate, &lo, &hi))
 }
 
+/// Threads the core's parallel kernels may use (rayon's pool size; results do not depend on it).
+#[pyfunction]
+fn threads() -> usize {
+    rfswarm::threads()
+}
+
 /// χ² quantile (gate threshold) for `dof` degrees of freedom.
 #[pyfunction]
 fn chi2_quantile(p: f64, dof: usize) -> PyResult<f64> {
@@ -1463,6 +1469,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
         "NotStabilizingError",
         m.py().get_type::<NotStabilizingError>(),
     )?;
+    m.add_function(wrap_pyfunction!(threads, m)?)?;
     m.add_function(wrap_pyfunction!(mean_motion, m)?)?;
     m.add_function(wrap_pyfunction!(cw_continuous, m)?)?;
     m.add_function(wrap_pyfunction!(cw_discrete, m)?)?;

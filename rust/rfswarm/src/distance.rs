@@ -173,7 +173,8 @@ fn factor_rows(
     };
     #[cfg(feature = "parallel")]
     {
-        if total >= 2048 && rayon::current_num_threads() > 1 {
+        // (a 6×6 factorization and inverse is ~150 ns: split only ≳ 1 ms of them)
+        if total >= 8192 && rayon::current_num_threads() > 1 {
             use rayon::prelude::*;
             segs.par_iter_mut().map(row).collect::<Result<Vec<()>>>()?;
             drop(segs);
@@ -187,9 +188,12 @@ fn factor_rows(
     Ok((inv, lognorm))
 }
 
-/// Below this many pair evaluations a call stays on one thread (rayon's overhead would dominate).
+/// Below this much work (pair evaluations, ×4 with the Hessian) a call stays on one thread: a
+/// parallel region pays ~100 µs to wake rayon's workers on a 2-vCPU VM, so only calls of roughly a
+/// millisecond or more are split (N = 100 with the Hessian is; N = 50, or any value-only call at
+/// N ≤ 100, is not).
 #[cfg(feature = "parallel")]
-const PARALLEL_MIN_PAIRS: usize = 4096;
+const PARALLEL_MIN_PAIRS: usize = 1 << 15;
 
 /// Index of the pair (i, j), i ≤ j, in the row-major upper triangle (with diagonal) of J×J.
 #[inline(always)]
@@ -510,9 +514,11 @@ impl RfsCost {
                                 *v = self.row_shared::<D>(i, fm, Some(g), None, sc, wide)
                             });
                     } else {
-                        rows.par_iter_mut().enumerate().for_each_init(init, |sc, (i, v)| {
-                            *v = self.row_shared::<D>(i, fm, None, None, sc, wide)
-                        });
+                        rows.par_iter_mut()
+                            .enumerate()
+                            .for_each_init(init, |sc, (i, v)| {
+                                *v = self.row_shared::<D>(i, fm, None, None, sc, wide)
+                            });
                     }
                 } else if want_h {
                     rows.par_iter_mut()

@@ -538,6 +538,16 @@ fn backward(
     let mut vb_buf = Mat::<f64>::zeros(n, m);
     let mut kt_quu = Mat::<f64>::zeros(n, m);
     let mut t2 = Mat::<f64>::zeros(n, n);
+    // per-step buffers, reused over the horizon (the gains are the only per-step allocations)
+    let mut qx = vec![0.0; n];
+    let mut qu = vec![0.0; m];
+    let mut qxx = Mat::<f64>::zeros(n, n);
+    let mut quu = Mat::<f64>::zeros(m, m);
+    let mut quu_reg = Mat::<f64>::zeros(m, m);
+    let mut qu_m = Mat::<f64>::zeros(m, 1);
+    let mut w = Mat::<f64>::zeros(m, n);
+    let mut wu = Mat::<f64>::zeros(m, 1);
+    let mut kff_buf = Mat::<f64>::zeros(m, 1);
     let mut gains = vec![Mat::<f64>::zeros(0, 0); t];
     let mut ff = vec![0.0; t * m];
     let (mut dv1, mut dv2) = (0.0, 0.0);
@@ -555,8 +565,7 @@ fn backward(
             &mut vb_buf,
         );
         // Q_x = l_x + Aᵀ V_x, Q_u = 2 R u + Bᵀ V_x (block diagonal A, B)
-        let mut qx = lx.clone();
-        let mut qu = vec![0.0; m];
+        qx.copy_from_slice(&lx);
         for i in 0..p.n_agents {
             for c in 0..p.nx {
                 let mut acc = 0.0;
@@ -576,8 +585,17 @@ fn backward(
                 qu[i * nu + c] = acc;
             }
         }
-        let qxx = Mat::from_fn(n, n, |i, j| hess[i * n + j] + ava[(i, j)]);
-        let mut quu = bvb.clone();
+        for j in 0..n {
+            for i in 0..n {
+                qxx[(i, j)] = hess[i * n + j] + ava[(i, j)];
+            }
+        }
+        // Q_uu = sym(Bᵀ V B) + 2 R on the agent blocks
+        for j in 0..m {
+            for i in 0..m {
+                quu[(i, j)] = 0.5 * (bvb[(i, j)] + bvb[(j, i)]);
+            }
+        }
         for i in 0..p.n_agents {
             for r in 0..nu {
                 for c in 0..nu {
@@ -585,73 +603,96 @@ fn backward(
                 }
             }
         }
-        let quu = Mat::from_fn(m, m, |i, j| 0.5 * (quu[(i, j)] + quu[(j, i)]));
         let qux = &bva;
         // μ is relative to the mean |diagonal| of Q_uu (at least 2R's), so the schedule of Tassa et
         // al. (μ₀ = 1, factor 1.6) works whatever the units of the problem
         let diag_scale = (0..m).map(|i| quu[(i, i)].abs()).sum::<f64>() / m as f64;
         let reg = mu * diag_scale.max(p.r_scale);
-        let quu_reg = Mat::from_fn(m, m, |i, j| quu[(i, j)] + if i == j { reg } else { 0.0 });
-        let qu_m = Mat::from_fn(m, 1, |i, _| qu[i]);
-        if reg == 0.0 && u_max.is_none() {
-            // exact Newton step (μ = 0): with Q_uu = L Lᵀ, W = L⁻¹ Q_ux, w = L⁻¹ Q_u,
-            // K = −L⁻ᵀ W, k = −L⁻ᵀ w, V_xx = Q_xx − WᵀW, V_x = Q_x − Wᵀ w, ΔV = (−wᵀw, ½ wᵀw):
-            // Tassa's formulas with Q̃_uu = Q_uu, at about half the flops
-            use faer::linalg::matmul::matmul;
-            use faer::linalg::triangular_solve::{
-                solve_lower_triangular_in_place, solve_upper_triangular_in_place,
-            };
-            use faer::{Accum, Par};
-            let Ok(llt) = quu.llt(Side::Lower) else {
-                return Ok(None); // not positive definite: the caller raises μ
-            };
-            let l = llt.L();
-            let mut w = qux.clone();
-            solve_lower_triangular_in_place(l, w.as_mut(), Par::Seq);
-            let mut wu = qu_m.clone();
-            solve_lower_triangular_in_place(l, wu.as_mut(), Par::Seq);
-            let mut kfb = -w.clone();
-            solve_upper_triangular_in_place(l.transpose(), kfb.as_mut(), Par::Seq);
-            let mut kff = -wu.clone();
-            solve_upper_triangular_in_place(l.transpose(), kff.as_mut(), Par::Seq);
-            vxx.copy_from(&qxx);
-            matmul(
-                vxx.as_mut(),
-                Accum::Add,
-                w.transpose(),
-                w.as_ref(),
-                -1.0,
-                Par::Seq,
-            );
-            for j in 0..n {
-                for i in 0..j {
-                    let v = 0.5 * (vxx[(i, j)] + vxx[(j, i)]);
-                    vxx[(i, j)] = v;
-                    vxx[(j, i)] = v;
-                }
-            }
-            let wtw = w.transpose() * &wu;
-            let mut ww = 0.0;
-            for i in 0..m {
-                ww += wu[(i, 0)] * wu[(i, 0)];
-            }
-            for i in 0..n {
-                vx[i] = qx[i] - wtw[(i, 0)];
-            }
-            for i in 0..m {
-                ff[k * m + i] = kff[(i, 0)];
-            }
-            dv1 += -ww;
-            dv2 += 0.5 * ww;
-            gains[k] = kfb;
-            continue;
+        quu_reg.copy_from(&quu);
+        for i in 0..m {
+            quu_reg[(i, i)] += reg;
+            qu_m[(i, 0)] = qu[i];
         }
         let (kff, kfb) = match u_max {
             None => {
+                // Cholesky form, for any μ: with Q̃_uu = Q_uu + μI = L Lᵀ, W = L⁻¹ Q_ux and
+                // w = L⁻¹ Q_u the step is K = −L⁻ᵀ W, k = −L⁻ᵀ w, and Tassa's update
+                // V_xx = Q_xx + KᵀQ_uuK + KᵀQ_ux + Q_uxᵀK collapses (Q_uu = Q̃_uu − μI) to
+                // V_xx = Q_xx − WᵀW − μKᵀK; likewise V_x = Q_x − Wᵀw − μKᵀk and
+                // ΔV = (−wᵀw, ½(wᵀw − μkᵀk)). One factorization, two triangular solves and two
+                // symmetric (lower-triangle) products instead of a solve and three dense products.
+                use faer::linalg::matmul::triangular::{BlockStructure, matmul as tri_matmul};
+                use faer::linalg::triangular_solve::{
+                    solve_lower_triangular_in_place, solve_upper_triangular_in_place,
+                };
+                use faer::{Accum, Par};
                 let Ok(llt) = quu_reg.llt(Side::Lower) else {
                     return Ok(None); // not positive definite: the caller raises μ
                 };
-                (-llt.solve(&qu_m), -llt.solve(qux))
+                let l = llt.L();
+                w.copy_from(qux);
+                solve_lower_triangular_in_place(l, w.as_mut(), Par::Seq);
+                wu.copy_from(&qu_m);
+                solve_lower_triangular_in_place(l, wu.as_mut(), Par::Seq);
+                let mut kfb = Mat::from_fn(m, n, |i, j| -w[(i, j)]);
+                solve_upper_triangular_in_place(l.transpose(), kfb.as_mut(), Par::Seq);
+                let kff = &mut kff_buf;
+                for i in 0..m {
+                    kff[(i, 0)] = -wu[(i, 0)];
+                }
+                solve_upper_triangular_in_place(l.transpose(), kff.as_mut(), Par::Seq);
+                vxx.copy_from(&qxx);
+                tri_matmul(
+                    vxx.as_mut(),
+                    BlockStructure::TriangularLower,
+                    Accum::Add,
+                    w.transpose(),
+                    BlockStructure::Rectangular,
+                    w.as_ref(),
+                    BlockStructure::Rectangular,
+                    -1.0,
+                    Par::Seq,
+                );
+                if reg != 0.0 {
+                    tri_matmul(
+                        vxx.as_mut(),
+                        BlockStructure::TriangularLower,
+                        Accum::Add,
+                        kfb.transpose(),
+                        BlockStructure::Rectangular,
+                        kfb.as_ref(),
+                        BlockStructure::Rectangular,
+                        -reg,
+                        Par::Seq,
+                    );
+                }
+                // Q_xx is symmetric: the lower triangle now holds V_xx; mirror it
+                for j in 0..n {
+                    for i in 0..j {
+                        vxx[(i, j)] = vxx[(j, i)];
+                    }
+                }
+                let (mut ww, mut kk) = (0.0, 0.0);
+                for i in 0..m {
+                    ww += wu[(i, 0)] * wu[(i, 0)];
+                    kk += kff[(i, 0)] * kff[(i, 0)];
+                }
+                // V_x = Q_x − Wᵀw − μ Kᵀk (columns of W and K are contiguous)
+                for i in 0..n {
+                    let (mut wtw, mut ktk) = (0.0, 0.0);
+                    for r in 0..m {
+                        wtw += w[(r, i)] * wu[(r, 0)];
+                        ktk += kfb[(r, i)] * kff[(r, 0)];
+                    }
+                    vx[i] = qx[i] - wtw - reg * ktk;
+                }
+                for i in 0..m {
+                    ff[k * m + i] = kff[(i, 0)];
+                }
+                dv1 += -ww;
+                dv2 += 0.5 * (ww - reg * kk);
+                gains[k] = kfb;
+                continue;
             }
             Some(umax) => {
                 // box-constrained step: −u_max − ū ≤ δu ≤ u_max − ū, warm-started from the last k

@@ -65,3 +65,17 @@ pub use error::{Error, Result};
 pub use mixture::GaussianMixture;
 pub use ospa::{Ospa, linear_sum_assignment, ospa};
 pub use phd::{Clutter, GmPhdFilter, PhdModel, SpawnTerm, UpdateOptions, Updated};
+
+/// Threads the core's parallel kernels may use: rayon's pool size (`RAYON_NUM_THREADS`, else the
+/// number of CPUs) with the `parallel` feature, 1 without it. Every kernel returns the same bits
+/// whatever this is (work is split by rows or chunks and reduced in order).
+pub fn threads() -> usize {
+    #[cfg(feature = "parallel")]
+    {
+        rayon::current_num_threads()
+    }
+    #[cfg(not(feature = "parallel"))]
+    {
+        1
+    }
+}

@@ -98,8 +98,8 @@ pub(crate) fn exp_in_place(xs: &mut [f64]) {
 fn exp_branchless(x: f64) -> f64 {
     const LOG2E: f64 = core::f64::consts::LOG2_E;
     // ln 2 split so that n·LN2_HI is exact for |n| < 2²⁰ (fdlibm's constants)
-    const LN2_HI: f64 = 6.931_471_803_691_238_164_9e-1;
-    const LN2_LO: f64 = 1.908_214_929_270_587_700_02e-10;
+    const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
+    const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
     // 1.5·2⁵²: adding it rounds to an integer held in the low mantissa bits
     const SHIFTER: f64 = 6_755_399_441_055_744.0;
     const LO: f64 = -708.0;
@@ -139,8 +139,17 @@ mod tests {
     #[test]
     fn vector_exp_matches_libm() {
         // a dense sweep of the whole finite range plus the edges
-        let mut xs: Vec<f64> = (0..200_001).map(|k| -708.0 + 1417.7 * k as f64 / 200_000.0).collect();
-        xs.extend([0.0, -0.0, 1e-300, -1e-300, 0.5 * core::f64::consts::LN_2, -0.5 * core::f64::consts::LN_2]);
+        let mut xs: Vec<f64> = (0..200_001)
+            .map(|k| -708.0 + 1417.7 * k as f64 / 200_000.0)
+            .collect();
+        xs.extend([
+            0.0,
+            -0.0,
+            1e-300,
+            -1e-300,
+            0.5 * core::f64::consts::LN_2,
+            -0.5 * core::f64::consts::LN_2,
+        ]);
         let want: Vec<f64> = xs.iter().map(|x| x.exp()).collect();
         let mut got = xs.clone();
         exp_in_place(&mut got);
@@ -148,9 +157,20 @@ mod tests {
             let rel = ((g - w) / w).abs();
             assert!(rel <= 4.5e-16, "exp({x}) = {g}, libm {w}, rel {rel:e}");
         }
-        let mut edge = [-708.5, -1e4, 709.8, 1e4, f64::NEG_INFINITY, f64::INFINITY, f64::NAN];
+        let mut edge = [
+            -708.5,
+            -1e4,
+            709.8,
+            1e4,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            f64::NAN,
+        ];
         exp_in_place(&mut edge);
-        assert_eq!(&edge[..6], &[0.0, 0.0, f64::INFINITY, f64::INFINITY, 0.0, f64::INFINITY]);
+        assert_eq!(
+            &edge[..6],
+            &[0.0, 0.0, f64::INFINITY, f64::INFINITY, 0.0, f64::INFINITY]
+        );
         assert!(edge[6].is_nan());
     }
 }

@@ -30,9 +30,13 @@ use crate::stats::chi2_quantile;
 const TREE_GATE_MIN_PAIRS: usize = 4096;
 /// Below this many components, merging scans all pairs.
 const TREE_MERGE_MIN: usize = 64;
-/// Below this much work (components or pairs), stay on one thread.
+/// Below this much work (≈ flops; each site estimates its own), stay on one thread. A parallel
+/// region first has to wake rayon's sleeping workers, which costs ~100 µs on a 2-vCPU VM (measured:
+/// at 256 "work" the scan at N = 1000 ran 40 % *slower* on two threads than on one), so only
+/// regions of about a millisecond or more (≈ 1.5·10⁶ flops at the measured ~0.7 ns per unit) are
+/// split.
 #[cfg(feature = "parallel")]
-const PAR_MIN: usize = 256;
+const PAR_MIN: usize = 1 << 21;
 
 /// Map `f` over `0..n`, in parallel (order preserved) when the `parallel` feature is on and the
 /// work is large.
@@ -809,7 +813,7 @@ fn pairs_plain<const DZ: usize>(
     let j = prep.n();
     let m = z.len() / dz;
     let hl = Prepared::hot_len(dz);
-    par_map(m, m * j, |l| {
+    par_map(m, m * j * 16, |l| {
         let zl = &z[l * dz..(l + 1) * dz];
         let mut out: Pairs = Vec::with_capacity(if gamma.is_finite() || prune.is_some() {
             8
@@ -839,7 +843,8 @@ fn pairs_tree<const DZ: usize>(
     let m = z.len() / dz;
     let tree = KdTree::new(z, dz, &[]);
     // per component (parallel, in order): its measurements inside the gate
-    let per_comp: Vec<Vec<(u32, f64)>> = par_map(j, j * 16, |i| {
+    // (a gate query costs about a microsecond: ~10³ units)
+    let per_comp: Vec<Vec<(u32, f64)>> = par_map(j, j * 1024, |i| {
         let rec = prep.hot(i);
         let (eta, linv) = (&rec[..dz], &rec[dz..dz + dz * dz]);
         let mut cand = Vec::new();
@@ -862,7 +867,7 @@ fn pairs_tree<const DZ: usize>(
     }
     #[cfg(feature = "parallel")]
     {
-        if j * m >= PAR_MIN && rayon::current_num_threads() > 1 {
+        if m * 64 >= PAR_MIN && rayon::current_num_threads() > 1 {
             use rayon::prelude::*;
             return out
                 .into_par_iter()

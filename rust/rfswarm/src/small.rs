@@ -165,7 +165,10 @@ mod tests {
                 want += v.ln();
             }
             let got = cholesky::<6>(&mut m, d).unwrap();
-            assert!((got - want).abs() <= 1e-13 * want.abs().max(1.0), "{scale}: {got} vs {want}");
+            assert!(
+                (got - want).abs() <= 1e-13 * want.abs().max(1.0),
+                "{scale}: {got} vs {want}"
+            );
         }
     }
 
