@@ -151,16 +151,12 @@ impl KdTree {
         let k = self.k;
         let lo = &self.bbox[2 * k * id..2 * k * id + k];
         let hi = &self.bbox[2 * k * id + k..2 * k * id + 2 * k];
+        // branchless: at most one of the two gaps is positive (the tree visits many boxes per
+        // query, and the three-way branch mispredicted on about every other axis)
         let mut s = 0.0;
         for a in 0..k {
             let v = q[a];
-            let e = if v < lo[a] {
-                lo[a] - v
-            } else if v > hi[a] {
-                v - hi[a]
-            } else {
-                0.0
-            };
+            let e = (lo[a] - v).max(0.0) + (v - hi[a]).max(0.0);
             s += e * e;
         }
         s

@@ -1130,11 +1130,17 @@ pub fn merge(mix: &GaussianMixture, threshold: f64) -> Result<GaussianMixture> {
                 bound = bound.max((0..d).map(|b| p[a * d + b].abs()).sum());
             }
             l.copy_from_slice(p);
-            cholesky::<0>(&mut l, d).ok_or_else(|| Error::NotPositiveDefinite {
+            // const-size kernels for the usual state dimensions
+            let ok = match d {
+                6 => cholesky::<6>(&mut l, d).map(|_| lower_inverse::<6>(&l, d, li)),
+                4 => cholesky::<4>(&mut l, d).map(|_| lower_inverse::<4>(&l, d, li)),
+                2 => cholesky::<2>(&mut l, d).map(|_| lower_inverse::<2>(&l, d, li)),
+                _ => cholesky::<0>(&mut l, d).map(|_| lower_inverse::<0>(&l, d, li)),
+            };
+            ok.ok_or_else(|| Error::NotPositiveDefinite {
                 arg: "intensity.covs".into(),
                 index: i,
             })?;
-            lower_inverse::<0>(&l, d, li);
             *lm = bound.min(tr);
         }
         Ok(())
