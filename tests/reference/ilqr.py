@@ -34,8 +34,9 @@ iteration
     −1); on acceptance lower μ and stop (converged) when the relative cost reduction
     ``(J − J_new)/|J|`` is below ``tol_cost``; when no ε is accepted raise μ (stop above μ_max).
 end
-    one more backward pass at the final trajectory with μ = 0 gives the returned gains (with the final
-    μ if Q_uu is not positive definite there; the last successful pass if that fails too).
+    one more backward pass at the final trajectory with μ = 0 gives the returned gains; if Q_uu is not
+    positive definite there, the first of μ_last, 10 μ_last, 100 μ_last, … (≤ μ_max) that makes it so
+    (gains always belong to the returned nominal trajectory).
 """
 
 from __future__ import annotations
@@ -228,7 +229,6 @@ def ilqr_ref(p: RefProblem, U0=None, *, max_iter=100, tol_cost=1e-7, tol_grad=1e
     mu, dmu = float(mu0), 1.0
     converged = False
     iterations = 0
-    last = None
 
     def raise_mu(mu, dmu):
         dmu = max(dmu * mu_factor, mu_factor)
@@ -249,7 +249,6 @@ def ilqr_ref(p: RefProblem, U0=None, *, max_iter=100, tol_cost=1e-7, tol_grad=1e
             break
         if np.max(np.abs(bw["k"])) <= tol_grad * (np.max(np.abs(U)) + 1e-12) and iterations > 1:
             converged = True
-            last = bw
             break
         accepted = False
         for eps in step_sizes_ref():
@@ -278,20 +277,17 @@ def ilqr_ref(p: RefProblem, U0=None, *, max_iter=100, tol_cost=1e-7, tol_grad=1e
                     converged = True
                     stop = True
                 break
-        last = bw
         if stop:
             break
         if not accepted:
             mu, dmu = raise_mu(mu, dmu)
             if mu > mu_max:
                 break
-    bw = backward_ref(p, X, U, 0.0)
-    if bw is None:
-        bw = backward_ref(p, X, U, mu)
-    if bw is None:
-        bw = last
-    if bw is None:
-        raise RuntimeError("iLQR reference: Q_uu not positive definite")
+    mu_final = 0.0
+    while (bw := backward_ref(p, X, U, mu_final)) is None:
+        mu_final = max(mu, mu_min) if mu_final == 0.0 else 10.0 * mu_final
+        if mu_final > mu_max:
+            raise RuntimeError("iLQR reference: Q_uu not positive definite")
     return {"X": X, "U": U, "K": bw["K"], "k": bw["k"], "cost_history": np.array(history),
             "iterations": iterations, "converged": converged, "mu": mu}
 

@@ -728,15 +728,8 @@ fn rfs_ilqr<'py>(
     let d = pyo3::types::PyDict::new(py);
     d.set_item("X", to_2d(py, sol.x, t + 1, n)?)?;
     d.set_item("U", to_2d(py, sol.u, t, m)?)?;
-    let mut kv = Vec::with_capacity(t * m * n);
-    for g in &sol.gains {
-        for i in 0..m {
-            for j in 0..n {
-                kv.push(g[(i, j)]);
-            }
-        }
-    }
-    d.set_item("K", to_3d(py, kv, t, m, n)?)?;
+    // the core's flat row-major buffer becomes the array (no copy)
+    d.set_item("K", to_3d(py, sol.gains, t, m, n)?)?;
     d.set_item("k", to_2d(py, sol.feedforward, t, m)?)?;
     d.set_item("cost_history", PyArray1::from_vec(py, sol.cost_history))?;
     d.set_item("iterations", sol.iterations)?;

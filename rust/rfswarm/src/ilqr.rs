@@ -89,8 +89,9 @@ pub struct IlqrSolution {
     pub x: Vec<f64>,
     /// nominal controls, T × (N·nu)
     pub u: Vec<f64>,
-    /// feedback gains K_k, each (N·nu) × (N·nx)
-    pub gains: Vec<Mat<f64>>,
+    /// feedback gains K_k, T × (N·nu) × (N·nx), row-major: `gains[(k·m + i)·n + c] = K_k[i, c]`
+    /// (m = N·nu, n = N·nx); one flat buffer, so that bindings hand it out without a copy
+    pub gains: Vec<f64>,
     /// feedforward k_k of the last backward pass, T × (N·nu)
     pub feedforward: Vec<f64>,
     /// cost after each accepted iteration (first entry: the initial guess)
@@ -503,7 +504,8 @@ fn box_qp(h: &Mat<f64>, q: &[f64], lo: &[f64], hi: &[f64], x0: &[f64]) -> Option
 const BOX_QP_MAX_ITER: usize = 100;
 
 struct Backward {
-    gains: Vec<Mat<f64>>,
+    /// T × m × n, row-major (see [`IlqrSolution::gains`])
+    gains: Vec<f64>,
     ff: Vec<f64>,
     dv1: f64,
     dv2: f64,
@@ -548,9 +550,22 @@ fn backward(
     let mut w = Mat::<f64>::zeros(m, n);
     let mut wu = Mat::<f64>::zeros(m, 1);
     let mut kff_buf = Mat::<f64>::zeros(m, 1);
-    let mut gains = vec![Mat::<f64>::zeros(0, 0); t];
+    let mut kfb_buf = Mat::<f64>::zeros(m, n);
+    let mut gains = vec![0.0; t * m * n];
+    // K_k into its row-major slot of the flat gain buffer
+    let store = |gains: &mut [f64], k: usize, kfb: &Mat<f64>| {
+        let g = &mut gains[k * m * n..(k + 1) * m * n];
+        for c in 0..n {
+            let col = kfb.col(c);
+            for i in 0..m {
+                g[i * n + c] = col[i];
+            }
+        }
+    };
     let mut ff = vec![0.0; t * m];
     let (mut dv1, mut dv2) = (0.0, 0.0);
+    // faer's rayon backend made N = 50 and 100 slower on two threads (measured), so sequential
+    let par = faer::Par::Seq;
     for k in (0..t).rev() {
         let xk = &x[k * n..(k + 1) * n];
         let uk = &u[k * m..(k + 1) * m];
@@ -631,11 +646,16 @@ fn backward(
                 };
                 let l = llt.L();
                 w.copy_from(qux);
-                solve_lower_triangular_in_place(l, w.as_mut(), Par::Seq);
+                solve_lower_triangular_in_place(l, w.as_mut(), par);
                 wu.copy_from(&qu_m);
                 solve_lower_triangular_in_place(l, wu.as_mut(), Par::Seq);
-                let mut kfb = Mat::from_fn(m, n, |i, j| -w[(i, j)]);
-                solve_upper_triangular_in_place(l.transpose(), kfb.as_mut(), Par::Seq);
+                let kfb = &mut kfb_buf;
+                for j in 0..n {
+                    for i in 0..m {
+                        kfb[(i, j)] = -w[(i, j)];
+                    }
+                }
+                solve_upper_triangular_in_place(l.transpose(), kfb.as_mut(), par);
                 let kff = &mut kff_buf;
                 for i in 0..m {
                     kff[(i, 0)] = -wu[(i, 0)];
@@ -651,7 +671,7 @@ fn backward(
                     w.as_ref(),
                     BlockStructure::Rectangular,
                     -1.0,
-                    Par::Seq,
+                    par,
                 );
                 if reg != 0.0 {
                     tri_matmul(
@@ -663,7 +683,7 @@ fn backward(
                         kfb.as_ref(),
                         BlockStructure::Rectangular,
                         -reg,
-                        Par::Seq,
+                        par,
                     );
                 }
                 // Q_xx is symmetric: the lower triangle now holds V_xx; mirror it
@@ -691,7 +711,7 @@ fn backward(
                 }
                 dv1 += -ww;
                 dv2 += 0.5 * (ww - reg * kk);
-                gains[k] = kfb;
+                store(&mut gains, k, kfb);
                 continue;
             }
             Some(umax) => {
@@ -778,7 +798,7 @@ fn backward(
         }
         dv1 += a1;
         dv2 += 0.5 * (kff.transpose() * &quu_k)[(0, 0)];
-        gains[k] = kfb;
+        store(&mut gains, k, &kfb);
     }
     Ok(Some(Backward {
         gains,
@@ -829,9 +849,9 @@ pub fn solve(p: &RfsControlProblem, u0: &[f64], opt: &IlqrOptions) -> Result<Ilq
     let mut dmu = 1.0;
     let mut converged = false;
     let mut iterations = 0;
-    let mut last: Option<Backward> = None;
     let mut xn = vec![0.0; (t + 1) * n];
     let mut un = vec![0.0; t * m];
+    let mut dx = vec![0.0; n];
     'outer: while iterations < opt.max_iter {
         iterations += 1;
         // backward pass, raising μ until Q_uu is positive definite
@@ -852,7 +872,6 @@ pub fn solve(p: &RfsControlProblem, u0: &[f64], opt: &IlqrOptions) -> Result<Ilq
         let umax = u.iter().fold(0.0_f64, |a, v| a.max(v.abs()));
         if kmax <= opt.tol_grad * (umax + 1e-12) && iterations > 1 {
             converged = true;
-            last = Some(bw);
             break;
         }
         // forward pass with line search
@@ -860,11 +879,14 @@ pub fn solve(p: &RfsControlProblem, u0: &[f64], opt: &IlqrOptions) -> Result<Ilq
         for alpha in step_sizes() {
             xn[..n].copy_from_slice(&x[..n]);
             for k in 0..t {
+                for c in 0..n {
+                    dx[c] = xn[k * n + c] - x[k * n + c];
+                }
                 for i in 0..m {
                     let mut acc = u[k * m + i] + alpha * bw.ff[k * m + i];
-                    let g = &bw.gains[k];
+                    let g = &bw.gains[(k * m + i) * n..(k * m + i + 1) * n];
                     for c in 0..n {
-                        acc += g[(i, c)] * (xn[k * n + c] - x[k * n + c]);
+                        acc += g[c] * dx[c];
                     }
                     un[k * m + i] = match opt.u_max {
                         Some(umax) => acc.max(-umax).min(umax),
@@ -896,7 +918,6 @@ pub fn solve(p: &RfsControlProblem, u0: &[f64], opt: &IlqrOptions) -> Result<Ilq
                 }
                 if rel < opt.tol_cost {
                     converged = true;
-                    last = Some(bw);
                     break 'outer;
                 }
                 break;
@@ -906,31 +927,30 @@ pub fn solve(p: &RfsControlProblem, u0: &[f64], opt: &IlqrOptions) -> Result<Ilq
             dmu = (dmu * opt.mu_factor).max(opt.mu_factor);
             mu = (mu * dmu).max(opt.mu_min);
             if mu > opt.mu_max {
-                last = Some(bw);
                 break;
             }
         }
-        last = Some(bw);
+        // (this iteration's pass is dropped here: at most one set of T gains is alive at a time)
     }
-    // gains consistent with the final nominal trajectory
-    // gains of the final nominal trajectory without leftover regularization (μ = 0), unless Q_uu
-    // is not positive definite there
-    let final_bw = match backward(p, &x, &u, 0.0, opt.u_max)? {
-        Some(b) => Some(b),
-        None => backward(p, &x, &u, mu, opt.u_max)?,
-    };
-    let bw = match final_bw {
-        Some(b) => b,
-        None => match last {
-            Some(b) => b,
-            None => {
-                return Err(Error::NoConvergence {
-                    method: "iLQR backward pass (Q_uu not positive definite)".into(),
-                    iterations,
-                    residual: mu,
-                });
-            }
-        },
+    // gains of the final nominal trajectory without leftover regularization (μ = 0); if Q_uu is
+    // not positive definite there, the first of μ_last, 10 μ_last, 100 μ_last, … (≤ μ_max) that is
+    let mut mu_final = 0.0;
+    let bw = loop {
+        if let Some(b) = backward(p, &x, &u, mu_final, opt.u_max)? {
+            break b;
+        }
+        mu_final = if mu_final == 0.0 {
+            mu.max(opt.mu_min)
+        } else {
+            mu_final * 10.0
+        };
+        if mu_final > opt.mu_max {
+            return Err(Error::NoConvergence {
+                method: "iLQR backward pass (Q_uu not positive definite)".into(),
+                iterations,
+                residual: mu_final,
+            });
+        }
     };
     Ok(IlqrSolution {
         x,
