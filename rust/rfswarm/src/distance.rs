@@ -259,6 +259,8 @@ pub struct RfsCost {
     fw: Vec<f64>,
     gw: Vec<f64>,
     gm: Vec<f64>,
+    /// `S_fg⁻¹ m_gj` per component of g when the f–g factor is shared (else empty)
+    gm_s: Vec<f64>,
     ff: PairFactors,
     fg: PairFactors,
     /// Σ_ij w_gi w_gj N(m_gi; m_gj, P_gi+P_gj): independent of f
@@ -369,6 +371,16 @@ impl RfsCost {
             fw: f.weights().to_vec(),
             gw: g.weights().to_vec(),
             gm: g.means().to_vec(),
+            gm_s: if shared_fg && jf > 0 && jg > 0 {
+                let inv = &fg.inv[..dd];
+                let mut out = vec![0.0; jg * d];
+                for j in 0..jg {
+                    matvec::<0>(inv, g.mean(j), &mut out[j * d..(j + 1) * d], d);
+                }
+                out
+            } else {
+                Vec::new()
+            },
             ff,
             fg,
             gg_value,
@@ -491,6 +503,28 @@ impl RfsCost {
         let hess = &mut hess[..if want_h { n * n } else { 0 }];
         let mut rows = vec![0.0; jf];
         let wide = cpu_has_avx2();
+        // shared factors: y = S_ff⁻¹ m_i and S_fg⁻¹ m_i once per evaluation, so that a pair's
+        // s = S⁻¹(m_i − m_j) is a difference instead of a matrix–vector product
+        let ys = if self.is_shared() {
+            let mut ys = vec![0.0; 2 * n];
+            let (yff, yfg) = ys.split_at_mut(n);
+            if jf > 0 {
+                let inv_ff = self.ff.get(0, d * d).0;
+                for i in 0..jf {
+                    matvec::<D>(inv_ff, &fm[i * d..i * d + d], &mut yff[i * d..i * d + d], d);
+                }
+                if !self.gw.is_empty() {
+                    let inv_fg = self.fg.get(0, d * d).0;
+                    for i in 0..jf {
+                        matvec::<D>(inv_fg, &fm[i * d..i * d + d], &mut yfg[i * d..i * d + d], d);
+                    }
+                }
+            }
+            ys
+        } else {
+            Vec::new()
+        };
+        let ys = &ys[..];
         #[cfg(feature = "parallel")]
         {
             let work = jf * (jf + self.gw.len()) * if want_h { 4 } else { 1 };
@@ -504,20 +538,20 @@ impl RfsCost {
                             .zip(hess.par_chunks_mut(d * n))
                             .enumerate()
                             .for_each_init(init, |sc, (i, ((v, g), h))| {
-                                *v = self.row_shared::<D>(i, fm, Some(g), Some(h), sc, wide)
+                                *v = self.row_shared::<D>(i, fm, ys, Some(g), Some(h), sc, wide)
                             });
                     } else if want_g {
                         rows.par_iter_mut()
                             .zip(grad.par_chunks_mut(d))
                             .enumerate()
                             .for_each_init(init, |sc, (i, (v, g))| {
-                                *v = self.row_shared::<D>(i, fm, Some(g), None, sc, wide)
+                                *v = self.row_shared::<D>(i, fm, ys, Some(g), None, sc, wide)
                             });
                     } else {
                         rows.par_iter_mut()
                             .enumerate()
                             .for_each_init(init, |sc, (i, v)| {
-                                *v = self.row_shared::<D>(i, fm, None, None, sc, wide)
+                                *v = self.row_shared::<D>(i, fm, ys, None, None, sc, wide)
                             });
                     }
                 } else if want_h {
@@ -556,7 +590,7 @@ impl RfsCost {
                 None
             };
             rows[i] = match scratch.as_mut() {
-                Some(sc) => self.row_shared::<D>(i, fm, g, h, sc, wide),
+                Some(sc) => self.row_shared::<D>(i, fm, ys, g, h, sc, wide),
                 None => self.row::<D>(i, fm, g, h),
             };
         }
@@ -583,6 +617,7 @@ impl RfsCost {
         &self,
         i: usize,
         fm: &[f64],
+        ys: &[f64],
         grad_i: Option<&mut [f64]>,
         hrow: Option<&mut [f64]>,
         sc: &mut Scratch,
@@ -593,10 +628,10 @@ impl RfsCost {
             // SAFETY: `wide` is only true when `cpu_has_avx2()` reported AVX2 on this CPU, the
             // one requirement of a `#[target_feature(enable = "avx2")]` function.
             #[allow(unsafe_code)]
-            return unsafe { self.row_shared_avx2::<D>(i, fm, grad_i, hrow, sc) };
+            return unsafe { self.row_shared_avx2::<D>(i, fm, ys, grad_i, hrow, sc) };
         }
         let _ = wide;
-        self.row_shared_body::<D>(i, fm, grad_i, hrow, sc)
+        self.row_shared_body::<D>(i, fm, ys, grad_i, hrow, sc)
     }
 
     #[cfg(all(feature = "std", target_arch = "x86_64"))]
@@ -605,11 +640,12 @@ impl RfsCost {
         &self,
         i: usize,
         fm: &[f64],
+        ys: &[f64],
         grad_i: Option<&mut [f64]>,
         hrow: Option<&mut [f64]>,
         sc: &mut Scratch,
     ) -> f64 {
-        self.row_shared_body::<D>(i, fm, grad_i, hrow, sc)
+        self.row_shared_body::<D>(i, fm, ys, grad_i, hrow, sc)
     }
 
     #[inline(always)]
@@ -617,6 +653,7 @@ impl RfsCost {
         &self,
         i: usize,
         fm: &[f64],
+        ys: &[f64],
         grad_i: Option<&mut [f64]>,
         hrow: Option<&mut [f64]>,
         sc: &mut Scratch,
@@ -665,10 +702,11 @@ impl RfsCost {
                 } else {
                     &mut diff[..d]
                 };
+                let (yi, yj) = (&ys[i * d..i * d + d], &ys[j * d..j * d + d]);
                 for k in 0..d {
                     diff[k] = mi[k] - mj[k];
+                    s[k] = yi[k] - yj[k];
                 }
-                matvec::<D>(inv_ff, diff, s, d);
                 eb[j] = ln_ff - 0.5 * dot::<D>(s, diff, d);
             }
             if j0 <= i {
@@ -734,10 +772,12 @@ impl RfsCost {
                 } else {
                     &mut diff[..d]
                 };
+                let yi = &ys[n + i * d..n + i * d + d];
+                let yj = &self.gm_s[j * d..j * d + d];
                 for k in 0..d {
                     diff[k] = mi[k] - gj[k];
+                    s[k] = yi[k] - yj[k];
                 }
-                matvec::<D>(inv_fg, diff, s, d);
                 let lnv = ln_fg - 0.5 * dot::<D>(s, diff, d);
                 // the quadratic (log) term needs no exponential
                 value -= alpha * wi * self.gw[j] * lnv;
@@ -1242,6 +1282,29 @@ mod tests {
             assert!(v.grad.iter().all(|g| g.abs() < 1e-12));
             let c = cs_divergence(&f, &f, Derivatives::Value).unwrap();
             assert!(c.value.abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn empty_mixtures_on_both_paths() {
+        // an empty f or g, with equal (shared-factor path) and general covariances
+        let mut rng = Lcg(5);
+        for &eq in &[false, true] {
+            let f = random_mixture(&mut rng, 4, 6, eq);
+            let empty = GaussianMixture::new(6, vec![], vec![], vec![]).unwrap();
+            let want = self_inner(&f).unwrap().value;
+            // D(f, ∅) = ⟨f, f⟩ (the quadratic term has no pairs)
+            let v = rfs_cost(&f, &empty, 0.5, Derivatives::Hessian).unwrap();
+            assert!(
+                (v.value - want).abs() <= 1e-12 * want,
+                "{} vs {want}",
+                v.value
+            );
+            assert_eq!(v.grad.len(), 24);
+            assert_eq!(v.hess.len(), 24 * 24);
+            let v = rfs_cost(&empty, &f, 0.5, Derivatives::Hessian).unwrap();
+            assert!((v.value - want).abs() <= 1e-12 * want);
+            assert!(v.grad.is_empty() && v.hess.is_empty());
         }
     }
 
