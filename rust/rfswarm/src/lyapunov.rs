@@ -31,6 +31,38 @@ use faer::{Mat, MatRef};
 
 use crate::error::{Error, Result, invalid, shape_err};
 
+/// Frobenius norm by a plain sum of squares. faer's `norm_l2` is overflow-safe but recurses over
+/// column pairs with a SIMD dispatch per call: on the 72×72 Gramians of the sparse-LQR path it
+/// took two thirds of the whole path (measured). The plain sum falls back to it only when the
+/// squares over- or underflow.
+pub(crate) trait Fro {
+    fn fro(&self) -> f64;
+}
+
+impl Fro for MatRef<'_, f64> {
+    fn fro(&self) -> f64 {
+        let mut s = 0.0;
+        for j in 0..self.ncols() {
+            for v in self.col(j).iter() {
+                s += v * v;
+            }
+        }
+        if s.is_finite() && s > 1e-280 {
+            crate::math::sqrt(s)
+        } else if s.is_nan() {
+            f64::NAN
+        } else {
+            self.norm_l2()
+        }
+    }
+}
+
+impl Fro for Mat<f64> {
+    fn fro(&self) -> f64 {
+        self.as_ref().fro()
+    }
+}
+
 /// Iteration cap of the sign-function and doubling iterations.
 pub const MAX_ITER: usize = 100;
 
@@ -73,8 +105,8 @@ pub(crate) fn inverse(a: MatRef<'_, f64>, what: &str) -> Result<Mat<f64>> {
     let n = a.nrows();
     let lu = a.partial_piv_lu();
     let inv = lu.inverse();
-    let norm_a = a.norm_l2();
-    let norm_i = inv.norm_l2();
+    let norm_a = a.fro();
+    let norm_i = inv.fro();
     let finite = (0..n).all(|j| (0..n).all(|i| inv[(i, j)].is_finite()));
     if !finite || norm_a * norm_i > 1e15 * (n as f64) {
         return Err(Error::Singular { what: what.into() });
@@ -92,7 +124,7 @@ fn ident(n: usize) -> Mat<f64> {
 }
 
 fn rel_change(new: &Mat<f64>, old: &Mat<f64>) -> f64 {
-    (new - old).norm_l2() / new.norm_l2().max(f64::MIN_POSITIVE)
+    (new - old).fro() / new.fro().max(f64::MIN_POSITIVE)
 }
 
 /// Scaling and stopping rule shared by the Newton iterations for the matrix sign function:
@@ -157,9 +189,9 @@ fn sign_limit(ak: &Mat<f64>) -> Option<Half> {
     let n = ak.nrows();
     let i = ident(n);
     let tol = 1e-6 * crate::math::sqrt(n as f64);
-    if (ak + &i).norm_l2() <= tol {
+    if (ak + &i).fro() <= tol {
         Some(Half::Left)
-    } else if (ak - &i).norm_l2() <= tol {
+    } else if (ak - &i).fro() <= tol {
         Some(Half::Right)
     } else {
         None
@@ -211,8 +243,8 @@ fn sign_core(
                 "b (matrix sign iteration): eigenvalue on or near the imaginary axis",
             )?
         };
-        let num = ai.norm_l2() + if b_is_at { ai.norm_l2() } else { bi.norm_l2() };
-        let den = ak.norm_l2() + if b_is_at { ak.norm_l2() } else { bk.norm_l2() };
+        let num = ai.fro() + if b_is_at { ai.fro() } else { bi.fro() };
+        let den = ak.fro() + if b_is_at { ak.fro() } else { bk.fro() };
         let c = sched.factor(num, den);
         let an = (&ak * c + &ai * (1.0 / c)) * 0.5;
         let bn = if b_is_at {
@@ -271,8 +303,7 @@ pub fn solve_continuous_lyapunov(a: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Resu
     let mut berr = 0.0;
     for _ in 0..3 {
         let res = q.to_owned() - (a * &x + &x * a.transpose());
-        berr =
-            res.norm_l2() / (2.0 * a.norm_l2() * x.norm_l2() + q.norm_l2()).max(f64::MIN_POSITIVE);
+        berr = res.fro() / (2.0 * a.fro() * x.fro() + q.fro()).max(f64::MIN_POSITIVE);
         if berr <= 1e-14 {
             break;
         }
@@ -316,20 +347,22 @@ fn smith(
     let mut ak = a.to_owned();
     let mut xs: Vec<Mat<f64>> = qs.iter().map(|q| q.to_owned()).collect();
     let mut ys: Vec<Mat<f64>> = ps.iter().map(|p| p.to_owned()).collect();
+    // (a lower-triangle-only second product for symmetric right-hand sides measured no faster
+    // at n = 72: faer's triangular product is not cheaper than the full one at that size)
     for _ in 0..MAX_ITER {
         let mut small = true;
         for x in xs.iter_mut() {
             let inc = &ak * &*x * ak.transpose();
-            small &= inc.norm_l2() <= 1e-17 * x.norm_l2().max(f64::MIN_POSITIVE);
+            small &= inc.fro() <= 1e-17 * x.fro().max(f64::MIN_POSITIVE);
             *x += inc;
         }
         for y in ys.iter_mut() {
             let inc = ak.transpose() * &*y * &ak;
-            small &= inc.norm_l2() <= 1e-17 * y.norm_l2().max(f64::MIN_POSITIVE);
+            small &= inc.fro() <= 1e-17 * y.fro().max(f64::MIN_POSITIVE);
             *y += inc;
         }
-        let na = ak.norm_l2();
-        let finite = xs.iter().chain(ys.iter()).all(|x| x.norm_l2().is_finite());
+        let na = ak.fro();
+        let finite = xs.iter().chain(ys.iter()).all(|x| x.fro().is_finite());
         if !finite {
             return Ok(None);
         }
@@ -356,8 +389,8 @@ pub fn solve_discrete_lyapunov(a: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Result
         let mut x = xs.remove(0);
         // one step of iterative refinement when the backward error is above a few ulps
         let res = &a.to_owned() * &x * a.transpose() - &x + q;
-        let scale = a.norm_l2() * a.norm_l2() * x.norm_l2() + q.norm_l2();
-        if res.norm_l2() > 1e-14 * scale {
+        let scale = a.fro() * a.fro() * x.fro() + q.fro();
+        if res.fro() > 1e-14 * scale {
             if let Some((mut ds, _)) = smith(a, &[res.as_ref()], &[])? {
                 x += ds.remove(0);
             }
@@ -389,8 +422,8 @@ pub fn solve_discrete_lyapunov(a: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Result
     let mut berr = 0.0;
     for _ in 0..3 {
         let res = &a.to_owned() * &x * a.transpose() - &x + q;
-        let scale = a.norm_l2() * a.norm_l2() * x.norm_l2() + q.norm_l2();
-        berr = res.norm_l2() / scale.max(f64::MIN_POSITIVE);
+        let scale = a.fro() * a.fro() * x.fro() + q.fro();
+        berr = res.fro() / scale.max(f64::MIN_POSITIVE);
         if berr <= 1e-14 {
             break;
         }
@@ -430,7 +463,7 @@ pub fn gramians_continuous(
             ak.as_ref(),
             "closed loop (not stable: eigenvalue on or near the imaginary axis)",
         )?;
-        let c = sched.factor(ai.norm_l2(), ak.norm_l2());
+        let c = sched.factor(ai.fro(), ak.fro());
         let an = (&ak * c + &ai * (1.0 / c)) * 0.5;
         let tl = &ai * &cl * ai.transpose();
         cl = (&cl * c + tl * (1.0 / c)) * 0.5;
@@ -618,14 +651,14 @@ pub fn dlqr(
         let gn = sym(&(&gk + &ak * &y2 * ak.transpose()));
         let hn = sym(&(&hk + ak.transpose() * &hk * &y1));
         last = rel_change(&hn, &hk);
-        let finite = hn.norm_l2().is_finite() && gn.norm_l2().is_finite();
+        let finite = hn.fro().is_finite() && gn.fro().is_finite();
         ak = an;
         gk = gn;
         hk = hn;
         if !finite {
             break;
         }
-        if last <= 1e-15 || ak.norm_l2() <= 1e-30 {
+        if last <= 1e-15 || ak.fro() <= 1e-30 {
             conv = true;
             break;
         }
@@ -693,7 +726,7 @@ pub fn lqr(
             h.as_ref(),
             "Hamiltonian (eigenvalues on the imaginary axis: (A, B) not stabilizable or (A, Q) not detectable)",
         )?;
-        let c = sched.factor(hi.norm_l2(), h.norm_l2());
+        let c = sched.factor(hi.fro(), h.fro());
         let hn = (&h * c + &hi * (1.0 / c)) * 0.5;
         let ch = rel_change(&hn, &h);
         h = hn;
@@ -715,7 +748,7 @@ pub fn lqr(
     let mut p = sym(&lhs.qr().solve_lstsq(&rhs));
     // Newton–Kleinman polishing: (A − G P)ᵀ P⁺ + P⁺ (A − G P) + Q + P G P = 0; keep the iterate
     // with the smallest CARE residual (Newton stagnates at rounding level)
-    let care_res = |p: &Mat<f64>| (a.transpose() * p + p * a - p * &g * p + q).norm_l2();
+    let care_res = |p: &Mat<f64>| (a.transpose() * p + p * a - p * &g * p + q).fro();
     let mut best = care_res(&p);
     let mut worse = 0;
     for _ in 0..20 {
@@ -741,11 +774,11 @@ pub fn lqr(
                 break;
             }
         }
-        if best <= 1e-15 * p.norm_l2() {
+        if best <= 1e-15 * p.fro() {
             break;
         }
     }
-    if !p.norm_l2().is_finite() {
+    if !p.fro().is_finite() {
         return Err(Error::NotStabilizing {
             arg: "lqr: no stabilizing solution ((A, B) not stabilizable or (A, Q) not detectable)"
                 .into(),
@@ -784,9 +817,9 @@ mod tests {
             let a = test_matrix(n, 1 + n as u64, -(n as f64).sqrt());
             let q = test_matrix(n, 99, 0.0);
             let x = solve_continuous_lyapunov(a.as_ref(), q.as_ref()).unwrap();
-            let res = (&a * &x + &x * a.transpose() - &q).norm_l2();
+            let res = (&a * &x + &x * a.transpose() - &q).fro();
             assert!(
-                res <= 1e-12 * (2.0 * a.norm_l2() * x.norm_l2() + q.norm_l2()),
+                res <= 1e-12 * (2.0 * a.fro() * x.fro() + q.fro()),
                 "n={n} res={res}"
             );
         }
@@ -806,9 +839,9 @@ mod tests {
             let q = test_matrix(n, 5, 0.0);
             let q = &q * q.transpose();
             let x = solve_discrete_lyapunov(a.as_ref(), q.as_ref()).unwrap();
-            let res = (&a * &x * a.transpose() - &x + &q).norm_l2();
+            let res = (&a * &x * a.transpose() - &x + &q).fro();
             assert!(
-                res <= 1e-11 * (a.norm_l2().powi(2) * x.norm_l2() + q.norm_l2()),
+                res <= 1e-11 * (a.fro().powi(2) * x.fro() + q.fro()),
                 "n={n} res={res}"
             );
         }
@@ -824,19 +857,11 @@ mod tests {
         let (k, p) = dlqr(a.as_ref(), b.as_ref(), q.as_ref(), r.as_ref()).unwrap();
         let btp = b.transpose() * &p;
         let res = a.transpose() * &p * &a - &p - a.transpose() * &p * &b * &k + &q;
-        assert!(
-            res.norm_l2() <= 1e-10 * p.norm_l2(),
-            "dare {}",
-            res.norm_l2()
-        );
+        assert!(res.fro() <= 1e-10 * p.fro(), "dare {}", res.fro());
         let _ = btp;
         let (k, p) = lqr(a.as_ref(), b.as_ref(), q.as_ref(), r.as_ref()).unwrap();
         let res = a.transpose() * &p + &p * &a - &p * &b * &k + &q;
-        assert!(
-            res.norm_l2() <= 1e-10 * p.norm_l2(),
-            "care {}",
-            res.norm_l2()
-        );
+        assert!(res.fro() <= 1e-10 * p.fro(), "care {}", res.fro());
     }
 
     #[test]

@@ -7,6 +7,7 @@ use alloc::vec::Vec;
 use faer::{Mat, MatRef, Side};
 
 use crate::error::{Error, Result, invalid, shape_err};
+use crate::lyapunov::Fro;
 use crate::lyapunov::{
     check_finite_mat, check_lqr_shapes, dlqr, gramians_continuous, gramians_discrete, lqr,
     spectral_abscissa, spectral_radius,
@@ -352,10 +353,10 @@ fn f_step(
         let diff = &f - u;
         let phi = j + 0.5 * rho * inner(&diff, &diff);
         let grad = &gj + &diff * rho;
-        let gn = grad.norm_l2();
+        let gn = grad.fro();
         let g0v = *g0.get_or_insert(gn);
         // inexact F-step (as ADMM permits): a fixed relative reduction of ‖∇φ‖, or an absolute floor
-        if gn <= F_STEP_RTOL * g0v || gn <= 1e-10 * f.norm_l2().max(1.0) {
+        if gn <= F_STEP_RTOL * g0v || gn <= 1e-10 * f.fro().max(1.0) {
             break;
         }
         let (mm, c) = prob.am_terms(&p, &l);
@@ -378,11 +379,11 @@ fn f_step(
             s *= 0.5;
         }
         let Some(ft) = accepted else { break };
-        let step = (&ft - &f).norm_l2();
+        let step = (&ft - &f).fro();
         f = ft;
         let r = prob.cost_grad(f.as_ref())?;
         (j, gj, p, l) = r;
-        if step <= 1e-14 * f.norm_l2().max(1.0) {
+        if step <= 1e-14 * f.fro().max(1.0) {
             break;
         }
     }
@@ -460,8 +461,8 @@ fn polish(
 ) -> Result<(Mat<f64>, f64, f64, usize, bool)> {
     let mut f = project(f0, s);
     let (mut j, mut gj, mut p, mut l) = prob.cost_grad(f.as_ref())?;
-    let g0 = project(&gj, s).norm_l2().max(1.0);
-    let mut pg = project(&gj, s).norm_l2();
+    let g0 = project(&gj, s).fro().max(1.0);
+    let mut pg = project(&gj, s).fro();
     for it in 0..max_iter {
         if pg <= POLISH_RTOL * g0 {
             return Ok((f, j, pg, it, true));
@@ -490,7 +491,7 @@ fn polish(
         };
         f = ft;
         (j, gj, p, l) = prob.cost_grad(f.as_ref())?;
-        pg = project(&gj, s).norm_l2();
+        pg = project(&gj, s).fro();
     }
     Ok((f, j, pg, max_iter, pg <= POLISH_RTOL * g0))
 }
@@ -629,8 +630,8 @@ pub fn sparse_lqr(
             if opt.penalty == Penalty::WeightedL1 {
                 w = reweight(&f);
             }
-            let r1 = (&f - &g).norm_l2();
-            let r2 = (&g - &g_old).norm_l2();
+            let r1 = (&f - &g).fro();
+            let r2 = (&g - &g_old).fro();
             if r1 < opt.eps && r2 < opt.eps {
                 converged = true;
                 break;
@@ -687,7 +688,7 @@ pub fn sparse_lqr(
                     polish(prob, &st, &s, opt.polish_max_iter)?
                 } else {
                     let (j, gj, _, _) = prob.cost_grad(st.as_ref())?;
-                    let pg = project(&gj, &s).norm_l2();
+                    let pg = project(&gj, &s).fro();
                     (st, j, pg, 0, false)
                 };
                 let margin = prob.stability_margin(fp.as_ref())?;
