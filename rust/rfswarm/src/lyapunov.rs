@@ -41,12 +41,33 @@ pub(crate) trait Fro {
 
 impl Fro for MatRef<'_, f64> {
     fn fro(&self) -> f64 {
+        // eight independent accumulators over contiguous columns (one running sum is bound by
+        // the latency of the addition)
+        let mut acc = [0.0_f64; 8];
         let mut s = 0.0;
         for j in 0..self.ncols() {
-            for v in self.col(j).iter() {
-                s += v * v;
+            let col = self.col(j);
+            match col.try_as_col_major() {
+                Some(c) => {
+                    let sl = c.as_slice();
+                    let mut chunks = sl.chunks_exact(8);
+                    for ch in &mut chunks {
+                        for k in 0..8 {
+                            acc[k] += ch[k] * ch[k];
+                        }
+                    }
+                    for v in chunks.remainder() {
+                        s += v * v;
+                    }
+                }
+                None => {
+                    for v in col.iter() {
+                        s += v * v;
+                    }
+                }
             }
         }
+        s += acc.iter().sum::<f64>();
         if s.is_finite() && s > 1e-280 {
             crate::math::sqrt(s)
         } else if s.is_nan() {
