@@ -221,8 +221,8 @@ def main(argv=None):
           f"BLAS threads = 1, RAYON_NUM_THREADS = {os.environ.get('RAYON_NUM_THREADS', 'default')}, "
           f"numpy {np.__version__}, {platform.processor() or platform.machine()}. Peak RSS (VmHWM) is the "
           f"whole worker process (Python, NumPy, the problem, the warm start, the solve); NumPy-side peak is what "
-          f"tracemalloc sees allocated through Python during the solve; gains MB = T·(3N)·(6N)·8 bytes, held once "
-          f"by the core and once by the returned array.")
+          f"tracemalloc sees allocated through Python during the solve; gains MB = T·(3N)·(6N)·8 bytes: the core's "
+          f"flat buffer becomes the returned array (no copy), and one set is alive at a time during the solve.")
 
     if args.json:
         meta = dict(numpy=np.__version__, python=platform.python_version(), machine=platform.machine(),

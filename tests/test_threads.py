@@ -3,7 +3,7 @@
 Each case runs in a fresh interpreter with ``RAYON_NUM_THREADS`` set (rayon reads it once, when
 its pool starts), at sizes above the kernels' parallel thresholds: the RFS cost with its Hessian at
 N = 120 (row-parallel kernel, equal and general covariances: the general one also factors its
-covariance sums in parallel) and one GM-PHD scan over 12 000 components (parallel predict,
+covariance sums in parallel) and one GM-PHD scan over 40 000 components (parallel predict,
 preparation, k-d-tree gating and materialization).
 """
 
@@ -33,7 +33,7 @@ for general in (False, True):
     out[f"cost{int(general)}"] = np.concatenate([[v], gr, H.ravel()])
 
 # one GM-PHD scan at swarm scale
-J = 12000
+J = 40000
 F = np.eye(6); F[:3, 3:] = np.eye(3)
 H = np.hstack([np.eye(3), np.zeros((3, 3))])
 birth = rfswarm.GaussianMixture(np.full(5, 0.01), rng.uniform(-1000, 1000, (5, 6)),

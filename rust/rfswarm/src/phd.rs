@@ -31,12 +31,13 @@ const TREE_GATE_MIN_PAIRS: usize = 4096;
 /// Below this many components, merging scans all pairs.
 const TREE_MERGE_MIN: usize = 64;
 /// Below this much work (≈ flops; each site estimates its own), stay on one thread. A parallel
-/// region first has to wake rayon's sleeping workers, which costs ~100 µs on a 2-vCPU VM (measured:
-/// at 256 "work" the scan at N = 1000 ran 40 % *slower* on two threads than on one), so only
-/// regions of about a millisecond or more (≈ 1.5·10⁶ flops at the measured ~0.7 ns per unit) are
-/// split.
+/// region first has to wake rayon's sleeping workers, which costs ~100 µs on a 2-vCPU VM, and on that
+/// machine regions of a few milliseconds still lost (measured: with a threshold of 256 units the scan
+/// at N = 1000 ran 40 % slower on two threads than on one; with 2·10⁶ units the gated scan at
+/// N = 5000 still ran ~10 % slower), so only regions of ≈ 8·10⁶ units (≈ 5 ms at the measured
+/// ~0.7 ns per unit) are split — e.g. the ungated scan at N = 1000, 1.5× faster on two threads.
 #[cfg(feature = "parallel")]
-const PAR_MIN: usize = 1 << 21;
+const PAR_MIN: usize = 1 << 23;
 
 /// Map `f` over `0..n`, in parallel (order preserved) when the `parallel` feature is on and the
 /// work is large.
