@@ -258,3 +258,22 @@ def test_cli_reproduce_small(tmp_path, capsys):
     assert not list(out.glob("*.png"))  # --no-plots
     printed = capsys.readouterr().out
     assert "centralized" in printed and "decentralized" in printed
+
+
+def test_cli_reproduce_ilqr_iteration_cap(tmp_path):
+    """``--ilqr-max-iter`` reaches the iLQR solve (a cap of 1 stops it after one iteration; the
+    default run of this case takes more), and a non-positive cap is refused with the argument's name."""
+    from rfswarm.cli import main
+
+    out = tmp_path / "run"
+    rc = main(["reproduce", "--agents", "3", "--duration", "300", "--out", str(out), "--no-plots",
+               "--ilqr-max-iter", "1"])
+    assert rc == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["ilqr"]["iterations"] == 1
+    rc = main(["reproduce", "--agents", "3", "--duration", "300", "--out", str(out), "--no-plots"])
+    assert rc == 0
+    assert json.loads((out / "summary.json").read_text())["ilqr"]["iterations"] > 1
+    with pytest.raises(ValueError, match="max_iter"):
+        main(["reproduce", "--agents", "3", "--duration", "300", "--out", str(out), "--no-plots",
+              "--ilqr-max-iter", "0"])

@@ -25,7 +25,8 @@ def _reproduce(args) -> int:
     log = lambda s: print(f"[{time.perf_counter() - t0:7.1f}s] {s}", flush=True)
     problem = star_formation(n_agents=args.agents, seed=args.seed, dt=args.dt, duration=args.duration)
     log(f"star formation: {problem.n_agents} agents, dt = {problem.dt} s, {problem.horizon} steps")
-    sol = decentralize(problem, design_point=args.design_point, seed=args.seed, progress=log)
+    sol = decentralize(problem, design_point=args.design_point, seed=args.seed, progress=log,
+                       ilqr_max_iter=args.ilqr_max_iter)
     named = sol.named_cases()
     rows = []
     summary = {"cases": {}, "path": [c.as_dict() for c in sol.cases], "settings": {
@@ -184,6 +185,8 @@ def main(argv=None) -> int:
     r.add_argument("--dt", type=float, default=10.0, help="step (s)")
     r.add_argument("--duration", type=float, default=2400.0, help="horizon (s), default 40 min")
     r.add_argument("--design-point", default="formation", choices=["formation", "initial"])
+    r.add_argument("--ilqr-max-iter", type=int, default=100,
+                   help="iLQR iteration cap (default 100; larger swarms converge more slowly)")
     r.add_argument("--no-plots", action="store_true")
     c = sub.add_parser("closed-loop", help="sensor → GM-PHD observer → RFS planner → agents, with failures, newcomers "
                        "and clutter; --runs N for a Monte Carlo over seeds")

@@ -180,6 +180,7 @@ def decentralize(
     penalty: str = "weighted_l1",
     rho: float = 10.0,
     max_iter: int = 100,
+    ilqr_max_iter: int = 100,
     block: Optional[tuple] = None,
     seed: int = 0,
     initial_error: bool = True,
@@ -189,6 +190,8 @@ def decentralize(
 ) -> DecentralizedSolution:
     """Decentralize the RFS controller of ``problem`` (see the module docstring).
 
+    ``max_iter`` caps the ADMM iterations per γ, ``ilqr_max_iter`` the iLQR iterations (when no
+    ``ilqr_solution`` is given; larger swarms need more than the 12-agent case's ~65).
     ``rho`` is relative: the ADMM penalty is ``rho · J_c / ‖F_c‖²_F``; γ values (default
     :func:`default_gammas`) are absolute.
     ``design_point``: ``"formation"`` (default: the nominal swarm at mid-horizon, in
@@ -206,7 +209,7 @@ def decentralize(
     N, nx, nu, T = problem.n_agents, problem.nx, problem.nu, problem.horizon
     if ilqr_solution is None:
         say(f"iLQR: {N} agents, {T} steps ...")
-        sol = rfs_ilqr(problem)
+        sol = rfs_ilqr(problem, max_iter=ilqr_max_iter)
         say(f"iLQR: {sol.iterations} iterations, converged={sol.converged}, cost {sol.cost:.6g}")
     else:
         sol = ilqr_solution
