@@ -2,9 +2,10 @@
 
 Each case runs in a fresh interpreter with ``RAYON_NUM_THREADS`` set (rayon reads it once, when
 its pool starts), at sizes above the kernels' parallel thresholds: the RFS cost with its Hessian at
-N = 120 (row-parallel kernel, equal and general covariances: the general one also factors its
-covariance sums in parallel) and one GM-PHD scan over 40 000 components (parallel predict,
-preparation, k-d-tree gating and materialization).
+N = 120 (the row-parallel kernel, with equal covariances and with general ones, whose f–g covariance
+sums are also factored in parallel) and one GM-PHD scan over 40 000 components (parallel prediction,
+per-component preparation, k-d-tree gating and the merge's factorizations; the per-measurement
+finalization and the materialization of the updated components stay below their thresholds here).
 """
 
 import os

@@ -35,8 +35,9 @@ iteration
     ``(J − J_new)/|J|`` is below ``tol_cost``; when no ε is accepted raise μ (stop above μ_max).
 end
     one more backward pass at the final trajectory with μ = 0 gives the returned gains; if Q_uu is not
-    positive definite there, the first of μ_last, 10 μ_last, 100 μ_last, … (≤ μ_max) that makes it so
-    (gains always belong to the returned nominal trajectory).
+    positive definite there, the μ of the last successful pass at that same trajectory if there was one,
+    else the first of μ, 10 μ, 100 μ, … (μ clamped to [μ_min, μ_max]) that makes it so (gains always
+    belong to the returned nominal trajectory).
 """
 
 from __future__ import annotations
@@ -229,6 +230,7 @@ def ilqr_ref(p: RefProblem, U0=None, *, max_iter=100, tol_cost=1e-7, tol_grad=1e
     mu, dmu = float(mu0), 1.0
     converged = False
     iterations = 0
+    mu_ok = None  # μ of the last successful backward pass at the current nominal
 
     def raise_mu(mu, dmu):
         dmu = max(dmu * mu_factor, mu_factor)
@@ -240,6 +242,7 @@ def ilqr_ref(p: RefProblem, U0=None, *, max_iter=100, tol_cost=1e-7, tol_grad=1e
         while True:
             bw = backward_ref(p, X, U, mu)
             if bw is not None:
+                mu_ok = mu
                 break
             mu, dmu = raise_mu(mu, dmu)
             if mu > mu_max:
@@ -267,6 +270,7 @@ def ilqr_ref(p: RefProblem, U0=None, *, max_iter=100, tol_cost=1e-7, tol_grad=1e
             if np.isfinite(Jn) and ratio > accept_ratio:
                 rel = (J - Jn) / max(abs(J), np.finfo(float).tiny)
                 X, U, J = Xn, Un, Jn
+                mu_ok = None
                 history.append(J)
                 accepted = True
                 dmu = min(dmu / mu_factor, 1.0 / mu_factor)
@@ -285,7 +289,10 @@ def ilqr_ref(p: RefProblem, U0=None, *, max_iter=100, tol_cost=1e-7, tol_grad=1e
                 break
     mu_final = 0.0
     while (bw := backward_ref(p, X, U, mu_final)) is None:
-        mu_final = max(mu, mu_min) if mu_final == 0.0 else 10.0 * mu_final
+        if mu_final == 0.0:
+            mu_final = mu_ok if mu_ok else min(max(mu, mu_min), mu_max)
+        else:
+            mu_final = 10.0 * mu_final
         if mu_final > mu_max:
             raise RuntimeError("iLQR reference: Q_uu not positive definite")
     return {"X": X, "U": U, "K": bw["K"], "k": bw["k"], "cost_history": np.array(history),

@@ -76,6 +76,24 @@ impl PairFactors {
     }
 }
 
+/// Mean of the points (n·d values, row-major) per coordinate; zeros for no points.
+fn centroid(points: &[f64], d: usize) -> Vec<f64> {
+    let mut c = vec![0.0; d];
+    let n = points.len().checked_div(d).unwrap_or(0);
+    if n == 0 {
+        return c;
+    }
+    for p in points.chunks_exact(d) {
+        for k in 0..d {
+            c[k] += p[k];
+        }
+    }
+    for v in c.iter_mut() {
+        *v /= n as f64;
+    }
+    c
+}
+
 /// Per-row work space of the shared-factor kernel: `s = S⁻¹(m_i − m_j)` and the exponent (then the
 /// coefficient) of every pair of a row, and the row's rank-one sums.
 struct Scratch {
@@ -259,8 +277,12 @@ pub struct RfsCost {
     fw: Vec<f64>,
     gw: Vec<f64>,
     gm: Vec<f64>,
-    /// `S_fg⁻¹ m_gj` per component of g when the f–g factor is shared (else empty)
+    /// `S_fg⁻¹ (m_gj − c_g)` per component of g when the f–g factor is shared (else empty), with
+    /// `c_g` the centroid of g's means (so that differences of these products lose precision
+    /// relative to |m − c|, not to |m|)
     gm_s: Vec<f64>,
+    /// `c_g`, the centroid of g's means (d values; empty unless `gm_s` is set)
+    g_center: Vec<f64>,
     ff: PairFactors,
     fg: PairFactors,
     /// Σ_ij w_gi w_gj N(m_gi; m_gj, P_gi+P_gj): independent of f
@@ -371,11 +393,21 @@ impl RfsCost {
             fw: f.weights().to_vec(),
             gw: g.weights().to_vec(),
             gm: g.means().to_vec(),
+            g_center: if shared_fg && jf > 0 && jg > 0 {
+                centroid(g.means(), d)
+            } else {
+                Vec::new()
+            },
             gm_s: if shared_fg && jf > 0 && jg > 0 {
                 let inv = &fg.inv[..dd];
+                let c = centroid(g.means(), d);
                 let mut out = vec![0.0; jg * d];
+                let mut dm = vec![0.0; d];
                 for j in 0..jg {
-                    matvec::<0>(inv, g.mean(j), &mut out[j * d..(j + 1) * d], d);
+                    for k in 0..d {
+                        dm[k] = g.mean(j)[k] - c[k];
+                    }
+                    matvec::<0>(inv, &dm, &mut out[j * d..(j + 1) * d], d);
                 }
                 out
             } else {
@@ -503,20 +535,32 @@ impl RfsCost {
         let hess = &mut hess[..if want_h { n * n } else { 0 }];
         let mut rows = vec![0.0; jf];
         let wide = cpu_has_avx2();
-        // shared factors: y = S_ff⁻¹ m_i and S_fg⁻¹ m_i once per evaluation, so that a pair's
-        // s = S⁻¹(m_i − m_j) is a difference instead of a matrix–vector product
+        // shared factors: y = S_ff⁻¹ (m_i − c_f) and S_fg⁻¹ (m_i − c_g) once per evaluation, so
+        // that a pair's s = S⁻¹(m_i − m_j) is a difference instead of a matrix–vector product. The
+        // centroids c_f (of f's means) and c_g (of g's) keep that difference accurate relative to
+        // the spread of the means rather than to their distance from the origin.
         let ys = if self.is_shared() {
             let mut ys = vec![0.0; 2 * n];
             let (yff, yfg) = ys.split_at_mut(n);
             if jf > 0 {
+                let mut dm = [0.0_f64; 16];
+                let mut dm_v = vec![0.0; if d > 16 { d } else { 0 }];
+                let dm: &mut [f64] = if d > 16 { &mut dm_v[..] } else { &mut dm[..d] };
+                let cf = centroid(fm, d);
                 let inv_ff = self.ff.get(0, d * d).0;
                 for i in 0..jf {
-                    matvec::<D>(inv_ff, &fm[i * d..i * d + d], &mut yff[i * d..i * d + d], d);
+                    for k in 0..d {
+                        dm[k] = fm[i * d + k] - cf[k];
+                    }
+                    matvec::<D>(inv_ff, dm, &mut yff[i * d..i * d + d], d);
                 }
                 if !self.gw.is_empty() {
                     let inv_fg = self.fg.get(0, d * d).0;
                     for i in 0..jf {
-                        matvec::<D>(inv_fg, &fm[i * d..i * d + d], &mut yfg[i * d..i * d + d], d);
+                        for k in 0..d {
+                            dm[k] = fm[i * d + k] - self.g_center[k];
+                        }
+                        matvec::<D>(inv_fg, dm, &mut yfg[i * d..i * d + d], d);
                     }
                 }
             }
@@ -1345,6 +1389,55 @@ mod tests {
         assert!((fast.value - slow.value).abs() <= 1e-13 * slow.value.abs());
         assert!(close(&fast.grad, &slow.grad));
         assert!(close(&fast.hess, &slow.hess));
+    }
+
+    #[test]
+    fn shared_path_is_accurate_far_from_the_origin() {
+        // means 2²⁰ m from the origin on a 1/64 m grid: every difference m_i − m_j is exact, so the
+        // general path (one S⁻¹ per pair, applied to the difference) is accurate to rounding; the
+        // shared path forms S⁻¹(m − c) per component and must match it just as closely (without the
+        // centroid its s = S⁻¹m_i − S⁻¹m_j would carry errors of ~ε·2²⁰ relative to the spread)
+        let mut rng = Lcg(23);
+        let grid = |v: f64| (v * 64.0).round() / 64.0 + 1_048_576.0;
+        let shift = |m: &GaussianMixture| {
+            let means: Vec<f64> = m.means().iter().map(|v| grid(*v)).collect();
+            GaussianMixture::new(6, m.weights().to_vec(), means, m.covs().to_vec()).unwrap()
+        };
+        let f = shift(&random_mixture(&mut rng, 6, 6, true));
+        let g = shift(&random_mixture(&mut rng, 4, 6, true));
+        let fast = rfs_cost(&f, &g, 0.3, Derivatives::Hessian).unwrap();
+        let mut c = RfsCost::new(&f, &g, 0.3).unwrap();
+        assert!(c.is_shared());
+        let dd = 36;
+        let (ffi, ffl) = (c.ff.inv[..dd].to_vec(), c.ff.lognorm[0]);
+        let (fgi, fgl) = (c.fg.inv[..dd].to_vec(), c.fg.lognorm[0]);
+        c.ff = PairFactors {
+            shared: false,
+            inv: ffi.repeat(21),
+            lognorm: vec![ffl; 21],
+        };
+        c.fg = PairFactors {
+            shared: false,
+            inv: fgi.repeat(24),
+            lognorm: vec![fgl; 24],
+        };
+        let slow = c.eval(f.means(), Derivatives::Hessian).unwrap();
+        let rel = |a: &[f64], b: &[f64]| {
+            let num: f64 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>();
+            let den: f64 = b.iter().map(|y| y * y).sum::<f64>();
+            (num / den.max(1e-300)).sqrt()
+        };
+        assert!((fast.value - slow.value).abs() <= 1e-13 * slow.value.abs());
+        assert!(
+            rel(&fast.grad, &slow.grad) <= 1e-12,
+            "{}",
+            rel(&fast.grad, &slow.grad)
+        );
+        assert!(
+            rel(&fast.hess, &slow.hess) <= 1e-12,
+            "{}",
+            rel(&fast.hess, &slow.hess)
+        );
     }
 
     #[test]

@@ -825,6 +825,19 @@ pub fn solve(p: &RfsControlProblem, u0: &[f64], opt: &IlqrOptions) -> Result<Ilq
             return Err(invalid("u_max", "must be finite and > 0"));
         }
     }
+    // the μ schedule must be able to rise (a zero floor or factor ≤ 1 would loop forever)
+    if !(opt.mu_min.is_finite() && opt.mu_min > 0.0) {
+        return Err(invalid("mu_min", "must be finite and > 0"));
+    }
+    if !(opt.mu_max.is_finite() && opt.mu_max >= opt.mu_min) {
+        return Err(invalid("mu_max", "must be finite and >= mu_min"));
+    }
+    if !(opt.mu_factor.is_finite() && opt.mu_factor > 1.0) {
+        return Err(invalid("mu_factor", "must be finite and > 1"));
+    }
+    if !(opt.mu0.is_finite() && opt.mu0 >= 0.0) {
+        return Err(invalid("mu0", "must be finite and >= 0"));
+    }
     if !u0.is_empty() && u0.len() != t * m {
         return Err(shape_err(
             "U0",
@@ -852,12 +865,17 @@ pub fn solve(p: &RfsControlProblem, u0: &[f64], opt: &IlqrOptions) -> Result<Ilq
     let mut xn = vec![0.0; (t + 1) * n];
     let mut un = vec![0.0; t * m];
     let mut dx = vec![0.0; n];
+    // μ of the last successful backward pass at the current nominal (None once a step moved it)
+    let mut mu_ok: Option<f64> = None;
     'outer: while iterations < opt.max_iter {
         iterations += 1;
         // backward pass, raising μ until Q_uu is positive definite
         let bw = loop {
             match backward(p, &x, &u, mu, opt.u_max)? {
-                Some(b) => break b,
+                Some(b) => {
+                    mu_ok = Some(mu);
+                    break b;
+                }
                 None => {
                     dmu = (dmu * opt.mu_factor).max(opt.mu_factor);
                     mu = (mu * dmu).max(opt.mu_min);
@@ -907,6 +925,7 @@ pub fn solve(p: &RfsControlProblem, u0: &[f64], opt: &IlqrOptions) -> Result<Ilq
                 let rel = (j - jn) / j.abs().max(f64::MIN_POSITIVE);
                 core::mem::swap(&mut x, &mut xn);
                 core::mem::swap(&mut u, &mut un);
+                mu_ok = None;
                 j = jn;
                 history.push(j);
                 accepted = true;
@@ -933,18 +952,24 @@ pub fn solve(p: &RfsControlProblem, u0: &[f64], opt: &IlqrOptions) -> Result<Ilq
         // (this iteration's pass is dropped here: at most one set of T gains is alive at a time)
     }
     // gains of the final nominal trajectory without leftover regularization (μ = 0); if Q_uu is
-    // not positive definite there, the first of μ_last, 10 μ_last, 100 μ_last, … (≤ μ_max) that is
+    // not positive definite there, the μ of the last successful pass at this same trajectory if
+    // there was one, else the first of μ, 10 μ, 100 μ, … (μ clamped to [μ_min, μ_max]) that is
     let mut mu_final = 0.0;
+    let mut tries = 0;
     let bw = loop {
         if let Some(b) = backward(p, &x, &u, mu_final, opt.u_max)? {
             break b;
         }
+        tries += 1;
         mu_final = if mu_final == 0.0 {
-            mu.max(opt.mu_min)
+            match mu_ok {
+                Some(v) if v > 0.0 => v,
+                _ => mu.max(opt.mu_min).min(opt.mu_max),
+            }
         } else {
             mu_final * 10.0
         };
-        if mu_final > opt.mu_max {
+        if mu_final > opt.mu_max || tries > 64 {
             return Err(Error::NoConvergence {
                 method: "iLQR backward pass (Q_uu not positive definite)".into(),
                 iterations,
@@ -962,4 +987,76 @@ pub fn solve(p: &RfsControlProblem, u0: &[f64], opt: &IlqrOptions) -> Result<Ilq
         converged,
         mu,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// One agent (nx = 2, nu = 1), three steps, a fixed desired point: a problem small enough to
+    /// check the option validation and the final-gain rule directly.
+    fn tiny() -> RfsControlProblem {
+        let a = [1.0, 1.0, 0.0, 1.0];
+        let b = [0.5, 1.0];
+        let f =
+            GaussianMixture::new(2, vec![1.0], vec![0.3, 0.0], vec![0.2, 0.0, 0.0, 0.2]).unwrap();
+        let g =
+            GaussianMixture::new(2, vec![1.0], vec![0.0, 0.0], vec![0.2, 0.0, 0.0, 0.2]).unwrap();
+        let desired = vec![g; 4];
+        RfsControlProblem::new(
+            &a,
+            &b,
+            &[1.0],
+            &[0.0; 4],
+            &f,
+            &desired,
+            1.0,
+            1.0,
+            1.0,
+            false,
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn mu_schedule_options_are_validated() {
+        let p = tiny();
+        let bad = [
+            (
+                "mu_min",
+                IlqrOptions {
+                    mu_min: 0.0,
+                    ..Default::default()
+                },
+            ),
+            (
+                "mu_max",
+                IlqrOptions {
+                    mu_max: f64::INFINITY,
+                    ..Default::default()
+                },
+            ),
+            (
+                "mu_factor",
+                IlqrOptions {
+                    mu_factor: 1.0,
+                    ..Default::default()
+                },
+            ),
+            (
+                "mu0",
+                IlqrOptions {
+                    mu0: -1.0,
+                    ..Default::default()
+                },
+            ),
+        ];
+        for (arg, opt) in bad {
+            let e = solve(&p, &[], &opt).unwrap_err();
+            assert!(alloc::format!("{e}").contains(arg), "{arg}: {e}");
+        }
+        let sol = solve(&p, &[], &IlqrOptions::default()).unwrap();
+        assert!(sol.converged);
+        assert_eq!(sol.gains.len(), 3 * 2);
+    }
 }

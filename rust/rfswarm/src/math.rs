@@ -83,8 +83,10 @@ pub(crate) fn cpu_has_avx2() -> bool {
 /// no branches: Cody–Waite reduction `x = n ln 2 + r`, |r| ≤ ln 2 / 2, a degree-13 Taylor
 /// polynomial for `e^r` (truncation < 5·10⁻¹⁸), and `2ⁿ` built from its bits).
 ///
-/// Within 2 ulp of the correctly rounded `exp` for `x ∈ [−708, 709.7]`; `+∞` above, and `0` below
-/// −708 (where `exp` is below 3.3·10⁻³⁰⁸ and the libm result would be subnormal); NaN stays NaN.
+/// Within 2 ulp of the correctly rounded `exp` for `x ∈ [−708, 709.7]`; `+∞` above 709.7 (where
+/// `exp` is still finite up to 709.78, ≥ 1.65·10³⁰⁸) and `0` below −708 (where `exp` is below
+/// 3.3·10⁻³⁰⁸, normal down to −708.4 and subnormal beyond); NaN stays NaN. The RFS cost's exponents
+/// are log-densities far inside this range, and what falls outside changes sums by < 3.3·10⁻³⁰⁸.
 /// The RFS cost evaluates one exponential per Gaussian pair, and a libm call per pair was a third
 /// of its time.
 #[inline(always)]
