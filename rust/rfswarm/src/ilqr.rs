@@ -835,8 +835,8 @@ pub fn solve(p: &RfsControlProblem, u0: &[f64], opt: &IlqrOptions) -> Result<Ilq
     if !(opt.mu_factor.is_finite() && opt.mu_factor > 1.0) {
         return Err(invalid("mu_factor", "must be finite and > 1"));
     }
-    if !(opt.mu0.is_finite() && opt.mu0 >= 0.0) {
-        return Err(invalid("mu0", "must be finite and >= 0"));
+    if !(opt.mu0.is_finite() && opt.mu0 >= 0.0 && opt.mu0 <= opt.mu_max) {
+        return Err(invalid("mu0", "must be finite, >= 0 and <= mu_max"));
     }
     if !u0.is_empty() && u0.len() != t * m {
         return Err(shape_err(
@@ -1047,6 +1047,13 @@ mod tests {
                 "mu0",
                 IlqrOptions {
                     mu0: -1.0,
+                    ..Default::default()
+                },
+            ),
+            (
+                "mu0",
+                IlqrOptions {
+                    mu0: 1e11,
                     ..Default::default()
                 },
             ),
