@@ -151,8 +151,8 @@ impl KdTree {
         let k = self.k;
         let lo = &self.bbox[2 * k * id..2 * k * id + k];
         let hi = &self.bbox[2 * k * id + k..2 * k * id + 2 * k];
-        // branchless: at most one of the two gaps is positive (the tree visits many boxes per
-        // query, and the three-way branch mispredicted on about every other axis)
+        // branchless (at most one of the two gaps is positive): the tree tests many boxes per
+        // query, and this form vectorizes; the measured gain on the merge was within noise
         let mut s = 0.0;
         for a in 0..k {
             let v = q[a];

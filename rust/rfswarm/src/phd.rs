@@ -35,7 +35,7 @@ const TREE_MERGE_MIN: usize = 64;
 /// machine regions of a few milliseconds still lost (measured: with a threshold of 256 units the scan
 /// at N = 1000 ran 40 % slower on two threads than on one; with 2·10⁶ units the gated scan at
 /// N = 5000 still ran ~10 % slower), so only regions of ≈ 8·10⁶ units (≈ 5 ms at the measured
-/// ~0.7 ns per unit) are split — e.g. the ungated scan at N = 1000, 1.5× faster on two threads.
+/// ~0.7 ns per unit) are split — e.g. the ungated scan at N = 1000, 1.65× faster on two threads.
 #[cfg(feature = "parallel")]
 const PAR_MIN: usize = 1 << 23;
 
