@@ -386,6 +386,22 @@ impl RfsCost {
             Some(v) => v,
             None => self_inner(g)?,
         };
+        // shared f–g factor: c_g and S_fg⁻¹ (m_gj − c_g), once (see the fields)
+        let (g_center, gm_s) = if shared_fg && jf > 0 && jg > 0 {
+            let inv = &fg.inv[..dd];
+            let c = centroid(g.means(), d);
+            let mut out = vec![0.0; jg * d];
+            let mut dm = vec![0.0; d];
+            for j in 0..jg {
+                for k in 0..d {
+                    dm[k] = g.mean(j)[k] - c[k];
+                }
+                matvec::<0>(inv, &dm, &mut out[j * d..(j + 1) * d], d);
+            }
+            (c, out)
+        } else {
+            (Vec::new(), Vec::new())
+        };
         Ok(Self {
             dim: d,
             alpha,
@@ -393,26 +409,8 @@ impl RfsCost {
             fw: f.weights().to_vec(),
             gw: g.weights().to_vec(),
             gm: g.means().to_vec(),
-            g_center: if shared_fg && jf > 0 && jg > 0 {
-                centroid(g.means(), d)
-            } else {
-                Vec::new()
-            },
-            gm_s: if shared_fg && jf > 0 && jg > 0 {
-                let inv = &fg.inv[..dd];
-                let c = centroid(g.means(), d);
-                let mut out = vec![0.0; jg * d];
-                let mut dm = vec![0.0; d];
-                for j in 0..jg {
-                    for k in 0..d {
-                        dm[k] = g.mean(j)[k] - c[k];
-                    }
-                    matvec::<0>(inv, &dm, &mut out[j * d..(j + 1) * d], d);
-                }
-                out
-            } else {
-                Vec::new()
-            },
+            g_center,
+            gm_s,
             ff,
             fg,
             gg_value,
@@ -1352,43 +1350,47 @@ mod tests {
         }
     }
 
+    /// The cost by the shared-factor path, and the same numbers forced through the general path
+    /// (one copy of the shared factor per pair).
+    fn shared_and_general(f: &GaussianMixture, g: &GaussianMixture) -> (CostValue, CostValue) {
+        let fast = rfs_cost(f, g, 0.3, Derivatives::Hessian).unwrap();
+        let mut c = RfsCost::new(f, g, 0.3).unwrap();
+        assert!(c.is_shared());
+        let dd = f.dim() * f.dim();
+        let (jf, jg) = (f.n_components(), g.n_components());
+        let (ffi, ffl) = (c.ff.inv[..dd].to_vec(), c.ff.lognorm[0]);
+        let (fgi, fgl) = (c.fg.inv[..dd].to_vec(), c.fg.lognorm[0]);
+        c.ff = PairFactors {
+            shared: false,
+            inv: ffi.repeat(jf * (jf + 1) / 2),
+            lognorm: vec![ffl; jf * (jf + 1) / 2],
+        };
+        c.fg = PairFactors {
+            shared: false,
+            inv: fgi.repeat(jf * jg),
+            lognorm: vec![fgl; jf * jg],
+        };
+        let slow = c.eval(f.means(), Derivatives::Hessian).unwrap();
+        (fast, slow)
+    }
+
+    /// ‖a − b‖ / ‖b‖ (2-norms).
+    fn norm_rel(a: &[f64], b: &[f64]) -> f64 {
+        let num: f64 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>();
+        let den: f64 = b.iter().map(|y| y * y).sum::<f64>();
+        num.sqrt() / den.sqrt().max(1e-300)
+    }
+
     #[test]
     fn equal_covariance_fast_path_matches_general() {
         let mut rng = Lcg(11);
         let f = random_mixture(&mut rng, 6, 6, true);
         let g = random_mixture(&mut rng, 4, 6, true);
-        let fast = rfs_cost(&f, &g, 0.3, Derivatives::Hessian).unwrap();
-        // force the general path by building the same numbers through one pair factor per pair
-        let mut c = RfsCost::new(&f, &g, 0.3).unwrap();
-        assert!(c.ff.shared && c.fg.shared);
-        let dd = 36;
-        let (ffi, ffl) = (c.ff.inv[..dd].to_vec(), c.ff.lognorm[0]);
-        let (fgi, fgl) = (c.fg.inv[..dd].to_vec(), c.fg.lognorm[0]);
-        c.ff = PairFactors {
-            shared: false,
-            inv: ffi.repeat(21),
-            lognorm: vec![ffl; 21],
-        };
-        c.fg = PairFactors {
-            shared: false,
-            inv: fgi.repeat(24),
-            lognorm: vec![fgl; 24],
-        };
-        let slow = c.eval(f.means(), Derivatives::Hessian).unwrap();
         // the shared path factors S⁻¹ out of the sums: same value up to summation order
-        let close = |a: &[f64], b: &[f64]| {
-            let num: f64 = a
-                .iter()
-                .zip(b)
-                .map(|(x, y)| (x - y) * (x - y))
-                .sum::<f64>()
-                .sqrt();
-            let den: f64 = b.iter().map(|y| y * y).sum::<f64>().sqrt();
-            num <= 1e-13 * den.max(1e-300)
-        };
+        let (fast, slow) = shared_and_general(&f, &g);
         assert!((fast.value - slow.value).abs() <= 1e-13 * slow.value.abs());
-        assert!(close(&fast.grad, &slow.grad));
-        assert!(close(&fast.hess, &slow.hess));
+        assert!(norm_rel(&fast.grad, &slow.grad) <= 1e-13);
+        assert!(norm_rel(&fast.hess, &slow.hess) <= 1e-13);
     }
 
     #[test]
@@ -1405,39 +1407,14 @@ mod tests {
         };
         let f = shift(&random_mixture(&mut rng, 6, 6, true));
         let g = shift(&random_mixture(&mut rng, 4, 6, true));
-        let fast = rfs_cost(&f, &g, 0.3, Derivatives::Hessian).unwrap();
-        let mut c = RfsCost::new(&f, &g, 0.3).unwrap();
-        assert!(c.is_shared());
-        let dd = 36;
-        let (ffi, ffl) = (c.ff.inv[..dd].to_vec(), c.ff.lognorm[0]);
-        let (fgi, fgl) = (c.fg.inv[..dd].to_vec(), c.fg.lognorm[0]);
-        c.ff = PairFactors {
-            shared: false,
-            inv: ffi.repeat(21),
-            lognorm: vec![ffl; 21],
-        };
-        c.fg = PairFactors {
-            shared: false,
-            inv: fgi.repeat(24),
-            lognorm: vec![fgl; 24],
-        };
-        let slow = c.eval(f.means(), Derivatives::Hessian).unwrap();
-        let rel = |a: &[f64], b: &[f64]| {
-            let num: f64 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>();
-            let den: f64 = b.iter().map(|y| y * y).sum::<f64>();
-            (num / den.max(1e-300)).sqrt()
-        };
+        let (fast, slow) = shared_and_general(&f, &g);
         assert!((fast.value - slow.value).abs() <= 1e-13 * slow.value.abs());
-        assert!(
-            rel(&fast.grad, &slow.grad) <= 1e-12,
-            "{}",
-            rel(&fast.grad, &slow.grad)
+        let (rg, rh) = (
+            norm_rel(&fast.grad, &slow.grad),
+            norm_rel(&fast.hess, &slow.hess),
         );
-        assert!(
-            rel(&fast.hess, &slow.hess) <= 1e-12,
-            "{}",
-            rel(&fast.hess, &slow.hess)
-        );
+        assert!(rg <= 1e-12, "{rg}");
+        assert!(rh <= 1e-12, "{rh}");
     }
 
     #[test]
