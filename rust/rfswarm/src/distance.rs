@@ -96,8 +96,14 @@ fn centroid(points: &[f64], d: usize) -> Vec<f64> {
 
 /// Per-row work space of the shared-factor kernel: `s = S⁻¹(m_i − m_j)` and the exponent (then the
 /// coefficient) of every pair of a row, and the row's rank-one sums.
+/// Where the kernel writes the Hessian: a caller's (J·d)² slice, or a vector it appends the
+/// block rows to in order (nothing is zeroed first).
+enum HessOut<'a> {
+    Slice(&'a mut [f64]),
+    Append(&'a mut Vec<f64>),
+}
+
 struct Scratch {
-    s: Vec<f64>,
     e: Vec<f64>,
     rank1: Vec<f64>,
 }
@@ -105,11 +111,81 @@ struct Scratch {
 impl Scratch {
     fn new(pairs: usize, d: usize) -> Self {
         Self {
-            s: vec![0.0; pairs * d],
-            e: vec![0.0; pairs],
+            e: vec![0.0; 2 * pairs],
             rank1: vec![0.0; d * d],
         }
     }
+}
+
+/// `(d(d+1)/2, w)`: the number of products z_r z_k (r ≤ k) and the width of a `g_rec` record
+/// (those, z, and 1, rounded up to a multiple of 4 so that records stay 32-byte multiples).
+#[inline(always)]
+const fn rec_width(d: usize) -> (usize, usize) {
+    let tri = d * (d + 1) / 2;
+    (tri, (tri + d + 1).div_ceil(4) * 4)
+}
+
+// Sums over a row of pairs in eight interleaved lanes (then the lanes in a fixed order): the
+// lanes are independent, so the compiler keeps them in vector registers, and the result is the
+// same on every build (no reassociation is left to the compiler).
+const LANES: usize = 8;
+
+#[inline(always)]
+fn fold_lanes(acc: [f64; LANES], tail: f64) -> f64 {
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail
+}
+
+/// Σ x_j.
+#[inline(always)]
+fn lane_sum(x: &[f64]) -> f64 {
+    let mut acc = [0.0_f64; LANES];
+    let mut it = x.chunks_exact(LANES);
+    for c in &mut it {
+        for l in 0..LANES {
+            acc[l] += c[l];
+        }
+    }
+    fold_lanes(acc, it.remainder().iter().sum())
+}
+
+/// Σ a_j b_j (equal lengths).
+#[inline(always)]
+fn lane_dot(a: &[f64], b: &[f64]) -> f64 {
+    let b = &b[..a.len()];
+    let mut acc = [0.0_f64; LANES];
+    let (mut ia, mut ib) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
+    for (ca, cb) in (&mut ia).zip(&mut ib) {
+        for l in 0..LANES {
+            acc[l] += ca[l] * cb[l];
+        }
+    }
+    let tail = ia
+        .remainder()
+        .iter()
+        .zip(ib.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    fold_lanes(acc, tail)
+}
+
+/// Σ c_j (y0 − y_j) (equal lengths).
+#[inline(always)]
+fn lane_dot_diff(c: &[f64], y0: f64, y: &[f64]) -> f64 {
+    let y = &y[..c.len()];
+    let mut acc = [0.0_f64; LANES];
+    let (mut ic, mut iy) = (c.chunks_exact(LANES), y.chunks_exact(LANES));
+    for (cc, cy) in (&mut ic).zip(&mut iy) {
+        for l in 0..LANES {
+            acc[l] += cc[l] * (y0 - cy[l]);
+        }
+    }
+    let tail = ic
+        .remainder()
+        .iter()
+        .zip(iy.remainder())
+        .map(|(a, b)| a * (y0 - b))
+        .sum();
+    fold_lanes(acc, tail)
 }
 
 fn factor_sum(
@@ -277,12 +353,17 @@ pub struct RfsCost {
     fw: Vec<f64>,
     gw: Vec<f64>,
     gm: Vec<f64>,
-    /// `S_fg⁻¹ (m_gj − c_g)` per component of g when the f–g factor is shared (else empty), with
-    /// `c_g` the centroid of g's means (so that differences of these products lose precision
-    /// relative to |m − c|, not to |m|)
-    gm_s: Vec<f64>,
-    /// `c_g`, the centroid of g's means (d values; empty unless `gm_s` is set)
+    /// `c_g`, the centroid of g's means (d values) when the f–g factor is shared (else empty)
     g_center: Vec<f64>,
+    /// with `z_j = S_fg⁻¹ (m_gj − c_g)` (centred on `c_g`, so that differences of these products
+    /// lose precision relative to |m − c|, not to |m|): the z_j transposed (coordinate k of
+    /// component j at `k·J_g + j`), then `m_gj − c_g` the same way, so that the row loops run over
+    /// j contiguously (empty unless shared)
+    g_t: Vec<f64>,
+    /// per component of g, the record `[z_r z_k (r ≤ k, row by row) | z | 1 | 0…]`,
+    /// [`rec_width`] values: one weighted pass over them gives every sum the diagonal Hessian
+    /// block needs (empty unless shared)
+    g_rec: Vec<f64>,
     ff: PairFactors,
     fg: PairFactors,
     /// Σ_ij w_gi w_gj N(m_gi; m_gj, P_gi+P_gj): independent of f
@@ -402,6 +483,32 @@ impl RfsCost {
         } else {
             (Vec::new(), Vec::new())
         };
+        // the same products and the centred means of g, coordinate-major (see `g_t`), and the
+        // per-component records of `g_rec`
+        let (tri_d, w) = rec_width(d);
+        let shared_g = !gm_s.is_empty();
+        let mut g_t = vec![0.0; if shared_g { 2 * d * jg } else { 0 }];
+        let mut g_rec = vec![0.0; if shared_g { w * jg } else { 0 }];
+        if shared_g {
+            let (yt, mt) = g_t.split_at_mut(jg * d);
+            for j in 0..jg {
+                let z = &gm_s[j * d..j * d + d];
+                for k in 0..d {
+                    yt[k * jg + j] = z[k];
+                    mt[k * jg + j] = g.mean(j)[k] - g_center[k];
+                }
+                let rec = &mut g_rec[j * w..(j + 1) * w];
+                let mut p = 0;
+                for r in 0..d {
+                    for k in r..d {
+                        rec[p] = z[r] * z[k];
+                        p += 1;
+                    }
+                }
+                rec[tri_d..tri_d + d].copy_from_slice(z);
+                rec[tri_d + d] = 1.0;
+            }
+        }
         Ok(Self {
             dim: d,
             alpha,
@@ -410,7 +517,8 @@ impl RfsCost {
             gw: g.weights().to_vec(),
             gm: g.means().to_vec(),
             g_center,
-            gm_s,
+            g_t,
+            g_rec,
             ff,
             fg,
             gg_value,
@@ -483,7 +591,17 @@ impl RfsCost {
                 alloc::format!("{}", hess.len()),
             ));
         }
-        let v = match self.dim {
+        Ok(self.dispatch(f_means, deriv, grad, HessOut::Slice(hess)))
+    }
+
+    fn dispatch(
+        &self,
+        f_means: &[f64],
+        deriv: Derivatives,
+        grad: &mut [f64],
+        hess: HessOut<'_>,
+    ) -> f64 {
+        match self.dim {
             1 => self.kernel::<1>(f_means, deriv, grad, hess),
             2 => self.kernel::<2>(f_means, deriv, grad, hess),
             3 => self.kernel::<3>(f_means, deriv, grad, hess),
@@ -491,24 +609,28 @@ impl RfsCost {
             5 => self.kernel::<5>(f_means, deriv, grad, hess),
             6 => self.kernel::<6>(f_means, deriv, grad, hess),
             _ => self.kernel::<0>(f_means, deriv, grad, hess),
-        };
-        Ok(v)
+        }
     }
 
     /// Evaluate at `f_means`, allocating the outputs.
+    ///
+    /// The Hessian is built without first zeroing its (J·d)² entries: on one thread the kernel
+    /// writes each block row into a small strip and appends it, so the matrix is written once
+    /// (at J = 100, d = 6 the zeroing pass was 15 % of the call).
     pub fn eval(&self, f_means: &[f64], deriv: Derivatives) -> Result<CostValue> {
-        let n = self.fw.len() * self.dim;
+        let n = self.check_means(f_means)?;
         let mut grad = if deriv >= Derivatives::Gradient {
             vec![0.0; n]
         } else {
             Vec::new()
         };
-        let mut hess = if deriv >= Derivatives::Hessian {
-            vec![0.0; n * n]
+        let mut hess = Vec::new();
+        let value = if deriv >= Derivatives::Hessian {
+            hess.reserve_exact(n * n);
+            self.dispatch(f_means, deriv, &mut grad, HessOut::Append(&mut hess))
         } else {
-            Vec::new()
+            self.dispatch(f_means, deriv, &mut grad, HessOut::Slice(&mut []))
         };
-        let value = self.eval_into(f_means, deriv, &mut grad, &mut hess)?;
         Ok(CostValue { value, grad, hess })
     }
 
@@ -522,7 +644,7 @@ impl RfsCost {
         fm: &[f64],
         deriv: Derivatives,
         grad: &mut [f64],
-        hess: &mut [f64],
+        hess: HessOut<'_>,
     ) -> f64 {
         let d = dsz::<D>(self.dim);
         let jf = self.fw.len();
@@ -530,16 +652,19 @@ impl RfsCost {
         let want_g = deriv >= Derivatives::Gradient;
         let want_h = deriv >= Derivatives::Hessian;
         let grad = &mut grad[..if want_g { n } else { 0 }];
-        let hess = &mut hess[..if want_h { n * n } else { 0 }];
         let mut rows = vec![0.0; jf];
         let wide = cpu_has_avx2();
         // shared factors: y = S_ff⁻¹ (m_i − c_f) and S_fg⁻¹ (m_i − c_g) once per evaluation, so
         // that a pair's s = S⁻¹(m_i − m_j) is a difference instead of a matrix–vector product. The
         // centroids c_f (of f's means) and c_g (of g's) keep that difference accurate relative to
         // the spread of the means rather than to their distance from the origin.
+        // Then y_ff and m − c_f transposed (coordinate k of component j at k·J + j): the row
+        // loops run over j contiguously and vectorize across pairs.
         let ys = if self.is_shared() {
-            let mut ys = vec![0.0; 2 * n];
-            let (yff, yfg) = ys.split_at_mut(n);
+            let mut ys = vec![0.0; 4 * n];
+            let (yff, rest) = ys.split_at_mut(n);
+            let (yfg, rest) = rest.split_at_mut(n);
+            let (yt, mt) = rest.split_at_mut(n);
             if jf > 0 {
                 let mut dm = [0.0_f64; 16];
                 let mut dm_v = vec![0.0; if d > 16 { d } else { 0 }];
@@ -549,8 +674,12 @@ impl RfsCost {
                 for i in 0..jf {
                     for k in 0..d {
                         dm[k] = fm[i * d + k] - cf[k];
+                        mt[k * jf + i] = dm[k];
                     }
                     matvec::<D>(inv_ff, dm, &mut yff[i * d..i * d + d], d);
+                    for k in 0..d {
+                        yt[k * jf + i] = yff[i * d + k];
+                    }
                 }
                 if !self.gw.is_empty() {
                     let inv_fg = self.fg.get(0, d * d).0;
@@ -567,11 +696,21 @@ impl RfsCost {
             Vec::new()
         };
         let ys = &ys[..];
+        let mut hess = hess;
         #[cfg(feature = "parallel")]
         {
             let work = jf * (jf + self.gw.len()) * if want_h { 4 } else { 1 };
             if work >= PARALLEL_MIN_PAIRS && rayon::current_num_threads() > 1 {
                 use rayon::prelude::*;
+                // rows run in any order here, so an appended Hessian is allocated whole first
+                let hess: &mut [f64] = match &mut hess {
+                    HessOut::Slice(h) => &mut h[..if want_h { n * n } else { 0 }],
+                    HessOut::Append(v) => {
+                        v.clear();
+                        v.resize(if want_h { n * n } else { 0 }, 0.0);
+                        &mut v[..]
+                    }
+                };
                 if self.is_shared() {
                     let init = || Scratch::new(jf.max(self.gw.len()), d);
                     if want_h {
@@ -620,21 +759,33 @@ impl RfsCost {
         } else {
             None
         };
+        // appending: block row i is written into `strip` (every entry: see `row` and
+        // `row_shared`) and then appended, so the Hessian is never zeroed first
+        let mut strip = match &hess {
+            HessOut::Append(_) if want_h => vec![0.0; d * n],
+            _ => Vec::new(),
+        };
         for i in 0..jf {
             let g = if want_g {
                 Some(&mut grad[i * d..(i + 1) * d])
             } else {
                 None
             };
-            let h = if want_h {
-                Some(&mut hess[i * d * n..(i + 1) * d * n])
-            } else {
+            let h = if !want_h {
                 None
+            } else {
+                match &mut hess {
+                    HessOut::Slice(h) => Some(&mut h[i * d * n..(i + 1) * d * n]),
+                    HessOut::Append(_) => Some(&mut strip[..]),
+                }
             };
             rows[i] = match scratch.as_mut() {
                 Some(sc) => self.row_shared::<D>(i, fm, ys, g, h, sc, wide),
                 None => self.row::<D>(i, fm, g, h),
             };
+            if let (true, HessOut::Append(v)) = (want_h, &mut hess) {
+                v.extend_from_slice(&strip);
+            }
         }
         self.l2 * self.gg_value + rows.iter().sum::<f64>()
     }
@@ -709,8 +860,12 @@ impl RfsCost {
         let want_h = hrow.is_some();
         let mut hrow = hrow;
         let wi = self.fw[i];
-        let mi = &fm[i * d..i * d + d];
         let lam = self.l2;
+        // ys (see `kernel`): S_ff⁻¹(m − c_f) and S_fg⁻¹(m − c_g) by component, then the first
+        // transposed (coordinate-major), then m − c_f transposed
+        let (y_ff, rest) = ys.split_at(n);
+        let (y_fg, rest) = rest.split_at(n);
+        let (yt_ff, mt_ff) = rest.split_at(n);
         let mut gacc = [0.0_f64; 16];
         let mut gacc_v = vec![0.0; if d > 16 { d } else { 0 }];
         let gacc: &mut [f64] = if d > 16 {
@@ -718,7 +873,7 @@ impl RfsCost {
         } else {
             &mut gacc[..d]
         };
-        // Σ c s sᵀ of both families (upper triangle) and Σ c of each, for the diagonal block
+        // Σ c s sᵀ of both families (full rows) and Σ c of each, for the diagonal block
         let rank1 = &mut sc.rank1[..dd];
         rank1.fill(0.0);
         let (inv_ff, ln_ff) = self.ff.get(0, dd);
@@ -733,62 +888,68 @@ impl RfsCost {
         } else {
             // value only: each pair once (j > i); with derivatives row i needs every j ≠ i
             let j0 = if want_g || want_h { 0 } else { i + 1 };
-            let (sb, eb) = (&mut sc.s[..jf * d], &mut sc.e[..jf]);
-            for j in j0..jf {
-                let mj = &fm[j * d..j * d + d];
-                let s = &mut sb[j * d..j * d + d];
-                let mut diff = [0.0_f64; 16];
-                let mut diff_v = vec![0.0; if d > 16 { d } else { 0 }];
-                let diff: &mut [f64] = if d > 16 {
-                    &mut diff_v[..]
-                } else {
-                    &mut diff[..d]
-                };
-                let (yi, yj) = (&ys[i * d..i * d + d], &ys[j * d..j * d + d]);
-                for k in 0..d {
-                    diff[k] = mi[k] - mj[k];
-                    s[k] = yi[k] - yj[k];
+            let yi = &y_ff[i * d..i * d + d];
+            let eb = &mut sc.e[j0..jf];
+            // exponents over the row, coordinate by coordinate: contiguous in j, so vectorized
+            // across pairs: q_j = Σ_k (y_ik − y_jk)(m_ik − m_jk) with m centred on c_f
+            eb.fill(0.0);
+            for k in 0..d {
+                let (yk, mk) = (yi[k], mt_ff[k * jf + i]);
+                let yt = &yt_ff[k * jf + j0..k * jf + jf];
+                let mt = &mt_ff[k * jf + j0..k * jf + jf];
+                for ((e, &y), &m) in eb.iter_mut().zip(yt).zip(mt) {
+                    *e += (yk - y) * (mk - m);
                 }
-                eb[j] = ln_ff - 0.5 * dot::<D>(s, diff, d);
+            }
+            for e in eb.iter_mut() {
+                *e = ln_ff - 0.5 * *e;
             }
             if j0 <= i {
-                eb[i] = f64::NEG_INFINITY;
+                eb[i - j0] = f64::NEG_INFINITY;
             }
-            exp_in_place(&mut eb[j0..jf]);
-            for j in j0..jf {
-                let c = lam * 2.0 * wi * self.fw[j] * eb[j];
-                eb[j] = c;
-                if j > i {
-                    value += c;
-                }
+            exp_in_place(eb);
+            let cw = lam * 2.0 * wi;
+            for (e, &w) in eb.iter_mut().zip(&self.fw[j0..jf]) {
+                *e *= cw * w;
             }
+            value += lane_sum(&eb[(i + 1).max(j0) - j0..]);
+            let eb = &sc.e[..jf];
             if want_g {
-                for j in j0..jf {
-                    let c = eb[j];
-                    let s = &sb[j * d..j * d + d];
-                    for k in 0..d {
-                        gacc[k] -= c * s[k];
-                    }
+                // Σ_j c_j s_j, s_j = y_i − y_j, by coordinate (c_i = 0)
+                for k in 0..d {
+                    gacc[k] -= lane_dot_diff(eb, yi[k], &yt_ff[k * jf..k * jf + jf]);
                 }
             }
             if let Some(h) = hrow.as_deref_mut() {
-                for j in 0..jf {
-                    if j == i {
-                        continue;
-                    }
-                    let c = eb[j];
-                    c_ff += c;
-                    let s = &sb[j * d..j * d + d];
-                    for r in 0..d {
-                        let cs = c * s[r];
-                        let out = &mut h[r * n + j * d..r * n + j * d + d];
-                        for cc in 0..d {
-                            out[cc] = c * inv_ff[r * d + cc] - cs * s[cc];
+                // Hessian row by row: row r of every block (i, j) is c (S⁻¹_r − s_r s), so row r of
+                // the strip is one contiguous stream over j, and Σ_j c s_r s (row r of the
+                // rank-one sum) accumulates in registers. Pair j = i has c = 0 and s = 0: its
+                // block comes out 0 and is overwritten with the diagonal block below.
+                c_ff = lane_sum(eb);
+                for r in 0..d {
+                    let inv_r = &inv_ff[r * d..r * d + d];
+                    let mut acc = [0.0_f64; 16];
+                    let mut acc_v = vec![0.0; if d > 16 { d } else { 0 }];
+                    let acc: &mut [f64] = if d > 16 {
+                        &mut acc_v[..]
+                    } else {
+                        &mut acc[..d]
+                    };
+                    let hr = &mut h[r * n..r * n + n];
+                    for ((out, yj), &c) in hr
+                        .chunks_exact_mut(d)
+                        .zip(y_ff.chunks_exact(d))
+                        .zip(eb.iter())
+                    {
+                        let (out, yj) = (&mut out[..d], &yj[..d]);
+                        let cs = c * (yi[r] - yj[r]);
+                        for k in 0..d {
+                            let t = cs * (yi[k] - yj[k]);
+                            out[k] = c * inv_r[k] - t;
+                            acc[k] += t;
                         }
-                        for cc in r..d {
-                            rank1[r * d + cc] += cs * s[cc];
-                        }
                     }
+                    rank1[r * d..r * d + d].copy_from_slice(acc);
                 }
             }
         }
@@ -803,48 +964,77 @@ impl RfsCost {
         };
         let mut a2_fg = 0.0;
         if jg > 0 {
-            let (sb, eb) = (&mut sc.s[..jg * d], &mut sc.e[..jg]);
-            for j in 0..jg {
-                let gj = &self.gm[j * d..j * d + d];
-                let s = &mut sb[j * d..j * d + d];
-                let mut diff = [0.0_f64; 16];
-                let mut diff_v = vec![0.0; if d > 16 { d } else { 0 }];
-                let diff: &mut [f64] = if d > 16 {
-                    &mut diff_v[..]
-                } else {
-                    &mut diff[..d]
-                };
-                let yi = &ys[n + i * d..n + i * d + d];
-                let yj = &self.gm_s[j * d..j * d + d];
-                for k in 0..d {
-                    diff[k] = mi[k] - gj[k];
-                    s[k] = yi[k] - yj[k];
+            let yi = &y_fg[i * d..i * d + d];
+            let (yt_g, mt_g) = self.g_t.split_at(jg * d);
+            let eb = &mut sc.e[..jg];
+            eb.fill(0.0);
+            for k in 0..d {
+                let (yk, mk) = (yi[k], fm[i * d + k] - self.g_center[k]);
+                let yt = &yt_g[k * jg..k * jg + jg];
+                let mt = &mt_g[k * jg..k * jg + jg];
+                for ((e, &y), &m) in eb.iter_mut().zip(yt).zip(mt) {
+                    *e += (yk - y) * (mk - m);
                 }
-                let lnv = ln_fg - 0.5 * dot::<D>(s, diff, d);
-                // the quadratic (log) term needs no exponential
-                value -= alpha * wi * self.gw[j] * lnv;
-                eb[j] = lnv;
             }
+            // the quadratic (log) term needs no exponential: Σ_j w_j ln N_j before the exp
+            let aw = alpha * wi;
+            for e in eb.iter_mut() {
+                *e = ln_fg - 0.5 * *e;
+            }
+            value -= aw * lane_dot(eb, &self.gw);
             exp_in_place(eb);
-            for j in 0..jg {
-                let ww = wi * self.gw[j];
-                let nv = lam * ww * eb[j];
-                value -= 2.0 * nv;
-                let a2 = 2.0 * nv + alpha * ww;
-                let s = &sb[j * d..j * d + d];
-                if want_g {
-                    for k in 0..d {
-                        gacc[k] += a2 * s[k];
+            // eb_j ← nv_j = λ w_i w_j N_j, then a2_j = 2 nv_j + α w_i w_j (the weight of s_j in
+            // the gradient) into the second half of the scratch
+            let lw = lam * wi;
+            for (e, &w) in eb.iter_mut().zip(&self.gw) {
+                *e *= lw * w;
+            }
+            value -= 2.0 * lane_sum(eb);
+            let (eb, a2b) = sc.e.split_at_mut(jg);
+            let a2b = &mut a2b[..jg];
+            for ((a2, &nv), &w) in a2b.iter_mut().zip(eb.iter()).zip(&self.gw) {
+                *a2 = 2.0 * nv + aw * w;
+            }
+            if want_g {
+                for k in 0..d {
+                    gacc[k] += lane_dot_diff(a2b, yi[k], &yt_g[k * jg..k * jg + jg]);
+                }
+            }
+            if want_h {
+                a2_fg = lane_sum(a2b);
+                // Σ_j a1_j s_j s_jᵀ with a1 = −2 nv and s_j = y_i − z_j (z_j = S_fg⁻¹(m_gj − c_g)),
+                // expanded as A y_i y_iᵀ − y_i bᵀ − b y_iᵀ + M with A = Σ a1, b = Σ a1 z_j and
+                // M = Σ a1 z_j z_jᵀ: d + d(d+1)/2 + 1 dot products over j on the coordinate-major
+                // products of the constructor, instead of a d×d update per pair. The centring on
+                // c_g bounds the cancellation to ε·|z|² relative to the a1 sums (the test
+                // `shared_path_is_accurate_far_from_the_origin` holds it to 1e-12).
+                // One pass over j accumulates all of them at once from the constructor's
+                // per-component records [z_r z_k (r ≤ k) | z | 1] (`g_rec`): a w-wide
+                // multiply-add per pair, in registers, with no horizontal sums.
+                let (tri_d, w) = rec_width(d);
+                let mut acc_a = [0.0_f64; 160];
+                let mut acc_v = vec![0.0; if w > 160 { w } else { 0 }];
+                let acc: &mut [f64] = if w > 160 {
+                    &mut acc_v[..]
+                } else {
+                    &mut acc_a[..w]
+                };
+                for (rec, &nv) in self.g_rec.chunks_exact(w).zip(eb.iter()) {
+                    let rec = &rec[..w];
+                    for q in 0..w {
+                        acc[q] += nv * rec[q];
                     }
                 }
-                if want_h {
-                    a2_fg += a2;
-                    let a1 = -2.0 * nv;
-                    for r in 0..d {
-                        let a1s = a1 * s[r];
-                        for cc in r..d {
-                            rank1[r * d + cc] += a1s * s[cc];
-                        }
+                // A = −2 Σ nv, b = −2 Σ nv z, M = −2 Σ nv z zᵀ
+                let a = -2.0 * acc[tri_d + d];
+                let b = &acc[tri_d..tri_d + d];
+                let mut p = 0;
+                for r in 0..d {
+                    for k in r..d {
+                        let m = -2.0 * acc[p];
+                        p += 1;
+                        rank1[r * d + k] +=
+                            (a * yi[r] * yi[k] + 2.0 * (yi[r] * b[k] + b[r] * yi[k])) + m;
                     }
                 }
             }
@@ -1415,6 +1605,43 @@ mod tests {
         );
         assert!(rg <= 1e-12, "{rg}");
         assert!(rh <= 1e-12, "{rh}");
+    }
+
+    #[test]
+    fn every_hessian_entry_is_written() {
+        // `eval` appends block rows without zeroing and `eval_into` may get a reused buffer: a
+        // NaN-filled buffer must come back NaN-free and equal, bit for bit, to the appended one,
+        // on both paths, with and without the L2² part, with and without g, d = 1..7 (7: the
+        // generic kernel)
+        let mut rng = Lcg(31);
+        for d in [1, 2, 3, 6, 7] {
+            for equal in [true, false] {
+                for (jg, lam) in [(3, 1.0), (3, 0.0), (0, 1.0)] {
+                    let f = random_mixture(&mut rng, 5, d, equal);
+                    let g = random_mixture(&mut rng, jg, d, equal);
+                    let c = RfsCost::new(&f, &g, 0.4)
+                        .unwrap()
+                        .with_l2_weight(lam)
+                        .unwrap();
+                    let appended = c.eval(f.means(), Derivatives::Hessian).unwrap();
+                    let n = 5 * d;
+                    let (mut grad, mut hess) = (vec![f64::NAN; n], vec![f64::NAN; n * n]);
+                    let v = c
+                        .eval_into(f.means(), Derivatives::Hessian, &mut grad, &mut hess)
+                        .unwrap();
+                    assert!(
+                        hess.iter().all(|x| !x.is_nan()),
+                        "d={d} equal={equal} jg={jg}"
+                    );
+                    assert_eq!(v.to_bits(), appended.value.to_bits());
+                    assert_eq!(hess.len(), appended.hess.len());
+                    for (a, b) in hess.iter().zip(&appended.hess) {
+                        assert_eq!(a.to_bits(), b.to_bits(), "d={d} equal={equal} jg={jg}");
+                    }
+                    assert_eq!(grad, appended.grad);
+                }
+            }
+        }
     }
 
     #[test]

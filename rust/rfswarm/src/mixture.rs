@@ -38,22 +38,27 @@ pub(crate) fn check_symmetric(arg: &str, index: usize, m: &[f64], d: usize) -> R
     Ok(())
 }
 
-/// Cholesky factor check of a symmetric matrix (d×d row-major, symmetrized).
+/// Cholesky factor check of a symmetric matrix (d×d row-major, symmetrized). The factorization
+/// runs on the stack for d ≤ 16 (this check runs on every covariance of every mixture a binding
+/// receives: a heap-allocating factorization was a third of a small RFS-cost call).
 pub(crate) fn check_spd(arg: &str, index: usize, m: &[f64], d: usize) -> Result<()> {
     check_symmetric(arg, index, m, d)?;
-    let a = DMatrix::from_row_slice(d, d, m);
-    let sym = (&a + a.transpose()) * 0.5;
-    match sym.cholesky() {
-        Some(ch)
-            if ch
-                .l_dirty()
-                .diagonal()
-                .iter()
-                .all(|v| *v > 0.0 && v.is_finite()) =>
-        {
-            Ok(())
+    let dd = d * d;
+    let mut buf = [0.0_f64; 256];
+    let mut heap = vec![0.0; if dd > 256 { dd } else { 0 }];
+    let s: &mut [f64] = if dd > 256 {
+        &mut heap[..]
+    } else {
+        &mut buf[..dd]
+    };
+    for r in 0..d {
+        for c in 0..d {
+            s[r * d + c] = 0.5 * (m[r * d + c] + m[c * d + r]);
         }
-        _ => Err(Error::NotPositiveDefinite {
+    }
+    match crate::small::cholesky::<0>(s, d) {
+        Some(_) => Ok(()),
+        None => Err(Error::NotPositiveDefinite {
             arg: arg.into(),
             index,
         }),
@@ -98,8 +103,9 @@ impl GaussianMixture {
             ));
         }
         let dd = dim * dim;
+        let covs_arg = arg("covs");
         for i in 0..j {
-            check_spd(&arg("covs"), i, &covs[i * dd..(i + 1) * dd], dim)?;
+            check_spd(&covs_arg, i, &covs[i * dd..(i + 1) * dd], dim)?;
         }
         Ok(Self {
             dim,
