@@ -346,73 +346,101 @@ impl RfsControlProblem {
     }
 }
 
-/// Block products with the per-agent matrices: for V (n×n, n = N·nx) compute
-/// `Aᵀ V A` (n×n), `Bᵀ V A` (m×n) and `Bᵀ V B` (m×m) with A = I_N ⊗ A₁, B = I_N ⊗ B₁:
-/// 4N products of thin (n×nx or nx×n) blocks with the small per-agent matrices, O(N²) work,
-/// instead of dense O(N³) products.
-fn block_products(
-    p: &RfsControlProblem,
-    v: &Mat<f64>,
-    ava: &mut Mat<f64>,
-    bva: &mut Mat<f64>,
-    bvb: &mut Mat<f64>,
-    va: &mut Mat<f64>,
-    vb: &mut Mat<f64>,
-) {
+/// Block products with the per-agent matrices: for V (n×n, n = N·nx, column-major with column
+/// stride n, symmetric) compute `Aᵀ V A` (n×n), `Bᵀ V A` (m×n) and `Bᵀ V B` (m×m) with
+/// A = I_N ⊗ A₁, B = I_N ⊗ B₁, O(N²) work instead of dense O(N³) products.
+///
+/// A left product `(I_N ⊗ M₁ᵀ) X` of any column-major X whose row count is a multiple of nx is
+/// one small matrix product: X read as the nx × (N·ncols) matrix of its nx-row slices (column
+/// stride nx, no copy) times M₁ᵀ on the left, written the same way into the output. Right
+/// products come from left ones by symmetry: `V A = (Aᵀ V)ᵀ`. So five products and two
+/// transposes per step, instead of 5N thin products (whose per-call overhead dominated at N = 12).
+struct BlockWork {
+    /// Aᵀ V, then (scratch) Bᵀ V (m×n)
+    y: Vec<f64>,
+    /// (Aᵀ V)ᵀ = V A (n×n), then (Bᵀ V)ᵀ = V B (n×m)
+    yt: Vec<f64>,
+    ava: Vec<f64>,
+    bva: Vec<f64>,
+    bvb: Vec<f64>,
+}
+
+impl BlockWork {
+    fn new(n: usize, m: usize) -> Self {
+        Self {
+            y: vec![0.0; n * n],
+            yt: vec![0.0; n * n],
+            ava: vec![0.0; n * n],
+            bva: vec![0.0; m * n],
+            bvb: vec![0.0; m * m],
+        }
+    }
+}
+
+/// `out = (I_N ⊗ M₁ᵀ) X` for column-major X (N·r1 rows, any number of columns) and M₁ (r1 × r2,
+/// row-major, as stored in the problem): out has N·r2 rows, column-major.
+fn left_kron_t(m1: faer::MatRef<'_, f64>, x: &[f64], out: &mut [f64]) {
     use faer::linalg::matmul::matmul;
-    use faer::{Accum, Par};
+    use faer::{Accum, MatMut, MatRef, Par};
+    let (r1, r2) = (m1.nrows(), m1.ncols());
+    let slices = x.len() / r1; // N · cols
+    let xv = MatRef::from_column_major_slice(&x[..r1 * slices], r1, slices);
+    let ov = MatMut::from_column_major_slice_mut(&mut out[..r2 * slices], r2, slices);
+    matmul(ov, Accum::Replace, m1.transpose(), xv, 1.0, Par::Seq);
+}
+
+/// `dst = srcᵀ` for a column-major `rows × cols` source (so `dst` is `cols × rows`), in 8×8
+/// tiles: both sides stay in cache lines while a tile is moved (faer's strided `copy_from` of a
+/// transposed view was 6 % of an iLQR iteration at N = 100).
+fn transpose_into(src: &[f64], rows: usize, cols: usize, dst: &mut [f64]) {
+    const TB: usize = 8;
+    let (src, dst) = (&src[..rows * cols], &mut dst[..rows * cols]);
+    for c0 in (0..cols).step_by(TB) {
+        let c1 = (c0 + TB).min(cols);
+        for r0 in (0..rows).step_by(TB) {
+            let r1 = (r0 + TB).min(rows);
+            for c in c0..c1 {
+                let col = &src[c * rows + r0..c * rows + r1];
+                for (dr, &v) in col.iter().enumerate() {
+                    dst[(r0 + dr) * cols + c] = v;
+                }
+            }
+        }
+    }
+}
+
+/// Copy the strict lower triangle of the column-major n×n `v` onto its upper triangle, in 8×8
+/// tiles (see [`transpose_into`]).
+fn mirror_lower(v: &mut [f64], n: usize) {
+    const TB: usize = 8;
+    for j0 in (0..n).step_by(TB) {
+        let j1 = (j0 + TB).min(n);
+        for i0 in (0..=j0).step_by(TB) {
+            let i1 = (i0 + TB).min(n);
+            for j in j0..j1 {
+                for i in i0..i1.min(j) {
+                    v[j * n + i] = v[i * n + j];
+                }
+            }
+        }
+    }
+}
+
+fn block_products(p: &RfsControlProblem, v: &[f64], w: &mut BlockWork) {
     let (nx, nu, na) = (p.nx, p.nu, p.n_agents);
     let n = na * nx;
     let m = na * nu;
     let a1 = Mat::from_fn(nx, nx, |r, c| p.a[r * nx + c]);
     let b1 = Mat::from_fn(nx, nu, |r, c| p.b[r * nu + c]);
-    for j in 0..na {
-        let vj = v.as_ref().submatrix(0, j * nx, n, nx);
-        matmul(
-            va.as_mut().submatrix_mut(0, j * nx, n, nx),
-            Accum::Replace,
-            vj,
-            a1.as_ref(),
-            1.0,
-            Par::Seq,
-        );
-        matmul(
-            vb.as_mut().submatrix_mut(0, j * nu, n, nu),
-            Accum::Replace,
-            vj,
-            b1.as_ref(),
-            1.0,
-            Par::Seq,
-        );
-    }
-    for i in 0..na {
-        let vai = va.as_ref().submatrix(i * nx, 0, nx, n);
-        matmul(
-            ava.as_mut().submatrix_mut(i * nx, 0, nx, n),
-            Accum::Replace,
-            a1.transpose(),
-            vai,
-            1.0,
-            Par::Seq,
-        );
-        matmul(
-            bva.as_mut().submatrix_mut(i * nu, 0, nu, n),
-            Accum::Replace,
-            b1.transpose(),
-            vai,
-            1.0,
-            Par::Seq,
-        );
-        let vbi = vb.as_ref().submatrix(i * nx, 0, nx, m);
-        matmul(
-            bvb.as_mut().submatrix_mut(i * nu, 0, nu, m),
-            Accum::Replace,
-            b1.transpose(),
-            vbi,
-            1.0,
-            Par::Seq,
-        );
-    }
+    // Y = Aᵀ V; Yᵀ = V A (V symmetric); Aᵀ V A = Aᵀ (V A); Bᵀ V A = Bᵀ (V A)
+    left_kron_t(a1.as_ref(), v, &mut w.y);
+    transpose_into(&w.y, n, n, &mut w.yt);
+    left_kron_t(a1.as_ref(), &w.yt, &mut w.ava);
+    left_kron_t(b1.as_ref(), &w.yt, &mut w.bva);
+    // P = Bᵀ V (m×n); Pᵀ = V B (n×m); Bᵀ V B = Bᵀ (V B)
+    left_kron_t(b1.as_ref(), v, &mut w.y[..m * n]);
+    transpose_into(&w.y[..m * n], m, n, &mut w.yt[..n * m]);
+    left_kron_t(b1.as_ref(), &w.yt[..n * m], &mut w.bvb);
 }
 
 /// Result of [`box_qp`]: the minimizer and which components are clamped.
@@ -503,82 +531,132 @@ fn box_qp(h: &Mat<f64>, q: &[f64], lo: &[f64], hi: &[f64], x0: &[f64]) -> Option
 
 const BOX_QP_MAX_ITER: usize = 100;
 
-struct Backward {
+/// Buffers of the backward pass, allocated once per solve (the gains and feedforward of the
+/// latest pass live here; at most one set is alive).
+struct Workspace {
     /// T × m × n, row-major (see [`IlqrSolution::gains`])
     gains: Vec<f64>,
+    /// T × m
     ff: Vec<f64>,
+    vx: Vec<f64>,
+    /// V_xx, n×n column-major with column stride n
+    vv: Vec<f64>,
+    /// the stage cost Hessian (row-major; symmetric, so also read as column-major)
+    hess: Vec<f64>,
+    lx: Vec<f64>,
+    /// Q_xx, n×n column-major
+    qxx: Vec<f64>,
+    blocks: BlockWork,
+    qx: Vec<f64>,
+    qu: Vec<f64>,
+    quu: Mat<f64>,
+    quu_reg: Mat<f64>,
+    qu_m: Mat<f64>,
+    w: Mat<f64>,
+    wu: Mat<f64>,
+    kff: Mat<f64>,
+    kfb: Mat<f64>,
+}
+
+impl Workspace {
+    fn new(p: &RfsControlProblem) -> Self {
+        let (n, m, t) = (p.n_agents * p.nx, p.n_agents * p.nu, p.horizon);
+        Self {
+            gains: vec![0.0; t * m * n],
+            ff: vec![0.0; t * m],
+            vx: vec![0.0; n],
+            vv: vec![0.0; n * n],
+            hess: vec![0.0; n * n],
+            lx: vec![0.0; n],
+            qxx: vec![0.0; n * n],
+            blocks: BlockWork::new(n, m),
+            qx: vec![0.0; n],
+            qu: vec![0.0; m],
+            quu: Mat::zeros(m, m),
+            quu_reg: Mat::zeros(m, m),
+            qu_m: Mat::zeros(m, 1),
+            w: Mat::zeros(m, n),
+            wu: Mat::zeros(m, 1),
+            kff: Mat::zeros(m, 1),
+            kfb: Mat::zeros(m, n),
+        }
+    }
+}
+
+/// Expected reduction terms `(ΔV₁, ΔV₂)` of a backward pass.
+struct Backward {
     dv1: f64,
     dv2: f64,
 }
 
+/// One backward pass at the nominal (x, u) with regularization μ: writes the gains and
+/// feedforward of every step into `ws`; `None` when Q_uu (+μ) is not positive definite at some
+/// step (the caller raises μ; `ws` then holds a partial pass, which nothing reads).
 fn backward(
     p: &RfsControlProblem,
     x: &[f64],
     u: &[f64],
     mu: f64,
     u_max: Option<f64>,
+    ws: &mut Workspace,
 ) -> Result<Option<Backward>> {
+    use faer::linalg::matmul::matmul;
+    use faer::linalg::matmul::triangular::{BlockStructure, matmul as tri_matmul};
+    use faer::linalg::triangular_solve::{
+        solve_lower_triangular_in_place, solve_upper_triangular_in_place,
+    };
+    use faer::{Accum, MatMut, MatRef, Par};
     let (n, m, t, nu) = (p.n_agents * p.nx, p.n_agents * p.nu, p.horizon, p.nu);
-    let mut vx = vec![0.0; n];
-    let mut hess = vec![0.0; n * n];
-    p.costs[t].eval_into(
-        &x[t * n..(t + 1) * n],
-        Derivatives::Hessian,
-        &mut vx,
-        &mut hess,
-    )?;
+    let Workspace {
+        gains,
+        ff,
+        vx,
+        vv,
+        hess,
+        lx,
+        qxx,
+        blocks,
+        qx,
+        qu,
+        quu,
+        quu_reg,
+        qu_m,
+        w,
+        wu,
+        kff,
+        kfb,
+    } = ws;
+    p.costs[t].eval_into(&x[t * n..(t + 1) * n], Derivatives::Hessian, vx, hess)?;
     let wt = p.terminal_weight;
     for v in vx.iter_mut() {
         *v *= wt;
     }
-    let mut vxx = Mat::from_fn(n, n, |i, j| wt * hess[i * n + j]);
-    let mut lx = vec![0.0; n];
-    let mut ava = Mat::<f64>::zeros(n, n);
-    let mut bva = Mat::<f64>::zeros(m, n);
-    let mut bvb = Mat::<f64>::zeros(m, m);
-    let mut va_buf = Mat::<f64>::zeros(n, n);
-    let mut vb_buf = Mat::<f64>::zeros(n, m);
-    let mut kt_quu = Mat::<f64>::zeros(n, m);
-    let mut t2 = Mat::<f64>::zeros(n, n);
-    // per-step buffers, reused over the horizon (the gains are the only per-step allocations)
-    let mut qx = vec![0.0; n];
-    let mut qu = vec![0.0; m];
-    let mut qxx = Mat::<f64>::zeros(n, n);
-    let mut quu = Mat::<f64>::zeros(m, m);
-    let mut quu_reg = Mat::<f64>::zeros(m, m);
-    let mut qu_m = Mat::<f64>::zeros(m, 1);
-    let mut w = Mat::<f64>::zeros(m, n);
-    let mut wu = Mat::<f64>::zeros(m, 1);
-    let mut kff_buf = Mat::<f64>::zeros(m, 1);
-    let mut kfb_buf = Mat::<f64>::zeros(m, n);
-    let mut gains = vec![0.0; t * m * n];
-    // K_k into its row-major slot of the flat gain buffer
-    let store = |gains: &mut [f64], k: usize, kfb: &Mat<f64>| {
+    // V_xx: the Hessian is symmetric, so its row-major buffer is also its column-major one
+    for (o, h) in vv.iter_mut().zip(hess.iter()) {
+        *o = wt * h;
+    }
+    // sign · K_k into its row-major slot of the flat gain buffer (a column-major Mat's columns
+    // are contiguous, with the Mat's own column stride)
+    let store = |gains: &mut [f64], k: usize, kfb: &Mat<f64>, sign: f64| {
         let g = &mut gains[k * m * n..(k + 1) * m * n];
-        for c in 0..n {
-            let col = kfb.col(c);
-            for i in 0..m {
-                g[i * n + c] = col[i];
+        const TB: usize = 8;
+        for c0 in (0..n).step_by(TB) {
+            for c in c0..(c0 + TB).min(n) {
+                let col = kfb.col_as_slice(c);
+                for (i, &v) in col.iter().enumerate() {
+                    g[i * n + c] = sign * v;
+                }
             }
         }
     };
-    let mut ff = vec![0.0; t * m];
     let (mut dv1, mut dv2) = (0.0, 0.0);
     for k in (0..t).rev() {
         let xk = &x[k * n..(k + 1) * n];
         let uk = &u[k * m..(k + 1) * m];
-        p.costs[k].eval_into(xk, Derivatives::Hessian, &mut lx, &mut hess)?;
-        block_products(
-            p,
-            &vxx,
-            &mut ava,
-            &mut bva,
-            &mut bvb,
-            &mut va_buf,
-            &mut vb_buf,
-        );
+        p.costs[k].eval_into(xk, Derivatives::Hessian, lx, hess)?;
+        block_products(p, vv, blocks);
         // Q_x = l_x + Aᵀ V_x, Q_u = 2 R u + Bᵀ V_x (block diagonal A, B)
-        qx.copy_from_slice(&lx);
+        qx.copy_from_slice(lx);
         for i in 0..p.n_agents {
             for c in 0..p.nx {
                 let mut acc = 0.0;
@@ -598,12 +676,12 @@ fn backward(
                 qu[i * nu + c] = acc;
             }
         }
-        for j in 0..n {
-            for i in 0..n {
-                qxx[(i, j)] = hess[i * n + j] + ava[(i, j)];
-            }
+        // Q_xx = l_xx + Aᵀ V A (both symmetric; column-major, contiguous)
+        for ((q, h), a) in qxx.iter_mut().zip(hess.iter()).zip(blocks.ava.iter()) {
+            *q = h + a;
         }
         // Q_uu = sym(Bᵀ V B) + 2 R on the agent blocks
+        let bvb = MatRef::from_column_major_slice(&blocks.bvb, m, m);
         for j in 0..m {
             for i in 0..m {
                 quu[(i, j)] = 0.5 * (bvb[(i, j)] + bvb[(j, i)]);
@@ -616,17 +694,17 @@ fn backward(
                 }
             }
         }
-        let qux = &bva;
+        let qux = MatRef::from_column_major_slice(&blocks.bva, m, n);
         // μ is relative to the mean |diagonal| of Q_uu (at least 2R's), so the schedule of Tassa et
         // al. (μ₀ = 1, factor 1.6) works whatever the units of the problem
         let diag_scale = (0..m).map(|i| quu[(i, i)].abs()).sum::<f64>() / m as f64;
         let reg = mu * diag_scale.max(p.r_scale);
-        quu_reg.copy_from(&quu);
+        quu_reg.copy_from(&*quu);
         for i in 0..m {
             quu_reg[(i, i)] += reg;
             qu_m[(i, 0)] = qu[i];
         }
-        let (kff, kfb) = match u_max {
+        match u_max {
             None => {
                 // Cholesky form, for any μ: with Q̃_uu = Q_uu + μI = L Lᵀ, W = L⁻¹ Q_ux and
                 // w = L⁻¹ Q_u the step is K = −L⁻ᵀ W, k = −L⁻ᵀ w, and Tassa's update
@@ -634,34 +712,23 @@ fn backward(
                 // V_xx = Q_xx − WᵀW − μKᵀK; likewise V_x = Q_x − Wᵀw − μKᵀk and
                 // ΔV = (−wᵀw, ½(wᵀw − μkᵀk)). One factorization, two triangular solves and two
                 // symmetric (lower-triangle) products instead of a solve and three dense products.
+                // Here kfb and kff hold −K and −k (L⁻ᵀW, L⁻ᵀw): the signs cancel in the products.
                 // Sequential: faer's rayon backend made N = 50 and 100 slower on two threads
                 // (0.77 → 1.09 s and 4.31 → 4.82 s per iteration, measured).
-                use faer::linalg::matmul::triangular::{BlockStructure, matmul as tri_matmul};
-                use faer::linalg::triangular_solve::{
-                    solve_lower_triangular_in_place, solve_upper_triangular_in_place,
-                };
-                use faer::{Accum, Par};
                 let Ok(llt) = quu_reg.llt(Side::Lower) else {
                     return Ok(None); // not positive definite: the caller raises μ
                 };
                 let l = llt.L();
                 w.copy_from(qux);
                 solve_lower_triangular_in_place(l, w.as_mut(), Par::Seq);
-                wu.copy_from(&qu_m);
+                wu.copy_from(&*qu_m);
                 solve_lower_triangular_in_place(l, wu.as_mut(), Par::Seq);
-                let kfb = &mut kfb_buf;
-                for j in 0..n {
-                    for i in 0..m {
-                        kfb[(i, j)] = -w[(i, j)];
-                    }
-                }
+                kfb.copy_from(&*w);
                 solve_upper_triangular_in_place(l.transpose(), kfb.as_mut(), Par::Seq);
-                let kff = &mut kff_buf;
-                for i in 0..m {
-                    kff[(i, 0)] = -wu[(i, 0)];
-                }
+                kff.copy_from(&*wu);
                 solve_upper_triangular_in_place(l.transpose(), kff.as_mut(), Par::Seq);
-                vxx.copy_from(&qxx);
+                vv.copy_from_slice(qxx);
+                let mut vxx = MatMut::from_column_major_slice_mut(&mut vv[..], n, n);
                 tri_matmul(
                     vxx.as_mut(),
                     BlockStructure::TriangularLower,
@@ -687,11 +754,7 @@ fn backward(
                     );
                 }
                 // Q_xx is symmetric: the lower triangle now holds V_xx; mirror it
-                for j in 0..n {
-                    for i in 0..j {
-                        vxx[(i, j)] = vxx[(j, i)];
-                    }
-                }
+                mirror_lower(vv, n);
                 let (mut ww, mut kk) = (0.0, 0.0);
                 for i in 0..m {
                     ww += wu[(i, 0)] * wu[(i, 0)];
@@ -699,33 +762,33 @@ fn backward(
                 }
                 // V_x = Q_x − Wᵀw − μ Kᵀk (columns of W and K are contiguous)
                 for i in 0..n {
+                    let (wc, kc) = (w.col_as_slice(i), kfb.col_as_slice(i));
                     let (mut wtw, mut ktk) = (0.0, 0.0);
                     for r in 0..m {
-                        wtw += w[(r, i)] * wu[(r, 0)];
-                        ktk += kfb[(r, i)] * kff[(r, 0)];
+                        wtw += wc[r] * wu[(r, 0)];
+                        ktk += kc[r] * kff[(r, 0)];
                     }
                     vx[i] = qx[i] - wtw - reg * ktk;
                 }
                 for i in 0..m {
-                    ff[k * m + i] = kff[(i, 0)];
+                    ff[k * m + i] = -kff[(i, 0)];
                 }
                 dv1 += -ww;
                 dv2 += 0.5 * (ww - reg * kk);
-                store(&mut gains, k, kfb);
-                continue;
+                store(gains, k, kfb, -1.0);
             }
             Some(umax) => {
                 // box-constrained step: −u_max − ū ≤ δu ≤ u_max − ū, warm-started from the last k
                 let lo: Vec<f64> = uk.iter().map(|v| -umax - v).collect();
                 let hi: Vec<f64> = uk.iter().map(|v| umax - v).collect();
                 let x0 = vec![0.0; m];
-                let Some(qp) = box_qp(&quu_reg, &qu, &lo, &hi, &x0) else {
+                let Some(qp) = box_qp(quu_reg, qu, &lo, &hi, &x0) else {
                     return Ok(None);
                 };
-                let kff = Mat::from_fn(m, 1, |i, _| qp.x[i]);
+                let kffm = Mat::from_fn(m, 1, |i, _| qp.x[i]);
                 // feedback only on the free subspace: K_f = −H_ff⁻¹ Q_ux,f, clamped rows zero
                 let free: Vec<usize> = (0..m).filter(|i| !qp.clamped[*i]).collect();
-                let mut kfb = Mat::<f64>::zeros(m, n);
+                let mut kfbm = Mat::<f64>::zeros(m, n);
                 if !free.is_empty() {
                     let nf = free.len();
                     let hff = Mat::from_fn(nf, nf, |a, b| quu_reg[(free[a], free[b])]);
@@ -736,76 +799,69 @@ fn backward(
                     let kf = -llt.solve(&quxf);
                     for (a, &i) in free.iter().enumerate() {
                         for c in 0..n {
-                            kfb[(i, c)] = kf[(a, c)];
+                            kfbm[(i, c)] = kf[(a, c)];
                         }
                     }
                 }
-                (kff, kfb)
-            }
-        };
-        // V_x = Q_x + Kᵀ Q_uu k + Kᵀ Q_u + Q_uxᵀ k ; V_xx = Q_xx + Kᵀ Q_uu K + Kᵀ Q_ux + Q_uxᵀ K
-        let quu_k = &quu * &kff;
-        let vx_new = Mat::from_fn(n, 1, |i, _| qx[i])
-            + kfb.transpose() * &quu_k
-            + kfb.transpose() * &qu_m
-            + qux.transpose() * &kff;
-        // into preallocated buffers: A = Q_xx + Kᵀ Q_uu K, T2 = Kᵀ Q_ux; V_xx = sym(A) + T2 + T2ᵀ
-        {
-            use faer::linalg::matmul::matmul;
-            use faer::{Accum, Par};
-            matmul(
-                kt_quu.as_mut(),
-                Accum::Replace,
-                kfb.transpose(),
-                quu.as_ref(),
-                1.0,
-                Par::Seq,
-            );
-            vxx.copy_from(&qxx);
-            matmul(
-                vxx.as_mut(),
-                Accum::Add,
-                kt_quu.as_ref(),
-                kfb.as_ref(),
-                1.0,
-                Par::Seq,
-            );
-            matmul(
-                t2.as_mut(),
-                Accum::Replace,
-                kfb.transpose(),
-                qux.as_ref(),
-                1.0,
-                Par::Seq,
-            );
-            for j in 0..n {
-                for i in 0..=j {
-                    let v = 0.5 * (vxx[(i, j)] + vxx[(j, i)]) + t2[(i, j)] + t2[(j, i)];
-                    vxx[(i, j)] = v;
-                    vxx[(j, i)] = v;
+                // V_x = Q_x + Kᵀ Q_uu k + Kᵀ Q_u + Q_uxᵀ k ;
+                // V_xx = Q_xx + Kᵀ Q_uu K + Kᵀ Q_ux + Q_uxᵀ K
+                let quu_k = &*quu * &kffm;
+                let vx_new = Mat::from_fn(n, 1, |i, _| qx[i])
+                    + kfbm.transpose() * &quu_k
+                    + kfbm.transpose() * &*qu_m
+                    + qux.transpose() * &kffm;
+                // A = Q_xx + Kᵀ Q_uu K, T2 = Kᵀ Q_ux; V_xx = sym(A) + T2 + T2ᵀ
+                let mut kt_quu = Mat::<f64>::zeros(n, m);
+                matmul(
+                    kt_quu.as_mut(),
+                    Accum::Replace,
+                    kfbm.transpose(),
+                    quu.as_ref(),
+                    1.0,
+                    Par::Seq,
+                );
+                vv.copy_from_slice(qxx);
+                matmul(
+                    MatMut::from_column_major_slice_mut(&mut vv[..], n, n),
+                    Accum::Add,
+                    kt_quu.as_ref(),
+                    kfbm.as_ref(),
+                    1.0,
+                    Par::Seq,
+                );
+                let mut t2 = Mat::<f64>::zeros(n, n);
+                matmul(
+                    t2.as_mut(),
+                    Accum::Replace,
+                    kfbm.transpose(),
+                    qux,
+                    1.0,
+                    Par::Seq,
+                );
+                for j in 0..n {
+                    for i in 0..=j {
+                        let v = 0.5 * (vv[j * n + i] + vv[i * n + j]) + t2[(i, j)] + t2[(j, i)];
+                        vv[j * n + i] = v;
+                        vv[i * n + j] = v;
+                    }
                 }
+                for i in 0..n {
+                    vx[i] = vx_new[(i, 0)];
+                }
+                for i in 0..m {
+                    ff[k * m + i] = kffm[(i, 0)];
+                }
+                let mut a1 = 0.0;
+                for i in 0..m {
+                    a1 += kffm[(i, 0)] * qu[i];
+                }
+                dv1 += a1;
+                dv2 += 0.5 * (kffm.transpose() * &quu_k)[(0, 0)];
+                store(gains, k, &kfbm, 1.0);
             }
         }
-        for i in 0..n {
-            vx[i] = vx_new[(i, 0)];
-        }
-        for i in 0..m {
-            ff[k * m + i] = kff[(i, 0)];
-        }
-        let mut a1 = 0.0;
-        for i in 0..m {
-            a1 += kff[(i, 0)] * qu[i];
-        }
-        dv1 += a1;
-        dv2 += 0.5 * (kff.transpose() * &quu_k)[(0, 0)];
-        store(&mut gains, k, &kfb);
     }
-    Ok(Some(Backward {
-        gains,
-        ff,
-        dv1,
-        dv2,
-    }))
+    Ok(Some(Backward { dv1, dv2 }))
 }
 
 /// Line-search step sizes 10^linspace(0, −3, 11).
@@ -865,13 +921,14 @@ pub fn solve(p: &RfsControlProblem, u0: &[f64], opt: &IlqrOptions) -> Result<Ilq
     let mut xn = vec![0.0; (t + 1) * n];
     let mut un = vec![0.0; t * m];
     let mut dx = vec![0.0; n];
+    let mut ws = Workspace::new(p);
     // μ of the last successful backward pass at the current nominal (None once a step moved it)
     let mut mu_ok: Option<f64> = None;
     'outer: while iterations < opt.max_iter {
         iterations += 1;
         // backward pass, raising μ until Q_uu is positive definite
         let bw = loop {
-            match backward(p, &x, &u, mu, opt.u_max)? {
+            match backward(p, &x, &u, mu, opt.u_max, &mut ws)? {
                 Some(b) => {
                     mu_ok = Some(mu);
                     break b;
@@ -886,7 +943,7 @@ pub fn solve(p: &RfsControlProblem, u0: &[f64], opt: &IlqrOptions) -> Result<Ilq
             }
         };
         // feedforward small relative to the controls: converged
-        let kmax = bw.ff.iter().fold(0.0_f64, |a, v| a.max(v.abs()));
+        let kmax = ws.ff.iter().fold(0.0_f64, |a, v| a.max(v.abs()));
         let umax = u.iter().fold(0.0_f64, |a, v| a.max(v.abs()));
         if kmax <= opt.tol_grad * (umax + 1e-12) && iterations > 1 {
             converged = true;
@@ -901,8 +958,8 @@ pub fn solve(p: &RfsControlProblem, u0: &[f64], opt: &IlqrOptions) -> Result<Ilq
                     dx[c] = xn[k * n + c] - x[k * n + c];
                 }
                 for i in 0..m {
-                    let mut acc = u[k * m + i] + alpha * bw.ff[k * m + i];
-                    let g = &bw.gains[(k * m + i) * n..(k * m + i + 1) * n];
+                    let mut acc = u[k * m + i] + alpha * ws.ff[k * m + i];
+                    let g = &ws.gains[(k * m + i) * n..(k * m + i + 1) * n];
                     for c in 0..n {
                         acc += g[c] * dx[c];
                     }
@@ -949,16 +1006,16 @@ pub fn solve(p: &RfsControlProblem, u0: &[f64], opt: &IlqrOptions) -> Result<Ilq
                 break;
             }
         }
-        // (this iteration's pass is dropped here: at most one set of T gains is alive at a time)
+        // (the next backward pass overwrites this one's gains in `ws`: one set of T gains is alive)
     }
     // gains of the final nominal trajectory without leftover regularization (μ = 0); if Q_uu is
     // not positive definite there, the μ of the last successful pass at this same trajectory if
     // there was one, else the first of μ, 10 μ, 100 μ, … (μ clamped to [μ_min, μ_max]) that is
     let mut mu_final = 0.0;
     let mut tries = 0;
-    let bw = loop {
-        if let Some(b) = backward(p, &x, &u, mu_final, opt.u_max)? {
-            break b;
+    loop {
+        if backward(p, &x, &u, mu_final, opt.u_max, &mut ws)?.is_some() {
+            break;
         }
         tries += 1;
         mu_final = if mu_final == 0.0 {
@@ -976,12 +1033,12 @@ pub fn solve(p: &RfsControlProblem, u0: &[f64], opt: &IlqrOptions) -> Result<Ilq
                 residual: mu_final,
             });
         }
-    };
+    }
     Ok(IlqrSolution {
         x,
         u,
-        gains: bw.gains,
-        feedforward: bw.ff,
+        gains: ws.gains,
+        feedforward: ws.ff,
         cost_history: history,
         iterations,
         converged,
