@@ -9,9 +9,10 @@
 //! with `D` the RFS cost (L2² + α·quadratic) of [`crate::distance`]. The covariances
 //! `P_{k+1} = A P_k Aᵀ + Q` do not depend on the controls and are computed once.
 //!
-//! Structure: the swarm dynamics are `I_N ⊗ A`, so `Aᵀ V A`, `Bᵀ V A`, `Bᵀ V B` are formed block by
-//! block (N² small products) instead of as dense 6N×6N products. The cost Hessian is dense (the
-//! f–f coupling) and is the real cost of a backward pass.
+//! Structure: the swarm dynamics are `I_N ⊗ A`, so `Aᵀ V A`, `Bᵀ V A`, `Bᵀ V B` cost O(N²) (five
+//! products with the small per-agent matrices on a reshaped view, see `BlockWork`) instead of
+//! dense 6N×6N products. The cost Hessian is dense (the f–f coupling), and so are V_xx and the
+//! gains: the Riccati step on them is the real cost of a backward pass at N ≥ 50.
 //!
 //! Policy convention (the paper's): `u = ū_k + k_k + K_k (x − x̄_k)`.
 
@@ -348,18 +349,18 @@ impl RfsControlProblem {
 
 /// Block products with the per-agent matrices: for V (n×n, n = N·nx, column-major with column
 /// stride n, symmetric) compute `Aᵀ V A` (n×n), `Bᵀ V A` (m×n) and `Bᵀ V B` (m×m) with
-/// A = I_N ⊗ A₁, B = I_N ⊗ B₁, O(N²) work instead of dense O(N³) products.
+/// A = I_N ⊗ A₁, B = I_N ⊗ B₁: O(N²) work instead of dense O(N³) products.
 ///
-/// A left product `(I_N ⊗ M₁ᵀ) X` of any column-major X whose row count is a multiple of nx is
-/// one small matrix product: X read as the nx × (N·ncols) matrix of its nx-row slices (column
-/// stride nx, no copy) times M₁ᵀ on the left, written the same way into the output. Right
-/// products come from left ones by symmetry: `V A = (Aᵀ V)ᵀ`. So five products and two
-/// transposes per step, instead of 5N thin products (whose per-call overhead dominated at N = 12).
+/// Right products `X (I_N ⊗ M₁)` are column operations (each output column a combination of nx
+/// contiguous input columns); left products `(I_N ⊗ M₁ᵀ) X` are a small matrix–vector product on
+/// each nx-row slice of each column. Two right and three left products per step, straight loops
+/// over contiguous memory (5N thin faer products cost more in call overhead than in flops at
+/// N = 12; one reshaped faer product per side needed two transposes).
 struct BlockWork {
-    /// Aᵀ V, then (scratch) Bᵀ V (m×n)
-    y: Vec<f64>,
-    /// (Aᵀ V)ᵀ = V A (n×n), then (Bᵀ V)ᵀ = V B (n×m)
-    yt: Vec<f64>,
+    /// V A (n×n)
+    va: Vec<f64>,
+    /// V B (n×m)
+    vb: Vec<f64>,
     ava: Vec<f64>,
     bva: Vec<f64>,
     bvb: Vec<f64>,
@@ -368,8 +369,8 @@ struct BlockWork {
 impl BlockWork {
     fn new(n: usize, m: usize) -> Self {
         Self {
-            y: vec![0.0; n * n],
-            yt: vec![0.0; n * n],
+            va: vec![0.0; n * n],
+            vb: vec![0.0; n * m],
             ava: vec![0.0; n * n],
             bva: vec![0.0; m * n],
             bvb: vec![0.0; m * m],
@@ -377,32 +378,58 @@ impl BlockWork {
     }
 }
 
-/// `out = (I_N ⊗ M₁ᵀ) X` for column-major X (N·r1 rows, any number of columns) and M₁ (r1 × r2,
-/// row-major, as stored in the problem): out has N·r2 rows, column-major.
-fn left_kron_t(m1: faer::MatRef<'_, f64>, x: &[f64], out: &mut [f64]) {
-    use faer::linalg::matmul::matmul;
-    use faer::{Accum, MatMut, MatRef, Par};
-    let (r1, r2) = (m1.nrows(), m1.ncols());
-    let slices = x.len() / r1; // N · cols
-    let xv = MatRef::from_column_major_slice(&x[..r1 * slices], r1, slices);
-    let ov = MatMut::from_column_major_slice_mut(&mut out[..r2 * slices], r2, slices);
-    matmul(ov, Accum::Replace, m1.transpose(), xv, 1.0, Par::Seq);
+/// `out = X (I_N ⊗ M₁)` for column-major X (`rows` × N·r1) and row-major M₁ (r1 × r2).
+fn right_kron(m1: &[f64], r1: usize, r2: usize, x: &[f64], rows: usize, out: &mut [f64]) {
+    let strips = x.len() / (rows * r1);
+    for s in 0..strips {
+        let xs = &x[s * r1 * rows..(s + 1) * r1 * rows];
+        for k in 0..r2 {
+            let o = &mut out[(s * r2 + k) * rows..(s * r2 + k + 1) * rows];
+            o.fill(0.0);
+            for l in 0..r1 {
+                let coef = m1[l * r2 + k];
+                let xc = &xs[l * rows..(l + 1) * rows];
+                for (ov, &xv) in o.iter_mut().zip(xc) {
+                    *ov += coef * xv;
+                }
+            }
+        }
+    }
 }
 
-/// `dst = srcᵀ` for a column-major `rows × cols` source (so `dst` is `cols × rows`), in 8×8
-/// tiles: both sides stay in cache lines while a tile is moved (faer's strided `copy_from` of a
-/// transposed view was 6 % of an iLQR iteration at N = 100).
-fn transpose_into(src: &[f64], rows: usize, cols: usize, dst: &mut [f64]) {
-    const TB: usize = 8;
-    let (src, dst) = (&src[..rows * cols], &mut dst[..rows * cols]);
-    for c0 in (0..cols).step_by(TB) {
-        let c1 = (c0 + TB).min(cols);
-        for r0 in (0..rows).step_by(TB) {
-            let r1 = (r0 + TB).min(rows);
-            for c in c0..c1 {
-                let col = &src[c * rows + r0..c * rows + r1];
-                for (dr, &v) in col.iter().enumerate() {
-                    dst[(r0 + dr) * cols + c] = v;
+/// `out = (I_N ⊗ M₁ᵀ) X` for column-major X (N·r1 rows, any number of columns) and row-major
+/// M₁ (r1 × r2): out has N·r2 rows. Every nx-row slice of every column is one r1-vector.
+fn left_kron_t<const R1: usize, const R2: usize>(m1: &[f64], x: &[f64], out: &mut [f64]) {
+    let mut mt = [[0.0_f64; R1]; R2];
+    for (k, row) in mt.iter_mut().enumerate() {
+        for (l, v) in row.iter_mut().enumerate() {
+            *v = m1[l * R2 + k];
+        }
+    }
+    for (xs, os) in x.chunks_exact(R1).zip(out.chunks_exact_mut(R2)) {
+        for (o, row) in os.iter_mut().zip(&mt) {
+            let mut acc = 0.0;
+            for l in 0..R1 {
+                acc += row[l] * xs[l];
+            }
+            *o = acc;
+        }
+    }
+}
+
+/// [`left_kron_t`] for any sizes (the const-size kernel for the CW case, nx = 6 and nu = 3).
+fn left_kron_t_dyn(m1: &[f64], r1: usize, r2: usize, x: &[f64], out: &mut [f64]) {
+    match (r1, r2) {
+        (6, 6) => left_kron_t::<6, 6>(m1, x, out),
+        (6, 3) => left_kron_t::<6, 3>(m1, x, out),
+        _ => {
+            for (xs, os) in x.chunks_exact(r1).zip(out.chunks_exact_mut(r2)) {
+                for (k, o) in os.iter_mut().enumerate() {
+                    let mut acc = 0.0;
+                    for l in 0..r1 {
+                        acc += m1[l * r2 + k] * xs[l];
+                    }
+                    *o = acc;
                 }
             }
         }
@@ -410,7 +437,7 @@ fn transpose_into(src: &[f64], rows: usize, cols: usize, dst: &mut [f64]) {
 }
 
 /// Copy the strict lower triangle of the column-major n×n `v` onto its upper triangle, in 8×8
-/// tiles (see [`transpose_into`]).
+/// tiles (a tile's source and destination stay in cache while it is moved).
 fn mirror_lower(v: &mut [f64], n: usize) {
     const TB: usize = 8;
     for j0 in (0..n).step_by(TB) {
@@ -429,18 +456,12 @@ fn mirror_lower(v: &mut [f64], n: usize) {
 fn block_products(p: &RfsControlProblem, v: &[f64], w: &mut BlockWork) {
     let (nx, nu, na) = (p.nx, p.nu, p.n_agents);
     let n = na * nx;
-    let m = na * nu;
-    let a1 = Mat::from_fn(nx, nx, |r, c| p.a[r * nx + c]);
-    let b1 = Mat::from_fn(nx, nu, |r, c| p.b[r * nu + c]);
-    // Y = Aᵀ V; Yᵀ = V A (V symmetric); Aᵀ V A = Aᵀ (V A); Bᵀ V A = Bᵀ (V A)
-    left_kron_t(a1.as_ref(), v, &mut w.y);
-    transpose_into(&w.y, n, n, &mut w.yt);
-    left_kron_t(a1.as_ref(), &w.yt, &mut w.ava);
-    left_kron_t(b1.as_ref(), &w.yt, &mut w.bva);
-    // P = Bᵀ V (m×n); Pᵀ = V B (n×m); Bᵀ V B = Bᵀ (V B)
-    left_kron_t(b1.as_ref(), v, &mut w.y[..m * n]);
-    transpose_into(&w.y[..m * n], m, n, &mut w.yt[..n * m]);
-    left_kron_t(b1.as_ref(), &w.yt[..n * m], &mut w.bvb);
+    // V A, V B (right products); Aᵀ (V A), Bᵀ (V A), Bᵀ (V B) (left products)
+    right_kron(&p.a, nx, nx, v, n, &mut w.va);
+    right_kron(&p.b, nx, nu, v, n, &mut w.vb);
+    left_kron_t_dyn(&p.a, nx, nx, &w.va, &mut w.ava);
+    left_kron_t_dyn(&p.b, nx, nu, &w.va, &mut w.bva);
+    left_kron_t_dyn(&p.b, nx, nu, &w.vb, &mut w.bvb);
 }
 
 /// Result of [`box_qp`]: the minimizer and which components are clamped.
@@ -635,16 +656,20 @@ fn backward(
     for (o, h) in vv.iter_mut().zip(hess.iter()) {
         *o = wt * h;
     }
-    // sign · K_k into its row-major slot of the flat gain buffer (a column-major Mat's columns
-    // are contiguous, with the Mat's own column stride)
+    // sign · K_k into its row-major slot of the flat gain buffer, eight rows at a time: eight
+    // sequential write streams over the slot, which was last written a whole pass ago and is out
+    // of cache (column by column, every write was a cache miss: 9 % of an iteration at N = 50);
+    // the reads are 64-byte pieces of K's contiguous columns
     let store = |gains: &mut [f64], k: usize, kfb: &Mat<f64>, sign: f64| {
         let g = &mut gains[k * m * n..(k + 1) * m * n];
-        const TB: usize = 8;
-        for c0 in (0..n).step_by(TB) {
-            for c in c0..(c0 + TB).min(n) {
-                let col = kfb.col_as_slice(c);
-                for (i, &v) in col.iter().enumerate() {
-                    g[i * n + c] = sign * v;
+        const RB: usize = 8;
+        for (ib, rows) in g.chunks_mut(RB * n).enumerate() {
+            let i0 = ib * RB;
+            let nr = rows.len() / n;
+            for c in 0..n {
+                let col = &kfb.col_as_slice(c)[i0..i0 + nr];
+                for (r, &v) in col.iter().enumerate() {
+                    rows[r * n + c] = sign * v;
                 }
             }
         }
