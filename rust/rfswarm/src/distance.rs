@@ -700,7 +700,14 @@ impl RfsCost {
         #[cfg(feature = "parallel")]
         {
             let work = jf * (jf + self.gw.len()) * if want_h { 4 } else { 1 };
-            if work >= PARALLEL_MIN_PAIRS && rayon::current_num_threads() > 1 {
+            // an appended Hessian on the shared path stays sequential: rows in parallel would
+            // need the whole matrix zero-filled first, and that pass plus waking the pool cost
+            // more than the second thread saves (N = 100: 0.53 ms on two threads against 0.42 on
+            // one; the (J·d)² writes bound both). The general path is compute-bound and gains
+            // (N = 300: 17 ms against 29); a caller's buffer (`eval_into`, the iLQR stages) goes
+            // parallel on both paths.
+            let appended_h = want_h && self.is_shared() && matches!(hess, HessOut::Append(_));
+            if work >= PARALLEL_MIN_PAIRS && rayon::current_num_threads() > 1 && !appended_h {
                 use rayon::prelude::*;
                 // rows run in any order here, so an appended Hessian is allocated whole first
                 let hess: &mut [f64] = match &mut hess {
