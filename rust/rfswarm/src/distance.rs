@@ -21,7 +21,7 @@ use alloc::vec::Vec;
 use crate::error::{Error, Result, check_finite, invalid, shape_err};
 use crate::math::{LN_2PI, cpu_has_avx2, exp, exp_in_place, ln};
 use crate::mixture::GaussianMixture;
-use crate::small::{dot, dsz, matvec, spd_inverse};
+use crate::small::{SPD_LANES, dot, dsz, matvec, spd_inverse, spd_inverse_lanes};
 
 /// How many derivatives to compute.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
@@ -233,37 +233,15 @@ fn factor_rows(
             rl = e;
         }
     }
+    let wide = cpu_has_avx2();
     let row = |(i, seg_inv, seg_ln): &mut (usize, &mut [f64], &mut [f64])| -> Result<()> {
-        let mut work = [0.0_f64; 64];
-        let mut work_v = vec![0.0; if dd > 64 { dd } else { 0 }];
-        let work: &mut [f64] = if dd > 64 {
-            &mut work_v[..]
-        } else {
-            &mut work[..]
-        };
         let pa = &covs_a[*i * dd..(*i + 1) * dd];
-        for (k, j) in cols(*i).enumerate() {
-            let pb = &covs_b[j * dd..(j + 1) * dd];
-            let out = &mut seg_inv[k * dd..(k + 1) * dd];
-            for t in 0..dd {
-                out[t] = pa[t] + pb[t];
-            }
-            let logdet = match d {
-                1 => spd_inverse::<1>(out, d, work),
-                2 => spd_inverse::<2>(out, d, work),
-                3 => spd_inverse::<3>(out, d, work),
-                4 => spd_inverse::<4>(out, d, work),
-                5 => spd_inverse::<5>(out, d, work),
-                6 => spd_inverse::<6>(out, d, work),
-                _ => spd_inverse::<0>(out, d, work),
-            }
-            .ok_or(Error::NotPositiveDefinite {
+        factor_pairs(pa, covs_b, cols(*i), d, seg_inv, seg_ln, wide).map_err(|j| {
+            Error::NotPositiveDefinite {
                 arg: "covs (sum of a covariance pair)".into(),
                 index: j,
-            })?;
-            seg_ln[k] = -0.5 * (d as f64 * LN_2PI + logdet);
-        }
-        Ok(())
+            }
+        })
     };
     #[cfg(feature = "parallel")]
     {
@@ -280,6 +258,130 @@ fn factor_rows(
     }
     drop(segs);
     Ok((inv, lognorm))
+}
+
+/// Factor the sums `pa + P_b,j` for j in `js` (inverse into `out_inv`, d² values each, and the
+/// Gaussian log-normalizer into `out_ln`); `Err(j)` for the first sum that is not positive
+/// definite. For d ≤ 6 the sums go eight at a time through [`spd_inverse_lanes`] (the same results
+/// to rounding as one at a time, faster); `wide` runs the AVX2 build of the same code
+/// (the caller has checked the CPU).
+fn factor_pairs(
+    pa: &[f64],
+    covs_b: &[f64],
+    js: core::ops::Range<usize>,
+    d: usize,
+    out_inv: &mut [f64],
+    out_ln: &mut [f64],
+    wide: bool,
+) -> core::result::Result<(), usize> {
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    if wide {
+        // SAFETY: `wide` is only true when `cpu_has_avx2()` reported AVX2 on this CPU, the one
+        // requirement of a `#[target_feature(enable = "avx2")]` function.
+        #[allow(unsafe_code)]
+        return unsafe { factor_pairs_avx2(pa, covs_b, js, d, out_inv, out_ln) };
+    }
+    let _ = wide;
+    factor_pairs_body(pa, covs_b, js, d, out_inv, out_ln)
+}
+
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+#[target_feature(enable = "avx2")]
+fn factor_pairs_avx2(
+    pa: &[f64],
+    covs_b: &[f64],
+    js: core::ops::Range<usize>,
+    d: usize,
+    out_inv: &mut [f64],
+    out_ln: &mut [f64],
+) -> core::result::Result<(), usize> {
+    factor_pairs_body(pa, covs_b, js, d, out_inv, out_ln)
+}
+
+#[inline(always)]
+fn factor_pairs_body(
+    pa: &[f64],
+    covs_b: &[f64],
+    js: core::ops::Range<usize>,
+    d: usize,
+    out_inv: &mut [f64],
+    out_ln: &mut [f64],
+) -> core::result::Result<(), usize> {
+    let dd = d * d;
+    let norm = |logdet: f64| -0.5 * (d as f64 * LN_2PI + logdet);
+    let mut work = [0.0_f64; 64];
+    let mut work_v = vec![0.0; if dd > 64 { dd } else { 0 }];
+    let work: &mut [f64] = if dd > 64 {
+        &mut work_v[..]
+    } else {
+        &mut work[..]
+    };
+    // one at a time: the remainder, d > 6, and any group the lanes refused
+    let mut one = |k: usize,
+                   j: usize,
+                   out_inv: &mut [f64],
+                   out_ln: &mut [f64]|
+     -> core::result::Result<(), usize> {
+        let pb = &covs_b[j * dd..(j + 1) * dd];
+        let out = &mut out_inv[k * dd..(k + 1) * dd];
+        for t in 0..dd {
+            out[t] = pa[t] + pb[t];
+        }
+        let logdet = match d {
+            1 => spd_inverse::<1>(out, d, work),
+            2 => spd_inverse::<2>(out, d, work),
+            3 => spd_inverse::<3>(out, d, work),
+            4 => spd_inverse::<4>(out, d, work),
+            5 => spd_inverse::<5>(out, d, work),
+            6 => spd_inverse::<6>(out, d, work),
+            _ => spd_inverse::<0>(out, d, work),
+        }
+        .ok_or(j)?;
+        out_ln[k] = norm(logdet);
+        Ok(())
+    };
+    let len = js.len();
+    let mut k = 0;
+    if d <= 6 {
+        let mut lanes = [[0.0_f64; SPD_LANES]; 36];
+        let mut ld = [0.0_f64; SPD_LANES];
+        while k + SPD_LANES <= len {
+            for l in 0..SPD_LANES {
+                let j = js.start + k + l;
+                let pb = &covs_b[j * dd..(j + 1) * dd];
+                for t in 0..dd {
+                    lanes[t][l] = pa[t] + pb[t];
+                }
+            }
+            let ok = match d {
+                1 => spd_inverse_lanes::<1>(&mut lanes, &mut ld),
+                2 => spd_inverse_lanes::<2>(&mut lanes, &mut ld),
+                3 => spd_inverse_lanes::<3>(&mut lanes, &mut ld),
+                4 => spd_inverse_lanes::<4>(&mut lanes, &mut ld),
+                5 => spd_inverse_lanes::<5>(&mut lanes, &mut ld),
+                _ => spd_inverse_lanes::<6>(&mut lanes, &mut ld),
+            };
+            if ok {
+                for l in 0..SPD_LANES {
+                    let out = &mut out_inv[(k + l) * dd..(k + l + 1) * dd];
+                    for t in 0..dd {
+                        out[t] = lanes[t][l];
+                    }
+                    out_ln[k + l] = norm(ld[l]);
+                }
+            } else {
+                for l in 0..SPD_LANES {
+                    one(k + l, js.start + k + l, out_inv, out_ln)?;
+                }
+            }
+            k += SPD_LANES;
+        }
+    }
+    while k < len {
+        one(k, js.start + k, out_inv, out_ln)?;
+        k += 1;
+    }
+    Ok(())
 }
 
 /// Below this much work (pair evaluations, ×4 with the Hessian) a call stays on one thread: a

@@ -80,6 +80,101 @@ pub(crate) fn spd_inverse<const D: usize>(
     Some(logdet)
 }
 
+/// Lanes of [`spd_inverse_lanes`]: eight matrices at once.
+pub(crate) const SPD_LANES: usize = 8;
+
+/// [`spd_inverse`] of `SPD_LANES` d×d matrices at once (d = D ≤ 6), lane-interleaved:
+/// `s[t][l]` is entry t (row-major) of matrix l. Each scalar step of the factorization, the
+/// triangular inverse and `L⁻ᵀL⁻¹` becomes one operation on eight lanes, which the compiler keeps
+/// in vector registers (a single 6×6 factorization is a chain of dependent square roots and
+/// divisions; eight independent ones fill the pipeline), and it divides once per diagonal entry
+/// (multiplying by 1/l_jj elsewhere), so results agree with `spd_inverse` to rounding, not bitwise. On return `s` holds the inverses and
+/// `logdet` the `ln det S`. Returns false when a lane is not (numerically) positive definite or its
+/// determinant leaves [1e-300, 1e300]: the caller then redoes the group one matrix at a time with
+/// [`spd_inverse`] (which also finds the failing index).
+#[inline(always)]
+pub(crate) fn spd_inverse_lanes<const D: usize>(
+    s: &mut [[f64; SPD_LANES]; 36],
+    logdet: &mut [f64; SPD_LANES],
+) -> bool {
+    let mut ok = true;
+    let mut prod = [1.0_f64; SPD_LANES];
+    // 1 / l_jj, shared by the factorization and the triangular inverse (six divisions per matrix
+    // instead of 21: the divisions were the largest cost)
+    let mut rdiag = [[0.0_f64; SPD_LANES]; 6];
+    // Cholesky, lower triangle in place (row-major index r·D + c)
+    for j in 0..D {
+        let mut diag = s[j * D + j];
+        for k in 0..j {
+            let ljk = s[j * D + k];
+            for l in 0..SPD_LANES {
+                diag[l] -= ljk[l] * ljk[l];
+            }
+        }
+        for l in 0..SPD_LANES {
+            // NaN fails the comparison too
+            ok &= diag[l] > 0.0 && diag[l] < f64::INFINITY;
+            let v = crate::math::sqrt(diag[l]);
+            s[j * D + j][l] = v;
+            prod[l] *= v;
+            rdiag[j][l] = 1.0 / v;
+        }
+        for i in (j + 1)..D {
+            let mut v = s[i * D + j];
+            for k in 0..j {
+                let (a, b) = (s[i * D + k], s[j * D + k]);
+                for l in 0..SPD_LANES {
+                    v[l] -= a[l] * b[l];
+                }
+            }
+            for l in 0..SPD_LANES {
+                s[i * D + j][l] = v[l] * rdiag[j][l];
+            }
+        }
+    }
+    for l in 0..SPD_LANES {
+        ok &= prod[l] > 1e-150 && prod[l] < 1e150;
+    }
+    if !ok {
+        return false;
+    }
+    for l in 0..SPD_LANES {
+        logdet[l] = 2.0 * ln(prod[l]);
+    }
+    // W = L⁻¹ (lower), column by column
+    let mut w = [[0.0_f64; SPD_LANES]; 36];
+    for c in 0..D {
+        w[c * D + c] = rdiag[c];
+        for r in (c + 1)..D {
+            let mut v = [0.0_f64; SPD_LANES];
+            for k in c..r {
+                let (a, b) = (s[r * D + k], w[k * D + c]);
+                for l in 0..SPD_LANES {
+                    v[l] -= a[l] * b[l];
+                }
+            }
+            for l in 0..SPD_LANES {
+                w[r * D + c][l] = v[l] * rdiag[r][l];
+            }
+        }
+    }
+    // S⁻¹ = Wᵀ W
+    for r in 0..D {
+        for c in r..D {
+            let mut v = [0.0_f64; SPD_LANES];
+            for k in c..D {
+                let (a, b) = (w[k * D + r], w[k * D + c]);
+                for l in 0..SPD_LANES {
+                    v[l] += a[l] * b[l];
+                }
+            }
+            s[r * D + c] = v;
+            s[c * D + r] = v;
+        }
+    }
+    true
+}
+
 /// `inv ← L⁻¹` of a lower-triangular row-major d×d `L` (strict upper triangle of `inv` zeroed), by
 /// forward substitution column by column.
 #[inline]
@@ -129,6 +224,76 @@ pub(crate) fn dot<const D: usize>(a: &[f64], b: &[f64], d: usize) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn lanes_agree_with_one_at_a_time() {
+        fn run<const D: usize>(seed: u64) {
+            let mut st = seed;
+            let mut rnd = || {
+                st = st
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                ((st >> 11) as f64) / ((1u64 << 53) as f64) - 0.5
+            };
+            let dd = D * D;
+            let mut lanes = [[0.0_f64; SPD_LANES]; 36];
+            let mut mats = vec![vec![0.0; dd]; SPD_LANES];
+            for m in mats.iter_mut() {
+                let a: Vec<f64> = (0..dd).map(|_| rnd()).collect();
+                for r in 0..D {
+                    for c in 0..D {
+                        let v: f64 = (0..D).map(|k| a[r * D + k] * a[c * D + k]).sum();
+                        m[r * D + c] = v + if r == c { 0.1 } else { 0.0 };
+                    }
+                }
+            }
+            for (l, m) in mats.iter().enumerate() {
+                for t in 0..dd {
+                    lanes[t][l] = m[t];
+                }
+            }
+            let mut ld = [0.0; SPD_LANES];
+            assert!(spd_inverse_lanes::<D>(&mut lanes, &mut ld));
+            let mut work = vec![0.0; dd];
+            for (l, m) in mats.iter_mut().enumerate() {
+                let s0 = m.clone();
+                let want = spd_inverse::<D>(m, D, &mut work).unwrap();
+                assert!(
+                    (ld[l] - want).abs() <= 1e-12 * want.abs().max(1.0),
+                    "D={D} lane {l}"
+                );
+                let scale = m.iter().fold(0.0_f64, |a, v| a.max(v.abs()));
+                for t in 0..dd {
+                    assert!(
+                        (lanes[t][l] - m[t]).abs() <= 1e-12 * scale,
+                        "D={D} lane {l} t={t}"
+                    );
+                }
+                // and it is an inverse
+                for r in 0..D {
+                    for c in 0..D {
+                        let v: f64 = (0..D).map(|k| s0[r * D + k] * lanes[k * D + c][l]).sum();
+                        let e = if r == c { 1.0 } else { 0.0 };
+                        assert!((v - e).abs() <= 1e-9, "D={D} lane {l} ({r},{c}) {v}");
+                    }
+                }
+            }
+            // one lane not positive definite: the group is refused
+            let mut bad = [[0.0_f64; SPD_LANES]; 36];
+            for l in 0..SPD_LANES {
+                for i in 0..D {
+                    bad[i * D + i][l] = if l == 3 { -1.0 } else { 1.0 };
+                }
+            }
+            assert!(!spd_inverse_lanes::<D>(&mut bad, &mut ld));
+        }
+        run::<1>(1);
+        run::<2>(2);
+        run::<3>(3);
+        run::<4>(4);
+        run::<5>(5);
+        run::<6>(6);
+    }
     use nalgebra::DMatrix;
 
     #[test]
