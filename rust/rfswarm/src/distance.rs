@@ -94,8 +94,6 @@ fn centroid(points: &[f64], d: usize) -> Vec<f64> {
     c
 }
 
-/// Per-row work space of the shared-factor kernel: `s = S⁻¹(m_i − m_j)` and the exponent (then the
-/// coefficient) of every pair of a row, and the row's rank-one sums.
 /// Where the kernel writes the Hessian: a caller's (J·d)² slice, or a vector it appends the
 /// block rows to in order (nothing is zeroed first).
 enum HessOut<'a> {
@@ -103,6 +101,9 @@ enum HessOut<'a> {
     Append(&'a mut Vec<f64>),
 }
 
+/// Per-row work space of the shared-factor kernel: the exponent (then the coefficient) of every
+/// pair of a row, a second row-length buffer (the f–g gradient weights), and the row's rank-one
+/// sums.
 struct Scratch {
     e: Vec<f64>,
     rank1: Vec<f64>,
@@ -1714,6 +1715,55 @@ mod tests {
         );
         assert!(rg <= 1e-12, "{rg}");
         assert!(rh <= 1e-12, "{rh}");
+    }
+
+    #[test]
+    fn pair_factorizations_in_groups_and_one_at_a_time_agree() {
+        // 19 sums: two groups of eight through the lanes and a remainder of three one at a time;
+        // each result must not depend on where its pair falls, and a sum that is not positive
+        // definite inside a group is reported with its own index
+        let mut rng = Lcg(41);
+        for d in [1, 3, 6] {
+            let f = random_mixture(&mut rng, 1, d, false);
+            let g = random_mixture(&mut rng, 19, d, false);
+            let dd = d * d;
+            let (mut inv, mut ln) = (vec![0.0; 19 * dd], vec![0.0; 19]);
+            factor_pairs(
+                f.cov(0),
+                g.covs(),
+                0..19,
+                d,
+                &mut inv,
+                &mut ln,
+                cpu_has_avx2(),
+            )
+            .unwrap();
+            for j in 0..19 {
+                let (mut one, mut l1) = (vec![0.0; dd], vec![0.0; 1]);
+                // a range of one pair never reaches the lanes
+                factor_pairs(f.cov(0), g.covs(), j..j + 1, d, &mut one, &mut l1, false).unwrap();
+                assert!(
+                    (ln[j] - l1[0]).abs() <= 1e-12 * l1[0].abs().max(1.0),
+                    "d={d} j={j}"
+                );
+                let scale = one.iter().fold(0.0_f64, |a, v| a.max(v.abs()));
+                for t in 0..dd {
+                    assert!(
+                        (inv[j * dd + t] - one[t]).abs() <= 1e-12 * scale,
+                        "d={d} j={j}"
+                    );
+                }
+            }
+            // pair 5 (inside the first group) made indefinite: P_f + P_g5 = −I
+            let mut covs = g.covs().to_vec();
+            for t in 0..dd {
+                covs[5 * dd + t] = -f.cov(0)[t] - if t % (d + 1) == 0 { 1.0 } else { 0.0 };
+            }
+            for wide in [false, cpu_has_avx2()] {
+                let r = factor_pairs(f.cov(0), &covs, 0..19, d, &mut inv, &mut ln, wide);
+                assert_eq!(r, Err(5), "d={d}");
+            }
+        }
     }
 
     #[test]

@@ -9,8 +9,8 @@
 //! with `D` the RFS cost (L2² + α·quadratic) of [`crate::distance`]. The covariances
 //! `P_{k+1} = A P_k Aᵀ + Q` do not depend on the controls and are computed once.
 //!
-//! Structure: the swarm dynamics are `I_N ⊗ A`, so `Aᵀ V A`, `Bᵀ V A`, `Bᵀ V B` cost O(N²) (five
-//! products with the small per-agent matrices on a reshaped view, see `BlockWork`) instead of
+//! Structure: the swarm dynamics are `I_N ⊗ A`, so `Aᵀ V A`, `Bᵀ V A`, `Bᵀ V B` cost O(N²) (two
+//! right and three left products with the small per-agent matrices, see `BlockWork`) instead of
 //! dense 6N×6N products. The cost Hessian is dense (the f–f coupling), and so are V_xx and the
 //! gains: the Riccati step on them is the real cost of a backward pass at N ≥ 50.
 //!

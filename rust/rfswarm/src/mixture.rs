@@ -3,6 +3,7 @@
 //! Storage is flat and row-major: `weights` (J), `means` (J·d, component-major), `covs`
 //! (J·d·d, each covariance row-major). A mixture may have zero components.
 
+use alloc::vec;
 use alloc::vec::Vec;
 use alloc::{format, string::String};
 use nalgebra::{DMatrix, DVector};
