@@ -378,46 +378,104 @@ impl BlockWork {
     }
 }
 
-/// `out = X (I_N ⊗ M₁)` for column-major X (`rows` × N·r1) and row-major M₁ (r1 × r2).
+/// `out = X (I_N ⊗ M₁)` for column-major X (`rows` × N·r1) and row-major M₁ (r1 × r2): output
+/// column (s, k) is Σ_l M₁[l, k] X[:, (s, l)]. Eight rows at a time, every input column of the
+/// strip loaded once into registers and all r2 outputs formed from them.
+#[inline(always)]
 fn right_kron(m1: &[f64], r1: usize, r2: usize, x: &[f64], rows: usize, out: &mut [f64]) {
-    let strips = x.len() / (rows * r1);
-    for s in 0..strips {
-        let xs = &x[s * r1 * rows..(s + 1) * r1 * rows];
-        for k in 0..r2 {
-            let o = &mut out[(s * r2 + k) * rows..(s * r2 + k + 1) * rows];
-            o.fill(0.0);
-            for l in 0..r1 {
-                let coef = m1[l * r2 + k];
-                let xc = &xs[l * rows..(l + 1) * rows];
-                for (ov, &xv) in o.iter_mut().zip(xc) {
-                    *ov += coef * xv;
+    match (r1, r2) {
+        (6, 6) => right_kron_c::<6, 6>(m1, x, rows, out),
+        (6, 3) => right_kron_c::<6, 3>(m1, x, rows, out),
+        _ => {
+            let strips = x.len() / (rows * r1);
+            for s in 0..strips {
+                let xs = &x[s * r1 * rows..(s + 1) * r1 * rows];
+                for k in 0..r2 {
+                    let o = &mut out[(s * r2 + k) * rows..(s * r2 + k + 1) * rows];
+                    o.fill(0.0);
+                    for l in 0..r1 {
+                        let coef = m1[l * r2 + k];
+                        for (ov, &xv) in o.iter_mut().zip(&xs[l * rows..(l + 1) * rows]) {
+                            *ov += coef * xv;
+                        }
+                    }
                 }
             }
         }
     }
 }
 
-/// `out = (I_N ⊗ M₁ᵀ) X` for column-major X (N·r1 rows, any number of columns) and row-major
-/// M₁ (r1 × r2): out has N·r2 rows. Every nx-row slice of every column is one r1-vector.
-fn left_kron_t<const R1: usize, const R2: usize>(m1: &[f64], x: &[f64], out: &mut [f64]) {
-    let mut mt = [[0.0_f64; R1]; R2];
-    for (k, row) in mt.iter_mut().enumerate() {
-        for (l, v) in row.iter_mut().enumerate() {
-            *v = m1[l * R2 + k];
-        }
+#[inline(always)]
+fn right_kron_c<const R1: usize, const R2: usize>(
+    m1: &[f64],
+    x: &[f64],
+    rows: usize,
+    out: &mut [f64],
+) {
+    const RB: usize = 8;
+    let mut m = [[0.0_f64; R2]; R1];
+    for (l, row) in m.iter_mut().enumerate() {
+        row.copy_from_slice(&m1[l * R2..(l + 1) * R2]);
     }
-    for (xs, os) in x.chunks_exact(R1).zip(out.chunks_exact_mut(R2)) {
-        for (o, row) in os.iter_mut().zip(&mt) {
-            let mut acc = 0.0;
+    let strips = x.len() / (rows * R1);
+    for s in 0..strips {
+        let xs = &x[s * R1 * rows..(s + 1) * R1 * rows];
+        let os = &mut out[s * R2 * rows..(s + 1) * R2 * rows];
+        let mut i0 = 0;
+        // full blocks of RB rows (fixed-size moves), then the remaining rows one by one
+        while i0 + RB <= rows {
+            let mut xin = [[0.0_f64; RB]; R1];
             for l in 0..R1 {
-                acc += row[l] * xs[l];
+                // (a constant length: an inline move, not a memmove call)
+                xin[l].copy_from_slice(&xs[l * rows + i0..l * rows + i0 + RB]);
             }
-            *o = acc;
+            for k in 0..R2 {
+                let mut acc = [0.0_f64; RB];
+                for l in 0..R1 {
+                    let c = m[l][k];
+                    for t in 0..RB {
+                        acc[t] += c * xin[l][t];
+                    }
+                }
+                os[k * rows + i0..k * rows + i0 + RB].copy_from_slice(&acc);
+            }
+            i0 += RB;
+        }
+        for i in i0..rows {
+            for k in 0..R2 {
+                let mut acc = 0.0;
+                for l in 0..R1 {
+                    acc += m[l][k] * xs[l * rows + i];
+                }
+                os[k * rows + i] = acc;
+            }
         }
     }
 }
 
+/// `out = (I_N ⊗ M₁ᵀ) X` for column-major X (N·r1 rows, any number of columns) and row-major
+/// M₁ (r1 × r2): out has N·r2 rows. Every r1-row slice x of every column gives the r2-row slice
+/// `M₁ᵀ x = Σ_l x_l M₁[l, :]`: broadcasts times rows of M₁, in registers.
+#[inline(always)]
+fn left_kron_t<const R1: usize, const R2: usize>(m1: &[f64], x: &[f64], out: &mut [f64]) {
+    let mut m = [[0.0_f64; R2]; R1];
+    for (l, row) in m.iter_mut().enumerate() {
+        row.copy_from_slice(&m1[l * R2..(l + 1) * R2]);
+    }
+    for (xs, os) in x.chunks_exact(R1).zip(out.chunks_exact_mut(R2)) {
+        let mut acc = [0.0_f64; R2];
+        for l in 0..R1 {
+            let xl = xs[l];
+            for k in 0..R2 {
+                acc[k] += xl * m[l][k];
+            }
+        }
+        os.copy_from_slice(&acc);
+    }
+}
+
 /// [`left_kron_t`] for any sizes (the const-size kernel for the CW case, nx = 6 and nu = 3).
+#[inline(always)]
 fn left_kron_t_dyn(m1: &[f64], r1: usize, r2: usize, x: &[f64], out: &mut [f64]) {
     match (r1, r2) {
         (6, 6) => left_kron_t::<6, 6>(m1, x, out),
@@ -453,7 +511,30 @@ fn mirror_lower(v: &mut [f64], n: usize) {
     }
 }
 
+/// The block products, in the 256-bit (AVX2) build where the CPU has it (the loops are the same;
+/// at N = 12 they were a sixth of an iteration in the baseline SSE2 build).
 fn block_products(p: &RfsControlProblem, v: &[f64], w: &mut BlockWork) {
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    if crate::math::cpu_has_avx2() {
+        // SAFETY: the CPU reported AVX2, the one requirement of a
+        // `#[target_feature(enable = "avx2")]` function.
+        #[allow(unsafe_code)]
+        unsafe {
+            block_products_avx2(p, v, w)
+        };
+        return;
+    }
+    block_products_body(p, v, w);
+}
+
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+#[target_feature(enable = "avx2")]
+fn block_products_avx2(p: &RfsControlProblem, v: &[f64], w: &mut BlockWork) {
+    block_products_body(p, v, w);
+}
+
+#[inline(always)]
+fn block_products_body(p: &RfsControlProblem, v: &[f64], w: &mut BlockWork) {
     let (nx, nu, na) = (p.nx, p.nu, p.n_agents);
     let n = na * nx;
     // V A, V B (right products); Aᵀ (V A), Bᵀ (V A), Bᵀ (V B) (left products)
