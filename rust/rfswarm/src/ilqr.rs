@@ -1181,6 +1181,98 @@ mod tests {
         .unwrap()
     }
 
+    /// A problem of `na` agents with random per-agent (nx × nu) dynamics (only A₁, B₁ and the sizes
+    /// matter to the block products).
+    fn random_problem(na: usize, nx: usize, nu: usize, seed: u64) -> RfsControlProblem {
+        let mut st = seed;
+        let mut rnd = move || {
+            st = st
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((st >> 11) as f64) / ((1u64 << 53) as f64) - 0.5
+        };
+        let a: Vec<f64> = (0..nx * nx).map(|_| rnd()).collect();
+        let b: Vec<f64> = (0..nx * nu).map(|_| rnd()).collect();
+        let mut r = vec![0.0; nu * nu];
+        for i in 0..nu {
+            r[i * nu + i] = 1.0;
+        }
+        let mut cov = vec![0.0; nx * nx];
+        for i in 0..nx {
+            cov[i * nx + i] = 0.3;
+        }
+        let means: Vec<f64> = (0..na * nx).map(|_| rnd()).collect();
+        let f = GaussianMixture::new(nx, vec![1.0; na], means.clone(), cov.repeat(na)).unwrap();
+        let desired = vec![f.clone(); 2];
+        RfsControlProblem::new(
+            &a,
+            &b,
+            &r,
+            &vec![0.0; nx * nx],
+            &f,
+            &desired,
+            1.0,
+            1.0,
+            1.0,
+            false,
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn block_products_equal_dense_products() {
+        // the const-size kernels (nx = 6, nu = 3; 13 agents, so n = 78 is not a multiple of the
+        // eight-row blocks) and the general ones (nx = 2, nu = 1; nx = 4, nu = 2) against
+        // Aᵀ V A, Bᵀ V A, Bᵀ V B formed with the dense I_N ⊗ A₁, I_N ⊗ B₁
+        for (na, nx, nu) in [(13, 6, 3), (5, 2, 1), (3, 4, 2)] {
+            let p = random_problem(na, nx, nu, (na * 100 + nx) as u64);
+            let (n, m) = (na * nx, na * nu);
+            let vd = Mat::from_fn(n, n, |i, j| {
+                ((i * 7 + j * 3) % 11) as f64 + ((i + j) % 5) as f64
+            });
+            let v = Mat::from_fn(n, n, |i, j| vd[(i, j)] + vd[(j, i)]);
+            let mut vbuf = vec![0.0; n * n];
+            for j in 0..n {
+                for i in 0..n {
+                    vbuf[j * n + i] = v[(i, j)];
+                }
+            }
+            let big_a = Mat::from_fn(n, n, |i, j| {
+                if i / nx == j / nx {
+                    p.a[(i % nx) * nx + j % nx]
+                } else {
+                    0.0
+                }
+            });
+            let big_b = Mat::from_fn(n, m, |i, j| {
+                if i / nx == j / nu {
+                    p.b[(i % nx) * nu + j % nu]
+                } else {
+                    0.0
+                }
+            });
+            let ava = big_a.transpose() * &v * &big_a;
+            let bva = big_b.transpose() * &v * &big_a;
+            let bvb = big_b.transpose() * &v * &big_b;
+            let mut w = BlockWork::new(n, m);
+            block_products(&p, &vbuf, &mut w);
+            let check = |got: &[f64], want: &Mat<f64>, what: &str| {
+                let scale = (0..want.ncols())
+                    .flat_map(|j| (0..want.nrows()).map(move |i| (i, j)))
+                    .fold(0.0_f64, |a, (i, j)| a.max(want[(i, j)].abs()));
+                for j in 0..want.ncols() {
+                    for i in 0..want.nrows() {
+                        let e = (got[j * want.nrows() + i] - want[(i, j)]).abs();
+                        assert!(e <= 1e-12 * scale, "{what} ({i},{j}) na={na} nx={nx}: {e}");
+                    }
+                }
+            };
+            check(&w.ava, &ava, "AᵀVA");
+            check(&w.bva, &bva, "BᵀVA");
+            check(&w.bvb, &bvb, "BᵀVB");
+        }
+    }
+
     #[test]
     fn mu_schedule_options_are_validated() {
         let p = tiny();
