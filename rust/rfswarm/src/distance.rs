@@ -21,7 +21,7 @@ use alloc::vec::Vec;
 use crate::error::{Error, Result, check_finite, invalid, shape_err};
 use crate::math::{LN_2PI, cpu_has_avx2, exp, exp_in_place, ln};
 use crate::mixture::GaussianMixture;
-use crate::small::{SPD_LANES, dot, dsz, matvec, spd_inverse, spd_inverse_lanes};
+use crate::small::{SPD_LANES, dot, dsz, matvec, scratch, spd_inverse, spd_inverse_lanes};
 
 /// How many derivatives to compute.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
@@ -311,12 +311,8 @@ fn factor_pairs_body(
     let dd = d * d;
     let norm = |logdet: f64| -0.5 * (d as f64 * LN_2PI + logdet);
     let mut work = [0.0_f64; 64];
-    let mut work_v = vec![0.0; if dd > 64 { dd } else { 0 }];
-    let work: &mut [f64] = if dd > 64 {
-        &mut work_v[..]
-    } else {
-        &mut work[..]
-    };
+    let mut work_v = Vec::new();
+    let work = scratch(&mut work, &mut work_v, dd);
     // one at a time: the remainder, d > 6, and any group the lanes refused
     let mut one = |k: usize,
                    j: usize,
@@ -770,8 +766,8 @@ impl RfsCost {
             let (yt, mt) = rest.split_at_mut(n);
             if jf > 0 {
                 let mut dm = [0.0_f64; 16];
-                let mut dm_v = vec![0.0; if d > 16 { d } else { 0 }];
-                let dm: &mut [f64] = if d > 16 { &mut dm_v[..] } else { &mut dm[..d] };
+                let mut dm_v = Vec::new();
+                let dm = scratch(&mut dm, &mut dm_v, d);
                 let cf = centroid(fm, d);
                 let inv_ff = self.ff.get(0, d * d).0;
                 for i in 0..jf {
@@ -977,12 +973,8 @@ impl RfsCost {
         let (y_fg, rest) = rest.split_at(n);
         let (yt_ff, mt_ff) = rest.split_at(n);
         let mut gacc = [0.0_f64; 16];
-        let mut gacc_v = vec![0.0; if d > 16 { d } else { 0 }];
-        let gacc: &mut [f64] = if d > 16 {
-            &mut gacc_v[..]
-        } else {
-            &mut gacc[..d]
-        };
+        let mut gacc_v = Vec::new();
+        let gacc = scratch(&mut gacc, &mut gacc_v, d);
         // Σ c s sᵀ of both families (full rows) and Σ c of each, for the diagonal block
         let rank1 = &mut sc.rank1[..dd];
         rank1.fill(0.0);
@@ -1039,12 +1031,8 @@ impl RfsCost {
                 for r in 0..d {
                     let inv_r = &inv_ff[r * d..r * d + d];
                     let mut acc = [0.0_f64; 16];
-                    let mut acc_v = vec![0.0; if d > 16 { d } else { 0 }];
-                    let acc: &mut [f64] = if d > 16 {
-                        &mut acc_v[..]
-                    } else {
-                        &mut acc[..d]
-                    };
+                    let mut acc_v = Vec::new();
+                    let acc = scratch(&mut acc, &mut acc_v, d);
                     let hr = &mut h[r * n..r * n + n];
                     for ((out, yj), &c) in hr
                         .chunks_exact_mut(d)
@@ -1123,12 +1111,8 @@ impl RfsCost {
                 // multiply-add per pair, in registers, with no horizontal sums.
                 let (tri_d, w) = rec_width(d);
                 let mut acc_a = [0.0_f64; 160];
-                let mut acc_v = vec![0.0; if w > 160 { w } else { 0 }];
-                let acc: &mut [f64] = if w > 160 {
-                    &mut acc_v[..]
-                } else {
-                    &mut acc_a[..w]
-                };
+                let mut acc_v = Vec::new();
+                let acc = scratch(&mut acc_a, &mut acc_v, w);
                 for (rec, &nv) in self.g_rec.chunks_exact(w).zip(eb.iter()) {
                     let rec = &rec[..w];
                     for q in 0..w {
@@ -1194,12 +1178,8 @@ impl RfsCost {
             (&mut a[..d], &mut b[..d])
         };
         let mut gacc = [0.0_f64; 16];
-        let mut gacc_v = vec![0.0; if d > 16 { d } else { 0 }];
-        let gacc: &mut [f64] = if d > 16 {
-            &mut gacc_v[..]
-        } else {
-            &mut gacc[..d]
-        };
+        let mut gacc_v = Vec::new();
+        let gacc = scratch(&mut gacc, &mut gacc_v, d);
         let want_g = grad_i.is_some();
         // per-row accumulators on the stack for d ≤ 8 (no allocation in the hot loop)
         let mut diag_a = [0.0_f64; 64];

@@ -3,7 +3,6 @@
 //! Storage is flat and row-major: `weights` (J), `means` (J·d, component-major), `covs`
 //! (J·d·d, each covariance row-major). A mixture may have zero components.
 
-use alloc::vec;
 use alloc::vec::Vec;
 use alloc::{format, string::String};
 use nalgebra::{DMatrix, DVector};
@@ -46,12 +45,8 @@ pub(crate) fn check_spd(arg: &str, index: usize, m: &[f64], d: usize) -> Result<
     check_symmetric(arg, index, m, d)?;
     let dd = d * d;
     let mut buf = [0.0_f64; 256];
-    let mut heap = vec![0.0; if dd > 256 { dd } else { 0 }];
-    let s: &mut [f64] = if dd > 256 {
-        &mut heap[..]
-    } else {
-        &mut buf[..dd]
-    };
+    let mut heap = Vec::new();
+    let s = crate::small::scratch(&mut buf, &mut heap, dd);
     for r in 0..d {
         for c in 0..d {
             s[r * d + c] = 0.5 * (m[r * d + c] + m[c * d + r]);

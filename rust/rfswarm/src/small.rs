@@ -5,12 +5,27 @@
 //! pass a compile-time `D` (1..=6) when they can, so loops unroll; `D = 0` means "runtime size".
 //! Checked against nalgebra in the tests below.
 
+use alloc::vec::Vec;
+
 use crate::math::ln;
 
 /// Effective size: the const `D` if non-zero, else the runtime `d`.
 #[inline(always)]
 pub(crate) const fn dsz<const D: usize>(d: usize) -> usize {
     if D == 0 { d } else { D }
+}
+
+/// `n` zeroed scratch values: the front of `stack` when they fit (no allocation), else `heap`
+/// resized to `n`. The caller declares both, so the slice lives as long as they do.
+#[inline(always)]
+pub(crate) fn scratch<'a>(stack: &'a mut [f64], heap: &'a mut Vec<f64>, n: usize) -> &'a mut [f64] {
+    if n <= stack.len() {
+        &mut stack[..n]
+    } else {
+        heap.clear();
+        heap.resize(n, 0.0);
+        &mut heap[..]
+    }
 }
 
 /// In-place Cholesky `S = L Lᵀ` of a row-major d×d matrix (lower triangle used and overwritten
