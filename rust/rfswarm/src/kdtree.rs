@@ -11,7 +11,6 @@
 //! Both searches return a *superset* of the exact answer, filtered by the exact test in the caller,
 //! so results equal the brute-force algorithms exactly (same sets, visited in index order).
 
-use alloc::vec;
 use alloc::vec::Vec;
 
 const LEAF: usize = 8;
@@ -31,7 +30,9 @@ struct Node {
 }
 
 /// A k-d tree built once over `n` points of dimension `k` (row-major `points`, n·k values).
-#[derive(Debug, Clone)]
+/// [`KdTree::rebuild`] refills it for new points, keeping every buffer's capacity (a filter
+/// rebuilds its two trees every scan).
+#[derive(Debug, Clone, Default)]
 pub struct KdTree {
     k: usize,
     points: Vec<f64>,
@@ -44,42 +45,58 @@ pub struct KdTree {
     /// node bounding boxes: `lo` then `hi`, k values each, per node
     bbox: Vec<f64>,
     removed: Vec<bool>,
+    /// the loose boxes of the build, one (lo, hi) pair of k values per recursion depth
+    loose: Vec<f64>,
 }
 
 impl KdTree {
     /// Build over `points` (n·k). `reach` is empty (plain ball queries) or has n non-negative values.
     pub fn new(points: &[f64], k: usize, reach: &[f64]) -> Self {
+        let mut t = KdTree::default();
+        t.rebuild(points, k, reach);
+        t
+    }
+
+    /// Rebuild over new `points` (as [`KdTree::new`]), reusing the storage.
+    pub fn rebuild(&mut self, points: &[f64], k: usize, reach: &[f64]) {
         let n = points.len().checked_div(k).unwrap_or(0);
-        let mut t = KdTree {
-            k,
-            points: points[..n * k].to_vec(),
-            reach: reach.to_vec(),
-            perm: (0..n).collect(),
-            leaf_of: vec![0; n],
-            parent: Vec::new(),
-            nodes: Vec::new(),
-            bbox: Vec::new(),
-            removed: vec![false; n],
-        };
+        self.k = k;
+        self.points.clear();
+        self.points.extend_from_slice(&points[..n * k]);
+        self.reach.clear();
+        self.reach.extend_from_slice(reach);
+        self.perm.clear();
+        self.perm.extend(0..n);
+        self.leaf_of.clear();
+        self.leaf_of.resize(n, 0);
+        self.parent.clear();
+        self.nodes.clear();
+        self.bbox.clear();
+        self.removed.clear();
+        self.removed.resize(n, false);
         if n > 0 {
-            let mut lo = vec![f64::INFINITY; k];
-            let mut hi = vec![f64::NEG_INFINITY; k];
+            // median splits: the depth is at most ⌈log2 n⌉ + 1 levels
+            let depth = (usize::BITS - n.leading_zeros()) as usize + 2;
+            self.loose.clear();
+            self.loose.resize(2 * k * depth, 0.0);
+            let (lo, hi) = self.loose.split_at_mut(k);
+            lo.fill(f64::INFINITY);
+            hi[..k].fill(f64::NEG_INFINITY);
             for p in 0..n {
                 for a in 0..k {
-                    let v = t.points[p * k + a];
+                    let v = self.points[p * k + a];
                     lo[a] = lo[a].min(v);
                     hi[a] = hi[a].max(v);
                 }
             }
-            t.build(0, n, usize::MAX, &lo, &hi);
+            self.build(0, n, usize::MAX, 0);
         }
-        t
     }
 
-    /// Build the subtree over `perm[start..end]`. `lo`/`hi` bound its points (the parent's box cut
-    /// at the split: loose, used only to choose the split axis); the stored boxes are tight,
-    /// computed at the leaves and merged upwards, so no level rescans all of its points.
-    fn build(&mut self, start: usize, end: usize, parent: usize, lo: &[f64], hi: &[f64]) -> usize {
+    /// Build the subtree over `perm[start..end]`. Its loose box (the parent's box cut at the
+    /// split, used only to choose the split axis) is `loose` level `level`; the stored boxes are
+    /// tight, computed at the leaves and merged upwards, so no level rescans all of its points.
+    fn build(&mut self, start: usize, end: usize, parent: usize, level: usize) -> usize {
         let k = self.k;
         let id = self.nodes.len();
         self.nodes.push(Node {
@@ -91,16 +108,16 @@ impl KdTree {
             live: end - start,
         });
         self.parent.push(parent);
-        self.bbox.extend(core::iter::repeat_n(0.0, 2 * k));
+        self.bbox.extend(core::iter::repeat_n(f64::INFINITY, k));
+        self.bbox.extend(core::iter::repeat_n(f64::NEG_INFINITY, k));
         if end - start <= LEAF {
-            let mut blo = vec![f64::INFINITY; k];
-            let mut bhi = vec![f64::NEG_INFINITY; k];
             let mut reach = 0.0_f64;
+            let (lo, hi) = self.bbox[2 * k * id..2 * k * (id + 1)].split_at_mut(k);
             for &p in &self.perm[start..end] {
                 for a in 0..k {
                     let v = self.points[p * k + a];
-                    blo[a] = blo[a].min(v);
-                    bhi[a] = bhi[a].max(v);
+                    lo[a] = lo[a].min(v);
+                    hi[a] = hi[a].max(v);
                 }
                 if !self.reach.is_empty() {
                     reach = reach.max(self.reach[p]);
@@ -108,16 +125,16 @@ impl KdTree {
                 self.leaf_of[p] = id;
             }
             self.nodes[id].reach = reach;
-            self.bbox[2 * k * id..2 * k * id + k].copy_from_slice(&blo);
-            self.bbox[2 * k * id + k..2 * k * (id + 1)].copy_from_slice(&bhi);
             return id;
         }
         // split on the widest axis of the (loose) box, at the median
+        let b = 2 * k * level;
         let mut axis = 0;
         let mut width = -1.0;
         for a in 0..k {
-            if hi[a] - lo[a] > width {
-                width = hi[a] - lo[a];
+            let w = self.loose[b + k + a] - self.loose[b + a];
+            if w > width {
+                width = w;
                 axis = a;
             }
         }
@@ -127,12 +144,13 @@ impl KdTree {
             pts[x * k + axis].total_cmp(&pts[y * k + axis])
         });
         let cut = self.points[self.perm[mid] * k + axis];
-        let mut hi_l = hi.to_vec();
-        hi_l[axis] = cut;
-        let mut lo_r = lo.to_vec();
-        lo_r[axis] = cut;
-        let l = self.build(start, mid, id, lo, &hi_l);
-        let r = self.build(mid, end, id, &lo_r, hi);
+        // the children's loose boxes, one after the other, at the next level
+        self.loose.copy_within(b..b + 2 * k, b + 2 * k);
+        self.loose[b + 2 * k + k + axis] = cut;
+        let l = self.build(start, mid, id, level + 1);
+        self.loose.copy_within(b..b + 2 * k, b + 2 * k);
+        self.loose[b + 2 * k + axis] = cut;
+        let r = self.build(mid, end, id, level + 1);
         self.nodes[id].left = l;
         self.nodes[id].right = r;
         self.nodes[id].reach = self.nodes[l].reach.max(self.nodes[r].reach);

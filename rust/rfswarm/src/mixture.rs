@@ -132,6 +132,24 @@ impl GaussianMixture {
         }
     }
 
+    /// An empty mixture of dimension `dim` (a reusable buffer for the `_into` kernels).
+    pub(crate) fn empty(dim: usize) -> Self {
+        Self::from_parts_unchecked(dim, Vec::new(), Vec::new(), Vec::new())
+    }
+
+    /// The storage, for kernels that refill a mixture in place (keeping its capacity): the
+    /// caller sets the dimension and leaves consistent, valid contents.
+    pub(crate) fn parts_mut(
+        &mut self,
+    ) -> (&mut usize, &mut Vec<f64>, &mut Vec<f64>, &mut Vec<f64>) {
+        (
+            &mut self.dim,
+            &mut self.weights,
+            &mut self.means,
+            &mut self.covs,
+        )
+    }
+
     /// State dimension d.
     pub fn dim(&self) -> usize {
         self.dim

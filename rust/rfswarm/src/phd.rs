@@ -15,7 +15,6 @@
 //! - merging uses a k-d tree over the means with per-component reach (exactly the plain greedy
 //!   algorithm's result, without its O(J²) scan).
 
-use alloc::vec;
 use alloc::vec::Vec;
 use alloc::{format, string::String};
 
@@ -51,6 +50,34 @@ fn par_map<T: Send, F: Fn(usize) -> T + Sync + Send>(n: usize, work: usize, f: F
     }
     let _ = work;
     (0..n).map(f).collect()
+}
+
+/// [`PAR_MIN`] where the `parallel` feature is on; with it off, no size goes parallel.
+#[cfg(feature = "parallel")]
+const PAR_MIN_ALL: usize = PAR_MIN;
+#[cfg(not(feature = "parallel"))]
+const PAR_MIN_ALL: usize = usize::MAX;
+
+/// [`par_map`] over mutable items: `f(index, item)`, in parallel (order preserved) when enabled
+/// and the work is large.
+fn par_map_mut<I: Send, T: Send, F: Fn(usize, &mut I) -> T + Sync + Send>(
+    items: &mut [I],
+    work: usize,
+    f: F,
+) -> Vec<T> {
+    #[cfg(feature = "parallel")]
+    {
+        if work >= PAR_MIN && items.len() > 1 && rayon::current_num_threads() > 1 {
+            use rayon::prelude::*;
+            return items
+                .par_iter_mut()
+                .enumerate()
+                .map(|(l, x)| f(l, x))
+                .collect();
+        }
+    }
+    let _ = work;
+    items.iter_mut().enumerate().map(|(l, x)| f(l, x)).collect()
 }
 
 /// A spawn term of the GM-PHD model: each prior component j spawns
@@ -338,7 +365,8 @@ fn affine_all<const D: usize>(
         dd,
         prior.n_components() * dd * dx,
         |first, mc, cc| {
-            let mut tmp = vec![0.0; dd];
+            let (mut buf, mut heap) = ([0.0; 64], Vec::new());
+            let tmp = crate::small::scratch(&mut buf, &mut heap, dd);
             for (k, (mo, co)) in mc.chunks_mut(dx).zip(cc.chunks_mut(dd)).enumerate() {
                 let i = first + k;
                 let mi = &pm[i * dx..(i + 1) * dx];
@@ -349,7 +377,7 @@ fn affine_all<const D: usize>(
                     }
                     mo[r] = s;
                 }
-                congruence::<D>(fm, &pp[i * dd..(i + 1) * dd], q, co, &mut tmp, dx);
+                congruence::<D>(fm, &pp[i * dd..(i + 1) * dd], q, co, tmp, dx);
             }
             Ok(())
         },
@@ -369,6 +397,18 @@ pub fn predict_with_input(
     model: &PhdModel,
     offsets: Option<&[f64]>,
 ) -> Result<GaussianMixture> {
+    let mut out = GaussianMixture::empty(model.dim_x);
+    predict_into(prior, model, offsets, &mut out)?;
+    Ok(out)
+}
+
+/// [`predict_with_input`] into `out` (its storage reused).
+fn predict_into(
+    prior: &GaussianMixture,
+    model: &PhdModel,
+    offsets: Option<&[f64]>,
+    out: &mut GaussianMixture,
+) -> Result<()> {
     let dx = model.dim_x;
     if prior.dim() != dx {
         return Err(shape_err(
@@ -386,10 +426,14 @@ pub fn predict_with_input(
     let dd = dx * dx;
     let blocks = model.spawn.len() + 1;
     let total = nb + blocks * j;
-    let mut w = Vec::with_capacity(total);
-    let mut m = vec![0.0; total * dx];
-    let mut p = vec![0.0; total * dd];
+    let (dim, w, m, p) = out.parts_mut();
+    *dim = dx;
+    w.clear();
     w.extend_from_slice(model.birth.weights());
+    m.clear();
+    m.resize(total * dx, 0.0);
+    p.clear();
+    p.resize(total * dd, 0.0);
     m[..nb * dx].copy_from_slice(model.birth.means());
     p[..nb * dd].copy_from_slice(model.birth.covs());
     let terms = model
@@ -419,13 +463,14 @@ pub fn predict_with_input(
             *a += b;
         }
     }
-    Ok(GaussianMixture::from_parts_unchecked(dx, w, m, p))
+    Ok(())
 }
 
 /// Per-component quantities of an update that do not depend on z, in two arrays:
 /// `hot` (read in the component × measurement loop): `η = H m` (dz), `L⁻¹` with `S = L Lᵀ`
 /// (dz², lower, row-major), `ln(p_d w) − ½ ln det S − ½ dz ln 2π` (−∞ when `p_d w = 0`) and the
 /// Euclidean bound `sqrt(γ λ̄(S))` of the gate ellipsoid; `cold`: `K` (dx·dz) and `P⁺` (dx²).
+#[derive(Debug, Clone, Default)]
 struct Prepared {
     dz: usize,
     dx: usize,
@@ -602,58 +647,63 @@ fn prepare_dims<const DX: usize, const DZ: usize>(
     pred: &GaussianMixture,
     model: &PhdModel,
     gamma: f64,
-) -> Result<Prepared> {
+    prep: &mut Prepared,
+) -> Result<()> {
     let (dx, dz) = (model.dim_x, model.dim_z);
     let j = pred.n_components();
     let (hl, cl) = (Prepared::hot_len(dz), Prepared::cold_len(dx, dz));
-    let mut hot = vec![0.0; j * hl];
-    let mut cold = vec![0.0; j * cl];
+    prep.dx = dx;
+    prep.dz = dz;
+    let (hot, cold) = (&mut prep.hot, &mut prep.cold);
+    hot.clear();
+    hot.resize(j * hl, 0.0);
+    cold.clear();
+    cold.resize(j * cl, 0.0);
     let (pw, pm, pp) = (pred.weights(), pred.means(), pred.covs());
     let pd = model.p_detection;
     let (h, r) = (&model.h[..], &model.r[..]);
-    for_chunks2(
-        &mut hot,
-        hl,
-        &mut cold,
-        cl,
-        j * dx * dx * dx,
-        |first, hc, cc| {
-            let mut sc = vec![0.0; 4 * dx * dx + 3 * dx * dz + 2 * dz * dz];
-            for (k, (ho, co)) in hc.chunks_mut(hl).zip(cc.chunks_mut(cl)).enumerate() {
-                let i = first + k;
-                let ok = prepare_one::<DX, DZ>(
-                    h,
-                    r,
-                    &pm[i * dx..(i + 1) * dx],
-                    &pp[i * dx * dx..(i + 1) * dx * dx],
-                    pd * pw[i],
-                    gamma,
-                    ho,
-                    co,
-                    &mut sc,
-                    dx,
-                    dz,
-                );
-                if !ok {
-                    return Err(Error::NotPositiveDefinite {
-                        arg: "innovation covariance H P Hᵀ + R of component".into(),
-                        index: i,
-                    });
-                }
+    for_chunks2(hot, hl, cold, cl, j * dx * dx * dx, |first, hc, cc| {
+        let (mut buf, mut heap) = ([0.0; 256], Vec::new());
+        let sc =
+            crate::small::scratch(&mut buf, &mut heap, 4 * dx * dx + 3 * dx * dz + 2 * dz * dz);
+        for (k, (ho, co)) in hc.chunks_mut(hl).zip(cc.chunks_mut(cl)).enumerate() {
+            let i = first + k;
+            let ok = prepare_one::<DX, DZ>(
+                h,
+                r,
+                &pm[i * dx..(i + 1) * dx],
+                &pp[i * dx * dx..(i + 1) * dx * dx],
+                pd * pw[i],
+                gamma,
+                ho,
+                co,
+                sc,
+                dx,
+                dz,
+            );
+            if !ok {
+                return Err(Error::NotPositiveDefinite {
+                    arg: "innovation covariance H P Hᵀ + R of component".into(),
+                    index: i,
+                });
             }
-            Ok(())
-        },
-    )?;
-    Ok(Prepared { dz, dx, hot, cold })
+        }
+        Ok(())
+    })
 }
 
-fn prepare(pred: &GaussianMixture, model: &PhdModel, gamma: f64) -> Result<Prepared> {
+fn prepare(
+    pred: &GaussianMixture,
+    model: &PhdModel,
+    gamma: f64,
+    prep: &mut Prepared,
+) -> Result<()> {
     match (model.dim_x, model.dim_z) {
-        (6, 3) => prepare_dims::<6, 3>(pred, model, gamma),
-        (4, 2) => prepare_dims::<4, 2>(pred, model, gamma),
-        (2, 1) => prepare_dims::<2, 1>(pred, model, gamma),
-        (6, _) => prepare_dims::<6, 0>(pred, model, gamma),
-        _ => prepare_dims::<0, 0>(pred, model, gamma),
+        (6, 3) => prepare_dims::<6, 3>(pred, model, gamma, prep),
+        (4, 2) => prepare_dims::<4, 2>(pred, model, gamma, prep),
+        (2, 1) => prepare_dims::<2, 1>(pred, model, gamma, prep),
+        (6, _) => prepare_dims::<6, 0>(pred, model, gamma, prep),
+        _ => prepare_dims::<0, 0>(pred, model, gamma, prep),
     }
 }
 
@@ -722,9 +772,6 @@ pub(crate) fn mahal2<const DZ: usize>(z: &[f64], eta: &[f64], linv: &[f64], dz: 
     acc
 }
 
-/// Pairs (component j, log numerator, later weight) of one measurement, j ascending.
-type Pairs = Vec<(u32, f64)>;
-
 /// One measurement's normalization: from the log numerators `lw` of its pairs and κ, the log
 /// denominator `ln(κ + Σ exp lw)` and the total detection weight `Σ w` of the measurement.
 #[inline]
@@ -749,9 +796,9 @@ pub(crate) fn log_denominator(
     (mx + ln(total), s / total)
 }
 
-/// Turn log numerators into weights in place; with `prune`, keep only `w > prune` and return the
-/// dropped weight.
-fn finalize(pairs: &mut Pairs, kappa: f64, prune: Option<f64>) -> f64 {
+/// Turn one measurement's log numerators into weights in place; with `prune`, keep only
+/// `w > prune`, moved (in order) to the front. Returns the number kept and the dropped weight.
+fn finalize(pairs: &mut [(u32, f64)], kappa: f64, prune: Option<f64>) -> (usize, f64) {
     let mx = pairs.iter().fold(f64::NEG_INFINITY, |a, p| a.max(p.1));
     let (logden, total) = log_denominator(kappa, mx, |mx| {
         pairs
@@ -768,7 +815,7 @@ fn finalize(pairs: &mut Pairs, kappa: f64, prune: Option<f64>) -> f64 {
                     0.0
                 };
             }
-            0.0
+            (pairs.len(), 0.0)
         }
         Some(t) => {
             // w > t  ⇔ (up to rounding) lw − logden > ln t: skip the exp for clear rejects
@@ -778,115 +825,198 @@ fn finalize(pairs: &mut Pairs, kappa: f64, prune: Option<f64>) -> f64 {
                 f64::NEG_INFINITY
             };
             let mut kept = 0.0;
-            let before = pairs.len();
-            pairs.retain_mut(|p| {
-                if !logden.is_finite() || p.1 - logden <= cut {
-                    return false;
+            let mut n = 0;
+            for r in 0..pairs.len() {
+                let (i, lw) = pairs[r];
+                if !logden.is_finite() || lw - logden <= cut {
+                    continue;
                 }
-                let w = exp(p.1 - logden);
-                p.1 = w;
+                let w = exp(lw - logden);
                 if w > t {
                     kept += w;
-                    true
-                } else {
-                    false
+                    pairs[n] = (i, w);
+                    n += 1;
                 }
-            });
+            }
             // dropped mass = this measurement's detection mass minus what was kept (exactly 0 when
             // nothing was dropped, not a rounding residue)
-            if pairs.len() == before {
+            let dropped = if n == pairs.len() {
                 0.0
             } else {
                 (total - kept).max(0.0)
-            }
+            };
+            (n, dropped)
         }
     }
 }
 
-fn pairs_plain<const DZ: usize>(
-    prep: &Prepared,
-    z: &[f64],
-    gamma: f64,
-    kappa: &(dyn Fn(usize) -> f64 + Sync),
-    prune: Option<f64>,
-) -> Vec<(Pairs, f64)> {
-    let dz = dsz::<DZ>(prep.dz);
-    let j = prep.n();
-    let m = z.len() / dz;
-    let hl = Prepared::hot_len(dz);
-    par_map(m, m * j * 16, |l| {
-        let zl = &z[l * dz..(l + 1) * dz];
-        let mut out: Pairs = Vec::with_capacity(if gamma.is_finite() || prune.is_some() {
-            8
+/// The detection pairs of one update grouped by measurement: measurement l's pairs are
+/// `pairs[start[l]..start[l + 1]]` as (component, log numerator — after [`PairSet::finalize`],
+/// weight), components ascending, and `dropped[l]` is its pruned weight. The other fields are
+/// scratch kept between scans.
+#[derive(Debug, Clone, Default)]
+struct PairSet {
+    start: Vec<usize>,
+    pairs: Vec<(u32, f64)>,
+    dropped: Vec<f64>,
+    /// (measurement, component, log numerator) in component order (tree gating)
+    flat: Vec<(u32, u32, f64)>,
+    cursor: Vec<usize>,
+    cand: Vec<usize>,
+    stack: Vec<usize>,
+    tree: KdTree,
+}
+
+impl PairSet {
+    /// All pairs inside the gate, measurement by measurement (every component tested).
+    fn gather_plain<const DZ: usize>(&mut self, prep: &Prepared, z: &[f64], gamma: f64) {
+        let dz = dsz::<DZ>(prep.dz);
+        let j = prep.n();
+        let m = z.len() / dz;
+        let hl = Prepared::hot_len(dz);
+        let scan = |l: usize, out: &mut Vec<(u32, f64)>| {
+            let zl = &z[l * dz..(l + 1) * dz];
+            for (i, rec) in prep.hot.chunks_exact(hl).enumerate() {
+                let d2 = mahal2::<DZ>(zl, &rec[..dz], &rec[dz..dz + dz * dz], dz);
+                if d2 <= gamma {
+                    out.push((i as u32, rec[dz + dz * dz] - 0.5 * d2));
+                }
+            }
+        };
+        self.start.clear();
+        self.start.push(0);
+        self.pairs.clear();
+        if m * j * 16 >= PAR_MIN_ALL {
+            // in parallel (when enabled) over measurements, concatenated in order
+            let per: Vec<Vec<(u32, f64)>> = par_map(m, m * j * 16, |l| {
+                let mut out = Vec::new();
+                scan(l, &mut out);
+                out
+            });
+            for list in per {
+                self.pairs.extend_from_slice(&list);
+                self.start.push(self.pairs.len());
+            }
         } else {
-            j
-        });
-        for (i, rec) in prep.hot.chunks_exact(hl).enumerate() {
-            let d2 = mahal2::<DZ>(zl, &rec[..dz], &rec[dz..dz + dz * dz], dz);
-            if d2 <= gamma {
-                out.push((i as u32, rec[dz + dz * dz] - 0.5 * d2));
+            for l in 0..m {
+                scan(l, &mut self.pairs);
+                self.start.push(self.pairs.len());
             }
         }
-        let dropped = finalize(&mut out, kappa(l), prune);
-        (out, dropped)
-    })
-}
+    }
 
-fn pairs_tree<const DZ: usize>(
-    prep: &Prepared,
-    z: &[f64],
-    gamma: f64,
-    kappa: &(dyn Fn(usize) -> f64 + Sync),
-    prune: Option<f64>,
-) -> Vec<(Pairs, f64)> {
-    let dz = dsz::<DZ>(prep.dz);
-    let j = prep.n();
-    let m = z.len() / dz;
-    let tree = KdTree::new(z, dz, &[]);
-    // per component (parallel, in order): its measurements inside the gate
-    // (a gate query costs about a microsecond: ~10³ units)
-    let per_comp: Vec<Vec<(u32, f64)>> = par_map(j, j * 1024, |i| {
-        let rec = prep.hot(i);
-        let (eta, linv) = (&rec[..dz], &rec[dz..dz + dz * dz]);
-        let mut cand = Vec::new();
-        let mut stack = Vec::new();
-        tree.within(eta, prep.reach(i), &mut cand, &mut stack);
-        cand.sort_unstable();
-        cand.into_iter()
-            .filter_map(|l| {
+    /// The same pairs, found per component by a k-d tree over the measurements, then grouped by
+    /// measurement with a stable counting sort (so each measurement's components stay ascending).
+    fn gather_tree<const DZ: usize>(&mut self, prep: &Prepared, z: &[f64], gamma: f64) {
+        let dz = dsz::<DZ>(prep.dz);
+        let j = prep.n();
+        let m = z.len() / dz;
+        self.tree.rebuild(z, dz, &[]);
+        let tree = &self.tree;
+        // one component's measurements inside its gate (a query costs about a microsecond:
+        // ~10³ work units)
+        let gate = |i: usize,
+                    cand: &mut Vec<usize>,
+                    stack: &mut Vec<usize>,
+                    out: &mut Vec<(u32, u32, f64)>| {
+            let rec = prep.hot(i);
+            let (eta, linv) = (&rec[..dz], &rec[dz..dz + dz * dz]);
+            cand.clear();
+            tree.within(eta, prep.reach(i), cand, stack);
+            for &l in cand.iter() {
                 let d2 = mahal2::<DZ>(&z[l * dz..(l + 1) * dz], eta, linv, dz);
-                (d2 <= gamma).then(|| (l as u32, prep.lognorm(i) - 0.5 * d2))
-            })
-            .collect()
-    });
-    // regroup by measurement, components ascending (stable counting sort)
-    let mut out: Vec<Pairs> = vec![Vec::new(); m];
-    for (i, list) in per_comp.into_iter().enumerate() {
-        for (l, lw) in list {
-            out[l as usize].push((i as u32, lw));
+                if d2 <= gamma {
+                    out.push((l as u32, i as u32, prep.lognorm(i) - 0.5 * d2));
+                }
+            }
+        };
+        self.flat.clear();
+        if j * 1024 >= PAR_MIN_ALL {
+            // in parallel (when enabled), chunks of components, concatenated in order
+            let per: Vec<Vec<(u32, u32, f64)>> = par_map(j.div_ceil(CHUNK), j * 1024, |c| {
+                let (mut cand, mut stack, mut out) = (Vec::new(), Vec::new(), Vec::new());
+                for i in c * CHUNK..((c + 1) * CHUNK).min(j) {
+                    gate(i, &mut cand, &mut stack, &mut out);
+                }
+                out
+            });
+            for list in per {
+                self.flat.extend_from_slice(&list);
+            }
+        } else {
+            for i in 0..j {
+                gate(i, &mut self.cand, &mut self.stack, &mut self.flat);
+            }
+        }
+        // counting sort by measurement (stable: components ascending within each)
+        self.start.clear();
+        self.start.resize(m + 1, 0);
+        for &(l, _, _) in &self.flat {
+            self.start[l as usize + 1] += 1;
+        }
+        for l in 0..m {
+            self.start[l + 1] += self.start[l];
+        }
+        self.cursor.clear();
+        self.cursor.extend_from_slice(&self.start[..m]);
+        self.pairs.clear();
+        self.pairs.resize(self.flat.len(), (0, 0.0));
+        for &(l, i, lw) in &self.flat {
+            let c = &mut self.cursor[l as usize];
+            self.pairs[*c] = (i, lw);
+            *c += 1;
         }
     }
-    #[cfg(feature = "parallel")]
-    {
-        if m * 64 >= PAR_MIN && rayon::current_num_threads() > 1 {
-            use rayon::prelude::*;
-            return out
-                .into_par_iter()
-                .enumerate()
-                .map(|(l, mut p)| {
-                    let d = finalize(&mut p, kappa(l), prune);
-                    (p, d)
-                })
-                .collect();
+
+    /// Normalize every measurement's pairs (and prune them, fused) and compact the survivors.
+    fn finalize(&mut self, kappa: &(dyn Fn(usize) -> f64 + Sync), prune: Option<f64>) {
+        let m = self.start.len() - 1;
+        self.dropped.clear();
+        self.dropped.resize(m, 0.0);
+        let mut kept = core::mem::take(&mut self.cursor);
+        kept.clear();
+        kept.resize(m, 0);
+        let mut slices: Vec<&mut [(u32, f64)]> = Vec::new();
+        if m * 64 >= PAR_MIN_ALL {
+            let mut rest = &mut self.pairs[..];
+            for l in 0..m {
+                let (a, b) = rest.split_at_mut(self.start[l + 1] - self.start[l]);
+                slices.push(a);
+                rest = b;
+            }
         }
+        if !slices.is_empty() {
+            // in parallel (when enabled) over measurements
+            let out = par_map_mut(&mut slices, m * 64, |l, p| finalize(p, kappa(l), prune));
+            for (l, (k, d)) in out.into_iter().enumerate() {
+                (kept[l], self.dropped[l]) = (k, d);
+            }
+        } else {
+            for l in 0..m {
+                let (s, e) = (self.start[l], self.start[l + 1]);
+                (kept[l], self.dropped[l]) = finalize(&mut self.pairs[s..e], kappa(l), prune);
+            }
+        }
+        // compact: measurement l's kept pairs move down to follow measurement l − 1's
+        let mut at = 0;
+        for l in 0..m {
+            let s = self.start[l];
+            self.pairs.copy_within(s..s + kept[l], at);
+            self.start[l] = at;
+            at += kept[l];
+        }
+        self.start[m] = at;
+        self.pairs.truncate(at);
+        self.cursor = kept;
     }
-    out.into_iter()
-        .enumerate()
-        .map(|(l, mut p)| {
-            let d = finalize(&mut p, kappa(l), prune);
-            (p, d)
-        })
-        .collect()
+
+    fn n_measurements(&self) -> usize {
+        self.start.len() - 1
+    }
+
+    fn of(&self, l: usize) -> &[(u32, f64)] {
+        &self.pairs[self.start[l]..self.start[l + 1]]
+    }
 }
 
 /// Options of one update.
@@ -922,6 +1052,14 @@ pub fn update(
     update_gamma(pred, model, z, clutter, opts.prune_threshold, gamma)
 }
 
+/// Scratch of one update, kept between a filter's scans.
+#[derive(Debug, Clone, Default)]
+struct UpdateWork {
+    prep: Prepared,
+    pairs: PairSet,
+    src: Vec<(u32, u32)>,
+}
+
 /// [`update`] with the gate given as the χ² threshold `gamma` (∞: no gating), so that a filter
 /// computes the quantile once, not every scan.
 fn update_gamma(
@@ -932,6 +1070,35 @@ fn update_gamma(
     prune_threshold: Option<f64>,
     gamma: f64,
 ) -> Result<Updated> {
+    let mut intensity = GaussianMixture::empty(model.dim_x);
+    let pruned_weight = update_into(
+        pred,
+        model,
+        z,
+        clutter,
+        prune_threshold,
+        gamma,
+        &mut UpdateWork::default(),
+        &mut intensity,
+    )?;
+    Ok(Updated {
+        intensity,
+        pruned_weight,
+    })
+}
+
+/// [`update_gamma`] into `out` (storage reused) with scratch `work`; returns the pruned weight.
+#[allow(clippy::too_many_arguments)]
+fn update_into(
+    pred: &GaussianMixture,
+    model: &PhdModel,
+    z: &[f64],
+    clutter: Clutter<'_>,
+    prune_threshold: Option<f64>,
+    gamma: f64,
+    work: &mut UpdateWork,
+    out: &mut GaussianMixture,
+) -> Result<f64> {
     let (dx, dz) = (model.dim_x, model.dim_z);
     if pred.dim() != dx {
         return Err(shape_err(
@@ -983,60 +1150,62 @@ fn update_gamma(
         }
     }
     let j = pred.n_components();
-    let prep = prepare(pred, model, gamma)?;
+    let UpdateWork { prep, pairs, src } = work;
+    prepare(pred, model, gamma, prep)?;
     let use_tree = gamma.is_finite() && j * m >= TREE_GATE_MIN_PAIRS;
     let kappa = move |l: usize| match clutter {
         Clutter::Constant(k) => k,
         Clutter::PerMeasurement(k) => k[l],
     };
-    let pairs = match (dz, use_tree) {
-        (1, false) => pairs_plain::<1>(&prep, z, gamma, &kappa, prune_threshold),
-        (2, false) => pairs_plain::<2>(&prep, z, gamma, &kappa, prune_threshold),
-        (3, false) => pairs_plain::<3>(&prep, z, gamma, &kappa, prune_threshold),
-        (_, false) => pairs_plain::<0>(&prep, z, gamma, &kappa, prune_threshold),
-        (1, true) => pairs_tree::<1>(&prep, z, gamma, &kappa, prune_threshold),
-        (2, true) => pairs_tree::<2>(&prep, z, gamma, &kappa, prune_threshold),
-        (3, true) => pairs_tree::<3>(&prep, z, gamma, &kappa, prune_threshold),
-        (_, true) => pairs_tree::<0>(&prep, z, gamma, &kappa, prune_threshold),
-    };
+    match (dz, use_tree) {
+        (1, false) => pairs.gather_plain::<1>(prep, z, gamma),
+        (2, false) => pairs.gather_plain::<2>(prep, z, gamma),
+        (3, false) => pairs.gather_plain::<3>(prep, z, gamma),
+        (_, false) => pairs.gather_plain::<0>(prep, z, gamma),
+        (1, true) => pairs.gather_tree::<1>(prep, z, gamma),
+        (2, true) => pairs.gather_tree::<2>(prep, z, gamma),
+        (3, true) => pairs.gather_tree::<3>(prep, z, gamma),
+        (_, true) => pairs.gather_tree::<0>(prep, z, gamma),
+    }
+    pairs.finalize(&kappa, prune_threshold);
     let mut pruned_weight = 0.0;
     // missed detections
     let q = 1.0 - model.p_detection;
     let (pw, pm, pp) = (pred.weights(), pred.means(), pred.covs());
     let dd = dx * dx;
-    let keep_missed: Vec<usize> = (0..j)
-        .filter(|&i| {
-            let w = q * pw[i];
-            match prune_threshold {
-                Some(t) if w <= t => {
-                    pruned_weight += w;
-                    false
-                }
-                _ => true,
+    let (dim, w, mean, cov) = out.parts_mut();
+    *dim = dx;
+    w.clear();
+    mean.clear();
+    cov.clear();
+    for i in 0..j {
+        let wi = q * pw[i];
+        if let Some(t) = prune_threshold {
+            if wi <= t {
+                pruned_weight += wi;
+                continue;
             }
-        })
-        .collect();
-    for (_, d) in &pairs {
+        }
+        w.push(wi);
+        mean.extend_from_slice(&pm[i * dx..(i + 1) * dx]);
+        cov.extend_from_slice(&pp[i * dd..(i + 1) * dd]);
+    }
+    for d in &pairs.dropped {
         pruned_weight += d;
     }
-    let n_missed = keep_missed.len();
-    let n_out = n_missed + pairs.iter().map(|p| p.0.len()).sum::<usize>();
-    let mut w = Vec::with_capacity(n_out);
-    let mut mean = vec![0.0; n_out * dx];
-    let mut cov = vec![0.0; n_out * dd];
-    for (k, &i) in keep_missed.iter().enumerate() {
-        w.push(q * pw[i]);
-        mean[k * dx..(k + 1) * dx].copy_from_slice(&pm[i * dx..(i + 1) * dx]);
-        cov[k * dd..(k + 1) * dd].copy_from_slice(&pp[i * dd..(i + 1) * dd]);
-    }
+    let n_missed = w.len();
     // detection terms, in (measurement, component) order
-    let mut src: Vec<(u32, u32)> = Vec::with_capacity(n_out - n_missed);
-    for (l, (list, _)) in pairs.iter().enumerate() {
-        for &(i, wi) in list {
+    src.clear();
+    for l in 0..pairs.n_measurements() {
+        for &(i, wi) in pairs.of(l) {
             w.push(wi);
             src.push((l as u32, i));
         }
     }
+    let n_out = w.len();
+    mean.resize(n_out * dx, 0.0);
+    cov.resize(n_out * dd, 0.0);
+    let (src, prep) = (&*src, &*prep);
     let fill = |first: usize, mc: &mut [f64], cc: &mut [f64]| -> Result<()> {
         for (k, (mo, co)) in mc.chunks_mut(dx).zip(cc.chunks_mut(dd)).enumerate() {
             let (l, i) = src[first + k];
@@ -1063,10 +1232,7 @@ fn update_gamma(
         src.len() * dd,
         fill,
     )?;
-    Ok(Updated {
-        intensity: GaussianMixture::from_parts_unchecked(dx, w, mean, cov),
-        pruned_weight,
-    })
+    Ok(pruned_weight)
 }
 
 /// Keep the components with `w > threshold`; returns the mixture and the dropped weight
@@ -1104,6 +1270,33 @@ fn select(mix: &GaussianMixture, idx: &[usize]) -> GaussianMixture {
 
 /// Greedy merging (Vo & Ma, Table II) with threshold `U` on `(m_i − m_j)ᵀ P_i⁻¹ (m_i − m_j)`.
 pub fn merge(mix: &GaussianMixture, threshold: f64) -> Result<GaussianMixture> {
+    let mut out = GaussianMixture::empty(mix.dim());
+    merge_into(mix, threshold, &mut MergeWork::default(), &mut out)?;
+    Ok(out)
+}
+
+/// Scratch of one merge, kept between a filter's scans.
+#[derive(Debug, Clone, Default)]
+struct MergeWork {
+    linv: Vec<f64>,
+    reach: Vec<f64>,
+    order: Vec<usize>,
+    removed: Vec<bool>,
+    tree: KdTree,
+    cand: Vec<usize>,
+    stack: Vec<usize>,
+    group: Vec<usize>,
+    mbar: Vec<f64>,
+    pbar: Vec<f64>,
+}
+
+/// [`merge`] into `out` (storage reused) with scratch `work`.
+fn merge_into(
+    mix: &GaussianMixture,
+    threshold: f64,
+    work: &mut MergeWork,
+    out: &mut GaussianMixture,
+) -> Result<()> {
     if threshold.is_nan() || threshold < 0.0 {
         return Err(invalid(
             "merge_threshold",
@@ -1113,14 +1306,28 @@ pub fn merge(mix: &GaussianMixture, threshold: f64) -> Result<GaussianMixture> {
     let d = mix.dim();
     let dd = d * d;
     let n = mix.n_components();
-    if n == 0 {
-        return Ok(mix.clone());
-    }
-    // one Cholesky factor (stored as L⁻¹) per component, and its reach bound; chunked, in place
-    let mut linv = vec![0.0; n * dd];
-    let mut lam = vec![0.0; n];
-    for_chunks2(&mut linv, dd, &mut lam, 1, n * dd * d, |first, lc, wc| {
-        let mut l = vec![0.0; dd];
+    let MergeWork {
+        linv,
+        reach,
+        order,
+        removed,
+        tree,
+        cand,
+        stack,
+        group,
+        mbar,
+        pbar,
+    } = work;
+    // one Cholesky factor (stored as L⁻¹) per component, and its reach bound
+    // `sqrt(U · min(tr P, max row sum))`; chunked, in place
+    linv.clear();
+    linv.resize(n * dd, 0.0);
+    reach.clear();
+    reach.resize(n, 0.0);
+    for_chunks2(linv, dd, reach, 1, n * dd * d, |first, lc, wc| {
+        let mut buf = [0.0; 64];
+        let mut heap = Vec::new();
+        let l = crate::small::scratch(&mut buf, &mut heap, dd);
         for (k, (li, lm)) in lc.chunks_mut(dd).zip(wc.iter_mut()).enumerate() {
             let i = first + k;
             let p = mix.cov(i);
@@ -1133,59 +1340,56 @@ pub fn merge(mix: &GaussianMixture, threshold: f64) -> Result<GaussianMixture> {
             l.copy_from_slice(p);
             // const-size kernels for the usual state dimensions
             let ok = match d {
-                6 => cholesky::<6>(&mut l, d).map(|_| lower_inverse::<6>(&l, d, li)),
-                4 => cholesky::<4>(&mut l, d).map(|_| lower_inverse::<4>(&l, d, li)),
-                2 => cholesky::<2>(&mut l, d).map(|_| lower_inverse::<2>(&l, d, li)),
-                _ => cholesky::<0>(&mut l, d).map(|_| lower_inverse::<0>(&l, d, li)),
+                6 => cholesky::<6>(l, d).map(|_| lower_inverse::<6>(l, d, li)),
+                4 => cholesky::<4>(l, d).map(|_| lower_inverse::<4>(l, d, li)),
+                2 => cholesky::<2>(l, d).map(|_| lower_inverse::<2>(l, d, li)),
+                _ => cholesky::<0>(l, d).map(|_| lower_inverse::<0>(l, d, li)),
             };
             ok.ok_or_else(|| Error::NotPositiveDefinite {
                 arg: "intensity.covs".into(),
                 index: i,
             })?;
-            *lm = bound.min(tr);
+            *lm = if threshold.is_finite() {
+                sqrt(threshold * bound.min(tr))
+            } else {
+                f64::INFINITY
+            };
         }
         Ok(())
     })?;
-    let reach: Vec<f64> = lam
-        .iter()
-        .map(|&l| {
-            if threshold.is_finite() {
-                sqrt(threshold * l)
-            } else {
-                f64::INFINITY
-            }
-        })
-        .collect();
     let wts = mix.weights();
-    let mut order: Vec<usize> = (0..n).collect();
-    order.sort_by(|&a, &b| wts[b].total_cmp(&wts[a])); // stable: ties keep index order
-    let mut removed = vec![false; n];
+    // heaviest first; ties in index order (the stable order, by an explicit tie-break)
+    order.clear();
+    order.extend(0..n);
+    order.sort_unstable_by(|&a, &b| wts[b].total_cmp(&wts[a]).then(a.cmp(&b)));
+    removed.clear();
+    removed.resize(n, false);
     let use_tree = n >= TREE_MERGE_MIN && threshold.is_finite();
-    let mut tree = if use_tree {
-        Some(KdTree::new(mix.means(), d, &reach))
-    } else {
-        None
-    };
-    let mut cand = Vec::new();
-    let mut stack = Vec::new();
-    let mut group: Vec<usize> = Vec::new();
-    let mut w_out = Vec::new();
-    let mut m_out = Vec::new();
-    let mut p_out = Vec::new();
-    let mut mbar = vec![0.0; d];
-    let mut pbar = vec![0.0; dd];
-    for &jh in &order {
+    if use_tree {
+        tree.rebuild(mix.means(), d, reach);
+    }
+    mbar.clear();
+    mbar.resize(d, 0.0);
+    pbar.clear();
+    pbar.resize(dd, 0.0);
+    let (dim, w_out, m_out, p_out) = out.parts_mut();
+    *dim = d;
+    w_out.clear();
+    m_out.clear();
+    p_out.clear();
+    for &jh in order.iter() {
         if removed[jh] {
             continue;
         }
         let mj = mix.mean(jh);
         cand.clear();
-        match &tree {
-            Some(t) => t.reaching(mj, &mut cand, &mut stack),
-            None => cand.extend((0..n).filter(|&i| !removed[i])),
+        if use_tree {
+            tree.reaching(mj, cand, stack);
+        } else {
+            cand.extend((0..n).filter(|&i| !removed[i]));
         }
         group.clear();
-        for &i in &cand {
+        for &i in cand.iter() {
             let acc = match d {
                 6 => mahal2::<6>(mix.mean(i), mj, &linv[i * dd..(i + 1) * dd], d),
                 4 => mahal2::<4>(mix.mean(i), mj, &linv[i * dd..(i + 1) * dd], d),
@@ -1197,42 +1401,57 @@ pub fn merge(mix: &GaussianMixture, threshold: f64) -> Result<GaussianMixture> {
             }
         }
         group.sort_unstable();
-        let wsum = merge_group(
-            d,
-            &group,
-            wts,
-            mix.means(),
-            mix.covs(),
-            &mut mbar,
-            &mut pbar,
-        );
-        for &i in &group {
+        let wsum = merge_group(d, group, wts, mix.means(), mix.covs(), mbar, pbar);
+        for &i in group.iter() {
             removed[i] = true;
-            if let Some(t) = tree.as_mut() {
-                t.remove(i);
+            if use_tree {
+                tree.remove(i);
             }
         }
         w_out.push(wsum);
-        m_out.extend_from_slice(&mbar);
-        p_out.extend_from_slice(&pbar);
+        m_out.extend_from_slice(mbar);
+        p_out.extend_from_slice(pbar);
     }
-    Ok(GaussianMixture::from_parts_unchecked(
-        d, w_out, m_out, p_out,
-    ))
+    Ok(())
 }
 
 /// Keep the `max_components` heaviest components (sorted by weight, descending, stable), or the
 /// mixture unchanged if it has no more; returns the dropped weight.
 pub fn cap(mix: &GaussianMixture, max_components: usize) -> (GaussianMixture, f64) {
-    let n = mix.n_components();
-    if n <= max_components {
+    if mix.n_components() <= max_components {
         return (mix.clone(), 0.0);
     }
+    let mut out = GaussianMixture::empty(mix.dim());
+    let dropped = cap_into(mix, max_components, &mut Vec::new(), &mut out);
+    (out, dropped)
+}
+
+/// [`cap`] of a mixture with more than `max_components` components into `out` (storage reused);
+/// `order` is scratch. Returns the dropped weight.
+fn cap_into(
+    mix: &GaussianMixture,
+    max_components: usize,
+    order: &mut Vec<usize>,
+    out: &mut GaussianMixture,
+) -> f64 {
+    let n = mix.n_components();
     let wts = mix.weights();
-    let mut order: Vec<usize> = (0..n).collect();
-    order.sort_by(|&a, &b| wts[b].total_cmp(&wts[a]));
-    let dropped = order[max_components..].iter().map(|&i| wts[i]).sum();
-    (select(mix, &order[..max_components]), dropped)
+    order.clear();
+    order.extend(0..n);
+    order.sort_unstable_by(|&a, &b| wts[b].total_cmp(&wts[a]).then(a.cmp(&b)));
+    let dropped = order[max_components.min(n)..].iter().map(|&i| wts[i]).sum();
+    let d = mix.dim();
+    let (dim, w, m, p) = out.parts_mut();
+    *dim = d;
+    w.clear();
+    m.clear();
+    p.clear();
+    for &i in &order[..max_components.min(n)] {
+        w.push(wts[i]);
+        m.extend_from_slice(mix.mean(i));
+        p.extend_from_slice(mix.cov(i));
+    }
+    dropped
 }
 
 /// Prune, merge, cap; returns the mixture and the weight dropped by pruning and capping.
@@ -1275,6 +1494,20 @@ pub struct GmPhdFilter {
     gamma: f64,
     intensity: GaussianMixture,
     pruned_weight: f64,
+    work: ScanWork,
+}
+
+/// The buffers of a filter's scans, kept between scans so that a scan in steady state allocates
+/// (almost) nothing: without them the scan at N = 1000 spent about a quarter of its time in the
+/// allocator and in page faults on freshly mapped memory. Two spare mixtures circulate with the
+/// intensity (each kernel writes into a spare, which is then swapped in), so a failed step leaves
+/// the intensity as it was.
+#[derive(Debug, Clone)]
+struct ScanWork {
+    a: GaussianMixture,
+    b: GaussianMixture,
+    update: UpdateWork,
+    merge: MergeWork,
 }
 
 impl GmPhdFilter {
@@ -1329,6 +1562,12 @@ impl GmPhdFilter {
             gamma,
             intensity,
             pruned_weight: 0.0,
+            work: ScanWork {
+                a: GaussianMixture::empty(dx),
+                b: GaussianMixture::empty(dx),
+                update: UpdateWork::default(),
+                merge: MergeWork::default(),
+            },
         })
     }
 
@@ -1366,31 +1605,50 @@ impl GmPhdFilter {
     }
     /// Prediction step.
     pub fn predict(&mut self) -> Result<()> {
-        self.intensity = predict(&self.intensity, &self.model)?;
+        predict_into(&self.intensity, &self.model, None, &mut self.work.a)?;
+        core::mem::swap(&mut self.intensity, &mut self.work.a);
         Ok(())
     }
     /// Prediction step with a known input per component (see [`predict_with_input`]).
     pub fn predict_with_input(&mut self, offsets: &[f64]) -> Result<()> {
-        self.intensity = predict_with_input(&self.intensity, &self.model, Some(offsets))?;
+        predict_into(
+            &self.intensity,
+            &self.model,
+            Some(offsets),
+            &mut self.work.a,
+        )?;
+        core::mem::swap(&mut self.intensity, &mut self.work.a);
         Ok(())
     }
     /// Update with `z` (M·dz); with `reduce`, prune (fused), merge and cap.
     pub fn update(&mut self, z: &[f64], clutter: Clutter<'_>, reduce: bool) -> Result<()> {
-        let up = update_gamma(
+        let w = &mut self.work;
+        let pruned = update_into(
             &self.intensity,
             &self.model,
             z,
             clutter,
             reduce.then_some(self.prune_threshold),
             self.gamma,
+            &mut w.update,
+            &mut w.a,
         )?;
         if reduce {
-            let merged = merge(&up.intensity, self.merge_threshold)?;
-            let (capped, dropped) = cap(&merged, self.max_components);
-            self.intensity = capped;
-            self.pruned_weight = up.pruned_weight + dropped;
+            merge_into(&w.a, self.merge_threshold, &mut w.merge, &mut w.b)?;
+            let dropped = if w.b.n_components() > self.max_components {
+                cap_into(
+                    &w.b,
+                    self.max_components,
+                    &mut w.merge.order,
+                    &mut self.intensity,
+                )
+            } else {
+                core::mem::swap(&mut self.intensity, &mut w.b);
+                0.0
+            };
+            self.pruned_weight = pruned + dropped;
         } else {
-            self.intensity = up.intensity;
+            core::mem::swap(&mut self.intensity, &mut w.a);
         }
         Ok(())
     }
@@ -1500,12 +1758,22 @@ mod tests {
         assert!(n * 80 >= TREE_GATE_MIN_PAIRS);
         // plain path, forced: call the plain pair builder directly
         let gamma = chi2_quantile(0.999, 1).unwrap();
-        let prep = prepare(&pred, &model, gamma).unwrap();
+        let mut prep = Prepared::default();
+        prepare(&pred, &model, gamma, &mut prep).unwrap();
         let kappa = |_: usize| 1e-3;
-        for pr in [None, Some(1e-5)] {
-            let a = pairs_plain::<1>(&prep, &z, gamma, &kappa, pr);
-            let b = pairs_tree::<1>(&prep, &z, gamma, &kappa, pr);
-            assert_eq!(a, b);
+        // one pair set reused across calls, as a filter does (stale scratch must not leak)
+        let mut b = PairSet::default();
+        for pr in [None, Some(1e-5), None] {
+            let mut a = PairSet::default();
+            a.gather_plain::<1>(&prep, &z, gamma);
+            a.finalize(&kappa, pr);
+            b.gather_tree::<1>(&prep, &z, gamma);
+            b.finalize(&kappa, pr);
+            assert_eq!(
+                (&a.start, &a.pairs, &a.dropped),
+                (&b.start, &b.pairs, &b.dropped)
+            );
+            assert!(a.pairs.len() > n / 2);
         }
         assert!(tree.intensity.n_components() > n);
     }
