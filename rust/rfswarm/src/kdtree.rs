@@ -163,38 +163,42 @@ impl KdTree {
         id
     }
 
-    /// Squared distance from `q` to the bounding box of node `id`.
-    #[inline]
-    fn box_dist2(&self, id: usize, q: &[f64]) -> f64 {
-        let k = self.k;
+    /// Squared distance from `q` to the bounding box of node `id` (`K` = k, or 0: read `self.k`).
+    #[inline(always)]
+    fn box_dist2<const K: usize>(&self, id: usize, q: &[f64]) -> f64 {
+        let k = if K > 0 { K } else { self.k };
         let lo = &self.bbox[2 * k * id..2 * k * id + k];
         let hi = &self.bbox[2 * k * id + k..2 * k * id + 2 * k];
-        // branchless (at most one of the two gaps is positive): the tree tests many boxes per
-        // query, and this form vectorizes; the measured gain on the merge was within noise
-        let mut s = 0.0;
-        for a in 0..k {
-            let v = q[a];
-            let e = (lo[a] - v).max(0.0) + (v - hi[a]).max(0.0);
-            s += e * e;
-        }
-        s
+        let q = &q[..k];
+        // branchless (at most one of the two gaps is positive)
+        sum_sq::<K>(k, |a| (lo[a] - q[a]).max(0.0) + (q[a] - hi[a]).max(0.0))
     }
 
-    #[inline]
-    fn dist2(&self, p: usize, q: &[f64]) -> f64 {
-        let k = self.k;
+    #[inline(always)]
+    fn dist2<const K: usize>(&self, p: usize, q: &[f64]) -> f64 {
+        let k = if K > 0 { K } else { self.k };
         let x = &self.points[p * k..p * k + k];
-        let mut s = 0.0;
-        for a in 0..k {
-            let e = x[a] - q[a];
-            s += e * e;
-        }
-        s
+        let q = &q[..k];
+        sum_sq::<K>(k, |a| x[a] - q[a])
     }
 
     /// Indices (appended to `out`, unsorted) of live points within Euclidean distance `radius`
     /// of `q`. `stack` is scratch.
     pub fn within(&self, q: &[f64], radius: f64, out: &mut Vec<usize>, stack: &mut Vec<usize>) {
+        match self.k {
+            2 => self.within_k::<2>(q, radius, out, stack),
+            3 => self.within_k::<3>(q, radius, out, stack),
+            _ => self.within_k::<0>(q, radius, out, stack),
+        }
+    }
+
+    fn within_k<const K: usize>(
+        &self,
+        q: &[f64],
+        radius: f64,
+        out: &mut Vec<usize>,
+        stack: &mut Vec<usize>,
+    ) {
         if self.nodes.is_empty() {
             return;
         }
@@ -204,13 +208,13 @@ impl KdTree {
         while let Some(id) = stack.pop() {
             let node = &self.nodes[id];
             if node.live == 0
-                || self.box_dist2(id, q).partial_cmp(&r2) == Some(core::cmp::Ordering::Greater)
+                || self.box_dist2::<K>(id, q).partial_cmp(&r2) == Some(core::cmp::Ordering::Greater)
             {
                 continue;
             }
             if node.left == usize::MAX {
                 for &p in &self.perm[node.start..node.end] {
-                    if !self.removed[p] && self.dist2(p, q) <= r2 {
+                    if !self.removed[p] && self.dist2::<K>(p, q) <= r2 {
                         out.push(p);
                     }
                 }
@@ -223,6 +227,14 @@ impl KdTree {
 
     /// Indices (appended to `out`, unsorted) of live points `p` with `‖x_p − q‖ ≤ reach_p`.
     pub fn reaching(&self, q: &[f64], out: &mut Vec<usize>, stack: &mut Vec<usize>) {
+        match self.k {
+            4 => self.reaching_k::<4>(q, out, stack),
+            6 => self.reaching_k::<6>(q, out, stack),
+            _ => self.reaching_k::<0>(q, out, stack),
+        }
+    }
+
+    fn reaching_k<const K: usize>(&self, q: &[f64], out: &mut Vec<usize>, stack: &mut Vec<usize>) {
         if self.nodes.is_empty() {
             return;
         }
@@ -232,14 +244,15 @@ impl KdTree {
             let node = &self.nodes[id];
             let r = node.reach;
             if node.live == 0
-                || self.box_dist2(id, q).partial_cmp(&(r * r)) == Some(core::cmp::Ordering::Greater)
+                || self.box_dist2::<K>(id, q).partial_cmp(&(r * r))
+                    == Some(core::cmp::Ordering::Greater)
             {
                 continue;
             }
             if node.left == usize::MAX {
                 for &p in &self.perm[node.start..node.end] {
                     let rp = self.reach[p];
-                    if !self.removed[p] && self.dist2(p, q) <= rp * rp {
+                    if !self.removed[p] && self.dist2::<K>(p, q) <= rp * rp {
                         out.push(p);
                     }
                 }
@@ -262,6 +275,27 @@ impl KdTree {
             id = self.parent[id];
         }
     }
+}
+
+/// `Σ_a e(a)²` over `a < k` in two interleaved partial sums (a short dependency chain). The box
+/// and the point distances both use it: with the same order of terms, rounding is monotone, so a
+/// point's distance is never below its box's and the box test never prunes a point that passes.
+#[inline(always)]
+fn sum_sq<const K: usize>(k: usize, e: impl Fn(usize) -> f64) -> f64 {
+    let k = if K > 0 { K } else { k };
+    let (mut s0, mut s1) = (0.0, 0.0);
+    let mut a = 0;
+    while a + 1 < k {
+        let (x, y) = (e(a), e(a + 1));
+        s0 += x * x;
+        s1 += y * y;
+        a += 2;
+    }
+    if a < k {
+        let x = e(a);
+        s0 += x * x;
+    }
+    s0 + s1
 }
 
 #[cfg(test)]

@@ -520,8 +520,9 @@ impl Prepared {
     }
 }
 
-/// Fill one component's hot and cold records. `sc` is scratch of at least 4·dx² + 3·dx·dz + 2·dz²
-/// values. Returns false if `S` is not positive definite.
+/// Fill one component's hot and cold records. `sc` is scratch of at least dx² + 4·dx·dz + dz²
+/// values (callers give 4·dx² + 3·dx·dz + 2·dz², which is more). Returns false if `S` is not
+/// positive definite.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 pub(crate) fn prepare_one<const DX: usize, const DZ: usize>(
@@ -541,9 +542,10 @@ pub(crate) fn prepare_one<const DX: usize, const DZ: usize>(
     let (h, r, m, p) = (&h[..dz * dx], &r[..dz * dz], &m[..dx], &p[..dx * dx]);
     let (pht, rest) = sc.split_at_mut(dx * dz);
     let (s, rest) = rest.split_at_mut(dz * dz);
-    let (a_m, rest) = rest.split_at_mut(dx * dx);
-    let (krk, rest) = rest.split_at_mut(dx * dx);
-    let (tmp, _) = rest.split_at_mut(dx * dx);
+    let (hp, rest) = rest.split_at_mut(dz * dx);
+    let (x, rest) = rest.split_at_mut(dx * dx);
+    let (xht, rest) = rest.split_at_mut(dx * dz);
+    let (rkt, _) = rest.split_at_mut(dz * dx);
     let (eta, rest) = hot.split_at_mut(dz);
     let (linv, tail) = rest.split_at_mut(dz * dz);
     for a in 0..dz {
@@ -615,31 +617,55 @@ pub(crate) fn prepare_one<const DX: usize, const DZ: usize>(
             gain[a * dz + b] = v;
         }
     }
-    // Joseph form P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ
+    // Joseph form P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ, as X = P − K (H P) and
+    // P⁺ = X − (X Hᵀ) Kᵀ + K (R Kᵀ), upper triangle mirrored (about 2/3 of the multiply-adds of
+    // forming I − K H and two dense congruence products)
+    for b in 0..dz {
+        for c in 0..dx {
+            let mut v = 0.0;
+            for k in 0..dx {
+                v += h[b * dx + k] * p[k * dx + c];
+            }
+            hp[b * dx + c] = v;
+        }
+    }
     for a in 0..dx {
         for c in 0..dx {
-            let mut kh = 0.0;
+            let mut v = p[a * dx + c];
             for b in 0..dz {
-                kh += gain[a * dz + b] * h[b * dx + c];
+                v -= gain[a * dz + b] * hp[b * dx + c];
             }
-            a_m[a * dx + c] = if a == c { 1.0 - kh } else { -kh };
+            x[a * dx + c] = v;
+        }
+    }
+    for a in 0..dx {
+        for b in 0..dz {
+            let mut v = 0.0;
+            for k in 0..dx {
+                v += x[a * dx + k] * h[b * dx + k];
+            }
+            xht[a * dz + b] = v;
+        }
+    }
+    for b in 0..dz {
+        for c in 0..dx {
+            let mut v = 0.0;
+            for e in 0..dz {
+                v += r[b * dz + e] * gain[c * dz + e];
+            }
+            rkt[b * dx + c] = v;
         }
     }
     for a in 0..dx {
         for c in a..dx {
-            let mut v = 0.0;
+            let mut v = x[a * dx + c];
             for b in 0..dz {
-                let mut rk = 0.0;
-                for e in 0..dz {
-                    rk += r[b * dz + e] * gain[c * dz + e];
-                }
-                v += gain[a * dz + b] * rk;
+                v += gain[a * dz + b] * rkt[b * dx + c] - xht[a * dz + b] * gain[c * dz + b];
             }
-            krk[a * dx + c] = v;
-            krk[c * dx + a] = v;
+            post[a * dx + c] = v;
+            post[c * dx + a] = v;
         }
     }
-    congruence::<DX>(a_m, p, krk, post, tmp, dx);
     true
 }
 
@@ -1281,6 +1307,7 @@ struct MergeWork {
     linv: Vec<f64>,
     reach: Vec<f64>,
     order: Vec<usize>,
+    keys: Vec<(u64, u32)>,
     removed: Vec<bool>,
     tree: KdTree,
     cand: Vec<usize>,
@@ -1288,6 +1315,22 @@ struct MergeWork {
     group: Vec<usize>,
     mbar: Vec<f64>,
     pbar: Vec<f64>,
+}
+
+/// `order` = the indices of `w` by weight descending, ties in index order (what a stable sort by
+/// descending weight gives), sorted as integer keys: the weights' total-order bits, complemented,
+/// beside the index (a comparison of two integers instead of two indirect float comparisons).
+fn heaviest_first(w: &[f64], keys: &mut Vec<(u64, u32)>, order: &mut Vec<usize>) {
+    keys.clear();
+    keys.extend(w.iter().enumerate().map(|(i, &x)| {
+        // f64::total_cmp's order as an unsigned integer order
+        let b = x.to_bits();
+        let t = if b >> 63 == 1 { !b } else { b | (1 << 63) };
+        (!t, i as u32)
+    }));
+    keys.sort_unstable();
+    order.clear();
+    order.extend(keys.iter().map(|&(_, i)| i as usize));
 }
 
 /// [`merge`] into `out` (storage reused) with scratch `work`.
@@ -1310,6 +1353,7 @@ fn merge_into(
         linv,
         reach,
         order,
+        keys,
         removed,
         tree,
         cand,
@@ -1359,9 +1403,7 @@ fn merge_into(
     })?;
     let wts = mix.weights();
     // heaviest first; ties in index order (the stable order, by an explicit tie-break)
-    order.clear();
-    order.extend(0..n);
-    order.sort_unstable_by(|&a, &b| wts[b].total_cmp(&wts[a]).then(a.cmp(&b)));
+    heaviest_first(wts, keys, order);
     removed.clear();
     removed.resize(n, false);
     let use_tree = n >= TREE_MERGE_MIN && threshold.is_finite();
@@ -1436,9 +1478,7 @@ fn cap_into(
 ) -> f64 {
     let n = mix.n_components();
     let wts = mix.weights();
-    order.clear();
-    order.extend(0..n);
-    order.sort_unstable_by(|&a, &b| wts[b].total_cmp(&wts[a]).then(a.cmp(&b)));
+    heaviest_first(wts, &mut Vec::new(), order);
     let dropped = order[max_components.min(n)..].iter().map(|&i| wts[i]).sum();
     let d = mix.dim();
     let (dim, w, m, p) = out.parts_mut();
@@ -1776,6 +1816,17 @@ mod tests {
             assert!(a.pairs.len() > n / 2);
         }
         assert!(tree.intensity.n_components() > n);
+    }
+
+    #[test]
+    fn heaviest_first_is_the_stable_descending_sort() {
+        let w = [0.5, 2.0, 0.0, 0.5, 1e-300, 2.0, -0.0, 7.0, 0.5, f64::MIN_POSITIVE, 1e300];
+        let mut want: Vec<usize> = (0..w.len()).collect();
+        want.sort_by(|&a, &b| w[b].total_cmp(&w[a]));
+        let (mut keys, mut order) = (Vec::new(), Vec::new());
+        heaviest_first(&w, &mut keys, &mut order);
+        assert_eq!(order, want);
+        assert_eq!(&order[..3], &[10, 7, 1]);
     }
 
     #[test]
