@@ -1820,7 +1820,19 @@ mod tests {
 
     #[test]
     fn heaviest_first_is_the_stable_descending_sort() {
-        let w = [0.5, 2.0, 0.0, 0.5, 1e-300, 2.0, -0.0, 7.0, 0.5, f64::MIN_POSITIVE, 1e300];
+        let w = [
+            0.5,
+            2.0,
+            0.0,
+            0.5,
+            1e-300,
+            2.0,
+            -0.0,
+            7.0,
+            0.5,
+            f64::MIN_POSITIVE,
+            1e300,
+        ];
         let mut want: Vec<usize> = (0..w.len()).collect();
         want.sort_by(|&a, &b| w[b].total_cmp(&w[a]));
         let (mut keys, mut order) = (Vec::new(), Vec::new());
