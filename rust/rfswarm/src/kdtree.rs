@@ -13,7 +13,10 @@
 
 use alloc::vec::Vec;
 
-const LEAF: usize = 8;
+/// Points per leaf. Measured on the GM-PHD scan (one thread): 16 and 32 both ran the N = 1000
+/// scan in 1.17 ms against 1.23 ms with 8 (fewer median selections in the build, shorter
+/// traversals); 16 keeps leaves small for dense clusters.
+const LEAF: usize = 16;
 
 #[derive(Debug, Clone)]
 struct Node {
