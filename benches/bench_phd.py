@@ -1,7 +1,7 @@
 """GM-PHD filter (Vo & Ma 2006): rfswarm's Rust core vs the vectorized NumPy baseline
 (tests/reference/phd_vectorized.py) vs Stone Soup's GM-PHD, side by side in one run.
 
-    python benches/bench_phd.py [--sizes 10 100 1000] [--scans 50] [--quick]
+    python benches/bench_phd.py [--sizes 10 100 1000] [--scans 50] [--quick] [--repeat 3]
                                 [--stonesoup-scans-large 10] [--skip-stonesoup] [--out PATH]
 
 Scenario: ``rfswarm.targets.constant_velocity_3d(N)`` — N targets under a 3-D constant-velocity
@@ -26,10 +26,11 @@ components, and the same ellipsoidal gate: pairs with squared Mahalanobis distan
   differs slightly; OSPA shows the effect.
 
 Reported per filter: time per scan (the filter step: predict + update + reduce; median over scans
-after the first 3), and mean OSPA (c = 10 m, p = 2, on positions) of the extracted states
-(``floor(w + 0.5)`` copies of every mean with w > 0.5, for everyone) against the truth. Stone Soup
-runs only the first ``--stonesoup-scans-large`` scans at N ≥ 1000 (about 1.5 s per scan there);
-the table then also gives rfswarm's OSPA over those same scans. rfswarm and NumPy must agree
+after the first 3, best of ``--repeat`` runs of a fresh filter, the same for every filter), and
+mean OSPA (c = 10 m, p = 2, on positions) of the extracted states (``floor(w + 0.5)`` copies of
+every mean with w > 0.5, for everyone) against the truth. Stone Soup runs only the first
+``--stonesoup-scans-large`` scans at N ≥ 1000 (about 1.5 s per scan there); the table then also
+gives rfswarm's OSPA over those same scans. rfswarm and NumPy must agree
 (weights, means, covariances to 1e-9 relative) on every scan of a pre-run before anything is timed.
 
 BLAS/OpenMP and rayon are pinned to one thread before NumPy is imported: every filter is
@@ -231,6 +232,18 @@ def med(times):
     return statistics.median(t)
 
 
+def best_run(make, sc, n_scans, repeat):
+    """Run a fresh filter ``repeat`` times; the run with the lowest median time per scan (every run
+    computes the same estimates: the filters are deterministic)."""
+    best = None
+    for _ in range(repeat):
+        step, extract, _ = make(sc)
+        t, o, c = run(step, extract, sc, n_scans)
+        if best is None or med(t) < med(best[0]):
+            best = (t, o, c)
+    return best
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", type=int, nargs="+", default=None, help="numbers of targets (default 10 100 1000)")
@@ -240,6 +253,8 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="sizes 10 100, 20 scans")
     ap.add_argument("--skip-stonesoup", action="store_true")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--repeat", type=int, default=3,
+                    help="runs per filter, the best (lowest median ms/scan) reported (default 3, for every filter)")
     ap.add_argument("--rayon-threads", type=int, default=1,
                     help="rfswarm's worker threads (default 1; the baselines always use one BLAS thread)")
     ap.add_argument("--out", type=Path, default=Path("/tmp/rfswarm_bench_phd.json"))
@@ -259,16 +274,14 @@ def main(argv=None):
         worst = agreement(sc, n_scans) if HAVE_RFSWARM else float("nan")
         row = dict(N=n, scans=n_scans, agreement_max_rel=worst, true_cardinality_mean=float(sc.cardinality.mean()))
         for name, make in ((("rfswarm", make_rfswarm),) if HAVE_RFSWARM else ()) + (("numpy", make_numpy),):
-            step, extract, _ = make(sc)
-            t, o, c = run(step, extract, sc, n_scans)
+            t, o, c = best_run(make, sc, n_scans, args.repeat)
             row[name] = dict(ms_per_scan=med(t) * 1e3, mean_ospa=float(np.mean(o)), times_s=t, ospa=o,
                              n_extracted=c, mean_abs_card_err=float(np.mean(np.abs(np.array(c) - sc.cardinality))))
             print(f"  N={n:5d} {name:9s}: {row[name]['ms_per_scan']:9.3f} ms/scan, mean OSPA "
                   f"{row[name]['mean_ospa']:.3f}", file=sys.stderr, flush=True)
         if not args.skip_stonesoup and ss_version is not None:
             k_ss = n_scans if n < 1000 else min(n_scans, args.stonesoup_scans_large)
-            step, extract, _ = make_stonesoup(sc, k_ss)
-            t, o, c = run(step, extract, sc, k_ss)
+            t, o, c = best_run(lambda sc_: make_stonesoup(sc_, k_ss), sc, k_ss, args.repeat)
             row["stonesoup"] = dict(ms_per_scan=med(t) * 1e3, mean_ospa=float(np.mean(o)), scans=k_ss,
                                     times_s=t, ospa=o, n_extracted=c,
                                     mean_abs_card_err=float(np.mean(np.abs(np.array(c) - sc.cardinality[:k_ss]))))
@@ -302,7 +315,7 @@ def main(argv=None):
               f"{cell(r, 'numpy', 'mean_ospa', '.3f')} | {ss_o} |")
     agree = max((r["agreement_max_rel"] for r in rows), default=float("nan"))
     print(f"\n{n_scans} scans per run (Stone Soup: the first {args.stonesoup_scans_large} at N >= 1000); "
-          f"time = median over scans after the first {WARMUP}; OSPA c = {OSPA_C:g} m, p = {OSPA_P:g}, positions; "
+          f"time = median over scans after the first {WARMUP}, best of {args.repeat} runs; OSPA c = {OSPA_C:g} m, p = {OSPA_P:g}, positions; "
           f"gate P_G = {GATE_P} (γ = {chi2.ppf(GATE_P, 3):.3f}) for all three; T = {PRUNE_T:g}, U = {MERGE_U:g}, "
           f"J_max = 2N + 100; rfswarm = NumPy to within {agree:.1e} relative on every scan; "
           f"BLAS threads = 1, rayon threads = {os.environ['RAYON_NUM_THREADS']}; numpy {np.__version__}, Stone Soup {ss_version}, "
@@ -312,7 +325,7 @@ def main(argv=None):
     meta = dict(numpy=np.__version__, python=platform.python_version(), machine=platform.machine(),
                 stonesoup=ss_version, rfswarm=getattr(rfswarm, "__version__", None), gate_probability=GATE_P,
                 prune_threshold=PRUNE_T, merge_threshold=MERGE_U, max_components="2N+100",
-                ospa=dict(c=OSPA_C, p=OSPA_P, on="positions"), warmup_scans=WARMUP, blas_threads=1,
+                ospa=dict(c=OSPA_C, p=OSPA_P, on="positions"), warmup_scans=WARMUP, repeat=args.repeat, blas_threads=1,
                 rayon_threads=1, seed=args.seed, scenario="rfswarm.targets.constant_velocity_3d")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(dict(meta=meta, results=rows), indent=1) + "\n")

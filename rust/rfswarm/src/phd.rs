@@ -310,6 +310,29 @@ where
     Ok(())
 }
 
+/// [`for_chunks2`] over one per-component array.
+fn for_chunks1<F>(a: &mut [f64], la: usize, work: usize, f: F) -> Result<()>
+where
+    F: Fn(usize, &mut [f64]) -> Result<()> + Sync + Send,
+{
+    let ca = CHUNK * la.max(1);
+    #[cfg(feature = "parallel")]
+    {
+        if work >= PAR_MIN && rayon::current_num_threads() > 1 {
+            use rayon::prelude::*;
+            return a
+                .par_chunks_mut(ca)
+                .enumerate()
+                .try_for_each(|(c, x)| f(c * CHUNK, x));
+        }
+    }
+    let _ = work;
+    for (c, x) in a.chunks_mut(ca).enumerate() {
+        f(c * CHUNK, x)?;
+    }
+    Ok(())
+}
+
 /// `out = A X Aᵀ + (Q + Qᵀ)/2` (all d×d row-major), exactly symmetric (the upper triangle is
 /// computed and mirrored); `tmp` d×d scratch.
 #[inline(always)]
@@ -734,14 +757,14 @@ fn prepare(
 }
 
 /// Moment-matched merge of the components `group` (ascending indices) of a mixture stored flat
-/// (`w`, `m` (·d), `p` (·d²)): writes the mean and covariance (with the spread-of-means term,
+/// (`w`, `m` (·d); component i's covariance `cov(i)`, d²): writes the mean and covariance (with the spread-of-means term,
 /// exactly symmetric) and returns the total weight. All-zero weights give the unweighted average.
-pub(crate) fn merge_group(
+pub(crate) fn merge_group<'a>(
     d: usize,
     group: &[usize],
     w: &[f64],
     m: &[f64],
-    p: &[f64],
+    cov: impl Fn(usize) -> &'a [f64],
     mbar: &mut [f64],
     pbar: &mut [f64],
 ) -> f64 {
@@ -764,7 +787,7 @@ pub(crate) fn merge_group(
     pbar[..dd].fill(0.0);
     for &i in group {
         let c = coef(i);
-        let (mi, pi) = (&m[i * d..(i + 1) * d], &p[i * dd..(i + 1) * dd]);
+        let (mi, pi) = (&m[i * d..(i + 1) * d], &cov(i)[..dd]);
         for a in 0..d {
             let ea = mbar[a] - mi[a];
             for b in 0..d {
@@ -1084,6 +1107,9 @@ struct UpdateWork {
     prep: Prepared,
     pairs: PairSet,
     src: Vec<(u32, u32)>,
+    w: Vec<f64>,
+    mean: Vec<f64>,
+    cid: Vec<u32>,
 }
 
 /// [`update`] with the gate given as the χ² threshold `gamma` (∞: no gating), so that a filter
@@ -1124,6 +1150,23 @@ fn update_into(
     gamma: f64,
     work: &mut UpdateWork,
     out: &mut GaussianMixture,
+) -> Result<f64> {
+    let pruned = update_terms(pred, model, z, clutter, prune_threshold, gamma, work)?;
+    materialize(pred, work, out);
+    Ok(pruned)
+}
+
+/// The update's components into `work`: weights `w`, means `mean` and covariance ids `cid`
+/// (i: predicted component i's covariance, for its missed-detection term; J + i: its updated
+/// covariance, for its detection terms) — without copying a covariance. Returns the pruned weight.
+fn update_terms(
+    pred: &GaussianMixture,
+    model: &PhdModel,
+    z: &[f64],
+    clutter: Clutter<'_>,
+    prune_threshold: Option<f64>,
+    gamma: f64,
+    work: &mut UpdateWork,
 ) -> Result<f64> {
     let (dx, dz) = (model.dim_x, model.dim_z);
     if pred.dim() != dx {
@@ -1176,7 +1219,14 @@ fn update_into(
         }
     }
     let j = pred.n_components();
-    let UpdateWork { prep, pairs, src } = work;
+    let UpdateWork {
+        prep,
+        pairs,
+        src,
+        w,
+        mean,
+        cid,
+    } = work;
     prepare(pred, model, gamma, prep)?;
     let use_tree = gamma.is_finite() && j * m >= TREE_GATE_MIN_PAIRS;
     let kappa = move |l: usize| match clutter {
@@ -1197,13 +1247,10 @@ fn update_into(
     let mut pruned_weight = 0.0;
     // missed detections
     let q = 1.0 - model.p_detection;
-    let (pw, pm, pp) = (pred.weights(), pred.means(), pred.covs());
-    let dd = dx * dx;
-    let (dim, w, mean, cov) = out.parts_mut();
-    *dim = dx;
+    let (pw, pm) = (pred.weights(), pred.means());
     w.clear();
     mean.clear();
-    cov.clear();
+    cid.clear();
     for i in 0..j {
         let wi = q * pw[i];
         if let Some(t) = prune_threshold {
@@ -1214,7 +1261,7 @@ fn update_into(
         }
         w.push(wi);
         mean.extend_from_slice(&pm[i * dx..(i + 1) * dx]);
-        cov.extend_from_slice(&pp[i * dd..(i + 1) * dd]);
+        cid.push(i as u32);
     }
     for d in &pairs.dropped {
         pruned_weight += d;
@@ -1226,14 +1273,13 @@ fn update_into(
         for &(i, wi) in pairs.of(l) {
             w.push(wi);
             src.push((l as u32, i));
+            cid.push((j + i as usize) as u32);
         }
     }
-    let n_out = w.len();
-    mean.resize(n_out * dx, 0.0);
-    cov.resize(n_out * dd, 0.0);
+    mean.resize(w.len() * dx, 0.0);
     let (src, prep) = (&*src, &*prep);
-    let fill = |first: usize, mc: &mut [f64], cc: &mut [f64]| -> Result<()> {
-        for (k, (mo, co)) in mc.chunks_mut(dx).zip(cc.chunks_mut(dd)).enumerate() {
+    let fill = |first: usize, mc: &mut [f64]| -> Result<()> {
+        for (k, mo) in mc.chunks_mut(dx).enumerate() {
             let (l, i) = src[first + k];
             let (l, i) = (l as usize, i as usize);
             let zl = &z[l * dz..(l + 1) * dz];
@@ -1246,19 +1292,35 @@ fn update_into(
                 }
                 mo[a] = s;
             }
-            co.copy_from_slice(prep.post(i));
         }
         Ok(())
     };
-    for_chunks2(
-        &mut mean[n_missed * dx..],
-        dx,
-        &mut cov[n_missed * dd..],
-        dd,
-        src.len() * dd,
-        fill,
-    )?;
+    for_chunks1(&mut mean[n_missed * dx..], dx, src.len() * dx * dz, fill)?;
     Ok(pruned_weight)
+}
+
+/// The updated intensity of [`update_terms`] as a mixture in `out` (storage reused): the
+/// covariances copied from their ids.
+fn materialize(pred: &GaussianMixture, work: &UpdateWork, out: &mut GaussianMixture) {
+    let dx = pred.dim();
+    let dd = dx * dx;
+    let j = pred.n_components();
+    let pp = pred.covs();
+    let (dim, w, m, p) = out.parts_mut();
+    *dim = dx;
+    w.clear();
+    w.extend_from_slice(&work.w);
+    m.clear();
+    m.extend_from_slice(&work.mean);
+    p.clear();
+    for &c in &work.cid {
+        let c = c as usize;
+        p.extend_from_slice(if c < j {
+            &pp[c * dd..(c + 1) * dd]
+        } else {
+            work.prep.post(c - j)
+        });
+    }
 }
 
 /// Keep the components with `w > threshold`; returns the mixture and the dropped weight
@@ -1305,7 +1367,9 @@ pub fn merge(mix: &GaussianMixture, threshold: f64) -> Result<GaussianMixture> {
 #[derive(Debug, Clone, Default)]
 struct MergeWork {
     linv: Vec<f64>,
+    factored: Vec<bool>,
     reach: Vec<f64>,
+    reach_c: Vec<f64>,
     order: Vec<usize>,
     keys: Vec<(u64, u32)>,
     removed: Vec<bool>,
@@ -1340,18 +1404,61 @@ fn merge_into(
     work: &mut MergeWork,
     out: &mut GaussianMixture,
 ) -> Result<()> {
+    let dd = mix.dim() * mix.dim();
+    let covs = mix.covs();
+    let view = MergeView {
+        d: mix.dim(),
+        w: mix.weights(),
+        m: mix.means(),
+        cid: None,
+        n_cov: mix.n_components(),
+        cov: |c: usize| &covs[c * dd..(c + 1) * dd],
+    };
+    merge_view(&view, threshold, work, out)
+}
+
+/// The components to merge: weights `w`, means `m` (n·d) and covariances given by id — component
+/// k has covariance `cov(cid[k])` (`cid` None: `cov(k)`), so components that share one (an updated
+/// intensity's detection terms of one predicted component) are not copied and are factored once.
+struct MergeView<'a, C: Fn(usize) -> &'a [f64]> {
+    d: usize,
+    w: &'a [f64],
+    m: &'a [f64],
+    cid: Option<&'a [u32]>,
+    n_cov: usize,
+    cov: C,
+}
+
+impl<'a, C: Fn(usize) -> &'a [f64]> MergeView<'a, C> {
+    #[inline(always)]
+    fn id(&self, k: usize) -> usize {
+        self.cid.map_or(k, |c| c[k] as usize)
+    }
+}
+
+/// Greedy merging of a [`MergeView`] into `out`. Each covariance's factor `L⁻¹` is computed the
+/// first time a candidate needs it (the heaviest component of a group needs none), so a component
+/// that is never tested against a heavier one is never factored.
+fn merge_view<'a, C: Fn(usize) -> &'a [f64]>(
+    v: &MergeView<'a, C>,
+    threshold: f64,
+    work: &mut MergeWork,
+    out: &mut GaussianMixture,
+) -> Result<()> {
     if threshold.is_nan() || threshold < 0.0 {
         return Err(invalid(
             "merge_threshold",
             format!("must be >= 0, got {threshold}"),
         ));
     }
-    let d = mix.dim();
+    let d = v.d;
     let dd = d * d;
-    let n = mix.n_components();
+    let n = v.w.len();
     let MergeWork {
         linv,
+        factored,
         reach,
+        reach_c,
         order,
         keys,
         removed,
@@ -1362,53 +1469,35 @@ fn merge_into(
         mbar,
         pbar,
     } = work;
-    // one Cholesky factor (stored as L⁻¹) per component, and its reach bound
-    // `sqrt(U · min(tr P, max row sum))`; chunked, in place
-    linv.clear();
-    linv.resize(n * dd, 0.0);
-    reach.clear();
-    reach.resize(n, 0.0);
-    for_chunks2(linv, dd, reach, 1, n * dd * d, |first, lc, wc| {
-        let mut buf = [0.0; 64];
-        let mut heap = Vec::new();
-        let l = crate::small::scratch(&mut buf, &mut heap, dd);
-        for (k, (li, lm)) in lc.chunks_mut(dd).zip(wc.iter_mut()).enumerate() {
-            let i = first + k;
-            let p = mix.cov(i);
-            let mut bound = 0.0_f64;
-            let mut tr = 0.0;
-            for a in 0..d {
-                tr += p[a * d + a];
-                bound = bound.max((0..d).map(|b| p[a * d + b].abs()).sum());
-            }
-            l.copy_from_slice(p);
-            // const-size kernels for the usual state dimensions
-            let ok = match d {
-                6 => cholesky::<6>(l, d).map(|_| lower_inverse::<6>(l, d, li)),
-                4 => cholesky::<4>(l, d).map(|_| lower_inverse::<4>(l, d, li)),
-                2 => cholesky::<2>(l, d).map(|_| lower_inverse::<2>(l, d, li)),
-                _ => cholesky::<0>(l, d).map(|_| lower_inverse::<0>(l, d, li)),
-            };
-            ok.ok_or_else(|| Error::NotPositiveDefinite {
-                arg: "intensity.covs".into(),
-                index: i,
-            })?;
-            *lm = if threshold.is_finite() {
-                sqrt(threshold * bound.min(tr))
-            } else {
-                f64::INFINITY
-            };
+    // the reach bound `sqrt(U · min(tr P, max row sum))` of every covariance, then of every component
+    reach_c.clear();
+    reach_c.extend((0..v.n_cov).map(|c| {
+        let p = &(v.cov)(c)[..dd];
+        let mut bound = 0.0_f64;
+        let mut tr = 0.0;
+        for a in 0..d {
+            tr += p[a * d + a];
+            bound = bound.max((0..d).map(|b| p[a * d + b].abs()).sum());
         }
-        Ok(())
-    })?;
-    let wts = mix.weights();
+        if threshold.is_finite() {
+            sqrt(threshold * bound.min(tr))
+        } else {
+            f64::INFINITY
+        }
+    }));
+    reach.clear();
+    reach.extend((0..n).map(|k| reach_c[v.id(k)]));
+    linv.clear();
+    linv.resize(v.n_cov * dd, 0.0);
+    factored.clear();
+    factored.resize(v.n_cov, false);
     // heaviest first; ties in index order (the stable order, by an explicit tie-break)
-    heaviest_first(wts, keys, order);
+    heaviest_first(v.w, keys, order);
     removed.clear();
     removed.resize(n, false);
     let use_tree = n >= TREE_MERGE_MIN && threshold.is_finite();
     if use_tree {
-        tree.rebuild(mix.means(), d, reach);
+        tree.rebuild(v.m, d, reach);
     }
     mbar.clear();
     mbar.resize(d, 0.0);
@@ -1419,11 +1508,14 @@ fn merge_into(
     w_out.clear();
     m_out.clear();
     p_out.clear();
+    let mut lbuf = [0.0; 64];
+    let mut lheap = Vec::new();
+    let l = crate::small::scratch(&mut lbuf, &mut lheap, dd);
     for &jh in order.iter() {
         if removed[jh] {
             continue;
         }
-        let mj = mix.mean(jh);
+        let mj = &v.m[jh * d..(jh + 1) * d];
         cand.clear();
         if use_tree {
             tree.reaching(mj, cand, stack);
@@ -1432,18 +1524,40 @@ fn merge_into(
         }
         group.clear();
         for &i in cand.iter() {
+            if i == jh {
+                group.push(i);
+                continue;
+            }
+            let c = v.id(i);
+            let li = &mut linv[c * dd..(c + 1) * dd];
+            if !factored[c] {
+                l.copy_from_slice(&(v.cov)(c)[..dd]);
+                // const-size kernels for the usual state dimensions
+                let ok = match d {
+                    6 => cholesky::<6>(l, d).map(|_| lower_inverse::<6>(l, d, li)),
+                    4 => cholesky::<4>(l, d).map(|_| lower_inverse::<4>(l, d, li)),
+                    2 => cholesky::<2>(l, d).map(|_| lower_inverse::<2>(l, d, li)),
+                    _ => cholesky::<0>(l, d).map(|_| lower_inverse::<0>(l, d, li)),
+                };
+                ok.ok_or_else(|| Error::NotPositiveDefinite {
+                    arg: "intensity.covs".into(),
+                    index: i,
+                })?;
+                factored[c] = true;
+            }
+            let mi = &v.m[i * d..(i + 1) * d];
             let acc = match d {
-                6 => mahal2::<6>(mix.mean(i), mj, &linv[i * dd..(i + 1) * dd], d),
-                4 => mahal2::<4>(mix.mean(i), mj, &linv[i * dd..(i + 1) * dd], d),
-                2 => mahal2::<2>(mix.mean(i), mj, &linv[i * dd..(i + 1) * dd], d),
-                _ => mahal2::<0>(mix.mean(i), mj, &linv[i * dd..(i + 1) * dd], d),
+                6 => mahal2::<6>(mi, mj, li, d),
+                4 => mahal2::<4>(mi, mj, li, d),
+                2 => mahal2::<2>(mi, mj, li, d),
+                _ => mahal2::<0>(mi, mj, li, d),
             };
-            if acc <= threshold || i == jh {
+            if acc <= threshold {
                 group.push(i);
             }
         }
         group.sort_unstable();
-        let wsum = merge_group(d, group, wts, mix.means(), mix.covs(), mbar, pbar);
+        let wsum = merge_group(d, group, v.w, v.m, |k| (v.cov)(v.id(k)), mbar, pbar);
         for &i in group.iter() {
             removed[i] = true;
             if use_tree {
@@ -1663,7 +1777,7 @@ impl GmPhdFilter {
     /// Update with `z` (M·dz); with `reduce`, prune (fused), merge and cap.
     pub fn update(&mut self, z: &[f64], clutter: Clutter<'_>, reduce: bool) -> Result<()> {
         let w = &mut self.work;
-        let pruned = update_into(
+        let pruned = update_terms(
             &self.intensity,
             &self.model,
             z,
@@ -1671,10 +1785,27 @@ impl GmPhdFilter {
             reduce.then_some(self.prune_threshold),
             self.gamma,
             &mut w.update,
-            &mut w.a,
         )?;
         if reduce {
-            merge_into(&w.a, self.merge_threshold, &mut w.merge, &mut w.b)?;
+            // merge straight from the update's terms: no covariance copied
+            let (pred, up) = (&self.intensity, &w.update);
+            let (j, dd) = (pred.n_components(), pred.dim() * pred.dim());
+            let pp = pred.covs();
+            let view = MergeView {
+                d: pred.dim(),
+                w: &up.w,
+                m: &up.mean,
+                cid: Some(&up.cid),
+                n_cov: 2 * j,
+                cov: |c: usize| {
+                    if c < j {
+                        &pp[c * dd..(c + 1) * dd]
+                    } else {
+                        up.prep.post(c - j)
+                    }
+                },
+            };
+            merge_view(&view, self.merge_threshold, &mut w.merge, &mut w.b)?;
             let dropped = if w.b.n_components() > self.max_components {
                 cap_into(
                     &w.b,
@@ -1688,6 +1819,7 @@ impl GmPhdFilter {
             };
             self.pruned_weight = pruned + dropped;
         } else {
+            materialize(&self.intensity, &w.update, &mut w.a);
             core::mem::swap(&mut self.intensity, &mut w.a);
         }
         Ok(())
@@ -1816,6 +1948,56 @@ mod tests {
             assert!(a.pairs.len() > n / 2);
         }
         assert!(tree.intensity.n_components() > n);
+    }
+
+    #[test]
+    fn filter_scan_equals_the_free_functions() {
+        // the filter's fused update → merge (covariances by id, factors on demand) and its
+        // reused buffers give exactly update, merge and cap done one after the other
+        let model = cv_model(true);
+        let n = 150;
+        let w: Vec<f64> = (0..n)
+            .map(|i| 0.3 + 0.5 * ((i * 7 % 11) as f64 / 11.0))
+            .collect();
+        let means: Vec<f64> = (0..n)
+            .flat_map(|i| [(i / 2) as f64 * 2.5 + 0.1 * (i % 2) as f64, 0.2])
+            .collect();
+        let covs: Vec<f64> = (0..n).flat_map(|i| eye(2, 0.5 + (i % 3) as f64)).collect();
+        let prior = GaussianMixture::new(2, w, means, covs).unwrap();
+        let mut filt = GmPhdFilter::new(model.clone(), 1e-5, 4.0, 60, Some(0.999), None).unwrap();
+        for scan in 0..3 {
+            let z: Vec<f64> = (0..90)
+                .map(|l| l as f64 * 2.1 + 0.3 * scan as f64)
+                .collect();
+            filt.set_intensity(prior.clone()).unwrap();
+            filt.update(&z, Clutter::Constant(1e-3), true).unwrap();
+            let opts = UpdateOptions {
+                gate_probability: Some(0.999),
+                prune_threshold: Some(1e-5),
+            };
+            let up = update(&prior, &model, &z, Clutter::Constant(1e-3), opts).unwrap();
+            let merged = merge(&up.intensity, 4.0).unwrap();
+            assert!(merged.n_components() < up.intensity.n_components());
+            let (capped, dropped) = cap(&merged, 60);
+            assert!(dropped > 0.0);
+            assert_eq!(filt.intensity(), &capped);
+            assert_eq!(filt.pruned_weight(), up.pruned_weight + dropped);
+            // without reduction: the materialized update
+            filt.set_intensity(prior.clone()).unwrap();
+            filt.update(&z, Clutter::Constant(1e-3), false).unwrap();
+            let plain = update(
+                &prior,
+                &model,
+                &z,
+                Clutter::Constant(1e-3),
+                UpdateOptions {
+                    gate_probability: Some(0.999),
+                    prune_threshold: None,
+                },
+            )
+            .unwrap();
+            assert_eq!(filt.intensity(), &plain.intensity);
+        }
     }
 
     #[test]

@@ -597,7 +597,7 @@ impl FixedPhd {
                 &self.group[..ng],
                 &self.ww,
                 &self.wm,
-                &self.wp,
+                |i| &self.wp[i * dd..(i + 1) * dd],
                 &mut self.mm[nm * d..(nm + 1) * d],
                 &mut self.mp[nm * dd..(nm + 1) * dd],
             );
