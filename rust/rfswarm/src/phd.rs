@@ -453,9 +453,8 @@ fn predict_into(
     *dim = dx;
     w.clear();
     w.extend_from_slice(model.birth.weights());
-    m.clear();
+    // every entry is written below: resizing keeps old values instead of zero-filling
     m.resize(total * dx, 0.0);
-    p.clear();
     p.resize(total * dd, 0.0);
     m[..nb * dx].copy_from_slice(model.birth.means());
     p[..nb * dd].copy_from_slice(model.birth.covs());
@@ -704,9 +703,8 @@ fn prepare_dims<const DX: usize, const DZ: usize>(
     prep.dx = dx;
     prep.dz = dz;
     let (hot, cold) = (&mut prep.hot, &mut prep.cold);
-    hot.clear();
+    // every record is written below (no zero fill first)
     hot.resize(j * hl, 0.0);
-    cold.clear();
     cold.resize(j * cl, 0.0);
     let (pw, pm, pp) = (pred.weights(), pred.means(), pred.covs());
     let pd = model.p_detection;
@@ -1008,7 +1006,7 @@ impl PairSet {
         }
         self.cursor.clear();
         self.cursor.extend_from_slice(&self.start[..m]);
-        self.pairs.clear();
+        // every slot is written below
         self.pairs.resize(self.flat.len(), (0, 0.0));
         for &(l, i, lw) in &self.flat {
             let c = &mut self.cursor[l as usize];
@@ -1487,7 +1485,7 @@ fn merge_view<'a, C: Fn(usize) -> &'a [f64]>(
     }));
     reach.clear();
     reach.extend((0..n).map(|k| reach_c[v.id(k)]));
-    linv.clear();
+    // read only once written (`factored`): no zero fill
     linv.resize(v.n_cov * dd, 0.0);
     factored.clear();
     factored.resize(v.n_cov, false);
