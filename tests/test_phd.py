@@ -51,7 +51,9 @@ def psd_matrices(draw, d):
     """A symmetric PSD matrix s B B^T with B (d, r), r in 0..d: often singular (the textbook
     piecewise-constant-acceleration Q is rank deficient); exactly symmetric."""
     r = draw(st.integers(0, d))
-    B = draw(hnp.arrays(np.float64, (d, r), elements=_unit))
+    # factor entries are 0 or at least 1e-6 in magnitude: a tiny entry (hypothesis likes 1e-200)
+    # underflows in B Bᵀ and makes the "PSD" matrix genuinely indefinite (e.g. b₂² → 0 but b₁b₂ ≠ 0)
+    B = draw(hnp.arrays(np.float64, (d, r), elements=_unit.map(lambda x: x if abs(x) >= 1e-6 else 0.0)))
     s = draw(finite_floats(0.01, 1.0))
     Q = s * (B @ B.T)
     return 0.5 * (Q + Q.T)
