@@ -898,8 +898,8 @@ fn finalize(pairs: &mut [(u32, f64)], kappa: f64, prune: Option<f64>) -> (usize,
 }
 
 /// The detection pairs of one update grouped by measurement: measurement l's pairs are
-/// `pairs[start[l]..start[l + 1]]` as (component, log numerator — after [`PairSet::finalize`],
-/// weight), components ascending, and `dropped[l]` is its pruned weight. The other fields are
+/// `pairs[start[l]..start[l + 1]]` as (component, weight), components ascending, and `dropped[l]`
+/// is its pruned weight. The other fields are
 /// scratch kept between scans.
 #[derive(Debug, Clone, Default)]
 struct PairSet {
@@ -916,12 +916,22 @@ struct PairSet {
 
 impl PairSet {
     /// All pairs inside the gate, measurement by measurement (every component tested).
-    fn gather_plain<const DZ: usize>(&mut self, prep: &Prepared, z: &[f64], gamma: f64) {
+    fn gather_plain<const DZ: usize>(
+        &mut self,
+        prep: &Prepared,
+        z: &[f64],
+        gamma: f64,
+        kappa: &(dyn Fn(usize) -> f64 + Sync),
+        prune: Option<f64>,
+    ) {
         let dz = dsz::<DZ>(prep.dz);
         let j = prep.n();
         let m = z.len() / dz;
         let hl = Prepared::hot_len(dz);
-        let scan = |l: usize, out: &mut Vec<(u32, f64)>| {
+        // one measurement's pairs appended to `out` and finalized there while they are in cache
+        // (without a gate there are J·M of them, far more than are kept)
+        let scan = |l: usize, out: &mut Vec<(u32, f64)>| -> f64 {
+            let s = out.len();
             let zl = &z[l * dz..(l + 1) * dz];
             for (i, rec) in prep.hot.chunks_exact(hl).enumerate() {
                 let d2 = mahal2::<DZ>(zl, &rec[..dz], &rec[dz..dz + dz * dz], dz);
@@ -929,32 +939,45 @@ impl PairSet {
                     out.push((i as u32, rec[dz + dz * dz] - 0.5 * d2));
                 }
             }
+            let (kept, dropped) = finalize(&mut out[s..], kappa(l), prune);
+            out.truncate(s + kept);
+            dropped
         };
         self.start.clear();
         self.start.push(0);
         self.pairs.clear();
+        self.dropped.clear();
         if m * j * 16 >= PAR_MIN_ALL {
             // in parallel (when enabled) over measurements, concatenated in order
-            let per: Vec<Vec<(u32, f64)>> = par_map(m, m * j * 16, |l| {
+            let per: Vec<(Vec<(u32, f64)>, f64)> = par_map(m, m * j * 16, |l| {
                 let mut out = Vec::new();
-                scan(l, &mut out);
-                out
+                let d = scan(l, &mut out);
+                (out, d)
             });
-            for list in per {
+            for (list, d) in per {
                 self.pairs.extend_from_slice(&list);
                 self.start.push(self.pairs.len());
+                self.dropped.push(d);
             }
         } else {
             for l in 0..m {
-                scan(l, &mut self.pairs);
+                let d = scan(l, &mut self.pairs);
                 self.start.push(self.pairs.len());
+                self.dropped.push(d);
             }
         }
     }
 
     /// The same pairs, found per component by a k-d tree over the measurements, then grouped by
     /// measurement with a stable counting sort (so each measurement's components stay ascending).
-    fn gather_tree<const DZ: usize>(&mut self, prep: &Prepared, z: &[f64], gamma: f64) {
+    fn gather_tree<const DZ: usize>(
+        &mut self,
+        prep: &Prepared,
+        z: &[f64],
+        gamma: f64,
+        kappa: &(dyn Fn(usize) -> f64 + Sync),
+        prune: Option<f64>,
+    ) {
         let dz = dsz::<DZ>(prep.dz);
         let j = prep.n();
         let m = z.len() / dz;
@@ -1013,6 +1036,7 @@ impl PairSet {
             self.pairs[*c] = (i, lw);
             *c += 1;
         }
+        self.finalize(kappa, prune);
     }
 
     /// Normalize every measurement's pairs (and prune them, fused) and compact the survivors.
@@ -1231,17 +1255,17 @@ fn update_terms(
         Clutter::Constant(k) => k,
         Clutter::PerMeasurement(k) => k[l],
     };
+    let pr = prune_threshold;
     match (dz, use_tree) {
-        (1, false) => pairs.gather_plain::<1>(prep, z, gamma),
-        (2, false) => pairs.gather_plain::<2>(prep, z, gamma),
-        (3, false) => pairs.gather_plain::<3>(prep, z, gamma),
-        (_, false) => pairs.gather_plain::<0>(prep, z, gamma),
-        (1, true) => pairs.gather_tree::<1>(prep, z, gamma),
-        (2, true) => pairs.gather_tree::<2>(prep, z, gamma),
-        (3, true) => pairs.gather_tree::<3>(prep, z, gamma),
-        (_, true) => pairs.gather_tree::<0>(prep, z, gamma),
+        (1, false) => pairs.gather_plain::<1>(prep, z, gamma, &kappa, pr),
+        (2, false) => pairs.gather_plain::<2>(prep, z, gamma, &kappa, pr),
+        (3, false) => pairs.gather_plain::<3>(prep, z, gamma, &kappa, pr),
+        (_, false) => pairs.gather_plain::<0>(prep, z, gamma, &kappa, pr),
+        (1, true) => pairs.gather_tree::<1>(prep, z, gamma, &kappa, pr),
+        (2, true) => pairs.gather_tree::<2>(prep, z, gamma, &kappa, pr),
+        (3, true) => pairs.gather_tree::<3>(prep, z, gamma, &kappa, pr),
+        (_, true) => pairs.gather_tree::<0>(prep, z, gamma, &kappa, pr),
     }
-    pairs.finalize(&kappa, prune_threshold);
     let mut pruned_weight = 0.0;
     // missed detections
     let q = 1.0 - model.p_detection;
@@ -1935,10 +1959,8 @@ mod tests {
         let mut b = PairSet::default();
         for pr in [None, Some(1e-5), None] {
             let mut a = PairSet::default();
-            a.gather_plain::<1>(&prep, &z, gamma);
-            a.finalize(&kappa, pr);
-            b.gather_tree::<1>(&prep, &z, gamma);
-            b.finalize(&kappa, pr);
+            a.gather_plain::<1>(&prep, &z, gamma, &kappa, pr);
+            b.gather_tree::<1>(&prep, &z, gamma, &kappa, pr);
             assert_eq!(
                 (&a.start, &a.pairs, &a.dropped),
                 (&b.start, &b.pairs, &b.dropped)
