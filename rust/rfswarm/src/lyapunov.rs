@@ -123,16 +123,19 @@ fn check_shape(arg: &str, a: MatRef<'_, f64>, r: usize, c: usize) -> Result<()> 
 
 /// Inverse by LU with partial pivoting; refuses a numerically singular matrix.
 pub(crate) fn inverse(a: MatRef<'_, f64>, what: &str) -> Result<Mat<f64>> {
+    Ok(inverse_norms(a, a.fro(), what)?.0)
+}
+
+/// [`inverse`] given `‖a‖_F`; also returns `‖a⁻¹‖_F`. (The norm is finite exactly when every
+/// entry is: [`Fro`] rescales instead of overflowing.)
+fn inverse_norms(a: MatRef<'_, f64>, norm_a: f64, what: &str) -> Result<(Mat<f64>, f64)> {
     let n = a.nrows();
-    let lu = a.partial_piv_lu();
-    let inv = lu.inverse();
-    let norm_a = a.fro();
+    let inv = a.partial_piv_lu().inverse();
     let norm_i = inv.fro();
-    let finite = (0..n).all(|j| (0..n).all(|i| inv[(i, j)].is_finite()));
-    if !finite || norm_a * norm_i > 1e15 * (n as f64) {
+    if !norm_i.is_finite() || norm_a * norm_i > 1e15 * (n as f64) {
         return Err(Error::Singular { what: what.into() });
     }
-    Ok(inv)
+    Ok((inv, norm_i))
 }
 
 fn sym(a: &Mat<f64>) -> Mat<f64> {
@@ -239,7 +242,69 @@ fn sign_sylvester_multi(
     }
 }
 
+/// `x ← (c·x + y/c)/2` in place, column by column; returns `(‖x_new − x_old‖_F², ‖x_new‖_F²)`
+/// (the relative change of the sign iteration without a temporary).
+fn average_in_place(x: &mut Mat<f64>, y: MatRef<'_, f64>, c: f64) -> (f64, f64) {
+    let (h, hi) = (0.5 * c, 0.5 / c);
+    let (mut dd, mut nn) = ([0.0_f64; 4], [0.0_f64; 4]);
+    let mut step = |xv: &mut f64, yv: f64, k: usize| {
+        let v = h * *xv + hi * yv;
+        let e = v - *xv;
+        dd[k] += e * e;
+        nn[k] += v * v;
+        *xv = v;
+    };
+    for j in 0..x.ncols() {
+        let xc = x.col_as_slice_mut(j);
+        let yc = y.col(j);
+        match yc.try_as_col_major() {
+            Some(yc) => {
+                let mut xs = xc.chunks_exact_mut(4);
+                let mut ys = yc.as_slice().chunks_exact(4);
+                for (xq, yq) in (&mut xs).zip(&mut ys) {
+                    for k in 0..4 {
+                        step(&mut xq[k], yq[k], k);
+                    }
+                }
+                for (xv, &yv) in xs.into_remainder().iter_mut().zip(ys.remainder()) {
+                    step(xv, yv, 0);
+                }
+            }
+            None => {
+                for (k, xv) in xc.iter_mut().enumerate() {
+                    step(xv, yc[k], k % 4);
+                }
+            }
+        }
+    }
+    (dd.iter().sum(), nn.iter().sum())
+}
+
+/// `c ← (s·c + (1/s)·l c r)/2` in place, `t` scratch of c's shape (two products, no other
+/// temporary): the right-hand-side update of the sign iteration.
+fn congruence_step(
+    c: &mut Mat<f64>,
+    l: MatRef<'_, f64>,
+    r: MatRef<'_, f64>,
+    s: f64,
+    t: &mut Mat<f64>,
+) {
+    use faer::linalg::matmul::matmul;
+    use faer::{Accum, Par};
+    matmul(t.as_mut(), Accum::Replace, l, c.as_ref(), 1.0, Par::Seq);
+    for j in 0..c.ncols() {
+        for v in c.col_as_slice_mut(j) {
+            *v *= 0.5 * s;
+        }
+    }
+    matmul(c.as_mut(), Accum::Add, t.as_ref(), r, 0.5 / s, Par::Seq);
+}
+
 /// The sign iteration; returns the solutions and the common half-plane of the spectra (None if mixed).
+///
+/// All updates run in place on preallocated iterates (one inverse per step is the only
+/// allocation; with `b = aᵀ` the transposed inverse is a view, not a copy): at n = 72 the
+/// temporaries of the operator form had cost as much as the inverse and the products together.
 fn sign_core(
     a: MatRef<'_, f64>,
     b: MatRef<'_, f64>,
@@ -248,38 +313,50 @@ fn sign_core(
     method: &str,
 ) -> Result<(Vec<Mat<f64>>, Option<Half>)> {
     let mut ak = a.to_owned();
-    let mut bk = b.to_owned();
+    let mut bk = if b_is_at {
+        Mat::zeros(0, 0)
+    } else {
+        b.to_owned()
+    };
     let mut cs: Vec<Mat<f64>> = qs.iter().map(|q| -q.to_owned()).collect();
+    let mut t = Mat::<f64>::zeros(a.nrows(), b.nrows());
     let mut sched = SignSchedule::new();
+    let (mut na, mut nb) = (ak.fro(), if b_is_at { 0.0 } else { bk.fro() });
     for it in 0..MAX_ITER {
-        let ai = inverse(
+        let (ai, nai) = inverse_norms(
             ak.as_ref(),
+            na,
             "a (matrix sign iteration): eigenvalue on or near the imaginary axis",
         )?;
-        let bi = if b_is_at {
-            ai.transpose().to_owned()
+        let (bi_own, nbi) = if b_is_at {
+            (None, nai)
         } else {
-            inverse(
+            let (m, nm) = inverse_norms(
                 bk.as_ref(),
+                nb,
                 "b (matrix sign iteration): eigenvalue on or near the imaginary axis",
-            )?
+            )?;
+            (Some(m), nm)
         };
-        let num = ai.fro() + if b_is_at { ai.fro() } else { bi.fro() };
-        let den = ak.fro() + if b_is_at { ak.fro() } else { bk.fro() };
+        let bi = match &bi_own {
+            Some(m) => m.as_ref(),
+            None => ai.transpose(),
+        };
+        let num = nai + nbi;
+        let den = na + if b_is_at { na } else { nb };
         let c = sched.factor(num, den);
-        let an = (&ak * c + &ai * (1.0 / c)) * 0.5;
-        let bn = if b_is_at {
-            an.transpose().to_owned()
-        } else {
-            (&bk * c + &bi * (1.0 / c)) * 0.5
-        };
         for ck in cs.iter_mut() {
-            let t = &ai * &*ck * &bi;
-            *ck = (&*ck * c + t * (1.0 / c)) * 0.5;
+            congruence_step(ck, ai.as_ref(), bi, c, &mut t);
         }
-        let ch = rel_change(&an, &ak).max(if b_is_at { 0.0 } else { rel_change(&bn, &bk) });
-        ak = an;
-        bk = bn;
+        let (da, sa) = average_in_place(&mut ak, ai.as_ref(), c);
+        na = crate::math::sqrt(sa);
+        let mut ch = crate::math::sqrt(da) / na.max(f64::MIN_POSITIVE);
+        if !b_is_at {
+            // (with b = aᵀ, bₖ = aₖᵀ throughout and is never formed)
+            let (db, sb) = average_in_place(&mut bk, bi, c);
+            nb = crate::math::sqrt(sb);
+            ch = ch.max(crate::math::sqrt(db) / nb.max(f64::MIN_POSITIVE));
+        }
         if sched.advance(ch, it, method)? {
             break;
         }
@@ -365,25 +442,45 @@ fn smith(
     qs: &[MatRef<'_, f64>],
     ps: &[MatRef<'_, f64>],
 ) -> Result<Option<SmithOut>> {
+    use faer::linalg::matmul::matmul;
+    use faer::{Accum, Par};
+    let n = a.nrows();
     let mut ak = a.to_owned();
     let mut xs: Vec<Mat<f64>> = qs.iter().map(|q| q.to_owned()).collect();
     let mut ys: Vec<Mat<f64>> = ps.iter().map(|p| p.to_owned()).collect();
+    // scratch, allocated once: a product, the increment, the next square
+    let (mut t, mut inc, mut sq) = (Mat::zeros(n, n), Mat::zeros(n, n), Mat::zeros(n, n));
+    // x ← x + inc with inc = l x r; returns (‖inc‖_F, ‖x_new‖_F)
+    let mut step = |x: &mut Mat<f64>, l: MatRef<'_, f64>, r: MatRef<'_, f64>| -> (f64, f64) {
+        matmul(t.as_mut(), Accum::Replace, l, x.as_ref(), 1.0, Par::Seq);
+        matmul(inc.as_mut(), Accum::Replace, t.as_ref(), r, 1.0, Par::Seq);
+        let ni = inc.fro();
+        for j in 0..n {
+            for (xv, &iv) in x.col_as_slice_mut(j).iter_mut().zip(inc.col_as_slice(j)) {
+                *xv += iv;
+            }
+        }
+        (ni, x.fro())
+    };
     // (a lower-triangle-only second product for symmetric right-hand sides measured no faster
     // at n = 72: faer's triangular product is not cheaper than the full one at that size)
+    // the norms of the iterates, carried from step to step
+    let mut nxs: Vec<f64> = xs.iter().chain(ys.iter()).map(|x| x.fro()).collect();
     for _ in 0..MAX_ITER {
         let mut small = true;
-        for x in xs.iter_mut() {
-            let inc = &ak * &*x * ak.transpose();
-            small &= inc.fro() <= 1e-17 * x.fro().max(f64::MIN_POSITIVE);
-            *x += inc;
-        }
-        for y in ys.iter_mut() {
-            let inc = ak.transpose() * &*y * &ak;
-            small &= inc.fro() <= 1e-17 * y.fro().max(f64::MIN_POSITIVE);
-            *y += inc;
+        let mut finite = true;
+        let nq = xs.len();
+        for (k, x) in xs.iter_mut().chain(ys.iter_mut()).enumerate() {
+            let (ni, nx) = if k < nq {
+                step(x, ak.as_ref(), ak.transpose())
+            } else {
+                step(x, ak.transpose(), ak.as_ref())
+            };
+            small &= ni <= 1e-17 * nxs[k].max(f64::MIN_POSITIVE);
+            finite &= nx.is_finite();
+            nxs[k] = nx;
         }
         let na = ak.fro();
-        let finite = xs.iter().chain(ys.iter()).all(|x| x.fro().is_finite());
         if !finite {
             return Ok(None);
         }
@@ -393,7 +490,15 @@ fn smith(
         if !na.is_finite() || na > 1e100 {
             return Ok(None);
         }
-        ak = &ak * &ak;
+        matmul(
+            sq.as_mut(),
+            Accum::Replace,
+            ak.as_ref(),
+            ak.as_ref(),
+            1.0,
+            Par::Seq,
+        );
+        core::mem::swap(&mut ak, &mut sq);
     }
     Ok(None)
 }
@@ -468,30 +573,28 @@ pub fn gramians_continuous(
     qp: MatRef<'_, f64>,
     ql: MatRef<'_, f64>,
 ) -> Result<(Mat<f64>, Mat<f64>)> {
-    let n = acl.nrows();
-    // L: acl L + L aclᵀ = −ql.  P: aclᵀ P + P acl = −qp ⇔ (a = aclᵀ). Transposing the P equation
-    // gives P aclᵀ... so solve P via the iteration on acl with the transposed products.
-    let mqp = -qp.to_owned();
-    let mql = -ql.to_owned();
-    // the sign iteration on acl: C_{k+1} = ½(c C + c⁻¹ A⁻¹ C A⁻ᵀ) solves acl X + X aclᵀ = rhs;
-    // for P we need aclᵀ X + X acl = rhs, i.e. the same iteration with A⁻ᵀ C A⁻¹.
+    // L: acl L + L aclᵀ = −ql.  P: aclᵀ P + P acl = −qp.
+    // The sign iteration on acl: C_{k+1} = ½(c C + c⁻¹ A⁻¹ C A⁻ᵀ) solves acl X + X aclᵀ = rhs
+    // (C₀ = −rhs); for P, aclᵀ X + X acl = rhs, the same iteration with A⁻ᵀ C A⁻¹ — one inverse
+    // per step serves both (in place, as in `sign_core`).
     let mut ak = acl.to_owned();
-    let mut cl = -mql; // C0 = −rhs
-    let mut cp = -mqp;
+    let mut cl = ql.to_owned();
+    let mut cp = qp.to_owned();
+    let mut t = Mat::<f64>::zeros(acl.nrows(), acl.nrows());
     let mut sched = SignSchedule::new();
+    let mut na = ak.fro();
     for it in 0..MAX_ITER {
-        let ai = inverse(
+        let (ai, nai) = inverse_norms(
             ak.as_ref(),
+            na,
             "closed loop (not stable: eigenvalue on or near the imaginary axis)",
         )?;
-        let c = sched.factor(ai.fro(), ak.fro());
-        let an = (&ak * c + &ai * (1.0 / c)) * 0.5;
-        let tl = &ai * &cl * ai.transpose();
-        cl = (&cl * c + tl * (1.0 / c)) * 0.5;
-        let tp = ai.transpose() * &cp * &ai;
-        cp = (&cp * c + tp * (1.0 / c)) * 0.5;
-        let ch = rel_change(&an, &ak);
-        ak = an;
+        let c = sched.factor(nai, na);
+        congruence_step(&mut cl, ai.as_ref(), ai.transpose(), c, &mut t);
+        congruence_step(&mut cp, ai.transpose(), ai.as_ref(), c, &mut t);
+        let (da, sa) = average_in_place(&mut ak, ai.as_ref(), c);
+        na = crate::math::sqrt(sa);
+        let ch = crate::math::sqrt(da) / na.max(f64::MIN_POSITIVE);
         if sched.advance(ch, it, "gramians_continuous")? {
             break;
         }
@@ -502,7 +605,6 @@ pub fn gramians_continuous(
             margin: spectral_abscissa(acl).unwrap_or(f64::NAN),
         });
     }
-    let _ = n;
     Ok((sym(&(cp * 0.5)), sym(&(cl * 0.5))))
 }
 
