@@ -249,6 +249,15 @@ def test_gamma_zero_is_lqr(time, data):
 # ----------------------------------------------------------------------------------------------
 
 
+def lyapunov_condition(Acl, time):
+    """2-norm condition number of the Lyapunov operator X ↦ Aᵀ X + X A (continuous) or
+    Aᵀ X A − X (discrete), from its n² × n² Kronecker matrix (the test problems have n ≤ 10)."""
+    n = Acl.shape[0]
+    I = np.eye(n)
+    K = np.kron(I, Acl.T) + np.kron(Acl.T, I) if time == "continuous" else np.kron(Acl.T, Acl.T) - np.eye(n * n)
+    return float(np.linalg.cond(K))
+
+
 def stabilizing_perturbation(A, B, F_c, time, rng):
     """F_c + δ, δ random, shrunk until the closed loop is still stable (so ∇J ≠ 0)."""
     D = rng.standard_normal(F_c.shape)
@@ -272,9 +281,17 @@ def test_lqr_cost_value_and_gradient(time, data):
     J2, grad = rfswarm.lqr_cost(A, B, Q, R, F, B2=B2, time=time, gradient=True)
     J_ref, grad_ref = lqr_cost_ref(A, B, Q, R, F, B2=B2, time=time)
     assert isinstance(J, float) and J == J2, desc
-    assert abs(J - J_ref) <= 1e-10 * J_ref, f"{desc}: J {J} vs {J_ref}"
+    # Two backward-stable solvers agree only to about ε·κ, κ the condition number of the closed
+    # loop's Lyapunov operator; random gains sometimes give κ ~ 10¹² (continuous n = 9, m = 1,
+    # seed 3 with rng seed 0: κ = 5·10¹², and SciPy's own J is 7·10⁻⁷ from the 40-digit value), where
+    # a fixed 1e-10 would demand more than double precision holds. 1e-10 stays the bound whenever
+    # ε·κ is below it.
+    kappa = lyapunov_condition(A - B @ F, time)
+    rtol = 1e-10 + 10 * EPS * kappa
+    assert abs(J - J_ref) <= rtol * J_ref, f"{desc}: J {J} vs {J_ref} (κ = {kappa:.1e})"
     gn = np.linalg.norm(grad_ref)
-    assert np.linalg.norm(grad - grad_ref) <= 1e-8 * gn + 1e-12 * J_ref, f"{desc}: ∇J vs reference"
+    assert np.linalg.norm(grad - grad_ref) <= (1e-8 + 10 * EPS * kappa) * gn + rtol * 1e-2 * J_ref, (
+        f"{desc}: ∇J vs reference (κ = {kappa:.1e})")
 
     # central differences, entry by entry: error ≲ h² J''' + ε J / h (per evaluation, amplified by
     # the conditioning of the Lyapunov solves); h = 1e-6 max(1, |F|_max) balances the two.
