@@ -416,6 +416,7 @@ pub fn self_inner(g: &GaussianMixture) -> Result<SelfInner> {
     let mut lnn = Vec::new();
     let mut diff = vec![0.0; d];
     let mut s = vec![0.0; d];
+    let lnw: Vec<f64> = g.weights().iter().map(|&w| ln(w)).collect();
     for i in 0..jg {
         for j in i..jg {
             if !g_eq || inv.is_empty() {
@@ -428,7 +429,7 @@ pub fn self_inner(g: &GaussianMixture) -> Result<SelfInner> {
             }
             matvec::<0>(&inv, &diff, &mut s, d);
             let q = dot::<0>(&s, &diff, d);
-            let lw = ln(g.weights()[i]) + ln(g.weights()[j]) + lnn[0] - 0.5 * q;
+            let lw = lnw[i] + lnw[j] + lnn[0] - 0.5 * q;
             terms.push(if i == j {
                 lw
             } else {
@@ -436,9 +437,23 @@ pub fn self_inner(g: &GaussianMixture) -> Result<SelfInner> {
             });
         }
     }
+    // one vectorized exponential per pair for both the value and its logarithm:
+    // Σ eᵗ = eᵐ Σ eᵗ⁻ᵐ with m the largest term (a problem builds this for each of its T + 1 stages)
+    let m = terms.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b));
+    if m == f64::NEG_INFINITY {
+        return Ok(SelfInner {
+            value: 0.0,
+            log: f64::NEG_INFINITY,
+        });
+    }
+    for t in terms.iter_mut() {
+        *t -= m;
+    }
+    exp_in_place(&mut terms);
+    let sum: f64 = terms.iter().sum();
     Ok(SelfInner {
-        value: terms.iter().map(|t| exp(*t)).sum(),
-        log: log_sum_exp(&terms),
+        value: exp(m) * sum,
+        log: m + ln(sum),
     })
 }
 
@@ -464,6 +479,8 @@ pub struct RfsCost {
     /// block needs (empty unless shared)
     g_rec: Vec<f64>,
     ff: PairFactors,
+    /// `N(0; 0, S_ff)` when the f–f factor is shared: every row's own term, exponentiated once
+    ff_norm0: f64,
     fg: PairFactors,
     /// Σ_ij w_gi w_gj N(m_gi; m_gj, P_gi+P_gj): independent of f
     gg_value: f64,
@@ -618,6 +635,11 @@ impl RfsCost {
             g_center,
             g_t,
             g_rec,
+            ff_norm0: if ff.shared && !ff.lognorm.is_empty() {
+                exp(ff.lognorm[0])
+            } else {
+                0.0
+            },
             ff,
             fg,
             gg_value,
@@ -979,7 +1001,7 @@ impl RfsCost {
         let rank1 = &mut sc.rank1[..dd];
         rank1.fill(0.0);
         let (inv_ff, ln_ff) = self.ff.get(0, dd);
-        let mut value = lam * wi * wi * exp(ln_ff);
+        let mut value = lam * wi * wi * self.ff_norm0;
         let mut c_ff = 0.0;
 
         // ---- f–f pairs (i, j), j ≠ i (absent when λ = 0) ----
