@@ -305,6 +305,59 @@ fn sum_sq<const K: usize>(k: usize, e: impl Fn(usize) -> f64) -> f64 {
 mod tests {
     use super::*;
 
+    #[test]
+    fn a_rebuilt_tree_answers_like_a_new_one() {
+        // one tree reused over point sets of varying sizes (with removals in between), as a
+        // filter does every scan: no stale removal flag, reach or box may leak into the next set
+        let mut s = 3u64;
+        let mut t = KdTree::default();
+        let (mut out, mut st) = (Vec::new(), Vec::new());
+        for &n in &[300usize, 40, 0, 1, 17, 500] {
+            let k = 3;
+            let pts: Vec<f64> = (0..n * k).map(|_| lcg(&mut s) * 20.0 - 10.0).collect();
+            let reach: Vec<f64> = (0..n).map(|_| lcg(&mut s) * 2.0).collect();
+            t.rebuild(&pts, k, &reach);
+            let mut fresh = KdTree::new(&pts, k, &reach);
+            for trial in 0..30 {
+                let q: Vec<f64> = (0..k).map(|_| lcg(&mut s) * 20.0 - 10.0).collect();
+                let rad = lcg(&mut s) * 4.0;
+                {
+                    let (a, b) = (&t, &fresh);
+                    let mut x = Vec::new();
+                    out.clear();
+                    a.within(&q, rad, &mut out, &mut st);
+                    b.within(&q, rad, &mut x, &mut st);
+                    out.sort_unstable();
+                    x.sort_unstable();
+                    assert_eq!(out, x);
+                    out.clear();
+                    x.clear();
+                    a.reaching(&q, &mut out, &mut st);
+                    b.reaching(&q, &mut x, &mut st);
+                    out.sort_unstable();
+                    x.sort_unstable();
+                    assert_eq!(out, x);
+                }
+                if trial % 4 == 0 && n > 0 {
+                    let p = (lcg(&mut s) * n as f64) as usize % n;
+                    t.remove(p);
+                    fresh.remove(p);
+                }
+            }
+            // after the removals, the answers are the brute-force ones over the live points
+            let q = [0.0, 0.0, 0.0];
+            out.clear();
+            t.within(&q, 5.0, &mut out, &mut st);
+            out.sort_unstable();
+            let want: Vec<usize> = (0..n)
+                .filter(|&p| {
+                    !t.removed[p] && (0..k).map(|a| pts[p * k + a].powi(2)).sum::<f64>() <= 25.0
+                })
+                .collect();
+            assert_eq!(out, want);
+        }
+    }
+
     fn lcg(seed: &mut u64) -> f64 {
         *seed = seed
             .wrapping_mul(6364136223846793005)
