@@ -304,7 +304,7 @@ fn congruence_step(
 ///
 /// All updates run in place on preallocated iterates (one inverse per step is the only
 /// allocation; with `b = aᵀ` the transposed inverse is a view, not a copy): at n = 72 the
-/// temporaries of the operator form had cost as much as the inverse and the products together.
+/// temporaries of the operator form had cost a third of the solve (1.11 → 0.77 ms, 7 steps).
 fn sign_core(
     a: MatRef<'_, f64>,
     b: MatRef<'_, f64>,
