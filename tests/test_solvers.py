@@ -26,7 +26,7 @@ import re
 import numpy as np
 import pytest
 import scipy.linalg as sla
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 import rfswarm
@@ -614,6 +614,95 @@ def test_singular_equations_are_refused(seed):
     solved_or_refused(rfswarm.solve_continuous_lyapunov, lyap_residual, (a, q), "λ1 + λ2 = 0")
     a, b = _hide(rng, [1.0, -2.0]), _hide(rng, [-1.0, 3.0, 4.0])
     solved_or_refused(rfswarm.solve_sylvester, sylvester_residual, (a, b, rng.standard_normal((2, 3))), "λ(a) ∩ λ(−b)")
+
+
+# ----------------------------------------------------------------------------------------------
+# general spectra: every uniquely solvable equation is solved, as SciPy solves it
+# ----------------------------------------------------------------------------------------------
+# The fast paths need one half-plane (one side of the unit circle); anything else goes to
+# Bartels–Stewart on a complex Schur form. These draws have mixed spectra by construction and a
+# separation (eigenvalue gap) of at least 1e-3 relative, so refusing them would be wrong.
+
+GAP = 1e-3
+
+
+@st.composite
+def mixed_sylvester_problems(draw, max_n=20):
+    n, m = draw(st.integers(2, max_n)), draw(st.integers(1, max_n))
+    ka, kb = draw(st.sampled_from(KINDS)), draw(st.sampled_from(KINDS))
+    rng = np.random.default_rng(draw(seeds))
+    a = random_matrix(rng, n, ka) + draw(st.floats(-0.5, 0.5)) * np.eye(n)
+    b = random_matrix(rng, m, kb) + draw(st.floats(-0.5, 0.5)) * np.eye(m)
+    la, lb = np.linalg.eigvals(a), np.linalg.eigvals(b)
+    assume(la.real.min() < 0 < la.real.max() or lb.real.min() < 0 < lb.real.max() or la.real.max() * lb.real.max() < 0)
+    scale = np.linalg.norm(a, 2) + np.linalg.norm(b, 2)
+    assume(np.abs(la[:, None] + lb[None, :]).min() > GAP * scale)
+    return a, b, rng.standard_normal((n, m)), f"n={n} m={m} kinds={ka},{kb}"
+
+
+@settings(max_examples=60)
+@given(mixed_sylvester_problems())
+def test_sylvester_mixed_spectra_vs_scipy(prob):
+    a, b, q, desc = prob
+    x = rfswarm.solve_sylvester(a, b, q)
+    assert_finite_shape(x, q.shape, desc)
+    assert sylvester_residual(a, b, q, x) <= LYAP_TOL, desc
+    if max(a.shape[0], b.shape[0]) <= KRON_N:
+        assert_forward(sylvester_op(a, b), q, x, sla.solve_sylvester(a, b, q), f"{desc} vs scipy")
+
+
+@st.composite
+def mixed_lyapunov_problems(draw, max_n=20, discrete=False):
+    n = draw(st.integers(2, max_n))
+    kind = draw(st.sampled_from(KINDS))
+    rng = np.random.default_rng(draw(seeds))
+    a = random_matrix(rng, n, kind)
+    lam = np.linalg.eigvals(a)
+    if discrete:
+        a = a * draw(st.floats(1.05, 3.0)) / max(np.abs(lam).max(), 1e-12)
+        lam = np.linalg.eigvals(a)
+        assume(np.abs(lam).min() < 1 < np.abs(lam).max())
+        assume(np.abs(1 - lam[:, None] * lam[None, :]).min() > GAP * max(1.0, np.abs(lam).max() ** 2))
+    else:
+        a = a + draw(st.floats(-0.3, 0.3)) * np.eye(n)
+        lam = np.linalg.eigvals(a)
+        assume(lam.real.min() < 0 < lam.real.max())
+        assume(np.abs(lam[:, None] + lam[None, :]).min() > GAP * 2 * np.linalg.norm(a, 2))
+    return a, random_q(rng, n, draw(st.sampled_from(Q_KINDS))), f"n={n} kind={kind}"
+
+
+@settings(max_examples=60)
+@given(mixed_lyapunov_problems())
+def test_continuous_lyapunov_mixed_spectrum_vs_scipy(prob):
+    a, q, desc = prob
+    x = rfswarm.solve_continuous_lyapunov(a, q)
+    assert_finite_shape(x, q.shape, desc)
+    assert lyap_residual(a, q, x) <= LYAP_TOL, desc
+    if a.shape[0] <= KRON_N:
+        assert_forward(lyap_op(a), q, x, sla.solve_continuous_lyapunov(a, q), f"{desc} vs scipy")
+
+
+@settings(max_examples=60)
+@given(mixed_lyapunov_problems(discrete=True))
+def test_discrete_lyapunov_mixed_spectrum_vs_scipy(prob):
+    a, q, desc = prob
+    x = rfswarm.solve_discrete_lyapunov(a, q)
+    assert_finite_shape(x, q.shape, desc)
+    assert dlyap_residual(a, q, x) <= LYAP_TOL, desc
+    if a.shape[0] <= KRON_N:
+        assert_forward(dlyap_op(a), q, x, sla.solve_discrete_lyapunov(a, q), f"{desc} vs scipy")
+
+
+@pytest.mark.parametrize("s", [1e155, 1e200, 1e-155])
+def test_extreme_scales_are_solved(s):
+    """Entries beyond 1e154 overflow a plain sum of squares (the sign iteration's carried norms
+    once did, and refused these as singular); a x + x b = q with a = s I, b = I/s has x = q/(s + 1/s)."""
+    q = np.array([[1.0, 2.0], [3.0, 4.0]])
+    x = rfswarm.solve_sylvester(s * np.eye(2), np.eye(2) / s, q)
+    np.testing.assert_allclose(x, q / (s + 1 / s), rtol=1e-13, atol=0)
+    a = s * np.array([[-1.0, 0.3], [0.0, -2.0]])
+    x = rfswarm.solve_continuous_lyapunov(a, q + q.T)
+    assert lyap_residual(a, q + q.T, x) <= LYAP_TOL
 
 
 # ----------------------------------------------------------------------------------------------

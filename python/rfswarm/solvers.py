@@ -11,8 +11,8 @@ from ._validate import as_f64
 def solve_continuous_lyapunov(a, q) -> np.ndarray:
     """Solve ``a x + x aᵀ = q`` (as ``scipy.linalg.solve_continuous_lyapunov``).
 
-    Matrix sign-function iteration; ``a`` must have all eigenvalues in the open left half-plane
-    or all in the open right half-plane (ValueError otherwise).
+    Matrix sign-function iteration when the spectrum of ``a`` lies in one open half-plane, else
+    Bartels–Stewart on a complex Schur form; ValueError when two eigenvalues (nearly) sum to zero.
     """
     return _core.solve_continuous_lyapunov(as_f64(a, "a", 2), as_f64(q, "q", 2))
 
@@ -20,16 +20,18 @@ def solve_continuous_lyapunov(a, q) -> np.ndarray:
 def solve_discrete_lyapunov(a, q) -> np.ndarray:
     """Solve ``a x aᵀ − x + q = 0`` (as ``scipy.linalg.solve_discrete_lyapunov``).
 
-    Squared Smith doubling for ρ(a) < 1, else a bilinear transform (all |λ| > 1 required then).
+    Squared Smith doubling for ρ(a) < 1, a bilinear transform for all |λ| > 1, else Bartels–Stewart;
+    ValueError when two eigenvalues have product (nearly) one.
     """
     return _core.solve_discrete_lyapunov(as_f64(a, "a", 2), as_f64(q, "q", 2))
 
 
 def solve_sylvester(a, b, q) -> np.ndarray:
-    """Solve ``a x + x b = q`` (as ``scipy.linalg.solve_sylvester``), by the matrix sign function.
+    """Solve ``a x + x b = q`` (as ``scipy.linalg.solve_sylvester``).
 
-    The spectra of ``a`` and ``b`` must both lie in the open left or both in the open right
-    half-plane (ValueError otherwise).
+    Matrix sign function when the spectra of ``a`` and ``b`` lie in one open half-plane, else
+    Bartels–Stewart on complex Schur forms; ValueError when ``a`` and ``−b`` (nearly) share an
+    eigenvalue.
     """
     return _core.solve_sylvester(as_f64(a, "a", 2), as_f64(b, "b", 2), as_f64(q, "q", 2))
 

@@ -13,9 +13,13 @@
 //! * continuous Lyapunov and Sylvester: Newton iteration for the matrix sign function of the
 //!   block-triangular `[[a, −q], [0, −b]]` (Roberts 1980), with norm scaling. It needs the spectra of
 //!   `a` and `b` both in the open left, or both in the open right half-plane — the case of every
-//!   Gramian of a stabilized loop; other inputs are refused with a clear error.
+//!   Gramian of a stabilized loop.
 //! * discrete Lyapunov: squared Smith doubling `X ← X + A_k X A_kᵀ, A_k ← A_k²` for `ρ(a) < 1`;
 //!   otherwise the bilinear (Cayley) transform to a continuous equation and the sign function.
+//! * every other uniquely solvable equation (mixed spectra, eigenvalues on both sides of the unit
+//!   circle, scales the one-parameter scaling cannot serve): Bartels–Stewart on a complex Schur form
+//!   (`crate::schur`), slower but general — the domain is SciPy's. Singular and nearly singular
+//!   equations are refused (`Singular`) by a backward-error test after refinement.
 //! * `dlqr`: the structure-preserving doubling algorithm (SDA, Chu, Fan & Lin 2005), quadratically
 //!   convergent and free of any initial stabilizing gain.
 //! * `lqr`: the sign function of the Hamiltonian (Roberts; Byers), then Newton–Kleinman steps that
@@ -280,6 +284,20 @@ fn average_in_place(x: &mut Mat<f64>, y: MatRef<'_, f64>, c: f64) -> (f64, f64) 
     (dd.iter().sum(), nn.iter().sum())
 }
 
+/// `(‖x‖_F, relative change)` from the sums of squares of [`average_in_place`]. Plain sums
+/// overflow beyond entries of ~1e154 and lose precision below ~1e-154; there the norm is
+/// recomputed overflow-safe ([`Fro`]) and the change, which the in-place update cannot recover,
+/// is reported as unknown (infinite: the iteration goes on; once its iterates approach the sign
+/// matrix, of norm ≥ 1, the sums are exact again).
+fn carried_norm(x: &Mat<f64>, (d, s): (f64, f64)) -> (f64, f64) {
+    if s.is_finite() && d.is_finite() && s > 1e-280 {
+        let nx = crate::math::sqrt(s);
+        (nx, crate::math::sqrt(d) / nx)
+    } else {
+        (x.fro(), f64::INFINITY)
+    }
+}
+
 /// `c ← (s·c + (1/s)·l c r)/2` in place, `t` scratch of c's shape (two products, no other
 /// temporary): the right-hand-side update of the sign iteration.
 fn congruence_step(
@@ -348,14 +366,15 @@ fn sign_core(
         for ck in cs.iter_mut() {
             congruence_step(ck, ai.as_ref(), bi, c, &mut t);
         }
-        let (da, sa) = average_in_place(&mut ak, ai.as_ref(), c);
-        na = crate::math::sqrt(sa);
-        let mut ch = crate::math::sqrt(da) / na.max(f64::MIN_POSITIVE);
+        let sums = average_in_place(&mut ak, ai.as_ref(), c);
+        let mut ch;
+        (na, ch) = carried_norm(&ak, sums);
         if !b_is_at {
             // (with b = aᵀ, bₖ = aₖᵀ throughout and is never formed)
-            let (db, sb) = average_in_place(&mut bk, bi, c);
-            nb = crate::math::sqrt(sb);
-            ch = ch.max(crate::math::sqrt(db) / nb.max(f64::MIN_POSITIVE));
+            let sums = average_in_place(&mut bk, bi, c);
+            let chb;
+            (nb, chb) = carried_norm(&bk, sums);
+            ch = ch.max(chb);
         }
         if sched.advance(ch, it, method)? {
             break;
@@ -383,8 +402,49 @@ pub fn solve_sylvester(
     if n == 0 || m == 0 {
         return Ok(Mat::zeros(n, m));
     }
-    let mut out = sign_sylvester_multi(a, b, false, &[q], "solve_sylvester")?;
-    Ok(out.remove(0))
+    match sign_sylvester_multi(a, b, false, &[q], "solve_sylvester") {
+        Ok(mut out) => Ok(out.remove(0)),
+        // mixed spectra, an eigenvalue near the imaginary axis, scales too far apart
+        Err(_) => {
+            let (na, nb) = (a.fro(), b.fro());
+            refined(
+                |r| crate::schur::sylvester(a, b, r),
+                |x| {
+                    let res = q.to_owned() - (a * x + x * b);
+                    (res, (na + nb) * x.fro() + q.fro())
+                },
+                q,
+                "a x + x b = q is nearly singular (a and −b have nearly common eigenvalues)",
+            )
+        }
+    }
+}
+
+/// Iterative refinement of the solution of a linear matrix equation — up to two correction
+/// steps while the backward error `‖residual‖ / scale` exceeds 1e-14 — and a refusal
+/// (`Singular`, with `what`) when the equation is too ill-conditioned to meet 1e-12.
+fn refined(
+    solve: impl Fn(MatRef<'_, f64>) -> Result<Mat<f64>>,
+    residual: impl Fn(&Mat<f64>) -> (Mat<f64>, f64),
+    q: MatRef<'_, f64>,
+    what: &str,
+) -> Result<Mat<f64>> {
+    let mut x = solve(q)?;
+    let mut berr = f64::NAN;
+    for step in 0..3 {
+        let (res, scale) = residual(&x);
+        berr = res.fro() / scale.max(f64::MIN_POSITIVE);
+        if berr <= 1e-14 || step == 2 {
+            break;
+        }
+        x += solve(res.as_ref())?;
+    }
+    if berr.is_nan() || berr > 1e-12 {
+        return Err(Error::Singular {
+            what: alloc::format!("{what}: backward error {berr:.1e} after refinement"),
+        });
+    }
+    Ok(x)
 }
 
 /// Solve `a x + x aᵀ = q` (SciPy's `solve_continuous_lyapunov`).
@@ -394,34 +454,34 @@ pub fn solve_continuous_lyapunov(a: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Resu
     if n == 0 {
         return Ok(Mat::zeros(0, 0));
     }
-    let mut out = sign_sylvester_multi(a, a.transpose(), true, &[q], "solve_continuous_lyapunov")?;
-    let mut x = out.remove(0);
-    // one step of iterative refinement when the backward error is above a few ulps
-    // (up to two steps) and a refusal when the equation is too ill-conditioned to meet 1e-12
-    let mut berr = 0.0;
-    for _ in 0..3 {
-        let res = q.to_owned() - (a * &x + &x * a.transpose());
-        berr = res.fro() / (2.0 * a.fro() * x.fro() + q.fro()).max(f64::MIN_POSITIVE);
-        if berr <= 1e-14 {
-            break;
+    let na = a.fro();
+    let residual = |x: &Mat<f64>| {
+        let res = q.to_owned() - (a * x + x * a.transpose());
+        (res, 2.0 * na * x.fro() + q.fro())
+    };
+    let by_sign = refined(
+        |r| {
+            let mut out =
+                sign_sylvester_multi(a, a.transpose(), true, &[r], "solve_continuous_lyapunov")?;
+            Ok(out.remove(0))
+        },
+        residual,
+        q,
+        "a x + x aᵀ = q is nearly singular (eigenvalues of a near the imaginary axis)",
+    );
+    let x = match by_sign {
+        Ok(x) => x,
+        // mixed spectrum (or one the sign iteration cannot resolve): Bartels–Stewart
+        Err(_) => {
+            let bs = crate::schur::LyapunovSchur::new(a, false)?;
+            refined(
+                |r| bs.solve(r),
+                residual,
+                q,
+                "a x + x aᵀ = q is nearly singular (two eigenvalues of a nearly sum to zero)",
+            )?
         }
-        let mut d = sign_sylvester_multi(
-            a,
-            a.transpose(),
-            true,
-            &[res.as_ref()],
-            "solve_continuous_lyapunov",
-        )?;
-        x += d.remove(0);
-    }
-    if berr > 1e-12 {
-        return Err(Error::Singular {
-            what: alloc::format!(
-                "a x + x aᵀ = q is nearly singular (eigenvalues of a near the stability boundary / imaginary \
-                 axis): backward error {berr:.1e} after refinement"
-            ),
-        });
-    }
+    };
     Ok(if is_symmetric(q) { sym(&x) } else { x })
 }
 
@@ -503,6 +563,38 @@ fn smith(
     Ok(None)
 }
 
+/// `a x aᵀ − x + q = 0` for `ρ(a) ≥ 1` through the bilinear transform `c = (a − I)(a + I)⁻¹`:
+/// `c x + x cᵀ = −2 (a+I)⁻¹ q (a+I)⁻ᵀ`, by the sign function (all `|λ| > 1` makes `c`
+/// anti-stable), refined on the original equation.
+fn cayley_lyapunov(
+    a: MatRef<'_, f64>,
+    q: MatRef<'_, f64>,
+    residual: impl Fn(&Mat<f64>) -> (Mat<f64>, f64),
+) -> Result<Mat<f64>> {
+    let i = ident(a.nrows());
+    let api = inverse(
+        (a.to_owned() + &i).as_ref(),
+        "a + I (a has an eigenvalue at −1)",
+    )?;
+    let c = (a.to_owned() - &i) * &api;
+    refined(
+        |q| {
+            let rhs = (&api * q * api.transpose()) * -2.0;
+            let mut out = sign_sylvester_multi(
+                c.as_ref(),
+                c.transpose(),
+                true,
+                &[rhs.as_ref()],
+                "solve_discrete_lyapunov",
+            )?;
+            Ok(out.remove(0))
+        },
+        residual,
+        q,
+        "a x aᵀ − x + q = 0 is nearly singular (eigenvalue products of a near 1)",
+    )
+}
+
 /// Solve `a x aᵀ − x + q = 0` (SciPy's `solve_discrete_lyapunov`).
 pub fn solve_discrete_lyapunov(a: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Result<Mat<f64>> {
     let n = check_square("a", a)?;
@@ -523,46 +615,24 @@ pub fn solve_discrete_lyapunov(a: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Result
         }
         return Ok(if symmetric { sym(&x) } else { x });
     }
-    // ρ(a) ≥ 1: bilinear transform c = (a − I)(a + I)⁻¹, c x + x cᵀ = −2 (a+I)⁻¹ q (a+I)⁻ᵀ
-    let i = ident(n);
-    let api = inverse(
-        (a.to_owned() + &i).as_ref(),
-        "a + I (a has an eigenvalue at −1)",
-    )?;
-    let c = (a.to_owned() - &i) * &api;
-    let solve_t = |q: MatRef<'_, f64>| -> Result<Mat<f64>> {
-        let rhs = (&api * q * api.transpose()) * -2.0;
-        let mut out = sign_sylvester_multi(c.as_ref(), c.transpose(), true, &[rhs.as_ref()], "solve_discrete_lyapunov")
-            .map_err(|e| match e {
-                Error::InvalidValue { .. } => invalid(
-                    "a",
-                    "a has eigenvalues both inside and outside (or on) the unit circle; this solver needs a stable a \
-                     (all |λ| < 1) or an anti-stable one (all |λ| > 1), or the equation is singular",
-                ),
-                other => other,
-            })?;
-        Ok(out.remove(0))
+    let na = a.fro();
+    let residual = |x: &Mat<f64>| {
+        let res = a * x * a.transpose() - x + q;
+        (res, na * na * x.fro() + q.fro())
     };
-    let mut x = solve_t(q)?;
-    // iterative refinement (up to two steps) and a refusal when 1e-12 cannot be met
-    let mut berr = 0.0;
-    for _ in 0..3 {
-        let res = &a.to_owned() * &x * a.transpose() - &x + q;
-        let scale = a.fro() * a.fro() * x.fro() + q.fro();
-        berr = res.fro() / scale.max(f64::MIN_POSITIVE);
-        if berr <= 1e-14 {
-            break;
+    let x = match cayley_lyapunov(a, q, residual) {
+        Ok(x) => x,
+        // eigenvalues on both sides of the unit circle (or near −1): Bartels–Stewart
+        Err(_) => {
+            let bs = crate::schur::LyapunovSchur::new(a, true)?;
+            refined(
+                |r| bs.solve(r),
+                residual,
+                q,
+                "a x aᵀ − x + q = 0 is nearly singular (two eigenvalues of a have product near 1)",
+            )?
         }
-        x += solve_t(res.as_ref())?;
-    }
-    if berr.is_nan() || berr > 1e-12 {
-        return Err(Error::Singular {
-            what: alloc::format!(
-                "a x aᵀ − x + q = 0 is nearly singular (eigenvalue products of a near 1): backward error \
-                 {berr:.1e} after refinement"
-            ),
-        });
-    }
+    };
     Ok(if symmetric { sym(&x) } else { x })
 }
 
@@ -592,9 +662,9 @@ pub fn gramians_continuous(
         let c = sched.factor(nai, na);
         congruence_step(&mut cl, ai.as_ref(), ai.transpose(), c, &mut t);
         congruence_step(&mut cp, ai.transpose(), ai.as_ref(), c, &mut t);
-        let (da, sa) = average_in_place(&mut ak, ai.as_ref(), c);
-        na = crate::math::sqrt(sa);
-        let ch = crate::math::sqrt(da) / na.max(f64::MIN_POSITIVE);
+        let sums = average_in_place(&mut ak, ai.as_ref(), c);
+        let ch;
+        (na, ch) = carried_norm(&ak, sums);
         if sched.advance(ch, it, "gramians_continuous")? {
             break;
         }
@@ -988,7 +1058,7 @@ mod tests {
     }
 
     #[test]
-    fn mixed_spectrum_is_refused() {
+    fn mixed_spectrum_is_solved() {
         let a = Mat::from_fn(2, 2, |i, j| {
             if i == j {
                 if i == 0 { -1.0 } else { 1.0 }
@@ -996,7 +1066,16 @@ mod tests {
                 0.0
             }
         });
-        let q = Mat::<f64>::identity(2, 2);
-        assert!(solve_continuous_lyapunov(a.as_ref(), q.as_ref()).is_err());
+        let q = Mat::<f64>::from_fn(2, 2, |i, j| 1.0 + (i + 2 * j) as f64);
+        // λ = ±1: λ_0 + λ_1 = 0, the operator is singular (refused, not solved)
+        assert!(matches!(
+            solve_continuous_lyapunov(a.as_ref(), q.as_ref()),
+            Err(Error::Singular { .. })
+        ));
+        // a mixed spectrum without a zero sum: λ = −1, 3
+        let a = Mat::from_fn(2, 2, |i, j| [[-1.0, 2.0], [0.0, 3.0]][i][j]);
+        let q = Mat::<f64>::from_fn(2, 2, |i, j| 1.0 + (i + 2 * j) as f64);
+        let x = solve_continuous_lyapunov(a.as_ref(), q.as_ref()).unwrap();
+        assert!((&a * &x + &x * a.transpose() - &q).norm_max() <= 1e-14);
     }
 }

@@ -1,0 +1,432 @@
+//! Bartels–Stewart on a complex triangular Schur form: the solvers' path for the spectra the
+//! sign-function and doubling iterations cannot take.
+//!
+//! The fast solvers in [`crate::lyapunov`] need the spectrum of `a` (and `b`) in one open
+//! half-plane, or inside (or outside) the unit circle, and one scaling that suits both sides.
+//! SciPy's solvers need only a unique solution: `λ_i(a) + λ_j(b) ≠ 0`, `λ_i λ_j ≠ 1`. This module
+//! closes that gap. nalgebra's real Schur form `a = U T Uᵀ` (Francis double-shift QR, unblocked:
+//! slow at large n, but only the inputs the iterations refuse come here) is made complex upper
+//! triangular by one unitary 2×2 rotation per complex-conjugate block (MATLAB's `rsf2csf`), and
+//! the transformed equation is solved column by column by triangular back substitution, O(n³).
+//!
+//! Complex arithmetic here avoids `num_complex`'s division and modulus, which square the entries
+//! and overflow beyond 1e154 (the solvers accept any finite input).
+
+use alloc::format;
+use alloc::vec;
+use faer::linalg::matmul::matmul;
+use faer::{Accum, Mat, MatRef, Par, c64};
+
+use crate::error::{Error, Result};
+
+const ZERO: c64 = c64 { re: 0.0, im: 0.0 };
+
+fn cabs(z: c64) -> f64 {
+    let (x, y) = (z.re.abs(), z.im.abs());
+    let m = x.max(y);
+    if m == 0.0 || !m.is_finite() {
+        return m;
+    }
+    let (x, y) = (x / m, y / m);
+    m * crate::math::sqrt(x * x + y * y)
+}
+
+/// `p / q` by Smith's algorithm (no squares of the entries).
+fn cdiv(p: c64, q: c64) -> c64 {
+    if q.re.abs() >= q.im.abs() {
+        let r = q.im / q.re;
+        let d = q.re + q.im * r;
+        c64::new((p.re + p.im * r) / d, (p.im - p.re * r) / d)
+    } else {
+        let r = q.re / q.im;
+        let d = q.re * r + q.im;
+        c64::new((p.re * r + p.im) / d, (p.im * r - p.re) / d)
+    }
+}
+
+/// `a = W T Wᴴ` with `W` unitary and `T` upper triangular.
+pub(crate) struct ComplexSchur {
+    w: Mat<c64>,
+    t: Mat<c64>,
+    /// largest modulus on the diagonal of `T` (the spectral radius of `a`)
+    rho: f64,
+}
+
+impl ComplexSchur {
+    pub(crate) fn new(a: MatRef<'_, f64>, arg: &str) -> Result<Self> {
+        let n = a.nrows();
+        let max_niter = 100 * n.max(10);
+        let m = nalgebra::DMatrix::from_fn(n, n, |i, j| a[(i, j)]);
+        let schur =
+            nalgebra::linalg::Schur::try_new(m, f64::EPSILON, max_niter).ok_or_else(|| {
+                Error::NoConvergence {
+                    method: format!("real Schur form of {arg} (Francis QR)"),
+                    iterations: max_niter,
+                    residual: f64::NAN,
+                }
+            })?;
+        let (q, t) = schur.unpack();
+        let mut w = Mat::from_fn(n, n, |i, j| c64::new(q[(i, j)], 0.0));
+        let mut tc = Mat::from_fn(n, n, |i, j| {
+            if i <= j + 1 {
+                c64::new(t[(i, j)], 0.0)
+            } else {
+                ZERO
+            }
+        });
+        let mut k = 0;
+        while k + 1 < n {
+            if tc[(k + 1, k)] == ZERO {
+                k += 1;
+                continue;
+            }
+            if k + 2 < n && tc[(k + 2, k + 1)] != ZERO {
+                return Err(Error::NoConvergence {
+                    method: format!("real Schur form of {arg} (not quasi-triangular)"),
+                    iterations: max_niter,
+                    residual: cabs(tc[(k + 2, k + 1)]),
+                });
+            }
+            triangularize_block(&mut tc, &mut w, k);
+            k += 2;
+        }
+        let rho = (0..n).map(|i| cabs(tc[(i, i)])).fold(0.0, f64::max);
+        Ok(Self { w, t: tc, rho })
+    }
+}
+
+/// Rotate the 2×2 diagonal block at `k` of `t` (a complex-conjugate or real pair) to upper
+/// triangular form by a unitary `G` whose first column is an eigenvector: `t ← Gᴴ t G`, `w ← w G`.
+fn triangularize_block(t: &mut Mat<c64>, w: &mut Mat<c64>, k: usize) {
+    let n = t.nrows();
+    let (p, b, c, d) = (
+        t[(k, k)].re,
+        t[(k, k + 1)].re,
+        t[(k + 1, k)].re,
+        t[(k + 1, k + 1)].re,
+    );
+    let (mu, h) = (0.5 * (p + d), 0.5 * (p - d));
+    // discriminant h² + bc without overflow: scaled by the block's largest entry
+    let s = p.abs().max(b.abs()).max(c.abs()).max(d.abs());
+    let (hs, bs, cs) = (h / s, b / s, c / s);
+    let disc = hs * hs + bs * cs;
+    let lam = if disc >= 0.0 {
+        // real pair: the eigenvalue farther from p keeps λ − p free of cancellation
+        let r = s * crate::math::sqrt(disc);
+        c64::new(mu + if h >= 0.0 { -r } else { r }, 0.0)
+    } else {
+        c64::new(mu, s * crate::math::sqrt(-disc))
+    };
+    // (t − λI) v = 0: v = (b, λ − p) or (λ − d, c), whichever is larger
+    let v1 = (c64::new(b, 0.0), lam - c64::new(p, 0.0));
+    let v2 = (lam - c64::new(d, 0.0), c64::new(c, 0.0));
+    let nv1 = cabs(v1.0).max(cabs(v1.1));
+    let nv2 = cabs(v2.0).max(cabs(v2.1));
+    let (x, y) = if nv1 >= nv2 { v1 } else { v2 };
+    let m = nv1.max(nv2);
+    let (x, y) = (x / m, y / m);
+    let nrm = crate::math::sqrt(x.norm_sqr() + y.norm_sqr());
+    let (g0, g1) = (x / nrm, y / nrm);
+    // G = [[g0, −conj g1], [g1, conj g0]]
+    for j in k..n {
+        let (u, v) = (t[(k, j)], t[(k + 1, j)]);
+        t[(k, j)] = g0.conj() * u + g1.conj() * v;
+        t[(k + 1, j)] = -g1 * u + g0 * v;
+    }
+    let rot_cols = |m: &mut Mat<c64>, rows: usize| {
+        for i in 0..rows {
+            let (u, v) = (m[(i, k)], m[(i, k + 1)]);
+            m[(i, k)] = u * g0 + v * g1;
+            m[(i, k + 1)] = -u * g1.conj() + v * g0.conj();
+        }
+    };
+    rot_cols(t, k + 2);
+    rot_cols(w, n);
+    t[(k + 1, k)] = ZERO;
+}
+
+/// Solve `(α T + β I) y = r` in place, `T` upper triangular (column-oriented back substitution).
+/// `Singular` when a pivot vanishes to rounding level.
+fn back_sub(
+    t: &Mat<c64>,
+    rho: f64,
+    alpha: c64,
+    beta: c64,
+    r: &mut [c64],
+    what: &str,
+) -> Result<()> {
+    let tol = 4.0 * f64::EPSILON * (cabs(alpha) * rho + cabs(beta));
+    for i in (0..r.len()).rev() {
+        let piv = alpha * t[(i, i)] + beta;
+        if cabs(piv) <= tol {
+            return Err(Error::Singular { what: what.into() });
+        }
+        let yi = cdiv(r[i], piv);
+        r[i] = yi;
+        if yi != ZERO {
+            let ay = alpha * yi;
+            for (l, rl) in r[..i].iter_mut().enumerate() {
+                *rl -= t[(l, i)] * ay;
+            }
+        }
+    }
+    Ok(())
+}
+
+fn complexify(q: MatRef<'_, f64>) -> Mat<c64> {
+    Mat::from_fn(q.nrows(), q.ncols(), |i, j| c64::new(q[(i, j)], 0.0))
+}
+
+/// `l · m · r` in complex arithmetic.
+fn triple(l: MatRef<'_, c64>, m: MatRef<'_, c64>, r: MatRef<'_, c64>) -> Mat<c64> {
+    let mut t = Mat::<c64>::zeros(l.nrows(), m.ncols());
+    matmul(
+        t.as_mut(),
+        Accum::Replace,
+        l,
+        m,
+        c64::new(1.0, 0.0),
+        Par::Seq,
+    );
+    let mut out = Mat::<c64>::zeros(l.nrows(), r.ncols());
+    matmul(
+        out.as_mut(),
+        Accum::Replace,
+        t.as_ref(),
+        r,
+        c64::new(1.0, 0.0),
+        Par::Seq,
+    );
+    out
+}
+
+fn real_part(x: &Mat<c64>) -> Mat<f64> {
+    Mat::from_fn(x.nrows(), x.ncols(), |i, j| x[(i, j)].re)
+}
+
+/// `a x + x b = q` for any `a`, `b` with `λ_i(a) + λ_j(b) ≠ 0`.
+pub(crate) fn sylvester(
+    a: MatRef<'_, f64>,
+    b: MatRef<'_, f64>,
+    q: MatRef<'_, f64>,
+) -> Result<Mat<f64>> {
+    let sa = ComplexSchur::new(a, "a")?;
+    let sb = ComplexSchur::new(b, "b")?;
+    let (n, m) = (a.nrows(), b.nrows());
+    // Wₐᴴ q W_b, then Tₐ Y + Y T_b = C column by column
+    let mut y = triple(
+        sa.w.adjoint().to_owned().as_ref(),
+        complexify(q).as_ref(),
+        sb.w.as_ref(),
+    );
+    let rho = sa.rho + sb.rho;
+    let mut r = vec![ZERO; n];
+    for j in 0..m {
+        r.copy_from_slice(y.col_as_slice(j));
+        for k in 0..j {
+            let s = sb.t[(k, j)];
+            if s != ZERO {
+                for (ri, &yk) in r.iter_mut().zip(y.col_as_slice(k)) {
+                    *ri -= yk * s;
+                }
+            }
+        }
+        back_sub(
+            &sa.t,
+            rho,
+            c64::new(1.0, 0.0),
+            sb.t[(j, j)],
+            &mut r,
+            "a x + x b = q: a and −b share an eigenvalue (no unique solution)",
+        )?;
+        y.col_as_slice_mut(j).copy_from_slice(&r);
+    }
+    Ok(real_part(&triple(
+        sa.w.as_ref(),
+        y.as_ref(),
+        sb.w.adjoint().to_owned().as_ref(),
+    )))
+}
+
+/// `a x + x aᵀ = q` (`discrete = false`) or `a x aᵀ − x + q = 0` (`discrete = true`) for any `a`
+/// with `λ_i + λ_j ≠ 0`, resp. `λ_i λ_j ≠ 1`. With `a = W T Wᴴ` and `x = W Y Wᵀ` (note `Wᵀ W̄ = I`)
+/// the equations become `T Y + Y Tᵀ = C` and `T Y Tᵀ − Y = −C`, `C = Wᴴ q W̄`, solved for the
+/// columns of `Y` from the last to the first.
+pub(crate) struct LyapunovSchur {
+    s: ComplexSchur,
+    discrete: bool,
+}
+
+impl LyapunovSchur {
+    pub(crate) fn new(a: MatRef<'_, f64>, discrete: bool) -> Result<Self> {
+        Ok(Self {
+            s: ComplexSchur::new(a, "a")?,
+            discrete,
+        })
+    }
+
+    pub(crate) fn solve(&self, q: MatRef<'_, f64>) -> Result<Mat<f64>> {
+        let (w, t) = (&self.s.w, &self.s.t);
+        let n = t.nrows();
+        let wbar = Mat::from_fn(n, n, |i, j| w[(i, j)].conj());
+        let mut y = triple(
+            w.adjoint().to_owned().as_ref(),
+            complexify(q).as_ref(),
+            wbar.as_ref(),
+        );
+        let mut r = vec![ZERO; n];
+        let mut s = vec![ZERO; n];
+        let (what_c, what_d) = (
+            "a x + x aᵀ = q: two eigenvalues of a sum to zero (no unique solution)",
+            "a x aᵀ − x + q = 0: two eigenvalues of a have product one (no unique solution)",
+        );
+        for j in (0..n).rev() {
+            // s = Σ_{k>j} T[j,k] y_k
+            s.iter_mut().for_each(|v| *v = ZERO);
+            for k in j + 1..n {
+                let c = t[(j, k)];
+                if c != ZERO {
+                    for (si, &yk) in s.iter_mut().zip(y.col_as_slice(k)) {
+                        *si += yk * c;
+                    }
+                }
+            }
+            let cj = y.col_as_slice(j);
+            if self.discrete {
+                // (T_jj T − I) y_j = −c_j − T s
+                for i in 0..n {
+                    let mut ts = ZERO;
+                    for l in i..n {
+                        ts += t[(i, l)] * s[l];
+                    }
+                    r[i] = -cj[i] - ts;
+                }
+                back_sub(
+                    t,
+                    self.s.rho,
+                    t[(j, j)],
+                    c64::new(-1.0, 0.0),
+                    &mut r,
+                    what_d,
+                )?;
+            } else {
+                // (T + T_jj I) y_j = c_j − s
+                for i in 0..n {
+                    r[i] = cj[i] - s[i];
+                }
+                back_sub(
+                    t,
+                    2.0 * self.s.rho,
+                    c64::new(1.0, 0.0),
+                    t[(j, j)],
+                    &mut r,
+                    what_c,
+                )?;
+            }
+            y.col_as_slice_mut(j).copy_from_slice(&r);
+        }
+        let wt = w.transpose();
+        Ok(real_part(&triple(w.as_ref(), y.as_ref(), wt)))
+    }
+}
+
+/// Largest entry of `W T Wᴴ − a` and of the strictly lower part of `T` (for tests).
+#[cfg(test)]
+fn schur_residual(a: MatRef<'_, f64>) -> f64 {
+    let s = ComplexSchur::new(a, "a").unwrap();
+    let back = triple(
+        s.w.as_ref(),
+        s.t.as_ref(),
+        s.w.adjoint().to_owned().as_ref(),
+    );
+    let mut m = 0.0_f64;
+    for j in 0..a.ncols() {
+        for i in 0..a.nrows() {
+            m = m.max(cabs(back[(i, j)] - c64::new(a[(i, j)], 0.0)));
+            if i > j {
+                m = m.max(cabs(s.t[(i, j)]));
+            }
+        }
+    }
+    m
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn lcg_matrix(n: usize, m: usize, seed: u64) -> Mat<f64> {
+        let mut s = seed;
+        Mat::from_fn(n, m, |_, _| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 11) as f64) / ((1u64 << 53) as f64) - 0.5
+        })
+    }
+
+    #[test]
+    fn complex_schur_reconstructs_and_is_triangular() {
+        for &n in &[1usize, 2, 3, 7, 20] {
+            let a = lcg_matrix(n, n, 11 + n as u64);
+            let r = schur_residual(a.as_ref());
+            assert!(r <= 1e-13, "n={n} residual {r}");
+        }
+        // a rotation: one complex-conjugate pair
+        let a = Mat::from_fn(2, 2, |i, j| [[0.0, 2.0], [-3.0, 0.5]][i][j]);
+        assert!(schur_residual(a.as_ref()) <= 1e-14);
+    }
+
+    #[test]
+    fn mixed_spectra_are_solved() {
+        let n = 6;
+        let mut a = lcg_matrix(n, n, 3);
+        for i in 0..n {
+            a[(i, i)] += if i % 2 == 0 { 2.0 } else { -2.0 };
+        }
+        let b = lcg_matrix(4, 4, 5) + Mat::<f64>::identity(4, 4) * 0.3;
+        let q = lcg_matrix(n, 4, 9);
+        let x = sylvester(a.as_ref(), b.as_ref(), q.as_ref()).unwrap();
+        let res = (&a * &x + &x * &b - &q).norm_max();
+        assert!(res <= 1e-12, "sylvester residual {res}");
+        let qs = lcg_matrix(n, n, 13);
+        let xc = LyapunovSchur::new(a.as_ref(), false)
+            .unwrap()
+            .solve(qs.as_ref())
+            .unwrap();
+        let res = (&a * &xc + &xc * a.transpose() - &qs).norm_max();
+        assert!(res <= 1e-12, "lyapunov residual {res}");
+        let ad = &a * 0.6;
+        let xd = LyapunovSchur::new(ad.as_ref(), true)
+            .unwrap()
+            .solve(qs.as_ref())
+            .unwrap();
+        let res = (&ad * &xd * ad.transpose() - &xd + &qs).norm_max();
+        assert!(res <= 1e-12, "discrete lyapunov residual {res}");
+    }
+
+    #[test]
+    fn extreme_scales_do_not_overflow() {
+        let a = Mat::<f64>::identity(2, 2) * 1e155;
+        let b = Mat::<f64>::identity(2, 2) * 1e-155;
+        let q = Mat::from_fn(2, 2, |_, _| 1.0);
+        let x = sylvester(a.as_ref(), b.as_ref(), q.as_ref()).unwrap();
+        for j in 0..2 {
+            for i in 0..2 {
+                assert!((x[(i, j)] * 1e155 - 1.0).abs() <= 1e-14, "{}", x[(i, j)]);
+            }
+        }
+    }
+
+    #[test]
+    fn common_eigenvalue_is_singular() {
+        let a = Mat::from_fn(2, 2, |i, j| if i == j { [1.0, 2.0][i] } else { 0.0 });
+        let b = Mat::from_fn(1, 1, |_, _| -2.0);
+        let q = Mat::from_fn(2, 1, |_, _| 1.0);
+        assert!(matches!(
+            sylvester(a.as_ref(), b.as_ref(), q.as_ref()),
+            Err(Error::Singular { .. })
+        ));
+    }
+}
