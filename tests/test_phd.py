@@ -738,7 +738,16 @@ def test_bad_Z(Z):
     f = rfswarm.GmPhdFilter(m, initial=_prior())
     f.predict()
     raises_naming(ValueError, "Z", f.update, Z)
+    before = f.intensity
     raises_naming(ValueError, "Z", f.step, Z)
+    assert_unchanged(f, before)
+
+
+def assert_unchanged(f, before):
+    """A failed call left the filter's intensity exactly as it was (no half-done predict)."""
+    after = f.intensity
+    for name in ("weights", "means", "covs"):
+        np.testing.assert_array_equal(getattr(after, name), getattr(before, name), err_msg=name)
 
 
 def test_bad_mixture_dimension_for_model():
@@ -757,7 +766,9 @@ def test_bad_clutter_callable(ret):
     Z = np.array([[0.1], [0.2], [0.3]])
     raises_naming(ValueError, ("clutter_intensity", "clutter"), phdf.update, _prior(), m, Z)
     f = rfswarm.GmPhdFilter(m, initial=_prior())
+    before = f.intensity
     raises_naming(ValueError, ("clutter_intensity", "clutter"), f.step, Z)
+    assert_unchanged(f, before)
 
 
 def test_bad_clutter_override():

@@ -241,9 +241,12 @@ class GmPhdFilter:
         self._intensity = None
 
     def step(self, Z, *, clutter=None) -> None:
-        """Predict, then update with reduction."""
-        self.predict()
-        self.update(Z, clutter=clutter)
+        """Predict, then update with reduction. Atomic: when it raises (bad ``Z`` or ``clutter``,
+        a numerical failure) the intensity is the one before the call."""
+        Z = self.model._measurements(Z)
+        per = self.model._clutter(Z, clutter)
+        self._core.step(Z, self.model._kappa, per)
+        self._intensity = None
 
     def reduce(self) -> None:
         self._core.reduce()

@@ -1124,6 +1124,20 @@ impl GmPhdFilterCore {
         core(py.detach(|| f.update(&zv, clutter_of(kappa, &per), reduce)))
     }
 
+    #[pyo3(signature = (z, kappa, clutter = None))]
+    fn step(
+        &mut self,
+        py: Python<'_>,
+        z: PyReadonlyArrayDyn<'_, f64>,
+        kappa: f64,
+        clutter: Option<PyReadonlyArrayDyn<'_, f64>>,
+    ) -> PyResult<()> {
+        let zv = measurements(&z, self.inner.model().dim_z())?;
+        let per = vec1("clutter", &clutter)?;
+        let f = &mut self.inner;
+        core(py.detach(|| f.step(&zv, clutter_of(kappa, &per))))
+    }
+
     fn reduce(&mut self, py: Python<'_>) -> PyResult<()> {
         let f = &mut self.inner;
         core(py.detach(|| f.reduce()))

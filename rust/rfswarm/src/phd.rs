@@ -1858,10 +1858,18 @@ impl GmPhdFilter {
         self.pruned_weight = dropped;
         Ok(())
     }
-    /// Predict then update (with reduction).
+    /// Predict then update (with reduction). Atomic: a step that fails (bad measurements,
+    /// clutter of the wrong length, a numerical failure) leaves the intensity as it was.
     pub fn step(&mut self, z: &[f64], clutter: Clutter<'_>) -> Result<()> {
-        self.predict()?;
-        self.update(z, clutter, true)
+        predict_into(&self.intensity, &self.model, None, &mut self.work.a)?;
+        // the prior waits in `work.a`: an update with reduction writes only `work.b`, the
+        // update and merge scratch and, after its last fallible call, the intensity
+        core::mem::swap(&mut self.intensity, &mut self.work.a);
+        let r = self.update(z, clutter, true);
+        if r.is_err() {
+            core::mem::swap(&mut self.intensity, &mut self.work.a);
+        }
+        r
     }
     /// State estimate (see [`extract`]).
     pub fn extract(&self) -> Vec<f64> {
@@ -2018,6 +2026,35 @@ mod tests {
             .unwrap();
             assert_eq!(filt.intensity(), &plain.intensity);
         }
+    }
+
+    #[test]
+    fn a_failed_step_leaves_the_intensity_as_it_was() {
+        let model = cv_model(true);
+        let prior = GaussianMixture::new(
+            2,
+            vec![0.7, 1.2],
+            vec![0.0, 0.1, 3.0, -0.2],
+            [eye(2, 1.0), eye(2, 2.0)].concat(),
+        )
+        .unwrap();
+        let mut filt = GmPhdFilter::new(model, 1e-5, 4.0, 60, None, Some(prior.clone())).unwrap();
+        // a NaN measurement, then clutter of the wrong length
+        assert!(
+            filt.step(&[1.0, f64::NAN], Clutter::Constant(1e-3))
+                .is_err()
+        );
+        assert_eq!(filt.intensity(), &prior);
+        assert!(
+            filt.step(&[1.0, 2.0], Clutter::PerMeasurement(&[1e-3]))
+                .is_err()
+        );
+        assert_eq!(filt.intensity(), &prior);
+        // and a good step afterwards is the step from that prior
+        filt.step(&[1.0, 2.0], Clutter::Constant(1e-3)).unwrap();
+        let mut fresh = GmPhdFilter::new(cv_model(true), 1e-5, 4.0, 60, None, Some(prior)).unwrap();
+        fresh.step(&[1.0, 2.0], Clutter::Constant(1e-3)).unwrap();
+        assert_eq!(filt.intensity(), fresh.intensity());
     }
 
     #[test]
