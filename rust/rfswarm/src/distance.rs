@@ -104,6 +104,7 @@ enum HessOut<'a> {
 /// Per-row work space of the shared-factor kernel: the exponent (then the coefficient) of every
 /// pair of a row, a second row-length buffer (the f–g gradient weights), and the row's rank-one
 /// sums.
+#[derive(Debug, Clone, Default)]
 struct Scratch {
     e: Vec<f64>,
     rank1: Vec<f64>,
@@ -111,11 +112,28 @@ struct Scratch {
 
 impl Scratch {
     fn new(pairs: usize, d: usize) -> Self {
-        Self {
-            e: vec![0.0; 2 * pairs],
-            rank1: vec![0.0; d * d],
-        }
+        let mut s = Self::default();
+        s.fit(pairs, d);
+        s
     }
+
+    /// Lengths for rows of `pairs` pairs in dimension `d` (the row code writes before it reads).
+    fn fit(&mut self, pairs: usize, d: usize) {
+        self.e.resize(2 * pairs, 0.0);
+        self.rank1.resize(d * d, 0.0);
+    }
+}
+
+/// Reusable buffers of [`RfsCost`] evaluations: one per caller (a solver keeps one for all its
+/// stages and line-search trials), passed to [`RfsCost::eval_with`], so that repeated evaluations
+/// allocate nothing. In the iLQR loop at N = 12 the per-call buffers had cost a fifth of an
+/// iteration in the allocator.
+#[derive(Debug, Clone, Default)]
+pub struct CostWork {
+    rows: Vec<f64>,
+    ys: Vec<f64>,
+    sc: Scratch,
+    strip: Vec<f64>,
 }
 
 /// `(d(d+1)/2, w)`: the number of products z_r z_k (r ≤ k) and the width of a `g_rec` record
@@ -697,6 +715,19 @@ impl RfsCost {
         grad: &mut [f64],
         hess: &mut [f64],
     ) -> Result<f64> {
+        self.eval_with(&mut CostWork::default(), f_means, deriv, grad, hess)
+    }
+
+    /// [`RfsCost::eval_into`] with the caller's buffers: nothing is allocated once `work` has
+    /// served an evaluation of this size (one thread; the parallel rows take one scratch each).
+    pub fn eval_with(
+        &self,
+        work: &mut CostWork,
+        f_means: &[f64],
+        deriv: Derivatives,
+        grad: &mut [f64],
+        hess: &mut [f64],
+    ) -> Result<f64> {
         let n = self.check_means(f_means)?;
         if deriv >= Derivatives::Gradient && grad.len() != n {
             return Err(shape_err(
@@ -712,24 +743,25 @@ impl RfsCost {
                 alloc::format!("{}", hess.len()),
             ));
         }
-        Ok(self.dispatch(f_means, deriv, grad, HessOut::Slice(hess)))
+        Ok(self.dispatch(work, f_means, deriv, grad, HessOut::Slice(hess)))
     }
 
     fn dispatch(
         &self,
+        work: &mut CostWork,
         f_means: &[f64],
         deriv: Derivatives,
         grad: &mut [f64],
         hess: HessOut<'_>,
     ) -> f64 {
         match self.dim {
-            1 => self.kernel::<1>(f_means, deriv, grad, hess),
-            2 => self.kernel::<2>(f_means, deriv, grad, hess),
-            3 => self.kernel::<3>(f_means, deriv, grad, hess),
-            4 => self.kernel::<4>(f_means, deriv, grad, hess),
-            5 => self.kernel::<5>(f_means, deriv, grad, hess),
-            6 => self.kernel::<6>(f_means, deriv, grad, hess),
-            _ => self.kernel::<0>(f_means, deriv, grad, hess),
+            1 => self.kernel::<1>(work, f_means, deriv, grad, hess),
+            2 => self.kernel::<2>(work, f_means, deriv, grad, hess),
+            3 => self.kernel::<3>(work, f_means, deriv, grad, hess),
+            4 => self.kernel::<4>(work, f_means, deriv, grad, hess),
+            5 => self.kernel::<5>(work, f_means, deriv, grad, hess),
+            6 => self.kernel::<6>(work, f_means, deriv, grad, hess),
+            _ => self.kernel::<0>(work, f_means, deriv, grad, hess),
         }
     }
 
@@ -746,11 +778,24 @@ impl RfsCost {
             Vec::new()
         };
         let mut hess = Vec::new();
+        let mut work = CostWork::default();
         let value = if deriv >= Derivatives::Hessian {
             hess.reserve_exact(n * n);
-            self.dispatch(f_means, deriv, &mut grad, HessOut::Append(&mut hess))
+            self.dispatch(
+                &mut work,
+                f_means,
+                deriv,
+                &mut grad,
+                HessOut::Append(&mut hess),
+            )
         } else {
-            self.dispatch(f_means, deriv, &mut grad, HessOut::Slice(&mut []))
+            self.dispatch(
+                &mut work,
+                f_means,
+                deriv,
+                &mut grad,
+                HessOut::Slice(&mut []),
+            )
         };
         Ok(CostValue { value, grad, hess })
     }
@@ -762,6 +807,7 @@ impl RfsCost {
     /// Hessian strictly row by row — cheaper than scattering the transposed block.
     fn kernel<const D: usize>(
         &self,
+        work: &mut CostWork,
         fm: &[f64],
         deriv: Derivatives,
         grad: &mut [f64],
@@ -773,7 +819,14 @@ impl RfsCost {
         let want_g = deriv >= Derivatives::Gradient;
         let want_h = deriv >= Derivatives::Hessian;
         let grad = &mut grad[..if want_g { n } else { 0 }];
-        let mut rows = vec![0.0; jf];
+        let CostWork {
+            rows,
+            ys: ys_buf,
+            sc,
+            strip,
+        } = work;
+        rows.resize(jf, 0.0);
+        let rows = &mut rows[..jf];
         let wide = cpu_has_avx2();
         // shared factors: y = S_ff⁻¹ (m_i − c_f) and S_fg⁻¹ (m_i − c_g) once per evaluation, so
         // that a pair's s = S⁻¹(m_i − m_j) is a difference instead of a matrix–vector product. The
@@ -781,8 +834,9 @@ impl RfsCost {
         // the spread of the means rather than to their distance from the origin.
         // Then y_ff and m − c_f transposed (coordinate k of component j at k·J + j): the row
         // loops run over j contiguously and vectorize across pairs.
-        let ys = if self.is_shared() {
-            let mut ys = vec![0.0; 4 * n];
+        let ys: &[f64] = if self.is_shared() {
+            ys_buf.resize(4 * n, 0.0);
+            let ys = &mut ys_buf[..4 * n];
             let (yff, rest) = ys.split_at_mut(n);
             let (yfg, rest) = rest.split_at_mut(n);
             let (yt, mt) = rest.split_at_mut(n);
@@ -814,9 +868,8 @@ impl RfsCost {
             }
             ys
         } else {
-            Vec::new()
+            &[]
         };
-        let ys = &ys[..];
         let mut hess = hess;
         #[cfg(feature = "parallel")]
         {
@@ -883,16 +936,17 @@ impl RfsCost {
             }
         }
         let mut scratch = if self.is_shared() {
-            Some(Scratch::new(jf.max(self.gw.len()), d))
+            sc.fit(jf.max(self.gw.len()), d);
+            Some(sc)
         } else {
             None
         };
         // appending: block row i is written into `strip` (every entry: see `row` and
         // `row_shared`) and then appended, so the Hessian is never zeroed first
-        let mut strip = match &hess {
-            HessOut::Append(_) if want_h => vec![0.0; d * n],
-            _ => Vec::new(),
-        };
+        if let (HessOut::Append(_), true) = (&hess, want_h) {
+            strip.resize(d * n, 0.0);
+        }
+        let strip = &mut strip[..];
         for i in 0..jf {
             let g = if want_g {
                 Some(&mut grad[i * d..(i + 1) * d])
@@ -912,7 +966,7 @@ impl RfsCost {
                 None => self.row::<D>(i, fm, g, h),
             };
             if let (true, HessOut::Append(v)) = (want_h, &mut hess) {
-                v.extend_from_slice(&strip);
+                v.extend_from_slice(strip);
             }
         }
         self.l2 * self.gg_value + rows.iter().sum::<f64>()

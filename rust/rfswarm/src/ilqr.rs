@@ -21,7 +21,7 @@ use alloc::vec::Vec;
 use faer::linalg::solvers::Solve;
 use faer::{Mat, Side};
 
-use crate::distance::{Derivatives, RfsCost, SelfInner, self_inner};
+use crate::distance::{CostWork, Derivatives, RfsCost, SelfInner, self_inner};
 use crate::error::{Error, Result, check_finite, check_len, invalid, shape_err};
 use crate::mixture::GaussianMixture;
 
@@ -268,6 +268,11 @@ impl RfsControlProblem {
 
     /// Total cost of a trajectory.
     pub fn total_cost(&self, x: &[f64], u: &[f64]) -> Result<f64> {
+        self.total_cost_with(x, u, &mut CostWork::default())
+    }
+
+    /// [`RfsControlProblem::total_cost`] with the caller's cost buffers (allocation-free).
+    pub fn total_cost_with(&self, x: &[f64], u: &[f64], work: &mut CostWork) -> Result<f64> {
         let (n, m, t) = (
             self.n_agents * self.nx,
             self.n_agents * self.nu,
@@ -276,7 +281,8 @@ impl RfsControlProblem {
         let mut j = 0.0;
         for k in 0..t {
             j += self.control_cost(&u[k * m..(k + 1) * m]);
-            j += self.costs[k].eval_into(
+            j += self.costs[k].eval_with(
+                work,
                 &x[k * n..(k + 1) * n],
                 Derivatives::Value,
                 &mut [],
@@ -284,7 +290,8 @@ impl RfsControlProblem {
             )?;
         }
         j += self.terminal_weight
-            * self.costs[t].eval_into(
+            * self.costs[t].eval_with(
+                work,
                 &x[t * n..(t + 1) * n],
                 Derivatives::Value,
                 &mut [],
@@ -658,6 +665,10 @@ struct Workspace {
     wu: Mat<f64>,
     kff: Mat<f64>,
     kfb: Mat<f64>,
+    /// the stage costs' buffers (backward passes and line-search trials)
+    cost: CostWork,
+    /// scratch of the in-place Cholesky factorization of Q̃_uu
+    chol: faer::dyn_stack::MemBuffer,
 }
 
 impl Workspace {
@@ -681,6 +692,14 @@ impl Workspace {
             wu: Mat::zeros(m, 1),
             kff: Mat::zeros(m, 1),
             kfb: Mat::zeros(m, n),
+            cost: CostWork::default(),
+            chol: faer::dyn_stack::MemBuffer::new(
+                faer::linalg::cholesky::llt::factor::cholesky_in_place_scratch::<f64>(
+                    m,
+                    faer::Par::Seq,
+                    Default::default(),
+                ),
+            ),
         }
     }
 }
@@ -727,8 +746,10 @@ fn backward(
         wu,
         kff,
         kfb,
+        cost,
+        chol,
     } = ws;
-    p.costs[t].eval_into(&x[t * n..(t + 1) * n], Derivatives::Hessian, vx, hess)?;
+    p.costs[t].eval_with(cost, &x[t * n..(t + 1) * n], Derivatives::Hessian, vx, hess)?;
     let wt = p.terminal_weight;
     for v in vx.iter_mut() {
         *v *= wt;
@@ -759,7 +780,7 @@ fn backward(
     for k in (0..t).rev() {
         let xk = &x[k * n..(k + 1) * n];
         let uk = &u[k * m..(k + 1) * m];
-        p.costs[k].eval_into(xk, Derivatives::Hessian, lx, hess)?;
+        p.costs[k].eval_with(cost, xk, Derivatives::Hessian, lx, hess)?;
         block_products(p, vv, blocks);
         // Q_x = l_x + Aᵀ V_x, Q_u = 2 R u + Bᵀ V_x (block diagonal A, B)
         qx.copy_from_slice(lx);
@@ -821,10 +842,19 @@ fn backward(
                 // Here kfb and kff hold −K and −k (L⁻ᵀW, L⁻ᵀw): the signs cancel in the products.
                 // Sequential: faer's rayon backend made N = 50 and 100 slower on two threads
                 // (0.77 → 1.09 s and 4.31 → 4.82 s per iteration, measured).
-                let Ok(llt) = quu_reg.llt(Side::Lower) else {
+                // factored in place (the lower triangle becomes L; the triangular solves read
+                // only that), with the scratch allocated once per solve
+                let factored = faer::linalg::cholesky::llt::factor::cholesky_in_place(
+                    quu_reg.as_mut(),
+                    Default::default(),
+                    Par::Seq,
+                    faer::dyn_stack::MemStack::new(chol),
+                    Default::default(),
+                );
+                if factored.is_err() {
                     return Ok(None); // not positive definite: the caller raises μ
-                };
-                let l = llt.L();
+                }
+                let l = quu_reg.as_ref();
                 w.copy_from(qux);
                 solve_lower_triangular_in_place(l, w.as_mut(), Par::Seq);
                 wu.copy_from(&*qu_m);
@@ -1077,7 +1107,7 @@ pub fn solve(p: &RfsControlProblem, u0: &[f64], opt: &IlqrOptions) -> Result<Ilq
                 let (cur, next) = xn.split_at_mut((k + 1) * n);
                 p.step_into(&cur[k * n..], &un[k * m..(k + 1) * m], &mut next[..n]);
             }
-            let jn = p.total_cost(&xn, &un)?;
+            let jn = p.total_cost_with(&xn, &un, &mut ws.cost)?;
             let expected = -alpha * (bw.dv1 + alpha * bw.dv2);
             let ratio = if expected > 0.0 {
                 (j - jn) / expected

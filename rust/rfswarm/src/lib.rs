@@ -59,7 +59,8 @@ pub mod sparse_lqr;
 pub mod stats;
 
 pub use distance::{
-    CostValue, Derivatives, RfsCost, SelfInner, cs_divergence, l2_distance, rfs_cost, self_inner,
+    CostValue, CostWork, Derivatives, RfsCost, SelfInner, cs_divergence, l2_distance, rfs_cost,
+    self_inner,
 };
 pub use dynamics::{MU_EARTH, cw_continuous, cw_discrete, mean_motion};
 pub use error::{Error, Result};
