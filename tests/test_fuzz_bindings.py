@@ -1,0 +1,212 @@
+"""Every binding of the native module, fed arbitrary arguments, raises only a clear exception.
+
+Allowed: ValueError (with its subclass ``rfswarm.NotStabilizingError``), TypeError, OverflowError
+(pyo3's conversion of an int outside a Rust integer's range) and ``rfswarm.ConvergenceError``.
+Anything else — pyo3's ``PanicException`` (a ``BaseException``), a ``SystemError``, a crash of the
+interpreter — fails the test.
+
+Arguments are drawn per parameter: junk (arrays of any small shape and dtype with NaN, ±inf and
+extreme values, scalars, None, text, bytes) or, often, something valid-looking for that parameter
+(a valid mixture for ``weights, means, covs``, a valid model for ``model``, small square matrices for
+the solvers), so that the calls get past the first check and into the kernels. Integers stay small:
+an iteration cap of 2⁶⁰ is a request, not an error, and would only make the test slow.
+
+The list of bindings is compared with ``dir(rfswarm._core)``: a new binding cannot go unfuzzed.
+"""
+
+from __future__ import annotations
+
+import inspect
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+import rfswarm
+from rfswarm import _core
+
+ALLOWED = (ValueError, TypeError, OverflowError, rfswarm.ConvergenceError)
+
+# not callables that take input: exception types and the version string
+NOT_BINDINGS = {"ConvergenceError", "NotStabilizingError", "__version__"}
+
+FUNCTIONS = sorted(
+    n for n in dir(_core) if not n.startswith("__") and n not in NOT_BINDINGS and not inspect.isclass(getattr(_core, n))
+)
+CLASSES = sorted(n for n in dir(_core) if inspect.isclass(getattr(_core, n)) and n not in NOT_BINDINGS)
+
+_float = st.floats(allow_nan=True, allow_infinity=True, width=64)
+_shapes = hnp.array_shapes(min_dims=0, max_dims=3, min_side=0, max_side=4)
+junk_arrays = st.one_of(
+    hnp.arrays(np.float64, _shapes, elements=_float),
+    hnp.arrays(np.float64, _shapes, elements=st.sampled_from([0.0, 1.0, -1.0, 0.5, 1e-300, 1e300])),
+    hnp.arrays(np.int64, _shapes, elements=st.integers(-5, 5)),
+    hnp.arrays(np.bool_, _shapes),
+    hnp.arrays(np.float32, _shapes),
+)
+junk_scalars = st.one_of(
+    _float,
+    st.integers(-3, 40),
+    st.booleans(),
+    st.none(),
+    st.text(max_size=3),
+    st.binary(max_size=16),
+    st.sampled_from(["discrete", "continuous", "l1", "weighted_l1", "cardinality"]),
+)
+junk = st.one_of(junk_arrays, junk_scalars)
+
+
+def spd(rng, d):
+    g = rng.standard_normal((d, d))
+    return g @ g.T + 0.1 * np.eye(d)
+
+
+@st.composite
+def mixtures(draw, d=None):
+    """(weights, means, covs) of a valid mixture (possibly empty) of dimension d (1..3)."""
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    d = d or draw(st.integers(1, 3))
+    j = draw(st.integers(0, 3))
+    covs = np.array([spd(rng, d) for _ in range(j)]).reshape(j, d, d)
+    return rng.uniform(0.1, 2.0, j), rng.standard_normal((j, d)), covs
+
+
+@st.composite
+def squares(draw, n):
+    """An n×n matrix: identity-like, random, SPD or negative definite (stable or not)."""
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    return draw(st.sampled_from([np.eye(n), 0.5 * np.eye(n), rng.standard_normal((n, n)), spd(rng, n), -spd(rng, n)]))
+
+
+def model_core(d=2):
+    F = np.eye(d)
+    return _core.PhdModelCore(F, 0.1 * np.eye(d), np.eye(d), np.eye(d), 0.99, 0.9,
+                              np.ones(1), np.zeros((1, d)), np.eye(d)[None], [])
+
+
+# parameter name -> (mixture family, part): the three parts of one family come from one mixture
+MIX_NAMES = {
+    **{n: ("", i) for i, n in enumerate(("weights", "means", "covs"))},
+    **{n: ("birth", i) for i, n in enumerate(("birth_weights", "birth_means", "birth_covs"))},
+    **{f + p: (f, i) for f in "fg" for i, p in enumerate("wmc")},
+    **{p + "0": ("0", i) for i, p in enumerate("wmc")},
+    **{"d" + p: ("d", i) for i, p in enumerate("wmc")},
+}
+MATRIX_NAMES = {"a", "b", "q", "r", "f", "h", "b2", "f0", "cost"}
+POINT_NAMES = {"x", "y", "points", "z", "offsets", "u", "u0", "low", "high"}
+OPTIONAL_NAMES = {"g_self", "b2", "f0", "block", "u0", "u_max", "gate_probability", "prune_threshold", "clutter",
+                  "offsets", "initial"}
+
+
+def plausible(draw, name, d, fam):
+    """A value of the right kind for parameter ``name`` (d: this call's dimension)."""
+    if name in OPTIONAL_NAMES and draw(st.integers(0, 3)) == 0:
+        return None
+    if name in MIX_NAMES:
+        family, part = MIX_NAMES[name]
+        if family not in fam:
+            fam[family] = draw(mixtures(d=d))
+        return fam[family][part]
+    if name == "model":
+        return model_core(d)
+    if name in MATRIX_NAMES:
+        return draw(squares(d))
+    if name in POINT_NAMES:
+        return draw(hnp.arrays(np.float64, (draw(st.integers(0, 3)), d), elements=st.floats(-3, 3)))
+    if name == "spawn":
+        return draw(st.sampled_from([[], [(0.1, np.eye(d), np.zeros(d), np.eye(d))], [(1, 2)]]))
+    if name == "gammas":
+        return draw(hnp.arrays(np.float64, draw(st.integers(0, 3)), elements=st.floats(0, 1)))
+    if name in ("time", "penalty"):
+        return draw(st.sampled_from(["discrete", "continuous", "l1", "weighted_l1", "cardinality", "x"]))
+    if name in ("data",):
+        return draw(st.binary(max_size=64))
+    if name in ("propagate", "polish", "reduce"):
+        return draw(st.booleans())
+    if name in ("initial",):
+        return draw(st.one_of(st.none(), mixtures(d=d)))
+    if name == "block":
+        return draw(st.sampled_from([(3, 6), (1, 2), (0, 1), (d, d)]))
+    if name in ("max_iter", "max_components", "derivatives", "dof"):
+        return draw(st.integers(-1, 12))
+    if name in OPTIONAL_NAMES and draw(st.booleans()):
+        return None
+    # the remaining scalars: probabilities, thresholds, weights, tolerances, rates, orbit radii
+    return draw(st.one_of(st.floats(-1, 2), st.floats(0, 1e7)))
+
+
+@st.composite
+def arguments(draw, fun):
+    """Positional arguments for ``fun``: every parameter plausible except zero to two junk ones
+    (the usual way to reach a check deep inside a call), sometimes one argument too many or few."""
+    try:
+        params = [p.name for p in inspect.signature(fun).parameters.values()]
+    except (TypeError, ValueError):  # pragma: no cover - every binding has a text signature
+        params = []
+    if params and draw(st.integers(0, 9)) == 0:
+        params = params[:-1] if draw(st.booleans()) else params + ["extra"]
+    bad = set(draw(st.lists(st.integers(0, max(len(params) - 1, 0)), max_size=2)))
+    d = draw(st.integers(1, 3))
+    fam = {}
+    return [draw(junk) if k in bad else plausible(draw, name, d, fam) for k, name in enumerate(params)]
+
+
+def call(fun, args):
+    try:
+        fun(*args)
+    except ALLOWED:
+        pass
+    except BaseException as e:  # noqa: BLE001 - PanicException derives from BaseException
+        if isinstance(e, KeyboardInterrupt):
+            raise
+        pytest.fail(f"{fun.__qualname__} raised {type(e).__module__}.{type(e).__name__}: {e!r}\nargs = {args!r}")
+
+
+def test_every_binding_is_fuzzed():
+    """The functions and classes below are what the module exports; if this fails, a binding was
+    added or removed: fuzz it here (and in the method table) before anything else."""
+    assert FUNCTIONS == sorted([
+        "chi2_quantile", "cs_divergence", "cw_continuous", "cw_discrete", "dlqr", "linear_sum_assignment", "lqr",
+        "lqr_cost", "mean_motion", "mixture_evaluate", "mixture_propagate", "mixture_self_inner",
+        "mixture_validate", "ospa", "package_crc32", "phd_cap", "phd_extract", "phd_merge", "phd_predict",
+        "phd_prune", "phd_update", "read_agent_package", "rfs_control_cost", "rfs_cost", "rfs_ilqr",
+        "solve_continuous_lyapunov", "solve_discrete_lyapunov", "solve_sylvester", "sparse_lqr", "threads",
+        "uniform_clutter",
+    ])
+    assert CLASSES == ["AgentControllerCore", "FixedPhdCore", "GmPhdFilterCore", "PhdModelCore"]
+    public = {n for n in dir(_core.GmPhdFilterCore) if not n.startswith("_")}
+    assert public == set(FILTER_METHODS) | FILTER_PROPERTIES
+
+
+@settings(max_examples=1500, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@given(st.sampled_from(FUNCTIONS), st.data())
+def test_fuzz_every_function(name, data):
+    fun = getattr(_core, name)
+    call(fun, data.draw(arguments(fun), label="args"))
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.sampled_from(CLASSES), st.data())
+def test_fuzz_every_constructor(name, data):
+    cls = getattr(_core, name)
+    call(cls, data.draw(arguments(cls), label="args"))
+
+
+FILTER_METHODS = ["predict", "update", "step", "set_intensity", "reduce", "intensity", "means", "extract"]
+FILTER_PROPERTIES = {"cardinality", "pruned_weight", "n_components"}
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.sampled_from(FILTER_METHODS), st.data())
+def test_fuzz_filter_methods(method, data):
+    """A valid 2-D filter, then one method with arbitrary arguments; whatever it raised, the filter
+    is still usable (a valid step afterwards works and its intensity is a valid mixture)."""
+    w, m, c = data.draw(mixtures(d=2), label="initial")
+    f = _core.GmPhdFilterCore(model_core(2), 1e-5, 4.0, 50, data.draw(st.sampled_from([None, 0.99])), (w, m, c))
+    fun = getattr(f, method)
+    call(fun, data.draw(arguments(fun), label="args"))
+    f.step(np.array([[0.1, 0.2]]), 1e-3)
+    w2, m2, c2 = f.intensity()
+    rfswarm.GaussianMixture(w2, m2, c2)  # validates: finite, SPD
