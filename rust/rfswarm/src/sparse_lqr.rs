@@ -237,6 +237,18 @@ impl LqrProblem {
         }
     }
 
+    /// [`LqrProblem::cost_grad`], or `None` when F is not stabilizing: the line searches' trial.
+    /// A trial costs both Gramians (one shared squaring sequence: 5 products per doubling step
+    /// against 3 for `L` alone), and an accepted one — the usual case for the Newton-like
+    /// Anderson–Moore step — is then not solved again for its gradient (8 products per step).
+    pub fn cost_grad_if_stabilizing(&self, f: MatRef<'_, f64>) -> Result<Option<CostGrad>> {
+        match self.cost_grad(f) {
+            Ok(cg) => Ok(Some(cg)),
+            Err(Error::NotStabilizing { .. }) | Err(Error::Singular { .. }) => Ok(None),
+            Err(e) => Err(e),
+        }
+    }
+
     /// `(J, ∇J, P, L)` at a stabilizing F.
     pub fn cost_grad(&self, f: MatRef<'_, f64>) -> Result<CostGrad> {
         let (p, l) = self.gramians(f)?;
@@ -339,15 +351,18 @@ fn am_solve(m: &Mat<f64>, l: &Mat<f64>, rhs: &Mat<f64>, rho: f64) -> Result<Mat<
 }
 
 /// F-step: minimize φ(F) = J(F) + ρ/2 ‖F − U‖² from a stabilizing F (Anderson–Moore + Armijo).
+/// `cg0` is `(J, ∇J, P, L)` at `f0`; the result comes with its own, so that the next F-step (the
+/// next ADMM iteration starts where this one ended) solves nothing before its first step.
 fn f_step(
     prob: &LqrProblem,
     f0: &Mat<f64>,
+    cg0: CostGrad,
     u: &Mat<f64>,
     rho: f64,
     max_iter: usize,
-) -> Result<Mat<f64>> {
+) -> Result<(Mat<f64>, CostGrad)> {
     let mut f = f0.clone();
-    let (mut j, mut gj, mut p, mut l) = prob.cost_grad(f.as_ref())?;
+    let (mut j, mut gj, mut p, mut l) = cg0;
     let mut g0 = None;
     for _ in 0..max_iter {
         let diff = &f - u;
@@ -368,26 +383,25 @@ fn f_step(
         let mut accepted = None;
         for _ in 0..ARMIJO_MAX_HALVINGS {
             let ft = &f + &d * s;
-            if let Some(jt) = prob.cost(ft.as_ref())? {
+            if let Some(cg) = prob.cost_grad_if_stabilizing(ft.as_ref())? {
                 let dt = &ft - u;
-                let phit = jt + 0.5 * rho * inner(&dt, &dt);
+                let phit = cg.0 + 0.5 * rho * inner(&dt, &dt);
                 if phit <= phi + ARMIJO_SIGMA * s * slope {
-                    accepted = Some(ft);
+                    accepted = Some((ft, cg));
                     break;
                 }
             }
             s *= 0.5;
         }
-        let Some(ft) = accepted else { break };
+        let Some((ft, cg)) = accepted else { break };
         let step = (&ft - &f).fro();
         f = ft;
-        let r = prob.cost_grad(f.as_ref())?;
-        (j, gj, p, l) = r;
+        (j, gj, p, l) = cg;
         if step <= 1e-14 * f.fro().max(1.0) {
             break;
         }
     }
-    Ok(f)
+    Ok((f, (j, gj, p, l)))
 }
 
 /// Pattern mask (true = free entry) of G.
@@ -478,19 +492,19 @@ fn polish(
         let mut accepted = None;
         for _ in 0..ARMIJO_MAX_HALVINGS {
             let ft = &f + &d * sstep;
-            if let Some(jt) = prob.cost(ft.as_ref())? {
-                if jt <= j + ARMIJO_SIGMA * sstep * slope {
-                    accepted = Some(ft);
+            if let Some(cg) = prob.cost_grad_if_stabilizing(ft.as_ref())? {
+                if cg.0 <= j + ARMIJO_SIGMA * sstep * slope {
+                    accepted = Some((ft, cg));
                     break;
                 }
             }
             sstep *= 0.5;
         }
-        let Some(ft) = accepted else {
+        let Some((ft, cg)) = accepted else {
             return Ok((f, j, pg, it, false));
         };
         f = ft;
-        (j, gj, p, l) = prob.cost_grad(f.as_ref())?;
+        (j, gj, p, l) = cg;
         pg = project(&gj, s).fro();
     }
     Ok((f, j, pg, max_iter, pg <= POLISH_RTOL * g0))
@@ -594,6 +608,8 @@ pub fn sparse_lqr(
     };
     let rho = opt.rho;
     let mut gains = Vec::with_capacity(gammas.len());
+    // (J, ∇J, P, L) at f, carried from one F-step to the next
+    let mut cg = prob.cost_grad(f.as_ref())?;
     for &gamma in gammas {
         let mut converged = false;
         let mut iters = 0;
@@ -601,7 +617,7 @@ pub fn sparse_lqr(
             iters = k + 1;
             // F-step
             let u = &g - &lam * (1.0 / rho);
-            f = f_step(prob, &f, &u, rho, opt.inner_max_iter)?;
+            (f, cg) = f_step(prob, &f, cg, &u, rho, opt.inner_max_iter)?;
             // G-step
             let v = &f + &lam * (1.0 / rho);
             let g_old = g.clone();
