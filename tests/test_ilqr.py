@@ -430,6 +430,12 @@ def test_U0_not_finite(small, value):
     raises_naming("U0", rfswarm.rfs_ilqr, small, U0=U0)
 
 
+@pytest.mark.parametrize("bad", [0, -3, 2**70])
+def test_bad_max_iter(small, bad):
+    """Out of range (2**70 is beyond a Rust integer): a ValueError naming it, not pyo3's OverflowError."""
+    raises_naming("max_iter", rfswarm.rfs_ilqr, small, max_iter=bad)
+
+
 @pytest.mark.parametrize("bad", [(4, 6), (5, 5)])
 def test_cost_U_wrong_shape(small, bad):
     raises_naming("U", small.cost, np.zeros(bad))

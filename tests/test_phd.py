@@ -784,6 +784,13 @@ def test_bad_gate_probability(gate):
                   gate_probability=gate)
 
 
+@pytest.mark.parametrize("bad", [0, -1, 2**70])
+def test_bad_max_components(bad):
+    """Out of range (2**70 is beyond a Rust integer): a ValueError naming it, not pyo3's OverflowError."""
+    raises_naming(ValueError, "max_components", rfswarm.GmPhdFilter, _model(), max_components=bad)
+    raises_naming(ValueError, "max_components", phdf.cap, _prior(), bad)
+
+
 def test_empty_Z_and_zero_component_scan_work():
     m = _model(birth=gm(empty(2)))
     f = rfswarm.GmPhdFilter(m)

@@ -443,6 +443,9 @@ def test_bad_sparse_lqr_arguments():
         rfswarm.sparse_lqr(A, B, Q, R, [0.1], rho=0.0)
     with pytest.raises(ValueError, match="B2"):
         rfswarm.sparse_lqr(A, B, Q, R, [0.1], B2=np.ones((3, 2)))
+    for bad in (0, 2**70):  # beyond a Rust integer: a ValueError naming it, not pyo3's OverflowError
+        with pytest.raises(ValueError, match="max_iter"):
+            rfswarm.sparse_lqr(A, B, Q, R, [0.1], max_iter=bad)
     with pytest.raises(ValueError, match=r"(^|\W)F\W"):
         rfswarm.lqr_cost(A, B, Q, R, np.zeros((2, 3)))
 

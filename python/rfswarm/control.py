@@ -211,8 +211,8 @@ def rfs_ilqr(problem: RfsControlProblem, *, U0=None, warm_start: str = "assignme
         raise ValueError(f"u_max: must be finite and > 0, got {umax}")
     if U0 is None and warm_start == "assignment" and problem.n_agents > 1:
         U0 = assignment_warm_start(problem, u_max=umax)
-    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
-        raise ValueError(f"max_iter: must be a positive integer, got {max_iter!r}")
+    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or not 1 <= max_iter < 2**63:
+        raise ValueError(f"max_iter: must be a positive integer below 2**63, got {max_iter!r}")
     out = _core.rfs_ilqr(*problem._core_args(), None if U0 is None else as_f64(U0, "U0", 2), int(max_iter),
                          as_scalar(tol_cost, "tol_cost"), as_scalar(tol_grad, "tol_grad"), as_scalar(mu0, "mu0"),
                          umax)

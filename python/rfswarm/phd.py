@@ -194,6 +194,8 @@ def _count(v, name: str) -> int:
         raise TypeError(f"{name}: expected an int, got {type(v).__name__}")
     if v < 1:
         raise ValueError(f"{name}: must be >= 1, got {v}")
+    if v >= 2**63:
+        raise ValueError(f"{name}: must be < 2**63, got {v}")
     return int(v)
 
 

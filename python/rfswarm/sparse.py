@@ -100,8 +100,8 @@ def sparse_lqr(
         raise ValueError(f'penalty: must be "weighted_l1", "l1" or "cardinality", got {penalty!r}')
     if time not in ("discrete", "continuous"):
         raise ValueError(f'time: must be "discrete" or "continuous", got {time!r}')
-    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
-        raise ValueError(f"max_iter: must be a positive integer, got {max_iter!r}")
+    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or not 1 <= max_iter < 2**63:
+        raise ValueError(f"max_iter: must be a positive integer below 2**63, got {max_iter!r}")
     if block is not None:
         if len(block) != 2 or any(isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1 for v in block):
             raise ValueError(f"block: expected (rows, cols) of positive integers, got {block!r}")
