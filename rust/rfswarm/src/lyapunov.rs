@@ -407,8 +407,9 @@ pub fn solve_sylvester(
         // mixed spectra, an eigenvalue near the imaginary axis, scales too far apart
         Err(_) => {
             let (na, nb) = (a.fro(), b.fro());
+            let bs = crate::schur::SylvesterSchur::new(a, b)?;
             refined(
-                |r| crate::schur::sylvester(a, b, r),
+                |r| bs.solve(r),
                 |x| {
                     let res = q.to_owned() - (a * x + x * b);
                     (res, (na + nb) * x.fro() + q.fro())

@@ -204,48 +204,63 @@ fn real_part(x: &Mat<c64>) -> Mat<f64> {
     Mat::from_fn(x.nrows(), x.ncols(), |i, j| x[(i, j)].re)
 }
 
-/// `a x + x b = q` for any `a`, `b` with `λ_i(a) + λ_j(b) ≠ 0`.
-pub(crate) fn sylvester(
-    a: MatRef<'_, f64>,
-    b: MatRef<'_, f64>,
-    q: MatRef<'_, f64>,
-) -> Result<Mat<f64>> {
-    let sa = ComplexSchur::new(a, "a")?;
-    let sb = ComplexSchur::new(b, "b")?;
-    let (n, m) = (a.nrows(), b.nrows());
-    // Wₐᴴ q W_b, then Tₐ Y + Y T_b = C column by column
-    let mut y = triple(
-        sa.w.adjoint().to_owned().as_ref(),
-        complexify(q).as_ref(),
-        sb.w.as_ref(),
-    );
-    let rho = sa.rho + sb.rho;
-    let mut r = vec![ZERO; n];
-    for j in 0..m {
-        r.copy_from_slice(y.col_as_slice(j));
-        for k in 0..j {
-            let s = sb.t[(k, j)];
-            if s != ZERO {
-                for (ri, &yk) in r.iter_mut().zip(y.col_as_slice(k)) {
-                    *ri -= yk * s;
+/// `a x + x b = q` for any `a`, `b` with `λ_i(a) + λ_j(b) ≠ 0`: both Schur forms once, then any
+/// number of right-hand sides (the refinement steps reuse them).
+pub(crate) struct SylvesterSchur {
+    sa: ComplexSchur,
+    sb: ComplexSchur,
+}
+
+impl SylvesterSchur {
+    pub(crate) fn new(a: MatRef<'_, f64>, b: MatRef<'_, f64>) -> Result<Self> {
+        Ok(Self {
+            sa: ComplexSchur::new(a, "a")?,
+            sb: ComplexSchur::new(b, "b")?,
+        })
+    }
+
+    pub(crate) fn solve(&self, q: MatRef<'_, f64>) -> Result<Mat<f64>> {
+        let (sa, sb) = (&self.sa, &self.sb);
+        let (n, m) = (sa.t.nrows(), sb.t.nrows());
+        // Wₐᴴ q W_b, then Tₐ Y + Y T_b = C column by column
+        let mut y = triple(
+            sa.w.adjoint().to_owned().as_ref(),
+            complexify(q).as_ref(),
+            sb.w.as_ref(),
+        );
+        let rho = sa.rho + sb.rho;
+        let mut r = vec![ZERO; n];
+        for j in 0..m {
+            r.copy_from_slice(y.col_as_slice(j));
+            for k in 0..j {
+                let s = sb.t[(k, j)];
+                if s != ZERO {
+                    for (ri, &yk) in r.iter_mut().zip(y.col_as_slice(k)) {
+                        *ri -= yk * s;
+                    }
                 }
             }
+            back_sub(
+                &sa.t,
+                rho,
+                c64::new(1.0, 0.0),
+                sb.t[(j, j)],
+                &mut r,
+                "a x + x b = q: a and −b share an eigenvalue (no unique solution)",
+            )?;
+            y.col_as_slice_mut(j).copy_from_slice(&r);
         }
-        back_sub(
-            &sa.t,
-            rho,
-            c64::new(1.0, 0.0),
-            sb.t[(j, j)],
-            &mut r,
-            "a x + x b = q: a and −b share an eigenvalue (no unique solution)",
-        )?;
-        y.col_as_slice_mut(j).copy_from_slice(&r);
+        Ok(real_part(&triple(
+            sa.w.as_ref(),
+            y.as_ref(),
+            sb.w.adjoint().to_owned().as_ref(),
+        )))
     }
-    Ok(real_part(&triple(
-        sa.w.as_ref(),
-        y.as_ref(),
-        sb.w.adjoint().to_owned().as_ref(),
-    )))
+}
+
+#[cfg(test)]
+fn sylvester(a: MatRef<'_, f64>, b: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Result<Mat<f64>> {
+    SylvesterSchur::new(a, b)?.solve(q)
 }
 
 /// `a x + x aᵀ = q` (`discrete = false`) or `a x aᵀ − x + q = 0` (`discrete = true`) for any `a`
