@@ -17,6 +17,7 @@
 
 use alloc::vec;
 use alloc::vec::Vec;
+use core::mem::MaybeUninit;
 
 use crate::error::{Error, Result, check_finite, invalid, shape_err};
 use crate::math::{LN_2PI, cpu_has_avx2, exp, exp_in_place, ln};
@@ -94,11 +95,50 @@ fn centroid(points: &[f64], d: usize) -> Vec<f64> {
     c
 }
 
-/// Where the kernel writes the Hessian: a caller's (J·d)² slice, or a vector it appends the
-/// block rows to in order (nothing is zeroed first).
+/// Where the kernel writes the Hessian: a caller's (J·d)² slice, or a vector whose spare capacity
+/// it fills (nothing is zeroed first: the rows write every entry, see [`uninit`]).
 enum HessOut<'a> {
     Slice(&'a mut [f64]),
     Append(&'a mut Vec<f64>),
+}
+
+/// The first `len` entries of the Hessian's storage as write-only memory: the caller's slice, or
+/// the spare capacity of the appended vector (emptied first). The kernels write every entry of
+/// the block rows they are given and read none, so no zeroing pass is needed; `hess_written`
+/// then marks an appended vector's entries as initialized.
+fn hess_storage<'b>(hess: &'b mut HessOut<'_>, len: usize) -> &'b mut [MaybeUninit<f64>] {
+    match hess {
+        HessOut::Slice(h) => {
+            let h = &mut h[..len];
+            // SAFETY: `MaybeUninit<f64>` has the size, alignment and validity of `f64` for
+            // initialized values, and the kernels store only initialized `f64`s through the view
+            // (never `MaybeUninit::uninit()`), so the slice stays initialized.
+            #[allow(unsafe_code)]
+            unsafe {
+                core::slice::from_raw_parts_mut(h.as_mut_ptr().cast::<MaybeUninit<f64>>(), len)
+            }
+        }
+        HessOut::Append(v) => {
+            v.clear();
+            v.reserve_exact(len);
+            &mut v.spare_capacity_mut()[..len]
+        }
+    }
+}
+
+/// After the rows have written all `len` entries of [`hess_storage`]: an appended vector's
+/// length becomes `len`.
+fn hess_written(hess: &mut HessOut<'_>, len: usize) {
+    if let HessOut::Append(v) = hess {
+        // SAFETY: `hess_storage` reserved `len` entries, and the kernel has written every one of
+        // them (each row writes its whole d × J·d strip: its off-diagonal blocks pair by pair,
+        // or zeros when λ = 0, and then its diagonal block; the test
+        // `every_hessian_entry_is_written` checks this against a NaN-filled buffer).
+        #[allow(unsafe_code)]
+        unsafe {
+            v.set_len(len);
+        }
+    }
 }
 
 /// Per-row work space of the shared-factor kernel: the exponent (then the coefficient) of every
@@ -133,7 +173,6 @@ pub struct CostWork {
     rows: Vec<f64>,
     ys: Vec<f64>,
     sc: Scratch,
-    strip: Vec<f64>,
 }
 
 /// `(d(d+1)/2, w)`: the number of products z_r z_k (r ≤ k) and the width of a `g_rec` record
@@ -767,9 +806,9 @@ impl RfsCost {
 
     /// Evaluate at `f_means`, allocating the outputs.
     ///
-    /// The Hessian is built without first zeroing its (J·d)² entries: on one thread the kernel
-    /// writes each block row into a small strip and appends it, so the matrix is written once
-    /// (at J = 100, d = 6 the zeroing pass was 15 % of the call).
+    /// The Hessian is built without first zeroing its (J·d)² entries: the kernel writes every
+    /// entry once, straight into the vector's capacity (at J = 100, d = 6 a zeroing pass was 15 %
+    /// of the call, and writing block rows into a small strip and appending it, 24 %).
     pub fn eval(&self, f_means: &[f64], deriv: Derivatives) -> Result<CostValue> {
         let n = self.check_means(f_means)?;
         let mut grad = if deriv >= Derivatives::Gradient {
@@ -823,7 +862,6 @@ impl RfsCost {
             rows,
             ys: ys_buf,
             sc,
-            strip,
         } = work;
         rows.resize(jf, 0.0);
         let rows = &mut rows[..jf];
@@ -874,8 +912,7 @@ impl RfsCost {
         #[cfg(feature = "parallel")]
         {
             let work = jf * (jf + self.gw.len()) * if want_h { 4 } else { 1 };
-            // an appended Hessian on the shared path stays sequential: rows in parallel would
-            // need the whole matrix zero-filled first, and that pass plus waking the pool cost
+            // an appended Hessian on the shared path stays sequential: waking the pool costs
             // more than the second thread saves (N = 100: 0.53 ms on two threads against 0.42 on
             // one; the (J·d)² writes bound both). The general path is compute-bound and gains
             // (N = 300: 17 ms against 29); a caller's buffer (`eval_into`, the iLQR stages) goes
@@ -883,21 +920,13 @@ impl RfsCost {
             let appended_h = want_h && self.is_shared() && matches!(hess, HessOut::Append(_));
             if work >= PARALLEL_MIN_PAIRS && rayon::current_num_threads() > 1 && !appended_h {
                 use rayon::prelude::*;
-                // rows run in any order here, so an appended Hessian is allocated whole first
-                let hess: &mut [f64] = match &mut hess {
-                    HessOut::Slice(h) => &mut h[..if want_h { n * n } else { 0 }],
-                    HessOut::Append(v) => {
-                        v.clear();
-                        v.resize(if want_h { n * n } else { 0 }, 0.0);
-                        &mut v[..]
-                    }
-                };
+                let hbuf = hess_storage(&mut hess, if want_h { n * n } else { 0 });
                 if self.is_shared() {
                     let init = || Scratch::new(jf.max(self.gw.len()), d);
                     if want_h {
                         rows.par_iter_mut()
                             .zip(grad.par_chunks_mut(d))
-                            .zip(hess.par_chunks_mut(d * n))
+                            .zip(hbuf.par_chunks_mut(d * n))
                             .enumerate()
                             .for_each_init(init, |sc, (i, ((v, g), h))| {
                                 *v = self.row_shared::<D>(i, fm, ys, Some(g), Some(h), sc, wide)
@@ -919,7 +948,7 @@ impl RfsCost {
                 } else if want_h {
                     rows.par_iter_mut()
                         .zip(grad.par_chunks_mut(d))
-                        .zip(hess.par_chunks_mut(d * n))
+                        .zip(hbuf.par_chunks_mut(d * n))
                         .enumerate()
                         .for_each(|(i, ((v, g), h))| *v = self.row::<D>(i, fm, Some(g), Some(h)));
                 } else if want_g {
@@ -932,6 +961,7 @@ impl RfsCost {
                         .enumerate()
                         .for_each(|(i, v)| *v = self.row::<D>(i, fm, None, None));
                 }
+                hess_written(&mut hess, if want_h { n * n } else { 0 });
                 return self.l2 * self.gg_value + rows.iter().sum::<f64>();
             }
         }
@@ -941,34 +971,24 @@ impl RfsCost {
         } else {
             None
         };
-        // appending: block row i is written into `strip` (every entry: see `row` and
-        // `row_shared`) and then appended, so the Hessian is never zeroed first
-        if let (HessOut::Append(_), true) = (&hess, want_h) {
-            strip.resize(d * n, 0.0);
-        }
-        let strip = &mut strip[..];
+        let hbuf = hess_storage(&mut hess, if want_h { n * n } else { 0 });
         for i in 0..jf {
             let g = if want_g {
                 Some(&mut grad[i * d..(i + 1) * d])
             } else {
                 None
             };
-            let h = if !want_h {
-                None
+            let h = if want_h {
+                Some(&mut hbuf[i * d * n..(i + 1) * d * n])
             } else {
-                match &mut hess {
-                    HessOut::Slice(h) => Some(&mut h[i * d * n..(i + 1) * d * n]),
-                    HessOut::Append(_) => Some(&mut strip[..]),
-                }
+                None
             };
             rows[i] = match scratch.as_mut() {
                 Some(sc) => self.row_shared::<D>(i, fm, ys, g, h, sc, wide),
                 None => self.row::<D>(i, fm, g, h),
             };
-            if let (true, HessOut::Append(v)) = (want_h, &mut hess) {
-                v.extend_from_slice(strip);
-            }
         }
+        hess_written(&mut hess, if want_h { n * n } else { 0 });
         self.l2 * self.gg_value + rows.iter().sum::<f64>()
     }
 
@@ -994,7 +1014,7 @@ impl RfsCost {
         fm: &[f64],
         ys: &[f64],
         grad_i: Option<&mut [f64]>,
-        hrow: Option<&mut [f64]>,
+        hrow: Option<&mut [MaybeUninit<f64>]>,
         sc: &mut Scratch,
         wide: bool,
     ) -> f64 {
@@ -1017,7 +1037,7 @@ impl RfsCost {
         fm: &[f64],
         ys: &[f64],
         grad_i: Option<&mut [f64]>,
-        hrow: Option<&mut [f64]>,
+        hrow: Option<&mut [MaybeUninit<f64>]>,
         sc: &mut Scratch,
     ) -> f64 {
         self.row_shared_body::<D>(i, fm, ys, grad_i, hrow, sc)
@@ -1030,7 +1050,7 @@ impl RfsCost {
         fm: &[f64],
         ys: &[f64],
         grad_i: Option<&mut [f64]>,
-        hrow: Option<&mut [f64]>,
+        hrow: Option<&mut [MaybeUninit<f64>]>,
         sc: &mut Scratch,
     ) -> f64 {
         let d = dsz::<D>(self.dim);
@@ -1061,7 +1081,7 @@ impl RfsCost {
         // ---- f–f pairs (i, j), j ≠ i (absent when λ = 0) ----
         if lam == 0.0 {
             if let Some(h) = hrow.as_deref_mut() {
-                h[..d * n].fill(0.0);
+                h[..d * n].fill(MaybeUninit::new(0.0));
             }
         } else {
             // value only: each pair once (j > i); with derivatives row i needs every j ≠ i
@@ -1119,7 +1139,7 @@ impl RfsCost {
                         let cs = c * (yi[r] - yj[r]);
                         for k in 0..d {
                             let t = cs * (yi[k] - yj[k]);
-                            out[k] = c * inv_r[k] - t;
+                            out[k] = MaybeUninit::new(c * inv_r[k] - t);
                             acc[k] += t;
                         }
                     }
@@ -1222,7 +1242,9 @@ impl RfsCost {
                     } else {
                         rank1[cc * d + r]
                     };
-                    out[cc] = v - c_ff * inv_ff[r * d + cc] + a2_fg * inv_fg[r * d + cc];
+                    out[cc] = MaybeUninit::new(
+                        v - c_ff * inv_ff[r * d + cc] + a2_fg * inv_fg[r * d + cc],
+                    );
                 }
             }
         }
@@ -1238,7 +1260,7 @@ impl RfsCost {
         i: usize,
         fm: &[f64],
         grad_i: Option<&mut [f64]>,
-        hrow: Option<&mut [f64]>,
+        hrow: Option<&mut [MaybeUninit<f64>]>,
     ) -> f64 {
         let d = dsz::<D>(self.dim);
         let dd = d * d;
@@ -1287,7 +1309,7 @@ impl RfsCost {
         let ff_end = if lam == 0.0 { 0 } else { jf };
         if lam == 0.0 {
             if let Some(h) = hrow.as_deref_mut() {
-                h[..d * n].fill(0.0);
+                h[..d * n].fill(MaybeUninit::new(0.0));
             }
         }
         // value only: each pair once (j > i); with derivatives row i needs every j ≠ i
@@ -1323,7 +1345,7 @@ impl RfsCost {
                         let cs = c * s[r];
                         let out = &mut h[r * n + j * d..r * n + j * d + d];
                         for cc in 0..d {
-                            out[cc] = c * inv[r * d + cc] - cs * s[cc];
+                            out[cc] = MaybeUninit::new(c * inv[r * d + cc] - cs * s[cc]);
                         }
                         // upper triangle of the rank-one update; mirrored once at the end
                         for cc in r..d {
@@ -1337,7 +1359,7 @@ impl RfsCost {
                         for cc in 0..d {
                             let m = cs * s[cc] - c * inv[r * d + cc];
                             diag[r * d + cc] += m;
-                            out[cc] = -m;
+                            out[cc] = MaybeUninit::new(-m);
                         }
                     }
                 }
@@ -1412,7 +1434,10 @@ impl RfsCost {
         }
         if let Some(h) = hrow {
             for r in 0..d {
-                h[r * n + i * d..r * n + i * d + d].copy_from_slice(&diag[r * d..r * d + d]);
+                let out = &mut h[r * n + i * d..r * n + i * d + d];
+                for (o, &v) in out.iter_mut().zip(&diag[r * d..r * d + d]) {
+                    *o = MaybeUninit::new(v);
+                }
             }
         }
         value
