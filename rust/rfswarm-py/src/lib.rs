@@ -294,7 +294,7 @@ fn rfs_cost<'py>(
     let n = f.n_components() * f.dim();
     let gs = g_self.map(|(value, log)| rfswarm::SelfInner { value, log });
     let v = py.detach(|| {
-        RfsCost::with_self_inner(&f, &g, alpha, gs)?
+        RfsCost::unfactored(&f, &g, alpha, gs)?
             .with_l2_weight(l2_weight)?
             .eval(f.means(), k)
     });

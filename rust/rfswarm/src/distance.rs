@@ -59,10 +59,13 @@ pub struct CostValue {
     pub hess: Vec<f64>,
 }
 
-/// Factored covariance sums of one family of pairs: either one shared factor or one per pair.
+/// Factored covariance sums of one family of pairs: one shared factor, one per pair, or none
+/// stored (`deferred`: each evaluation factors the sums of a row as it reaches it, see
+/// [`RfsCost::unfactored`]).
 #[derive(Debug, Clone)]
 struct PairFactors {
     shared: bool,
+    deferred: bool,
     /// S⁻¹ per pair (d·d each)
     inv: Vec<f64>,
     /// −½(d ln 2π + ln det S) per pair
@@ -164,6 +167,17 @@ impl Scratch {
     }
 }
 
+/// One row's factored covariance sums when a family is deferred: the f–f sums `P_i + P_j` from
+/// column `ff_start` on, then the f–g sums `P_i + Q_j` (inverse d² values and log-normalizer each).
+#[derive(Debug, Clone, Default)]
+struct RowFactors {
+    ff_inv: Vec<f64>,
+    ff_ln: Vec<f64>,
+    ff_start: usize,
+    fg_inv: Vec<f64>,
+    fg_ln: Vec<f64>,
+}
+
 /// Reusable buffers of [`RfsCost`] evaluations: one per caller (a solver keeps one for all its
 /// stages and line-search trials), passed to [`RfsCost::eval_with`], so that repeated evaluations
 /// allocate nothing. In the iLQR loop at N = 12 the per-call buffers had cost a fifth of an
@@ -173,6 +187,7 @@ pub struct CostWork {
     rows: Vec<f64>,
     ys: Vec<f64>,
     sc: Scratch,
+    rf: RowFactors,
 }
 
 /// `(d(d+1)/2, w)`: the number of products z_r z_k (r ≤ k) and the width of a `g_rec` record
@@ -536,6 +551,9 @@ pub struct RfsCost {
     /// block needs (empty unless shared)
     g_rec: Vec<f64>,
     ff: PairFactors,
+    /// the covariances of f and of g, kept only for a deferred family (else empty)
+    fc: Vec<f64>,
+    gc: Vec<f64>,
     /// `N(0; 0, S_ff)` when the f–f factor is shared: every row's own term, exponentiated once
     ff_norm0: f64,
     fg: PairFactors,
@@ -568,6 +586,32 @@ impl RfsCost {
         alpha: f64,
         gg: Option<SelfInner>,
     ) -> Result<Self> {
+        Self::build(f, g, alpha, gg, false)
+    }
+
+    /// As [`RfsCost::with_self_inner`] for a single evaluation: the covariance sums of a family
+    /// whose covariances differ are not factored and stored here (J(J+1)/2 + J·J_g sums of d²
+    /// values: 4.3 MB at J = 100, d = 6, 430 MB at J = 1000) but by each evaluation, row by row,
+    /// into O((J + J_g) d²) of scratch. A sum that is not positive definite is then reported by
+    /// the evaluation. With derivatives each f–f sum is factored by both of its rows; for
+    /// repeated evaluations (a solver's stages, line searches) [`RfsCost::with_self_inner`]
+    /// factors once. Equal covariances (one shared factor) are prepared the same way by both.
+    pub fn unfactored(
+        f: &GaussianMixture,
+        g: &GaussianMixture,
+        alpha: f64,
+        gg: Option<SelfInner>,
+    ) -> Result<Self> {
+        Self::build(f, g, alpha, gg, true)
+    }
+
+    fn build(
+        f: &GaussianMixture,
+        g: &GaussianMixture,
+        alpha: f64,
+        gg: Option<SelfInner>,
+        defer: bool,
+    ) -> Result<Self> {
         if !alpha.is_finite() {
             return Err(Error::NonFinite {
                 arg: "alpha".into(),
@@ -592,10 +636,11 @@ impl RfsCost {
 
         let mut ff = PairFactors {
             shared: f_eq,
+            deferred: defer && !f_eq,
             inv: Vec::new(),
             lognorm: Vec::new(),
         };
-        if jf > 0 {
+        if jf > 0 && !ff.deferred {
             if f_eq {
                 factor_sum(
                     f.cov(0),
@@ -614,10 +659,11 @@ impl RfsCost {
         let shared_fg = f_eq && g_eq;
         let mut fg = PairFactors {
             shared: shared_fg,
+            deferred: defer && !shared_fg,
             inv: Vec::new(),
             lognorm: Vec::new(),
         };
-        if jf > 0 && jg > 0 {
+        if jf > 0 && jg > 0 && !fg.deferred {
             if shared_fg {
                 factor_sum(
                     f.cov(0),
@@ -688,6 +734,16 @@ impl RfsCost {
             l2: 1.0,
             fw: f.weights().to_vec(),
             gw: g.weights().to_vec(),
+            fc: if ff.deferred || fg.deferred {
+                f.covs().to_vec()
+            } else {
+                Vec::new()
+            },
+            gc: if fg.deferred {
+                g.covs().to_vec()
+            } else {
+                Vec::new()
+            },
             gm: g.means().to_vec(),
             g_center,
             g_t,
@@ -782,7 +838,7 @@ impl RfsCost {
                 alloc::format!("{}", hess.len()),
             ));
         }
-        Ok(self.dispatch(work, f_means, deriv, grad, HessOut::Slice(hess)))
+        self.dispatch(work, f_means, deriv, grad, HessOut::Slice(hess))
     }
 
     fn dispatch(
@@ -792,8 +848,8 @@ impl RfsCost {
         deriv: Derivatives,
         grad: &mut [f64],
         hess: HessOut<'_>,
-    ) -> f64 {
-        match self.dim {
+    ) -> Result<f64> {
+        let r = match self.dim {
             1 => self.kernel::<1>(work, f_means, deriv, grad, hess),
             2 => self.kernel::<2>(work, f_means, deriv, grad, hess),
             3 => self.kernel::<3>(work, f_means, deriv, grad, hess),
@@ -801,7 +857,12 @@ impl RfsCost {
             5 => self.kernel::<5>(work, f_means, deriv, grad, hess),
             6 => self.kernel::<6>(work, f_means, deriv, grad, hess),
             _ => self.kernel::<0>(work, f_means, deriv, grad, hess),
-        }
+        };
+        // only a deferred family's sums are factored here (see `RfsCost::unfactored`)
+        r.map_err(|j| Error::NotPositiveDefinite {
+            arg: "covs (sum of a covariance pair)".into(),
+            index: j,
+        })
     }
 
     /// Evaluate at `f_means`, allocating the outputs.
@@ -826,7 +887,7 @@ impl RfsCost {
                 deriv,
                 &mut grad,
                 HessOut::Append(&mut hess),
-            )
+            )?
         } else {
             self.dispatch(
                 &mut work,
@@ -834,7 +895,7 @@ impl RfsCost {
                 deriv,
                 &mut grad,
                 HessOut::Slice(&mut []),
-            )
+            )?
         };
         Ok(CostValue { value, grad, hess })
     }
@@ -851,7 +912,7 @@ impl RfsCost {
         deriv: Derivatives,
         grad: &mut [f64],
         hess: HessOut<'_>,
-    ) -> f64 {
+    ) -> core::result::Result<f64, usize> {
         let d = dsz::<D>(self.dim);
         let jf = self.fw.len();
         let n = jf * d;
@@ -862,6 +923,7 @@ impl RfsCost {
             rows,
             ys: ys_buf,
             sc,
+            rf,
         } = work;
         rows.resize(jf, 0.0);
         let rows = &mut rows[..jf];
@@ -950,19 +1012,29 @@ impl RfsCost {
                         .zip(grad.par_chunks_mut(d))
                         .zip(hbuf.par_chunks_mut(d * n))
                         .enumerate()
-                        .for_each(|(i, ((v, g), h))| *v = self.row::<D>(i, fm, Some(g), Some(h)));
+                        .try_for_each_init(RowFactors::default, |rf, (i, ((v, g), h))| {
+                            *v = self.row::<D>(i, fm, Some(g), Some(h), rf)?;
+                            Ok::<(), usize>(())
+                        })?;
                 } else if want_g {
                     rows.par_iter_mut()
                         .zip(grad.par_chunks_mut(d))
                         .enumerate()
-                        .for_each(|(i, (v, g))| *v = self.row::<D>(i, fm, Some(g), None));
+                        .try_for_each_init(RowFactors::default, |rf, (i, (v, g))| {
+                            *v = self.row::<D>(i, fm, Some(g), None, rf)?;
+                            Ok::<(), usize>(())
+                        })?;
                 } else {
-                    rows.par_iter_mut()
-                        .enumerate()
-                        .for_each(|(i, v)| *v = self.row::<D>(i, fm, None, None));
+                    rows.par_iter_mut().enumerate().try_for_each_init(
+                        RowFactors::default,
+                        |rf, (i, v)| {
+                            *v = self.row::<D>(i, fm, None, None, rf)?;
+                            Ok::<(), usize>(())
+                        },
+                    )?;
                 }
                 hess_written(&mut hess, if want_h { n * n } else { 0 });
-                return self.l2 * self.gg_value + rows.iter().sum::<f64>();
+                return Ok(self.l2 * self.gg_value + rows.iter().sum::<f64>());
             }
         }
         let mut scratch = if self.is_shared() {
@@ -985,11 +1057,12 @@ impl RfsCost {
             };
             rows[i] = match scratch.as_mut() {
                 Some(sc) => self.row_shared::<D>(i, fm, ys, g, h, sc, wide),
-                None => self.row::<D>(i, fm, g, h),
+                // (on an error the appended vector keeps length 0: `hess_written` is not reached)
+                None => self.row::<D>(i, fm, g, h, rf)?,
             };
         }
         hess_written(&mut hess, if want_h { n * n } else { 0 });
-        self.l2 * self.gg_value + rows.iter().sum::<f64>()
+        Ok(self.l2 * self.gg_value + rows.iter().sum::<f64>())
     }
 
     /// Both pair families share one factor (all covariances of `f` equal, all of `g` equal: the
@@ -1254,6 +1327,9 @@ impl RfsCost {
     /// Row i of the evaluation: returns its share of the value (the f–f diagonal term, the f–f
     /// pairs (i, j > i) and the f–g pairs of component i), and writes `grad_i` (d) and the d Hessian
     /// rows of component i (`hrow`, d × J·d) when given.
+    ///
+    /// A deferred family's sums for this row are factored first into `rf` (`Err(j)`: the sum with
+    /// column j is not positive definite).
     #[inline]
     fn row<const D: usize>(
         &self,
@@ -1261,7 +1337,8 @@ impl RfsCost {
         fm: &[f64],
         grad_i: Option<&mut [f64]>,
         hrow: Option<&mut [MaybeUninit<f64>]>,
-    ) -> f64 {
+        rf: &mut RowFactors,
+    ) -> core::result::Result<f64, usize> {
         let d = dsz::<D>(self.dim);
         let dd = d * d;
         let jf = self.fw.len();
@@ -1303,25 +1380,75 @@ impl RfsCost {
         let wi = self.fw[i];
         let mi = &fm[i * d..i * d + d];
         let lam = self.l2;
-        let (_, ln_ii) = self.ff.get(tri(i, i, jf), dd);
+        // value only: each pair once (j > i); with derivatives row i needs every j ≠ i
+        let ff_start = if want_g || hrow.is_some() { 0 } else { i + 1 };
+        let ff_end = if lam == 0.0 { 0 } else { jf };
+        if self.ff.deferred || self.fg.deferred {
+            let wide = cpu_has_avx2();
+            let pi = &self.fc[i * dd..(i + 1) * dd];
+            if self.ff.deferred {
+                // from column i at the latest: the row's own term needs P_i + P_i
+                let j0 = ff_start.min(i);
+                let cnt = jf - j0;
+                rf.ff_inv.resize(cnt * dd, 0.0);
+                rf.ff_ln.resize(cnt, 0.0);
+                rf.ff_start = j0;
+                factor_pairs(
+                    pi,
+                    &self.fc,
+                    j0..jf,
+                    d,
+                    &mut rf.ff_inv[..cnt * dd],
+                    &mut rf.ff_ln[..cnt],
+                    wide,
+                )?;
+            }
+            if self.fg.deferred && jg > 0 {
+                rf.fg_inv.resize(jg * dd, 0.0);
+                rf.fg_ln.resize(jg, 0.0);
+                factor_pairs(
+                    pi,
+                    &self.gc,
+                    0..jg,
+                    d,
+                    &mut rf.fg_inv[..jg * dd],
+                    &mut rf.fg_ln[..jg],
+                    wide,
+                )?;
+            }
+        }
+        let rf: &RowFactors = rf;
+        // the factored sum P_i + P_j (stored, or this row's) and that of P_i + Q_j
+        let ff_get = |j: usize| -> (&[f64], f64) {
+            if self.ff.deferred {
+                let k = j - rf.ff_start;
+                (&rf.ff_inv[k * dd..(k + 1) * dd], rf.ff_ln[k])
+            } else {
+                self.ff
+                    .get(if i <= j { tri(i, j, jf) } else { tri(j, i, jf) }, dd)
+            }
+        };
+        let fg_get = |j: usize| -> (&[f64], f64) {
+            if self.fg.deferred {
+                (&rf.fg_inv[j * dd..(j + 1) * dd], rf.fg_ln[j])
+            } else {
+                self.fg.get(i * jg + j, dd)
+            }
+        };
+        let (_, ln_ii) = ff_get(i);
         let mut value = lam * wi * wi * exp(ln_ii);
         // ---- f–f pairs (i, j), j ≠ i (absent when λ = 0) ----
-        let ff_end = if lam == 0.0 { 0 } else { jf };
         if lam == 0.0 {
             if let Some(h) = hrow.as_deref_mut() {
                 h[..d * n].fill(MaybeUninit::new(0.0));
             }
         }
-        // value only: each pair once (j > i); with derivatives row i needs every j ≠ i
-        let ff_start = if want_g || hrow.is_some() { 0 } else { i + 1 };
         for j in ff_start..ff_end {
             if j == i {
                 continue;
             }
             let mj = &fm[j * d..j * d + d];
-            let (inv, lnn) = self
-                .ff
-                .get(if i < j { tri(i, j, jf) } else { tri(j, i, jf) }, dd);
+            let (inv, lnn) = ff_get(j);
             for k in 0..d {
                 diff[k] = mi[k] - mj[k];
             }
@@ -1369,7 +1496,7 @@ impl RfsCost {
         let alpha = self.alpha;
         for j in 0..jg {
             let gj = &self.gm[j * d..j * d + d];
-            let (inv, lnn) = self.fg.get(i * jg + j, dd);
+            let (inv, lnn) = fg_get(j);
             for k in 0..d {
                 diff[k] = mi[k] - gj[k];
             }
@@ -1440,11 +1567,44 @@ impl RfsCost {
                 }
             }
         }
-        value
+        Ok(value)
+    }
+
+    /// This cost with its deferred families factored and stored (as [`RfsCost::with_self_inner`]
+    /// would have).
+    fn factored(&self) -> Result<Self> {
+        let (d, jf, jg) = (self.dim, self.fw.len(), self.gw.len());
+        let mut c = self.clone();
+        if c.ff.deferred {
+            let (inv, lognorm) = factor_rows(&self.fc, &self.fc, d, jf, |i| i..jf)?;
+            c.ff = PairFactors {
+                shared: false,
+                deferred: false,
+                inv,
+                lognorm,
+            };
+        }
+        if c.fg.deferred {
+            let (inv, lognorm) = if jf > 0 && jg > 0 {
+                factor_rows(&self.fc, &self.gc, d, jf, |_| 0..jg)?
+            } else {
+                (Vec::new(), Vec::new())
+            };
+            c.fg = PairFactors {
+                shared: false,
+                deferred: false,
+                inv,
+                lognorm,
+            };
+        }
+        Ok(c)
     }
 
     /// Cauchy–Schwarz divergence `−ln⟨f,g⟩ + ½ ln⟨f,f⟩ + ½ ln⟨g,g⟩` at `f_means`, in log space.
     pub fn cs_divergence(&self, f_means: &[f64], deriv: Derivatives) -> Result<CostValue> {
+        if self.ff.deferred || self.fg.deferred {
+            return self.factored()?.cs_divergence(f_means, deriv);
+        }
         let n = self.check_means(f_means)?;
         let d = self.dim;
         let dd = d * d;
@@ -1578,7 +1738,7 @@ pub fn rfs_cost(
     alpha: f64,
     deriv: Derivatives,
 ) -> Result<CostValue> {
-    RfsCost::new(f, g, alpha)?.eval(f.means(), deriv)
+    RfsCost::unfactored(f, g, alpha, None)?.eval(f.means(), deriv)
 }
 
 /// The L2² distance `∫ (f − g)²` (the RFS cost with α = 0).
@@ -1743,11 +1903,13 @@ mod tests {
         let (fgi, fgl) = (c.fg.inv[..dd].to_vec(), c.fg.lognorm[0]);
         c.ff = PairFactors {
             shared: false,
+            deferred: false,
             inv: ffi.repeat(jf * (jf + 1) / 2),
             lognorm: vec![ffl; jf * (jf + 1) / 2],
         };
         c.fg = PairFactors {
             shared: false,
+            deferred: false,
             inv: fgi.repeat(jf * jg),
             lognorm: vec![fgl; jf * jg],
         };
@@ -1845,6 +2007,99 @@ mod tests {
                 assert_eq!(r, Err(5), "d={d}");
             }
         }
+    }
+
+    #[test]
+    fn deferred_factors_match_stored_ones() {
+        // `unfactored` factors each row's sums inside the evaluation; `with_self_inner` stores
+        // them. Same sums, grouped into lanes differently: equal to rounding. Both families
+        // general, and each one alone (the other shared); every derivative order; appended and
+        // caller-buffer Hessians; the Cauchy–Schwarz divergence (which factors a deferred cost)
+        let mut rng = Lcg(77);
+        for (f_eq, g_eq, jf, jg) in [
+            (false, false, 11, 9),
+            (true, false, 10, 7),
+            (false, true, 13, 3),
+            (false, false, 1, 0),
+        ] {
+            for d in [2, 6] {
+                let f = random_mixture(&mut rng, jf, d, f_eq);
+                let g = random_mixture(&mut rng, jg, d, g_eq);
+                let stored = RfsCost::new(&f, &g, 0.6).unwrap();
+                let lazy = RfsCost::unfactored(&f, &g, 0.6, None).unwrap();
+                // (one component, or none, counts as equal covariances)
+                let (fe, ge) = (f.has_equal_covariances(), g.has_equal_covariances());
+                assert!(fe == f_eq || jf == 1);
+                assert_eq!(lazy.ff.deferred, !fe);
+                assert_eq!(lazy.fg.deferred, !(fe && ge));
+                assert!(lazy.ff.inv.is_empty() || fe);
+                for deriv in [
+                    Derivatives::Value,
+                    Derivatives::Gradient,
+                    Derivatives::Hessian,
+                ] {
+                    let a = stored.eval(f.means(), deriv).unwrap();
+                    let b = lazy.eval(f.means(), deriv).unwrap();
+                    assert!((a.value - b.value).abs() <= 1e-13 * a.value.abs().max(1e-300));
+                    assert!(norm_rel(&b.grad, &a.grad) <= 1e-13);
+                    assert!(norm_rel(&b.hess, &a.hess) <= 1e-13);
+                    assert_eq!((a.grad.len(), a.hess.len()), (b.grad.len(), b.hess.len()));
+                }
+                let n = jf * d;
+                let (mut grad, mut hess) = (vec![f64::NAN; n], vec![f64::NAN; n * n]);
+                let v = lazy
+                    .eval_into(f.means(), Derivatives::Hessian, &mut grad, &mut hess)
+                    .unwrap();
+                let a = lazy.eval(f.means(), Derivatives::Hessian).unwrap();
+                assert_eq!(v.to_bits(), a.value.to_bits());
+                assert!(
+                    hess.iter()
+                        .zip(&a.hess)
+                        .all(|(x, y)| x.to_bits() == y.to_bits())
+                );
+                let cs_a = stored.cs_divergence(f.means(), Derivatives::Hessian);
+                let cs_b = lazy.cs_divergence(f.means(), Derivatives::Hessian);
+                if jg == 0 {
+                    assert!(cs_a.is_err() && cs_b.is_err());
+                } else {
+                    let (cs_a, cs_b) = (cs_a.unwrap(), cs_b.unwrap());
+                    assert_eq!(cs_a.value.to_bits(), cs_b.value.to_bits());
+                    assert_eq!(cs_a.hess, cs_b.hess);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_deferred_sum_that_is_not_positive_definite_is_reported() {
+        // every input covariance is validated SPD, so a failing sum cannot be built through the
+        // API; corrupt the kept copy of P_3 instead. Every order and both Hessian outputs report
+        // the pair (an appended Hessian is never given a length over unwritten entries)
+        let mut rng = Lcg(5);
+        let (d, jf, jg) = (3, 8, 4);
+        let f = random_mixture(&mut rng, jf, d, false);
+        let g = random_mixture(&mut rng, jg, d, false);
+        let mut c = RfsCost::unfactored(&f, &g, 0.5, None).unwrap();
+        for t in 0..d * d {
+            c.fc[3 * d * d + t] = -5.0 * f64::from(u8::from(t % (d + 1) == 0));
+        }
+        for deriv in [
+            Derivatives::Value,
+            Derivatives::Gradient,
+            Derivatives::Hessian,
+        ] {
+            match c.eval(f.means(), deriv) {
+                Err(Error::NotPositiveDefinite { arg, .. }) => assert!(arg.contains("pair")),
+                other => panic!("{deriv:?}: expected NotPositiveDefinite, got {other:?}"),
+            }
+        }
+        let n = jf * d;
+        let (mut grad, mut hess) = (vec![0.0; n], vec![0.0; n * n]);
+        assert!(
+            c.eval_into(f.means(), Derivatives::Hessian, &mut grad, &mut hess)
+                .is_err()
+        );
+        assert!(c.cs_divergence(f.means(), Derivatives::Value).is_err());
     }
 
     #[test]
