@@ -111,6 +111,9 @@ def plausible(draw, name, d, fam):
         return fam[family][part]
     if name == "model":
         return model_core(d)
+    if name in ("fmix", "gmix"):
+        # a prepared mixture, of this call's dimension or (sometimes) another
+        return _core.MixtureCore(*draw(mixtures(d=draw(st.sampled_from([d, d, d, 1 + d % 3])))))
     if name in MATRIX_NAMES:
         return draw(squares(d))
     if name in POINT_NAMES:
@@ -171,11 +174,11 @@ def test_every_binding_is_fuzzed():
         "chi2_quantile", "cs_divergence", "cw_continuous", "cw_discrete", "dlqr", "linear_sum_assignment", "lqr",
         "lqr_cost", "mean_motion", "mixture_evaluate", "mixture_propagate", "mixture_self_inner",
         "mixture_validate", "ospa", "package_crc32", "phd_cap", "phd_extract", "phd_merge", "phd_predict",
-        "phd_prune", "phd_update", "read_agent_package", "rfs_control_cost", "rfs_cost", "rfs_ilqr",
+        "phd_prune", "phd_update", "read_agent_package", "rfs_control_cost", "rfs_cost", "rfs_cost_mix", "rfs_ilqr",
         "solve_continuous_lyapunov", "solve_discrete_lyapunov", "solve_sylvester", "sparse_lqr", "threads",
         "uniform_clutter",
     ])
-    assert CLASSES == ["AgentControllerCore", "FixedPhdCore", "GmPhdFilterCore", "PhdModelCore"]
+    assert CLASSES == ["AgentControllerCore", "FixedPhdCore", "GmPhdFilterCore", "MixtureCore", "PhdModelCore"]
     public = {n for n in dir(_core.GmPhdFilterCore) if not n.startswith("_")}
     assert public == set(FILTER_METHODS) | FILTER_PROPERTIES
 

@@ -434,3 +434,30 @@ def test_two_unit_gaussians_1d_closed_form():
     fg = math.exp(-mu * mu / 4.0) / math.sqrt(4.0 * math.pi)
     assert abs(grad[0] - (-2.0 * fg * mu / 2.0)) <= 1e-14
     assert mixture_eval_ref(*f, np.array([[0.0]]))[0] == pytest.approx(1 / math.sqrt(2 * math.pi))
+
+
+def test_prepared_mixture_is_built_once_and_matches_the_array_binding():
+    """``rfs_cost`` goes through the core's validated copy of each mixture (built on first use and
+    kept): the same bits as the binding that takes the arrays and validates them at every call."""
+    from rfswarm import _core
+
+    rng = np.random.default_rng(3)
+    for covs_equal in (True, False):
+        j, d = 7, 6
+        if covs_equal:
+            covs = np.broadcast_to(0.4 * np.eye(d), (j, d, d))
+        else:
+            a = rng.uniform(-0.5, 0.5, (j, d, d))
+            covs = a @ a.transpose(0, 2, 1) + 0.3 * np.eye(d)
+        f = rfswarm.GaussianMixture(rng.uniform(0.5, 1.5, j), rng.uniform(-2, 2, (j, d)), covs)
+        g = rfswarm.GaussianMixture(np.ones(j), rng.uniform(-2, 2, (j, d)), covs)
+        v, gr, h = rfswarm.rfs_cost(f, g, 0.3)
+        handle = f._handle()
+        assert f._handle() is handle and (handle.n_components, handle.dim) == (j, d)
+        v2, gr2, h2 = _core.rfs_cost(f.weights, f.means, f.covs, g.weights, g.means, g.covs, 0.3, 2, 1.0,
+                                     g.self_inner())
+        assert v == v2
+        np.testing.assert_array_equal(gr, gr2)
+        np.testing.assert_array_equal(h, h2)
+    with pytest.raises(ValueError, match="gmix"):
+        _core.rfs_cost_mix(f._handle(), _core.MixtureCore(np.ones(1), np.zeros((1, 2)), np.eye(2)[None]), 0.3)

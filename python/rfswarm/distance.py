@@ -49,14 +49,14 @@ def rfs_cost(f: GaussianMixture, g: GaussianMixture, alpha: float, derivatives: 
     k = _check(f, g, derivatives)
     a = as_scalar(alpha, "alpha")
     lam = as_scalar(l2_weight, "l2_weight")
-    out = _core.rfs_cost(f.weights, f.means, f.covs, g.weights, g.means, g.covs, a, k, lam, g.self_inner())
+    out = _core.rfs_cost_mix(f._handle(), g._handle(), a, k, lam, g.self_inner())
     return _ret(out, k)
 
 
 def l2_distance(f: GaussianMixture, g: GaussianMixture, derivatives: int = 0) -> CostReturn:
     """The L2² distance ``∫ (f − g)² dx`` (the RFS cost with α = 0); return convention of :func:`rfs_cost`."""
     k = _check(f, g, derivatives)
-    out = _core.rfs_cost(f.weights, f.means, f.covs, g.weights, g.means, g.covs, 0.0, k, 1.0, g.self_inner())
+    out = _core.rfs_cost_mix(f._handle(), g._handle(), 0.0, k, 1.0, g.self_inner())
     return _ret(out, k)
 
 

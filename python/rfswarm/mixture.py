@@ -25,7 +25,7 @@ class GaussianMixture:
     stored as read-only float64 copies. ``J = 0`` is allowed (an empty intensity).
     """
 
-    __slots__ = ("_weights", "_means", "_covs", "_self_inner")
+    __slots__ = ("_weights", "_means", "_covs", "_self_inner", "_core")
 
     def __init__(self, weights, means, covs):
         w = as_f64(weights, "weights", 1)
@@ -40,13 +40,22 @@ class GaussianMixture:
         self._means = _readonly(m)
         self._covs = _readonly(c)
         self._self_inner = None
+        self._core = None
 
     @classmethod
     def _trusted(cls, w: np.ndarray, m: np.ndarray, c: np.ndarray) -> "GaussianMixture":
         obj = cls.__new__(cls)
         obj._weights, obj._means, obj._covs = _readonly(w), _readonly(m), _readonly(c)
         obj._self_inner = None
+        obj._core = None
         return obj
+
+    def _handle(self) -> "_core.MixtureCore":
+        """The core's validated copy of this mixture, built on first use and kept (the arrays are
+        read-only), so repeated cost evaluations do not re-check and re-copy it."""
+        if self._core is None:
+            self._core = _core.MixtureCore(self._weights, self._means, self._covs)
+        return self._core
 
     def self_inner(self) -> tuple[float, float]:
         """``(⟨g, g⟩, ln⟨g, g⟩)``: the f-independent term of the L2² distance to this mixture.

@@ -301,6 +301,71 @@ fn rfs_cost<'py>(
     cost_out(py, core(v)?, n, k)
 }
 
+/// A validated Gaussian mixture held by the core: `rfswarm.GaussianMixture` builds one the first
+/// time a cost needs it, so a mixture used by many evaluations is checked (shapes, finiteness,
+/// symmetric positive definite covariances) and copied once, not at every call.
+#[pyclass(module = "rfswarm._core", frozen)]
+struct MixtureCore {
+    inner: GaussianMixture,
+}
+
+#[pymethods]
+impl MixtureCore {
+    #[new]
+    fn new(
+        weights: PyReadonlyArrayDyn<'_, f64>,
+        means: PyReadonlyArrayDyn<'_, f64>,
+        covs: PyReadonlyArrayDyn<'_, f64>,
+    ) -> PyResult<Self> {
+        Ok(Self {
+            inner: mixture("", &weights, &means, &covs)?,
+        })
+    }
+
+    /// Number of components J.
+    #[getter]
+    fn n_components(&self) -> usize {
+        self.inner.n_components()
+    }
+
+    /// State dimension d.
+    #[getter]
+    fn dim(&self) -> usize {
+        self.inner.dim()
+    }
+}
+
+/// `rfs_cost` on two prepared mixtures (see `MixtureCore`); returns (value, grad|None, hess|None).
+#[pyfunction]
+#[pyo3(signature = (fmix, gmix, alpha, derivatives = 2, l2_weight = 1.0, g_self = None))]
+fn rfs_cost_mix<'py>(
+    py: Python<'py>,
+    fmix: &Bound<'py, MixtureCore>,
+    gmix: &Bound<'py, MixtureCore>,
+    alpha: f64,
+    derivatives: i64,
+    l2_weight: f64,
+    g_self: Option<(f64, f64)>,
+) -> PyResult<CostTuple<'py>> {
+    let k = core(Derivatives::from_order(derivatives))?;
+    let (f, g) = (&fmix.get().inner, &gmix.get().inner);
+    if f.dim() != g.dim() {
+        return Err(PyValueError::new_err(format!(
+            "gmix: dimension {} does not match the dimension {} of fmix",
+            g.dim(),
+            f.dim()
+        )));
+    }
+    let n = f.n_components() * f.dim();
+    let gs = g_self.map(|(value, log)| rfswarm::SelfInner { value, log });
+    let v = py.detach(|| {
+        RfsCost::unfactored(f, g, alpha, gs)?
+            .with_l2_weight(l2_weight)?
+            .eval(f.means(), k)
+    });
+    cost_out(py, core(v)?, n, k)
+}
+
 /// The self inner product <g, g> of a mixture and its logarithm (cached by the Python layer).
 #[pyfunction]
 fn mixture_self_inner(
@@ -1484,6 +1549,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(mixture_propagate, m)?)?;
     m.add_function(wrap_pyfunction!(mixture_evaluate, m)?)?;
     m.add_function(wrap_pyfunction!(rfs_cost, m)?)?;
+    m.add_function(wrap_pyfunction!(rfs_cost_mix, m)?)?;
+    m.add_class::<MixtureCore>()?;
     m.add_function(wrap_pyfunction!(cs_divergence, m)?)?;
     m.add_function(wrap_pyfunction!(mixture_self_inner, m)?)?;
     m.add_function(wrap_pyfunction!(solve_continuous_lyapunov, m)?)?;
