@@ -2,8 +2,8 @@
 
 Each case runs in a fresh interpreter with ``RAYON_NUM_THREADS`` set (rayon reads it once, when
 its pool starts), at sizes above the kernels' parallel thresholds: the RFS cost with its Hessian at
-N = 120 (with equal covariances, whose one-shot call stays sequential by design, and with general
-ones: the row-parallel kernel, the f–g covariance sums also factored in parallel), two iLQR
+N = 120 (with equal covariances, the rows writing straight into the returned Hessian in parallel,
+and with general ones, each row factoring its own covariance sums), two iLQR
 iterations at N = 64 (the row-parallel kernel on the equal-covariance path, into the stages' own
 Hessian buffers) and one GM-PHD scan over 40 000 components (parallel prediction,
 per-component preparation, k-d-tree gating and the merge's factorizations; the per-measurement
@@ -35,8 +35,8 @@ for general in (False, True):
     v, gr, H = rfswarm.rfs_cost(f, g, 0.5, 2)
     out[f"cost{int(general)}"] = np.concatenate([[v], gr, H.ravel()])
 
-# iLQR stages evaluate the cost into their own Hessian buffer, which runs the row-parallel kernel on
-# the shared (equal-covariance) path too (a one-shot rfs_cost call keeps that path sequential)
+# iLQR stages evaluate the cost into their own Hessian buffer (the row-parallel kernel on the
+# shared, equal-covariance path, into a caller's buffer rather than a returned one)
 p = rfswarm.scenarios.star_formation(n_agents=64, seed=3, duration=30.0)
 sol = rfswarm.rfs_ilqr(p, warm_start="zero", max_iter=2)
 out["ilqr"] = np.concatenate([sol.X.ravel(), sol.U.ravel(), sol.K.ravel(), sol.k.ravel()])

@@ -974,13 +974,13 @@ impl RfsCost {
         #[cfg(feature = "parallel")]
         {
             let work = jf * (jf + self.gw.len()) * if want_h { 4 } else { 1 };
-            // an appended Hessian on the shared path stays sequential: waking the pool costs
-            // more than the second thread saves (N = 100: 0.53 ms on two threads against 0.42 on
-            // one; the (J·d)² writes bound both). The general path is compute-bound and gains
-            // (N = 300: 17 ms against 29); a caller's buffer (`eval_into`, the iLQR stages) goes
-            // parallel on both paths.
-            let appended_h = want_h && self.is_shared() && matches!(hess, HessOut::Append(_));
-            if work >= PARALLEL_MIN_PAIRS && rayon::current_num_threads() > 1 && !appended_h {
+            // every path goes parallel above the threshold, an appended Hessian too: the rows
+            // write their strips straight into the vector's capacity, so nothing needs zeroing
+            // first (with a zero-filled matrix the equal-covariance N = 100 call had been slower
+            // on two threads, 0.53 against 0.42 ms; now 0.61–0.63 against 0.68–1.05 ms, and
+            // 5.2–6.1 against 8.9–10.4 ms at N = 300). The general path is compute-bound and
+            // gains more (N = 300: 17 ms against 29).
+            if work >= PARALLEL_MIN_PAIRS && rayon::current_num_threads() > 1 {
                 use rayon::prelude::*;
                 let hbuf = hess_storage(&mut hess, if want_h { n * n } else { 0 });
                 if self.is_shared() {
