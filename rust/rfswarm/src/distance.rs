@@ -99,7 +99,7 @@ fn centroid(points: &[f64], d: usize) -> Vec<f64> {
 }
 
 /// Where the kernel writes the Hessian: a caller's (J·d)² slice, or a vector whose spare capacity
-/// it fills (nothing is zeroed first: the rows write every entry, see [`uninit`]).
+/// it fills (nothing is zeroed first: the rows write every entry, see [`hess_storage`]).
 enum HessOut<'a> {
     Slice(&'a mut [f64]),
     Append(&'a mut Vec<f64>),
