@@ -461,3 +461,19 @@ def test_prepared_mixture_is_built_once_and_matches_the_array_binding():
         np.testing.assert_array_equal(h, h2)
     with pytest.raises(ValueError, match="gmix"):
         _core.rfs_cost_mix(f._handle(), _core.MixtureCore(np.ones(1), np.zeros((1, 2)), np.eye(2)[None]), 0.3)
+
+
+def test_a_mixture_used_by_a_cost_still_pickles_and_copies():
+    """The core's validated copy is not picklable; a mixture that holds one must still pickle (Monte
+    Carlo workers receive mixtures) and copy, and come back read-only and usable."""
+    import copy
+    import pickle
+
+    rng = np.random.default_rng(4)
+    f = rfswarm.GaussianMixture(np.ones(3), rng.standard_normal((3, 2)), np.broadcast_to(np.eye(2), (3, 2, 2)))
+    g = rfswarm.GaussianMixture(np.ones(2), rng.standard_normal((2, 2)), np.broadcast_to(2 * np.eye(2), (2, 2, 2)))
+    v = rfswarm.rfs_cost(f, g, 0.2, 0)
+    for h in (pickle.loads(pickle.dumps(f)), copy.deepcopy(f), copy.copy(f)):
+        assert not h.means.flags.writeable and not h.covs.flags.writeable
+        np.testing.assert_array_equal(h.means, f.means)
+        assert rfswarm.rfs_cost(h, pickle.loads(pickle.dumps(g)), 0.2, 0) == v

@@ -50,6 +50,17 @@ class GaussianMixture:
         obj._core = None
         return obj
 
+    def __getstate__(self):
+        # the core's copy is not picklable (and is rebuilt on first use): the arrays and the cached
+        # self inner product travel, so mixtures still cross process boundaries (Monte Carlo runs)
+        return (self._weights, self._means, self._covs, self._self_inner)
+
+    def __setstate__(self, state) -> None:
+        w, m, c, si = state
+        self._weights, self._means, self._covs = _readonly(w), _readonly(m), _readonly(c)
+        self._self_inner = si
+        self._core = None
+
     def _handle(self) -> "_core.MixtureCore":
         """The core's validated copy of this mixture, built on first use and kept (the arrays are
         read-only), so repeated cost evaluations do not re-check and re-copy it."""
