@@ -64,6 +64,24 @@ fn bench(c: &mut Criterion) {
                     })
                 },
             );
+            // the one-shot call as `rfs_cost` makes it: general covariance sums factored row by
+            // row inside the evaluation instead of stored
+            group.bench_with_input(
+                BenchmarkId::new(format!("full_hessian_unfactored_{label}"), n),
+                &n,
+                |b, _| {
+                    b.iter(|| {
+                        let cost = RfsCost::unfactored(&f, &g, 1.0, None).unwrap();
+                        cost.eval_into(
+                            black_box(f.means()),
+                            Derivatives::Hessian,
+                            &mut grad,
+                            &mut hess,
+                        )
+                        .unwrap()
+                    })
+                },
+            );
             // prepared cost (what iLQR does per step): evaluation only
             let cost = RfsCost::new(&f, &g, 1.0).unwrap();
             group.bench_with_input(
