@@ -35,12 +35,13 @@ class GaussianMixture:
         if m.ndim != 2:
             raise ValueError(f"means: expected a 2-D array (J, d), got shape {m.shape}")
         c = as_f64(covs, "covs", 3)
-        _core.mixture_validate(w, m, c)
+        # validated by building the core's copy, which the costs then use as it is
+        core = _core.MixtureCore(w, m, c)
         self._weights = _readonly(w)
         self._means = _readonly(m)
         self._covs = _readonly(c)
         self._self_inner = None
-        self._core = None
+        self._core = core
 
     @classmethod
     def _trusted(cls, w: np.ndarray, m: np.ndarray, c: np.ndarray) -> "GaussianMixture":
@@ -62,8 +63,10 @@ class GaussianMixture:
         self._core = None
 
     def _handle(self) -> "_core.MixtureCore":
-        """The core's validated copy of this mixture, built on first use and kept (the arrays are
-        read-only), so repeated cost evaluations do not re-check and re-copy it."""
+        """The core's validated copy of this mixture (the arrays are read-only, so it stays valid):
+        built by the constructor, which validates through it, or on first use for the mixtures the
+        library derives (``propagate``, ``marginal``, filter intensities) and for unpickled ones;
+        cost evaluations use it as it is instead of re-checking and re-copying the arrays."""
         if self._core is None:
             self._core = _core.MixtureCore(self._weights, self._means, self._covs)
         return self._core
