@@ -291,10 +291,24 @@ fn rfs_cost<'py>(
     let k = core(Derivatives::from_order(derivatives))?;
     let f = mixture("f", &fw, &fm, &fc)?;
     let g = mixture("g", &gw, &gm, &gc)?;
+    one_shot_cost(py, &f, &g, alpha, k, l2_weight, g_self)
+}
+
+/// One evaluation of the RFS cost between validated mixtures (the body of both `rfs_cost`
+/// bindings), without the GIL.
+fn one_shot_cost<'py>(
+    py: Python<'py>,
+    f: &GaussianMixture,
+    g: &GaussianMixture,
+    alpha: f64,
+    k: Derivatives,
+    l2_weight: f64,
+    g_self: Option<(f64, f64)>,
+) -> PyResult<CostTuple<'py>> {
     let n = f.n_components() * f.dim();
     let gs = g_self.map(|(value, log)| rfswarm::SelfInner { value, log });
     let v = py.detach(|| {
-        RfsCost::unfactored(&f, &g, alpha, gs)?
+        RfsCost::unfactored(f, g, alpha, gs)?
             .with_l2_weight(l2_weight)?
             .eval(f.means(), k)
     });
@@ -356,14 +370,7 @@ fn rfs_cost_mix<'py>(
             f.dim()
         )));
     }
-    let n = f.n_components() * f.dim();
-    let gs = g_self.map(|(value, log)| rfswarm::SelfInner { value, log });
-    let v = py.detach(|| {
-        RfsCost::unfactored(f, g, alpha, gs)?
-            .with_l2_weight(l2_weight)?
-            .eval(f.means(), k)
-    });
-    cost_out(py, core(v)?, n, k)
+    one_shot_cost(py, f, g, alpha, k, l2_weight, g_self)
 }
 
 /// The self inner product <g, g> of a mixture and its logarithm (cached by the Python layer).
