@@ -134,12 +134,205 @@ pub(crate) fn inverse(a: MatRef<'_, f64>, what: &str) -> Result<Mat<f64>> {
 /// entry is: [`Fro`] rescales instead of overflowing.)
 fn inverse_norms(a: MatRef<'_, f64>, norm_a: f64, what: &str) -> Result<(Mat<f64>, f64)> {
     let n = a.nrows();
-    let inv = a.partial_piv_lu().inverse();
+    let inv = gauss_jordan_inverse(a).ok_or_else(|| Error::Singular { what: what.into() })?;
     let norm_i = inv.fro();
     if !norm_i.is_finite() || norm_a * norm_i > 1e15 * (n as f64) {
         return Err(Error::Singular { what: what.into() });
     }
     Ok((inv, norm_i))
+}
+
+/// The inverse by Gauss–Jordan elimination with partial (row) pivoting, blocked so that almost
+/// all of its work is one matrix product per block; `None` when a pivot is exactly zero or NaN
+/// (the caller's norm test refuses nearly singular matrices). Orders above [`GJ_MAX_N`] use
+/// faer's LU inverse.
+///
+/// Every sign-iteration step is one inverse, and faer's `partial_piv_lu().inverse()` (an LU, two
+/// triangular inverses and their product: 2n³ flops in four recursive passes) took 290–390 µs at
+/// n = 72 on this project's benchmark machine, eleven to fourteen times one 72×72 product
+/// (measured, `docs/solvers.md`). Gauss–Jordan does the same 2n³ flops as one rank-1 update of
+/// the whole matrix per pivot. Taken [`GJ_BLOCK`] pivots at a time, those updates become one
+/// rank-b product per block, which faer's matrix product runs at its full speed:
+///
+/// 1. *panel*: the block's pivot columns, each after the block's earlier steps (left-looking, on
+///    copies: `f_t`, with rows `k_t` and `p_t` exchanged and the pivot entry zeroed, and `1/pivot`);
+/// 2. every column takes the block's row exchanges at once — a later exchange `(k_s, p_s)` never
+///    touches an earlier pivot row `k_t`, so the steps commute with the exchanges once their
+///    pivot columns are exchanged too (`ft_t`);
+/// 3. the multipliers `R` (n × b: column j's `r_t`, row k_t of the column after the earlier steps,
+///    over the pivot) by a unit triangular recurrence over the block, vectorized over columns;
+/// 4. `M −= ft · Rᵀ`, one product; then the pivot rows, `M[k_s, j] = R[j, s] − Σ_{t>s} ft_t[k_s] R[j, t]`;
+/// 5. a pivot column `k_u` of the block becomes column `k_u` of the running inverse at step `u`
+///    whatever it held (`ip_u (e_{k_u} − f_u)`) and takes the block's later steps one by one.
+///
+/// With partial pivoting the computed inverse has the same left-residual bound as LU-based
+/// inversion (Higham, *Accuracy and Stability of Numerical Algorithms*, 2nd ed., §14.4); the
+/// solvers check their own residuals regardless.
+pub(crate) fn gauss_jordan_inverse(a: MatRef<'_, f64>) -> Option<Mat<f64>> {
+    if a.nrows() > GJ_MAX_N {
+        return Some(a.partial_piv_lu().inverse());
+    }
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    if crate::math::cpu_has_avx2() {
+        // SAFETY: `cpu_has_avx2()` reported AVX2 on this CPU, the one requirement of a
+        // `#[target_feature(enable = "avx2")]` function.
+        #[allow(unsafe_code)]
+        return unsafe { gauss_jordan_inverse_avx2(a) };
+    }
+    gauss_jordan_inverse_body(a)
+}
+
+/// [`gauss_jordan_inverse`] with the vector loops of its panels built for AVX2 (the same
+/// operations, no FMA contraction).
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+#[target_feature(enable = "avx2")]
+fn gauss_jordan_inverse_avx2(a: MatRef<'_, f64>) -> Option<Mat<f64>> {
+    gauss_jordan_inverse_body(a)
+}
+
+#[inline(always)]
+fn gauss_jordan_inverse_body(a: MatRef<'_, f64>) -> Option<Mat<f64>> {
+    use faer::linalg::matmul::matmul;
+    use faer::{Accum, Par};
+    let n = a.nrows();
+    let mut m = a.to_owned();
+    let mut perm = alloc::vec![0usize; n];
+    let bmax = GJ_BLOCK.min(n);
+    let (mut f, mut ft, mut rt) = (
+        Mat::<f64>::zeros(n, bmax),
+        Mat::<f64>::zeros(n, bmax),
+        Mat::<f64>::zeros(n, bmax),
+    );
+    let mut col = alloc::vec![0.0_f64; n];
+    let mut row = alloc::vec![0.0_f64; n];
+    let mut ip = [0.0_f64; GJ_BLOCK];
+    let mut k0 = 0;
+    while k0 < n {
+        let b = GJ_BLOCK.min(n - k0);
+        // 1. panel
+        for t in 0..b {
+            let k = k0 + t;
+            col.copy_from_slice(m.col_as_slice(k));
+            for s in 0..t {
+                gj_step(&mut col, f.col_as_slice(s), k0 + s, perm[k0 + s], ip[s]);
+            }
+            let (mut p, mut best) = (k, col[k].abs());
+            for (i, v) in col.iter().enumerate().skip(k + 1) {
+                if v.abs() > best {
+                    best = v.abs();
+                    p = i;
+                }
+            }
+            if best == 0.0 || best.is_nan() {
+                return None;
+            }
+            perm[k] = p;
+            col.swap(k, p);
+            ip[t] = 1.0 / col[k];
+            col[k] = 0.0;
+            f.col_as_slice_mut(t).copy_from_slice(&col);
+        }
+        // 2. the pivot columns after all of the block's exchanges; every column's exchanges, and
+        // its pivot rows gathered into R (row j of R is column j's)
+        for t in 0..b {
+            let dst = ft.col_as_slice_mut(t);
+            dst.copy_from_slice(f.col_as_slice(t));
+            for s in t + 1..b {
+                dst.swap(k0 + s, perm[k0 + s]);
+            }
+        }
+        for j in 0..n {
+            let c = m.col_as_slice_mut(j);
+            for t in 0..b {
+                c.swap(k0 + t, perm[k0 + t]);
+                rt[(j, t)] = c[k0 + t];
+            }
+        }
+        // 3. the multipliers: R[:, t] = ip_t (R[:, t] − Σ_{s<t} ft_s[k_t] R[:, s])
+        for t in 0..b {
+            row.copy_from_slice(rt.col_as_slice(t));
+            for s in 0..t {
+                let l = ft[(k0 + t, s)];
+                if l != 0.0 {
+                    for (x, &y) in row.iter_mut().zip(rt.col_as_slice(s)) {
+                        *x -= l * y;
+                    }
+                }
+            }
+            for (x, &y) in rt.col_as_slice_mut(t).iter_mut().zip(&row) {
+                *x = y * ip[t];
+            }
+        }
+        // 4. the rank-b update, then the pivot rows
+        matmul(
+            m.as_mut(),
+            Accum::Add,
+            ft.as_ref().subcols(0, b),
+            rt.as_ref().subcols(0, b).transpose(),
+            -1.0,
+            Par::Seq,
+        );
+        for s in 0..b {
+            row.copy_from_slice(rt.col_as_slice(s));
+            for t in s + 1..b {
+                let u = ft[(k0 + s, t)];
+                if u != 0.0 {
+                    for (x, &y) in row.iter_mut().zip(rt.col_as_slice(t)) {
+                        *x -= u * y;
+                    }
+                }
+            }
+            for (j, &v) in row.iter().enumerate() {
+                m[(k0 + s, j)] = v;
+            }
+        }
+        // 5. the block's own columns
+        for u in 0..b {
+            let k = k0 + u;
+            let c = m.col_as_slice_mut(k);
+            for (x, &fi) in c.iter_mut().zip(f.col_as_slice(u)) {
+                *x = -(ip[u] * fi);
+            }
+            c[k] = ip[u];
+            for t in u + 1..b {
+                gj_step(c, f.col_as_slice(t), k0 + t, perm[k0 + t], ip[t]);
+            }
+        }
+        k0 += b;
+    }
+    // the row exchanges of the elimination are column exchanges of the inverse, in reverse order
+    for k in (0..n).rev() {
+        let p = perm[k];
+        if p != k {
+            let (lo, hi) = (k.min(p), k.max(p));
+            let (left, right) = m.as_mut().split_at_col_mut(hi);
+            let (cl, ch) = (left.col_mut(lo), right.col_mut(0));
+            for (x, y) in cl.iter_mut().zip(ch.iter_mut()) {
+                core::mem::swap(x, y);
+            }
+        }
+    }
+    Some(m)
+}
+
+/// Pivots per block of [`gauss_jordan_inverse`].
+const GJ_BLOCK: usize = 8;
+
+/// Above this order the inverse is faer's (LU, then the triangular inverses): on the
+/// benchmark's matrices (row exchanges at most steps) blocked Gauss–Jordan took 0.68, 0.87 and
+/// 0.92 of faer's time at n = 72, 100 and 150, and 1.03 and 1.08 at n = 200 and 300.
+const GJ_MAX_N: usize = 160;
+
+/// One sequential Gauss–Jordan step on one column: exchange rows `k` and `p`, replace row `k` by
+/// `r = c_k / pivot` and subtract `r · f` (`f`: the step's pivot column, zero at `k`).
+#[inline(always)]
+fn gj_step(c: &mut [f64], f: &[f64], k: usize, p: usize, ip: f64) {
+    c.swap(k, p);
+    let r = c[k] * ip;
+    for (x, &fi) in c.iter_mut().zip(f) {
+        *x -= r * fi;
+    }
+    c[k] = r;
 }
 
 fn sym(a: &Mat<f64>) -> Mat<f64> {
@@ -157,7 +350,8 @@ fn rel_change(new: &Mat<f64>, old: &Mat<f64>) -> f64 {
 
 /// Scaling and stopping rule shared by the Newton iterations for the matrix sign function:
 /// norm scaling until the relative change drops below 1e-2 (then unscaled, quadratic Newton), one
-/// more step after it drops below 1e-11, at most [`MAX_ITER`] steps.
+/// more step after it drops below 1e-11, at most [`MAX_ITER`] steps. The Lyapunov and Gramian
+/// iterations also stop early by [`SignSchedule::quadratic_stop`].
 struct SignSchedule {
     scaling: bool,
     done: bool,
@@ -180,6 +374,23 @@ impl SignSchedule {
         } else {
             1.0
         }
+    }
+
+    /// Higham's stopping test for the quadratically convergent (unscaled) Newton sign iteration
+    /// (*Functions of Matrices*, 2008, §5.8): after an unscaled step `X_{k+1} = ½(X_k + X_k⁻¹)`,
+    /// `‖X_{k+1} − S‖ ≲ ½ ‖X_k⁻¹‖ ‖X_{k+1} − X_k‖²`, so the iterate just computed is already at
+    /// the limit when `ch² · ‖X_{k+1}‖ ‖X_k⁻¹‖ ≤ η` with `ch` the relative change. Higham
+    /// suggests η = n·u; we take η = 20ε (a predicted relative error of 2·10⁻¹⁵) because the
+    /// Lyapunov solvers refine — a whole second solve — when the backward error exceeds 10⁻¹⁴,
+    /// and with η = n·ε a 100-state benchmark equation stopped one step early enough to need
+    /// it (measured: twice the time). This stops one to two steps (inverses) before the rule of
+    /// [`SignSchedule::advance`], which waits for a change below 1e-11 and then takes one more
+    /// step: the 72-state Lyapunov equation of the benchmark converges in 7 or 8 inverses
+    /// instead of 9. `ratio` is `‖X_{k+1}‖_F ‖X_k⁻¹‖_F` (≥ n); `ch` includes every block of the
+    /// iteration (the right-hand sides as well as the matrix), and the callers that use this
+    /// test still check the result (a residual test with refinement, or the sign limit).
+    fn quadratic_stop(&self, ch: f64, ratio: f64) -> bool {
+        !self.scaling && ch * ch * ratio <= 20.0 * f64::EPSILON
     }
 
     /// After step `it` with relative change `ch`: `Ok(true)` when the iteration should stop.
@@ -247,41 +458,82 @@ fn sign_sylvester_multi(
 }
 
 /// `x ← (c·x + y/c)/2` in place, column by column; returns `(‖x_new − x_old‖_F², ‖x_new‖_F²)`
-/// (the relative change of the sign iteration without a temporary).
+/// (the relative change of the sign iteration without a temporary). Four-lane accumulators in
+/// locals and an AVX2 build where the CPU has it: the first version, with its accumulators
+/// captured by a closure, compiled to scalar code with the sums in memory, and took 18 % of a
+/// 72×72 Lyapunov solve (perf).
 fn average_in_place(x: &mut Mat<f64>, y: MatRef<'_, f64>, c: f64) -> (f64, f64) {
-    let (h, hi) = (0.5 * c, 0.5 / c);
-    let (mut dd, mut nn) = ([0.0_f64; 4], [0.0_f64; 4]);
-    let mut step = |xv: &mut f64, yv: f64, k: usize| {
-        let v = h * *xv + hi * yv;
-        let e = v - *xv;
-        dd[k] += e * e;
-        nn[k] += v * v;
-        *xv = v;
-    };
+    let wide = crate::math::cpu_has_avx2();
+    let (mut dd, mut nn) = (0.0, 0.0);
     for j in 0..x.ncols() {
         let xc = x.col_as_slice_mut(j);
         let yc = y.col(j);
-        match yc.try_as_col_major() {
-            Some(yc) => {
-                let mut xs = xc.chunks_exact_mut(4);
-                let mut ys = yc.as_slice().chunks_exact(4);
-                for (xq, yq) in (&mut xs).zip(&mut ys) {
-                    for k in 0..4 {
-                        step(&mut xq[k], yq[k], k);
-                    }
-                }
-                for (xv, &yv) in xs.into_remainder().iter_mut().zip(ys.remainder()) {
-                    step(xv, yv, 0);
-                }
-            }
+        let (d, s) = match yc.try_as_col_major() {
+            Some(yc) => average_slice(xc, yc.as_slice(), c, wide),
             None => {
+                let (h, hi) = (0.5 * c, 0.5 / c);
+                let (mut d, mut s) = (0.0, 0.0);
                 for (k, xv) in xc.iter_mut().enumerate() {
-                    step(xv, yc[k], k % 4);
+                    let v = h * *xv + hi * yc[k];
+                    let e = v - *xv;
+                    d += e * e;
+                    s += v * v;
+                    *xv = v;
                 }
+                (d, s)
             }
+        };
+        dd += d;
+        nn += s;
+    }
+    (dd, nn)
+}
+
+fn average_slice(x: &mut [f64], y: &[f64], c: f64, wide: bool) -> (f64, f64) {
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    if wide {
+        // SAFETY: `wide` is only true when `cpu_has_avx2()` reported AVX2 on this CPU, the one
+        // requirement of a `#[target_feature(enable = "avx2")]` function.
+        #[allow(unsafe_code)]
+        return unsafe { average_slice_avx2(x, y, c) };
+    }
+    let _ = wide;
+    average_slice_body(x, y, c)
+}
+
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+#[target_feature(enable = "avx2")]
+fn average_slice_avx2(x: &mut [f64], y: &[f64], c: f64) -> (f64, f64) {
+    average_slice_body(x, y, c)
+}
+
+#[inline(always)]
+fn average_slice_body(x: &mut [f64], y: &[f64], c: f64) -> (f64, f64) {
+    let (h, hi) = (0.5 * c, 0.5 / c);
+    let (mut dd, mut nn) = ([0.0_f64; 4], [0.0_f64; 4]);
+    let mut xs = x.chunks_exact_mut(4);
+    let mut ys = y.chunks_exact(4);
+    for (xq, yq) in (&mut xs).zip(&mut ys) {
+        for k in 0..4 {
+            let v = h * xq[k] + hi * yq[k];
+            let e = v - xq[k];
+            dd[k] += e * e;
+            nn[k] += v * v;
+            xq[k] = v;
         }
     }
-    (dd.iter().sum(), nn.iter().sum())
+    let (mut d, mut s) = (0.0, 0.0);
+    for (xv, &yv) in xs.into_remainder().iter_mut().zip(ys.remainder()) {
+        let v = h * *xv + hi * yv;
+        let e = v - *xv;
+        d += e * e;
+        s += v * v;
+        *xv = v;
+    }
+    (
+        d + (dd[0] + dd[1]) + (dd[2] + dd[3]),
+        s + (nn[0] + nn[1]) + (nn[2] + nn[3]),
+    )
 }
 
 /// `(‖x‖_F, relative change)` from the sums of squares of [`average_in_place`]. Plain sums
@@ -298,24 +550,22 @@ fn carried_norm(x: &Mat<f64>, (d, s): (f64, f64)) -> (f64, f64) {
     }
 }
 
-/// `c ← (s·c + (1/s)·l c r)/2` in place, `t` scratch of c's shape (two products, no other
-/// temporary): the right-hand-side update of the sign iteration.
+/// `c ← (s·c + (1/s)·l c r)/2` in place, `t` and `y` scratch of c's shape (two products, no
+/// other temporary): the right-hand-side update of the sign iteration. Returns
+/// `(‖c_new‖_F, relative change)` (see [`carried_norm`]), for the stopping test.
 fn congruence_step(
     c: &mut Mat<f64>,
     l: MatRef<'_, f64>,
     r: MatRef<'_, f64>,
     s: f64,
-    t: &mut Mat<f64>,
-) {
+    (t, y): (&mut Mat<f64>, &mut Mat<f64>),
+) -> (f64, f64) {
     use faer::linalg::matmul::matmul;
     use faer::{Accum, Par};
     matmul(t.as_mut(), Accum::Replace, l, c.as_ref(), 1.0, Par::Seq);
-    for j in 0..c.ncols() {
-        for v in c.col_as_slice_mut(j) {
-            *v *= 0.5 * s;
-        }
-    }
-    matmul(c.as_mut(), Accum::Add, t.as_ref(), r, 0.5 / s, Par::Seq);
+    matmul(y.as_mut(), Accum::Replace, t.as_ref(), r, 1.0, Par::Seq);
+    let sums = average_in_place(c, y.as_ref(), s);
+    carried_norm(c, sums)
 }
 
 /// The sign iteration; returns the solutions and the common half-plane of the spectra (None if mixed).
@@ -337,7 +587,8 @@ fn sign_core(
         b.to_owned()
     };
     let mut cs: Vec<Mat<f64>> = qs.iter().map(|q| -q.to_owned()).collect();
-    let mut t = Mat::<f64>::zeros(a.nrows(), b.nrows());
+    let (n, m) = (a.nrows(), b.nrows());
+    let (mut t, mut y) = (Mat::<f64>::zeros(n, m), Mat::<f64>::zeros(n, m));
     let mut sched = SignSchedule::new();
     let (mut na, mut nb) = (ak.fro(), if b_is_at { 0.0 } else { bk.fro() });
     for it in 0..MAX_ITER {
@@ -363,20 +614,23 @@ fn sign_core(
         let num = nai + nbi;
         let den = na + if b_is_at { na } else { nb };
         let c = sched.factor(num, den);
+        let mut ch_rhs = 0.0_f64;
         for ck in cs.iter_mut() {
-            congruence_step(ck, ai.as_ref(), bi, c, &mut t);
+            ch_rhs = ch_rhs.max(congruence_step(ck, ai.as_ref(), bi, c, (&mut t, &mut y)).1);
         }
         let sums = average_in_place(&mut ak, ai.as_ref(), c);
         let mut ch;
         (na, ch) = carried_norm(&ak, sums);
+        let mut ratio = na * nai;
         if !b_is_at {
             // (with b = aᵀ, bₖ = aₖᵀ throughout and is never formed)
             let sums = average_in_place(&mut bk, bi, c);
             let chb;
             (nb, chb) = carried_norm(&bk, sums);
             ch = ch.max(chb);
+            ratio = ratio.max(nb * nbi);
         }
-        if sched.advance(ch, it, method)? {
+        if sched.quadratic_stop(ch.max(ch_rhs), ratio) || sched.advance(ch, it, method)? {
             break;
         }
     }
@@ -651,7 +905,8 @@ pub fn gramians_continuous(
     let mut ak = acl.to_owned();
     let mut cl = ql.to_owned();
     let mut cp = qp.to_owned();
-    let mut t = Mat::<f64>::zeros(acl.nrows(), acl.nrows());
+    let n = acl.nrows();
+    let (mut t, mut y) = (Mat::<f64>::zeros(n, n), Mat::<f64>::zeros(n, n));
     let mut sched = SignSchedule::new();
     let mut na = ak.fro();
     for it in 0..MAX_ITER {
@@ -661,12 +916,14 @@ pub fn gramians_continuous(
             "closed loop (not stable: eigenvalue on or near the imaginary axis)",
         )?;
         let c = sched.factor(nai, na);
-        congruence_step(&mut cl, ai.as_ref(), ai.transpose(), c, &mut t);
-        congruence_step(&mut cp, ai.transpose(), ai.as_ref(), c, &mut t);
+        let (_, chl) = congruence_step(&mut cl, ai.as_ref(), ai.transpose(), c, (&mut t, &mut y));
+        let (_, chp) = congruence_step(&mut cp, ai.transpose(), ai.as_ref(), c, (&mut t, &mut y));
         let sums = average_in_place(&mut ak, ai.as_ref(), c);
         let ch;
         (na, ch) = carried_norm(&ak, sums);
-        if sched.advance(ch, it, "gramians_continuous")? {
+        if sched.quadratic_stop(ch.max(chl).max(chp), na * nai)
+            || sched.advance(ch, it, "gramians_continuous")?
+        {
             break;
         }
     }
@@ -1003,6 +1260,43 @@ mod tests {
             let v = ((s >> 11) as f64) / ((1u64 << 53) as f64) - 0.5;
             v + if i == j { shift } else { 0.0 }
         })
+    }
+
+    #[test]
+    fn gauss_jordan_inverse_matches_lu_and_pivots() {
+        for &n in &[0usize, 1, 2, 3, 7, 16, 33, 72] {
+            let a = test_matrix(n, 11 + n as u64, 0.0);
+            let gj = gauss_jordan_inverse(a.as_ref()).unwrap();
+            let id = Mat::<f64>::identity(n, n);
+            if n > 0 {
+                let lu = a.partial_piv_lu().inverse();
+                let rel = (&gj - &lu).fro() / lu.fro();
+                assert!(rel <= 1e-10, "n={n}: GJ vs LU inverse {rel:.1e}");
+                for (name, r) in [("a·x", &a * &gj - &id), ("x·a", &gj * &a - &id)] {
+                    let res = r.fro() / (a.fro() * gj.fro());
+                    assert!(res <= 1e-14, "n={n}: {name} − I relative {res:.1e}");
+                }
+            }
+        }
+        // zero diagonal: needs the row exchanges (a permutation matrix and its transpose)
+        let p = Mat::<f64>::from_fn(4, 4, |i, j| if j == (i + 1) % 4 { 2.0 } else { 0.0 });
+        let pi = gauss_jordan_inverse(p.as_ref()).unwrap();
+        assert!((&pi - p.transpose() * 0.25).norm_max() == 0.0);
+        // exactly singular (two equal rows), and NaN: refused, not inverted
+        let mut s = test_matrix(5, 3, 0.0);
+        for j in 0..5 {
+            s[(4, j)] = s[(1, j)];
+        }
+        let z = Mat::<f64>::zeros(3, 3);
+        assert!(gauss_jordan_inverse(z.as_ref()).is_none());
+        let mut nan = test_matrix(3, 4, 0.0);
+        nan[(0, 0)] = f64::NAN;
+        assert!(gauss_jordan_inverse(nan.as_ref()).is_none());
+        // the nearly singular two-equal-rows matrix is refused by `inverse`'s norm test
+        assert!(matches!(
+            inverse(s.as_ref(), "s"),
+            Err(Error::Singular { .. })
+        ));
     }
 
     #[test]
