@@ -1177,11 +1177,14 @@ pub fn lqr(
             h.as_ref(),
             "Hamiltonian (eigenvalues on the imaginary axis: (A, B) not stabilizable or (A, Q) not detectable)",
         )?;
-        let c = sched.factor(hi.fro(), h.fro());
+        let nhi = hi.fro();
+        let c = sched.factor(nhi, h.fro());
         let hn = (&h * c + &hi * (1.0 / c)) * 0.5;
         let ch = rel_change(&hn, &h);
         h = hn;
-        if sched.advance(ch, it, "lqr (Hamiltonian sign function)")? {
+        if sched.quadratic_stop(ch, h.fro() * nhi)
+            || sched.advance(ch, it, "lqr (Hamiltonian sign function)")?
+        {
             break;
         }
     }
