@@ -781,6 +781,11 @@ fn smith(
     // at n = 72: faer's triangular product is not cheaper than the full one at that size)
     // the norms of the iterates, carried from step to step
     let mut nxs: Vec<f64> = xs.iter().chain(ys.iter()).map(|x| x.fro()).collect();
+    // the previous relative increments: the increments of squared Smith decay quadratically,
+    // `r_{k+1} ≈ r_k² / C` with `r_k = C ρ^{2^{k+1}}` for a geometric decay, so the next one is
+    // predicted as `r_k³ / r_{k−1}²` and the iteration stops when that is below the tolerance
+    // instead of computing it (one step of three or five products less)
+    let mut rprev: Vec<f64> = alloc::vec![f64::INFINITY; nxs.len()];
     for _ in 0..MAX_ITER {
         let mut small = true;
         let mut finite = true;
@@ -791,7 +796,15 @@ fn smith(
             } else {
                 step(x, ak.transpose(), ak.as_ref())
             };
-            small &= ni <= 1e-17 * nxs[k].max(f64::MIN_POSITIVE);
+            let r = ni / nxs[k].max(f64::MIN_POSITIVE);
+            let rp = rprev[k];
+            let predicted = if rp.is_finite() && rp > 0.0 && r <= 1e-6 && r <= rp {
+                r * r * (r / (rp * rp))
+            } else {
+                f64::INFINITY
+            };
+            small &= r <= 1e-17 || predicted <= 1e-17;
+            rprev[k] = r;
             finite &= nx.is_finite();
             nxs[k] = nx;
         }
