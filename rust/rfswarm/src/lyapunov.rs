@@ -125,7 +125,8 @@ fn check_shape(arg: &str, a: MatRef<'_, f64>, r: usize, c: usize) -> Result<()> 
     check_finite_mat(arg, a)
 }
 
-/// Inverse by LU with partial pivoting; refuses a numerically singular matrix.
+/// Inverse by Gauss–Jordan elimination with partial pivoting ([`gauss_jordan_inverse`], faer's
+/// LU inverse above n = 160); refuses a numerically singular matrix.
 pub(crate) fn inverse(a: MatRef<'_, f64>, what: &str) -> Result<Mat<f64>> {
     Ok(inverse_norms(a, a.fro(), what)?.0)
 }
@@ -163,7 +164,8 @@ fn inverse_norms(a: MatRef<'_, f64>, norm_a: f64, what: &str) -> Result<(Mat<f64
 ///    over the pivot) by a unit triangular recurrence over the block, vectorized over columns;
 /// 4. `M −= ft · Rᵀ`, one product; then the pivot rows, `M[k_s, j] = R[j, s] − Σ_{t>s} ft_t[k_s] R[j, t]`;
 /// 5. a pivot column `k_u` of the block becomes column `k_u` of the running inverse at step `u`
-///    whatever it held (`ip_u (e_{k_u} − f_u)`) and takes the block's later steps one by one.
+///    whatever it held before that step (`ip_u (e_{k_u} − f_u)`, `f_u` from the panel: the column
+///    after the block's earlier steps), and takes the block's later steps one by one.
 ///
 /// With partial pivoting the computed inverse has the same left-residual bound as LU-based
 /// inversion (Higham, *Accuracy and Stability of Numerical Algorithms*, 2nd ed., §14.4); the
@@ -351,7 +353,8 @@ fn rel_change(new: &Mat<f64>, old: &Mat<f64>) -> f64 {
 /// Scaling and stopping rule shared by the Newton iterations for the matrix sign function:
 /// norm scaling until the relative change drops below 1e-2 (then unscaled, quadratic Newton), one
 /// more step after it drops below 1e-11, at most [`MAX_ITER`] steps. The Lyapunov and Gramian
-/// iterations also stop early by [`SignSchedule::quadratic_stop`].
+/// iterations, the Gramian pair and `lqr`'s Hamiltonian iteration also stop early by
+/// [`SignSchedule::quadratic_stop`].
 struct SignSchedule {
     scaling: bool,
     done: bool,
@@ -383,14 +386,20 @@ impl SignSchedule {
     /// suggests η = n·u; we take η = 20ε (a predicted relative error of 2·10⁻¹⁵) because the
     /// Lyapunov solvers refine — a whole second solve — when the backward error exceeds 10⁻¹⁴,
     /// and with η = n·ε a 100-state benchmark equation stopped one step early enough to need
-    /// it (measured: twice the time). This stops one to two steps (inverses) before the rule of
-    /// [`SignSchedule::advance`], which waits for a change below 1e-11 and then takes one more
-    /// step: the 72-state Lyapunov equation of the benchmark converges in 7 or 8 inverses
-    /// instead of 9. `ratio` is `‖X_{k+1}‖_F ‖X_k⁻¹‖_F` (≥ n); `ch` includes every block of the
-    /// iteration (the right-hand sides as well as the matrix), and the callers that use this
-    /// test still check the result (a residual test with refinement, or the sign limit).
-    fn quadratic_stop(&self, ch: f64, ratio: f64) -> bool {
-        !self.scaling && ch * ch * ratio <= 20.0 * f64::EPSILON
+    /// it (measured: twice the time).
+    ///
+    /// `ch` is the change of the matrix block, `ratio` = `‖X_{k+1}‖_F ‖X_k⁻¹‖_F` (≥ n). For the
+    /// block-triangular iterations `[[A, C], [0, B]]` the inverse's off-diagonal block is
+    /// `−A⁻¹ C B⁻¹`, so the right-hand-side block's error carries about `ratio²` instead of
+    /// `ratio`: `ch_rhs` (its relative change, 0 for `lqr`, whose iterate is one matrix) is held to
+    /// `ch_rhs² · ratio² ≤ η`. Not every caller checks a residual afterwards (the Gramian pair
+    /// and `solve_continuous_lyapunov_stable` do not), so the test must be conservative on its own.
+    /// This stops up to two steps (inverses) before the rule of [`SignSchedule::advance`], which
+    /// waits for a change below 1e-11 and then takes one more step: the 72-state Lyapunov
+    /// equation of the benchmark converges in 7 inverses instead of 9.
+    fn quadratic_stop(&self, ch: f64, ch_rhs: f64, ratio: f64) -> bool {
+        let eta = 20.0 * f64::EPSILON;
+        !self.scaling && ch * ch * ratio <= eta && ch_rhs * ch_rhs * ratio * ratio <= eta
     }
 
     /// After step `it` with relative change `ch`: `Ok(true)` when the iteration should stop.
@@ -630,7 +639,7 @@ fn sign_core(
             ch = ch.max(chb);
             ratio = ratio.max(nb * nbi);
         }
-        if sched.quadratic_stop(ch.max(ch_rhs), ratio) || sched.advance(ch, it, method)? {
+        if sched.quadratic_stop(ch, ch_rhs, ratio) || sched.advance(ch, it, method)? {
             break;
         }
     }
@@ -781,11 +790,6 @@ fn smith(
     // at n = 72: faer's triangular product is not cheaper than the full one at that size)
     // the norms of the iterates, carried from step to step
     let mut nxs: Vec<f64> = xs.iter().chain(ys.iter()).map(|x| x.fro()).collect();
-    // the previous relative increments: the increments of squared Smith decay quadratically,
-    // `r_{k+1} ≈ r_k² / C` with `r_k = C ρ^{2^{k+1}}` for a geometric decay, so the next one is
-    // predicted as `r_k³ / r_{k−1}²` and the iteration stops when that is below the tolerance
-    // instead of computing it (one step of three or five products less)
-    let mut rprev: Vec<f64> = alloc::vec![f64::INFINITY; nxs.len()];
     for _ in 0..MAX_ITER {
         let mut small = true;
         let mut finite = true;
@@ -796,15 +800,7 @@ fn smith(
             } else {
                 step(x, ak.transpose(), ak.as_ref())
             };
-            let r = ni / nxs[k].max(f64::MIN_POSITIVE);
-            let rp = rprev[k];
-            let predicted = if rp.is_finite() && rp > 0.0 && r <= 1e-6 && r <= rp {
-                r * r * (r / (rp * rp))
-            } else {
-                f64::INFINITY
-            };
-            small &= r <= 1e-17 || predicted <= 1e-17;
-            rprev[k] = r;
+            small &= ni <= 1e-17 * nxs[k].max(f64::MIN_POSITIVE);
             finite &= nx.is_finite();
             nxs[k] = nx;
         }
@@ -812,7 +808,14 @@ fn smith(
         if !finite {
             return Ok(None);
         }
-        if small || na == 0.0 {
+        // After this step x = Σ_{j<2^{k+1}} aʲ q aʲᵀ, and what is left of the series is
+        // a_{k+1} x∞ a_{k+1}ᵀ with a_{k+1} = a_k², of norm ≤ ‖a_k‖_F⁴ ‖x∞‖_F: when that is below the
+        // tolerance the next step need not be computed (one step of three or five products
+        // less). The bound is rigorous whatever the right-hand side excites, and ‖a_k‖_F < 1
+        // implies ρ(a) < 1. (A prediction from the decay of the increments, tried first, stopped
+        // early on a weakly excited slow or unstable mode: review of session 8.)
+        let tail_negligible = na * na * na * na <= 1e-17;
+        if small || tail_negligible || na == 0.0 {
             return Ok(Some((xs, ys)));
         }
         if !na.is_finite() || na > 1e100 {
@@ -934,7 +937,7 @@ pub fn gramians_continuous(
         let sums = average_in_place(&mut ak, ai.as_ref(), c);
         let ch;
         (na, ch) = carried_norm(&ak, sums);
-        if sched.quadratic_stop(ch.max(chl).max(chp), na * nai)
+        if sched.quadratic_stop(ch, chl.max(chp), na * nai)
             || sched.advance(ch, it, "gramians_continuous")?
         {
             break;
@@ -1195,7 +1198,7 @@ pub fn lqr(
         let hn = (&h * c + &hi * (1.0 / c)) * 0.5;
         let ch = rel_change(&hn, &h);
         h = hn;
-        if sched.quadratic_stop(ch, h.fro() * nhi)
+        if sched.quadratic_stop(ch, 0.0, h.fro() * nhi)
             || sched.advance(ch, it, "lqr (Hamiltonian sign function)")?
         {
             break;
@@ -1313,6 +1316,47 @@ mod tests {
             inverse(s.as_ref(), "s"),
             Err(Error::Singular { .. })
         ));
+    }
+
+    #[test]
+    fn smith_does_not_stop_early_on_a_weakly_excited_slow_or_unstable_mode() {
+        // a = diag(0.5, λ), q = diag(1, ε): the fast mode's increments vanish long before the
+        // slow one's, which the right-hand side barely excites (review of session 8)
+        let diag = |x: f64, y: f64| {
+            Mat::from_fn(2, 2, |i, j| {
+                if i != j {
+                    0.0
+                } else if i == 0 {
+                    x
+                } else {
+                    y
+                }
+            })
+        };
+        let (lam, eps) = (0.999, 1e-10);
+        let (a, q) = (diag(0.5, lam), diag(1.0, eps));
+        let exact = [1.0 / (1.0 - 0.25), eps / (1.0 - lam * lam)];
+        let x = solve_discrete_lyapunov_stable(a.as_ref(), q.as_ref()).unwrap();
+        let (p, l) = gramians_discrete(a.as_ref(), q.as_ref(), q.as_ref()).unwrap();
+        for (name, m) in [("stable", &x), ("P", &p), ("L", &l)] {
+            for (i, e) in exact.iter().enumerate() {
+                let rel = (m[(i, i)] - e).abs() / e;
+                assert!(rel <= 1e-12, "{name}: x[{i}{i}] relative error {rel:.1e}");
+            }
+        }
+        // an unstable mode: the stable-loop solvers must refuse, the general one must solve
+        let (a, q) = (diag(0.5, 1.1), diag(1.0, 5e-13));
+        assert!(matches!(
+            solve_discrete_lyapunov_stable(a.as_ref(), q.as_ref()),
+            Err(Error::NotStabilizing { .. })
+        ));
+        assert!(gramians_discrete(a.as_ref(), q.as_ref(), q.as_ref()).is_err());
+        let x = solve_discrete_lyapunov(a.as_ref(), q.as_ref()).unwrap();
+        let res = (&a * &x * a.transpose() - &x + &q).fro();
+        assert!(
+            res <= 1e-14 * (a.fro().powi(2) * x.fro() + q.fro()),
+            "res {res:.1e}"
+        );
     }
 
     #[test]
