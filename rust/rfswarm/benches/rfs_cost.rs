@@ -5,6 +5,9 @@ use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use rfswarm::{Derivatives, GaussianMixture, RfsCost};
 use std::hint::black_box;
 
+/// How a benchmarked call builds its cost.
+type Build = fn(&GaussianMixture, &GaussianMixture) -> rfswarm::error::Result<RfsCost>;
+
 struct Lcg(u64);
 impl Lcg {
     fn next(&mut self) -> f64 {
@@ -47,41 +50,33 @@ fn bench(c: &mut Criterion) {
             let nd = n * 6;
             let mut grad = vec![0.0; nd];
             let mut hess = vec![0.0; nd * nd];
-            // the full call: factorizations + evaluation
-            group.bench_with_input(
-                BenchmarkId::new(format!("full_hessian_{label}"), n),
-                &n,
-                |b, _| {
-                    b.iter(|| {
-                        let cost = RfsCost::new(&f, &g, 1.0).unwrap();
-                        cost.eval_into(
-                            black_box(f.means()),
-                            Derivatives::Hessian,
-                            &mut grad,
-                            &mut hess,
-                        )
-                        .unwrap()
-                    })
-                },
-            );
-            // the one-shot call as `rfs_cost` makes it: general covariance sums factored row by
-            // row inside the evaluation instead of stored
-            group.bench_with_input(
-                BenchmarkId::new(format!("full_hessian_unfactored_{label}"), n),
-                &n,
-                |b, _| {
-                    b.iter(|| {
-                        let cost = RfsCost::unfactored(&f, &g, 1.0, None).unwrap();
-                        cost.eval_into(
-                            black_box(f.means()),
-                            Derivatives::Hessian,
-                            &mut grad,
-                            &mut hess,
-                        )
-                        .unwrap()
-                    })
-                },
-            );
+            // the full call: factorizations + evaluation; and the one-shot call as `rfs_cost`
+            // makes it, general covariance sums factored row by row inside the evaluation
+            // instead of stored
+            let builds: [(&str, Build); 2] = [
+                ("full_hessian", |f, g| RfsCost::new(f, g, 1.0)),
+                ("full_hessian_unfactored", |f, g| {
+                    RfsCost::unfactored(f, g, 1.0, None)
+                }),
+            ];
+            for (name, build) in builds {
+                group.bench_with_input(
+                    BenchmarkId::new(format!("{name}_{label}"), n),
+                    &n,
+                    |b, _| {
+                        b.iter(|| {
+                            let cost = build(&f, &g).unwrap();
+                            cost.eval_into(
+                                black_box(f.means()),
+                                Derivatives::Hessian,
+                                &mut grad,
+                                &mut hess,
+                            )
+                            .unwrap()
+                        })
+                    },
+                );
+            }
             // prepared cost (what iLQR does per step): evaluation only
             let cost = RfsCost::new(&f, &g, 1.0).unwrap();
             group.bench_with_input(
