@@ -340,14 +340,20 @@ def riccati_problems(draw, time, max_n=60, max_m=6):
     m = draw(st.integers(1, min(n, max_m)))
     kind = draw(st.sampled_from(KINDS))
     qk = draw(st.sampled_from(("spd", "output")))
-    rng = np.random.default_rng(draw(seeds))
+    seed = draw(seeds)
+    spec = draw(st.floats(0.1, 1.2)) if time == "discrete" else draw(st.floats(-2.0, 1.0))
+    return riccati_problem(time, n, m, kind, qk, seed, spec)
+
+
+def riccati_problem(time, n, m, kind, qk, seed, spec):
+    """The problem :func:`riccati_problems` draws, from its parameters (``spec``: the discrete
+    spectral radius or the continuous abscissa)."""
+    rng = np.random.default_rng(seed)
     M = random_matrix(rng, n, kind)
     if time == "discrete":
-        r = draw(st.floats(0.1, 1.2))
-        A, spec = with_radius(M, r), f"radius={r:.3g}"
+        A, desc = with_radius(M, spec), f"radius={spec:.3g}"
     else:
-        s = draw(st.floats(-2.0, 1.0))
-        A, spec = with_abscissa(M, s), f"abscissa={s:.3g}"
+        A, desc = with_abscissa(M, spec), f"abscissa={spec:.3g}"
     B = rng.standard_normal((n, m))
     if qk == "spd":
         Q = random_q(rng, n, "spd")
@@ -356,7 +362,7 @@ def riccati_problems(draw, time, max_n=60, max_m=6):
         Q = C.T @ C
     H = rng.standard_normal((m, m))
     R = H @ H.T / m + 0.5 * np.eye(m)
-    return A, B, Q, R, f"n={n} m={m} kind={kind} {spec} Q={qk}"
+    return A, B, Q, R, f"n={n} m={m} kind={kind} {desc} Q={qk}"
 
 
 def check_riccati(A, B, Q, R, K, P, P_ref, time, desc, check_residual=True):
@@ -443,6 +449,14 @@ def riccati_vs_scipy(A, B, Q, R, time, desc, ref=None, check_residual=True):
 @given(riccati_problems("discrete"))
 def test_dlqr_vs_scipy(prob):
     A, B, Q, R, desc = prob
+    riccati_vs_scipy(A, B, Q, R, "discrete", desc)
+
+
+def test_dlqr_ill_conditioned_nonnormal_draw():
+    """A hypothesis draw (session 9) with ‖P‖ ≈ 3·10¹¹ and ρ(A − BK) = 0.979: Hewer's polishing
+    step P⁺ = dlyap(A_clᵀ, Q + KᵀRK) wandered between residuals 10⁻¹⁰ and 10⁻⁶ and stopped at
+    1.2·10⁻⁶, 84× SciPy's 1.5·10⁻⁸; the defect-correction form reaches 4·10⁻¹¹."""
+    A, B, Q, R, desc = riccati_problem("discrete", 46, 1, "nonnormal", "output", 1, 1.15625)
     riccati_vs_scipy(A, B, Q, R, "discrete", desc)
 
 

@@ -1094,6 +1094,25 @@ fn dare_gain(a: MatRef<'_, f64>, b: MatRef<'_, f64>, r: MatRef<'_, f64>, p: &Mat
     (r.to_owned() + &btp * b).partial_piv_lu().solve(&btp * a)
 }
 
+/// The DARE residual `Res(P) = AᵀPA − P − AᵀPB K + Q` at P with its gain K, and its Frobenius
+/// norm relative to the terms (`‖A‖²‖P‖ + ‖P‖ + ‖AᵀPBK‖ + ‖Q‖`).
+fn dare_residual(
+    a: MatRef<'_, f64>,
+    b: MatRef<'_, f64>,
+    q: MatRef<'_, f64>,
+    p: &Mat<f64>,
+    k: &Mat<f64>,
+) -> (Mat<f64>, f64) {
+    let pa = p * a;
+    // AᵀPB = (PA)ᵀB for symmetric P
+    let corr = pa.transpose() * b * k;
+    let res = sym(&(a.transpose() * &pa - p - &corr + q));
+    let an = a.fro();
+    let scale = an * an * p.fro() + p.fro() + corr.fro() + q.fro();
+    let rel = res.fro() / scale.max(f64::MIN_POSITIVE);
+    (res, rel)
+}
+
 /// Discrete-time LQR: `(K, P)` with `u = −K x`, by the structure-preserving doubling algorithm.
 pub fn dlqr(
     a: MatRef<'_, f64>,
@@ -1137,24 +1156,41 @@ pub fn dlqr(
             residual: last,
         });
     }
+    // Newton (Hewer) polishing in defect-correction form: with K the gain of P and
+    // A_cl = A − BK, the correction E solves A_clᵀ E A_cl − E + Res(P) = 0, the DARE's
+    // linearization at P. Keep the iterate with the smallest residual: near the rounding floor
+    // Newton's iterates wander, and on ill-conditioned problems (‖P‖ ~ 10¹¹) Hewer's form,
+    // P⁺ = dlyap(A_clᵀ, Q + KᵀRK), jumped between residuals 10⁻¹⁰ and 10⁻⁶ (a hypothesis draw;
+    // `tests/test_solvers.py`), where the small correction E is computed accurately.
     let mut p = hk;
-    // Hewer (discrete Newton–Kleinman) polishing: P⁺ solves (A−BK)ᵀP⁺(A−BK) − P⁺ + Q + KᵀRK = 0
-    let mut prev = f64::INFINITY;
-    for _ in 0..5 {
-        let k = dare_gain(a, b, r, &p);
-        let acl = a.to_owned() - b * &k;
-        let rhs = q.to_owned() + k.transpose() * r * &k;
-        let Some((mut ps, _)) = smith(acl.transpose(), &[rhs.as_ref()], &[])? else {
-            break;
-        };
-        let pn = sym(&ps.remove(0));
-        let ch = rel_change(&pn, &p);
-        p = pn;
-        if ch < 1e-15 || ch >= prev {
+    let mut k = dare_gain(a, b, r, &p);
+    let (mut res, mut rn) = dare_residual(a, b, q, &p, &k);
+    let mut best = (p.clone(), rn);
+    for _ in 0..8 {
+        if rn.is_nan() || rn <= 1e-15 {
             break;
         }
-        prev = ch;
+        let acl = a.to_owned() - b * &k;
+        let Some((mut es, _)) = smith(acl.transpose(), &[res.as_ref()], &[])? else {
+            break;
+        };
+        let pn = sym(&(&p + es.remove(0)));
+        let kn = dare_gain(a, b, r, &pn);
+        let (resn, rnn) = dare_residual(a, b, q, &pn, &kn);
+        if !rnn.is_finite() {
+            break;
+        }
+        // quadratic convergence halves the residual at least, until rounding stops it
+        let stalled = rnn > 0.5 * best.1;
+        if rnn < best.1 {
+            best = (pn.clone(), rnn);
+        }
+        (p, k, res, rn) = (pn, kn, resn, rnn);
+        if stalled {
+            break;
+        }
     }
+    let p = best.0;
     let k = dare_gain(a, b, r, &p);
     let rho = spectral_radius((a.to_owned() - b * &k).as_ref())?;
     if rho.is_nan() || rho >= 1.0 {
