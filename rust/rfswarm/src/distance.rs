@@ -188,6 +188,8 @@ pub struct CostWork {
     ys: Vec<f64>,
     sc: Scratch,
     rf: RowFactors,
+    /// the means of f in the lane layout ([`LaneData`]), per evaluation
+    fm_t: Vec<f64>,
 }
 
 /// `(d(d+1)/2, w)`: the number of products z_r z_k (r ≤ k) and the width of a `g_rec` record
@@ -453,6 +455,190 @@ fn factor_pairs_body(
     Ok(())
 }
 
+/// Lanes of the general-covariance row kernel ([`RfsCost::row_lanes`]): those of
+/// [`spd_inverse_lanes`].
+const PL: usize = SPD_LANES;
+
+/// Index of entry (r, c), r ≤ c, in the upper triangle (row by row) of a d×d matrix.
+#[inline(always)]
+const fn ut(r: usize, c: usize, d: usize) -> usize {
+    r * (2 * d + 1 - r) / 2 + c - r
+}
+
+/// An unfactored cost's data in lane layout, for [`RfsCost::row_lanes`]: component j's value t
+/// at `t·Jp + j`, with J padded up to `Jp`, a multiple of eight, so that eight consecutive
+/// components are one contiguous load per value. Padding components repeat component 0 (so their
+/// covariance sums are as well conditioned as real ones) and have weight zero (so they add
+/// nothing).
+#[derive(Debug, Clone)]
+struct LaneData {
+    jfp: usize,
+    jgp: usize,
+    /// covariances of f (d² values each)
+    fc_t: Vec<f64>,
+    /// covariances of g
+    gc_t: Vec<f64>,
+    /// means of g
+    gm_t: Vec<f64>,
+    /// weights, padded with zeros
+    fwp: Vec<f64>,
+    gwp: Vec<f64>,
+}
+
+/// `n` records of `w` values transposed into the lane layout with `np` columns.
+fn lane_layout(x: &[f64], w: usize, n: usize, np: usize) -> Vec<f64> {
+    let mut out = vec![0.0; w * np];
+    if n > 0 {
+        for t in 0..w {
+            for j in 0..np {
+                let src = if j < n { j } else { 0 };
+                out[t * np + j] = x[src * w + t];
+            }
+        }
+    }
+    out
+}
+
+impl LaneData {
+    fn new(f: &GaussianMixture, g: &GaussianMixture) -> Self {
+        let d = f.dim();
+        let (jf, jg) = (f.n_components(), g.n_components());
+        let (jfp, jgp) = (jf.div_ceil(PL) * PL, jg.div_ceil(PL) * PL);
+        let pad = |w: &[f64], np: usize| {
+            let mut v = w.to_vec();
+            v.resize(np, 0.0);
+            v
+        };
+        Self {
+            jfp,
+            jgp,
+            fc_t: lane_layout(f.covs(), d * d, jf, jfp),
+            gc_t: lane_layout(g.covs(), d * d, jg, jgp),
+            gm_t: lane_layout(g.means(), d, jg, jgp),
+            fwp: pad(f.weights(), jfp),
+            gwp: pad(g.weights(), jgp),
+        }
+    }
+
+    /// The means of f (J·d values) into `out` in lane layout.
+    fn means_into(&self, fm: &[f64], d: usize, out: &mut Vec<f64>) {
+        let jf = fm.len() / d.max(1);
+        out.clear();
+        out.resize(d * self.jfp, 0.0);
+        if jf > 0 {
+            for k in 0..d {
+                let row = &mut out[k * self.jfp..(k + 1) * self.jfp];
+                for (j, o) in row.iter_mut().enumerate() {
+                    *o = fm[if j < jf { j } else { 0 } * d + k];
+                }
+            }
+        }
+    }
+}
+
+/// The sums `pa + P_j` for the eight columns j0..j0+8 of a lane layout `ct` with `jp` columns:
+/// inverses into `inv` (entry t of column j0 + l at `inv[t][l]`) and Gaussian log-normalizers
+/// `−½(d ln 2π + ln det)` into `lnn`. When the lanes refuse a group (see [`spd_inverse_lanes`])
+/// it is redone one sum at a time; `Err(j)` for a sum that is not positive definite, column j <
+/// `valid` (a failing padding column gets a zero inverse and normalizer 0; its weight is zero).
+#[inline(always)]
+fn factor_lanes<const D: usize>(
+    pa: &[f64; 36],
+    ct: &[f64],
+    jp: usize,
+    j0: usize,
+    valid: usize,
+    inv: &mut [[f64; PL]; 36],
+    lnn: &mut [f64; PL],
+) -> core::result::Result<(), usize> {
+    // the factorization reads the lower triangle only
+    // (constant trip counts, so that the loops unroll: see `spd_inverse_lanes`)
+    for r in 0..D {
+        for c in 0..D {
+            if c <= r {
+                let t = r * D + c;
+                let src = &ct[t * jp + j0..t * jp + j0 + PL];
+                for l in 0..PL {
+                    inv[t][l] = pa[t] + src[l];
+                }
+            }
+        }
+    }
+    let mut ld = [0.0_f64; PL];
+    if !spd_inverse_lanes::<D>(inv, &mut ld) {
+        let mut w = [0.0_f64; 36];
+        for l in 0..PL {
+            let j = j0 + l;
+            let mut m = [0.0_f64; 36];
+            for t in 0..D * D {
+                m[t] = pa[t] + ct[t * jp + j];
+            }
+            match spd_inverse::<D>(&mut m[..D * D], D, &mut w) {
+                Some(v) => {
+                    for t in 0..D * D {
+                        inv[t][l] = m[t];
+                    }
+                    ld[l] = v;
+                }
+                None if j < valid => return Err(j),
+                None => {
+                    for t in 0..D * D {
+                        inv[t][l] = 0.0;
+                    }
+                    ld[l] = -(D as f64) * LN_2PI;
+                }
+            }
+        }
+    }
+    for l in 0..PL {
+        lnn[l] = -0.5 * (D as f64 * LN_2PI + ld[l]);
+    }
+    Ok(())
+}
+
+/// For the eight columns j0..j0+8 of the lane-layout means `mt` (`jp` columns), with their
+/// factored sums `inv`, `lnn`: `s = S⁻¹(m_i − m_j)`, `lnv = lnn − ½ sᵀ(m_i − m_j)` (the log of
+/// `N(m_i; m_j, S)`) and `e = exp(lnv)`, lane-interleaved.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn pair_lanes<const D: usize>(
+    mi: &[f64; 6],
+    mt: &[f64],
+    jp: usize,
+    j0: usize,
+    inv: &[[f64; PL]; 36],
+    lnn: &[f64; PL],
+    s: &mut [[f64; PL]; 6],
+    lnv: &mut [f64; PL],
+    e: &mut [f64; PL],
+) {
+    let mut diff = [[0.0_f64; PL]; 6];
+    for k in 0..D {
+        let src = &mt[k * jp + j0..k * jp + j0 + PL];
+        for l in 0..PL {
+            diff[k][l] = mi[k] - src[l];
+        }
+    }
+    let mut q = [0.0_f64; PL];
+    for r in 0..D {
+        let mut v = [0.0_f64; PL];
+        for c in 0..D {
+            for l in 0..PL {
+                v[l] += inv[r * D + c][l] * diff[c][l];
+            }
+        }
+        for l in 0..PL {
+            q[l] += v[l] * diff[r][l];
+        }
+        s[r] = v;
+    }
+    for l in 0..PL {
+        lnv[l] = lnn[l] - 0.5 * q[l];
+    }
+    *e = *lnv;
+    exp_in_place(e);
+}
+
 /// Below this much work (pair evaluations, ×4 with the Hessian) a call stays on one thread: a
 /// parallel region pays ~100 µs to wake rayon's workers on a 2-vCPU VM, so only calls of roughly a
 /// millisecond or more are split (N = 100 with the Hessian is; N = 50, or any value-only call at
@@ -554,6 +740,8 @@ pub struct RfsCost {
     /// the covariances of f and of g, kept only for a deferred family (else empty)
     fc: Vec<f64>,
     gc: Vec<f64>,
+    /// the same data in the lane layout of [`RfsCost::row_lanes`] (d ≤ 6, unfactored costs)
+    lanes: Option<LaneData>,
     /// `N(0; 0, S_ff)` when the f–f factor is shared: every row's own term, exponentiated once
     ff_norm0: f64,
     fg: PairFactors,
@@ -728,10 +916,16 @@ impl RfsCost {
                 rec[tri_d + d] = 1.0;
             }
         }
+        let lanes = if (ff.deferred || fg.deferred) && (1..=6).contains(&d) {
+            Some(LaneData::new(f, g))
+        } else {
+            None
+        };
         Ok(Self {
             dim: d,
             alpha,
             l2: 1.0,
+            lanes,
             fw: f.weights().to_vec(),
             gw: g.weights().to_vec(),
             fc: if ff.deferred || fg.deferred {
@@ -924,7 +1118,12 @@ impl RfsCost {
             ys: ys_buf,
             sc,
             rf,
+            fm_t,
         } = work;
+        if let Some(ld) = self.lanes.as_ref() {
+            ld.means_into(fm, d, fm_t);
+        }
+        let fm_t: &[f64] = fm_t;
         rows.resize(jf, 0.0);
         let rows = &mut rows[..jf];
         let wide = cpu_has_avx2();
@@ -1013,7 +1212,7 @@ impl RfsCost {
                         .zip(hbuf.par_chunks_mut(d * n))
                         .enumerate()
                         .try_for_each_init(RowFactors::default, |rf, (i, ((v, g), h))| {
-                            *v = self.row::<D>(i, fm, Some(g), Some(h), rf)?;
+                            *v = self.row::<D>(i, fm, fm_t, Some(g), Some(h), rf)?;
                             Ok::<(), usize>(())
                         })?;
                 } else if want_g {
@@ -1021,14 +1220,14 @@ impl RfsCost {
                         .zip(grad.par_chunks_mut(d))
                         .enumerate()
                         .try_for_each_init(RowFactors::default, |rf, (i, (v, g))| {
-                            *v = self.row::<D>(i, fm, Some(g), None, rf)?;
+                            *v = self.row::<D>(i, fm, fm_t, Some(g), None, rf)?;
                             Ok::<(), usize>(())
                         })?;
                 } else {
                     rows.par_iter_mut().enumerate().try_for_each_init(
                         RowFactors::default,
                         |rf, (i, v)| {
-                            *v = self.row::<D>(i, fm, None, None, rf)?;
+                            *v = self.row::<D>(i, fm, fm_t, None, None, rf)?;
                             Ok::<(), usize>(())
                         },
                     )?;
@@ -1058,7 +1257,7 @@ impl RfsCost {
             rows[i] = match scratch.as_mut() {
                 Some(sc) => self.row_shared::<D>(i, fm, ys, g, h, sc, wide),
                 // (on an error the appended vector keeps length 0: `hess_written` is not reached)
-                None => self.row::<D>(i, fm, g, h, rf)?,
+                None => self.row::<D>(i, fm, fm_t, g, h, rf)?,
             };
         }
         hess_written(&mut hess, if want_h { n * n } else { 0 });
@@ -1335,10 +1534,16 @@ impl RfsCost {
         &self,
         i: usize,
         fm: &[f64],
+        fm_t: &[f64],
         grad_i: Option<&mut [f64]>,
         hrow: Option<&mut [MaybeUninit<f64>]>,
         rf: &mut RowFactors,
     ) -> core::result::Result<f64, usize> {
+        if D != 0 {
+            if let Some(ld) = self.lanes.as_ref() {
+                return self.row_lanes::<D>(ld, i, fm, fm_t, grad_i, hrow);
+            }
+        }
         let d = dsz::<D>(self.dim);
         let dd = d * d;
         let jf = self.fw.len();
@@ -1570,11 +1775,239 @@ impl RfsCost {
         Ok(value)
     }
 
+    /// [`RfsCost::row`] for an unfactored cost with d = D ≤ 6: each family's covariance sums are
+    /// factored eight columns at a time and every per-pair quantity — the sum, its inverse and
+    /// normalizer, `s = S⁻¹(m_i − m_j)`, the exponential, the Hessian block and the row's
+    /// accumulations — stays lane-interleaved ([`LaneData`]), so that one vector operation serves
+    /// eight pairs from the sum to the Hessian write. The scalar row moved every factor out of the
+    /// lanes and then did its per-pair products one pair at a time.
+    ///
+    /// The row's sums are kept in eight lanes and folded in a fixed order, so the result does not
+    /// depend on the thread count. Padding columns (past J, see [`LaneData`]) have weight zero.
+    /// `wide`-style dispatch as [`RfsCost::row_shared`].
+    #[inline]
+    fn row_lanes<const D: usize>(
+        &self,
+        ld: &LaneData,
+        i: usize,
+        fm: &[f64],
+        fm_t: &[f64],
+        grad_i: Option<&mut [f64]>,
+        hrow: Option<&mut [MaybeUninit<f64>]>,
+    ) -> core::result::Result<f64, usize> {
+        #[cfg(all(feature = "std", target_arch = "x86_64"))]
+        if cpu_has_avx2() {
+            // SAFETY: `cpu_has_avx2()` reported AVX2 on this CPU, the one requirement of a
+            // `#[target_feature(enable = "avx2")]` function.
+            #[allow(unsafe_code)]
+            return unsafe { self.row_lanes_avx2::<D>(ld, i, fm, fm_t, grad_i, hrow) };
+        }
+        self.row_lanes_body::<D>(ld, i, fm, fm_t, grad_i, hrow)
+    }
+
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    #[target_feature(enable = "avx2")]
+    fn row_lanes_avx2<const D: usize>(
+        &self,
+        ld: &LaneData,
+        i: usize,
+        fm: &[f64],
+        fm_t: &[f64],
+        grad_i: Option<&mut [f64]>,
+        hrow: Option<&mut [MaybeUninit<f64>]>,
+    ) -> core::result::Result<f64, usize> {
+        self.row_lanes_body::<D>(ld, i, fm, fm_t, grad_i, hrow)
+    }
+
+    #[inline(always)]
+    fn row_lanes_body<const D: usize>(
+        &self,
+        ld: &LaneData,
+        i: usize,
+        fm: &[f64],
+        fm_t: &[f64],
+        grad_i: Option<&mut [f64]>,
+        hrow: Option<&mut [MaybeUninit<f64>]>,
+    ) -> core::result::Result<f64, usize> {
+        let dd = D * D;
+        let jf = self.fw.len();
+        let jg = self.gw.len();
+        let n = jf * D;
+        let (jfp, jgp) = (ld.jfp, ld.jgp);
+        let want_g = grad_i.is_some();
+        let mut hrow = hrow;
+        let want_h = hrow.is_some();
+        let wi = self.fw[i];
+        let lam = self.l2;
+        let alpha = self.alpha;
+        let mut mi = [0.0_f64; 6];
+        mi[..D].copy_from_slice(&fm[i * D..i * D + D]);
+        let mut pi = [0.0_f64; 36];
+        for t in 0..dd {
+            pi[t] = ld.fc_t[t * jfp + i];
+        }
+        let mut val = [0.0_f64; PL];
+        let mut gacc = [[0.0_f64; PL]; 6];
+        // the diagonal block's upper triangle ([`ut`])
+        let mut diag = [[0.0_f64; PL]; 21];
+        let mut inv = [[0.0_f64; PL]; 36];
+        let mut lnn = [0.0_f64; PL];
+        let mut s = [[0.0_f64; PL]; 6];
+        let mut lnv = [0.0_f64; PL];
+        let mut e = [0.0_f64; PL];
+        // ---- f–f pairs (absent when λ = 0) ----
+        if lam == 0.0 {
+            if let Some(h) = hrow.as_deref_mut() {
+                h[..D * n].fill(MaybeUninit::new(0.0));
+            }
+        } else if jf > 0 {
+            if self.ff.shared {
+                let (sinv, sl) = self.ff.get(0, dd);
+                for t in 0..dd {
+                    inv[t] = [sinv[t]; PL];
+                }
+                lnn = [sl; PL];
+            }
+            // value only: each pair once (j > i) and the row's own term; with derivatives row i
+            // needs every j
+            let mut j0 = if want_g || want_h { 0 } else { i / PL * PL };
+            while j0 < jf {
+                if !self.ff.shared {
+                    factor_lanes::<D>(&pi, &ld.fc_t, jfp, j0, jf, &mut inv, &mut lnn)?;
+                }
+                pair_lanes::<D>(&mi, fm_t, jfp, j0, &inv, &lnn, &mut s, &mut lnv, &mut e);
+                let mut c = [0.0_f64; PL];
+                for l in 0..PL {
+                    let j = j0 + l;
+                    let base = lam * 2.0 * wi * ld.fwp[j] * e[l];
+                    // j = i: the row's own term λ w_i² N(0; 0, 2P_i), no derivative
+                    val[l] += if j > i {
+                        base
+                    } else if j == i {
+                        lam * wi * wi * e[l]
+                    } else {
+                        0.0
+                    };
+                    c[l] = if j == i { 0.0 } else { base };
+                }
+                if want_g {
+                    for k in 0..D {
+                        for l in 0..PL {
+                            gacc[k][l] -= c[l] * s[k][l];
+                        }
+                    }
+                }
+                if let Some(h) = hrow.as_deref_mut() {
+                    // M = c (s sᵀ − S⁻¹) adds to the diagonal block, −M is block (i, j)
+                    let mut m = [[0.0_f64; PL]; 21];
+                    for r in 0..D {
+                        let mut cs = [0.0_f64; PL];
+                        for l in 0..PL {
+                            cs[l] = c[l] * s[r][l];
+                        }
+                        for cc in 0..D {
+                            if cc >= r {
+                                let u = ut(r, cc, D);
+                                for l in 0..PL {
+                                    let v = cs[l] * s[cc][l] - c[l] * inv[r * D + cc][l];
+                                    m[u][l] = -v;
+                                    diag[u][l] += v;
+                                }
+                            }
+                        }
+                    }
+                    // block (i, j) of column j's lane; the block (i, i) written here is zero and
+                    // is overwritten by the diagonal block at the end. A full group's blocks are
+                    // D·8 contiguous values per Hessian row.
+                    if j0 + PL <= jf {
+                        for r in 0..D {
+                            let base = r * n + j0 * D;
+                            let out = &mut h[base..base + PL * D];
+                            for l in 0..PL {
+                                for cc in 0..D {
+                                    let u = if r <= cc { ut(r, cc, D) } else { ut(cc, r, D) };
+                                    out[l * D + cc] = MaybeUninit::new(m[u][l]);
+                                }
+                            }
+                        }
+                    } else {
+                        for l in 0..jf - j0 {
+                            let j = j0 + l;
+                            for r in 0..D {
+                                let out = &mut h[r * n + j * D..r * n + j * D + D];
+                                for cc in 0..D {
+                                    let u = if r <= cc { ut(r, cc, D) } else { ut(cc, r, D) };
+                                    out[cc] = MaybeUninit::new(m[u][l]);
+                                }
+                            }
+                        }
+                    }
+                }
+                j0 += PL;
+            }
+        }
+        // ---- f–g cross term and the quadratic (log) term: block diagonal ----
+        let mut j0 = 0;
+        while j0 < jg {
+            factor_lanes::<D>(&pi, &ld.gc_t, jgp, j0, jg, &mut inv, &mut lnn)?;
+            pair_lanes::<D>(&mi, &ld.gm_t, jgp, j0, &inv, &lnn, &mut s, &mut lnv, &mut e);
+            let mut a1 = [0.0_f64; PL];
+            let mut a2 = [0.0_f64; PL];
+            for l in 0..PL {
+                let ww = wi * ld.gwp[j0 + l];
+                let nv = lam * ww * e[l];
+                val[l] += -2.0 * nv - alpha * ww * lnv[l];
+                a2[l] = 2.0 * nv + alpha * ww;
+                a1[l] = -2.0 * nv;
+            }
+            if want_g {
+                for k in 0..D {
+                    for l in 0..PL {
+                        gacc[k][l] += a2[l] * s[k][l];
+                    }
+                }
+            }
+            if want_h {
+                for r in 0..D {
+                    let mut a1s = [0.0_f64; PL];
+                    for l in 0..PL {
+                        a1s[l] = a1[l] * s[r][l];
+                    }
+                    for cc in 0..D {
+                        if cc >= r {
+                            let u = ut(r, cc, D);
+                            for l in 0..PL {
+                                diag[u][l] += a1s[l] * s[cc][l] + a2[l] * inv[r * D + cc][l];
+                            }
+                        }
+                    }
+                }
+            }
+            j0 += PL;
+        }
+        if let Some(g) = grad_i {
+            for k in 0..D {
+                g[k] = fold_lanes(gacc[k], 0.0);
+            }
+        }
+        if let Some(h) = hrow {
+            for r in 0..D {
+                let out = &mut h[r * n + i * D..r * n + i * D + D];
+                for cc in 0..D {
+                    let u = if r <= cc { ut(r, cc, D) } else { ut(cc, r, D) };
+                    out[cc] = MaybeUninit::new(fold_lanes(diag[u], 0.0));
+                }
+            }
+        }
+        Ok(fold_lanes(val, 0.0))
+    }
+
     /// This cost with its deferred families factored and stored (as [`RfsCost::with_self_inner`]
     /// would have).
     fn factored(&self) -> Result<Self> {
         let (d, jf, jg) = (self.dim, self.fw.len(), self.gw.len());
         let mut c = self.clone();
+        c.lanes = None;
         if c.ff.deferred {
             let (inv, lognorm) = factor_rows(&self.fc, &self.fc, d, jf, |i| i..jf)?;
             c.ff = PairFactors {
@@ -2080,8 +2513,11 @@ mod tests {
         let f = random_mixture(&mut rng, jf, d, false);
         let g = random_mixture(&mut rng, jg, d, false);
         let mut c = RfsCost::unfactored(&f, &g, 0.5, None).unwrap();
+        let jfp = c.lanes.as_ref().unwrap().jfp;
         for t in 0..d * d {
-            c.fc[3 * d * d + t] = -5.0 * f64::from(u8::from(t % (d + 1) == 0));
+            let v = -5.0 * f64::from(u8::from(t % (d + 1) == 0));
+            c.fc[3 * d * d + t] = v;
+            c.lanes.as_mut().unwrap().fc_t[t * jfp + 3] = v;
         }
         for deriv in [
             Derivatives::Value,
@@ -2106,34 +2542,38 @@ mod tests {
     fn every_hessian_entry_is_written() {
         // `eval` appends block rows without zeroing and `eval_into` may get a reused buffer: a
         // NaN-filled buffer must come back NaN-free and equal, bit for bit, to the appended one,
-        // on both paths, with and without the L2² part, with and without g, d = 1..7 (7: the
-        // generic kernel)
+        // on every path (shared, stored, unfactored lanes), with and without the L2² part, with
+        // and without g, d = 1..7 (7: the generic kernel), J below and across a lane group
         let mut rng = Lcg(31);
         for d in [1, 2, 3, 6, 7] {
             for equal in [true, false] {
-                for (jg, lam) in [(3, 1.0), (3, 0.0), (0, 1.0)] {
-                    let f = random_mixture(&mut rng, 5, d, equal);
+                for (jf, jg, lam) in [(5, 3, 1.0), (5, 3, 0.0), (5, 0, 1.0), (11, 9, 1.0)] {
+                    let f = random_mixture(&mut rng, jf, d, equal);
                     let g = random_mixture(&mut rng, jg, d, equal);
-                    let c = RfsCost::new(&f, &g, 0.4)
+                    for lazy in [false, true] {
+                        let c = if lazy {
+                            RfsCost::unfactored(&f, &g, 0.4, None)
+                        } else {
+                            RfsCost::new(&f, &g, 0.4)
+                        }
                         .unwrap()
                         .with_l2_weight(lam)
                         .unwrap();
-                    let appended = c.eval(f.means(), Derivatives::Hessian).unwrap();
-                    let n = 5 * d;
-                    let (mut grad, mut hess) = (vec![f64::NAN; n], vec![f64::NAN; n * n]);
-                    let v = c
-                        .eval_into(f.means(), Derivatives::Hessian, &mut grad, &mut hess)
-                        .unwrap();
-                    assert!(
-                        hess.iter().all(|x| !x.is_nan()),
-                        "d={d} equal={equal} jg={jg}"
-                    );
-                    assert_eq!(v.to_bits(), appended.value.to_bits());
-                    assert_eq!(hess.len(), appended.hess.len());
-                    for (a, b) in hess.iter().zip(&appended.hess) {
-                        assert_eq!(a.to_bits(), b.to_bits(), "d={d} equal={equal} jg={jg}");
+                        let appended = c.eval(f.means(), Derivatives::Hessian).unwrap();
+                        let n = jf * d;
+                        let (mut grad, mut hess) = (vec![f64::NAN; n], vec![f64::NAN; n * n]);
+                        let v = c
+                            .eval_into(f.means(), Derivatives::Hessian, &mut grad, &mut hess)
+                            .unwrap();
+                        let at = format!("d={d} equal={equal} jf={jf} jg={jg} lazy={lazy}");
+                        assert!(hess.iter().all(|x| !x.is_nan()), "{at}");
+                        assert_eq!(v.to_bits(), appended.value.to_bits());
+                        assert_eq!(hess.len(), appended.hess.len());
+                        for (a, b) in hess.iter().zip(&appended.hess) {
+                            assert_eq!(a.to_bits(), b.to_bits(), "{at}");
+                        }
+                        assert_eq!(grad, appended.grad);
                     }
-                    assert_eq!(grad, appended.grad);
                 }
             }
         }

@@ -96,6 +96,47 @@ pub(crate) fn exp_in_place(xs: &mut [f64]) {
     }
 }
 
+/// Natural logarithm of each element, branch-free so that a loop over it vectorizes, for
+/// positive normal finite `x` (what callers pass: products of Cholesky pivots kept inside
+/// [1e-150, 1e150]); anything else gives an unspecified finite or NaN value. Within a few ulp
+/// of libm's `ln`: `x = 2ᵉ m` with `m ∈ [√½, √2)`, `ln m = 2 atanh(s)` with
+/// `s = (m − 1)/(m + 1)`, `|s| ≤ 0.1716`, summed to s²³.
+#[inline(always)]
+pub(crate) fn ln_in_place(xs: &mut [f64]) {
+    for x in xs.iter_mut() {
+        *x = ln_branchless(*x);
+    }
+}
+
+#[inline(always)]
+fn ln_branchless(x: f64) -> f64 {
+    const LN2: f64 = core::f64::consts::LN_2;
+    let bits = x.to_bits();
+    // exponent and mantissa m ∈ [1, 2)
+    let e = ((bits >> 52) & 0x7ff) as i64 - 1023;
+    let m = f64::from_bits((bits & 0x000f_ffff_ffff_ffff) | 0x3ff0_0000_0000_0000);
+    // fold m into [√½, √2)
+    let big = m > core::f64::consts::SQRT_2;
+    let m = if big { 0.5 * m } else { m };
+    let e = (e + i64::from(big)) as f64;
+    let s = (m - 1.0) / (m + 1.0);
+    let z = s * s;
+    // 2 atanh s = 2 s Σ z^k / (2k + 1), k = 0..11
+    let mut p = 1.0 / 23.0;
+    p = p * z + 1.0 / 21.0;
+    p = p * z + 1.0 / 19.0;
+    p = p * z + 1.0 / 17.0;
+    p = p * z + 1.0 / 15.0;
+    p = p * z + 1.0 / 13.0;
+    p = p * z + 1.0 / 11.0;
+    p = p * z + 1.0 / 9.0;
+    p = p * z + 1.0 / 7.0;
+    p = p * z + 1.0 / 5.0;
+    p = p * z + 1.0 / 3.0;
+    p = p * z + 1.0;
+    e * LN2 + 2.0 * s * p
+}
+
 #[inline(always)]
 fn exp_branchless(x: f64) -> f64 {
     const LOG2E: f64 = core::f64::consts::LOG2_E;
@@ -137,6 +178,36 @@ fn exp_branchless(x: f64) -> f64 {
 #[cfg(all(test, feature = "std"))]
 mod tests {
     use super::exp_in_place;
+
+    #[test]
+    fn vector_ln_matches_libm() {
+        // a geometric sweep over [1e-150, 1e150] plus values around 1 and the fold at √2
+        let mut xs: Vec<f64> = (0..200_001)
+            .map(|k| 10f64.powf(-150.0 + 300.0 * k as f64 / 200_000.0))
+            .collect();
+        let r2 = core::f64::consts::SQRT_2;
+        xs.extend([
+            1.0,
+            1.0 + 1e-15,
+            1.0 - 1e-15,
+            r2,
+            r2 * (1.0 + 1e-15),
+            0.5 * r2,
+            2.0,
+            0.5,
+        ]);
+        let mut got = xs.clone();
+        super::ln_in_place(&mut got);
+        for (x, g) in xs.iter().zip(&got) {
+            let w = x.ln();
+            let err = (g - w).abs();
+            // absolute near ln x = 0, else relative (a few ulp of the larger of |ln x| and 1)
+            assert!(
+                err <= 4.5e-16 * w.abs().max(1.0),
+                "ln({x}) = {g}, libm {w}, err {err:e}"
+            );
+        }
+    }
 
     #[test]
     fn vector_exp_matches_libm() {

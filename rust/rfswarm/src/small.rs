@@ -112,82 +112,141 @@ pub(crate) fn spd_inverse_lanes<const D: usize>(
     s: &mut [[f64; SPD_LANES]; 36],
     logdet: &mut [f64; SPD_LANES],
 ) -> bool {
-    let mut ok = true;
     let mut prod = [1.0_f64; SPD_LANES];
     // 1 / l_jj, shared by the factorization and the triangular inverse (six divisions per matrix
     // instead of 21: the divisions were the largest cost)
     let mut rdiag = [[0.0_f64; SPD_LANES]; 6];
-    // Cholesky, lower triangle in place (row-major index r·D + c)
-    for j in 0..D {
-        let mut diag = s[j * D + j];
-        for k in 0..j {
-            let ljk = s[j * D + k];
-            for l in 0..SPD_LANES {
-                diag[l] -= ljk[l] * ljk[l];
-            }
-        }
-        for l in 0..SPD_LANES {
-            // NaN fails the comparison too
-            ok &= diag[l] > 0.0 && diag[l] < f64::INFINITY;
-            let v = crate::math::sqrt(diag[l]);
-            s[j * D + j][l] = v;
-            prod[l] *= v;
-            rdiag[j][l] = 1.0 / v;
-        }
-        for i in (j + 1)..D {
-            let mut v = s[i * D + j];
-            for k in 0..j {
-                let (a, b) = (s[i * D + k], s[j * D + k]);
-                for l in 0..SPD_LANES {
-                    v[l] -= a[l] * b[l];
-                }
-            }
-            for l in 0..SPD_LANES {
-                s[i * D + j][l] = v[l] * rdiag[j][l];
-            }
-        }
-    }
+    // Cholesky, lower triangle in place (row-major index r·D + c), one column per call: each
+    // call's loops have constant trip counts, so the whole factorization unrolls (with loops
+    // over `0..j` the compiler kept them, with their index arithmetic and bounds checks)
+    let mut ok = chol_lanes_col::<D, 0>(s, &mut rdiag, &mut prod);
+    ok &= chol_lanes_col::<D, 1>(s, &mut rdiag, &mut prod);
+    ok &= chol_lanes_col::<D, 2>(s, &mut rdiag, &mut prod);
+    ok &= chol_lanes_col::<D, 3>(s, &mut rdiag, &mut prod);
+    ok &= chol_lanes_col::<D, 4>(s, &mut rdiag, &mut prod);
+    ok &= chol_lanes_col::<D, 5>(s, &mut rdiag, &mut prod);
     for l in 0..SPD_LANES {
-        ok &= prod[l] > 1e-150 && prod[l] < 1e150;
+        ok &= (prod[l] > 1e-150) & (prod[l] < 1e150);
     }
     if !ok {
         return false;
     }
+    // (a vectorized logarithm: eight libm calls had been a twentieth of the RFS cost)
+    *logdet = prod;
+    crate::math::ln_in_place(logdet);
     for l in 0..SPD_LANES {
-        logdet[l] = 2.0 * ln(prod[l]);
+        logdet[l] *= 2.0;
     }
     // W = L⁻¹ (lower), column by column
     let mut w = [[0.0_f64; SPD_LANES]; 36];
-    for c in 0..D {
-        w[c * D + c] = rdiag[c];
-        for r in (c + 1)..D {
-            let mut v = [0.0_f64; SPD_LANES];
-            for k in c..r {
-                let (a, b) = (s[r * D + k], w[k * D + c]);
+    lower_inverse_lanes_col::<D, 0>(s, &rdiag, &mut w);
+    lower_inverse_lanes_col::<D, 1>(s, &rdiag, &mut w);
+    lower_inverse_lanes_col::<D, 2>(s, &rdiag, &mut w);
+    lower_inverse_lanes_col::<D, 3>(s, &rdiag, &mut w);
+    lower_inverse_lanes_col::<D, 4>(s, &rdiag, &mut w);
+    lower_inverse_lanes_col::<D, 5>(s, &rdiag, &mut w);
+    // S⁻¹ = Wᵀ W, row by row
+    gram_lanes_row::<D, 0>(&w, s);
+    gram_lanes_row::<D, 1>(&w, s);
+    gram_lanes_row::<D, 2>(&w, s);
+    gram_lanes_row::<D, 3>(&w, s);
+    gram_lanes_row::<D, 4>(&w, s);
+    gram_lanes_row::<D, 5>(&w, s);
+    true
+}
+
+/// Column J of the lane Cholesky of [`spd_inverse_lanes`] (nothing for J ≥ D); false when a
+/// lane's pivot is not positive and finite (NaN fails too).
+#[inline(always)]
+fn chol_lanes_col<const D: usize, const J: usize>(
+    s: &mut [[f64; SPD_LANES]; 36],
+    rdiag: &mut [[f64; SPD_LANES]; 6],
+    prod: &mut [f64; SPD_LANES],
+) -> bool {
+    if J >= D {
+        return true;
+    }
+    let mut ok = true;
+    let mut diag = s[J * D + J];
+    for k in 0..J {
+        let ljk = s[J * D + k];
+        for l in 0..SPD_LANES {
+            diag[l] -= ljk[l] * ljk[l];
+        }
+    }
+    for l in 0..SPD_LANES {
+        ok &= (diag[l] > 0.0) & (diag[l] < f64::INFINITY);
+        let v = crate::math::sqrt(diag[l]);
+        s[J * D + J][l] = v;
+        prod[l] *= v;
+        rdiag[J][l] = 1.0 / v;
+    }
+    for i in (J + 1)..D {
+        let mut v = s[i * D + J];
+        for k in 0..J {
+            let (a, b) = (s[i * D + k], s[J * D + k]);
+            for l in 0..SPD_LANES {
+                v[l] -= a[l] * b[l];
+            }
+        }
+        for l in 0..SPD_LANES {
+            s[i * D + J][l] = v[l] * rdiag[J][l];
+        }
+    }
+    ok
+}
+
+/// Column C of `W = L⁻¹` in [`spd_inverse_lanes`] (nothing for C ≥ D). The sums run over
+/// `C..r`, written as a constant range with a condition that folds once the loops unroll.
+#[inline(always)]
+fn lower_inverse_lanes_col<const D: usize, const C: usize>(
+    s: &[[f64; SPD_LANES]; 36],
+    rdiag: &[[f64; SPD_LANES]; 6],
+    w: &mut [[f64; SPD_LANES]; 36],
+) {
+    if C >= D {
+        return;
+    }
+    w[C * D + C] = rdiag[C];
+    for r in (C + 1)..D {
+        let mut v = [0.0_f64; SPD_LANES];
+        for k in C..D {
+            if k < r {
+                let (a, b) = (s[r * D + k], w[k * D + C]);
                 for l in 0..SPD_LANES {
                     v[l] -= a[l] * b[l];
                 }
             }
-            for l in 0..SPD_LANES {
-                w[r * D + c][l] = v[l] * rdiag[r][l];
-            }
+        }
+        for l in 0..SPD_LANES {
+            w[r * D + C][l] = v[l] * rdiag[r][l];
         }
     }
-    // S⁻¹ = Wᵀ W
-    for r in 0..D {
-        for c in r..D {
-            let mut v = [0.0_f64; SPD_LANES];
-            for k in c..D {
-                let (a, b) = (w[k * D + r], w[k * D + c]);
+}
+
+/// Row R of `S⁻¹ = WᵀW` in [`spd_inverse_lanes`] (and its mirror column; nothing for R ≥ D):
+/// entry (R, c) is `Σ_{k ≥ c} w_kR w_kc`, summed upwards from k = c.
+#[inline(always)]
+fn gram_lanes_row<const D: usize, const R: usize>(
+    w: &[[f64; SPD_LANES]; 36],
+    s: &mut [[f64; SPD_LANES]; 36],
+) {
+    if R >= D {
+        return;
+    }
+    for c in R..D {
+        let mut v = [0.0_f64; SPD_LANES];
+        for k in 0..D {
+            if k >= c {
+                let (a, b) = (w[k * D + R], w[k * D + c]);
                 for l in 0..SPD_LANES {
                     v[l] += a[l] * b[l];
                 }
             }
-            s[r * D + c] = v;
-            s[c * D + r] = v;
         }
+        s[R * D + c] = v;
+        s[c * D + R] = v;
     }
-    true
 }
 
 /// `inv ← L⁻¹` of a lower-triangular row-major d×d `L` (strict upper triangle of `inv` zeroed), by
