@@ -1167,7 +1167,10 @@ pub fn dlqr(
     let (mut res, mut rn) = dare_residual(a, b, q, &p, &k);
     let mut best = (p.clone(), rn);
     for _ in 0..8 {
-        if rn.is_nan() || rn <= 1e-15 {
+        // (no absolute threshold: the Frobenius-norm scale is loose, ~n‖A‖₂² for ‖A‖_F², and
+        // a residual 1e-15 relative to it was 5e-15–5e-14 relative to 2-norms at n = 72–300;
+        // Newton runs until it stops halving the residual)
+        if rn.is_nan() || rn == 0.0 {
             break;
         }
         let acl = a.to_owned() - b * &k;
