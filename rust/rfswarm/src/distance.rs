@@ -22,7 +22,10 @@ use core::mem::MaybeUninit;
 use crate::error::{Error, Result, check_finite, invalid, shape_err};
 use crate::math::{LN_2PI, cpu_has_avx2, exp, exp_in_place, ln};
 use crate::mixture::GaussianMixture;
-use crate::small::{SPD_LANES, dot, dsz, matvec, scratch, spd_inverse, spd_inverse_lanes};
+use crate::small::{
+    SPD_LANES, cholesky, dot, dsz, matvec, scratch, spd_cholesky_lanes, spd_inverse,
+    spd_inverse_lanes,
+};
 
 /// How many derivatives to compute.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
@@ -594,6 +597,130 @@ fn factor_lanes<const D: usize>(
         lnn[l] = -0.5 * (D as f64 * LN_2PI + ld[l]);
     }
     Ok(())
+}
+
+/// [`factor_lanes`] without the inverses, for an evaluation without the Hessian (which needs
+/// only triangular solves, [`pair_lanes_chol`]): the lower triangle of `fac` holds the Cholesky
+/// factors L and `rdiag` the reciprocals `1/l_jj`; `lnn` and `Err(j)` as there.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn cholesky_lanes<const D: usize>(
+    pa: &[f64; 36],
+    ct: &[f64],
+    jp: usize,
+    j0: usize,
+    valid: usize,
+    fac: &mut [[f64; PL]; 36],
+    rdiag: &mut [[f64; PL]; 6],
+    lnn: &mut [f64; PL],
+) -> core::result::Result<(), usize> {
+    for r in 0..D {
+        for c in 0..D {
+            if c <= r {
+                let t = r * D + c;
+                let src = &ct[t * jp + j0..t * jp + j0 + PL];
+                for l in 0..PL {
+                    fac[t][l] = pa[t] + src[l];
+                }
+            }
+        }
+    }
+    let mut ld = [0.0_f64; PL];
+    if !spd_cholesky_lanes::<D>(fac, &mut ld, rdiag) {
+        for l in 0..PL {
+            let j = j0 + l;
+            let mut m = [0.0_f64; 36];
+            for t in 0..D * D {
+                m[t] = pa[t] + ct[t * jp + j];
+            }
+            match cholesky::<D>(&mut m[..D * D], D) {
+                Some(v) => {
+                    for t in 0..D * D {
+                        fac[t][l] = m[t];
+                    }
+                    for k in 0..D {
+                        rdiag[k][l] = 1.0 / m[k * D + k];
+                    }
+                    ld[l] = v;
+                }
+                None if j < valid => return Err(j),
+                None => {
+                    // a padding column: the identity, normalizer 0 (its weight is zero)
+                    for t in 0..D * D {
+                        fac[t][l] = if t % (D + 1) == 0 { 1.0 } else { 0.0 };
+                    }
+                    for k in 0..D {
+                        rdiag[k][l] = 1.0;
+                    }
+                    ld[l] = -(D as f64) * LN_2PI;
+                }
+            }
+        }
+    }
+    for l in 0..PL {
+        lnn[l] = -0.5 * (D as f64 * LN_2PI + ld[l]);
+    }
+    Ok(())
+}
+
+/// [`pair_lanes`] from Cholesky factors ([`cholesky_lanes`]): `y = L⁻¹(m_i − m_j)` by forward
+/// substitution, `q = yᵀy`, and, when `want_s`, `s = L⁻ᵀy` by back substitution.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn pair_lanes_chol<const D: usize>(
+    mi: &[f64; 6],
+    mt: &[f64],
+    jp: usize,
+    j0: usize,
+    fac: &[[f64; PL]; 36],
+    rdiag: &[[f64; PL]; 6],
+    lnn: &[f64; PL],
+    want_s: bool,
+    s: &mut [[f64; PL]; 6],
+    lnv: &mut [f64; PL],
+    e: &mut [f64; PL],
+) {
+    let mut y = [[0.0_f64; PL]; 6];
+    let mut q = [0.0_f64; PL];
+    for r in 0..D {
+        let src = &mt[r * jp + j0..r * jp + j0 + PL];
+        let mut v = [0.0_f64; PL];
+        for l in 0..PL {
+            v[l] = mi[r] - src[l];
+        }
+        for k in 0..D {
+            if k < r {
+                for l in 0..PL {
+                    v[l] -= fac[r * D + k][l] * y[k][l];
+                }
+            }
+        }
+        for l in 0..PL {
+            y[r][l] = v[l] * rdiag[r][l];
+            q[l] += y[r][l] * y[r][l];
+        }
+    }
+    if want_s {
+        for rr in 0..D {
+            let r = D - 1 - rr;
+            let mut v = y[r];
+            for k in 0..D {
+                if k > r {
+                    for l in 0..PL {
+                        v[l] -= fac[k * D + r][l] * s[k][l];
+                    }
+                }
+            }
+            for l in 0..PL {
+                s[r][l] = v[l] * rdiag[r][l];
+            }
+        }
+    }
+    for l in 0..PL {
+        lnv[l] = lnn[l] - 0.5 * q[l];
+    }
+    *e = *lnv;
+    exp_in_place(e);
 }
 
 /// For the eight columns j0..j0+8 of the lane-layout means `mt` (`jp` columns), with their
@@ -1782,6 +1909,10 @@ impl RfsCost {
     /// eight pairs from the sum to the Hessian write. The scalar row moved every factor out of the
     /// lanes and then did its per-pair products one pair at a time.
     ///
+    /// Without the Hessian no inverse is formed: the sums are only factored ([`cholesky_lanes`])
+    /// and `sᵀ(m_i − m_j)`, `s` come from triangular solves ([`pair_lanes_chol`]), about half the
+    /// flops per pair.
+    ///
     /// The row's sums are kept in eight lanes and folded in a fixed order, so the result does not
     /// depend on the thread count. Padding columns (past J, see [`LaneData`]) have weight zero.
     /// `wide`-style dispatch as [`RfsCost::row_shared`].
@@ -1851,6 +1982,7 @@ impl RfsCost {
         // the diagonal block's upper triangle ([`ut`])
         let mut diag = [[0.0_f64; PL]; 21];
         let mut inv = [[0.0_f64; PL]; 36];
+        let mut rdiag = [[0.0_f64; PL]; 6];
         let mut lnn = [0.0_f64; PL];
         let mut s = [[0.0_f64; PL]; 6];
         let mut lnv = [0.0_f64; PL];
@@ -1872,10 +2004,20 @@ impl RfsCost {
             // needs every j
             let mut j0 = if want_g || want_h { 0 } else { i / PL * PL };
             while j0 < jf {
-                if !self.ff.shared {
+                if self.ff.shared {
+                    pair_lanes::<D>(&mi, fm_t, jfp, j0, &inv, &lnn, &mut s, &mut lnv, &mut e);
+                } else if want_h {
                     factor_lanes::<D>(&pi, &ld.fc_t, jfp, j0, jf, &mut inv, &mut lnn)?;
+                    pair_lanes::<D>(&mi, fm_t, jfp, j0, &inv, &lnn, &mut s, &mut lnv, &mut e);
+                } else {
+                    // (`inv` holds the Cholesky factors here)
+                    cholesky_lanes::<D>(
+                        &pi, &ld.fc_t, jfp, j0, jf, &mut inv, &mut rdiag, &mut lnn,
+                    )?;
+                    pair_lanes_chol::<D>(
+                        &mi, fm_t, jfp, j0, &inv, &rdiag, &lnn, want_g, &mut s, &mut lnv, &mut e,
+                    );
                 }
-                pair_lanes::<D>(&mi, fm_t, jfp, j0, &inv, &lnn, &mut s, &mut lnv, &mut e);
                 let mut c = [0.0_f64; PL];
                 for l in 0..PL {
                     let j = j0 + l;
@@ -1949,8 +2091,15 @@ impl RfsCost {
         // ---- f–g cross term and the quadratic (log) term: block diagonal ----
         let mut j0 = 0;
         while j0 < jg {
-            factor_lanes::<D>(&pi, &ld.gc_t, jgp, j0, jg, &mut inv, &mut lnn)?;
-            pair_lanes::<D>(&mi, &ld.gm_t, jgp, j0, &inv, &lnn, &mut s, &mut lnv, &mut e);
+            if want_h {
+                factor_lanes::<D>(&pi, &ld.gc_t, jgp, j0, jg, &mut inv, &mut lnn)?;
+                pair_lanes::<D>(&mi, &ld.gm_t, jgp, j0, &inv, &lnn, &mut s, &mut lnv, &mut e);
+            } else {
+                cholesky_lanes::<D>(&pi, &ld.gc_t, jgp, j0, jg, &mut inv, &mut rdiag, &mut lnn)?;
+                pair_lanes_chol::<D>(
+                    &mi, &ld.gm_t, jgp, j0, &inv, &rdiag, &lnn, want_g, &mut s, &mut lnv, &mut e,
+                );
+            }
             let mut a1 = [0.0_f64; PL];
             let mut a2 = [0.0_f64; PL];
             for l in 0..PL {
@@ -2500,6 +2649,39 @@ mod tests {
                     assert_eq!(cs_a.hess, cs_b.hess);
                 }
             }
+        }
+    }
+
+    #[test]
+    fn lane_groups_refused_for_their_determinant_fall_back_one_at_a_time() {
+        // covariances ~1e51 (so Π l_jj ~ 1e153 leaves the lanes' range, [`spd_inverse_lanes`]):
+        // every group of the lane row and of the stored factors is redone one sum at a time,
+        // with and without inverses; both must still agree (and give finite values)
+        let mut rng = Lcg(19);
+        let d = 6;
+        let scale = |m: GaussianMixture| {
+            let means: Vec<f64> = m.means().iter().map(|x| x * 3e25).collect();
+            let covs: Vec<f64> = m.covs().iter().map(|x| x * 1e51).collect();
+            GaussianMixture::new(d, m.weights().to_vec(), means, covs).unwrap()
+        };
+        let f = scale(random_mixture(&mut rng, 11, d, false));
+        let g = scale(random_mixture(&mut rng, 9, d, false));
+        let stored = RfsCost::new(&f, &g, 0.6).unwrap();
+        let lazy = RfsCost::unfactored(&f, &g, 0.6, None).unwrap();
+        for deriv in [
+            Derivatives::Value,
+            Derivatives::Gradient,
+            Derivatives::Hessian,
+        ] {
+            let a = stored.eval(f.means(), deriv).unwrap();
+            let b = lazy.eval(f.means(), deriv).unwrap();
+            assert!(a.value.is_finite() && a.value != 0.0);
+            assert!(
+                (a.value - b.value).abs() <= 1e-12 * a.value.abs(),
+                "{deriv:?}"
+            );
+            assert!(norm_rel(&b.grad, &a.grad) <= 1e-12, "{deriv:?}");
+            assert!(norm_rel(&b.hess, &a.hess) <= 1e-12, "{deriv:?}");
         }
     }
 

@@ -112,30 +112,9 @@ pub(crate) fn spd_inverse_lanes<const D: usize>(
     s: &mut [[f64; SPD_LANES]; 36],
     logdet: &mut [f64; SPD_LANES],
 ) -> bool {
-    let mut prod = [1.0_f64; SPD_LANES];
-    // 1 / l_jj, shared by the factorization and the triangular inverse (six divisions per matrix
-    // instead of 21: the divisions were the largest cost)
     let mut rdiag = [[0.0_f64; SPD_LANES]; 6];
-    // Cholesky, lower triangle in place (row-major index r·D + c), one column per call: each
-    // call's loops have constant trip counts, so the whole factorization unrolls (with loops
-    // over `0..j` the compiler kept them, with their index arithmetic and bounds checks)
-    let mut ok = chol_lanes_col::<D, 0>(s, &mut rdiag, &mut prod);
-    ok &= chol_lanes_col::<D, 1>(s, &mut rdiag, &mut prod);
-    ok &= chol_lanes_col::<D, 2>(s, &mut rdiag, &mut prod);
-    ok &= chol_lanes_col::<D, 3>(s, &mut rdiag, &mut prod);
-    ok &= chol_lanes_col::<D, 4>(s, &mut rdiag, &mut prod);
-    ok &= chol_lanes_col::<D, 5>(s, &mut rdiag, &mut prod);
-    for l in 0..SPD_LANES {
-        ok &= (prod[l] > 1e-150) & (prod[l] < 1e150);
-    }
-    if !ok {
+    if !spd_cholesky_lanes::<D>(s, logdet, &mut rdiag) {
         return false;
-    }
-    // (a vectorized logarithm: eight libm calls had been a twentieth of the RFS cost)
-    *logdet = prod;
-    crate::math::ln_in_place(logdet);
-    for l in 0..SPD_LANES {
-        logdet[l] *= 2.0;
     }
     // W = L⁻¹ (lower), column by column
     let mut w = [[0.0_f64; SPD_LANES]; 36];
@@ -152,6 +131,42 @@ pub(crate) fn spd_inverse_lanes<const D: usize>(
     gram_lanes_row::<D, 3>(&w, s);
     gram_lanes_row::<D, 4>(&w, s);
     gram_lanes_row::<D, 5>(&w, s);
+    true
+}
+
+/// The Cholesky part of [`spd_inverse_lanes`]: on return the lower triangle of `s` holds the
+/// factors L (the strict upper triangle is left as it was), `rdiag` the reciprocals `1/l_jj` and
+/// `logdet` the `ln det S`; false as there.
+#[inline(always)]
+pub(crate) fn spd_cholesky_lanes<const D: usize>(
+    s: &mut [[f64; SPD_LANES]; 36],
+    logdet: &mut [f64; SPD_LANES],
+    rdiag: &mut [[f64; SPD_LANES]; 6],
+) -> bool {
+    let mut prod = [1.0_f64; SPD_LANES];
+    // 1 / l_jj, shared by the factorization and the triangular inverse (six divisions per matrix
+    // instead of 21: the divisions were the largest cost)
+    // Cholesky, lower triangle in place (row-major index r·D + c), one column per call: each
+    // call's loops have constant trip counts, so the whole factorization unrolls (with loops
+    // over `0..j` the compiler kept them, with their index arithmetic and bounds checks)
+    let mut ok = chol_lanes_col::<D, 0>(s, rdiag, &mut prod);
+    ok &= chol_lanes_col::<D, 1>(s, rdiag, &mut prod);
+    ok &= chol_lanes_col::<D, 2>(s, rdiag, &mut prod);
+    ok &= chol_lanes_col::<D, 3>(s, rdiag, &mut prod);
+    ok &= chol_lanes_col::<D, 4>(s, rdiag, &mut prod);
+    ok &= chol_lanes_col::<D, 5>(s, rdiag, &mut prod);
+    for l in 0..SPD_LANES {
+        ok &= (prod[l] > 1e-150) & (prod[l] < 1e150);
+    }
+    if !ok {
+        return false;
+    }
+    // (a vectorized logarithm: eight libm calls had been a twentieth of the RFS cost)
+    *logdet = prod;
+    crate::math::ln_in_place(logdet);
+    for l in 0..SPD_LANES {
+        logdet[l] *= 2.0;
+    }
     true
 }
 
