@@ -539,6 +539,48 @@ impl LaneData {
     }
 }
 
+/// The lower triangles of the sums `pa + P_j` for the eight columns j0..j0+8 of a lane layout
+/// `ct` with `jp` columns (what the lane factorizations read), into `out[t][l]`. Constant trip
+/// counts, so that the loops unroll (see [`spd_inverse_lanes`]).
+#[inline(always)]
+fn lane_sums<const D: usize>(
+    pa: &[f64; 36],
+    ct: &[f64],
+    jp: usize,
+    j0: usize,
+    out: &mut [[f64; PL]; 36],
+) {
+    for r in 0..D {
+        for c in 0..D {
+            if c <= r {
+                let t = r * D + c;
+                let src = &ct[t * jp + j0..t * jp + j0 + PL];
+                for l in 0..PL {
+                    out[t][l] = pa[t] + src[l];
+                }
+            }
+        }
+    }
+}
+
+/// Gaussian log-normalizers `−½(d ln 2π + ln det)` from the log-determinants `ld`.
+#[inline(always)]
+fn lane_lognorm<const D: usize>(ld: &[f64; PL], lnn: &mut [f64; PL]) {
+    for l in 0..PL {
+        lnn[l] = -0.5 * (D as f64 * LN_2PI + ld[l]);
+    }
+}
+
+/// `lnv = lnn − ½q` (the log of `N(m_i; m_j, S)` from the quadratic form q) and `e = exp(lnv)`.
+#[inline(always)]
+fn lane_density(lnn: &[f64; PL], q: &[f64; PL], lnv: &mut [f64; PL], e: &mut [f64; PL]) {
+    for l in 0..PL {
+        lnv[l] = lnn[l] - 0.5 * q[l];
+    }
+    *e = *lnv;
+    exp_in_place(e);
+}
+
 /// The sums `pa + P_j` for the eight columns j0..j0+8 of a lane layout `ct` with `jp` columns:
 /// inverses into `inv` (entry t of column j0 + l at `inv[t][l]`) and Gaussian log-normalizers
 /// `−½(d ln 2π + ln det)` into `lnn`. When the lanes refuse a group (see [`spd_inverse_lanes`])
@@ -554,19 +596,7 @@ fn factor_lanes<const D: usize>(
     inv: &mut [[f64; PL]; 36],
     lnn: &mut [f64; PL],
 ) -> core::result::Result<(), usize> {
-    // the factorization reads the lower triangle only
-    // (constant trip counts, so that the loops unroll: see `spd_inverse_lanes`)
-    for r in 0..D {
-        for c in 0..D {
-            if c <= r {
-                let t = r * D + c;
-                let src = &ct[t * jp + j0..t * jp + j0 + PL];
-                for l in 0..PL {
-                    inv[t][l] = pa[t] + src[l];
-                }
-            }
-        }
-    }
+    lane_sums::<D>(pa, ct, jp, j0, inv);
     let mut ld = [0.0_f64; PL];
     if !spd_inverse_lanes::<D>(inv, &mut ld) {
         let mut w = [0.0_f64; 36];
@@ -593,9 +623,7 @@ fn factor_lanes<const D: usize>(
             }
         }
     }
-    for l in 0..PL {
-        lnn[l] = -0.5 * (D as f64 * LN_2PI + ld[l]);
-    }
+    lane_lognorm::<D>(&ld, lnn);
     Ok(())
 }
 
@@ -614,17 +642,7 @@ fn cholesky_lanes<const D: usize>(
     rdiag: &mut [[f64; PL]; 6],
     lnn: &mut [f64; PL],
 ) -> core::result::Result<(), usize> {
-    for r in 0..D {
-        for c in 0..D {
-            if c <= r {
-                let t = r * D + c;
-                let src = &ct[t * jp + j0..t * jp + j0 + PL];
-                for l in 0..PL {
-                    fac[t][l] = pa[t] + src[l];
-                }
-            }
-        }
-    }
+    lane_sums::<D>(pa, ct, jp, j0, fac);
     let mut ld = [0.0_f64; PL];
     if !spd_cholesky_lanes::<D>(fac, &mut ld, rdiag) {
         for l in 0..PL {
@@ -657,9 +675,7 @@ fn cholesky_lanes<const D: usize>(
             }
         }
     }
-    for l in 0..PL {
-        lnn[l] = -0.5 * (D as f64 * LN_2PI + ld[l]);
-    }
+    lane_lognorm::<D>(&ld, lnn);
     Ok(())
 }
 
@@ -716,11 +732,7 @@ fn pair_lanes_chol<const D: usize>(
             }
         }
     }
-    for l in 0..PL {
-        lnv[l] = lnn[l] - 0.5 * q[l];
-    }
-    *e = *lnv;
-    exp_in_place(e);
+    lane_density(lnn, &q, lnv, e);
 }
 
 /// For the eight columns j0..j0+8 of the lane-layout means `mt` (`jp` columns), with their
@@ -759,11 +771,7 @@ fn pair_lanes<const D: usize>(
         }
         s[r] = v;
     }
-    for l in 0..PL {
-        lnv[l] = lnn[l] - 0.5 * q[l];
-    }
-    *e = *lnv;
-    exp_in_place(e);
+    lane_density(lnn, &q, lnv, e);
 }
 
 /// Below this much work (pair evaluations, ×4 with the Hessian) a call stays on one thread: a
