@@ -10,10 +10,12 @@
 //!
 //! Algorithms (chosen because faer, which gives us fast blocked LU and matrix products, has no
 //! public real Schur form — see `docs/solvers.md`):
-//! * continuous Lyapunov and Sylvester: Newton iteration for the matrix sign function of the
-//!   block-triangular `[[a, −q], [0, −b]]` (Roberts 1980), with norm scaling. It needs the spectra of
-//!   `a` and `b` both in the open left, or both in the open right half-plane — the case of every
-//!   Gramian of a stabilized loop.
+//! * continuous Lyapunov and Sylvester: the Cayley transform `c = (a − pI)⁻¹(a + pI)` to a Stein
+//!   equation, solved by squared Smith doubling (three products per step; [`Cayley`]), with the
+//!   Newton iteration for the matrix sign function of the block-triangular `[[a, −q], [0, −b]]`
+//!   (Roberts 1980, norm scaling) as the fallback when the doubling declines (a very non-normal
+//!   `a`). Both need the spectra of `a` and `b` both in the open left, or both in the open right
+//!   half-plane — the case of every Gramian of a stabilized loop.
 //! * discrete Lyapunov: squared Smith doubling `X ← X + A_k X A_kᵀ, A_k ← A_k²` for `ρ(a) < 1`;
 //!   otherwise the bilinear (Cayley) transform to a continuous equation and the sign function.
 //! * every other uniquely solvable equation (mixed spectra, eigenvalues on both sides of the unit
@@ -665,18 +667,24 @@ pub fn solve_sylvester(
     if n == 0 || m == 0 {
         return Ok(Mat::zeros(n, m));
     }
+    let (na, nb) = (a.fro(), b.fro());
+    let residual = |x: &Mat<f64>| {
+        let res = q.to_owned() - (a * x + x * b);
+        (res, (na + nb) * x.fro() + q.fro())
+    };
+    if let Some(cay) = Cayley::new(a, Some(b), false) {
+        if let Ok(x) = refined(|r| cay.solve_one(r), residual, q, "Cayley") {
+            return Ok(x);
+        }
+    }
     match sign_sylvester_multi(a, b, false, &[q], "solve_sylvester") {
         Ok(mut out) => Ok(out.remove(0)),
         // mixed spectra, an eigenvalue near the imaginary axis, scales too far apart
         Err(_) => {
-            let (na, nb) = (a.fro(), b.fro());
             let bs = crate::schur::SylvesterSchur::new(a, b)?;
             refined(
                 |r| bs.solve(r),
-                |x| {
-                    let res = q.to_owned() - (a * x + x * b);
-                    (res, (na + nb) * x.fro() + q.fro())
-                },
+                residual,
                 q,
                 "a x + x b = q is nearly singular (a and −b have nearly common eigenvalues)",
             )
@@ -723,6 +731,12 @@ pub fn solve_continuous_lyapunov(a: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Resu
         let res = q.to_owned() - (a * x + x * a.transpose());
         (res, 2.0 * na * x.fro() + q.fro())
     };
+    let symmetric = is_symmetric(q);
+    if let Some(cay) = Cayley::new(a, None, false) {
+        if let Ok(x) = refined(|r| cay.solve_one(r), residual, q, "Cayley") {
+            return Ok(if symmetric { sym(&x) } else { x });
+        }
+    }
     let by_sign = refined(
         |r| {
             let mut out =
@@ -746,7 +760,7 @@ pub fn solve_continuous_lyapunov(a: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Resu
             )?
         }
     };
-    Ok(if is_symmetric(q) { sym(&x) } else { x })
+    Ok(if symmetric { sym(&x) } else { x })
 }
 
 fn is_symmetric(q: MatRef<'_, f64>) -> bool {
@@ -758,28 +772,51 @@ fn is_symmetric(q: MatRef<'_, f64>) -> bool {
 /// Solutions of [`smith`]: the `a`-equations and the transposed ones.
 type SmithOut = (Vec<Mat<f64>>, Vec<Mat<f64>>);
 
-/// Smith doubling for `a x aᵀ − x + q_i = 0` (several right-hand sides, and optionally the
-/// transposed equations `aᵀ y a − y + p_i = 0` sharing the squarings). Returns `None` when the
-/// iteration shows `ρ(a) ≥ 1`.
+/// When [`smith`] gives up: after `max_steps` squarings, when a squared iterate's Frobenius
+/// norm exceeds `max_norm` (or is not finite), or when the rounding-error bound of the sum,
+/// `ε Σ_k ‖a_k‖_F ‖b_k‖_F ‖x_k‖_F` (the products' forward-error bound, accumulated over the
+/// steps), exceeds `max_error · ‖x‖_F` for some equation.
+#[derive(Clone, Copy)]
+struct SmithLimits {
+    max_steps: usize,
+    max_norm: f64,
+    max_error: f64,
+}
+
+/// The discrete Lyapunov solver's limits: growth to 1e100 shows `ρ(a) ≥ 1`; the solver checks
+/// its residual itself.
+const SMITH_PLAIN: SmithLimits = SmithLimits {
+    max_steps: MAX_ITER,
+    max_norm: 1e100,
+    max_error: f64::INFINITY,
+};
+
+/// Smith doubling for `a x b − x + q_i = 0` (`b = aᵀ` when `b` is `None`; several right-hand
+/// sides), and, for `b = aᵀ` only, the transposed equations `aᵀ y a − y + p_i = 0` sharing the
+/// squarings. Returns `None` when the iteration shows `ρ(a)ρ(b) ≥ 1` or reaches `lim`.
 fn smith(
     a: MatRef<'_, f64>,
+    b: Option<MatRef<'_, f64>>,
     qs: &[MatRef<'_, f64>],
     ps: &[MatRef<'_, f64>],
+    lim: SmithLimits,
 ) -> Result<Option<SmithOut>> {
     use faer::linalg::matmul::matmul;
     use faer::{Accum, Par};
-    let n = a.nrows();
+    let (n, m) = (a.nrows(), b.map_or(a.nrows(), |b| b.nrows()));
     let mut ak = a.to_owned();
+    let mut bk = b.map(|b| b.to_owned());
     let mut xs: Vec<Mat<f64>> = qs.iter().map(|q| q.to_owned()).collect();
     let mut ys: Vec<Mat<f64>> = ps.iter().map(|p| p.to_owned()).collect();
-    // scratch, allocated once: a product, the increment, the next square
-    let (mut t, mut inc, mut sq) = (Mat::zeros(n, n), Mat::zeros(n, n), Mat::zeros(n, n));
+    // scratch, allocated once: a product, the increment, the next squares
+    let (mut t, mut inc) = (Mat::zeros(n, m), Mat::zeros(n, m));
+    let (mut sq, mut sqb) = (Mat::zeros(n, n), Mat::zeros(m, m));
     // x ← x + inc with inc = l x r; returns (‖inc‖_F, ‖x_new‖_F)
     let mut step = |x: &mut Mat<f64>, l: MatRef<'_, f64>, r: MatRef<'_, f64>| -> (f64, f64) {
         matmul(t.as_mut(), Accum::Replace, l, x.as_ref(), 1.0, Par::Seq);
         matmul(inc.as_mut(), Accum::Replace, t.as_ref(), r, 1.0, Par::Seq);
         let ni = inc.fro();
-        for j in 0..n {
+        for j in 0..x.ncols() {
             for (xv, &iv) in x.col_as_slice_mut(j).iter_mut().zip(inc.col_as_slice(j)) {
                 *xv += iv;
             }
@@ -790,35 +827,42 @@ fn smith(
     // at n = 72: faer's triangular product is not cheaper than the full one at that size)
     // the norms of the iterates, carried from step to step
     let mut nxs: Vec<f64> = xs.iter().chain(ys.iter()).map(|x| x.fro()).collect();
-    for _ in 0..MAX_ITER {
+    // the rounding-error bounds of the sums, over ε
+    let mut errs: Vec<f64> = alloc::vec![0.0; nxs.len()];
+    let mut na = ak.fro();
+    let mut nb = bk.as_ref().map_or(na, |bk| bk.fro());
+    for _ in 0..lim.max_steps {
         let mut small = true;
         let mut finite = true;
         let nq = xs.len();
         for (k, x) in xs.iter_mut().chain(ys.iter_mut()).enumerate() {
-            let (ni, nx) = if k < nq {
-                step(x, ak.as_ref(), ak.transpose())
-            } else {
-                step(x, ak.transpose(), ak.as_ref())
+            let (ni, nx) = match (&bk, k < nq) {
+                (Some(bk), _) => step(x, ak.as_ref(), bk.as_ref()),
+                (None, true) => step(x, ak.as_ref(), ak.transpose()),
+                (None, false) => step(x, ak.transpose(), ak.as_ref()),
             };
             small &= ni <= 1e-17 * nxs[k].max(f64::MIN_POSITIVE);
             finite &= nx.is_finite();
+            errs[k] += na * nb * nxs[k];
             nxs[k] = nx;
         }
-        let na = ak.fro();
         if !finite {
             return Ok(None);
         }
-        // After this step x = Σ_{j<2^{k+1}} aʲ q aʲᵀ, and what is left of the series is
-        // a_{k+1} x∞ a_{k+1}ᵀ with a_{k+1} = a_k², of norm ≤ ‖a_k‖_F⁴ ‖x∞‖_F: when that is below the
-        // tolerance the next step need not be computed (one step of three or five products
-        // less). The bound is rigorous whatever the right-hand side excites, and ‖a_k‖_F < 1
-        // implies ρ(a) < 1. (A prediction from the decay of the increments, tried first, stopped
-        // early on a weakly excited slow or unstable mode: review of session 8.)
-        let tail_negligible = na * na * na * na <= 1e-17;
-        if small || tail_negligible || na == 0.0 {
-            return Ok(Some((xs, ys)));
+        // After this step x = Σ_{j<2^{k+1}} aʲ q bʲ, and what is left of the series is
+        // a_{k+1} x∞ b_{k+1} with a_{k+1} = a_k², of norm ≤ ‖a_k‖_F² ‖b_k‖_F² ‖x∞‖_F: when that
+        // is below the tolerance the next step need not be computed (one step of three or five
+        // products less). The bound is rigorous whatever the right-hand side excites, and
+        // ‖a_k‖_F < 1 implies ρ(a) < 1. (A prediction from the decay of the increments, tried
+        // first, stopped early on a weakly excited slow or unstable mode: review of session 8.)
+        let tail_negligible = na * na * nb * nb <= 1e-17;
+        if small || tail_negligible || na == 0.0 || nb == 0.0 {
+            let accurate = errs.iter().zip(&nxs).all(|(&e, &nx)| {
+                lim.max_error == f64::INFINITY || f64::EPSILON * e <= lim.max_error * nx
+            });
+            return Ok(accurate.then_some((xs, ys)));
         }
-        if !na.is_finite() || na > 1e100 {
+        if !(na <= lim.max_norm && nb <= lim.max_norm) {
             return Ok(None);
         }
         matmul(
@@ -830,8 +874,153 @@ fn smith(
             Par::Seq,
         );
         core::mem::swap(&mut ak, &mut sq);
+        if let Some(bk) = bk.as_mut() {
+            matmul(
+                sqb.as_mut(),
+                Accum::Replace,
+                bk.as_ref(),
+                bk.as_ref(),
+                1.0,
+                Par::Seq,
+            );
+            core::mem::swap(bk, &mut sqb);
+        }
+        na = ak.fro();
+        nb = bk.as_ref().map_or(na, |bk| bk.fro());
     }
     Ok(None)
+}
+
+/// The continuous equations `a x + x b = q` (`b = aᵀ` for Lyapunov) mapped by the Cayley
+/// transform to Stein equations and solved by Smith doubling: with `M_a = (a − pI)⁻¹`,
+/// `c_a = (a − pI)⁻¹(a + pI) = I + 2p M_a` (and the same for `b`),
+///
+/// ```text
+/// (a + pI) x (b + pI) − (a − pI) x (b − pI) = 2p (a x + x b)
+///   ⇒   c_a x c_b − x + q_d = 0,   q_d = −2p M_a q M_b,
+/// ```
+///
+/// and `λ ↦ (λ + p)/(λ − p)` maps the open left half-plane into the unit disk for `p > 0` (the
+/// right one for `p < 0`), so `x = Σ_j c_aʲ q_d c_bʲ` converges when both spectra lie in the half-
+/// plane the sign of `p` was chosen for. Each doubling step costs three products (four for
+/// Sylvester) where a sign-function step costs an inverse and two products: at n = 72 the
+/// benchmark equation takes 7–8 doubling steps against the sign iteration's 7 Newton steps, in
+/// about a third of the time (`docs/solvers.md`).
+///
+/// `|p|` is the geometric mean of the eigenvalue moduli, `|det a|^{1/n}` from an LU's diagonal
+/// (`sqrt(λ_min λ_max)` for a spectrum spread evenly on a log scale, the classical single ADI
+/// shift); the half-plane is guessed from the trace. Singular values (a norm and a smallest-
+/// singular-value estimate) were measured as an alternative: one step fewer on the benchmark's
+/// normal-looking matrices, but on non-normal ones `σ_min ≪ |λ|_min` gave `p ≈ 10⁻⁶` and a
+/// nearly singular `a − pI`.
+///
+/// The transform declines (`None`), and the callers fall back to the sign function, when the
+/// trace is zero, `a − pI` is numerically singular, the doubling has not converged after
+/// [`CAYLEY_MAX_STEPS`] squarings, or the sum's rounding-error bound exceeds
+/// [`CAYLEY_MAX_ERROR`] of the solution: a very non-normal `a` gives a `c` whose powers
+/// are far larger than the sum they add up to, and the doubling would lose the digits the
+/// sign function keeps.
+struct Cayley {
+    p: f64,
+    ma: Mat<f64>,
+    ca: Mat<f64>,
+    /// `(M_b, c_b)` for Sylvester; `None` when `b = aᵀ`.
+    b: Option<(Mat<f64>, Mat<f64>)>,
+    lim: SmithLimits,
+}
+
+/// Squarings after which [`Cayley`] gives up (a decay time of 2³² steps: `ρ(c) > 1 − 10⁻⁸`).
+const CAYLEY_MAX_STEPS: usize = 32;
+
+/// The relative rounding-error bound of the doubling's sum above which [`Cayley`] gives up (a
+/// bound, not an estimate: on the benchmark's 600-state equations, replayed in NumPy, it is
+/// 1.4·10⁻¹⁴ for Lyapunov and 4.8·10⁻¹⁴ for Sylvester, where the backward errors are 2·10⁻¹⁷ and
+/// 3·10⁻¹⁷).
+const CAYLEY_MAX_ERROR: f64 = 1e-11;
+
+impl Cayley {
+    /// The transform for `a x + x b = q` (`b = None`: `b = aᵀ`); `left_only` accepts only
+    /// spectra in the open left half-plane (closed-loop Gramians).
+    fn new(a: MatRef<'_, f64>, b: Option<MatRef<'_, f64>>, left_only: bool) -> Option<Self> {
+        let trace = |m: MatRef<'_, f64>| (0..m.nrows()).map(|i| m[(i, i)]).sum::<f64>();
+        let tr = trace(a) + b.map_or(0.0, trace);
+        if !tr.is_finite() || tr == 0.0 || (left_only && tr > 0.0) {
+            return None;
+        }
+        // the geometric mean of |λ| over both spectra
+        let mut log_sum = 0.0;
+        let mut count = 0usize;
+        for m in core::iter::once(a).chain(b) {
+            let lu = m.partial_piv_lu();
+            let u = lu.U();
+            for i in 0..m.nrows() {
+                let d = u[(i, i)].abs();
+                if !(d > 0.0 && d.is_finite()) {
+                    return None;
+                }
+                log_sum += crate::math::ln(d);
+            }
+            count += m.nrows();
+        }
+        let mag = crate::math::exp(log_sum / count as f64);
+        let p = if tr < 0.0 { mag } else { -mag };
+        if !(p.is_finite() && p != 0.0) {
+            return None;
+        }
+        let transform = |m: MatRef<'_, f64>| -> Option<(Mat<f64>, Mat<f64>)> {
+            let n = m.nrows();
+            let shifted = Mat::from_fn(n, n, |i, j| m[(i, j)] - if i == j { p } else { 0.0 });
+            let (mi, _) = inverse_norms(shifted.as_ref(), shifted.fro(), "a − pI").ok()?;
+            let c = Mat::from_fn(n, n, |i, j| {
+                2.0 * p * mi[(i, j)] + if i == j { 1.0 } else { 0.0 }
+            });
+            Some((mi, c))
+        };
+        let (ma, ca) = transform(a)?;
+        let b = match b {
+            Some(b) => Some(transform(b)?),
+            None => None,
+        };
+        Some(Self {
+            p,
+            ma,
+            ca,
+            b,
+            lim: SmithLimits {
+                max_steps: CAYLEY_MAX_STEPS,
+                max_norm: 1e100,
+                max_error: CAYLEY_MAX_ERROR,
+            },
+        })
+    }
+
+    /// Solves `a x + x b = q_i` for every `q_i` and (only for `b = aᵀ`) `aᵀ y + y a = p_i`;
+    /// `None` when the doubling gives up (see [`Cayley`]).
+    fn solve(&self, qs: &[MatRef<'_, f64>], ps: &[MatRef<'_, f64>]) -> Result<Option<SmithOut>> {
+        let s = -2.0 * self.p;
+        let (mb, cb) = match &self.b {
+            Some((mb, cb)) => (mb.as_ref(), Some(cb.as_ref())),
+            None => (self.ma.transpose(), None),
+        };
+        let qd: Vec<Mat<f64>> = qs.iter().map(|q| (&self.ma * q * mb) * s).collect();
+        let pd: Vec<Mat<f64>> = ps
+            .iter()
+            .map(|p| (self.ma.transpose() * p * &self.ma) * s)
+            .collect();
+        let qr: Vec<MatRef<'_, f64>> = qd.iter().map(|m| m.as_ref()).collect();
+        let pr: Vec<MatRef<'_, f64>> = pd.iter().map(|m| m.as_ref()).collect();
+        smith(self.ca.as_ref(), cb, &qr, &pr, self.lim)
+    }
+
+    /// One equation, for [`refined`]: a `Singular` error when the doubling gives up.
+    fn solve_one(&self, q: MatRef<'_, f64>) -> Result<Mat<f64>> {
+        match self.solve(&[q], &[])? {
+            Some((mut xs, _)) => Ok(xs.remove(0)),
+            None => Err(Error::Singular {
+                what: "Cayley transform: the doubling did not converge".into(),
+            }),
+        }
+    }
 }
 
 /// `a x aᵀ − x + q = 0` for `ρ(a) ≥ 1` through the bilinear transform `c = (a − I)(a + I)⁻¹`:
@@ -874,13 +1063,13 @@ pub fn solve_discrete_lyapunov(a: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Result
         return Ok(Mat::zeros(0, 0));
     }
     let symmetric = is_symmetric(q);
-    if let Some((mut xs, _)) = smith(a, &[q], &[])? {
+    if let Some((mut xs, _)) = smith(a, None, &[q], &[], SMITH_PLAIN)? {
         let mut x = xs.remove(0);
         // one step of iterative refinement when the backward error is above a few ulps
         let res = &a.to_owned() * &x * a.transpose() - &x + q;
         let scale = a.fro() * a.fro() * x.fro() + q.fro();
         if res.fro() > 1e-14 * scale {
-            if let Some((mut ds, _)) = smith(a, &[res.as_ref()], &[])? {
+            if let Some((mut ds, _)) = smith(a, None, &[res.as_ref()], &[], SMITH_PLAIN)? {
                 x += ds.remove(0);
             }
         }
@@ -915,6 +1104,13 @@ pub fn gramians_continuous(
     ql: MatRef<'_, f64>,
 ) -> Result<(Mat<f64>, Mat<f64>)> {
     // L: acl L + L aclᵀ = −ql.  P: aclᵀ P + P acl = −qp.
+    // First the Cayley transform and doubling (three products per step), sharing the squarings.
+    if let Some(cay) = Cayley::new(acl, None, true) {
+        let (mql, mqp) = (-ql.to_owned(), -qp.to_owned());
+        if let Some((mut ls, mut ps)) = cay.solve(&[mql.as_ref()], &[mqp.as_ref()])? {
+            return Ok((sym(&ps.remove(0)), sym(&ls.remove(0))));
+        }
+    }
     // The sign iteration on acl: C_{k+1} = ½(c C + c⁻¹ A⁻¹ C A⁻ᵀ) solves acl X + X aclᵀ = rhs
     // (C₀ = −rhs); for P, aclᵀ X + X acl = rhs, the same iteration with A⁻ᵀ C A⁻¹ — one inverse
     // per step serves both (in place, as in `sign_core`).
@@ -959,7 +1155,7 @@ pub fn gramians_discrete(
     qp: MatRef<'_, f64>,
     ql: MatRef<'_, f64>,
 ) -> Result<(Mat<f64>, Mat<f64>)> {
-    match smith(acl, &[ql], &[qp])? {
+    match smith(acl, None, &[ql], &[qp], SMITH_PLAIN)? {
         Some((mut ls, mut ps)) => Ok((sym(&ps.remove(0)), sym(&ls.remove(0)))),
         None => Err(Error::NotStabilizing {
             arg: "F".into(),
@@ -973,7 +1169,7 @@ pub fn solve_discrete_lyapunov_stable(
     acl: MatRef<'_, f64>,
     q: MatRef<'_, f64>,
 ) -> Result<Mat<f64>> {
-    match smith(acl, &[q], &[])? {
+    match smith(acl, None, &[q], &[], SMITH_PLAIN)? {
         Some((mut xs, _)) => Ok(sym(&xs.remove(0))),
         None => Err(Error::NotStabilizing {
             arg: "F".into(),
@@ -988,6 +1184,11 @@ pub fn solve_continuous_lyapunov_stable(
     q: MatRef<'_, f64>,
 ) -> Result<Mat<f64>> {
     let mq = -q.to_owned();
+    if let Some(cay) = Cayley::new(acl, None, true) {
+        if let Some((mut xs, _)) = cay.solve(&[mq.as_ref()], &[])? {
+            return Ok(sym(&xs.remove(0)));
+        }
+    }
     match sign_core(acl, acl.transpose(), true, &[mq.as_ref()], "lyapunov") {
         // only the open left half-plane (a Hurwitz closed loop) is accepted here
         Ok((mut xs, Some(Half::Left))) => Ok(sym(&xs.remove(0))),
@@ -1174,7 +1375,8 @@ pub fn dlqr(
             break;
         }
         let acl = a.to_owned() - b * &k;
-        let Some((mut es, _)) = smith(acl.transpose(), &[res.as_ref()], &[])? else {
+        let Some((mut es, _)) = smith(acl.transpose(), None, &[res.as_ref()], &[], SMITH_PLAIN)?
+        else {
             break;
         };
         let pn = sym(&(&p + es.remove(0)));
@@ -1265,12 +1467,21 @@ pub fn lqr(
         let acl = a.to_owned() - &g * &p;
         let res = a.transpose() * &p + &p * a - &p * &g * &p + q;
         let mres = -res;
-        let Ok(mut ds) =
-            sign_sylvester_multi(acl.transpose(), acl.as_ref(), true, &[mres.as_ref()], "lqr")
-        else {
-            break;
+        let by_cayley =
+            Cayley::new(acl.transpose(), None, false).map(|cay| cay.solve(&[mres.as_ref()], &[]));
+        let delta = match by_cayley {
+            Some(Ok(Some((mut ds, _)))) => ds.remove(0),
+            _ => match sign_sylvester_multi(
+                acl.transpose(),
+                acl.as_ref(),
+                true,
+                &[mres.as_ref()],
+                "lqr",
+            ) {
+                Ok(mut ds) => ds.remove(0),
+                Err(_) => break,
+            },
         };
-        let delta = ds.remove(0);
         let pn = sym(&(&p + delta));
         let r = care_res(&pn);
         if r < best {
@@ -1410,6 +1621,83 @@ mod tests {
                 "n={n} res={res}"
             );
         }
+    }
+
+    /// Backward error of `a x + x b = q`.
+    fn sylvester_berr(a: &Mat<f64>, b: &Mat<f64>, q: &Mat<f64>, x: &Mat<f64>) -> f64 {
+        (a * x + x * b - q).fro() / ((a.fro() + b.fro()) * x.fro() + q.fro())
+    }
+
+    #[test]
+    fn cayley_doubling_solves_stable_and_antistable_lyapunov_and_sylvester() {
+        let n = 24;
+        for sign in [1.0, -1.0] {
+            // stable (sign 1) and anti-stable (sign −1): the shift's sign follows the trace
+            let a = test_matrix(n, 3, -(n as f64).sqrt()) * sign;
+            let b = test_matrix(n + 5, 8, -(n as f64).sqrt()) * sign;
+            let q = test_matrix(n, 21, 0.0);
+            let qs = test_matrix(n, 22, 0.0);
+            let qs = &qs * qs.transpose();
+            let cay = Cayley::new(a.as_ref(), None, false).unwrap();
+            assert_eq!(cay.p > 0.0, sign > 0.0);
+            let x = cay.solve_one(q.as_ref()).unwrap();
+            let at = a.transpose().to_owned();
+            assert!(
+                sylvester_berr(&a, &at, &q, &x) <= 1e-15,
+                "Lyapunov, sign {sign}"
+            );
+            let q2 = test_matrix(n, 23, 0.0);
+            let qb = Mat::from_fn(n, n + 5, |i, j| q2[(i, j % n)]);
+            let cay = Cayley::new(a.as_ref(), Some(b.as_ref()), false).unwrap();
+            let x = cay.solve_one(qb.as_ref()).unwrap();
+            assert!(
+                sylvester_berr(&a, &b, &qb, &x) <= 1e-15,
+                "Sylvester, sign {sign}"
+            );
+            // only the left half-plane is accepted for closed loops
+            assert_eq!(Cayley::new(a.as_ref(), None, true).is_some(), sign > 0.0);
+            // the transposed equations share the squarings: aᵀ y + y a = qs
+            let cay = Cayley::new(a.as_ref(), None, false).unwrap();
+            let (_, mut ys) = cay.solve(&[q.as_ref()], &[qs.as_ref()]).unwrap().unwrap();
+            let y = ys.remove(0);
+            assert!(
+                sylvester_berr(&at, &a, &qs, &y) <= 1e-15,
+                "transposed, sign {sign}"
+            );
+        }
+        // the closed-loop Gramians by the transform equal the two Lyapunov solves
+        let acl = test_matrix(n, 5, -(n as f64).sqrt());
+        let g = test_matrix(n, 6, 0.0);
+        let (qp, ql) = (&g * g.transpose(), g.transpose() * &g);
+        let (p, l) = gramians_continuous(acl.as_ref(), qp.as_ref(), ql.as_ref()).unwrap();
+        let pe = solve_continuous_lyapunov(acl.transpose(), (-&qp).as_ref()).unwrap();
+        let le = solve_continuous_lyapunov(acl.as_ref(), (-&ql).as_ref()).unwrap();
+        assert!((&p - &pe).fro() <= 1e-13 * pe.fro());
+        assert!((&l - &le).fro() <= 1e-13 * le.fro());
+    }
+
+    #[test]
+    fn cayley_doubling_declines_on_transient_growth_and_the_sign_function_answers() {
+        // a = −I + 30·(superdiagonal): every eigenvalue −1, so p = 1 and c = N(N − 2I)⁻¹ with N
+        // the scaled shift: nilpotent, but its powers grow like 15ᵏ before they vanish, and the
+        // doubling's terms would dwarf the sum
+        let n = 12;
+        let a = Mat::from_fn(n, n, |i, j| {
+            if i == j {
+                -1.0
+            } else if j == i + 1 {
+                30.0
+            } else {
+                0.0
+            }
+        });
+        let q = Mat::<f64>::identity(n, n);
+        let cay = Cayley::new(a.as_ref(), None, false).unwrap();
+        assert!((cay.p - 1.0).abs() <= 1e-12);
+        assert!(cay.solve(&[q.as_ref()], &[]).unwrap().is_none());
+        let x = solve_continuous_lyapunov(a.as_ref(), q.as_ref()).unwrap();
+        let at = a.transpose().to_owned();
+        assert!(sylvester_berr(&a, &at, &q, &x) <= 1e-14);
     }
 
     #[test]
