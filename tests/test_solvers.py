@@ -287,6 +287,38 @@ def test_continuous_lyapunov_sign_convention():
     np.testing.assert_allclose(x, q / 0.75, rtol=1e-14, atol=0)
 
 
+def _strongly_nonnormal(n, kind, seed):
+    """Stable matrices whose Cayley transform's powers dwarf the Lyapunov sum (the Cayley–Smith
+    path declines on them and the sign function answers): a Jordan-like −I + 30·superdiagonal, and
+    V (D + 3·strictly upper) V⁻¹ with a random V (condition ~10⁸)."""
+    rng = np.random.default_rng(seed)
+    if kind == "jordan":
+        return -np.eye(n) + 30.0 * np.eye(n, k=1)
+    d = -np.abs(rng.standard_normal(n)) - 0.01
+    t = np.triu(rng.standard_normal((n, n)), 1) * 3.0
+    v = rng.standard_normal((n, n))
+    return v @ (np.diag(d) + t) @ np.linalg.inv(v)
+
+
+@pytest.mark.parametrize("n,kind,seed", [(12, "jordan", 0), (10, "similar", 1), (12, "similar", 2)])
+def test_continuous_lyapunov_and_sylvester_strongly_nonnormal_vs_scipy(n, kind, seed):
+    """Regression for the tenth session's Cayley–Smith solver: its fallback must give SciPy's answer
+    where the doubling would lose digits."""
+    a = _strongly_nonnormal(n, kind, seed)
+    rng = np.random.default_rng(100 + seed)
+    g = rng.standard_normal((n, n))
+    q = g @ g.T
+    desc = f"n={n} {kind} seed={seed}"
+    x = rfswarm.solve_continuous_lyapunov(a, q)
+    assert lyap_residual(a, q, x) <= LYAP_TOL, desc
+    assert_forward(lyap_op(a), q, x, sla.solve_continuous_lyapunov(a, q), f"{desc} vs scipy")
+    b = _strongly_nonnormal(n, kind, seed + 7).T
+    qs = rng.standard_normal((n, n))
+    x = rfswarm.solve_sylvester(a, b, qs)
+    assert sylvester_residual(a, b, qs, x) <= LYAP_TOL, desc
+    assert_forward(sylvester_op(a, b), qs, x, sla.solve_sylvester(a, b, qs), f"{desc} (Sylvester) vs scipy")
+
+
 # ----------------------------------------------------------------------------------------------
 # Sylvester  a x + x b = q
 # ----------------------------------------------------------------------------------------------

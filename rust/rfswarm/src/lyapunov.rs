@@ -677,9 +677,22 @@ pub fn solve_sylvester(
             return Ok(x);
         }
     }
-    match sign_sylvester_multi(a, b, false, &[q], "solve_sylvester") {
-        Ok(mut out) => Ok(out.remove(0)),
-        // mixed spectra, an eigenvalue near the imaginary axis, scales too far apart
+    // refined and checked like every other path: until the tenth session the sign iteration's
+    // answer was returned as it came, and on a very non-normal pair (cond(a) ≈ 4·10¹⁰) that was
+    // a backward error of 5.7·10⁻⁶ where SciPy reaches 5.5·10⁻¹⁷
+    let by_sign = refined(
+        |r| {
+            let mut out = sign_sylvester_multi(a, b, false, &[r], "solve_sylvester")?;
+            Ok(out.remove(0))
+        },
+        residual,
+        q,
+        "sign function",
+    );
+    match by_sign {
+        Ok(x) => Ok(x),
+        // mixed spectra, an eigenvalue near the imaginary axis, scales too far apart, or a
+        // backward error the sign iteration cannot bring below 1e-12
         Err(_) => {
             let bs = crate::schur::SylvesterSchur::new(a, b)?;
             refined(
