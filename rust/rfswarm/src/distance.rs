@@ -600,30 +600,55 @@ fn factor_lanes<const D: usize>(
     let mut ld = [0.0_f64; PL];
     if !spd_inverse_lanes::<D>(inv, &mut ld) {
         let mut w = [0.0_f64; 36];
-        for l in 0..PL {
-            let j = j0 + l;
-            let mut m = [0.0_f64; 36];
-            for t in 0..D * D {
-                m[t] = pa[t] + ct[t * jp + j];
+        lanes_one_at_a_time::<D>(
+            pa,
+            ct,
+            (jp, j0, valid),
+            &mut ld,
+            |m| spd_inverse::<D>(m, D, &mut w),
+            |l, m| {
+                for t in 0..D * D {
+                    inv[t][l] = m.map_or(0.0, |m| m[t]);
+                }
+            },
+        )?;
+    }
+    lane_lognorm::<D>(&ld, lnn);
+    Ok(())
+}
+
+/// The fallback of [`factor_lanes`] and [`cholesky_lanes`] when the lanes refuse a group: each
+/// sum `pa + P_j` of the group rebuilt and factored alone by `factor` (in place; its log-
+/// determinant, or `None` when it is not positive definite), then `store(l, Some(m))`; `Err(j)`
+/// for a failing column j < `valid`, and a failing padding column gets `store(l, None)` and the
+/// normalizer 0 (its weight is zero). `cols` = `(jp, j0, valid)` as in [`factor_lanes`].
+#[inline(always)]
+fn lanes_one_at_a_time<const D: usize>(
+    pa: &[f64; 36],
+    ct: &[f64],
+    (jp, j0, valid): (usize, usize, usize),
+    ld: &mut [f64; PL],
+    mut factor: impl FnMut(&mut [f64]) -> Option<f64>,
+    mut store: impl FnMut(usize, Option<&[f64]>),
+) -> core::result::Result<(), usize> {
+    for l in 0..PL {
+        let j = j0 + l;
+        let mut m = [0.0_f64; 36];
+        for t in 0..D * D {
+            m[t] = pa[t] + ct[t * jp + j];
+        }
+        match factor(&mut m[..D * D]) {
+            Some(v) => {
+                store(l, Some(&m[..D * D]));
+                ld[l] = v;
             }
-            match spd_inverse::<D>(&mut m[..D * D], D, &mut w) {
-                Some(v) => {
-                    for t in 0..D * D {
-                        inv[t][l] = m[t];
-                    }
-                    ld[l] = v;
-                }
-                None if j < valid => return Err(j),
-                None => {
-                    for t in 0..D * D {
-                        inv[t][l] = 0.0;
-                    }
-                    ld[l] = -(D as f64) * LN_2PI;
-                }
+            None if j < valid => return Err(j),
+            None => {
+                store(l, None);
+                ld[l] = -(D as f64) * LN_2PI;
             }
         }
     }
-    lane_lognorm::<D>(&ld, lnn);
     Ok(())
 }
 
@@ -645,35 +670,32 @@ fn cholesky_lanes<const D: usize>(
     lane_sums::<D>(pa, ct, jp, j0, fac);
     let mut ld = [0.0_f64; PL];
     if !spd_cholesky_lanes::<D>(fac, &mut ld, rdiag) {
-        for l in 0..PL {
-            let j = j0 + l;
-            let mut m = [0.0_f64; 36];
-            for t in 0..D * D {
-                m[t] = pa[t] + ct[t * jp + j];
-            }
-            match cholesky::<D>(&mut m[..D * D], D) {
-                Some(v) => {
+        lanes_one_at_a_time::<D>(
+            pa,
+            ct,
+            (jp, j0, valid),
+            &mut ld,
+            |m| cholesky::<D>(m, D),
+            |l, m| match m {
+                Some(m) => {
                     for t in 0..D * D {
                         fac[t][l] = m[t];
                     }
                     for k in 0..D {
                         rdiag[k][l] = 1.0 / m[k * D + k];
                     }
-                    ld[l] = v;
                 }
-                None if j < valid => return Err(j),
+                // a padding column: the identity (its weight is zero)
                 None => {
-                    // a padding column: the identity, normalizer 0 (its weight is zero)
                     for t in 0..D * D {
                         fac[t][l] = if t % (D + 1) == 0 { 1.0 } else { 0.0 };
                     }
                     for k in 0..D {
                         rdiag[k][l] = 1.0;
                     }
-                    ld[l] = -(D as f64) * LN_2PI;
                 }
-            }
-        }
+            },
+        )?;
     }
     lane_lognorm::<D>(&ld, lnn);
     Ok(())
