@@ -20,7 +20,7 @@ use alloc::vec::Vec;
 use core::mem::MaybeUninit;
 
 use crate::error::{Error, Result, check_finite, invalid, shape_err};
-use crate::math::{LN_2PI, cpu_has_avx2, exp, exp_in_place, ln};
+use crate::math::{LN_2PI, cpu_has_avx2, exp, exp_in_place, ln, madd};
 use crate::mixture::GaussianMixture;
 use crate::small::{
     SPD_LANES, cholesky, dot, dsz, matvec, scratch, spd_cholesky_lanes, spd_inverse,
@@ -157,6 +157,8 @@ struct Scratch {
 }
 
 impl Scratch {
+    /// (per rayon worker, in the parallel build only)
+    #[cfg(feature = "parallel")]
     fn new(pairs: usize, d: usize) -> Self {
         let mut s = Self::default();
         s.fit(pairs, d);
@@ -354,17 +356,17 @@ fn factor_pairs(
 ) -> core::result::Result<(), usize> {
     #[cfg(all(feature = "std", target_arch = "x86_64"))]
     if wide {
-        // SAFETY: `wide` is only true when `cpu_has_avx2()` reported AVX2 on this CPU, the one
-        // requirement of a `#[target_feature(enable = "avx2")]` function.
+        // SAFETY: `wide` is only true when `cpu_has_avx2()` reported AVX2 and FMA on this CPU,
+        // the one requirement of a `#[target_feature(enable = "avx2,fma")]` function.
         #[allow(unsafe_code)]
         return unsafe { factor_pairs_avx2(pa, covs_b, js, d, out_inv, out_ln) };
     }
     let _ = wide;
-    factor_pairs_body(pa, covs_b, js, d, out_inv, out_ln)
+    factor_pairs_body::<false>(pa, covs_b, js, d, out_inv, out_ln)
 }
 
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
-#[target_feature(enable = "avx2")]
+#[target_feature(enable = "avx2,fma")]
 fn factor_pairs_avx2(
     pa: &[f64],
     covs_b: &[f64],
@@ -373,11 +375,11 @@ fn factor_pairs_avx2(
     out_inv: &mut [f64],
     out_ln: &mut [f64],
 ) -> core::result::Result<(), usize> {
-    factor_pairs_body(pa, covs_b, js, d, out_inv, out_ln)
+    factor_pairs_body::<true>(pa, covs_b, js, d, out_inv, out_ln)
 }
 
 #[inline(always)]
-fn factor_pairs_body(
+fn factor_pairs_body<const F: bool>(
     pa: &[f64],
     covs_b: &[f64],
     js: core::ops::Range<usize>,
@@ -428,12 +430,12 @@ fn factor_pairs_body(
                 }
             }
             let ok = match d {
-                1 => spd_inverse_lanes::<1>(&mut lanes, &mut ld),
-                2 => spd_inverse_lanes::<2>(&mut lanes, &mut ld),
-                3 => spd_inverse_lanes::<3>(&mut lanes, &mut ld),
-                4 => spd_inverse_lanes::<4>(&mut lanes, &mut ld),
-                5 => spd_inverse_lanes::<5>(&mut lanes, &mut ld),
-                _ => spd_inverse_lanes::<6>(&mut lanes, &mut ld),
+                1 => spd_inverse_lanes::<1, F>(&mut lanes, &mut ld),
+                2 => spd_inverse_lanes::<2, F>(&mut lanes, &mut ld),
+                3 => spd_inverse_lanes::<3, F>(&mut lanes, &mut ld),
+                4 => spd_inverse_lanes::<4, F>(&mut lanes, &mut ld),
+                5 => spd_inverse_lanes::<5, F>(&mut lanes, &mut ld),
+                _ => spd_inverse_lanes::<6, F>(&mut lanes, &mut ld),
             };
             if ok {
                 for l in 0..SPD_LANES {
@@ -587,7 +589,7 @@ fn lane_density(lnn: &[f64; PL], q: &[f64; PL], lnv: &mut [f64; PL], e: &mut [f6
 /// it is redone one sum at a time; `Err(j)` for a sum that is not positive definite, column j <
 /// `valid` (a failing padding column gets a zero inverse and normalizer 0; its weight is zero).
 #[inline(always)]
-fn factor_lanes<const D: usize>(
+fn factor_lanes<const D: usize, const F: bool>(
     pa: &[f64; 36],
     ct: &[f64],
     jp: usize,
@@ -598,7 +600,7 @@ fn factor_lanes<const D: usize>(
 ) -> core::result::Result<(), usize> {
     lane_sums::<D>(pa, ct, jp, j0, inv);
     let mut ld = [0.0_f64; PL];
-    if !spd_inverse_lanes::<D>(inv, &mut ld) {
+    if !spd_inverse_lanes::<D, F>(inv, &mut ld) {
         let mut w = [0.0_f64; 36];
         lanes_one_at_a_time::<D>(
             pa,
@@ -657,7 +659,7 @@ fn lanes_one_at_a_time<const D: usize>(
 /// factors L and `rdiag` the reciprocals `1/l_jj`; `lnn` and `Err(j)` as there.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn cholesky_lanes<const D: usize>(
+fn cholesky_lanes<const D: usize, const F: bool>(
     pa: &[f64; 36],
     ct: &[f64],
     jp: usize,
@@ -669,7 +671,7 @@ fn cholesky_lanes<const D: usize>(
 ) -> core::result::Result<(), usize> {
     lane_sums::<D>(pa, ct, jp, j0, fac);
     let mut ld = [0.0_f64; PL];
-    if !spd_cholesky_lanes::<D>(fac, &mut ld, rdiag) {
+    if !spd_cholesky_lanes::<D, F>(fac, &mut ld, rdiag) {
         lanes_one_at_a_time::<D>(
             pa,
             ct,
@@ -705,7 +707,7 @@ fn cholesky_lanes<const D: usize>(
 /// substitution, `q = yᵀy`, and, when `want_s`, `s = L⁻ᵀy` by back substitution.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn pair_lanes_chol<const D: usize>(
+fn pair_lanes_chol<const D: usize, const F: bool>(
     mi: &[f64; 6],
     mt: &[f64],
     jp: usize,
@@ -729,7 +731,7 @@ fn pair_lanes_chol<const D: usize>(
         for k in 0..D {
             if k < r {
                 for l in 0..PL {
-                    v[l] -= fac[r * D + k][l] * y[k][l];
+                    v[l] = madd::<F>(-fac[r * D + k][l], y[k][l], v[l]);
                 }
             }
         }
@@ -745,7 +747,7 @@ fn pair_lanes_chol<const D: usize>(
             for k in 0..D {
                 if k > r {
                     for l in 0..PL {
-                        v[l] -= fac[k * D + r][l] * s[k][l];
+                        v[l] = madd::<F>(-fac[k * D + r][l], s[k][l], v[l]);
                     }
                 }
             }
@@ -762,7 +764,7 @@ fn pair_lanes_chol<const D: usize>(
 /// `N(m_i; m_j, S)`) and `e = exp(lnv)`, lane-interleaved.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn pair_lanes<const D: usize>(
+fn pair_lanes<const D: usize, const F: bool>(
     mi: &[f64; 6],
     mt: &[f64],
     jp: usize,
@@ -785,15 +787,89 @@ fn pair_lanes<const D: usize>(
         let mut v = [0.0_f64; PL];
         for c in 0..D {
             for l in 0..PL {
-                v[l] += inv[r * D + c][l] * diff[c][l];
+                v[l] = madd::<F>(inv[r * D + c][l], diff[c][l], v[l]);
             }
         }
         for l in 0..PL {
-            q[l] += v[l] * diff[r][l];
+            q[l] = madd::<F>(v[l], diff[r][l], q[l]);
         }
         s[r] = v;
     }
     lane_density(lnn, &q, lnv, e);
+}
+
+/// Row R of the lane-interleaved d×d blocks `m` (entry (r, c) of lane l at `m[r·D + c][l]`) into
+/// the Hessian rows `h` (`n` columns): lane l's row R at `h[R·n + col + l·D..][..D]` (nothing for
+/// R ≥ D). A transpose; in the AVX2 build (`V`) of d = 6 by register shuffles
+/// ([`store_block_row6_avx2`]), else by constant-index copies.
+#[inline(always)]
+fn store_block_row<const D: usize, const R: usize, const V: bool>(
+    m: &[[f64; PL]; 36],
+    h: &mut [MaybeUninit<f64>],
+    n: usize,
+    col: usize,
+) {
+    if R >= D {
+        return;
+    }
+    let out = &mut h[R * n + col..R * n + col + PL * D];
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    if V && D == 6 && PL == 8 {
+        // SAFETY: `V` is true only in the builds compiled with `#[target_feature(enable =
+        // "avx2,fma")]`, which run only after `cpu_has_avx2()` reported both on this CPU.
+        #[allow(unsafe_code)]
+        unsafe {
+            store_block_row6_avx2::<R>(m, out)
+        };
+        return;
+    }
+    for l in 0..PL {
+        for cc in 0..D {
+            out[l * D + cc] = MaybeUninit::new(m[R * D + cc][l]);
+        }
+    }
+}
+
+/// [`store_block_row`] for d = 6 and eight lanes: for each half of the lanes a 4×4 transpose of
+/// columns 0..4 (two unpacks and a 128-bit permute per output) and a 2×4 one of columns 4..6,
+/// stored as four 4-wide and four 2-wide rows (instead of 48 scalar loads and stores, which had
+/// been a tenth of the general-covariance Hessian).
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn store_block_row6_avx2<const R: usize>(m: &[[f64; PL]; 36], out: &mut [MaybeUninit<f64>]) {
+    use core::arch::x86_64::{
+        _mm_storeu_pd, _mm256_castpd256_pd128, _mm256_extractf128_pd, _mm256_loadu_pd,
+        _mm256_permute2f128_pd, _mm256_storeu_pd, _mm256_unpackhi_pd, _mm256_unpacklo_pd,
+    };
+    let out = &mut out[..48];
+    let dst = out.as_mut_ptr().cast::<f64>();
+    for half in 0..2 {
+        let o = 4 * half;
+        // SAFETY: each load reads lanes o..o + 4 of an eight-lane row of `m`, and each store
+        // writes lane l's values 6l..6l + 4 or 6l + 4..6l + 6 (l < 8) of the 48 in `out`
+        // (`MaybeUninit<f64>` has the layout of f64).
+        #[allow(unsafe_code)]
+        unsafe {
+            let a = |c: usize| _mm256_loadu_pd(m[R * 6 + c].as_ptr().add(o));
+            let (a0, a1, a2, a3, a4, a5) = (a(0), a(1), a(2), a(3), a(4), a(5));
+            let t0 = _mm256_unpacklo_pd(a0, a1);
+            let t1 = _mm256_unpackhi_pd(a0, a1);
+            let t2 = _mm256_unpacklo_pd(a2, a3);
+            let t3 = _mm256_unpackhi_pd(a2, a3);
+            let t4 = _mm256_unpacklo_pd(a4, a5);
+            let t5 = _mm256_unpackhi_pd(a4, a5);
+            let row = |l: usize| dst.add(6 * (o + l));
+            _mm256_storeu_pd(row(0), _mm256_permute2f128_pd::<0x20>(t0, t2));
+            _mm256_storeu_pd(row(1), _mm256_permute2f128_pd::<0x20>(t1, t3));
+            _mm256_storeu_pd(row(2), _mm256_permute2f128_pd::<0x31>(t0, t2));
+            _mm256_storeu_pd(row(3), _mm256_permute2f128_pd::<0x31>(t1, t3));
+            _mm_storeu_pd(row(0).add(4), _mm256_castpd256_pd128(t4));
+            _mm_storeu_pd(row(1).add(4), _mm256_castpd256_pd128(t5));
+            _mm_storeu_pd(row(2).add(4), _mm256_extractf128_pd::<1>(t4));
+            _mm_storeu_pd(row(3).add(4), _mm256_extractf128_pd::<1>(t5));
+        }
+    }
 }
 
 /// Below this much work (pair evaluations, ×4 with the Hessian) a call stays on one thread: a
@@ -1958,16 +2034,16 @@ impl RfsCost {
     ) -> core::result::Result<f64, usize> {
         #[cfg(all(feature = "std", target_arch = "x86_64"))]
         if cpu_has_avx2() {
-            // SAFETY: `cpu_has_avx2()` reported AVX2 on this CPU, the one requirement of a
-            // `#[target_feature(enable = "avx2")]` function.
+            // SAFETY: `cpu_has_avx2()` reported AVX2 and FMA on this CPU, the one requirement
+            // of a `#[target_feature(enable = "avx2,fma")]` function.
             #[allow(unsafe_code)]
             return unsafe { self.row_lanes_avx2::<D>(ld, i, fm, fm_t, grad_i, hrow) };
         }
-        self.row_lanes_body::<D>(ld, i, fm, fm_t, grad_i, hrow)
+        self.row_lanes_body::<D, false>(ld, i, fm, fm_t, grad_i, hrow)
     }
 
     #[cfg(all(feature = "std", target_arch = "x86_64"))]
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,fma")]
     fn row_lanes_avx2<const D: usize>(
         &self,
         ld: &LaneData,
@@ -1977,11 +2053,11 @@ impl RfsCost {
         grad_i: Option<&mut [f64]>,
         hrow: Option<&mut [MaybeUninit<f64>]>,
     ) -> core::result::Result<f64, usize> {
-        self.row_lanes_body::<D>(ld, i, fm, fm_t, grad_i, hrow)
+        self.row_lanes_body::<D, true>(ld, i, fm, fm_t, grad_i, hrow)
     }
 
     #[inline(always)]
-    fn row_lanes_body<const D: usize>(
+    fn row_lanes_body<const D: usize, const F: bool>(
         &self,
         ld: &LaneData,
         i: usize,
@@ -2035,16 +2111,16 @@ impl RfsCost {
             let mut j0 = if want_g || want_h { 0 } else { i / PL * PL };
             while j0 < jf {
                 if self.ff.shared {
-                    pair_lanes::<D>(&mi, fm_t, jfp, j0, &inv, &lnn, &mut s, &mut lnv, &mut e);
+                    pair_lanes::<D, F>(&mi, fm_t, jfp, j0, &inv, &lnn, &mut s, &mut lnv, &mut e);
                 } else if want_h {
-                    factor_lanes::<D>(&pi, &ld.fc_t, jfp, j0, jf, &mut inv, &mut lnn)?;
-                    pair_lanes::<D>(&mi, fm_t, jfp, j0, &inv, &lnn, &mut s, &mut lnv, &mut e);
+                    factor_lanes::<D, F>(&pi, &ld.fc_t, jfp, j0, jf, &mut inv, &mut lnn)?;
+                    pair_lanes::<D, F>(&mi, fm_t, jfp, j0, &inv, &lnn, &mut s, &mut lnv, &mut e);
                 } else {
                     // (`inv` holds the Cholesky factors here)
-                    cholesky_lanes::<D>(
+                    cholesky_lanes::<D, F>(
                         &pi, &ld.fc_t, jfp, j0, jf, &mut inv, &mut rdiag, &mut lnn,
                     )?;
-                    pair_lanes_chol::<D>(
+                    pair_lanes_chol::<D, F>(
                         &mi, fm_t, jfp, j0, &inv, &rdiag, &lnn, want_g, &mut s, &mut lnv, &mut e,
                     );
                 }
@@ -2070,8 +2146,9 @@ impl RfsCost {
                     }
                 }
                 if let Some(h) = hrow.as_deref_mut() {
-                    // M = c (s sᵀ − S⁻¹) adds to the diagonal block, −M is block (i, j)
-                    let mut m = [[0.0_f64; PL]; 21];
+                    // M = c (s sᵀ − S⁻¹) adds to the diagonal block, −M is block (i, j) (both
+                    // triangles of −M kept, so that the rows below are plain copies)
+                    let mut m = [[0.0_f64; PL]; 36];
                     for r in 0..D {
                         let mut cs = [0.0_f64; PL];
                         for l in 0..PL {
@@ -2081,10 +2158,12 @@ impl RfsCost {
                             if cc >= r {
                                 let u = ut(r, cc, D);
                                 for l in 0..PL {
-                                    let v = cs[l] * s[cc][l] - c[l] * inv[r * D + cc][l];
-                                    m[u][l] = -v;
+                                    let v =
+                                        madd::<F>(cs[l], s[cc][l], -(c[l] * inv[r * D + cc][l]));
+                                    m[r * D + cc][l] = -v;
                                     diag[u][l] += v;
                                 }
+                                m[cc * D + r] = m[r * D + cc];
                             }
                         }
                     }
@@ -2092,24 +2171,19 @@ impl RfsCost {
                     // is overwritten by the diagonal block at the end. A full group's blocks are
                     // D·8 contiguous values per Hessian row.
                     if j0 + PL <= jf {
-                        for r in 0..D {
-                            let base = r * n + j0 * D;
-                            let out = &mut h[base..base + PL * D];
-                            for l in 0..PL {
-                                for cc in 0..D {
-                                    let u = if r <= cc { ut(r, cc, D) } else { ut(cc, r, D) };
-                                    out[l * D + cc] = MaybeUninit::new(m[u][l]);
-                                }
-                            }
-                        }
+                        store_block_row::<D, 0, F>(&m, h, n, j0 * D);
+                        store_block_row::<D, 1, F>(&m, h, n, j0 * D);
+                        store_block_row::<D, 2, F>(&m, h, n, j0 * D);
+                        store_block_row::<D, 3, F>(&m, h, n, j0 * D);
+                        store_block_row::<D, 4, F>(&m, h, n, j0 * D);
+                        store_block_row::<D, 5, F>(&m, h, n, j0 * D);
                     } else {
                         for l in 0..jf - j0 {
                             let j = j0 + l;
                             for r in 0..D {
                                 let out = &mut h[r * n + j * D..r * n + j * D + D];
                                 for cc in 0..D {
-                                    let u = if r <= cc { ut(r, cc, D) } else { ut(cc, r, D) };
-                                    out[cc] = MaybeUninit::new(m[u][l]);
+                                    out[cc] = MaybeUninit::new(m[r * D + cc][l]);
                                 }
                             }
                         }
@@ -2122,11 +2196,11 @@ impl RfsCost {
         let mut j0 = 0;
         while j0 < jg {
             if want_h {
-                factor_lanes::<D>(&pi, &ld.gc_t, jgp, j0, jg, &mut inv, &mut lnn)?;
-                pair_lanes::<D>(&mi, &ld.gm_t, jgp, j0, &inv, &lnn, &mut s, &mut lnv, &mut e);
+                factor_lanes::<D, F>(&pi, &ld.gc_t, jgp, j0, jg, &mut inv, &mut lnn)?;
+                pair_lanes::<D, F>(&mi, &ld.gm_t, jgp, j0, &inv, &lnn, &mut s, &mut lnv, &mut e);
             } else {
-                cholesky_lanes::<D>(&pi, &ld.gc_t, jgp, j0, jg, &mut inv, &mut rdiag, &mut lnn)?;
-                pair_lanes_chol::<D>(
+                cholesky_lanes::<D, F>(&pi, &ld.gc_t, jgp, j0, jg, &mut inv, &mut rdiag, &mut lnn)?;
+                pair_lanes_chol::<D, F>(
                     &mi, &ld.gm_t, jgp, j0, &inv, &rdiag, &lnn, want_g, &mut s, &mut lnv, &mut e,
                 );
             }
@@ -2156,7 +2230,8 @@ impl RfsCost {
                         if cc >= r {
                             let u = ut(r, cc, D);
                             for l in 0..PL {
-                                diag[u][l] += a1s[l] * s[cc][l] + a2[l] * inv[r * D + cc][l];
+                                diag[u][l] +=
+                                    madd::<F>(a1s[l], s[cc][l], a2[l] * inv[r * D + cc][l]);
                             }
                         }
                     }

@@ -7,7 +7,7 @@
 
 use alloc::vec::Vec;
 
-use crate::math::ln;
+use crate::math::{ln, madd};
 
 /// Effective size: the const `D` if non-zero, else the runtime `d`.
 #[inline(always)]
@@ -108,29 +108,29 @@ pub(crate) const SPD_LANES: usize = 8;
 /// determinant leaves [1e-300, 1e300]: the caller then redoes the group one matrix at a time with
 /// [`spd_inverse`] (which also finds the failing index).
 #[inline(always)]
-pub(crate) fn spd_inverse_lanes<const D: usize>(
+pub(crate) fn spd_inverse_lanes<const D: usize, const F: bool>(
     s: &mut [[f64; SPD_LANES]; 36],
     logdet: &mut [f64; SPD_LANES],
 ) -> bool {
     let mut rdiag = [[0.0_f64; SPD_LANES]; 6];
-    if !spd_cholesky_lanes::<D>(s, logdet, &mut rdiag) {
+    if !spd_cholesky_lanes::<D, F>(s, logdet, &mut rdiag) {
         return false;
     }
     // W = L⁻¹ (lower), column by column
     let mut w = [[0.0_f64; SPD_LANES]; 36];
-    lower_inverse_lanes_col::<D, 0>(s, &rdiag, &mut w);
-    lower_inverse_lanes_col::<D, 1>(s, &rdiag, &mut w);
-    lower_inverse_lanes_col::<D, 2>(s, &rdiag, &mut w);
-    lower_inverse_lanes_col::<D, 3>(s, &rdiag, &mut w);
-    lower_inverse_lanes_col::<D, 4>(s, &rdiag, &mut w);
-    lower_inverse_lanes_col::<D, 5>(s, &rdiag, &mut w);
+    lower_inverse_lanes_col::<D, 0, F>(s, &rdiag, &mut w);
+    lower_inverse_lanes_col::<D, 1, F>(s, &rdiag, &mut w);
+    lower_inverse_lanes_col::<D, 2, F>(s, &rdiag, &mut w);
+    lower_inverse_lanes_col::<D, 3, F>(s, &rdiag, &mut w);
+    lower_inverse_lanes_col::<D, 4, F>(s, &rdiag, &mut w);
+    lower_inverse_lanes_col::<D, 5, F>(s, &rdiag, &mut w);
     // S⁻¹ = Wᵀ W, row by row
-    gram_lanes_row::<D, 0>(&w, s);
-    gram_lanes_row::<D, 1>(&w, s);
-    gram_lanes_row::<D, 2>(&w, s);
-    gram_lanes_row::<D, 3>(&w, s);
-    gram_lanes_row::<D, 4>(&w, s);
-    gram_lanes_row::<D, 5>(&w, s);
+    gram_lanes_row::<D, 0, F>(&w, s);
+    gram_lanes_row::<D, 1, F>(&w, s);
+    gram_lanes_row::<D, 2, F>(&w, s);
+    gram_lanes_row::<D, 3, F>(&w, s);
+    gram_lanes_row::<D, 4, F>(&w, s);
+    gram_lanes_row::<D, 5, F>(&w, s);
     true
 }
 
@@ -138,7 +138,7 @@ pub(crate) fn spd_inverse_lanes<const D: usize>(
 /// factors L (the strict upper triangle is left as it was), `rdiag` the reciprocals `1/l_jj` and
 /// `logdet` the `ln det S`; false as there.
 #[inline(always)]
-pub(crate) fn spd_cholesky_lanes<const D: usize>(
+pub(crate) fn spd_cholesky_lanes<const D: usize, const F: bool>(
     s: &mut [[f64; SPD_LANES]; 36],
     logdet: &mut [f64; SPD_LANES],
     rdiag: &mut [[f64; SPD_LANES]; 6],
@@ -149,12 +149,18 @@ pub(crate) fn spd_cholesky_lanes<const D: usize>(
     // Cholesky, lower triangle in place (row-major index r·D + c), one column per call: each
     // call's loops have constant trip counts, so the whole factorization unrolls (with loops
     // over `0..j` the compiler kept them, with their index arithmetic and bounds checks)
-    let mut ok = chol_lanes_col::<D, 0>(s, rdiag, &mut prod);
-    ok &= chol_lanes_col::<D, 1>(s, rdiag, &mut prod);
-    ok &= chol_lanes_col::<D, 2>(s, rdiag, &mut prod);
-    ok &= chol_lanes_col::<D, 3>(s, rdiag, &mut prod);
-    ok &= chol_lanes_col::<D, 4>(s, rdiag, &mut prod);
-    ok &= chol_lanes_col::<D, 5>(s, rdiag, &mut prod);
+    chol_lanes_col::<D, 0, F>(s, rdiag, &mut prod);
+    chol_lanes_col::<D, 1, F>(s, rdiag, &mut prod);
+    chol_lanes_col::<D, 2, F>(s, rdiag, &mut prod);
+    chol_lanes_col::<D, 3, F>(s, rdiag, &mut prod);
+    chol_lanes_col::<D, 4, F>(s, rdiag, &mut prod);
+    chol_lanes_col::<D, 5, F>(s, rdiag, &mut prod);
+    // One test per lane, on the product of the pivots' square roots: a negative or NaN pivot
+    // makes its square root, and so the product, NaN; a zero pivot makes it 0 and an infinite one
+    // ∞ or NaN (∞·0); each fails the range test, as does a determinant outside [1e-300, 1e300].
+    // (A test per pivot, eight scalar comparisons for each of the d columns, had been a tenth of
+    // the general-covariance RFS cost.)
+    let mut ok = true;
     for l in 0..SPD_LANES {
         ok &= (prod[l] > 1e-150) & (prod[l] < 1e150);
     }
@@ -170,27 +176,25 @@ pub(crate) fn spd_cholesky_lanes<const D: usize>(
     true
 }
 
-/// Column J of the lane Cholesky of [`spd_inverse_lanes`] (nothing for J ≥ D); false when a
-/// lane's pivot is not positive and finite (NaN fails too).
+/// Column J of the lane Cholesky of [`spd_inverse_lanes`] (nothing for J ≥ D), its pivots' square
+/// roots multiplied into `prod` (which [`spd_cholesky_lanes`] then tests).
 #[inline(always)]
-fn chol_lanes_col<const D: usize, const J: usize>(
+fn chol_lanes_col<const D: usize, const J: usize, const F: bool>(
     s: &mut [[f64; SPD_LANES]; 36],
     rdiag: &mut [[f64; SPD_LANES]; 6],
     prod: &mut [f64; SPD_LANES],
-) -> bool {
+) {
     if J >= D {
-        return true;
+        return;
     }
-    let mut ok = true;
     let mut diag = s[J * D + J];
     for k in 0..J {
         let ljk = s[J * D + k];
         for l in 0..SPD_LANES {
-            diag[l] -= ljk[l] * ljk[l];
+            diag[l] = madd::<F>(-ljk[l], ljk[l], diag[l]);
         }
     }
     for l in 0..SPD_LANES {
-        ok &= (diag[l] > 0.0) & (diag[l] < f64::INFINITY);
         let v = crate::math::sqrt(diag[l]);
         s[J * D + J][l] = v;
         prod[l] *= v;
@@ -201,20 +205,19 @@ fn chol_lanes_col<const D: usize, const J: usize>(
         for k in 0..J {
             let (a, b) = (s[i * D + k], s[J * D + k]);
             for l in 0..SPD_LANES {
-                v[l] -= a[l] * b[l];
+                v[l] = madd::<F>(-a[l], b[l], v[l]);
             }
         }
         for l in 0..SPD_LANES {
             s[i * D + J][l] = v[l] * rdiag[J][l];
         }
     }
-    ok
 }
 
 /// Column C of `W = L⁻¹` in [`spd_inverse_lanes`] (nothing for C ≥ D). The sums run over
 /// `C..r`, written as a constant range with a condition that folds once the loops unroll.
 #[inline(always)]
-fn lower_inverse_lanes_col<const D: usize, const C: usize>(
+fn lower_inverse_lanes_col<const D: usize, const C: usize, const F: bool>(
     s: &[[f64; SPD_LANES]; 36],
     rdiag: &[[f64; SPD_LANES]; 6],
     w: &mut [[f64; SPD_LANES]; 36],
@@ -229,7 +232,7 @@ fn lower_inverse_lanes_col<const D: usize, const C: usize>(
             if k < r {
                 let (a, b) = (s[r * D + k], w[k * D + C]);
                 for l in 0..SPD_LANES {
-                    v[l] -= a[l] * b[l];
+                    v[l] = madd::<F>(-a[l], b[l], v[l]);
                 }
             }
         }
@@ -242,7 +245,7 @@ fn lower_inverse_lanes_col<const D: usize, const C: usize>(
 /// Row R of `S⁻¹ = WᵀW` in [`spd_inverse_lanes`] (and its mirror column; nothing for R ≥ D):
 /// entry (R, c) is `Σ_{k ≥ c} w_kR w_kc`, summed upwards from k = c.
 #[inline(always)]
-fn gram_lanes_row<const D: usize, const R: usize>(
+fn gram_lanes_row<const D: usize, const R: usize, const F: bool>(
     w: &[[f64; SPD_LANES]; 36],
     s: &mut [[f64; SPD_LANES]; 36],
 ) {
@@ -255,7 +258,7 @@ fn gram_lanes_row<const D: usize, const R: usize>(
             if k >= c {
                 let (a, b) = (w[k * D + R], w[k * D + c]);
                 for l in 0..SPD_LANES {
-                    v[l] += a[l] * b[l];
+                    v[l] = madd::<F>(a[l], b[l], v[l]);
                 }
             }
         }
@@ -316,7 +319,8 @@ mod tests {
 
     #[test]
     fn lanes_agree_with_one_at_a_time() {
-        fn run<const D: usize>(seed: u64) {
+        // F: the fused multiply-adds of the AVX2 build (here through `mul_add`, whatever the CPU)
+        fn run<const D: usize, const F: bool>(seed: u64) {
             let mut st = seed;
             let mut rnd = || {
                 st = st
@@ -342,7 +346,7 @@ mod tests {
                 }
             }
             let mut ld = [0.0; SPD_LANES];
-            assert!(spd_inverse_lanes::<D>(&mut lanes, &mut ld));
+            assert!(spd_inverse_lanes::<D, F>(&mut lanes, &mut ld));
             let mut work = vec![0.0; dd];
             for (l, m) in mats.iter_mut().enumerate() {
                 let s0 = m.clone();
@@ -367,21 +371,46 @@ mod tests {
                     }
                 }
             }
-            // one lane not positive definite: the group is refused
-            let mut bad = [[0.0_f64; SPD_LANES]; 36];
-            for l in 0..SPD_LANES {
-                for i in 0..D {
-                    bad[i * D + i][l] = if l == 3 { -1.0 } else { 1.0 };
+            // one lane not positive definite: the group is refused, whichever pivot fails and
+            // however (negative, zero, NaN, infinite; the last pivot of an indefinite matrix
+            // with a positive diagonal)
+            let last = D - 1;
+            let cases: [(usize, usize, f64); 6] = [
+                (0, 0, -1.0),
+                (last, last, 0.0),
+                (last, last, f64::NAN),
+                (0, 0, f64::INFINITY),
+                (last, last, -1e-3),
+                (last, 0, 2.0),
+            ];
+            for (r, c, v) in cases {
+                if D == 1 && v == 2.0 {
+                    // (no off-diagonal entry: (last, 0) is the positive pivot itself)
+                    continue;
                 }
+                let mut bad = [[0.0_f64; SPD_LANES]; 36];
+                for l in 0..SPD_LANES {
+                    for i in 0..D {
+                        bad[i * D + i][l] = 1.0;
+                    }
+                }
+                bad[r * D + c][3] = v;
+                bad[c * D + r][3] = v;
+                assert!(
+                    !spd_inverse_lanes::<D, F>(&mut bad, &mut ld),
+                    "D={D} ({r},{c}) = {v}"
+                );
             }
-            assert!(!spd_inverse_lanes::<D>(&mut bad, &mut ld));
         }
-        run::<1>(1);
-        run::<2>(2);
-        run::<3>(3);
-        run::<4>(4);
-        run::<5>(5);
-        run::<6>(6);
+        run::<1, false>(1);
+        run::<2, false>(2);
+        run::<3, false>(3);
+        run::<4, false>(4);
+        run::<5, false>(5);
+        run::<6, false>(6);
+        run::<1, true>(7);
+        run::<2, true>(8);
+        run::<6, true>(9);
     }
     use nalgebra::DMatrix;
 
