@@ -1525,17 +1525,17 @@ impl RfsCost {
     ) -> f64 {
         #[cfg(all(feature = "std", target_arch = "x86_64"))]
         if wide {
-            // SAFETY: `wide` is only true when `cpu_has_avx2()` reported AVX2 on this CPU, the
-            // one requirement of a `#[target_feature(enable = "avx2")]` function.
+            // SAFETY: `wide` is only true when `cpu_has_avx2()` reported AVX2 and FMA on this
+            // CPU, the one requirement of a `#[target_feature(enable = "avx2,fma")]` function.
             #[allow(unsafe_code)]
             return unsafe { self.row_shared_avx2::<D>(i, fm, ys, grad_i, hrow, sc) };
         }
         let _ = wide;
-        self.row_shared_body::<D>(i, fm, ys, grad_i, hrow, sc)
+        self.row_shared_body::<D, false>(i, fm, ys, grad_i, hrow, sc)
     }
 
     #[cfg(all(feature = "std", target_arch = "x86_64"))]
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,fma")]
     fn row_shared_avx2<const D: usize>(
         &self,
         i: usize,
@@ -1545,11 +1545,11 @@ impl RfsCost {
         hrow: Option<&mut [MaybeUninit<f64>]>,
         sc: &mut Scratch,
     ) -> f64 {
-        self.row_shared_body::<D>(i, fm, ys, grad_i, hrow, sc)
+        self.row_shared_body::<D, true>(i, fm, ys, grad_i, hrow, sc)
     }
 
     #[inline(always)]
-    fn row_shared_body<const D: usize>(
+    fn row_shared_body<const D: usize, const F: bool>(
         &self,
         i: usize,
         fm: &[f64],
@@ -1601,7 +1601,7 @@ impl RfsCost {
                 let yt = &yt_ff[k * jf + j0..k * jf + jf];
                 let mt = &mt_ff[k * jf + j0..k * jf + jf];
                 for ((e, &y), &m) in eb.iter_mut().zip(yt).zip(mt) {
-                    *e += (yk - y) * (mk - m);
+                    *e = madd::<F>(yk - y, mk - m, *e);
                 }
             }
             for e in eb.iter_mut() {
@@ -1644,7 +1644,7 @@ impl RfsCost {
                         let cs = c * (yi[r] - yj[r]);
                         for k in 0..d {
                             let t = cs * (yi[k] - yj[k]);
-                            out[k] = MaybeUninit::new(c * inv_r[k] - t);
+                            out[k] = MaybeUninit::new(madd::<F>(c, inv_r[k], -t));
                             acc[k] += t;
                         }
                     }
@@ -1672,7 +1672,7 @@ impl RfsCost {
                 let yt = &yt_g[k * jg..k * jg + jg];
                 let mt = &mt_g[k * jg..k * jg + jg];
                 for ((e, &y), &m) in eb.iter_mut().zip(yt).zip(mt) {
-                    *e += (yk - y) * (mk - m);
+                    *e = madd::<F>(yk - y, mk - m, *e);
                 }
             }
             // the quadratic (log) term needs no exponential: Σ_j w_j ln N_j before the exp

@@ -23,6 +23,7 @@ use faer::{Mat, Side};
 
 use crate::distance::{CostWork, Derivatives, RfsCost, SelfInner, self_inner};
 use crate::error::{Error, Result, check_finite, check_len, invalid, shape_err};
+use crate::math::madd;
 use crate::mixture::GaussianMixture;
 
 /// Options of [`solve`]; defaults follow Tassa et al.
@@ -389,10 +390,17 @@ impl BlockWork {
 /// column (s, k) is Σ_l M₁[l, k] X[:, (s, l)]. Eight rows at a time, every input column of the
 /// strip loaded once into registers and all r2 outputs formed from them.
 #[inline(always)]
-fn right_kron(m1: &[f64], r1: usize, r2: usize, x: &[f64], rows: usize, out: &mut [f64]) {
+fn right_kron<const F: bool>(
+    m1: &[f64],
+    r1: usize,
+    r2: usize,
+    x: &[f64],
+    rows: usize,
+    out: &mut [f64],
+) {
     match (r1, r2) {
-        (6, 6) => right_kron_c::<6, 6>(m1, x, rows, out),
-        (6, 3) => right_kron_c::<6, 3>(m1, x, rows, out),
+        (6, 6) => right_kron_c::<6, 6, F>(m1, x, rows, out),
+        (6, 3) => right_kron_c::<6, 3, F>(m1, x, rows, out),
         _ => {
             let strips = x.len() / (rows * r1);
             for s in 0..strips {
@@ -413,7 +421,7 @@ fn right_kron(m1: &[f64], r1: usize, r2: usize, x: &[f64], rows: usize, out: &mu
 }
 
 #[inline(always)]
-fn right_kron_c<const R1: usize, const R2: usize>(
+fn right_kron_c<const R1: usize, const R2: usize, const F: bool>(
     m1: &[f64],
     x: &[f64],
     rows: usize,
@@ -441,7 +449,7 @@ fn right_kron_c<const R1: usize, const R2: usize>(
                 for l in 0..R1 {
                     let c = m[l][k];
                     for t in 0..RB {
-                        acc[t] += c * xin[l][t];
+                        acc[t] = madd::<F>(c, xin[l][t], acc[t]);
                     }
                 }
                 os[k * rows + i0..k * rows + i0 + RB].copy_from_slice(&acc);
@@ -452,7 +460,7 @@ fn right_kron_c<const R1: usize, const R2: usize>(
             for k in 0..R2 {
                 let mut acc = 0.0;
                 for l in 0..R1 {
-                    acc += m[l][k] * xs[l * rows + i];
+                    acc = madd::<F>(m[l][k], xs[l * rows + i], acc);
                 }
                 os[k * rows + i] = acc;
             }
@@ -464,7 +472,11 @@ fn right_kron_c<const R1: usize, const R2: usize>(
 /// M₁ (r1 × r2): out has N·r2 rows. Every r1-row slice x of every column gives the r2-row slice
 /// `M₁ᵀ x = Σ_l x_l M₁[l, :]`: broadcasts times rows of M₁, in registers.
 #[inline(always)]
-fn left_kron_t<const R1: usize, const R2: usize>(m1: &[f64], x: &[f64], out: &mut [f64]) {
+fn left_kron_t<const R1: usize, const R2: usize, const F: bool>(
+    m1: &[f64],
+    x: &[f64],
+    out: &mut [f64],
+) {
     let mut m = [[0.0_f64; R2]; R1];
     for (l, row) in m.iter_mut().enumerate() {
         row.copy_from_slice(&m1[l * R2..(l + 1) * R2]);
@@ -474,7 +486,7 @@ fn left_kron_t<const R1: usize, const R2: usize>(m1: &[f64], x: &[f64], out: &mu
         for l in 0..R1 {
             let xl = xs[l];
             for k in 0..R2 {
-                acc[k] += xl * m[l][k];
+                acc[k] = madd::<F>(xl, m[l][k], acc[k]);
             }
         }
         os.copy_from_slice(&acc);
@@ -483,10 +495,10 @@ fn left_kron_t<const R1: usize, const R2: usize>(m1: &[f64], x: &[f64], out: &mu
 
 /// [`left_kron_t`] for any sizes (the const-size kernel for the CW case, nx = 6 and nu = 3).
 #[inline(always)]
-fn left_kron_t_dyn(m1: &[f64], r1: usize, r2: usize, x: &[f64], out: &mut [f64]) {
+fn left_kron_t_dyn<const F: bool>(m1: &[f64], r1: usize, r2: usize, x: &[f64], out: &mut [f64]) {
     match (r1, r2) {
-        (6, 6) => left_kron_t::<6, 6>(m1, x, out),
-        (6, 3) => left_kron_t::<6, 3>(m1, x, out),
+        (6, 6) => left_kron_t::<6, 6, F>(m1, x, out),
+        (6, 3) => left_kron_t::<6, 3, F>(m1, x, out),
         _ => {
             for (xs, os) in x.chunks_exact(r1).zip(out.chunks_exact_mut(r2)) {
                 for (k, o) in os.iter_mut().enumerate() {
@@ -523,33 +535,34 @@ fn mirror_lower(v: &mut [f64], n: usize) {
 fn block_products(p: &RfsControlProblem, v: &[f64], w: &mut BlockWork) {
     #[cfg(all(feature = "std", target_arch = "x86_64"))]
     if crate::math::cpu_has_avx2() {
-        // SAFETY: the CPU reported AVX2, the one requirement of a
-        // `#[target_feature(enable = "avx2")]` function.
+        // SAFETY: the CPU reported AVX2 and FMA, the one requirement of a
+        // `#[target_feature(enable = "avx2,fma")]` function.
         #[allow(unsafe_code)]
         unsafe {
             block_products_avx2(p, v, w)
         };
         return;
     }
-    block_products_body(p, v, w);
+    block_products_body::<false>(p, v, w);
 }
 
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
-#[target_feature(enable = "avx2")]
+#[target_feature(enable = "avx2,fma")]
 fn block_products_avx2(p: &RfsControlProblem, v: &[f64], w: &mut BlockWork) {
-    block_products_body(p, v, w);
+    block_products_body::<true>(p, v, w);
 }
 
+/// `F`: fused multiply-adds (the AVX2 build; see [`crate::math::madd`]).
 #[inline(always)]
-fn block_products_body(p: &RfsControlProblem, v: &[f64], w: &mut BlockWork) {
+fn block_products_body<const F: bool>(p: &RfsControlProblem, v: &[f64], w: &mut BlockWork) {
     let (nx, nu, na) = (p.nx, p.nu, p.n_agents);
     let n = na * nx;
     // V A, V B (right products); Aᵀ (V A), Bᵀ (V A), Bᵀ (V B) (left products)
-    right_kron(&p.a, nx, nx, v, n, &mut w.va);
-    right_kron(&p.b, nx, nu, v, n, &mut w.vb);
-    left_kron_t_dyn(&p.a, nx, nx, &w.va, &mut w.ava);
-    left_kron_t_dyn(&p.b, nx, nu, &w.va, &mut w.bva);
-    left_kron_t_dyn(&p.b, nx, nu, &w.vb, &mut w.bvb);
+    right_kron::<F>(&p.a, nx, nx, v, n, &mut w.va);
+    right_kron::<F>(&p.b, nx, nu, v, n, &mut w.vb);
+    left_kron_t_dyn::<F>(&p.a, nx, nx, &w.va, &mut w.ava);
+    left_kron_t_dyn::<F>(&p.b, nx, nu, &w.va, &mut w.bva);
+    left_kron_t_dyn::<F>(&p.b, nx, nu, &w.vb, &mut w.bvb);
 }
 
 /// Result of [`box_qp`]: the minimizer and which components are clamped.
