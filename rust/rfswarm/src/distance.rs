@@ -1509,9 +1509,9 @@ impl RfsCost {
     /// vectorized exponential over the row, then the accumulation. The off-diagonal Hessian block
     /// `c (S⁻¹ − s sᵀ)` is written straight from the shared `S⁻¹`.
     ///
-    /// `wide`: run the 256-bit (AVX2) build of the same code; the caller has checked the CPU
-    /// ([`cpu_has_avx2`]). The arithmetic is the same operation by operation (no FMA contraction),
-    /// only the vector width differs.
+    /// `wide`: run the 256-bit (AVX2 and FMA) build of the same code; the caller has checked the
+    /// CPU ([`cpu_has_avx2`]). The arithmetic is the same operation by operation except that the
+    /// AVX2 build fuses the multiply-adds written as [`madd`], so the builds agree to rounding.
     #[inline]
     fn row_shared<const D: usize>(
         &self,

@@ -11,7 +11,7 @@
 //! Algorithms (chosen because faer, which gives us fast blocked LU and matrix products, has no
 //! public real Schur form — see `docs/solvers.md`):
 //! * continuous Lyapunov and Sylvester: the Cayley transform `c = (a − pI)⁻¹(a + pI)` to a Stein
-//!   equation, solved by squared Smith doubling (three products per step; [`Cayley`]), with the
+//!   equation, solved by squared Smith doubling (three products per step; `Cayley`), with the
 //!   Newton iteration for the matrix sign function of the block-triangular `[[a, −q], [0, −b]]`
 //!   (Roberts 1980, norm scaling) as the fallback when the doubling declines (a very non-normal
 //!   `a`). Both need the spectra of `a` and `b` both in the open left, or both in the open right
