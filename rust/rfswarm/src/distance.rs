@@ -488,6 +488,12 @@ struct LaneData {
     /// weights, padded with zeros
     fwp: Vec<f64>,
     gwp: Vec<f64>,
+    /// f (without means) and g in blocks of four for the AVX2 Hessian row
+    /// ([`crate::quad::quad_layout`])
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    fq: Vec<f64>,
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    gq: Vec<f64>,
 }
 
 /// `n` records of `w` values transposed into the lane layout with `np` columns.
@@ -522,10 +528,15 @@ impl LaneData {
             gm_t: lane_layout(g.means(), d, jg, jgp),
             fwp: pad(f.weights(), jfp),
             gwp: pad(g.weights(), jgp),
+            #[cfg(all(feature = "std", target_arch = "x86_64"))]
+            fq: crate::quad::quad_layout(d, f.weights(), f.means(), f.covs(), jfp, false),
+            #[cfg(all(feature = "std", target_arch = "x86_64"))]
+            gq: crate::quad::quad_layout(d, g.weights(), g.means(), g.covs(), jgp, true),
         }
     }
 
-    /// The means of f (J·d values) into `out` in lane layout.
+    /// The means of f (J·d values) into `out` in lane layout, followed (in x86-64 builds) by the
+    /// same in blocks of four ([`crate::quad::means_quads`]) from `d·Jp` on.
     fn means_into(&self, fm: &[f64], d: usize, out: &mut Vec<f64>) {
         let jf = fm.len() / d.max(1);
         out.clear();
@@ -537,6 +548,12 @@ impl LaneData {
                     *o = fm[if j < jf { j } else { 0 } * d + k];
                 }
             }
+        }
+        #[cfg(all(feature = "std", target_arch = "x86_64"))]
+        {
+            let mut q = Vec::new();
+            crate::quad::means_quads(fm, d, self.jfp, &mut q);
+            out.extend_from_slice(&q);
         }
     }
 }
@@ -575,12 +592,17 @@ fn lane_lognorm<const D: usize>(ld: &[f64; PL], lnn: &mut [f64; PL]) {
 
 /// `lnv = lnn − ½q` (the log of `N(m_i; m_j, S)` from the quadratic form q) and `e = exp(lnv)`.
 #[inline(always)]
-fn lane_density(lnn: &[f64; PL], q: &[f64; PL], lnv: &mut [f64; PL], e: &mut [f64; PL]) {
+fn lane_density<const F: bool>(
+    lnn: &[f64; PL],
+    q: &[f64; PL],
+    lnv: &mut [f64; PL],
+    e: &mut [f64; PL],
+) {
     for l in 0..PL {
         lnv[l] = lnn[l] - 0.5 * q[l];
     }
     *e = *lnv;
-    exp_in_place(e);
+    exp_in_place::<F>(e);
 }
 
 /// The sums `pa + P_j` for the eight columns j0..j0+8 of a lane layout `ct` with `jp` columns:
@@ -756,7 +778,7 @@ fn pair_lanes_chol<const D: usize, const F: bool>(
             }
         }
     }
-    lane_density(lnn, &q, lnv, e);
+    lane_density::<F>(lnn, &q, lnv, e);
 }
 
 /// For the eight columns j0..j0+8 of the lane-layout means `mt` (`jp` columns), with their
@@ -795,7 +817,7 @@ fn pair_lanes<const D: usize, const F: bool>(
         }
         s[r] = v;
     }
-    lane_density(lnn, &q, lnv, e);
+    lane_density::<F>(lnn, &q, lnv, e);
 }
 
 /// Row R of the lane-interleaved d×d blocks `m` (entry (r, c) of lane l at `m[r·D + c][l]`) into
@@ -940,7 +962,7 @@ pub fn self_inner(g: &GaussianMixture) -> Result<SelfInner> {
     for t in terms.iter_mut() {
         *t -= m;
     }
-    exp_in_place(&mut terms);
+    exp_in_place::<false>(&mut terms);
     let sum: f64 = terms.iter().sum();
     Ok(SelfInner {
         value: exp(m) * sum,
@@ -1610,7 +1632,7 @@ impl RfsCost {
             if j0 <= i {
                 eb[i - j0] = f64::NEG_INFINITY;
             }
-            exp_in_place(eb);
+            exp_in_place::<F>(eb);
             let cw = lam * 2.0 * wi;
             for (e, &w) in eb.iter_mut().zip(&self.fw[j0..jf]) {
                 *e *= cw * w;
@@ -1681,7 +1703,7 @@ impl RfsCost {
                 *e = ln_fg - 0.5 * *e;
             }
             value -= aw * lane_dot(eb, &self.gw);
-            exp_in_place(eb);
+            exp_in_place::<F>(eb);
             // eb_j ← nv_j = λ w_i w_j N_j, then a2_j = 2 nv_j + α w_i w_j (the weight of s_j in
             // the gradient) into the second half of the scratch
             let lw = lam * wi;
@@ -2053,7 +2075,30 @@ impl RfsCost {
         grad_i: Option<&mut [f64]>,
         hrow: Option<&mut [MaybeUninit<f64>]>,
     ) -> core::result::Result<f64, usize> {
-        self.row_lanes_body::<D, true>(ld, i, fm, fm_t, grad_i, hrow)
+        let (g, h) = match (grad_i, hrow) {
+            (Some(g), Some(h)) => (g, h),
+            (grad_i, hrow) => return self.row_lanes_body::<D, true>(ld, i, fm, fm_t, grad_i, hrow),
+        };
+        let mut mi = [0.0_f64; 6];
+        mi[..D].copy_from_slice(&fm[i * D..i * D + D]);
+        let mut pi = [0.0_f64; 36];
+        for t in 0..D * D {
+            pi[t] = ld.fc_t[t * ld.jfp + i];
+        }
+        let args = crate::quad::RowArgs {
+            i,
+            wi: self.fw[i],
+            lam: self.l2,
+            alpha: self.alpha,
+            mi,
+            pi,
+            jf: self.fw.len(),
+            fq: &ld.fq,
+            fmq: &fm_t[D * ld.jfp..],
+            jg: self.gw.len(),
+            gq: &ld.gq,
+        };
+        crate::quad::row_hessian::<D>(&args, g, h)
     }
 
     #[inline(always)]
@@ -2709,11 +2754,27 @@ mod tests {
             (false, true, 13, 3),
             (false, false, 1, 0),
         ] {
-            for d in [2, 6] {
+            // every d the lane rows serve (d ≤ 6: on an AVX2 CPU the Hessian comes from the
+            // register kernel, `crate::quad`), and the quadratic term alone (λ = 0)
+            for (d, l2) in [
+                (1, 1.0),
+                (2, 1.0),
+                (3, 1.0),
+                (4, 0.0),
+                (5, 1.0),
+                (6, 1.0),
+                (6, 0.0),
+            ] {
                 let f = random_mixture(&mut rng, jf, d, f_eq);
                 let g = random_mixture(&mut rng, jg, d, g_eq);
-                let stored = RfsCost::new(&f, &g, 0.6).unwrap();
-                let lazy = RfsCost::unfactored(&f, &g, 0.6, None).unwrap();
+                let stored = RfsCost::new(&f, &g, 0.6)
+                    .unwrap()
+                    .with_l2_weight(l2)
+                    .unwrap();
+                let lazy = RfsCost::unfactored(&f, &g, 0.6, None)
+                    .unwrap()
+                    .with_l2_weight(l2)
+                    .unwrap();
                 // (one component, or none, counts as equal covariances)
                 let (fe, ge) = (f.has_equal_covariances(), g.has_equal_covariances());
                 assert!(fe == f_eq || jf == 1);

@@ -53,6 +53,7 @@ pub mod mixture;
 pub mod onboard;
 pub mod ospa;
 pub mod phd;
+mod quad;
 mod schur;
 pub(crate) mod small;
 pub mod sparse_lqr;

@@ -105,9 +105,9 @@ pub(crate) fn cpu_has_avx2() -> bool {
 /// The RFS cost evaluates one exponential per Gaussian pair, and a libm call per pair was a third
 /// of its time.
 #[inline(always)]
-pub(crate) fn exp_in_place(xs: &mut [f64]) {
+pub(crate) fn exp_in_place<const F: bool>(xs: &mut [f64]) {
     for x in xs.iter_mut() {
-        *x = exp_branchless(*x);
+        *x = exp_branchless::<F>(*x);
     }
 }
 
@@ -117,14 +117,14 @@ pub(crate) fn exp_in_place(xs: &mut [f64]) {
 /// of libm's `ln`: `x = 2ᵉ m` with `m ∈ [√½, √2)`, `ln m = 2 atanh(s)` with
 /// `s = (m − 1)/(m + 1)`, `|s| ≤ 0.1716`, summed to s²³.
 #[inline(always)]
-pub(crate) fn ln_in_place(xs: &mut [f64]) {
+pub(crate) fn ln_in_place<const F: bool>(xs: &mut [f64]) {
     for x in xs.iter_mut() {
-        *x = ln_branchless(*x);
+        *x = ln_branchless::<F>(*x);
     }
 }
 
 #[inline(always)]
-fn ln_branchless(x: f64) -> f64 {
+fn ln_branchless<const F: bool>(x: f64) -> f64 {
     const LN2: f64 = core::f64::consts::LN_2;
     let bits = x.to_bits();
     // exponent and mantissa m ∈ [1, 2)
@@ -138,22 +138,22 @@ fn ln_branchless(x: f64) -> f64 {
     let z = s * s;
     // 2 atanh s = 2 s Σ z^k / (2k + 1), k = 0..11
     let mut p = 1.0 / 23.0;
-    p = p * z + 1.0 / 21.0;
-    p = p * z + 1.0 / 19.0;
-    p = p * z + 1.0 / 17.0;
-    p = p * z + 1.0 / 15.0;
-    p = p * z + 1.0 / 13.0;
-    p = p * z + 1.0 / 11.0;
-    p = p * z + 1.0 / 9.0;
-    p = p * z + 1.0 / 7.0;
-    p = p * z + 1.0 / 5.0;
-    p = p * z + 1.0 / 3.0;
-    p = p * z + 1.0;
+    p = madd::<F>(p, z, 1.0 / 21.0);
+    p = madd::<F>(p, z, 1.0 / 19.0);
+    p = madd::<F>(p, z, 1.0 / 17.0);
+    p = madd::<F>(p, z, 1.0 / 15.0);
+    p = madd::<F>(p, z, 1.0 / 13.0);
+    p = madd::<F>(p, z, 1.0 / 11.0);
+    p = madd::<F>(p, z, 1.0 / 9.0);
+    p = madd::<F>(p, z, 1.0 / 7.0);
+    p = madd::<F>(p, z, 1.0 / 5.0);
+    p = madd::<F>(p, z, 1.0 / 3.0);
+    p = madd::<F>(p, z, 1.0);
     e * LN2 + 2.0 * s * p
 }
 
 #[inline(always)]
-fn exp_branchless(x: f64) -> f64 {
+fn exp_branchless<const F: bool>(x: f64) -> f64 {
     const LOG2E: f64 = core::f64::consts::LOG2_E;
     // ln 2 split so that n·LN2_HI is exact for |n| < 2²⁰ (fdlibm's constants)
     const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
@@ -168,19 +168,19 @@ fn exp_branchless(x: f64) -> f64 {
     let r = (xc - nf * LN2_HI) - nf * LN2_LO;
     // e^r = Σ_{k ≤ 13} r^k / k!  (Horner)
     let mut p = 1.0 / 6_227_020_800.0;
-    p = p * r + 1.0 / 479_001_600.0;
-    p = p * r + 1.0 / 39_916_800.0;
-    p = p * r + 1.0 / 3_628_800.0;
-    p = p * r + 1.0 / 362_880.0;
-    p = p * r + 1.0 / 40_320.0;
-    p = p * r + 1.0 / 5_040.0;
-    p = p * r + 1.0 / 720.0;
-    p = p * r + 1.0 / 120.0;
-    p = p * r + 1.0 / 24.0;
-    p = p * r + 1.0 / 6.0;
-    p = p * r + 0.5;
-    p = p * r + 1.0;
-    p = p * r + 1.0;
+    p = madd::<F>(p, r, 1.0 / 479_001_600.0);
+    p = madd::<F>(p, r, 1.0 / 39_916_800.0);
+    p = madd::<F>(p, r, 1.0 / 3_628_800.0);
+    p = madd::<F>(p, r, 1.0 / 362_880.0);
+    p = madd::<F>(p, r, 1.0 / 40_320.0);
+    p = madd::<F>(p, r, 1.0 / 5_040.0);
+    p = madd::<F>(p, r, 1.0 / 720.0);
+    p = madd::<F>(p, r, 1.0 / 120.0);
+    p = madd::<F>(p, r, 1.0 / 24.0);
+    p = madd::<F>(p, r, 1.0 / 6.0);
+    p = madd::<F>(p, r, 0.5);
+    p = madd::<F>(p, r, 1.0);
+    p = madd::<F>(p, r, 1.0);
     // n = round(x / ln 2) ∈ [−1021, 1024]; 2^(n−1) is a normal number over that whole range
     let n = (t.to_bits() as i64).wrapping_sub(SHIFTER.to_bits() as i64);
     let scale = f64::from_bits(((n + 1022) as u64) << 52);
@@ -192,10 +192,22 @@ fn exp_branchless(x: f64) -> f64 {
 
 #[cfg(all(test, feature = "std"))]
 mod tests {
-    use super::exp_in_place;
+    use super::{exp_in_place, ln_in_place};
 
+    // both builds: products and sums (portable) and fused multiply-adds (AVX2 kernels)
     #[test]
     fn vector_ln_matches_libm() {
+        ln_matches_libm::<false>();
+        ln_matches_libm::<true>();
+    }
+
+    #[test]
+    fn vector_exp_matches_libm() {
+        exp_matches_libm::<false>();
+        exp_matches_libm::<true>();
+    }
+
+    fn ln_matches_libm<const F: bool>() {
         // a geometric sweep over [1e-150, 1e150] plus values around 1 and the fold at √2
         let mut xs: Vec<f64> = (0..200_001)
             .map(|k| 10f64.powf(-150.0 + 300.0 * k as f64 / 200_000.0))
@@ -212,20 +224,19 @@ mod tests {
             0.5,
         ]);
         let mut got = xs.clone();
-        super::ln_in_place(&mut got);
+        ln_in_place::<F>(&mut got);
         for (x, g) in xs.iter().zip(&got) {
             let w = x.ln();
             let err = (g - w).abs();
             // absolute near ln x = 0, else relative (a few ulp of the larger of |ln x| and 1)
             assert!(
                 err <= 4.5e-16 * w.abs().max(1.0),
-                "ln({x}) = {g}, libm {w}, err {err:e}"
+                "F = {F}: ln({x}) = {g}, libm {w}, err {err:e}"
             );
         }
     }
 
-    #[test]
-    fn vector_exp_matches_libm() {
+    fn exp_matches_libm<const F: bool>() {
         // a dense sweep of the whole finite range plus the edges
         let mut xs: Vec<f64> = (0..200_001)
             .map(|k| -708.0 + 1417.7 * k as f64 / 200_000.0)
@@ -240,10 +251,13 @@ mod tests {
         ]);
         let want: Vec<f64> = xs.iter().map(|x| x.exp()).collect();
         let mut got = xs.clone();
-        exp_in_place(&mut got);
+        exp_in_place::<F>(&mut got);
         for ((x, g), w) in xs.iter().zip(&got).zip(&want) {
             let rel = ((g - w) / w).abs();
-            assert!(rel <= 4.5e-16, "exp({x}) = {g}, libm {w}, rel {rel:e}");
+            assert!(
+                rel <= 4.5e-16,
+                "F = {F}: exp({x}) = {g}, libm {w}, rel {rel:e}"
+            );
         }
         let mut edge = [
             -708.5,
@@ -254,7 +268,7 @@ mod tests {
             f64::INFINITY,
             f64::NAN,
         ];
-        exp_in_place(&mut edge);
+        exp_in_place::<F>(&mut edge);
         assert_eq!(
             &edge[..6],
             &[0.0, 0.0, f64::INFINITY, f64::INFINITY, 0.0, f64::INFINITY]

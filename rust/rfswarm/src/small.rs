@@ -169,7 +169,7 @@ pub(crate) fn spd_cholesky_lanes<const D: usize, const F: bool>(
     }
     // (a vectorized logarithm: eight libm calls had been a twentieth of the RFS cost)
     *logdet = prod;
-    crate::math::ln_in_place(logdet);
+    crate::math::ln_in_place::<F>(logdet);
     for l in 0..SPD_LANES {
         logdet[l] *= 2.0;
     }

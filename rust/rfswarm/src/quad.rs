@@ -1,0 +1,608 @@
+//! The general-covariance RFS cost row with the Hessian, four pairs per AVX2 register.
+//!
+//! [`row_hessian`] computes the same sums as the lane row of `distance` (`RfsCost::row_lanes`)
+//! for one row i of an unfactored cost with d = D ≤ 6, but holds every per-pair quantity of four
+//! pairs — the covariance sum, its Cholesky factor, inverse and normalizer, `s = S⁻¹(m_i − m_j)`,
+//! the exponential and the Hessian block — in `__m256d` values, so that the compiler keeps them in
+//! registers. The eight-lane kernel keeps them in stack arrays, and its AVX2 build executed about
+//! 3 750 instructions (26 KB of code) per eight f–f pairs, half of them loads and stores of
+//! those arrays: it ran from the legacy decoders, bound by instruction fetch, not by arithmetic.
+//!
+//! Lanes are folded in a fixed order, so the result does not depend on the thread count; it
+//! agrees with the portable build to rounding (fused multiply-adds, a different fold).
+#![cfg(all(feature = "std", target_arch = "x86_64"))]
+#![allow(unsafe_code)]
+
+use core::arch::x86_64::{
+    __m256d, _CMP_GT_OQ, _CMP_LT_OQ, _mm_storeu_pd, _mm256_add_pd, _mm256_and_pd,
+    _mm256_castpd256_pd128, _mm256_cmp_pd, _mm256_div_pd, _mm256_extractf128_pd, _mm256_fmadd_pd,
+    _mm256_fnmadd_pd, _mm256_loadu_pd, _mm256_movemask_pd, _mm256_mul_pd, _mm256_permute2f128_pd,
+    _mm256_set1_pd, _mm256_sqrt_pd, _mm256_storeu_pd, _mm256_sub_pd, _mm256_unpackhi_pd,
+    _mm256_unpacklo_pd,
+};
+use core::mem::MaybeUninit;
+
+use crate::math::{LN_2PI, exp_in_place, ln_in_place};
+use crate::small::spd_inverse;
+
+/// Registers per value, and pairs per group: the kernel works on eight pairs at once, as two
+/// interleaved four-lane registers, so that the two halves' chains of dependent square roots,
+/// divisions and polynomial steps overlap (with one register per value the row was bound by
+/// their latency).
+const H: usize = 1;
+const Q: usize = 4 * H;
+
+/// A value of each of the group's Q pairs.
+type V = [__m256d; H];
+
+/// Index of entry (r, c), c ≤ r, of a packed lower triangle (also used for symmetric matrices).
+#[inline(always)]
+const fn lt(r: usize, c: usize) -> usize {
+    r * (r + 1) / 2 + c
+}
+
+/// Packed index of entry (r, c) of a symmetric matrix, either triangle.
+#[inline(always)]
+const fn sym(r: usize, c: usize) -> usize {
+    if c <= r { lt(r, c) } else { lt(c, r) }
+}
+
+macro_rules! lanewise {
+    ($(#[$doc:meta])* $name:ident($($a:ident),*) => $op:ident) => {
+        $(#[$doc])*
+        #[inline(always)]
+        unsafe fn $name($($a: V),*) -> V {
+            // SAFETY: the caller runs with AVX2 and FMA (see the module doc).
+            unsafe { core::array::from_fn(|h| $op($($a[h]),*)) }
+        }
+    };
+}
+lanewise!(vadd(a, b) => _mm256_add_pd);
+lanewise!(vsub(a, b) => _mm256_sub_pd);
+lanewise!(vmul(a, b) => _mm256_mul_pd);
+lanewise!(vdiv(a, b) => _mm256_div_pd);
+lanewise!(vsqrt(a) => _mm256_sqrt_pd);
+lanewise!(
+    /// a·b + c, one rounding
+    vfmadd(a, b, c) => _mm256_fmadd_pd
+);
+lanewise!(
+    /// c − a·b, one rounding
+    vfnmadd(a, b, c) => _mm256_fnmadd_pd
+);
+
+#[inline(always)]
+unsafe fn splat(x: f64) -> V {
+    // SAFETY: the caller runs with AVX2 and FMA (see the module doc).
+    unsafe { [_mm256_set1_pd(x); H] }
+}
+
+/// Q values from `x[0..Q]`.
+#[inline(always)]
+unsafe fn load(x: &[f64]) -> V {
+    let x = &x[..Q];
+    // SAFETY: AVX2 (the caller's requirement); each load reads four of the Q values of `x`,
+    // unaligned.
+    unsafe { core::array::from_fn(|h| _mm256_loadu_pd(x.as_ptr().add(4 * h))) }
+}
+
+#[inline(always)]
+unsafe fn to_array(v: V) -> [f64; Q] {
+    let mut a = [0.0_f64; Q];
+    for h in 0..H {
+        // SAFETY: AVX2 (the caller's requirement); each store writes four of the Q values of
+        // `a`, unaligned.
+        unsafe { _mm256_storeu_pd(a.as_mut_ptr().add(4 * h), v[h]) };
+    }
+    a
+}
+
+/// The Q lanes summed in a fixed order.
+#[inline(always)]
+unsafe fn fold(v: V) -> f64 {
+    // SAFETY: the caller's requirement.
+    let mut a = unsafe { to_array(v) };
+    // a pairwise tree: lane k with lane k + w, w = Q/2, Q/4, ..., 1
+    let mut w = Q;
+    while w > 1 {
+        w /= 2;
+        for k in 0..w {
+            a[k] += a[k + w];
+        }
+    }
+    a[0]
+}
+
+/// Entries of the packed lower triangle of a d×d matrix.
+#[inline(always)]
+pub(crate) const fn tri_len(d: usize) -> usize {
+    d * (d + 1) / 2
+}
+
+/// Values per block of four components in [`quad_layout`]: the packed covariances, then the
+/// means when given, then the weights, four lanes each.
+#[inline(always)]
+pub(crate) const fn block_len(d: usize, with_means: bool) -> usize {
+    (tri_len(d) + if with_means { d } else { 0 } + 1) * Q
+}
+
+/// A mixture's components in blocks of four ("quads"), for [`row_hessian`]: block q holds
+/// components 4q..4q + 4, value t of lane l at `t·4 + l`, t running over the covariance's packed
+/// lower triangle (`lt`), then the mean (when `with_means`), then the weight. Components are padded
+/// to `jp` (a multiple of four) by repeats of component 0 with weight zero, as in the lane layout.
+/// One bounds check per block instead of one per load, and no index arithmetic: constant offsets.
+pub(crate) fn quad_layout(
+    d: usize,
+    weights: &[f64],
+    means: &[f64],
+    covs: &[f64],
+    jp: usize,
+    with_means: bool,
+) -> alloc::vec::Vec<f64> {
+    let j = weights.len();
+    let bl = block_len(d, with_means);
+    let mut out = alloc::vec![0.0; jp / Q * bl];
+    if j == 0 {
+        return out;
+    }
+    for jj in 0..jp {
+        let (q, l) = (jj / Q, jj % Q);
+        let src = if jj < j { jj } else { 0 };
+        let blk = &mut out[q * bl..(q + 1) * bl];
+        for r in 0..d {
+            for c in 0..=r {
+                blk[lt(r, c) * Q + l] = covs[src * d * d + r * d + c];
+            }
+        }
+        let mut t = tri_len(d);
+        if with_means {
+            for k in 0..d {
+                blk[(t + k) * Q + l] = means[src * d + k];
+            }
+            t += d;
+        }
+        blk[t * Q + l] = if jj < j { weights[jj] } else { 0.0 };
+    }
+    out
+}
+
+/// The means `fm` (J·d values) of f in blocks of four (value k of lane l of block q at
+/// `q·4d + 4k + l`), padded to `jp` by component 0, into `out`.
+pub(crate) fn means_quads(fm: &[f64], d: usize, jp: usize, out: &mut alloc::vec::Vec<f64>) {
+    let j = fm.len() / d.max(1);
+    out.clear();
+    out.resize(jp * d, 0.0);
+    if j == 0 {
+        return;
+    }
+    for jj in 0..jp {
+        let (q, l) = (jj / Q, jj % Q);
+        let src = if jj < j { jj } else { 0 };
+        for k in 0..d {
+            out[q * Q * d + k * Q + l] = fm[src * d + k];
+        }
+    }
+}
+
+/// One row's data: component i of f against the lane layouts (entry t of component j at
+/// `t·Jp + j`, J padded to a multiple of eight) of f and g.
+pub(crate) struct RowArgs<'a> {
+    pub i: usize,
+    pub wi: f64,
+    /// the L2 weight λ
+    pub lam: f64,
+    pub alpha: f64,
+    pub mi: [f64; 6],
+    /// P_i, row-major
+    pub pi: [f64; 36],
+    pub jf: usize,
+    /// f in [`quad_layout`] without means, and its means ([`means_quads`])
+    pub fq: &'a [f64],
+    pub fmq: &'a [f64],
+    pub jg: usize,
+    /// g in [`quad_layout`] with means
+    pub gq: &'a [f64],
+}
+
+/// The factored sums `P_i + C_j` of four columns j0..j0 + 4: `S⁻¹` packed (see [`sym`]) and
+/// `ln det S`.
+struct Factored {
+    inv: [V; 21],
+    logdet: V,
+}
+
+/// [`Factored`] for the four columns j0.. of the lane layout `ct` (`jp` columns), `pab` the row's
+/// covariance broadcast (packed lower triangle). `None` when a lane is not (numerically) positive
+/// definite or the product of its pivots' square roots leaves [1e-150, 1e150]: the caller then
+/// factors the four one at a time ([`factor_one_at_a_time`]).
+#[inline(always)]
+unsafe fn factor<const D: usize>(pab: &[V; 21], blk: &[f64]) -> Option<Factored> {
+    // SAFETY: see the function's requirement (AVX2 and FMA on this CPU).
+    unsafe {
+        let zero = splat(0.0);
+        let one = splat(1.0);
+        let mut l = [zero; 21];
+        for r in 0..D {
+            for c in 0..D {
+                if c <= r {
+                    let t = lt(r, c);
+                    l[t] = vadd(pab[t], load(&blk[t * Q..]));
+                }
+            }
+        }
+        // Cholesky, column by column (constant trip counts with conditions, so that everything
+        // unrolls and the triangle stays in registers)
+        let mut rd = [zero; 6];
+        let mut prod = one;
+        for j in 0..D {
+            let mut d = l[lt(j, j)];
+            for k in 0..D {
+                if k < j {
+                    d = vfnmadd(l[lt(j, k)], l[lt(j, k)], d);
+                }
+            }
+            let sq = vsqrt(d);
+            prod = vmul(prod, sq);
+            rd[j] = vdiv(one, sq);
+            l[lt(j, j)] = sq;
+            for r in 0..D {
+                if r > j {
+                    let mut v = l[lt(r, j)];
+                    for k in 0..D {
+                        if k < j {
+                            v = vfnmadd(l[lt(r, k)], l[lt(j, k)], v);
+                        }
+                    }
+                    l[lt(r, j)] = vmul(v, rd[j]);
+                }
+            }
+        }
+        // one range test per lane on the pivots' product: a negative or NaN pivot makes it NaN, a
+        // zero one 0, an infinite one ∞ or NaN; each fails
+        for h in 0..H {
+            let ok = _mm256_and_pd(
+                _mm256_cmp_pd::<_CMP_GT_OQ>(prod[h], _mm256_set1_pd(1e-150)),
+                _mm256_cmp_pd::<_CMP_LT_OQ>(prod[h], _mm256_set1_pd(1e150)),
+            );
+            if _mm256_movemask_pd(ok) != 0b1111 {
+                return None;
+            }
+        }
+        // W = L⁻¹, column by column
+        let mut w = [zero; 21];
+        for c in 0..D {
+            w[lt(c, c)] = rd[c];
+            for r in 0..D {
+                if r > c {
+                    let mut v = zero;
+                    for k in 0..D {
+                        if k >= c && k < r {
+                            v = vfnmadd(l[lt(r, k)], w[lt(k, c)], v);
+                        }
+                    }
+                    w[lt(r, c)] = vmul(v, rd[r]);
+                }
+            }
+        }
+        // S⁻¹ = Wᵀ W: entry (r, c), r ≤ c, is Σ_{k ≥ c} w_kr w_kc
+        let mut inv = [zero; 21];
+        for r in 0..D {
+            for c in 0..D {
+                if c >= r {
+                    let mut v = zero;
+                    for k in 0..D {
+                        if k >= c {
+                            v = vfmadd(w[lt(k, r)], w[lt(k, c)], v);
+                        }
+                    }
+                    inv[lt(c, r)] = v;
+                }
+            }
+        }
+        let mut ld = to_array(prod);
+        ln_in_place::<true>(&mut ld);
+        let logdet = vmul(splat(2.0), load(&ld));
+        Some(Factored { inv, logdet })
+    }
+}
+
+/// [`factor`] one sum at a time (`spd_inverse`), for a group the lanes refused: `Err(j)` for a
+/// sum that is not positive definite in a column j < `valid`; a failing padding column gets a
+/// zero inverse and the log-determinant that makes its normalizer 1 (its weight is zero).
+#[cold]
+#[inline(never)]
+fn factor_one_at_a_time<const D: usize>(
+    pi: &[f64; 36],
+    blk: &[f64],
+    j0: usize,
+    valid: usize,
+) -> Result<([[f64; Q]; 21], [f64; Q]), usize> {
+    let mut inv = [[0.0_f64; Q]; 21];
+    let mut logdet = [0.0_f64; Q];
+    let mut work = [0.0_f64; 36];
+    for l in 0..Q {
+        let j = j0 + l;
+        let mut m = [0.0_f64; 36];
+        for r in 0..D {
+            for c in 0..=r {
+                let v = pi[r * D + c] + blk[lt(r, c) * Q + l];
+                m[r * D + c] = v;
+                m[c * D + r] = v;
+            }
+        }
+        match spd_inverse::<D>(&mut m[..D * D], D, &mut work) {
+            Some(v) => {
+                logdet[l] = v;
+                for r in 0..D {
+                    for c in 0..=r {
+                        inv[lt(r, c)][l] = m[r * D + c];
+                    }
+                }
+            }
+            None if j < valid => return Err(j),
+            None => logdet[l] = -(D as f64) * LN_2PI,
+        }
+    }
+    Ok((inv, logdet))
+}
+
+/// [`factor`], falling back to [`factor_one_at_a_time`].
+#[inline(always)]
+unsafe fn factor_or_fallback<const D: usize>(
+    pab: &[V; 21],
+    pi: &[f64; 36],
+    blk: &[f64],
+    j0: usize,
+    valid: usize,
+) -> Result<Factored, usize> {
+    // SAFETY: see the function's requirement (AVX2 and FMA on this CPU).
+    unsafe {
+        if let Some(f) = factor::<D>(pab, blk) {
+            return Ok(f);
+        }
+        let (inv, logdet) = factor_one_at_a_time::<D>(pi, blk, j0, valid)?;
+        let mut out = Factored {
+            inv: [splat(0.0); 21],
+            logdet: load(&logdet),
+        };
+        for (o, v) in out.inv.iter_mut().zip(&inv) {
+            *o = load(v);
+        }
+        Ok(out)
+    }
+}
+
+/// For the four columns j0.. with factored sums `fa`: `s = S⁻¹(m_i − m_j)`, `lnv` the log of
+/// `N(m_i; m_j, S)` and `e = exp(lnv)`.
+#[inline(always)]
+unsafe fn pair<const D: usize>(mib: &[V; 6], means: &[f64], fa: &Factored) -> ([V; 6], V, V) {
+    // SAFETY: see the function's requirement (AVX2 and FMA on this CPU).
+    unsafe {
+        let zero = splat(0.0);
+        let mut diff = [zero; 6];
+        for k in 0..D {
+            diff[k] = vsub(mib[k], load(&means[k * Q..]));
+        }
+        let mut s = [zero; 6];
+        let mut q = zero;
+        for r in 0..D {
+            let mut v = zero;
+            for c in 0..D {
+                v = vfmadd(fa.inv[sym(r, c)], diff[c], v);
+            }
+            q = vfmadd(v, diff[r], q);
+            s[r] = v;
+        }
+        // lnv = −½(d ln 2π + ln det S) − ½ q
+        let lnk = splat(-0.5 * D as f64 * LN_2PI);
+        let half = splat(0.5);
+        let lnv = vfnmadd(half, vadd(fa.logdet, q), lnk);
+        let mut e = to_array(lnv);
+        exp_in_place::<true>(&mut e);
+        (s, lnv, load(&e))
+    }
+}
+
+/// Row R of the group's blocks (entry (r, c) of lane l at `m[sym(r, c)]`, lane l) into `out`:
+/// lane l's row at `out[(l − l0)·stride..][..D]` for the lanes l0..lanes (nothing for R ≥ D). A
+/// transpose: for d = 6 and a whole group by register shuffles, else value by value.
+#[inline(always)]
+unsafe fn store_rows<const D: usize, const R: usize>(
+    m: &[V; 21],
+    out: &mut [MaybeUninit<f64>],
+    (l0, lanes): (usize, usize),
+    stride: usize,
+) {
+    if R >= D || l0 >= lanes {
+        return;
+    }
+    let out = &mut out[..(lanes - l0 - 1) * stride + D];
+    // SAFETY: AVX2 (the caller's requirement).
+    unsafe {
+        if D == 6 && l0 == 0 && lanes == Q {
+            let dst = out.as_mut_ptr().cast::<f64>();
+            for h in 0..H {
+                let a = |c: usize| m[sym(R, c)][h];
+                let (a0, a1, a2, a3, a4, a5) = (a(0), a(1), a(2), a(3), a(4), a(5));
+                let t0 = _mm256_unpacklo_pd(a0, a1);
+                let t1 = _mm256_unpackhi_pd(a0, a1);
+                let t2 = _mm256_unpacklo_pd(a2, a3);
+                let t3 = _mm256_unpackhi_pd(a2, a3);
+                let t4 = _mm256_unpacklo_pd(a4, a5);
+                let t5 = _mm256_unpackhi_pd(a4, a5);
+                // SAFETY: lane l's stores write values l·stride..l·stride + 6 (l < Q) of `out`,
+                // which holds (Q − 1)·stride + 6 (`MaybeUninit<f64>` has the layout of f64),
+                // unaligned.
+                let row = |l: usize| dst.add((4 * h + l) * stride);
+                _mm256_storeu_pd(row(0), _mm256_permute2f128_pd::<0x20>(t0, t2));
+                _mm256_storeu_pd(row(1), _mm256_permute2f128_pd::<0x20>(t1, t3));
+                _mm256_storeu_pd(row(2), _mm256_permute2f128_pd::<0x31>(t0, t2));
+                _mm256_storeu_pd(row(3), _mm256_permute2f128_pd::<0x31>(t1, t3));
+                _mm_storeu_pd(row(0).add(4), _mm256_castpd256_pd128(t4));
+                _mm_storeu_pd(row(1).add(4), _mm256_castpd256_pd128(t5));
+                _mm_storeu_pd(row(2).add(4), _mm256_extractf128_pd::<1>(t4));
+                _mm_storeu_pd(row(3).add(4), _mm256_extractf128_pd::<1>(t5));
+            }
+            return;
+        }
+        for c in 0..D {
+            let v = to_array(m[sym(R, c)]);
+            for l in l0..lanes {
+                out[(l - l0) * stride + c] = MaybeUninit::new(v[l]);
+            }
+        }
+    }
+}
+
+/// Rows 0..D of the group's blocks `m` ([`store_rows`]) into `h` (rows of `n` values) from
+/// column `col`: lane l's block at `h[r·n + col + (l − l0)·stride..]`.
+#[inline(always)]
+unsafe fn store_blocks<const D: usize>(
+    m: &[V; 21],
+    h: &mut [MaybeUninit<f64>],
+    n: usize,
+    col: usize,
+    lanes: (usize, usize),
+    stride: usize,
+) {
+    let len = h.len();
+    // SAFETY: the caller's requirement.
+    unsafe {
+        store_rows::<D, 0>(m, &mut h[col..], lanes, stride);
+        store_rows::<D, 1>(m, &mut h[(n + col).min(len)..], lanes, stride);
+        store_rows::<D, 2>(m, &mut h[(2 * n + col).min(len)..], lanes, stride);
+        store_rows::<D, 3>(m, &mut h[(3 * n + col).min(len)..], lanes, stride);
+        store_rows::<D, 4>(m, &mut h[(4 * n + col).min(len)..], lanes, stride);
+        store_rows::<D, 5>(m, &mut h[(5 * n + col).min(len)..], lanes, stride);
+    }
+}
+
+/// Row i of the cost (value returned), its gradient `grad_i` (D values) and its strip of the
+/// Hessian `h` (D rows of J_f·D), for d = D ≤ 6: the same sums as the lane row, see the module
+/// doc. `Err(j)` for a covariance sum that is not positive definite (column j of f, then of g).
+#[target_feature(enable = "avx2,fma")]
+pub(crate) fn row_hessian<const D: usize>(
+    a: &RowArgs<'_>,
+    grad_i: &mut [f64],
+    h: &mut [MaybeUninit<f64>],
+) -> Result<f64, usize> {
+    // SAFETY: this function's target features are what every helper requires.
+    unsafe {
+        let n = a.jf * D;
+        let tri = tri_len(D);
+        let zero = splat(0.0);
+        let mut pab = [zero; 21];
+        for r in 0..D {
+            for c in 0..D {
+                if c <= r {
+                    pab[lt(r, c)] = splat(a.pi[r * D + c]);
+                }
+            }
+        }
+        let mut mib = [zero; 6];
+        for k in 0..D {
+            mib[k] = splat(a.mi[k]);
+        }
+        let mut val = zero;
+        let mut gacc = [zero; 6];
+        let mut diag = [zero; 21];
+        // ---- f–f pairs (absent when λ = 0) ----
+        if a.lam == 0.0 {
+            h[..D * n].fill(MaybeUninit::new(0.0));
+        } else {
+            let cw = a.lam * 2.0 * a.wi;
+            let (fb, mb) = (block_len(D, false), Q * D);
+            let mut j0 = 0;
+            while j0 < a.jf {
+                let q = j0 / Q;
+                let blk = &a.fq[q * fb..(q + 1) * fb];
+                let fa = factor_or_fallback::<D>(&pab, &a.pi, blk, j0, a.jf)?;
+                let (s, _, e) = pair::<D>(&mib, &a.fmq[q * mb..(q + 1) * mb], &fa);
+                let w = load(&blk[tri * Q..]);
+                let base = vmul(vmul(splat(cw), w), e);
+                // value: each pair once (j > i) and the row's own term λ w_i² N(0; 0, 2P_i) (half
+                // of `base` at j = i); derivatives from every j ≠ i
+                let (mv, mc) = if j0 > a.i {
+                    (splat(1.0), splat(1.0))
+                } else if j0 + Q <= a.i {
+                    (zero, splat(1.0))
+                } else {
+                    let mut mv = [0.0_f64; Q];
+                    let mut mc = [1.0_f64; Q];
+                    for l in 0..Q {
+                        let j = j0 + l;
+                        if j > a.i {
+                            mv[l] = 1.0;
+                        } else if j == a.i {
+                            mv[l] = 0.5;
+                            mc[l] = 0.0;
+                        }
+                    }
+                    (load(&mv), load(&mc))
+                };
+                val = vfmadd(base, mv, val);
+                let c = vmul(base, mc);
+                // M = c (s sᵀ − S⁻¹) adds to the diagonal block, −M is block (i, j)
+                let mut m = [zero; 21];
+                for r in 0..D {
+                    let cs = vmul(c, s[r]);
+                    gacc[r] = vsub(gacc[r], cs);
+                    for cc in 0..D {
+                        if cc <= r {
+                            let t = lt(r, cc);
+                            // −M, one rounding: exactly the negation of cs·s − c·S⁻¹ rounded
+                            m[t] = vfnmadd(cs, s[cc], vmul(c, fa.inv[t]));
+                            diag[t] = vsub(diag[t], m[t]);
+                        }
+                    }
+                }
+                // the block (i, i) written here is zero and is overwritten by the diagonal block
+                let lanes = (a.jf - j0).min(Q);
+                store_blocks::<D>(&m, h, n, j0 * D, (0, lanes), D);
+                j0 += Q;
+            }
+        }
+        // ---- f–g cross term and the quadratic (log) term: block diagonal ----
+        let gb = block_len(D, true);
+        let mut j0 = 0;
+        while j0 < a.jg {
+            let q = j0 / Q;
+            let blk = &a.gq[q * gb..(q + 1) * gb];
+            let fa = factor_or_fallback::<D>(&pab, &a.pi, blk, j0, a.jg)?;
+            let (s, lnv, e) = pair::<D>(&mib, &blk[tri * Q..], &fa);
+            let w = load(&blk[(tri + D) * Q..]);
+            let ww = vmul(splat(a.wi), w);
+            let nv = vmul(vmul(splat(a.lam), ww), e);
+            let two = splat(2.0);
+            let aww = vmul(splat(a.alpha), ww);
+            // val += −2 nv − α ww lnv
+            val = vfnmadd(two, nv, val);
+            val = vfnmadd(aww, lnv, val);
+            let a2 = vfmadd(two, nv, aww);
+            let a1 = vmul(splat(-2.0), nv);
+            for k in 0..D {
+                gacc[k] = vfmadd(a2, s[k], gacc[k]);
+            }
+            for r in 0..D {
+                let a1s = vmul(a1, s[r]);
+                for cc in 0..D {
+                    if cc <= r {
+                        let t = lt(r, cc);
+                        diag[t] = vadd(diag[t], vfmadd(a1s, s[cc], vmul(a2, fa.inv[t])));
+                    }
+                }
+            }
+            j0 += Q;
+        }
+        for k in 0..D {
+            grad_i[k] = fold(gacc[k]);
+        }
+        for r in 0..D {
+            let out = &mut h[r * n + a.i * D..r * n + a.i * D + D];
+            for cc in 0..D {
+                out[cc] = MaybeUninit::new(fold(diag[sym(r, cc)]));
+            }
+        }
+        Ok(fold(val))
+    }
+}
