@@ -8,8 +8,18 @@
 //! 3 750 instructions (26 KB of code) per eight f–f pairs, half of them loads and stores of
 //! those arrays: it ran from the legacy decoders, bound by instruction fetch, not by arithmetic.
 //!
+//! Two further changes against the lane kernel: the sums are factored as `LDLᵀ` instead of
+//! Cholesky (no square root on the chain of dependent operations from pivot to pivot, which had
+//! been a fifth of the row: with four pairs per register the row is bound by that latency), and
+//! the components come in blocks of four ([`quad_layout`]), one bounds check per block instead of
+//! one per load. About 1 050 instructions per four f–f pairs against 3 750 per eight.
+//!
+//! Every helper is an `unsafe fn` whose one requirement is that the CPU has AVX2 and FMA; they
+//! are inlined into [`row_hessian`], which has those target features and which the caller runs
+//! only after `cpu_has_avx2()`.
+//!
 //! Lanes are folded in a fixed order, so the result does not depend on the thread count; it
-//! agrees with the portable build to rounding (fused multiply-adds, a different fold).
+//! agrees with the portable build to rounding (fused multiply-adds, `LDLᵀ`, a different fold).
 #![cfg(all(feature = "std", target_arch = "x86_64"))]
 #![allow(unsafe_code)]
 
@@ -17,8 +27,7 @@ use core::arch::x86_64::{
     __m256d, _CMP_GT_OQ, _CMP_LT_OQ, _mm_storeu_pd, _mm256_add_pd, _mm256_and_pd,
     _mm256_castpd256_pd128, _mm256_cmp_pd, _mm256_div_pd, _mm256_extractf128_pd, _mm256_fmadd_pd,
     _mm256_fnmadd_pd, _mm256_loadu_pd, _mm256_movemask_pd, _mm256_mul_pd, _mm256_permute2f128_pd,
-    _mm256_set1_pd, _mm256_sqrt_pd, _mm256_storeu_pd, _mm256_sub_pd, _mm256_unpackhi_pd,
-    _mm256_unpacklo_pd,
+    _mm256_set1_pd, _mm256_storeu_pd, _mm256_sub_pd, _mm256_unpackhi_pd, _mm256_unpacklo_pd,
 };
 use core::mem::MaybeUninit;
 
@@ -61,7 +70,6 @@ lanewise!(vadd(a, b) => _mm256_add_pd);
 lanewise!(vsub(a, b) => _mm256_sub_pd);
 lanewise!(vmul(a, b) => _mm256_mul_pd);
 lanewise!(vdiv(a, b) => _mm256_div_pd);
-lanewise!(vsqrt(a) => _mm256_sqrt_pd);
 lanewise!(
     /// a·b + c, one rounding
     vfmadd(a, b, c) => _mm256_fmadd_pd
@@ -204,17 +212,22 @@ pub(crate) struct RowArgs<'a> {
     pub gq: &'a [f64],
 }
 
-/// The factored sums `P_i + C_j` of four columns j0..j0 + 4: `S⁻¹` packed (see [`sym`]) and
+/// The factored sums `P_i + C_j` of a group's Q columns: `S⁻¹` packed (see [`sym`]) and
 /// `ln det S`.
 struct Factored {
     inv: [V; 21],
     logdet: V,
 }
 
-/// [`Factored`] for the four columns j0.. of the lane layout `ct` (`jp` columns), `pab` the row's
-/// covariance broadcast (packed lower triangle). `None` when a lane is not (numerically) positive
-/// definite or the product of its pivots' square roots leaves [1e-150, 1e150]: the caller then
-/// factors the four one at a time ([`factor_one_at_a_time`]).
+/// [`Factored`] for a group's block `blk` of [`quad_layout`], `pab` the row's covariance
+/// broadcast (packed lower triangle), by `LDLᵀ`: `S⁻¹ = L⁻ᵀ D⁻¹ L⁻¹`, `ln det S = ln Π d_j`. `None`
+/// when a lane has a pivot that is not positive (or NaN) or a determinant outside [1e-300,
+/// 1e300]: the caller then factors the group one sum at a time with Cholesky
+/// ([`factor_one_at_a_time`], which also finds a failing column). (`LDLᵀ` and Cholesky are the
+/// same elimination, `l_rj = u_rj / d_j` against `l_rj √d_j`, and agree to rounding.)
+///
+/// # Safety
+/// The CPU has AVX2 and FMA (as for every helper of this module).
 #[inline(always)]
 unsafe fn factor<const D: usize>(pab: &[V; 21], blk: &[f64]) -> Option<Factored> {
     // SAFETY: see the function's requirement (AVX2 and FMA on this CPU).
@@ -230,48 +243,57 @@ unsafe fn factor<const D: usize>(pab: &[V; 21], blk: &[f64]) -> Option<Factored>
                 }
             }
         }
-        // Cholesky, column by column (constant trip counts with conditions, so that everything
-        // unrolls and the triangle stays in registers)
+        // S = L D Lᵀ (L unit lower), column by column, keeping u_rj = l_rj d_j beside l_rj: the
+        // chain from one pivot to the next is a division, a product and a multiply-add (with
+        // Cholesky's square root and division it had been a fifth of the row). Constant trip
+        // counts with conditions, so that everything unrolls and stays in registers.
+        let mut u = [zero; 21];
         let mut rd = [zero; 6];
         let mut prod = one;
+        let mut pos = [_mm256_set1_pd(f64::from_bits(u64::MAX)); H];
         for j in 0..D {
-            let mut d = l[lt(j, j)];
-            for k in 0..D {
-                if k < j {
-                    d = vfnmadd(l[lt(j, k)], l[lt(j, k)], d);
-                }
-            }
-            let sq = vsqrt(d);
-            prod = vmul(prod, sq);
-            rd[j] = vdiv(one, sq);
-            l[lt(j, j)] = sq;
             for r in 0..D {
-                if r > j {
+                if r >= j {
                     let mut v = l[lt(r, j)];
                     for k in 0..D {
                         if k < j {
-                            v = vfnmadd(l[lt(r, k)], l[lt(j, k)], v);
+                            v = vfnmadd(l[lt(r, k)], u[lt(j, k)], v);
                         }
                     }
-                    l[lt(r, j)] = vmul(v, rd[j]);
+                    u[lt(r, j)] = v;
+                }
+            }
+            let d = u[lt(j, j)];
+            for h in 0..H {
+                pos[h] = _mm256_and_pd(pos[h], _mm256_cmp_pd::<_CMP_GT_OQ>(d[h], zero[h]));
+            }
+            prod = vmul(prod, d);
+            rd[j] = vdiv(one, d);
+            l[lt(j, j)] = one;
+            for r in 0..D {
+                if r > j {
+                    l[lt(r, j)] = vmul(u[lt(r, j)], rd[j]);
                 }
             }
         }
-        // one range test per lane on the pivots' product: a negative or NaN pivot makes it NaN, a
-        // zero one 0, an infinite one ∞ or NaN; each fails
+        // every pivot positive (NaN fails), and one range test per lane on their product, the
+        // determinant
         for h in 0..H {
             let ok = _mm256_and_pd(
-                _mm256_cmp_pd::<_CMP_GT_OQ>(prod[h], _mm256_set1_pd(1e-150)),
-                _mm256_cmp_pd::<_CMP_LT_OQ>(prod[h], _mm256_set1_pd(1e150)),
+                pos[h],
+                _mm256_and_pd(
+                    _mm256_cmp_pd::<_CMP_GT_OQ>(prod[h], _mm256_set1_pd(1e-300)),
+                    _mm256_cmp_pd::<_CMP_LT_OQ>(prod[h], _mm256_set1_pd(1e300)),
+                ),
             );
             if _mm256_movemask_pd(ok) != 0b1111 {
                 return None;
             }
         }
-        // W = L⁻¹, column by column
+        // W = L⁻¹ (unit lower), column by column
         let mut w = [zero; 21];
         for c in 0..D {
-            w[lt(c, c)] = rd[c];
+            w[lt(c, c)] = one;
             for r in 0..D {
                 if r > c {
                     let mut v = zero;
@@ -280,11 +302,19 @@ unsafe fn factor<const D: usize>(pab: &[V; 21], blk: &[f64]) -> Option<Factored>
                             v = vfnmadd(l[lt(r, k)], w[lt(k, c)], v);
                         }
                     }
-                    w[lt(r, c)] = vmul(v, rd[r]);
+                    w[lt(r, c)] = v;
                 }
             }
         }
-        // S⁻¹ = Wᵀ W: entry (r, c), r ≤ c, is Σ_{k ≥ c} w_kr w_kc
+        // S⁻¹ = Wᵀ D⁻¹ W: entry (r, c), r ≤ c, is Σ_{k ≥ c} w_kr (w_kc / d_k)
+        let mut y = [zero; 21];
+        for c in 0..D {
+            for k in 0..D {
+                if k >= c {
+                    y[lt(k, c)] = vmul(w[lt(k, c)], rd[k]);
+                }
+            }
+        }
         let mut inv = [zero; 21];
         for r in 0..D {
             for c in 0..D {
@@ -292,7 +322,7 @@ unsafe fn factor<const D: usize>(pab: &[V; 21], blk: &[f64]) -> Option<Factored>
                     let mut v = zero;
                     for k in 0..D {
                         if k >= c {
-                            v = vfmadd(w[lt(k, r)], w[lt(k, c)], v);
+                            v = vfmadd(w[lt(k, r)], y[lt(k, c)], v);
                         }
                     }
                     inv[lt(c, r)] = v;
@@ -301,7 +331,7 @@ unsafe fn factor<const D: usize>(pab: &[V; 21], blk: &[f64]) -> Option<Factored>
         }
         let mut ld = to_array(prod);
         ln_in_place::<true>(&mut ld);
-        let logdet = vmul(splat(2.0), load(&ld));
+        let logdet = load(&ld);
         Some(Factored { inv, logdet })
     }
 }
@@ -604,5 +634,136 @@ pub(crate) fn row_hessian<const D: usize>(
             }
         }
         Ok(fold(val))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    struct Lcg(u64);
+
+    impl Lcg {
+        fn next(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((self.0 >> 11) as f64) / ((1u64 << 53) as f64)
+        }
+    }
+
+    /// A group of Q lower-packed sums (lane l of entry t at `t·Q + l`) from row-major matrices.
+    fn block<const D: usize>(mats: &[[f64; 36]; Q]) -> alloc::vec::Vec<f64> {
+        let mut blk = alloc::vec![0.0; block_len(D, false)];
+        for (l, m) in mats.iter().enumerate() {
+            for r in 0..D {
+                for c in 0..=r {
+                    blk[lt(r, c) * Q + l] = m[r * D + c];
+                }
+            }
+        }
+        blk
+    }
+
+    fn spd<const D: usize>(rng: &mut Lcg) -> [f64; 36] {
+        let a: alloc::vec::Vec<f64> = (0..D * D).map(|_| rng.next() - 0.5).collect();
+        let mut m = [0.0; 36];
+        for r in 0..D {
+            for c in 0..D {
+                let aat: f64 = (0..D).map(|k| a[r * D + k] * a[c * D + k]).sum();
+                m[r * D + c] = aat + if r == c { 0.2 } else { 0.0 };
+            }
+        }
+        m
+    }
+
+    /// `factor` on `mats` (the row's covariance zero): the inverses and log-determinants, or
+    /// `None`.
+    fn factored<const D: usize>(mats: &[[f64; 36]; Q]) -> Option<([[f64; Q]; 21], [f64; Q])> {
+        let blk = block::<D>(mats);
+        // SAFETY: the caller checked `cpu_has_avx2()`.
+        unsafe {
+            let pab = [splat(0.0); 21];
+            factor::<D>(&pab, &blk).map(|f| {
+                (
+                    core::array::from_fn(|t| to_array(f.inv[t])),
+                    to_array(f.logdet),
+                )
+            })
+        }
+    }
+
+    fn check<const D: usize>(rng: &mut Lcg) {
+        let mats: [[f64; 36]; Q] = core::array::from_fn(|_| spd::<D>(rng));
+        let (inv, logdet) = factored::<D>(&mats).expect("positive definite lanes");
+        for (l, m) in mats.iter().enumerate() {
+            let mut s = m[..D * D].to_vec();
+            let mut work = [0.0; 36];
+            let want_ld = spd_inverse::<D>(&mut s, D, &mut work).expect("SPD");
+            assert!((logdet[l] - want_ld).abs() <= 1e-12 * want_ld.abs().max(1.0));
+            let scale = s.iter().fold(0.0_f64, |a, v| a.max(v.abs()));
+            for r in 0..D {
+                for c in 0..D {
+                    let got = inv[sym(r, c)][l];
+                    assert!(
+                        (got - s[r * D + c]).abs() <= 1e-11 * scale,
+                        "D = {D}, lane {l}, ({r}, {c}): {got} against {}",
+                        s[r * D + c]
+                    );
+                }
+            }
+        }
+        // each lane in turn made bad: the group is refused
+        let mut bad: alloc::vec::Vec<[f64; 36]> = alloc::vec::Vec::new();
+        // the identity with entries (k, k) set to v
+        let diag = |ks: &[usize], v: f64| {
+            let mut m = [0.0; 36];
+            for k in 0..D {
+                m[k * D + k] = if ks.contains(&k) { v } else { 1.0 };
+            }
+            m
+        };
+        for v in [-1.0, 0.0, f64::NAN, f64::INFINITY] {
+            bad.push(diag(&[0], v));
+            bad.push(diag(&[D - 1], v));
+        }
+        // determinants out of range
+        bad.push(diag(&[0], 1e-301));
+        bad.push(diag(&[D - 1], 1e301));
+        if D >= 2 {
+            // two negative pivots: their product is positive, the pivot test must catch them
+            bad.push(diag(&[0, 1], -1.0));
+            // an indefinite matrix with a positive diagonal: its second pivot is 1 − 4 < 0
+            let mut m = diag(&[], 1.0);
+            m[1] = 2.0;
+            m[D] = 2.0;
+            bad.push(m);
+        }
+        for b in &bad {
+            for l in 0..Q {
+                let mut group = mats;
+                group[l] = *b;
+                assert!(factored::<D>(&group).is_none(), "D = {D}, lane {l}: {b:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn ldl_lanes_agree_with_spd_inverse_and_refuse_what_is_not_positive_definite() {
+        if !crate::math::cpu_has_avx2() {
+            // nothing to run: the kernel is only used on CPUs with AVX2 and FMA
+            eprintln!("skipped: this CPU has no AVX2 and FMA, the register kernel's requirement");
+            return;
+        }
+        let mut rng = Lcg(5);
+        for _ in 0..20 {
+            check::<1>(&mut rng);
+            check::<2>(&mut rng);
+            check::<3>(&mut rng);
+            check::<4>(&mut rng);
+            check::<5>(&mut rng);
+            check::<6>(&mut rng);
+        }
     }
 }
