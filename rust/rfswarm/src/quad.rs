@@ -247,32 +247,42 @@ unsafe fn factor<const D: usize>(pab: &[V; 21], blk: &[f64]) -> Option<Factored>
         // chain from one pivot to the next is a division, a product and a multiply-add (with
         // Cholesky's square root and division it had been a fifth of the row). Constant trip
         // counts with conditions, so that everything unrolls and stays in registers.
-        let mut u = [zero; 21];
         let mut rd = [zero; 6];
         let mut prod = one;
         let mut pos = [_mm256_set1_pd(f64::from_bits(u64::MAX)); H];
+        // `l` holds u (in place of S), row j of L = u_jk / d_k taken per column: a live set of
+        // one triangle (with L and u side by side the kernel had spilled more)
         for j in 0..D {
+            let mut lj = [zero; 6];
+            for k in 0..D {
+                if k < j {
+                    lj[k] = vmul(l[lt(j, k)], rd[k]);
+                }
+            }
             for r in 0..D {
                 if r >= j {
                     let mut v = l[lt(r, j)];
                     for k in 0..D {
                         if k < j {
-                            v = vfnmadd(l[lt(r, k)], u[lt(j, k)], v);
+                            v = vfnmadd(l[lt(r, k)], lj[k], v);
                         }
                     }
-                    u[lt(r, j)] = v;
+                    l[lt(r, j)] = v;
                 }
             }
-            let d = u[lt(j, j)];
+            let d = l[lt(j, j)];
             for h in 0..H {
                 pos[h] = _mm256_and_pd(pos[h], _mm256_cmp_pd::<_CMP_GT_OQ>(d[h], zero[h]));
             }
             prod = vmul(prod, d);
             rd[j] = vdiv(one, d);
-            l[lt(j, j)] = one;
+        }
+        // u → L
+        for k in 0..D {
+            l[lt(k, k)] = one;
             for r in 0..D {
-                if r > j {
-                    l[lt(r, j)] = vmul(u[lt(r, j)], rd[j]);
+                if r > k {
+                    l[lt(r, k)] = vmul(l[lt(r, k)], rd[k]);
                 }
             }
         }
