@@ -12,7 +12,7 @@
 //! Cholesky (no square root on the chain of dependent operations from pivot to pivot, which had
 //! been a fifth of the row: with four pairs per register the row is bound by that latency), and
 //! the components come in blocks of four ([`quad_layout`]), one bounds check per block instead of
-//! one per load. About 1 050 instructions per four f–f pairs against 3 750 per eight.
+//! one per load. About 970 instructions (6 KB) per four f–f pairs against 3 750 (26 KB) per eight.
 //!
 //! Every helper is an `unsafe fn` whose one requirement is that the CPU has AVX2 and FMA; they
 //! are inlined into [`row_hessian`], which has those target features and which the caller runs
