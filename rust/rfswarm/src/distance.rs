@@ -2075,10 +2075,6 @@ impl RfsCost {
         grad_i: Option<&mut [f64]>,
         hrow: Option<&mut [MaybeUninit<f64>]>,
     ) -> core::result::Result<f64, usize> {
-        let (g, h) = match (grad_i, hrow) {
-            (Some(g), Some(h)) => (g, h),
-            (grad_i, hrow) => return self.row_lanes_body::<D, true>(ld, i, fm, fm_t, grad_i, hrow),
-        };
         let mut mi = [0.0_f64; 6];
         mi[..D].copy_from_slice(&fm[i * D..i * D + D]);
         let mut pi = [0.0_f64; 36];
@@ -2098,7 +2094,13 @@ impl RfsCost {
             jg: self.gw.len(),
             gq: &ld.gq,
         };
-        crate::quad::row_hessian::<D>(&args, g, h)
+        match (grad_i, hrow) {
+            (Some(g), Some(h)) => crate::quad::row_hessian::<D>(&args, g, h),
+            (Some(g), None) => crate::quad::row_value::<D, true>(&args, g),
+            (None, None) => crate::quad::row_value::<D, false>(&args, &mut []),
+            // (the kernel asks for a Hessian only with the gradient)
+            (None, Some(h)) => self.row_lanes_body::<D, true>(ld, i, fm, fm_t, None, Some(h)),
+        }
     }
 
     #[inline(always)]

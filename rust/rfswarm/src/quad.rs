@@ -219,17 +219,20 @@ struct Factored {
     logdet: V,
 }
 
-/// [`Factored`] for a group's block `blk` of [`quad_layout`], `pab` the row's covariance
-/// broadcast (packed lower triangle), by `LDLᵀ`: `S⁻¹ = L⁻ᵀ D⁻¹ L⁻¹`, `ln det S = ln Π d_j`. `None`
-/// when a lane has a pivot that is not positive (or NaN) or a determinant outside [1e-300,
-/// 1e300]: the caller then factors the group one sum at a time with Cholesky
-/// ([`factor_one_at_a_time`], which also finds a failing column). (`LDLᵀ` and Cholesky are the
-/// same elimination, `l_rj = u_rj / d_j` against `l_rj √d_j`, and agree to rounding.)
+/// A group's sums `S = L D Lᵀ`: the unit lower `L` packed ([`lt`]), `1/d_j`, and `det S`.
+struct Ldl {
+    l: [V; 21],
+    rd: [V; 6],
+    det: V,
+}
+
+/// [`Ldl`] for a group's block `blk` of [`quad_layout`], `pab` the row's covariance broadcast;
+/// `None` as for [`factor`].
 ///
 /// # Safety
-/// The CPU has AVX2 and FMA (as for every helper of this module).
+/// The CPU has AVX2 and FMA.
 #[inline(always)]
-unsafe fn factor<const D: usize>(pab: &[V; 21], blk: &[f64]) -> Option<Factored> {
+unsafe fn ldl<const D: usize>(pab: &[V; 21], blk: &[f64]) -> Option<Ldl> {
     // SAFETY: see the function's requirement (AVX2 and FMA on this CPU).
     unsafe {
         let zero = splat(0.0);
@@ -300,6 +303,26 @@ unsafe fn factor<const D: usize>(pab: &[V; 21], blk: &[f64]) -> Option<Factored>
                 return None;
             }
         }
+        Some(Ldl { l, rd, det: prod })
+    }
+}
+
+/// [`Factored`] for a group's block `blk` of [`quad_layout`], `pab` the row's covariance
+/// broadcast (packed lower triangle), by `LDLᵀ`: `S⁻¹ = L⁻ᵀ D⁻¹ L⁻¹`, `ln det S = ln Π d_j`. `None`
+/// when a lane has a pivot that is not positive (or NaN) or a determinant outside [1e-300,
+/// 1e300]: the caller then factors the group one sum at a time with Cholesky
+/// ([`factor_one_at_a_time`], which also finds a failing column). (`LDLᵀ` and Cholesky are the
+/// same elimination, `l_rj = u_rj / d_j` against `l_rj √d_j`, and agree to rounding.)
+///
+/// # Safety
+/// The CPU has AVX2 and FMA (as for every helper of this module).
+#[inline(always)]
+unsafe fn factor<const D: usize>(pab: &[V; 21], blk: &[f64]) -> Option<Factored> {
+    // SAFETY: see the function's requirement (AVX2 and FMA on this CPU).
+    unsafe {
+        let zero = splat(0.0);
+        let one = splat(1.0);
+        let Ldl { l, rd, det: prod } = ldl::<D>(pab, blk)?;
         // W = L⁻¹ (unit lower), column by column
         let mut w = [zero; 21];
         for c in 0..D {
@@ -641,6 +664,175 @@ pub(crate) fn row_hessian<const D: usize>(
             let out = &mut h[r * n + a.i * D..r * n + a.i * D + D];
             for cc in 0..D {
                 out[cc] = MaybeUninit::new(fold(diag[sym(r, cc)]));
+            }
+        }
+        Ok(fold(val))
+    }
+}
+
+/// For a group's columns with factored sums `f` ([`Ldl`]): `s = S⁻¹(m_i − m_j)` (when `GRAD`,
+/// else zero), `lnv` the log of `N(m_i; m_j, S)` and `e = exp(lnv)`, by triangular solves:
+/// `y = L⁻¹(m_i − m_j)`, `q = Σ y_k² / d_k`, `s = L⁻ᵀ D⁻¹ y`.
+#[inline(always)]
+unsafe fn pair_ldl<const D: usize, const GRAD: bool>(
+    mib: &[V; 6],
+    means: &[f64],
+    f: &Ldl,
+) -> ([V; 6], V, V) {
+    // SAFETY: see the function's requirement (AVX2 and FMA on this CPU).
+    unsafe {
+        let zero = splat(0.0);
+        let mut y = [zero; 6];
+        let mut z = [zero; 6];
+        let mut q = zero;
+        for r in 0..D {
+            let mut v = vsub(mib[r], load(&means[r * Q..]));
+            for k in 0..D {
+                if k < r {
+                    v = vfnmadd(f.l[lt(r, k)], y[k], v);
+                }
+            }
+            y[r] = v;
+            z[r] = vmul(v, f.rd[r]);
+            q = vfmadd(v, z[r], q);
+        }
+        let mut s = [zero; 6];
+        if GRAD {
+            for rr in 0..D {
+                let r = D - 1 - rr;
+                let mut v = z[r];
+                for k in 0..D {
+                    if k > r {
+                        v = vfnmadd(f.l[lt(k, r)], s[k], v);
+                    }
+                }
+                s[r] = v;
+            }
+        }
+        let mut ld = to_array(f.det);
+        ln_in_place::<true>(&mut ld);
+        let lnk = splat(-0.5 * D as f64 * LN_2PI);
+        let lnv = vfnmadd(splat(0.5), vadd(load(&ld), q), lnk);
+        let mut e = to_array(lnv);
+        exp_in_place::<true>(&mut e);
+        (s, lnv, load(&e))
+    }
+}
+
+/// [`pair_ldl`] for the group's block `blk` (means at `means`), or, when the lanes refuse the group,
+/// [`pair`] from the one-at-a-time inverses.
+#[inline(always)]
+unsafe fn pair_solve<const D: usize, const GRAD: bool>(
+    pab: &[V; 21],
+    mib: &[V; 6],
+    (pi, blk, means): (&[f64; 36], &[f64], &[f64]),
+    j0: usize,
+    valid: usize,
+) -> Result<([V; 6], V, V), usize> {
+    // SAFETY: see the function's requirement (AVX2 and FMA on this CPU).
+    unsafe {
+        if let Some(f) = ldl::<D>(pab, blk) {
+            return Ok(pair_ldl::<D, GRAD>(mib, means, &f));
+        }
+        let fa = factor_or_fallback::<D>(pab, pi, blk, j0, valid)?;
+        Ok(pair::<D>(mib, means, &fa))
+    }
+}
+
+/// Row i of the cost (value returned) and, with `GRAD`, its gradient `grad_i` (D values), without
+/// the Hessian, for d = D ≤ 6: [`row_hessian`]'s sums from triangular solves instead of inverses
+/// (no `L⁻¹`, no `L⁻ᵀ D⁻¹ L⁻¹`). The value alone takes each f–f pair once (j > i) and the row's own
+/// term. `Err(j)` as there.
+#[target_feature(enable = "avx2,fma")]
+pub(crate) fn row_value<const D: usize, const GRAD: bool>(
+    a: &RowArgs<'_>,
+    grad_i: &mut [f64],
+) -> Result<f64, usize> {
+    // SAFETY: this function's target features are what every helper requires.
+    unsafe {
+        let tri = tri_len(D);
+        let zero = splat(0.0);
+        let mut pab = [zero; 21];
+        for r in 0..D {
+            for c in 0..D {
+                if c <= r {
+                    pab[lt(r, c)] = splat(a.pi[r * D + c]);
+                }
+            }
+        }
+        let mut mib = [zero; 6];
+        for k in 0..D {
+            mib[k] = splat(a.mi[k]);
+        }
+        let mut val = zero;
+        let mut gacc = [zero; 6];
+        // ---- f–f pairs (absent when λ = 0) ----
+        if a.lam != 0.0 {
+            let cw = a.lam * 2.0 * a.wi;
+            let (fb, mb) = (block_len(D, false), Q * D);
+            let mut j0 = if GRAD { 0 } else { a.i / Q * Q };
+            while j0 < a.jf {
+                let q = j0 / Q;
+                let blk = &a.fq[q * fb..(q + 1) * fb];
+                let means = &a.fmq[q * mb..(q + 1) * mb];
+                let (s, _, e) = pair_solve::<D, GRAD>(&pab, &mib, (&a.pi, blk, means), j0, a.jf)?;
+                let w = load(&blk[tri * Q..]);
+                let base = vmul(vmul(splat(cw), w), e);
+                // as in `row_hessian`: the value from j > i and half of `base` at j = i
+                let (mv, mc) = if j0 > a.i {
+                    (splat(1.0), splat(1.0))
+                } else if j0 + Q <= a.i {
+                    (zero, splat(1.0))
+                } else {
+                    let mut mv = [0.0_f64; Q];
+                    let mut mc = [1.0_f64; Q];
+                    for l in 0..Q {
+                        let j = j0 + l;
+                        if j > a.i {
+                            mv[l] = 1.0;
+                        } else if j == a.i {
+                            mv[l] = 0.5;
+                            mc[l] = 0.0;
+                        }
+                    }
+                    (load(&mv), load(&mc))
+                };
+                val = vfmadd(base, mv, val);
+                if GRAD {
+                    let c = vmul(base, mc);
+                    for k in 0..D {
+                        gacc[k] = vfnmadd(c, s[k], gacc[k]);
+                    }
+                }
+                j0 += Q;
+            }
+        }
+        // ---- f–g cross term and the quadratic (log) term ----
+        let gb = block_len(D, true);
+        let mut j0 = 0;
+        while j0 < a.jg {
+            let q = j0 / Q;
+            let blk = &a.gq[q * gb..(q + 1) * gb];
+            let means = &blk[tri * Q..];
+            let (s, lnv, e) = pair_solve::<D, GRAD>(&pab, &mib, (&a.pi, blk, means), j0, a.jg)?;
+            let w = load(&blk[(tri + D) * Q..]);
+            let ww = vmul(splat(a.wi), w);
+            let nv = vmul(vmul(splat(a.lam), ww), e);
+            let two = splat(2.0);
+            let aww = vmul(splat(a.alpha), ww);
+            val = vfnmadd(two, nv, val);
+            val = vfnmadd(aww, lnv, val);
+            if GRAD {
+                let a2 = vfmadd(two, nv, aww);
+                for k in 0..D {
+                    gacc[k] = vfmadd(a2, s[k], gacc[k]);
+                }
+            }
+            j0 += Q;
+        }
+        if GRAD {
+            for k in 0..D {
+                grad_i[k] = fold(gacc[k]);
             }
         }
         Ok(fold(val))
