@@ -1,10 +1,10 @@
-//! The general-covariance RFS cost row with the Hessian, four pairs per AVX2 register.
+//! The general-covariance RFS cost row, four pairs per AVX2 register.
 //!
-//! [`row_hessian`] computes the same sums as the lane row of `distance` (`RfsCost::row_lanes`)
-//! for one row i of an unfactored cost with d = D ≤ 6, but holds every per-pair quantity of four
-//! pairs — the covariance sum, its Cholesky factor, inverse and normalizer, `s = S⁻¹(m_i − m_j)`,
-//! the exponential and the Hessian block — in `__m256d` values, so that the compiler keeps them in
-//! registers. The eight-lane kernel keeps them in stack arrays, and its AVX2 build executed about
+//! [`row_hessian`] (and, without the Hessian, [`row_value`]) computes the same sums as the lane
+//! row of `distance` (`RfsCost::row_lanes`) for one row i of an unfactored cost with d = D ≤ 6,
+//! but holds every per-pair quantity of four pairs — the covariance sum, its factor, inverse and
+//! normalizer, `s = S⁻¹(m_i − m_j)`, the exponential and the Hessian block — in `__m256d` values,
+//! so that the compiler keeps them in registers. The eight-lane kernel keeps them in stack arrays, and its AVX2 build executed about
 //! 3 750 instructions (26 KB of code) per eight f–f pairs, half of them loads and stores of
 //! those arrays: it ran from the legacy decoders, bound by instruction fetch, not by arithmetic.
 //!
@@ -15,8 +15,8 @@
 //! one per load. About 970 instructions (6 KB) per four f–f pairs against 3 750 (26 KB) per eight.
 //!
 //! Every helper is an `unsafe fn` whose one requirement is that the CPU has AVX2 and FMA; they
-//! are inlined into [`row_hessian`], which has those target features and which the caller runs
-//! only after `cpu_has_avx2()`.
+//! are inlined into [`row_hessian`] and [`row_value`], which have those target features and which
+//! the caller runs only after `cpu_has_avx2()`.
 //!
 //! Lanes are folded in a fixed order, so the result does not depend on the thread count; it
 //! agrees with the portable build to rounding (fused multiply-adds, `LDLᵀ`, a different fold).
@@ -34,10 +34,9 @@ use core::mem::MaybeUninit;
 use crate::math::{LN_2PI, exp_in_place, ln_in_place};
 use crate::small::spd_inverse;
 
-/// Registers per value, and pairs per group: the kernel works on eight pairs at once, as two
-/// interleaved four-lane registers, so that the two halves' chains of dependent square roots,
-/// divisions and polynomial steps overlap (with one register per value the row was bound by
-/// their latency).
+/// Registers per value, and pairs per group (Q = 4H). With H = 2 (eight pairs as two interleaved
+/// registers, so that the halves' chains of dependent divisions and polynomial steps overlap)
+/// the kernel spilled more and was slower than with H = 1; the code keeps H general.
 const H: usize = 1;
 const Q: usize = 4 * H;
 
@@ -435,7 +434,7 @@ unsafe fn factor_or_fallback<const D: usize>(
     }
 }
 
-/// For the four columns j0.. with factored sums `fa`: `s = S⁻¹(m_i − m_j)`, `lnv` the log of
+/// For a group's columns with factored sums `fa`: `s = S⁻¹(m_i − m_j)`, `lnv` the log of
 /// `N(m_i; m_j, S)` and `e = exp(lnv)`.
 #[inline(always)]
 unsafe fn pair<const D: usize>(mib: &[V; 6], means: &[f64], fa: &Factored) -> ([V; 6], V, V) {
