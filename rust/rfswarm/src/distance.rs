@@ -488,7 +488,7 @@ struct LaneData {
     /// weights, padded with zeros
     fwp: Vec<f64>,
     gwp: Vec<f64>,
-    /// f (without means) and g in blocks of four for the AVX2 Hessian row
+    /// f (without means) and g in blocks of four for the AVX2 register kernel
     /// ([`crate::quad::quad_layout`])
     #[cfg(all(feature = "std", target_arch = "x86_64"))]
     fq: Vec<f64>,
@@ -551,9 +551,8 @@ impl LaneData {
         }
         #[cfg(all(feature = "std", target_arch = "x86_64"))]
         {
-            let mut q = Vec::new();
-            crate::quad::means_quads(fm, d, self.jfp, &mut q);
-            out.extend_from_slice(&q);
+            out.resize(2 * d * self.jfp, 0.0);
+            crate::quad::means_quads(fm, d, self.jfp, &mut out[d * self.jfp..]);
         }
     }
 }
@@ -822,10 +821,11 @@ fn pair_lanes<const D: usize, const F: bool>(
 
 /// Row R of the lane-interleaved d×d blocks `m` (entry (r, c) of lane l at `m[r·D + c][l]`) into
 /// the Hessian rows `h` (`n` columns): lane l's row R at `h[R·n + col + l·D..][..D]` (nothing for
-/// R ≥ D). A transpose; in the AVX2 build (`V`) of d = 6 by register shuffles
-/// ([`store_block_row6_avx2`]), else by constant-index copies.
+/// R ≥ D). A transpose by constant-index copies. (The eleventh session's AVX2 build did it by
+/// register shuffles; on AVX2 CPUs the register kernel, `crate::quad`, now writes the Hessian, and
+/// this row is the portable build only.)
 #[inline(always)]
-fn store_block_row<const D: usize, const R: usize, const V: bool>(
+fn store_block_row<const D: usize, const R: usize>(
     m: &[[f64; PL]; 36],
     h: &mut [MaybeUninit<f64>],
     n: usize,
@@ -835,61 +835,9 @@ fn store_block_row<const D: usize, const R: usize, const V: bool>(
         return;
     }
     let out = &mut h[R * n + col..R * n + col + PL * D];
-    #[cfg(all(feature = "std", target_arch = "x86_64"))]
-    if V && D == 6 && PL == 8 {
-        // SAFETY: `V` is true only in the builds compiled with `#[target_feature(enable =
-        // "avx2,fma")]`, which run only after `cpu_has_avx2()` reported both on this CPU.
-        #[allow(unsafe_code)]
-        unsafe {
-            store_block_row6_avx2::<R>(m, out)
-        };
-        return;
-    }
     for l in 0..PL {
         for cc in 0..D {
             out[l * D + cc] = MaybeUninit::new(m[R * D + cc][l]);
-        }
-    }
-}
-
-/// [`store_block_row`] for d = 6 and eight lanes: for each half of the lanes a 4×4 transpose of
-/// columns 0..4 (two unpacks and a 128-bit permute per output) and a 2×4 one of columns 4..6,
-/// stored as four 4-wide and four 2-wide rows (instead of 48 scalar loads and stores, which had
-/// been a tenth of the general-covariance Hessian).
-#[cfg(all(feature = "std", target_arch = "x86_64"))]
-#[target_feature(enable = "avx2")]
-#[inline]
-fn store_block_row6_avx2<const R: usize>(m: &[[f64; PL]; 36], out: &mut [MaybeUninit<f64>]) {
-    use core::arch::x86_64::{
-        _mm_storeu_pd, _mm256_castpd256_pd128, _mm256_extractf128_pd, _mm256_loadu_pd,
-        _mm256_permute2f128_pd, _mm256_storeu_pd, _mm256_unpackhi_pd, _mm256_unpacklo_pd,
-    };
-    let out = &mut out[..48];
-    let dst = out.as_mut_ptr().cast::<f64>();
-    for half in 0..2 {
-        let o = 4 * half;
-        // SAFETY: each load reads lanes o..o + 4 of an eight-lane row of `m`, and each store
-        // writes lane l's values 6l..6l + 4 or 6l + 4..6l + 6 (l < 8) of the 48 in `out`
-        // (`MaybeUninit<f64>` has the layout of f64).
-        #[allow(unsafe_code)]
-        unsafe {
-            let a = |c: usize| _mm256_loadu_pd(m[R * 6 + c].as_ptr().add(o));
-            let (a0, a1, a2, a3, a4, a5) = (a(0), a(1), a(2), a(3), a(4), a(5));
-            let t0 = _mm256_unpacklo_pd(a0, a1);
-            let t1 = _mm256_unpackhi_pd(a0, a1);
-            let t2 = _mm256_unpacklo_pd(a2, a3);
-            let t3 = _mm256_unpackhi_pd(a2, a3);
-            let t4 = _mm256_unpacklo_pd(a4, a5);
-            let t5 = _mm256_unpackhi_pd(a4, a5);
-            let row = |l: usize| dst.add(6 * (o + l));
-            _mm256_storeu_pd(row(0), _mm256_permute2f128_pd::<0x20>(t0, t2));
-            _mm256_storeu_pd(row(1), _mm256_permute2f128_pd::<0x20>(t1, t3));
-            _mm256_storeu_pd(row(2), _mm256_permute2f128_pd::<0x31>(t0, t2));
-            _mm256_storeu_pd(row(3), _mm256_permute2f128_pd::<0x31>(t1, t3));
-            _mm_storeu_pd(row(0).add(4), _mm256_castpd256_pd128(t4));
-            _mm_storeu_pd(row(1).add(4), _mm256_castpd256_pd128(t5));
-            _mm_storeu_pd(row(2).add(4), _mm256_extractf128_pd::<1>(t4));
-            _mm_storeu_pd(row(3).add(4), _mm256_extractf128_pd::<1>(t5));
         }
     }
 }
@@ -2043,7 +1991,10 @@ impl RfsCost {
     ///
     /// The row's sums are kept in eight lanes and folded in a fixed order, so the result does not
     /// depend on the thread count. Padding columns (past J, see [`LaneData`]) have weight zero.
-    /// `wide`-style dispatch as [`RfsCost::row_shared`].
+    ///
+    /// This is the portable build. On a CPU with AVX2 and FMA the row runs the register kernel
+    /// instead ([`crate::quad`]: four pairs per `__m256d`, `LDLᵀ`), about twice as fast; the two
+    /// agree to rounding.
     #[inline]
     fn row_lanes<const D: usize>(
         &self,
@@ -2098,8 +2049,11 @@ impl RfsCost {
             (Some(g), Some(h)) => crate::quad::row_hessian::<D>(&args, g, h),
             (Some(g), None) => crate::quad::row_value::<D, true>(&args, g),
             (None, None) => crate::quad::row_value::<D, false>(&args, &mut []),
-            // (the kernel asks for a Hessian only with the gradient)
-            (None, Some(h)) => self.row_lanes_body::<D, true>(ld, i, fm, fm_t, None, Some(h)),
+            // (the kernel asks for a Hessian only with the gradient; this one is discarded)
+            (None, Some(h)) => {
+                let mut g = [0.0_f64; 6];
+                crate::quad::row_hessian::<D>(&args, &mut g[..D], h)
+            }
         }
     }
 
@@ -2218,12 +2172,12 @@ impl RfsCost {
                     // is overwritten by the diagonal block at the end. A full group's blocks are
                     // D·8 contiguous values per Hessian row.
                     if j0 + PL <= jf {
-                        store_block_row::<D, 0, F>(&m, h, n, j0 * D);
-                        store_block_row::<D, 1, F>(&m, h, n, j0 * D);
-                        store_block_row::<D, 2, F>(&m, h, n, j0 * D);
-                        store_block_row::<D, 3, F>(&m, h, n, j0 * D);
-                        store_block_row::<D, 4, F>(&m, h, n, j0 * D);
-                        store_block_row::<D, 5, F>(&m, h, n, j0 * D);
+                        store_block_row::<D, 0>(&m, h, n, j0 * D);
+                        store_block_row::<D, 1>(&m, h, n, j0 * D);
+                        store_block_row::<D, 2>(&m, h, n, j0 * D);
+                        store_block_row::<D, 3>(&m, h, n, j0 * D);
+                        store_block_row::<D, 4>(&m, h, n, j0 * D);
+                        store_block_row::<D, 5>(&m, h, n, j0 * D);
                     } else {
                         for l in 0..jf - j0 {
                             let j = j0 + l;

@@ -133,7 +133,7 @@ pub(crate) const fn block_len(d: usize, with_means: bool) -> usize {
     (tri_len(d) + if with_means { d } else { 0 } + 1) * Q
 }
 
-/// A mixture's components in blocks of four ("quads"), for [`row_hessian`]: block q holds
+/// A mixture's components in blocks of four ("quads"), for the row kernels: block q holds
 /// components 4q..4q + 4, value t of lane l at `t·4 + l`, t running over the covariance's packed
 /// lower triangle (`lt`), then the mean (when `with_means`), then the weight. Components are padded
 /// to `jp` (a multiple of four) by repeats of component 0 with weight zero, as in the lane layout.
@@ -174,12 +174,12 @@ pub(crate) fn quad_layout(
 }
 
 /// The means `fm` (J·d values) of f in blocks of four (value k of lane l of block q at
-/// `q·4d + 4k + l`), padded to `jp` by component 0, into `out`.
-pub(crate) fn means_quads(fm: &[f64], d: usize, jp: usize, out: &mut alloc::vec::Vec<f64>) {
+/// `q·4d + 4k + l`), padded to `jp` by component 0, into `out` (`jp·d` values).
+pub(crate) fn means_quads(fm: &[f64], d: usize, jp: usize, out: &mut [f64]) {
     let j = fm.len() / d.max(1);
-    out.clear();
-    out.resize(jp * d, 0.0);
+    let out = &mut out[..jp * d];
     if j == 0 {
+        out.fill(0.0);
         return;
     }
     for jj in 0..jp {
