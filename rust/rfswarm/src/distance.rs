@@ -2450,17 +2450,7 @@ pub fn cs_divergence(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    struct Lcg(u64);
-    impl Lcg {
-        fn next(&mut self) -> f64 {
-            self.0 = self
-                .0
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((self.0 >> 11) as f64) / ((1u64 << 53) as f64)
-        }
-    }
+    use crate::testing::Lcg;
 
     fn random_mixture(rng: &mut Lcg, j: usize, d: usize, equal: bool) -> GaussianMixture {
         let w: Vec<f64> = (0..j).map(|_| 0.2 + rng.next()).collect();

@@ -539,6 +539,55 @@ unsafe fn store_blocks<const D: usize>(
     }
 }
 
+/// The row's covariance (packed lower triangle) and mean, each value broadcast to every lane.
+#[inline(always)]
+unsafe fn broadcast_row<const D: usize>(a: &RowArgs<'_>) -> ([V; 21], [V; 6]) {
+    // SAFETY: the caller's requirement (AVX2 and FMA).
+    unsafe {
+        let mut pab = [splat(0.0); 21];
+        for r in 0..D {
+            for c in 0..D {
+                if c <= r {
+                    pab[lt(r, c)] = splat(a.pi[r * D + c]);
+                }
+            }
+        }
+        let mut mib = [splat(0.0); 6];
+        for k in 0..D {
+            mib[k] = splat(a.mi[k]);
+        }
+        (pab, mib)
+    }
+}
+
+/// Lane weights of the f–f group j0.. of row i: `mv` for the value (1 for j > i, ½ at j = i, where
+/// the pair term is the row's own term λ w_i² N(0; 0, 2P_i), 0 for j < i: each pair once) and
+/// `mc` for the derivatives (1 for every j ≠ i).
+#[inline(always)]
+unsafe fn ff_masks(j0: usize, i: usize) -> (V, V) {
+    // SAFETY: the caller's requirement (AVX2 and FMA).
+    unsafe {
+        if j0 > i {
+            (splat(1.0), splat(1.0))
+        } else if j0 + Q <= i {
+            (splat(0.0), splat(1.0))
+        } else {
+            let mut mv = [0.0_f64; Q];
+            let mut mc = [1.0_f64; Q];
+            for l in 0..Q {
+                let j = j0 + l;
+                if j > i {
+                    mv[l] = 1.0;
+                } else if j == i {
+                    mv[l] = 0.5;
+                    mc[l] = 0.0;
+                }
+            }
+            (load(&mv), load(&mc))
+        }
+    }
+}
+
 /// Row i of the cost (value returned), its gradient `grad_i` (D values) and its strip of the
 /// Hessian `h` (D rows of J_f·D), for d = D ≤ 6: the same sums as the lane row, see the module
 /// doc. `Err(j)` for a covariance sum that is not positive definite (column j of f, then of g).
@@ -553,18 +602,7 @@ pub(crate) fn row_hessian<const D: usize>(
         let n = a.jf * D;
         let tri = tri_len(D);
         let zero = splat(0.0);
-        let mut pab = [zero; 21];
-        for r in 0..D {
-            for c in 0..D {
-                if c <= r {
-                    pab[lt(r, c)] = splat(a.pi[r * D + c]);
-                }
-            }
-        }
-        let mut mib = [zero; 6];
-        for k in 0..D {
-            mib[k] = splat(a.mi[k]);
-        }
+        let (pab, mib) = broadcast_row::<D>(a);
         let mut val = zero;
         let mut gacc = [zero; 6];
         let mut diag = [zero; 21];
@@ -584,24 +622,7 @@ pub(crate) fn row_hessian<const D: usize>(
                 let base = vmul(vmul(splat(cw), w), e);
                 // value: each pair once (j > i) and the row's own term λ w_i² N(0; 0, 2P_i) (half
                 // of `base` at j = i); derivatives from every j ≠ i
-                let (mv, mc) = if j0 > a.i {
-                    (splat(1.0), splat(1.0))
-                } else if j0 + Q <= a.i {
-                    (zero, splat(1.0))
-                } else {
-                    let mut mv = [0.0_f64; Q];
-                    let mut mc = [1.0_f64; Q];
-                    for l in 0..Q {
-                        let j = j0 + l;
-                        if j > a.i {
-                            mv[l] = 1.0;
-                        } else if j == a.i {
-                            mv[l] = 0.5;
-                            mc[l] = 0.0;
-                        }
-                    }
-                    (load(&mv), load(&mc))
-                };
+                let (mv, mc) = ff_masks(j0, a.i);
                 val = vfmadd(base, mv, val);
                 let c = vmul(base, mc);
                 // M = c (s sᵀ − S⁻¹) adds to the diagonal block, −M is block (i, j)
@@ -751,18 +772,7 @@ pub(crate) fn row_value<const D: usize, const GRAD: bool>(
     unsafe {
         let tri = tri_len(D);
         let zero = splat(0.0);
-        let mut pab = [zero; 21];
-        for r in 0..D {
-            for c in 0..D {
-                if c <= r {
-                    pab[lt(r, c)] = splat(a.pi[r * D + c]);
-                }
-            }
-        }
-        let mut mib = [zero; 6];
-        for k in 0..D {
-            mib[k] = splat(a.mi[k]);
-        }
+        let (pab, mib) = broadcast_row::<D>(a);
         let mut val = zero;
         let mut gacc = [zero; 6];
         // ---- f–f pairs (absent when λ = 0) ----
@@ -778,24 +788,7 @@ pub(crate) fn row_value<const D: usize, const GRAD: bool>(
                 let w = load(&blk[tri * Q..]);
                 let base = vmul(vmul(splat(cw), w), e);
                 // as in `row_hessian`: the value from j > i and half of `base` at j = i
-                let (mv, mc) = if j0 > a.i {
-                    (splat(1.0), splat(1.0))
-                } else if j0 + Q <= a.i {
-                    (zero, splat(1.0))
-                } else {
-                    let mut mv = [0.0_f64; Q];
-                    let mut mc = [1.0_f64; Q];
-                    for l in 0..Q {
-                        let j = j0 + l;
-                        if j > a.i {
-                            mv[l] = 1.0;
-                        } else if j == a.i {
-                            mv[l] = 0.5;
-                            mc[l] = 0.0;
-                        }
-                    }
-                    (load(&mv), load(&mc))
-                };
+                let (mv, mc) = ff_masks(j0, a.i);
                 val = vfmadd(base, mv, val);
                 if GRAD {
                     let c = vmul(base, mc);
@@ -841,18 +834,7 @@ pub(crate) fn row_value<const D: usize, const GRAD: bool>(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    struct Lcg(u64);
-
-    impl Lcg {
-        fn next(&mut self) -> f64 {
-            self.0 = self
-                .0
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((self.0 >> 11) as f64) / ((1u64 << 53) as f64)
-        }
-    }
+    use crate::testing::Lcg;
 
     /// A group of Q lower-packed sums (lane l of entry t at `t·Q + l`) from row-major matrices.
     fn block<const D: usize>(mats: &[[f64; 36]; Q]) -> alloc::vec::Vec<f64> {
