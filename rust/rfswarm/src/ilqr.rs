@@ -9,9 +9,9 @@
 //! with `D` the RFS cost (L2² + α·quadratic) of [`crate::distance`]. The covariances
 //! `P_{k+1} = A P_k Aᵀ + Q` do not depend on the controls and are computed once.
 //!
-//! Structure: the swarm dynamics are `I_N ⊗ A`, so `Aᵀ V A`, `Bᵀ V A`, `Bᵀ V B` cost O(N²) (two
-//! right and three left products with the small per-agent matrices, see `BlockWork`) instead of
-//! dense 6N×6N products. The cost Hessian is dense (the f–f coupling), and so are V_xx and the
+//! Structure: the swarm dynamics are `I_N ⊗ A`, so `Aᵀ V A`, `Bᵀ V A`, `Bᵀ V B` cost O(N²) (small
+//! products on the agent blocks of V's lower half, see `stage_blocks`) instead of dense 6N×6N
+//! products. The cost Hessian is dense (the f–f coupling), and so are V_xx and the
 //! gains: the Riccati step on them is the real cost of a backward pass at N ≥ 50.
 //!
 //! Policy convention (the paper's): `u = ū_k + k_k + K_k (x − x̄_k)`.
@@ -355,158 +355,315 @@ impl RfsControlProblem {
     }
 }
 
-/// Block products with the per-agent matrices: for V (n×n, n = N·nx, column-major with column
-/// stride n, symmetric) compute `Aᵀ V A` (n×n), `Bᵀ V A` (m×n) and `Bᵀ V B` (m×m) with
-/// A = I_N ⊗ A₁, B = I_N ⊗ B₁: O(N²) work instead of dense O(N³) products.
+/// The stage's products with the per-agent matrices, from the lower agent blocks of V: for V
+/// (n×n, n = N·nx, column-major with column stride n, symmetric, of which only the agent blocks
+/// (I, J) with I ≥ J are read, and of the diagonal blocks only their lower triangles) and the
+/// stage cost Hessian H (n×n, column-major; its lower blocks are read), with A = I_N ⊗ A₁ and
+/// B = I_N ⊗ B₁:
 ///
-/// Right products `X (I_N ⊗ M₁)` are column operations (each output column a combination of nx
-/// contiguous input columns); left products `(I_N ⊗ M₁ᵀ) X` are a small matrix–vector product on
-/// each nx-row slice of each column. Two right and three left products per step, straight loops
-/// over contiguous memory (5N thin faer products cost more in call overhead than in flops at
-/// N = 12; one reshaped faer product per side needed two transposes).
-struct BlockWork {
-    /// V A (n×n)
-    va: Vec<f64>,
-    /// V B (n×m)
-    vb: Vec<f64>,
-    ava: Vec<f64>,
-    bva: Vec<f64>,
-    bvb: Vec<f64>,
-}
-
-impl BlockWork {
-    fn new(n: usize, m: usize) -> Self {
-        Self {
-            va: vec![0.0; n * n],
-            vb: vec![0.0; n * m],
-            ava: vec![0.0; n * n],
-            bva: vec![0.0; m * n],
-            bvb: vec![0.0; m * m],
-        }
-    }
-}
-
-/// `out = X (I_N ⊗ M₁)` for column-major X (`rows` × N·r1) and row-major M₁ (r1 × r2): output
-/// column (s, k) is Σ_l M₁[l, k] X[:, (s, l)]. Eight rows at a time, every input column of the
-/// strip loaded once into registers and all r2 outputs formed from them.
-#[inline(always)]
-fn right_kron<const F: bool>(
-    m1: &[f64],
-    r1: usize,
-    r2: usize,
-    x: &[f64],
-    rows: usize,
-    out: &mut [f64],
+/// - `qxx` (n×n, column-major) gets `H + Aᵀ V A` on the blocks I ≥ J (the diagonal blocks whole);
+/// - `qux` (m×n, **row-major**) gets `Bᵀ V A`, every block;
+/// - `quu` (m×m, column-major) gets `Bᵀ V B` on the blocks I ≥ J.
+///
+/// One pass over the lower half of V: block (I, J) gives `(A₁ᵀ V_IJ A₁)`, `(B₁ᵀ V_IJ A₁)`,
+/// `(B₁ᵀ V_IJ B₁)` and, for I ≠ J, the mirrored block of `Bᵀ V A`,
+/// `B₁ᵀ V_JI A₁ = (A₁ᵀ V_IJ B₁)ᵀ`. O(N²) small products instead of dense 6N×6N ones, and
+/// nothing needs V's upper triangle: the Riccati update writes only the lower one, so nothing
+/// mirrors it either.
+fn stage_blocks(
+    p: &RfsControlProblem,
+    v: &mut [f64],
+    h: &[f64],
+    qxx: &mut [f64],
+    qux: &mut [f64],
+    quu: &mut [f64],
+    scratch: &mut [f64],
 ) {
-    match (r1, r2) {
-        (6, 6) => right_kron_c::<6, 6, F>(m1, x, rows, out),
-        (6, 3) => right_kron_c::<6, 3, F>(m1, x, rows, out),
-        _ => {
-            let strips = x.len() / (rows * r1);
-            for s in 0..strips {
-                let xs = &x[s * r1 * rows..(s + 1) * r1 * rows];
-                for k in 0..r2 {
-                    let o = &mut out[(s * r2 + k) * rows..(s * r2 + k + 1) * rows];
-                    o.fill(0.0);
-                    for l in 0..r1 {
-                        let coef = m1[l * r2 + k];
-                        for (ov, &xv) in o.iter_mut().zip(&xs[l * rows..(l + 1) * rows]) {
-                            *ov += coef * xv;
-                        }
-                    }
-                }
-            }
-        }
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    if crate::math::cpu_has_avx2() {
+        // SAFETY: the CPU reported AVX2 and FMA, the one requirement of a
+        // `#[target_feature(enable = "avx2,fma")]` function.
+        #[allow(unsafe_code)]
+        unsafe {
+            stage_blocks_avx2(p, v, h, qxx, qux, quu, scratch)
+        };
+        return;
+    }
+    stage_blocks_sized::<false>(p, v, h, qxx, qux, quu, scratch);
+}
+
+/// [`stage_blocks`] in the 256-bit build with fused multiply-adds.
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+#[target_feature(enable = "avx2,fma")]
+fn stage_blocks_avx2(
+    p: &RfsControlProblem,
+    v: &mut [f64],
+    h: &[f64],
+    qxx: &mut [f64],
+    qux: &mut [f64],
+    quu: &mut [f64],
+    scratch: &mut [f64],
+) {
+    stage_blocks_sized::<true>(p, v, h, qxx, qux, quu, scratch);
+}
+
+/// The Clohessy–Wiltshire sizes (nx = 6, nu = 3) by the strip kernel [`stage_blocks_c`], other
+/// sizes by the plain block loop [`stage_blocks_body`].
+#[inline(always)]
+fn stage_blocks_sized<const F: bool>(
+    p: &RfsControlProblem,
+    v: &mut [f64],
+    h: &[f64],
+    qxx: &mut [f64],
+    qux: &mut [f64],
+    quu: &mut [f64],
+    scratch: &mut [f64],
+) {
+    let (a1, b1, na) = (&p.a[..], &p.b[..], p.n_agents);
+    if (p.nx, p.nu) == (6, 3) {
+        stage_blocks_c::<6, 3, F>(na, a1, b1, v, h, qxx, qux, quu, scratch);
+    } else {
+        stage_blocks_body::<F>(p.nx, p.nu, na, a1, b1, v, h, qxx, qux, quu, scratch);
     }
 }
 
+/// [`stage_blocks`] with constant sizes, one block column J of V at a time: the strip of its
+/// lower part (rows from 6J on, nx columns; its diagonal block first symmetrized in place) times
+/// A₁ and B₁, eight contiguous rows at a time with every input column of the eight in registers
+/// (`scratch`: n·(nx + nu) values), then the left products `A₁ᵀ x`, `B₁ᵀ x` on each block's
+/// nx-row slices of those columns. Every loop has constant bounds, so the products unroll into
+/// vector code (the plain block loop of [`stage_blocks_body`] stayed scalar, with its
+/// per-block scratch on the stack: 0.9 ms a step at N = 50).
 #[inline(always)]
-fn right_kron_c<const R1: usize, const R2: usize, const F: bool>(
-    m1: &[f64],
-    x: &[f64],
-    rows: usize,
-    out: &mut [f64],
+#[allow(clippy::too_many_arguments)]
+fn stage_blocks_c<const NX: usize, const NU: usize, const F: bool>(
+    na: usize,
+    a1: &[f64],
+    b1: &[f64],
+    v: &mut [f64],
+    h: &[f64],
+    qxx: &mut [f64],
+    qux: &mut [f64],
+    quu: &mut [f64],
+    scratch: &mut [f64],
 ) {
     const RB: usize = 8;
-    let mut m = [[0.0_f64; R2]; R1];
-    for (l, row) in m.iter_mut().enumerate() {
-        row.copy_from_slice(&m1[l * R2..(l + 1) * R2]);
+    let (n, m) = (na * NX, na * NU);
+    let mut am = [[0.0_f64; NX]; NX];
+    let mut bm = [[0.0_f64; NU]; NX];
+    for l in 0..NX {
+        am[l].copy_from_slice(&a1[l * NX..(l + 1) * NX]);
+        bm[l].copy_from_slice(&b1[l * NU..(l + 1) * NU]);
     }
-    let strips = x.len() / (rows * R1);
-    for s in 0..strips {
-        let xs = &x[s * R1 * rows..(s + 1) * R1 * rows];
-        let os = &mut out[s * R2 * rows..(s + 1) * R2 * rows];
-        let mut i0 = 0;
-        // full blocks of RB rows (fixed-size moves), then the remaining rows one by one
-        while i0 + RB <= rows {
-            let mut xin = [[0.0_f64; RB]; R1];
-            for l in 0..R1 {
-                // (a constant length: an inline move, not a memmove call)
-                xin[l].copy_from_slice(&xs[l * rows + i0..l * rows + i0 + RB]);
+    let (sa, rest) = scratch.split_at_mut(n * NX);
+    let sb = &mut rest[..n * NU];
+    for jb in 0..na {
+        let (c0, cu0) = (jb * NX, jb * NU);
+        for c in 0..NX {
+            for r in 0..c {
+                v[(c0 + c) * n + c0 + r] = v[(c0 + r) * n + c0 + c];
             }
-            for k in 0..R2 {
+        }
+        // the strip's rows c0..n times A₁ (into sa) and B₁ (into sb), column stride n
+        let mut i0 = c0;
+        while i0 + RB <= n {
+            let mut xin = [[0.0_f64; RB]; NX];
+            for l in 0..NX {
+                xin[l].copy_from_slice(&v[(c0 + l) * n + i0..(c0 + l) * n + i0 + RB]);
+            }
+            for k in 0..NX {
                 let mut acc = [0.0_f64; RB];
-                for l in 0..R1 {
-                    let c = m[l][k];
+                for l in 0..NX {
                     for t in 0..RB {
-                        acc[t] = madd::<F>(c, xin[l][t], acc[t]);
+                        acc[t] = madd::<F>(am[l][k], xin[l][t], acc[t]);
                     }
                 }
-                os[k * rows + i0..k * rows + i0 + RB].copy_from_slice(&acc);
+                sa[k * n + i0..k * n + i0 + RB].copy_from_slice(&acc);
+            }
+            for k in 0..NU {
+                let mut acc = [0.0_f64; RB];
+                for l in 0..NX {
+                    for t in 0..RB {
+                        acc[t] = madd::<F>(bm[l][k], xin[l][t], acc[t]);
+                    }
+                }
+                sb[k * n + i0..k * n + i0 + RB].copy_from_slice(&acc);
             }
             i0 += RB;
         }
-        for i in i0..rows {
-            for k in 0..R2 {
+        for i in i0..n {
+            let mut x = [0.0_f64; NX];
+            for l in 0..NX {
+                x[l] = v[(c0 + l) * n + i];
+            }
+            for k in 0..NX {
                 let mut acc = 0.0;
-                for l in 0..R1 {
-                    acc = madd::<F>(m[l][k], xs[l * rows + i], acc);
+                for l in 0..NX {
+                    acc = madd::<F>(am[l][k], x[l], acc);
                 }
-                os[k * rows + i] = acc;
+                sa[k * n + i] = acc;
+            }
+            for k in 0..NU {
+                let mut acc = 0.0;
+                for l in 0..NX {
+                    acc = madd::<F>(bm[l][k], x[l], acc);
+                }
+                sb[k * n + i] = acc;
             }
         }
-    }
-}
-
-/// `out = (I_N ⊗ M₁ᵀ) X` for column-major X (N·r1 rows, any number of columns) and row-major
-/// M₁ (r1 × r2): out has N·r2 rows. Every r1-row slice x of every column gives the r2-row slice
-/// `M₁ᵀ x = Σ_l x_l M₁[l, :]`: broadcasts times rows of M₁, in registers.
-#[inline(always)]
-fn left_kron_t<const R1: usize, const R2: usize, const F: bool>(
-    m1: &[f64],
-    x: &[f64],
-    out: &mut [f64],
-) {
-    let mut m = [[0.0_f64; R2]; R1];
-    for (l, row) in m.iter_mut().enumerate() {
-        row.copy_from_slice(&m1[l * R2..(l + 1) * R2]);
-    }
-    for (xs, os) in x.chunks_exact(R1).zip(out.chunks_exact_mut(R2)) {
-        let mut acc = [0.0_f64; R2];
-        for l in 0..R1 {
-            let xl = xs[l];
-            for k in 0..R2 {
-                acc[k] = madd::<F>(xl, m[l][k], acc[k]);
-            }
-        }
-        os.copy_from_slice(&acc);
-    }
-}
-
-/// [`left_kron_t`] for any sizes (the const-size kernel for the CW case, nx = 6 and nu = 3).
-#[inline(always)]
-fn left_kron_t_dyn<const F: bool>(m1: &[f64], r1: usize, r2: usize, x: &[f64], out: &mut [f64]) {
-    match (r1, r2) {
-        (6, 6) => left_kron_t::<6, 6, F>(m1, x, out),
-        (6, 3) => left_kron_t::<6, 3, F>(m1, x, out),
-        _ => {
-            for (xs, os) in x.chunks_exact(r1).zip(out.chunks_exact_mut(r2)) {
-                for (k, o) in os.iter_mut().enumerate() {
-                    let mut acc = 0.0;
-                    for l in 0..r1 {
-                        acc += m1[l * r2 + k] * xs[l];
+        // the left products on each block I ≥ J
+        for ib in jb..na {
+            let (r0, ru0) = (ib * NX, ib * NU);
+            for k in 0..NX {
+                let mut x = [0.0_f64; NX];
+                x.copy_from_slice(&sa[k * n + r0..k * n + r0 + NX]);
+                // Q_xx(I, J) column k = H + A₁ᵀ x
+                let base = (c0 + k) * n + r0;
+                let mut acc = [0.0_f64; NX];
+                acc.copy_from_slice(&h[base..base + NX]);
+                for l in 0..NX {
+                    for r in 0..NX {
+                        acc[r] = madd::<F>(x[l], am[l][r], acc[r]);
                     }
-                    *o = acc;
+                }
+                qxx[base..base + NX].copy_from_slice(&acc);
+                // Q_ux(I, J) column k = B₁ᵀ x (row-major: stride n)
+                let mut au = [0.0_f64; NU];
+                for l in 0..NX {
+                    for s in 0..NU {
+                        au[s] = madd::<F>(x[l], bm[l][s], au[s]);
+                    }
+                }
+                for s in 0..NU {
+                    qux[(ru0 + s) * n + c0 + k] = au[s];
+                }
+            }
+            for s in 0..NU {
+                let mut y = [0.0_f64; NX];
+                y.copy_from_slice(&sb[s * n + r0..s * n + r0 + NX]);
+                // Q_uu(I, J) column s = B₁ᵀ y
+                let mut au = [0.0_f64; NU];
+                for l in 0..NX {
+                    for t in 0..NU {
+                        au[t] = madd::<F>(y[l], bm[l][t], au[t]);
+                    }
+                }
+                quu[(cu0 + s) * m + ru0..(cu0 + s) * m + ru0 + NU].copy_from_slice(&au);
+                if ib != jb {
+                    // Q_ux(J, I) row s = (A₁ᵀ y)ᵀ
+                    let mut ax = [0.0_f64; NX];
+                    for l in 0..NX {
+                        for k in 0..NX {
+                            ax[k] = madd::<F>(y[l], am[l][k], ax[k]);
+                        }
+                    }
+                    qux[(cu0 + s) * n + r0..(cu0 + s) * n + r0 + NX].copy_from_slice(&ax);
+                }
+            }
+        }
+    }
+}
+
+/// `F`: fused multiply-adds (the AVX2 build; see [`crate::math::madd`]). `a1` (nx×nx) and `b1`
+/// (nx×nu) row-major.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn stage_blocks_body<const F: bool>(
+    nx: usize,
+    nu: usize,
+    na: usize,
+    a1: &[f64],
+    b1: &[f64],
+    v: &[f64],
+    h: &[f64],
+    qxx: &mut [f64],
+    qux: &mut [f64],
+    quu: &mut [f64],
+    scratch: &mut [f64],
+) {
+    let (n, m) = (na * nx, na * nu);
+    let (vb, rest) = scratch.split_at_mut(nx * nx);
+    let (pa, rest) = rest.split_at_mut(nx * nx);
+    let pb = &mut rest[..nx * nu];
+    for jb in 0..na {
+        let (c0, cu0) = (jb * nx, jb * nu);
+        for ib in jb..na {
+            let (r0, ru0) = (ib * nx, ib * nu);
+            // V_IJ row-major in vb (a diagonal block from its lower triangle)
+            for c in 0..nx {
+                let col = &v[(c0 + c) * n + r0..(c0 + c) * n + r0 + nx];
+                for (r, &x) in col.iter().enumerate() {
+                    vb[r * nx + c] = x;
+                }
+            }
+            if ib == jb {
+                for r in 0..nx {
+                    for c in r + 1..nx {
+                        vb[r * nx + c] = vb[c * nx + r];
+                    }
+                }
+            }
+            // pa = V_IJ A₁, pb = V_IJ B₁
+            for r in 0..nx {
+                for k in 0..nx {
+                    let mut acc = 0.0;
+                    for l in 0..nx {
+                        acc = madd::<F>(vb[r * nx + l], a1[l * nx + k], acc);
+                    }
+                    pa[r * nx + k] = acc;
+                }
+                for k in 0..nu {
+                    let mut acc = 0.0;
+                    for l in 0..nx {
+                        acc = madd::<F>(vb[r * nx + l], b1[l * nu + k], acc);
+                    }
+                    pb[r * nu + k] = acc;
+                }
+            }
+            // Q_xx(I, J) = H_IJ + A₁ᵀ pa
+            for k in 0..nx {
+                let base = (c0 + k) * n + r0;
+                for r in 0..nx {
+                    let mut acc = h[base + r];
+                    for l in 0..nx {
+                        acc = madd::<F>(a1[l * nx + r], pa[l * nx + k], acc);
+                    }
+                    qxx[base + r] = acc;
+                }
+            }
+            // Q_ux(I, J) = B₁ᵀ pa (row-major)
+            for s in 0..nu {
+                let base = (ru0 + s) * n + c0;
+                for k in 0..nx {
+                    let mut acc = 0.0;
+                    for l in 0..nx {
+                        acc = madd::<F>(b1[l * nu + s], pa[l * nx + k], acc);
+                    }
+                    qux[base + k] = acc;
+                }
+            }
+            // Q_uu(I, J) = B₁ᵀ pb
+            for t in 0..nu {
+                let base = (cu0 + t) * m + ru0;
+                for s in 0..nu {
+                    let mut acc = 0.0;
+                    for l in 0..nx {
+                        acc = madd::<F>(b1[l * nu + s], pb[l * nu + t], acc);
+                    }
+                    quu[base + s] = acc;
+                }
+            }
+            if ib != jb {
+                // Q_ux(J, I) = B₁ᵀ V_JI A₁ = (A₁ᵀ pb)ᵀ
+                for s in 0..nu {
+                    let base = (cu0 + s) * n + r0;
+                    for k in 0..nx {
+                        let mut acc = 0.0;
+                        for l in 0..nx {
+                            acc = madd::<F>(a1[l * nx + k], pb[l * nu + s], acc);
+                        }
+                        qux[base + k] = acc;
+                    }
                 }
             }
         }
@@ -528,41 +685,6 @@ fn mirror_lower(v: &mut [f64], n: usize) {
             }
         }
     }
-}
-
-/// The block products, in the 256-bit (AVX2) build where the CPU has it (the loops are the same;
-/// at N = 12 they were a sixth of an iteration in the baseline SSE2 build).
-fn block_products(p: &RfsControlProblem, v: &[f64], w: &mut BlockWork) {
-    #[cfg(all(feature = "std", target_arch = "x86_64"))]
-    if crate::math::cpu_has_avx2() {
-        // SAFETY: the CPU reported AVX2 and FMA, the one requirement of a
-        // `#[target_feature(enable = "avx2,fma")]` function.
-        #[allow(unsafe_code)]
-        unsafe {
-            block_products_avx2(p, v, w)
-        };
-        return;
-    }
-    block_products_body::<false>(p, v, w);
-}
-
-#[cfg(all(feature = "std", target_arch = "x86_64"))]
-#[target_feature(enable = "avx2,fma")]
-fn block_products_avx2(p: &RfsControlProblem, v: &[f64], w: &mut BlockWork) {
-    block_products_body::<true>(p, v, w);
-}
-
-/// `F`: fused multiply-adds (the AVX2 build; see [`crate::math::madd`]).
-#[inline(always)]
-fn block_products_body<const F: bool>(p: &RfsControlProblem, v: &[f64], w: &mut BlockWork) {
-    let (nx, nu, na) = (p.nx, p.nu, p.n_agents);
-    let n = na * nx;
-    // V A, V B (right products); Aᵀ (V A), Bᵀ (V A), Bᵀ (V B) (left products)
-    right_kron::<F>(&p.a, nx, nx, v, n, &mut w.va);
-    right_kron::<F>(&p.b, nx, nu, v, n, &mut w.vb);
-    left_kron_t_dyn::<F>(&p.a, nx, nx, &w.va, &mut w.ava);
-    left_kron_t_dyn::<F>(&p.b, nx, nu, &w.va, &mut w.bva);
-    left_kron_t_dyn::<F>(&p.b, nx, nu, &w.vb, &mut w.bvb);
 }
 
 /// Result of [`box_qp`]: the minimizer and which components are clamped.
@@ -661,23 +783,25 @@ struct Workspace {
     /// T × m
     ff: Vec<f64>,
     vx: Vec<f64>,
-    /// V_xx, n×n column-major with column stride n
+    /// V_xx of the step after the current one, n×n column-major with column stride n; only its
+    /// lower triangle is kept (see [`stage_blocks`])
     vv: Vec<f64>,
     /// the stage cost Hessian (row-major; symmetric, so also read as column-major)
     hess: Vec<f64>,
     lx: Vec<f64>,
-    /// Q_xx, n×n column-major
+    /// Q_xx, n×n column-major (lower triangle), then V_xx of the current step in place (the two
+    /// buffers `vv` and `qxx` swap roles after every step)
     qxx: Vec<f64>,
-    blocks: BlockWork,
     qx: Vec<f64>,
     qu: Vec<f64>,
-    quu: Mat<f64>,
-    quu_reg: Mat<f64>,
-    qu_m: Mat<f64>,
-    w: Mat<f64>,
-    wu: Mat<f64>,
-    kff: Mat<f64>,
-    kfb: Mat<f64>,
+    /// Q_ux (m×n, row-major), then Z = Q_ux − μK in place
+    qux: Vec<f64>,
+    /// Q_uu (m×m, column-major, lower triangle), then its Cholesky factor in place
+    quu: Vec<f64>,
+    /// the feedforward k of the current step
+    kvec: Vec<f64>,
+    /// [`stage_blocks`]' scratch
+    blk: Vec<f64>,
     /// the stage costs' buffers (backward passes and line-search trials)
     cost: CostWork,
     /// scratch of the in-place Cholesky factorization of Q̃_uu
@@ -695,16 +819,12 @@ impl Workspace {
             hess: vec![0.0; n * n],
             lx: vec![0.0; n],
             qxx: vec![0.0; n * n],
-            blocks: BlockWork::new(n, m),
             qx: vec![0.0; n],
             qu: vec![0.0; m],
-            quu: Mat::zeros(m, m),
-            quu_reg: Mat::zeros(m, m),
-            qu_m: Mat::zeros(m, 1),
-            w: Mat::zeros(m, n),
-            wu: Mat::zeros(m, 1),
-            kff: Mat::zeros(m, 1),
-            kfb: Mat::zeros(m, n),
+            qux: vec![0.0; m * n],
+            quu: vec![0.0; m * m],
+            kvec: vec![0.0; m],
+            blk: vec![0.0; (2 * p.nx * p.nx + p.nx * p.nu).max(n * (p.nx + p.nu))],
             cost: CostWork::default(),
             chol: faer::dyn_stack::MemBuffer::new(
                 faer::linalg::cholesky::llt::factor::cholesky_in_place_scratch::<f64>(
@@ -749,16 +869,12 @@ fn backward(
         hess,
         lx,
         qxx,
-        blocks,
         qx,
         qu,
+        qux,
         quu,
-        quu_reg,
-        qu_m,
-        w,
-        wu,
-        kff,
-        kfb,
+        kvec,
+        blk,
         cost,
         chol,
     } = ws;
@@ -771,30 +887,13 @@ fn backward(
     for (o, h) in vv.iter_mut().zip(hess.iter()) {
         *o = wt * h;
     }
-    // sign · K_k into its row-major slot of the flat gain buffer, eight rows at a time: eight
-    // sequential write streams over the slot, which was last written a whole pass ago and is out
-    // of cache (column by column, every write was a cache miss: 9 % of an iteration at N = 50);
-    // the reads are 64-byte pieces of K's contiguous columns
-    let store = |gains: &mut [f64], k: usize, kfb: &Mat<f64>, sign: f64| {
-        let g = &mut gains[k * m * n..(k + 1) * m * n];
-        const RB: usize = 8;
-        for (ib, rows) in g.chunks_mut(RB * n).enumerate() {
-            let i0 = ib * RB;
-            let nr = rows.len() / n;
-            for c in 0..n {
-                let col = &kfb.col_as_slice(c)[i0..i0 + nr];
-                for (r, &v) in col.iter().enumerate() {
-                    rows[r * n + c] = sign * v;
-                }
-            }
-        }
-    };
     let (mut dv1, mut dv2) = (0.0, 0.0);
     for k in (0..t).rev() {
         let xk = &x[k * n..(k + 1) * n];
         let uk = &u[k * m..(k + 1) * m];
         p.costs[k].eval_with(cost, xk, Derivatives::Hessian, lx, hess)?;
-        block_products(p, vv, blocks);
+        // Q_xx = l_xx + Aᵀ V A, Q_ux = Bᵀ V A, Q_uu = Bᵀ V B (+ 2R below), lower blocks of V
+        stage_blocks(p, vv, hess, qxx, qux, quu, blk);
         // Q_x = l_x + Aᵀ V_x, Q_u = 2 R u + Bᵀ V_x (block diagonal A, B)
         qx.copy_from_slice(lx);
         for i in 0..p.n_agents {
@@ -815,50 +914,33 @@ fn backward(
                 }
                 qu[i * nu + c] = acc;
             }
-        }
-        // Q_xx = l_xx + Aᵀ V A (both symmetric; column-major, contiguous)
-        for ((q, h), a) in qxx.iter_mut().zip(hess.iter()).zip(blocks.ava.iter()) {
-            *q = h + a;
-        }
-        // Q_uu = sym(Bᵀ V B) + 2 R on the agent blocks
-        let bvb = MatRef::from_column_major_slice(&blocks.bvb, m, m);
-        for j in 0..m {
-            for i in 0..m {
-                quu[(i, j)] = 0.5 * (bvb[(i, j)] + bvb[(j, i)]);
-            }
-        }
-        for i in 0..p.n_agents {
-            for r in 0..nu {
-                for c in 0..nu {
-                    quu[(i * nu + r, i * nu + c)] += 2.0 * p.r[r * nu + c];
+            // + 2R on the agent's diagonal block (its lower triangle is what is read)
+            for c in 0..nu {
+                for r in c..nu {
+                    quu[(i * nu + c) * m + i * nu + r] += 2.0 * p.r[r * nu + c];
                 }
             }
         }
-        let qux = MatRef::from_column_major_slice(&blocks.bva, m, n);
         // μ is relative to the mean |diagonal| of Q_uu (at least 2R's), so the schedule of Tassa et
         // al. (μ₀ = 1, factor 1.6) works whatever the units of the problem
-        let diag_scale = (0..m).map(|i| quu[(i, i)].abs()).sum::<f64>() / m as f64;
+        let diag_scale = (0..m).map(|i| quu[i * m + i].abs()).sum::<f64>() / m as f64;
         let reg = mu * diag_scale.max(p.r_scale);
-        quu_reg.copy_from(&*quu);
-        for i in 0..m {
-            quu_reg[(i, i)] += reg;
-            qu_m[(i, 0)] = qu[i];
-        }
+        let slot = &mut gains[k * m * n..(k + 1) * m * n];
         match u_max {
             None => {
-                // Cholesky form, for any μ: with Q̃_uu = Q_uu + μI = L Lᵀ, W = L⁻¹ Q_ux and
-                // w = L⁻¹ Q_u the step is K = −L⁻ᵀ W, k = −L⁻ᵀ w, and Tassa's update
-                // V_xx = Q_xx + KᵀQ_uuK + KᵀQ_ux + Q_uxᵀK collapses (Q_uu = Q̃_uu − μI) to
-                // V_xx = Q_xx − WᵀW − μKᵀK; likewise V_x = Q_x − Wᵀw − μKᵀk and
-                // ΔV = (−wᵀw, ½(wᵀw − μkᵀk)). One factorization, two triangular solves and two
-                // symmetric (lower-triangle) products instead of a solve and three dense products.
-                // Here kfb and kff hold −K and −k (L⁻ᵀW, L⁻ᵀw): the signs cancel in the products.
+                // With Q̃_uu = Q_uu + μI = L Lᵀ the step is K = −Q̃_uu⁻¹ Q_ux, k = −Q̃_uu⁻¹ Q_u
+                // (two triangular solves each), and since Q_uu K + Q_ux = −μK, Tassa's update
+                // V_xx = Q_xx + KᵀQ_uuK + KᵀQ_ux + Q_uxᵀK collapses to V_xx = Q_xx + Zᵀ K with
+                // Z = Q_ux − μK: one product (its lower triangle), for any μ. Likewise
+                // V_x = Q_x + Zᵀ k, and ΔV = (kᵀQ_u, ½ kᵀQ_uu k) = (kᵀQ_u, ½(−kᵀQ_u − μ kᵀk)).
+                // K is solved for in place in its row-major slot of the gain buffer.
                 // Sequential: faer's rayon backend made N = 50 and 100 slower on two threads
                 // (0.77 → 1.09 s and 4.31 → 4.82 s per iteration, measured).
-                // factored in place (the lower triangle becomes L; the triangular solves read
-                // only that), with the scratch allocated once per solve
+                for i in 0..m {
+                    quu[i * m + i] += reg;
+                }
                 let factored = faer::linalg::cholesky::llt::factor::cholesky_in_place(
-                    quu_reg.as_mut(),
+                    MatMut::from_column_major_slice_mut(&mut quu[..], m, m),
                     Default::default(),
                     Par::Seq,
                     faer::dyn_stack::MemStack::new(chol),
@@ -867,71 +949,69 @@ fn backward(
                 if factored.is_err() {
                     return Ok(None); // not positive definite: the caller raises μ
                 }
-                let l = quu_reg.as_ref();
-                w.copy_from(qux);
-                solve_lower_triangular_in_place(l, w.as_mut(), Par::Seq);
-                wu.copy_from(&*qu_m);
-                solve_lower_triangular_in_place(l, wu.as_mut(), Par::Seq);
-                kfb.copy_from(&*w);
+                let l = MatRef::from_column_major_slice(&quu[..], m, m);
+                for (g, q) in slot.iter_mut().zip(qux.iter()) {
+                    *g = -q;
+                }
+                let mut kfb = MatMut::from_row_major_slice_mut(&mut slot[..], m, n);
+                solve_lower_triangular_in_place(l, kfb.as_mut(), Par::Seq);
                 solve_upper_triangular_in_place(l.transpose(), kfb.as_mut(), Par::Seq);
-                kff.copy_from(&*wu);
+                for (o, q) in kvec.iter_mut().zip(qu.iter()) {
+                    *o = -q;
+                }
+                let mut kff = MatMut::from_column_major_slice_mut(&mut kvec[..], m, 1);
+                solve_lower_triangular_in_place(l, kff.as_mut(), Par::Seq);
                 solve_upper_triangular_in_place(l.transpose(), kff.as_mut(), Par::Seq);
-                vv.copy_from_slice(qxx);
-                let mut vxx = MatMut::from_column_major_slice_mut(&mut vv[..], n, n);
+                if reg != 0.0 {
+                    for (z, g) in qux.iter_mut().zip(slot.iter()) {
+                        *z -= reg * g;
+                    }
+                }
                 tri_matmul(
-                    vxx.as_mut(),
+                    MatMut::from_column_major_slice_mut(&mut qxx[..], n, n),
                     BlockStructure::TriangularLower,
                     Accum::Add,
-                    w.transpose(),
+                    MatRef::from_row_major_slice(&qux[..], m, n).transpose(),
                     BlockStructure::Rectangular,
-                    w.as_ref(),
+                    MatRef::from_row_major_slice(&slot[..], m, n),
                     BlockStructure::Rectangular,
-                    -1.0,
+                    1.0,
                     Par::Seq,
                 );
-                if reg != 0.0 {
-                    tri_matmul(
-                        vxx.as_mut(),
-                        BlockStructure::TriangularLower,
-                        Accum::Add,
-                        kfb.transpose(),
-                        BlockStructure::Rectangular,
-                        kfb.as_ref(),
-                        BlockStructure::Rectangular,
-                        -reg,
-                        Par::Seq,
-                    );
-                }
-                // Q_xx is symmetric: the lower triangle now holds V_xx; mirror it
-                mirror_lower(vv, n);
-                let (mut ww, mut kk) = (0.0, 0.0);
-                for i in 0..m {
-                    ww += wu[(i, 0)] * wu[(i, 0)];
-                    kk += kff[(i, 0)] * kff[(i, 0)];
-                }
-                // V_x = Q_x − Wᵀw − μ Kᵀk (columns of W and K are contiguous)
-                for i in 0..n {
-                    let (wc, kc) = (w.col_as_slice(i), kfb.col_as_slice(i));
-                    let (mut wtw, mut ktk) = (0.0, 0.0);
-                    for r in 0..m {
-                        wtw += wc[r] * wu[(r, 0)];
-                        ktk += kc[r] * kff[(r, 0)];
+                vx.copy_from_slice(qx);
+                for (zr, &kr) in qux.chunks_exact(n).zip(kvec.iter()) {
+                    for (o, z) in vx.iter_mut().zip(zr) {
+                        *o += kr * z;
                     }
-                    vx[i] = qx[i] - wtw - reg * ktk;
                 }
-                for i in 0..m {
-                    ff[k * m + i] = -kff[(i, 0)];
+                let (mut kq, mut kk) = (0.0, 0.0);
+                for (kv, q) in kvec.iter().zip(qu.iter()) {
+                    kq += kv * q;
+                    kk += kv * kv;
                 }
-                dv1 += -ww;
-                dv2 += 0.5 * (ww - reg * kk);
-                store(gains, k, kfb, -1.0);
+                ff[k * m..(k + 1) * m].copy_from_slice(kvec);
+                dv1 += kq;
+                dv2 += 0.5 * (-kq - reg * kk);
             }
             Some(umax) => {
+                // the full symmetric Q_uu, Q̃_uu and Q_xx from their lower triangles
+                let quu_full = Mat::from_fn(m, m, |i, j| {
+                    if i >= j {
+                        quu[j * m + i]
+                    } else {
+                        quu[i * m + j]
+                    }
+                });
+                let quu_reg = Mat::from_fn(m, m, |i, j| {
+                    quu_full[(i, j)] + if i == j { reg } else { 0.0 }
+                });
+                mirror_lower(qxx, n);
+                let qux_m = MatRef::from_row_major_slice(&qux[..], m, n);
                 // box-constrained step: −u_max − ū ≤ δu ≤ u_max − ū, warm-started from the last k
                 let lo: Vec<f64> = uk.iter().map(|v| -umax - v).collect();
                 let hi: Vec<f64> = uk.iter().map(|v| umax - v).collect();
                 let x0 = vec![0.0; m];
-                let Some(qp) = box_qp(quu_reg, qu, &lo, &hi, &x0) else {
+                let Some(qp) = box_qp(&quu_reg, qu, &lo, &hi, &x0) else {
                     return Ok(None);
                 };
                 let kffm = Mat::from_fn(m, 1, |i, _| qp.x[i]);
@@ -944,7 +1024,7 @@ fn backward(
                     let Ok(llt) = hff.llt(Side::Lower) else {
                         return Ok(None);
                     };
-                    let quxf = Mat::from_fn(nf, n, |a, c| qux[(free[a], c)]);
+                    let quxf = Mat::from_fn(nf, n, |a, c| qux_m[(free[a], c)]);
                     let kf = -llt.solve(&quxf);
                     for (a, &i) in free.iter().enumerate() {
                         for c in 0..n {
@@ -954,24 +1034,24 @@ fn backward(
                 }
                 // V_x = Q_x + Kᵀ Q_uu k + Kᵀ Q_u + Q_uxᵀ k ;
                 // V_xx = Q_xx + Kᵀ Q_uu K + Kᵀ Q_ux + Q_uxᵀ K
-                let quu_k = &*quu * &kffm;
+                let qu_m = Mat::from_fn(m, 1, |i, _| qu[i]);
+                let quu_k = &quu_full * &kffm;
                 let vx_new = Mat::from_fn(n, 1, |i, _| qx[i])
                     + kfbm.transpose() * &quu_k
-                    + kfbm.transpose() * &*qu_m
-                    + qux.transpose() * &kffm;
+                    + kfbm.transpose() * &qu_m
+                    + qux_m.transpose() * &kffm;
                 // A = Q_xx + Kᵀ Q_uu K, T2 = Kᵀ Q_ux; V_xx = sym(A) + T2 + T2ᵀ
                 let mut kt_quu = Mat::<f64>::zeros(n, m);
                 matmul(
                     kt_quu.as_mut(),
                     Accum::Replace,
                     kfbm.transpose(),
-                    quu.as_ref(),
+                    quu_full.as_ref(),
                     1.0,
                     Par::Seq,
                 );
-                vv.copy_from_slice(qxx);
                 matmul(
-                    MatMut::from_column_major_slice_mut(&mut vv[..], n, n),
+                    MatMut::from_column_major_slice_mut(&mut qxx[..], n, n),
                     Accum::Add,
                     kt_quu.as_ref(),
                     kfbm.as_ref(),
@@ -983,15 +1063,15 @@ fn backward(
                     t2.as_mut(),
                     Accum::Replace,
                     kfbm.transpose(),
-                    qux,
+                    qux_m,
                     1.0,
                     Par::Seq,
                 );
                 for j in 0..n {
                     for i in 0..=j {
-                        let v = 0.5 * (vv[j * n + i] + vv[i * n + j]) + t2[(i, j)] + t2[(j, i)];
-                        vv[j * n + i] = v;
-                        vv[i * n + j] = v;
+                        let v = 0.5 * (qxx[j * n + i] + qxx[i * n + j]) + t2[(i, j)] + t2[(j, i)];
+                        qxx[j * n + i] = v;
+                        qxx[i * n + j] = v;
                     }
                 }
                 for i in 0..n {
@@ -1006,11 +1086,37 @@ fn backward(
                 }
                 dv1 += a1;
                 dv2 += 0.5 * (kffm.transpose() * &quu_k)[(0, 0)];
-                store(gains, k, &kfbm, 1.0);
+                // K into its row-major slot
+                for i in 0..m {
+                    for c in 0..n {
+                        slot[i * n + c] = kfbm[(i, c)];
+                    }
+                }
             }
         }
+        // qxx now holds V_xx of this step: it is the next step's `vv`
+        core::mem::swap(vv, qxx);
     }
     Ok(Some(Backward { dv1, dv2 }))
+}
+
+/// `Σ a_i b_i` with eight independent partial sums (the forward pass's gain rows: one sum
+/// would be a chain of dependent additions, four cycles each).
+#[inline]
+fn dot8(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0_f64; 8];
+    let (ac, bc) = (a.chunks_exact(8), b.chunks_exact(8));
+    let (ar, br) = (ac.remainder(), bc.remainder());
+    for (x, y) in ac.zip(bc) {
+        for l in 0..8 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    let mut s = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
+    for (x, y) in ar.iter().zip(br) {
+        s += x * y;
+    }
+    s
 }
 
 /// Line-search step sizes 10^linspace(0, −3, 11).
@@ -1108,10 +1214,7 @@ pub fn solve(p: &RfsControlProblem, u0: &[f64], opt: &IlqrOptions) -> Result<Ilq
                 }
                 for i in 0..m {
                     let mut acc = u[k * m + i] + alpha * ws.ff[k * m + i];
-                    let g = &ws.gains[(k * m + i) * n..(k * m + i + 1) * n];
-                    for c in 0..n {
-                        acc += g[c] * dx[c];
-                    }
+                    acc += dot8(&ws.gains[(k * m + i) * n..(k * m + i + 1) * n], &dx);
                     un[k * m + i] = match opt.u_max {
                         Some(umax) => acc.max(-umax).min(umax),
                         None => acc,
@@ -1263,21 +1366,24 @@ mod tests {
     }
 
     #[test]
-    fn block_products_equal_dense_products() {
-        // the const-size kernels (nx = 6, nu = 3; 13 agents, so n = 78 is not a multiple of the
-        // eight-row blocks) and the general ones (nx = 2, nu = 1; nx = 4, nu = 2) against
-        // Aᵀ V A, Bᵀ V A, Bᵀ V B formed with the dense I_N ⊗ A₁, I_N ⊗ B₁
-        for (na, nx, nu) in [(13, 6, 3), (5, 2, 1), (3, 4, 2)] {
+    fn stage_blocks_equal_dense_products() {
+        // the const-size kernel (nx = 6, nu = 3; 13 agents) and the general one (nx = 2, nu = 1;
+        // nx = 4, nu = 2) against H + Aᵀ V A, Bᵀ V A, Bᵀ V B formed with the dense I_N ⊗ A₁,
+        // I_N ⊗ B₁. V's strict upper triangle is NaN: only the lower one may be read.
+        for (na, nx, nu) in [(13, 6, 3), (5, 2, 1), (3, 4, 2), (1, 6, 3)] {
             let p = random_problem(na, nx, nu, (na * 100 + nx) as u64);
             let (n, m) = (na * nx, na * nu);
             let vd = Mat::from_fn(n, n, |i, j| {
                 ((i * 7 + j * 3) % 11) as f64 + ((i + j) % 5) as f64
             });
             let v = Mat::from_fn(n, n, |i, j| vd[(i, j)] + vd[(j, i)]);
+            let hm = Mat::from_fn(n, n, |i, j| ((i * j) % 7) as f64 - 3.0 + (i + j) as f64);
             let mut vbuf = vec![0.0; n * n];
+            let mut hbuf = vec![0.0; n * n];
             for j in 0..n {
                 for i in 0..n {
-                    vbuf[j * n + i] = v[(i, j)];
+                    vbuf[j * n + i] = if i >= j { v[(i, j)] } else { f64::NAN };
+                    hbuf[j * n + i] = hm[(i, j)];
                 }
             }
             let big_a = Mat::from_fn(n, n, |i, j| {
@@ -1294,25 +1400,49 @@ mod tests {
                     0.0
                 }
             });
-            let ava = big_a.transpose() * &v * &big_a;
-            let bva = big_b.transpose() * &v * &big_a;
-            let bvb = big_b.transpose() * &v * &big_b;
-            let mut w = BlockWork::new(n, m);
-            block_products(&p, &vbuf, &mut w);
-            let check = |got: &[f64], want: &Mat<f64>, what: &str| {
+            let qxx_want = &hm + big_a.transpose() * &v * &big_a;
+            let qux_want = big_b.transpose() * &v * &big_a;
+            let quu_want = big_b.transpose() * &v * &big_b;
+            let (mut qxx, mut qux, mut quu) =
+                (vec![0.0; n * n], vec![0.0; m * n], vec![0.0; m * m]);
+            let mut scratch = vec![0.0; n * (nx + nu) + 2 * nx * nx];
+            stage_blocks(
+                &p,
+                &mut vbuf,
+                &hbuf,
+                &mut qxx,
+                &mut qux,
+                &mut quu,
+                &mut scratch,
+            );
+            // `lower`: only the blocks I ≥ J (the diagonal ones whole) are compared
+            let check = |got: &dyn Fn(usize, usize) -> f64,
+                         want: &Mat<f64>,
+                         bs: (usize, usize),
+                         lower: bool,
+                         what: &str| {
                 let scale = (0..want.ncols())
                     .flat_map(|j| (0..want.nrows()).map(move |i| (i, j)))
                     .fold(0.0_f64, |a, (i, j)| a.max(want[(i, j)].abs()));
                 for j in 0..want.ncols() {
                     for i in 0..want.nrows() {
-                        let e = (got[j * want.nrows() + i] - want[(i, j)]).abs();
+                        if lower && i / bs.0 < j / bs.1 {
+                            continue;
+                        }
+                        let e = (got(i, j) - want[(i, j)]).abs();
                         assert!(e <= 1e-12 * scale, "{what} ({i},{j}) na={na} nx={nx}: {e}");
                     }
                 }
             };
-            check(&w.ava, &ava, "AᵀVA");
-            check(&w.bva, &bva, "BᵀVA");
-            check(&w.bvb, &bvb, "BᵀVB");
+            check(
+                &|i, j| qxx[j * n + i],
+                &qxx_want,
+                (nx, nx),
+                true,
+                "H + AᵀVA",
+            );
+            check(&|i, j| qux[i * n + j], &qux_want, (nu, nx), false, "BᵀVA");
+            check(&|i, j| quu[j * m + i], &quu_want, (nu, nu), true, "BᵀVB");
         }
     }
 
