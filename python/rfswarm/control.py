@@ -267,12 +267,19 @@ def greedy_assignment(cost: np.ndarray) -> np.ndarray:
     return out
 
 
-def assignment_warm_start(problem: RfsControlProblem, *, max_iter: int = 50,
+def assignment_warm_start(problem: RfsControlProblem, *, max_iter: int = 200,
                           u_max: Optional[float] = None) -> np.ndarray:
     """An initial control sequence for :func:`rfs_ilqr`: assign each agent to a desired component
     (greedy on the distance between initial and desired means at k = 0), solve the single-agent RFS
     problem of every agent with its own target (each is well conditioned), and stack the controls.
-    The RFS cost itself is assignment-free; this only picks the basin iLQR starts in."""
+    The RFS cost itself is assignment-free; this only picks the basin iLQR starts in.
+
+    ``max_iter`` caps each single-agent solve. The default lets them converge: for the paper's
+    12-agent star about 30–105 iterations each, 1.2 s in all. With the earlier cap of 50, eight of the
+    twelve stopped unconverged at large regularization, so the warm start (and the swarm solve's
+    59–74 iterations and final cost from it) moved with rounding-level changes of the kernels; from
+    converged single-agent solves the swarm iLQR converges in 9 iterations to a 2 % lower cost, the
+    same on both builds compared."""
     N, nu = problem.n_agents, problem.nu
     m0 = problem.initial.means
     g0 = problem.desired[0].means
