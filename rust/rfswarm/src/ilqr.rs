@@ -369,7 +369,9 @@ impl RfsControlProblem {
 /// `(B₁ᵀ V_IJ B₁)` and, for I ≠ J, the mirrored block of `Bᵀ V A`,
 /// `B₁ᵀ V_JI A₁ = (A₁ᵀ V_IJ B₁)ᵀ`. O(N²) small products instead of dense 6N×6N ones, and
 /// nothing needs V's upper triangle: the Riccati update writes only the lower one, so nothing
-/// mirrors it either.
+/// mirrors it either. `v` is `&mut` for one reason: the strip kernel fills each diagonal
+/// agent block's upper triangle from its lower one (so its strips are whole columns); nothing
+/// else in V changes, and the Riccati update never reads those entries.
 fn stage_blocks(
     p: &RfsControlProblem,
     v: &mut [f64],
