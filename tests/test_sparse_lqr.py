@@ -364,6 +364,42 @@ def test_path_monotone_and_stabilizing(name, time):
             assert np.isfinite(g.J) and g.J >= path.J_c * (1 - 1e-9), f"{name} γ={g.gamma:.3g}: J {g.J} < J_c"
 
 
+def cw_swarm_problem(agents):
+    """The benchmark's CW swarm: identical decoupled agents, a complete-graph Laplacian coupling."""
+    A1, B1 = rfswarm.cw_discrete(0.00113, 10.0)
+    A, B = np.kron(np.eye(agents), A1), np.kron(np.eye(agents), B1)
+    lap = agents * np.eye(agents) - np.ones((agents, agents))
+    return A, B, np.kron(lap, np.eye(6)) + 1e-2 * np.eye(6 * agents), np.eye(3 * agents)
+
+
+def test_polishing_ends_at_working_precision():
+    """On the 12-agent CW swarm the polished gains reach the rounding floor of ∇J on the pattern
+    (a relative first-order measure near 1e-5, above the 1e-6 tolerance). Each must still end as
+    converged well before the 50-step cap, and be optimal on its pattern to working precision,
+    checked with the reference's own Gramians and Anderson–Moore direction: the full step's
+    predicted decrease −⟨Π_S ∇J, D⟩ is negligible against J. (Before the decrement test, every
+    such gain took all 50 steps, each a line search of about 30 halvings accepted by rounding,
+    and reported polish_converged = False.)"""
+    from reference.sparse_lqr import gradient, gramians, pattern_cg, stationarity_terms
+
+    A, B, Q, R = cw_swarm_problem(12)
+    B2 = np.eye(A.shape[0])
+    gammas = relative_gammas(A, B, Q, R, B2, "discrete", [1e-5, 1e-3])
+    path = rfswarm.sparse_lqr(A, B, Q, R, gammas)
+    for g in path:
+        assert g.polish_converged and g.polish_iterations < 10, (
+            f"γ={g.gamma:.3g}: polish_converged {g.polish_converged} after {g.polish_iterations} steps"
+        )
+        F = np.asarray(g.F)
+        S = F != 0
+        P, L = gramians(A, B, Q, R, F, B2, "discrete")
+        grad = S * gradient(A, B, R, F, P, L, "discrete")
+        M, C = stationarity_terms(A, B, R, P, L, "discrete")
+        D = pattern_cg(M, L, C, S, F) - F
+        decrease = -float(np.sum(grad * D))
+        assert decrease <= 1e-12 * g.J, f"γ={g.gamma:.3g}: a full step would still gain {decrease:.3g} of J = {g.J:.6g}"
+
+
 @pytest.mark.parametrize("time", TIMES)
 @settings(max_examples=15)
 @given(data=st.data())

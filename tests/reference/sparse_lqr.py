@@ -45,6 +45,7 @@ STEP_TOL = 1e-14  # F-step stops when ||s D|| <= STEP_TOL * max(1, ||F||)
 CG_RTOL = 1e-12  # polishing: CG relative residual
 POLISH_TOL = 1e-6  # polishing: ||Π_S ∇J(F)|| / max(1, ||Π_S ∇J(F_start)||) <= POLISH_TOL
 POLISH_MAX_ITER = 50
+DECREMENT_RTOL = 1e-14  # F-step and polishing stop when the step's predicted decrease -<∇, D> <= this * objective
 
 TIMES = ("discrete", "continuous")
 PENALTIES = ("weighted_l1", "l1", "cardinality")
@@ -171,6 +172,9 @@ def f_step(A, B, Q, R, B2, time, F, U, rho):
         D = Fbar - F
         phi0 = cost_from_P(P, B2) + 0.5 * rho * float(np.sum((F - U) ** 2))
         slope = float(np.sum(grad * D))
+        if -slope <= DECREMENT_RTOL * phi0:
+            info["stop"] = "decrement"
+            break
         s = 1.0
         accepted = None
         for _ in range(ARMIJO_MAX_HALVINGS):
@@ -293,6 +297,9 @@ def polish_on_pattern(A, B, Q, R, B2, time, F, S):
         J0 = cost_from_P(P, B2)
         slope = float(np.sum(g * D))
         if slope >= 0.0:
+            break
+        if -slope <= DECREMENT_RTOL * J0:
+            converged = True  # optimal on the pattern to working precision
             break
         s = 1.0
         accepted = None

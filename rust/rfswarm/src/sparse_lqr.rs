@@ -126,8 +126,8 @@ pub struct LqrProblem {
     b: Mat<f64>,
     q: Mat<f64>,
     r: Mat<f64>,
+    /// `B2 B2ᵀ` (B2 itself is needed only through it)
     b2b2t: Mat<f64>,
-    b2: Mat<f64>,
     time: Time,
 }
 
@@ -169,7 +169,6 @@ impl LqrProblem {
             q: q.to_owned(),
             r: r.to_owned(),
             b2b2t,
-            b2,
             time,
         })
     }
@@ -252,7 +251,8 @@ impl LqrProblem {
     /// `(J, ∇J, P, L)` at a stabilizing F.
     pub fn cost_grad(&self, f: MatRef<'_, f64>) -> Result<CostGrad> {
         let (p, l) = self.gramians(f)?;
-        let j = trace(&(self.b2.transpose() * &p * &self.b2));
+        // trace(B2ᵀ P B2) = ⟨P, B2 B2ᵀ⟩: O(n²), not two products (B2 = I by default)
+        let j = inner(&p, &self.b2b2t);
         let g = match self.time {
             Time::Discrete => {
                 let btp = self.b.transpose() * &p;
@@ -294,10 +294,6 @@ impl LqrProblem {
     }
 }
 
-fn trace(a: &Mat<f64>) -> f64 {
-    (0..a.nrows()).map(|i| a[(i, i)]).sum()
-}
-
 fn inner(a: &Mat<f64>, b: &Mat<f64>) -> f64 {
     let mut s = 0.0;
     for j in 0..a.ncols() {
@@ -314,6 +310,11 @@ const F_STEP_RTOL: f64 = 1e-2;
 /// Relative first-order optimality that ends polishing.
 const POLISH_RTOL: f64 = 1e-6;
 const ARMIJO_MAX_HALVINGS: usize = 40;
+/// An Anderson–Moore step whose predicted decrease `−⟨∇, D⟩` is at most this fraction of the
+/// objective ends the F-step or the polishing: about 45 units in the last place, below what the
+/// computed objective resolves, so the Armijo test could only be passed by rounding (after ~30
+/// halvings, each a pair of Lyapunov solves) and the iterate is optimal to working precision.
+const DECREMENT_RTOL: f64 = 1e-14;
 
 /// Solve `2 M X L + ρ X = C` with symmetric eigendecompositions of M and L.
 fn am_solve(m: &Mat<f64>, l: &Mat<f64>, rhs: &Mat<f64>, rho: f64) -> Result<Mat<f64>> {
@@ -379,6 +380,9 @@ fn f_step(
         let fbar = am_solve(&mm, &l, &rhs, rho)?;
         let d = &fbar - &f;
         let slope = inner(&grad, &d);
+        if -slope <= DECREMENT_RTOL * phi {
+            break;
+        }
         let mut s = 1.0;
         let mut accepted = None;
         for _ in 0..ARMIJO_MAX_HALVINGS {
@@ -487,6 +491,10 @@ fn polish(
         let slope = inner(&project(&gj, s), &d);
         if slope >= 0.0 {
             return Ok((f, j, pg, it, false));
+        }
+        if -slope <= DECREMENT_RTOL * j {
+            // optimal on the pattern to working precision: ‖Π_S ∇J‖ is at its rounding floor
+            return Ok((f, j, pg, it, true));
         }
         let mut sstep = 1.0;
         let mut accepted = None;
