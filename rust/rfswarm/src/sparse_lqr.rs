@@ -316,8 +316,22 @@ const ARMIJO_MAX_HALVINGS: usize = 40;
 /// halvings, each a pair of Lyapunov solves) and the iterate is optimal to working precision.
 const DECREMENT_RTOL: f64 = 1e-14;
 
-/// Solve `2 M X L + ρ X = C` with symmetric eigendecompositions of M and L.
+/// Solve `2 M X L + ρ X = C` (M and L symmetric positive definite, ρ > 0): the closed form of
+/// `docs/sparse_lqr.md` with M's eigendecomposition `M = V diag(μ) Vᵀ` and, on L's side, only its
+/// tridiagonal form `L = Q T Qᵀ` (Householder, as the first phase of a symmetric eigensolver).
+/// With `Y = Vᵀ X Q` the equation splits into one SPD tridiagonal system per row,
+/// `(2 μ_i T + ρ I) y_iᵀ = (Vᵀ C Q)_iᵀ`, solved by `LDLᵀ` (stable without pivoting for SPD
+/// tridiagonal matrices), and `X = V Y Qᵀ`. The same solution as with both eigendecompositions
+/// (`F̄ = V [(Vᵀ C W)_ij / (2 μ_i λ_j + ρ)] Wᵀ`) without L's QR iteration and eigenvectors, which
+/// were about 300 of the 500 µs of a 36 × 72 solve (faer 0.24, this machine).
 fn am_solve(m: &Mat<f64>, l: &Mat<f64>, rhs: &Mat<f64>, rho: f64) -> Result<Mat<f64>> {
+    use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
+    use faer::linalg::evd::tridiag;
+    use faer::linalg::householder;
+    use faer::{Conj, Par};
+    let singular = || Error::Singular {
+        what: "Anderson–Moore step (R + BᵀPB or L not positive definite)".into(),
+    };
     let em = m
         .self_adjoint_eigen(Side::Lower)
         .map_err(|_| Error::NoConvergence {
@@ -325,30 +339,124 @@ fn am_solve(m: &Mat<f64>, l: &Mat<f64>, rhs: &Mat<f64>, rho: f64) -> Result<Mat<
             iterations: 0,
             residual: f64::NAN,
         })?;
-    let el = l
-        .self_adjoint_eigen(Side::Lower)
-        .map_err(|_| Error::NoConvergence {
-            method: "eigendecomposition of L".into(),
-            iterations: 0,
-            residual: f64::NAN,
-        })?;
     let v = em.U();
-    let w = el.U();
     let mu = em.S().column_vector();
-    let la = el.S().column_vector();
-    let mut t = v.transpose() * rhs * w;
-    for j in 0..t.ncols() {
-        for i in 0..t.nrows() {
-            let den = 2.0 * mu[i] * la[j] + rho;
-            if den <= 0.0 {
-                return Err(Error::Singular {
-                    what: "Anderson–Moore step (R + BᵀPB or L not positive definite)".into(),
-                });
+    let (p, n) = (rhs.nrows(), rhs.ncols());
+    let mut y = v.transpose() * rhs;
+    // L = Q T Qᵀ, Q = diag(1, Q̂): T on the diagonal and subdiagonal of `t`, Q̂'s reflectors below
+    let mut t = l.to_owned();
+    let mut d = alloc::vec![0.0; n];
+    let mut e = alloc::vec![0.0; n];
+    if n > 1 {
+        let bs = faer::linalg::qr::no_pivoting::factor::recommended_block_size::<f64>(n, n);
+        let mut hh = Mat::<f64>::zeros(bs, n - 1);
+        let mut buf = MemBuffer::new(StackReq::any_of(&[
+            tridiag::tridiag_in_place_scratch::<f64>(n, Par::Seq, Default::default()),
+            householder::apply_block_householder_sequence_on_the_right_in_place_scratch::<f64>(
+                n - 1,
+                bs,
+                p,
+            ),
+            householder::apply_block_householder_sequence_transpose_on_the_right_in_place_scratch::<
+                f64,
+            >(n - 1, bs, p),
+        ]));
+        tridiag::tridiag_in_place(
+            t.as_mut(),
+            hh.as_mut(),
+            Par::Seq,
+            MemStack::new(&mut buf),
+            Default::default(),
+        );
+        for k in 0..n {
+            d[k] = t[(k, k)];
+            if k + 1 < n {
+                e[k] = t[(k + 1, k)];
             }
-            t[(i, j)] /= den;
+        }
+        let basis = t.as_ref().submatrix(1, 0, n - 1, n - 1);
+        householder::apply_block_householder_sequence_on_the_right_in_place_with_conj(
+            basis,
+            hh.as_ref(),
+            Conj::No,
+            y.as_mut().subcols_mut(1, n - 1),
+            Par::Seq,
+            MemStack::new(&mut buf),
+        );
+        solve_shifted_tridiagonal(&mut y, mu, &d, &e, rho).ok_or_else(singular)?;
+        householder::apply_block_householder_sequence_transpose_on_the_right_in_place_with_conj(
+            basis,
+            hh.as_ref(),
+            Conj::No,
+            y.as_mut().subcols_mut(1, n - 1),
+            Par::Seq,
+            MemStack::new(&mut buf),
+        );
+    } else if n == 1 {
+        d[0] = t[(0, 0)];
+        solve_shifted_tridiagonal(&mut y, mu, &d, &e, rho).ok_or_else(singular)?;
+    }
+    Ok(v * y)
+}
+
+/// Row by row, `y_i ← y_i (2 μ_i T + ρ I)⁻¹` for the symmetric tridiagonal `T` (diagonal `d`,
+/// subdiagonal `e`), by `LDLᵀ`, all rows at once (the inner loops run down contiguous columns).
+/// `None` when a pivot is not positive and finite (the matrix is not positive definite).
+fn solve_shifted_tridiagonal(
+    y: &mut Mat<f64>,
+    mu: faer::ColRef<'_, f64>,
+    d: &[f64],
+    e: &[f64],
+    rho: f64,
+) -> Option<()> {
+    let (p, n) = (y.nrows(), y.ncols());
+    let two_mu: Vec<f64> = (0..p).map(|i| 2.0 * mu[i]).collect();
+    // inv[k][i] = 1 / D_k for row i; mult[k][i] = the multiplier of column k − 1 into k
+    let mut inv = Mat::<f64>::zeros(p, n);
+    let mut prev_inv = alloc::vec![0.0; p];
+    for k in 0..n {
+        let (head, tail) = y.as_mut().split_at_col_mut(k);
+        let yk = tail.col_mut(0).try_as_col_major_mut()?.as_slice_mut();
+        let ik = inv.col_mut(k).try_as_col_major_mut()?.as_slice_mut();
+        if k == 0 {
+            for i in 0..p {
+                let piv = two_mu[i] * d[0] + rho;
+                if !(piv > 0.0 && piv.is_finite()) {
+                    return None;
+                }
+                ik[i] = 1.0 / piv;
+            }
+        } else {
+            let yp = head.as_ref().col(k - 1).try_as_col_major()?.as_slice();
+            for i in 0..p {
+                let b = two_mu[i] * e[k - 1];
+                let l = b * prev_inv[i];
+                let piv = two_mu[i] * d[k] + rho - l * b;
+                if !(piv > 0.0 && piv.is_finite()) {
+                    return None;
+                }
+                ik[i] = 1.0 / piv;
+                yk[i] -= l * yp[i];
+            }
+        }
+        prev_inv.copy_from_slice(ik);
+    }
+    for k in (0..n).rev() {
+        let (head, tail) = y.as_mut().split_at_col_mut(k + 1);
+        let yk = head.col_mut(k).try_as_col_major_mut()?.as_slice_mut();
+        let ik = inv.col(k).try_as_col_major()?.as_slice();
+        if k + 1 < n {
+            let yn = tail.as_ref().col(0).try_as_col_major()?.as_slice();
+            for i in 0..p {
+                yk[i] = (yk[i] - two_mu[i] * e[k] * yn[i]) * ik[i];
+            }
+        } else {
+            for i in 0..p {
+                yk[i] *= ik[i];
+            }
         }
     }
-    Ok(v * t * w.transpose())
+    Some(())
 }
 
 /// F-step: minimize φ(F) = J(F) + ρ/2 ‖F − U‖² from a stabilizing F (Anderson–Moore + Armijo).
@@ -735,4 +843,72 @@ pub fn sparse_lqr(
         gains.push(entry);
     }
     Ok(SparseLqrPath { f_c, j_c, gains })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::Lcg;
+    use faer::linalg::solvers::Solve;
+
+    fn spd(rng: &mut Lcg, n: usize, scale: f64) -> Mat<f64> {
+        let x = Mat::from_fn(n, n, |_, _| rng.next() - 0.5);
+        (&x * x.transpose() + Mat::<f64>::identity(n, n) * 0.1) * scale
+    }
+
+    /// `am_solve` against the dense Kronecker system `(L ⊗ 2M + ρ I) vec X = vec C`.
+    #[test]
+    fn am_solve_equals_kronecker_solve() {
+        let mut rng = Lcg(7);
+        for &(p, n, scale_m, scale_l, rho) in &[
+            (1, 1, 1.0, 1.0, 1.0),
+            (1, 5, 3.0, 0.5, 100.0),
+            (4, 1, 1.0, 2.0, 0.1),
+            (3, 7, 1e3, 10.0, 100.0),
+            (6, 12, 1e5, 1e2, 1.0),
+            (5, 40, 1.0, 1e-3, 1e-2),
+        ] {
+            let m = spd(&mut rng, p, scale_m);
+            let l = spd(&mut rng, n, scale_l);
+            let c = Mat::from_fn(p, n, |_, _| rng.next() - 0.5);
+            let x = am_solve(&m, &l, &c, rho).unwrap();
+            let big = Mat::from_fn(p * n, p * n, |r, s| {
+                let (i, j, k, q) = (r % p, r / p, s % p, s / p);
+                2.0 * l[(j, q)] * m[(i, k)] + if r == s { rho } else { 0.0 }
+            });
+            let vc = Mat::from_fn(p * n, 1, |r, _| c[(r % p, r / p)]);
+            let vx = big.partial_piv_lu().solve(&vc);
+            let mut err = 0.0_f64;
+            let mut nrm = 0.0_f64;
+            for j in 0..n {
+                for i in 0..p {
+                    err = err.max((x[(i, j)] - vx[(j * p + i, 0)]).abs());
+                    nrm = nrm.max(vx[(j * p + i, 0)].abs());
+                }
+            }
+            assert!(
+                err <= 1e-10 * nrm,
+                "p={p} n={n}: max error {err:e} of {nrm:e}"
+            );
+            // and its residual, relative to the terms of the equation
+            let res = &m * &x * &l * 2.0 + &x * rho - &c;
+            let scale = (&m * &x * &l * 2.0).norm_max() + rho * x.norm_max() + c.norm_max();
+            assert!(
+                res.norm_max() <= 1e-13 * scale,
+                "p={p} n={n}: residual {:e}",
+                res.norm_max()
+            );
+        }
+    }
+
+    #[test]
+    fn am_solve_refuses_an_indefinite_l() {
+        let m = Mat::<f64>::identity(2, 2);
+        let l = Mat::from_fn(3, 3, |i, j| if i == j { [1.0, -5.0, 1.0][i] } else { 0.0 });
+        let c = Mat::from_fn(2, 3, |_, _| 1.0);
+        assert!(matches!(
+            am_solve(&m, &l, &c, 1.0),
+            Err(Error::Singular { .. })
+        ));
+    }
 }
