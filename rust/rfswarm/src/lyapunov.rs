@@ -794,6 +794,9 @@ struct SmithLimits {
     max_steps: usize,
     max_norm: f64,
     max_error: f64,
+    /// every right-hand side is symmetric and `b = aᵀ`: each increment `a_k x a_kᵀ` is formed
+    /// as its lower triangle only (the iterates stay symmetric; see [`add_lower_mirrored`])
+    symmetric: bool,
 }
 
 /// The discrete Lyapunov solver's limits: growth to 1e100 shows `ρ(a) ≥ 1`; the solver checks
@@ -802,7 +805,56 @@ const SMITH_PLAIN: SmithLimits = SmithLimits {
     max_steps: MAX_ITER,
     max_norm: 1e100,
     max_error: f64::INFINITY,
+    symmetric: false,
 };
+
+/// [`SMITH_PLAIN`] for symmetric right-hand sides (the closed-loop Gramians).
+const SMITH_SYMMETRIC: SmithLimits = SmithLimits {
+    symmetric: true,
+    ..SMITH_PLAIN
+};
+
+/// `x ← x + inc` for symmetric `x` where only the lower triangle of `inc` is valid: the lower
+/// triangle is updated and copied onto the upper one (the next product needs all of `x`).
+/// Returns `(‖inc‖_F, ‖x‖_F)` of the symmetric matrices, from the same pass.
+fn add_lower_mirrored(x: &mut Mat<f64>, inc: &mut Mat<f64>) -> (f64, f64) {
+    let n = x.nrows();
+    let (mut di, mut dx, mut si, mut sx) = (0.0, 0.0, 0.0, 0.0);
+    for j in 0..n {
+        let ic = inc.col_as_slice(j);
+        let xc = x.col_as_slice_mut(j);
+        let v = ic[j];
+        let y = xc[j] + v;
+        xc[j] = y;
+        di += v * v;
+        dx += y * y;
+        for (xv, &v) in xc[j + 1..].iter_mut().zip(&ic[j + 1..]) {
+            let y = *xv + v;
+            *xv = y;
+            si += v * v;
+            sx += y * y;
+        }
+    }
+    for j in 0..n {
+        for i in j + 1..n {
+            x[(j, i)] = x[(i, j)];
+        }
+    }
+    let (ni2, nx2) = (di + 2.0 * si, dx + 2.0 * sx);
+    // (an exact zero takes the fallback too: underflowed squares also sum to zero)
+    let ok = |s: f64| s.is_finite() && s > 1e-280;
+    if ok(ni2) && ok(nx2) {
+        (crate::math::sqrt(ni2), crate::math::sqrt(nx2))
+    } else {
+        // over- or underflow in the sums of squares: the overflow-safe norms of the full matrices
+        for j in 0..n {
+            for i in j + 1..n {
+                inc[(j, i)] = inc[(i, j)];
+            }
+        }
+        (inc.fro(), x.fro())
+    }
+}
 
 /// Smith doubling for `a x b − x + q_i = 0` (`b = aᵀ` when `b` is `None`; several right-hand
 /// sides), and, for `b = aᵀ` only, the transposed equations `aᵀ y a − y + p_i = 0` sharing the
@@ -825,8 +877,28 @@ fn smith(
     let (mut t, mut inc) = (Mat::zeros(n, m), Mat::zeros(n, m));
     let (mut sq, mut sqb) = (Mat::zeros(n, n), Mat::zeros(m, m));
     // x ← x + inc with inc = l x r; returns (‖inc‖_F, ‖x_new‖_F)
+    let symmetric = lim.symmetric && b.is_none();
     let mut step = |x: &mut Mat<f64>, l: MatRef<'_, f64>, r: MatRef<'_, f64>| -> (f64, f64) {
         matmul(t.as_mut(), Accum::Replace, l, x.as_ref(), 1.0, Par::Seq);
+        if symmetric {
+            // l x lᵀ is symmetric: its lower triangle only. faer's triangular product takes
+            // about two thirds of the full product's time at n = 72 and 100 (11 against 16 µs at
+            // n = 72, this machine), but the copy onto the upper triangle takes most of that
+            // back: the CW γ path ran 2–3 % faster (medians of four alternating runs)
+            use faer::linalg::matmul::triangular::{BlockStructure, matmul as tri_matmul};
+            tri_matmul(
+                inc.as_mut(),
+                BlockStructure::TriangularLower,
+                Accum::Replace,
+                t.as_ref(),
+                BlockStructure::Rectangular,
+                r,
+                BlockStructure::Rectangular,
+                1.0,
+                Par::Seq,
+            );
+            return add_lower_mirrored(x, &mut inc);
+        }
         matmul(inc.as_mut(), Accum::Replace, t.as_ref(), r, 1.0, Par::Seq);
         let ni = inc.fro();
         for j in 0..x.ncols() {
@@ -836,8 +908,6 @@ fn smith(
         }
         (ni, x.fro())
     };
-    // (a lower-triangle-only second product for symmetric right-hand sides measured no faster
-    // at n = 72: faer's triangular product is not cheaper than the full one at that size)
     // the norms of the iterates, carried from step to step
     let mut nxs: Vec<f64> = xs.iter().chain(ys.iter()).map(|x| x.fro()).collect();
     // the rounding-error bounds of the sums, over ε
@@ -1003,6 +1073,7 @@ impl Cayley {
                 max_steps: CAYLEY_MAX_STEPS,
                 max_norm: 1e100,
                 max_error: CAYLEY_MAX_ERROR,
+                symmetric: false,
             },
         })
     }
@@ -1168,8 +1239,10 @@ pub fn gramians_discrete(
     qp: MatRef<'_, f64>,
     ql: MatRef<'_, f64>,
 ) -> Result<(Mat<f64>, Mat<f64>)> {
-    match smith(acl, None, &[ql], &[qp], SMITH_PLAIN)? {
-        Some((mut ls, mut ps)) => Ok((sym(&ps.remove(0)), sym(&ls.remove(0)))),
+    // symmetric right-hand sides (their symmetric parts), so the iterates are symmetric throughout
+    let (qp, ql) = (sym(&qp.to_owned()), sym(&ql.to_owned()));
+    match smith(acl, None, &[ql.as_ref()], &[qp.as_ref()], SMITH_SYMMETRIC)? {
+        Some((mut ls, mut ps)) => Ok((ps.remove(0), ls.remove(0))),
         None => Err(Error::NotStabilizing {
             arg: "F".into(),
             margin: spectral_radius(acl).unwrap_or(f64::NAN),
@@ -1182,8 +1255,9 @@ pub fn solve_discrete_lyapunov_stable(
     acl: MatRef<'_, f64>,
     q: MatRef<'_, f64>,
 ) -> Result<Mat<f64>> {
-    match smith(acl, None, &[q], &[], SMITH_PLAIN)? {
-        Some((mut xs, _)) => Ok(sym(&xs.remove(0))),
+    let q = sym(&q.to_owned());
+    match smith(acl, None, &[q.as_ref()], &[], SMITH_SYMMETRIC)? {
+        Some((mut xs, _)) => Ok(xs.remove(0)),
         None => Err(Error::NotStabilizing {
             arg: "F".into(),
             margin: f64::NAN,
@@ -1579,6 +1653,64 @@ mod tests {
             inverse(s.as_ref(), "s"),
             Err(Error::Singular { .. })
         ));
+    }
+
+    /// The Gramians from the lower-triangle increments equal the full-product doubling, are
+    /// exactly symmetric and solve their equations, at ordinary scales and where the sums of
+    /// squares of the norms under- or overflow (the fallback to the overflow-safe norms).
+    #[test]
+    fn symmetric_gramians_equal_the_full_products() {
+        for &(n, scale) in &[
+            (1usize, 1.0),
+            (2, 1.0),
+            (5, 1.0),
+            (17, 1.0),
+            (40, 1.0),
+            (72, 1.0),
+            (9, 1e-200),
+            (9, 1e160),
+        ] {
+            // a non-normal stable closed loop: random, scaled to spectral norm bound 0.9
+            let a0 = test_matrix(n, 5 + n as u64, 0.0);
+            let a = &a0 * (0.9 / a0.fro().max(1e-300));
+            let g = test_matrix(n, 77 + n as u64, 0.0);
+            let qp = (&g * g.transpose() + Mat::<f64>::identity(n, n)) * scale;
+            let h = test_matrix(n, 91 + n as u64, 0.0);
+            let ql = (&h * h.transpose()) * scale;
+            let (p, l) = gramians_discrete(a.as_ref(), qp.as_ref(), ql.as_ref()).unwrap();
+            let (ls, ps) = smith(
+                a.as_ref(),
+                None,
+                &[ql.as_ref()],
+                &[qp.as_ref()],
+                SMITH_PLAIN,
+            )
+            .unwrap()
+            .unwrap();
+            for (name, x, full, q, left) in
+                [("P", &p, &ps[0], &qp, false), ("L", &l, &ls[0], &ql, true)]
+            {
+                let diff = (x - sym(full)).fro();
+                assert!(
+                    diff <= 1e-13 * x.fro(),
+                    "n={n} scale={scale:e} {name}: {diff:e}"
+                );
+                assert!(
+                    (x - x.transpose()).fro() == 0.0,
+                    "n={n} {name} not symmetric"
+                );
+                let res = if left {
+                    &a * x * a.transpose() - x + q
+                } else {
+                    a.transpose() * x * &a - x + q
+                };
+                assert!(
+                    res.fro() <= 1e-14 * (x.fro() + q.fro()),
+                    "n={n} scale={scale:e} {name}: residual {:e}",
+                    res.fro()
+                );
+            }
+        }
     }
 
     #[test]
