@@ -1147,7 +1147,13 @@ pub fn solve_discrete_lyapunov(a: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Result
         return Ok(Mat::zeros(0, 0));
     }
     let symmetric = is_symmetric(q);
-    if let Some((mut xs, _)) = smith(a, None, &[q], &[], SMITH_PLAIN)? {
+    // a symmetric q: symmetric iterates, each increment as its lower triangle
+    let (qs, lim) = if symmetric {
+        (sym(&q.to_owned()), SMITH_SYMMETRIC)
+    } else {
+        (q.to_owned(), SMITH_PLAIN)
+    };
+    if let Some((mut xs, _)) = smith(a, None, &[qs.as_ref()], &[], lim)? {
         let mut x = xs.remove(0);
         // one step of iterative refinement when the backward error is above a few ulps
         let res = &a.to_owned() * &x * a.transpose() - &x + q;
