@@ -1086,14 +1086,22 @@ impl Cayley {
             Some((mb, cb)) => (mb.as_ref(), Some(cb.as_ref())),
             None => (self.ma.transpose(), None),
         };
-        let qd: Vec<Mat<f64>> = qs.iter().map(|q| (&self.ma * q * mb) * s).collect();
+        // Lyapunov with symmetric right-hand sides: symmetric Stein equations, whose doubling
+        // forms each increment as its lower triangle
+        let symmetric = self.b.is_none() && qs.iter().chain(ps).all(|q| is_symmetric(*q));
+        let fix = |m: Mat<f64>| if symmetric { sym(&m) } else { m };
+        let qd: Vec<Mat<f64>> = qs.iter().map(|q| fix((&self.ma * q * mb) * s)).collect();
         let pd: Vec<Mat<f64>> = ps
             .iter()
-            .map(|p| (self.ma.transpose() * p * &self.ma) * s)
+            .map(|p| fix((self.ma.transpose() * p * &self.ma) * s))
             .collect();
         let qr: Vec<MatRef<'_, f64>> = qd.iter().map(|m| m.as_ref()).collect();
         let pr: Vec<MatRef<'_, f64>> = pd.iter().map(|m| m.as_ref()).collect();
-        smith(self.ca.as_ref(), cb, &qr, &pr, self.lim)
+        let lim = SmithLimits {
+            symmetric,
+            ..self.lim
+        };
+        smith(self.ca.as_ref(), cb, &qr, &pr, lim)
     }
 
     /// One equation, for [`refined`]: a `Singular` error when the doubling gives up.
