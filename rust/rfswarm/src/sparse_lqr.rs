@@ -411,7 +411,7 @@ fn solve_shifted_tridiagonal(
 ) -> Option<()> {
     let (p, n) = (y.nrows(), y.ncols());
     let two_mu: Vec<f64> = (0..p).map(|i| 2.0 * mu[i]).collect();
-    // inv[k][i] = 1 / D_k for row i; mult[k][i] = the multiplier of column k − 1 into k
+    // inv[(i, k)] = 1 / D_k of row i's factorization (forward elimination in place in y)
     let mut inv = Mat::<f64>::zeros(p, n);
     let mut prev_inv = alloc::vec![0.0; p];
     for k in 0..n {
