@@ -195,6 +195,9 @@ pub struct CostWork {
     rf: RowFactors,
     /// the means of f in the lane layout ([`LaneData`]), per evaluation
     fm_t: Vec<f64>,
+    /// the register kernel's column accumulators or gradient contributions
+    /// ([`RfsCost::kernel_upper`])
+    side: Vec<f64>,
 }
 
 /// `(d(d+1)/2, w)`: the number of products z_r z_k (r ≤ k) and the width of a `g_rec` record
@@ -1322,7 +1325,11 @@ impl RfsCost {
             sc,
             rf,
             fm_t,
+            side,
         } = work;
+        // (the register kernel's buffer: x86-64 builds with std only)
+        #[cfg(not(all(feature = "std", target_arch = "x86_64")))]
+        let _ = side;
         if let Some(ld) = self.lanes.as_ref() {
             ld.means_into(fm, d, fm_t);
         }
@@ -1373,6 +1380,15 @@ impl RfsCost {
             &[]
         };
         let mut hess = hess;
+        #[cfg(all(feature = "std", target_arch = "x86_64"))]
+        if want_h && D != 0 && wide {
+            if let Some(ld) = self.lanes.as_ref() {
+                let hbuf = hess_storage(&mut hess, n * n);
+                self.kernel_upper::<D>(ld, fm, fm_t, grad, hbuf, rows, side)?;
+                hess_written(&mut hess, n * n);
+                return Ok(self.l2 * self.gg_value + rows.iter().sum::<f64>());
+            }
+        }
         #[cfg(feature = "parallel")]
         {
             let work = jf * (jf + self.gw.len()) * if want_h { 4 } else { 1 };
@@ -2005,34 +2021,34 @@ impl RfsCost {
         grad_i: Option<&mut [f64]>,
         hrow: Option<&mut [MaybeUninit<f64>]>,
     ) -> core::result::Result<f64, usize> {
+        // (with the Hessian the register kernel runs from `kernel_upper`, by whole block rows)
         #[cfg(all(feature = "std", target_arch = "x86_64"))]
-        if cpu_has_avx2() {
+        if cpu_has_avx2() && hrow.is_none() {
             // SAFETY: `cpu_has_avx2()` reported AVX2 and FMA on this CPU, the one requirement
             // of a `#[target_feature(enable = "avx2,fma")]` function.
             #[allow(unsafe_code)]
-            return unsafe { self.row_lanes_avx2::<D>(ld, i, fm, fm_t, grad_i, hrow) };
+            return unsafe { self.row_lanes_avx2::<D>(ld, i, fm, fm_t, grad_i) };
         }
         self.row_lanes_body::<D, false>(ld, i, fm, fm_t, grad_i, hrow)
     }
 
+    /// The register kernel's arguments for row i.
     #[cfg(all(feature = "std", target_arch = "x86_64"))]
-    #[target_feature(enable = "avx2,fma")]
-    fn row_lanes_avx2<const D: usize>(
-        &self,
-        ld: &LaneData,
+    #[inline]
+    fn quad_args<'a, const D: usize>(
+        &'a self,
+        ld: &'a LaneData,
         i: usize,
         fm: &[f64],
-        fm_t: &[f64],
-        grad_i: Option<&mut [f64]>,
-        hrow: Option<&mut [MaybeUninit<f64>]>,
-    ) -> core::result::Result<f64, usize> {
+        fm_t: &'a [f64],
+    ) -> crate::quad::RowArgs<'a> {
         let mut mi = [0.0_f64; 6];
         mi[..D].copy_from_slice(&fm[i * D..i * D + D]);
         let mut pi = [0.0_f64; 36];
         for t in 0..D * D {
             pi[t] = ld.fc_t[t * ld.jfp + i];
         }
-        let args = crate::quad::RowArgs {
+        crate::quad::RowArgs {
             i,
             wi: self.fw[i],
             lam: self.l2,
@@ -2044,16 +2060,145 @@ impl RfsCost {
             fmq: &fm_t[D * ld.jfp..],
             jg: self.gw.len(),
             gq: &ld.gq,
-        };
-        match (grad_i, hrow) {
-            (Some(g), Some(h)) => crate::quad::row_hessian::<D>(&args, g, h),
-            (Some(g), None) => crate::quad::row_value::<D, true>(&args, g),
-            (None, None) => crate::quad::row_value::<D, false>(&args, &mut []),
-            // (the kernel asks for a Hessian only with the gradient; this one is discarded)
-            (None, Some(h)) => {
-                let mut g = [0.0_f64; 6];
-                crate::quad::row_hessian::<D>(&args, &mut g[..D], h)
+        }
+    }
+
+    /// The value, gradient and Hessian of an unfactored cost by the register kernel
+    /// ([`crate::quad::row_hessian`]): each f–f pair (i, j > i) evaluated once, by row i, which
+    /// writes the block (i, j), and its share of row j's diagonal block and gradient accumulated
+    /// for row j. On one thread the rows run in order and row i also writes the mirror images
+    /// (j, i) and adds to the accumulators of the later rows (`side`); in parallel each row writes
+    /// only its own strip and its gradient contributions, and [`Self::finish_lower`] then adds the
+    /// rest in the same order with the same operations, so both give the same bits. Against both
+    /// rows evaluating every pair: a quarter fewer covariance sums factored at J_f = J_g.
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    #[allow(clippy::too_many_arguments)]
+    fn kernel_upper<const D: usize>(
+        &self,
+        ld: &LaneData,
+        fm: &[f64],
+        fm_t: &[f64],
+        grad: &mut [f64],
+        hbuf: &mut [MaybeUninit<f64>],
+        rows: &mut [f64],
+        side: &mut Vec<f64>,
+    ) -> core::result::Result<(), usize> {
+        use crate::quad::{ACC, GP, row_hessian};
+        let jf = self.fw.len();
+        let n = jf * D;
+        #[cfg(feature = "parallel")]
+        {
+            let work = jf * (jf + self.gw.len()) * 4;
+            if work >= PARALLEL_MIN_PAIRS && rayon::current_num_threads() > 1 {
+                use rayon::prelude::*;
+                let w = ld.jfp * GP;
+                side.clear();
+                side.resize(jf * w, 0.0);
+                rows.par_iter_mut()
+                    .zip(grad.par_chunks_mut(D))
+                    .zip(hbuf.par_chunks_mut(D * n))
+                    .zip(side.par_chunks_mut(w))
+                    .enumerate()
+                    .try_for_each(|(i, (((v, g), h), gp))| {
+                        let args = self.quad_args::<D>(ld, i, fm, fm_t);
+                        // SAFETY: the caller checked `cpu_has_avx2()` (AVX2 and FMA), the one
+                        // requirement of the `#[target_feature]` kernel.
+                        #[allow(unsafe_code)]
+                        let r = unsafe { row_hessian::<D, false>(&args, g, h, gp) };
+                        *v = r?;
+                        Ok::<(), usize>(())
+                    })?;
+                if self.l2 != 0.0 {
+                    Self::finish_lower::<D>(hbuf, grad, side, jf, w);
+                }
+                return Ok(());
             }
+        }
+        side.clear();
+        side.resize(ld.jfp * ACC, 0.0);
+        for i in 0..jf {
+            let args = self.quad_args::<D>(ld, i, fm, fm_t);
+            // SAFETY: as above.
+            #[allow(unsafe_code)]
+            let r =
+                unsafe { row_hessian::<D, true>(&args, &mut grad[i * D..i * D + D], hbuf, side) };
+            rows[i] = r?;
+        }
+        Ok(())
+    }
+
+    /// After the rows of [`Self::kernel_upper`] ran in parallel, each having written its own strip
+    /// (blocks (i, j ≥ i)) and its gradient contributions `c s` to the later rows (`gp`, rows of
+    /// `w` values, group q of four columns at `q·GP·4`, value k of lane l at `4k + l`): the
+    /// mirror blocks (j, i < j), and the earlier rows' shares of each diagonal block (`−B`, B the
+    /// pair's block) and gradient, summed over i in increasing order — the operations the
+    /// one-thread kernel performs on its accumulators, so the bits are the same.
+    #[cfg(all(feature = "std", target_arch = "x86_64", feature = "parallel"))]
+    fn finish_lower<const D: usize>(
+        hbuf: &mut [MaybeUninit<f64>],
+        grad: &mut [f64],
+        gp: &[f64],
+        jf: usize,
+        w: usize,
+    ) {
+        use crate::quad::GP;
+        let n = jf * D;
+        for j in 1..jf {
+            let (lo, hi) = hbuf.split_at_mut(j * D * n);
+            let sj = &mut hi[..D * n];
+            let mut dacc = [0.0_f64; 36];
+            let mut gcol = [0.0_f64; 6];
+            let (q, l) = (j / 4, j % 4);
+            for i in 0..j {
+                for r in 0..D {
+                    let src = &lo[i * D * n + r * n + j * D..i * D * n + r * n + j * D + D];
+                    let dst = &mut sj[r * n + i * D..r * n + i * D + D];
+                    for c in 0..D {
+                        // SAFETY: row i wrote its whole strip, the block (i, j > i) included
+                        // (`row_hessian` stores every lane j > i of its groups).
+                        #[allow(unsafe_code)]
+                        let v = unsafe { src[c].assume_init() };
+                        dst[c] = MaybeUninit::new(v);
+                        if c <= r {
+                            dacc[r * D + c] -= v;
+                        }
+                    }
+                }
+                let g = &gp[i * w + q * GP * 4..];
+                for k in 0..D {
+                    gcol[k] += g[k * 4 + l];
+                }
+            }
+            for r in 0..D {
+                for c in 0..D {
+                    let e = &mut sj[r * n + j * D + c];
+                    let t = if c <= r { r * D + c } else { c * D + r };
+                    // SAFETY: row j wrote its diagonal block.
+                    #[allow(unsafe_code)]
+                    let v = unsafe { e.assume_init() };
+                    *e = MaybeUninit::new(v + dacc[t]);
+                }
+            }
+            for k in 0..D {
+                grad[j * D + k] += gcol[k];
+            }
+        }
+    }
+
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    #[target_feature(enable = "avx2,fma")]
+    fn row_lanes_avx2<const D: usize>(
+        &self,
+        ld: &LaneData,
+        i: usize,
+        fm: &[f64],
+        fm_t: &[f64],
+        grad_i: Option<&mut [f64]>,
+    ) -> core::result::Result<f64, usize> {
+        let args = self.quad_args::<D>(ld, i, fm, fm_t);
+        match grad_i {
+            Some(g) => crate::quad::row_value::<D, true>(&args, g),
+            None => crate::quad::row_value::<D, false>(&args, &mut []),
         }
     }
 
@@ -2759,6 +2904,74 @@ mod tests {
                     let (cs_a, cs_b) = (cs_a.unwrap(), cs_b.unwrap());
                     assert_eq!(cs_a.value.to_bits(), cs_b.value.to_bits());
                     assert_eq!(cs_a.hess, cs_b.hess);
+                }
+            }
+        }
+    }
+
+    #[cfg(feature = "parallel")]
+    #[test]
+    fn register_kernel_hessian_is_the_same_on_one_thread_and_two() {
+        // `kernel_upper`: on one thread row i writes the mirror blocks and the later rows'
+        // accumulators itself; on two, `finish_lower` does it after the rows. Same bits, at sizes
+        // above the parallel threshold, J_f not a multiple of the lane group, with and without
+        // g and the L2² part; and equal to the stored factors to rounding
+        if !cpu_has_avx2() {
+            eprintln!("skipped: this CPU has no AVX2 and FMA, the register kernel's requirement");
+            return;
+        }
+        let pool = |t| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(t)
+                .build()
+                .unwrap()
+        };
+        let (one, two) = (pool(1), pool(2));
+        let mut rng = Lcg(91);
+        for (d, jf, jg, l2) in [
+            (6, 93, 50, 1.0),
+            (6, 130, 0, 1.0),
+            (3, 101, 70, 1.0),
+            (6, 90, 60, 0.0),
+        ] {
+            let f = random_mixture(&mut rng, jf, d, false);
+            let g = random_mixture(&mut rng, jg, d, false);
+            assert!(jf * (jf + jg) * 4 >= PARALLEL_MIN_PAIRS);
+            let lazy = RfsCost::unfactored(&f, &g, 0.6, None)
+                .unwrap()
+                .with_l2_weight(l2)
+                .unwrap();
+            let a = one.install(|| lazy.eval(f.means(), Derivatives::Hessian).unwrap());
+            let b = two.install(|| lazy.eval(f.means(), Derivatives::Hessian).unwrap());
+            let at = format!("d={d} jf={jf} jg={jg} l2={l2}");
+            assert_eq!(a.value.to_bits(), b.value.to_bits(), "{at}");
+            assert!(
+                a.grad
+                    .iter()
+                    .zip(&b.grad)
+                    .all(|(x, y)| x.to_bits() == y.to_bits()),
+                "{at}"
+            );
+            assert!(
+                a.hess
+                    .iter()
+                    .zip(&b.hess)
+                    .all(|(x, y)| x.to_bits() == y.to_bits()),
+                "{at}"
+            );
+            let stored = RfsCost::new(&f, &g, 0.6)
+                .unwrap()
+                .with_l2_weight(l2)
+                .unwrap();
+            let c = one.install(|| stored.eval(f.means(), Derivatives::Hessian).unwrap());
+            assert!((a.value - c.value).abs() <= 1e-13 * c.value.abs(), "{at}");
+            assert!(norm_rel(&a.grad, &c.grad) <= 1e-13, "{at}");
+            assert!(norm_rel(&a.hess, &c.hess) <= 1e-13, "{at}");
+            // the Hessian is exactly symmetric: each pair's block is written once and mirrored
+            let n = jf * d;
+            for r in 0..n {
+                for col in 0..r {
+                    assert_eq!(a.hess[r * n + col].to_bits(), a.hess[col * n + r].to_bits());
                 }
             }
         }
