@@ -24,7 +24,7 @@
 #![allow(unsafe_code)]
 
 use core::arch::x86_64::{
-    __m256d, _CMP_GT_OQ, _CMP_LT_OQ, _mm_storeu_pd, _mm256_add_pd, _mm256_and_pd,
+    __m256d, _CMP_GT_OQ, _CMP_LT_OQ, _mm_storeu_pd, _mm256_add_pd, _mm256_and_pd, _mm256_blendv_pd,
     _mm256_castpd256_pd128, _mm256_cmp_pd, _mm256_div_pd, _mm256_extractf128_pd, _mm256_fmadd_pd,
     _mm256_fnmadd_pd, _mm256_loadu_pd, _mm256_movemask_pd, _mm256_mul_pd, _mm256_permute2f128_pd,
     _mm256_set1_pd, _mm256_storeu_pd, _mm256_sub_pd, _mm256_unpackhi_pd, _mm256_unpacklo_pd,
@@ -69,6 +69,10 @@ lanewise!(vadd(a, b) => _mm256_add_pd);
 lanewise!(vsub(a, b) => _mm256_sub_pd);
 lanewise!(vmul(a, b) => _mm256_mul_pd);
 lanewise!(vdiv(a, b) => _mm256_div_pd);
+lanewise!(
+    /// lane by lane, `b` where the sign bit of `sel` is set, else `a`
+    vblend(a, b, sel) => _mm256_blendv_pd
+);
 lanewise!(
     /// a·b + c, one rounding
     vfmadd(a, b, c) => _mm256_fmadd_pd
@@ -699,18 +703,21 @@ pub(crate) fn row_hessian<const D: usize, const SEQ: bool>(
                             store(v, &mut acc[(21 + k) * Q..]);
                         }
                     } else {
-                        // the row's first group: only the lanes j > i
+                        // the row's first group: only the lanes j > i, by a blend on the sign
+                        // of `sel` (the other lanes keep their bits; the loop over lanes had
+                        // compiled to masked loads and stores, slow on AMD's cores)
+                        let sel: [f64; Q] =
+                            core::array::from_fn(|l| if l >= l0 { -1.0 } else { 1.0 });
+                        let sel = load(&sel);
                         for t in 0..tri {
-                            let v = to_array(m[t]);
-                            for l in l0..Q {
-                                acc[t * Q + l] -= v[l];
-                            }
+                            let old = load(&acc[t * Q..]);
+                            let v = vblend(old, vsub(old, m[t]), sel);
+                            store(v, &mut acc[t * Q..]);
                         }
                         for k in 0..D {
-                            let v = to_array(cs[k]);
-                            for l in l0..Q {
-                                acc[(21 + k) * Q + l] += v[l];
-                            }
+                            let old = load(&acc[(21 + k) * Q..]);
+                            let v = vblend(old, vadd(old, cs[k]), sel);
+                            store(v, &mut acc[(21 + k) * Q..]);
                         }
                     }
                 } else {
