@@ -1304,7 +1304,9 @@ impl RfsCost {
     /// Hessian rows of component i and its diagonal block, so rows are independent (and run in
     /// parallel with the `parallel` feature, deterministically: row values are summed in order).
     /// Each f–f pair is evaluated by both of its rows, which costs a few more flops but writes the
-    /// Hessian strictly row by row — cheaper than scattering the transposed block.
+    /// Hessian strictly row by row — cheaper than scattering the transposed block from the lane
+    /// kernels. The AVX2 register kernel with the Hessian is the exception: there the pair's
+    /// factorization is the larger cost, and [`Self::kernel_upper`] evaluates each pair once.
     fn kernel<const D: usize>(
         &self,
         work: &mut CostWork,
