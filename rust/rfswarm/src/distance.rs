@@ -1383,7 +1383,7 @@ impl RfsCost {
         };
         let mut hess = hess;
         #[cfg(all(feature = "std", target_arch = "x86_64"))]
-        if want_h && D != 0 && wide {
+        if want_h && D != 0 && wide && !self.is_shared() {
             if let Some(ld) = self.lanes.as_ref() {
                 let hbuf = hess_storage(&mut hess, n * n);
                 self.kernel_upper::<D>(ld, fm, fm_t, grad, hbuf, rows, side)?;
