@@ -195,9 +195,6 @@ pub struct CostWork {
     rf: RowFactors,
     /// the means of f in the lane layout ([`LaneData`]), per evaluation
     fm_t: Vec<f64>,
-    /// the register kernel's column accumulators or gradient contributions
-    /// ([`RfsCost::kernel_upper`])
-    side: Vec<f64>,
 }
 
 /// `(d(d+1)/2, w)`: the number of products z_r z_k (r ≤ k) and the width of a `g_rec` record
@@ -1304,9 +1301,7 @@ impl RfsCost {
     /// Hessian rows of component i and its diagonal block, so rows are independent (and run in
     /// parallel with the `parallel` feature, deterministically: row values are summed in order).
     /// Each f–f pair is evaluated by both of its rows, which costs a few more flops but writes the
-    /// Hessian strictly row by row — cheaper than scattering the transposed block from the lane
-    /// kernels. The AVX2 register kernel with the Hessian is the exception: there the pair's
-    /// factorization is the larger cost, and [`Self::kernel_upper`] evaluates each pair once.
+    /// Hessian strictly row by row — cheaper than scattering the transposed block.
     fn kernel<const D: usize>(
         &self,
         work: &mut CostWork,
@@ -1327,11 +1322,7 @@ impl RfsCost {
             sc,
             rf,
             fm_t,
-            side,
         } = work;
-        // (the register kernel's buffer: x86-64 builds with std only)
-        #[cfg(not(all(feature = "std", target_arch = "x86_64")))]
-        let _ = side;
         if let Some(ld) = self.lanes.as_ref() {
             ld.means_into(fm, d, fm_t);
         }
@@ -1382,15 +1373,6 @@ impl RfsCost {
             &[]
         };
         let mut hess = hess;
-        #[cfg(all(feature = "std", target_arch = "x86_64"))]
-        if want_h && D != 0 && wide && !self.is_shared() {
-            if let Some(ld) = self.lanes.as_ref() {
-                let hbuf = hess_storage(&mut hess, n * n);
-                self.kernel_upper::<D>(ld, fm, fm_t, grad, hbuf, rows, side)?;
-                hess_written(&mut hess, n * n);
-                return Ok(self.l2 * self.gg_value + rows.iter().sum::<f64>());
-            }
-        }
         #[cfg(feature = "parallel")]
         {
             let work = jf * (jf + self.gw.len()) * if want_h { 4 } else { 1 };
@@ -2023,168 +2005,14 @@ impl RfsCost {
         grad_i: Option<&mut [f64]>,
         hrow: Option<&mut [MaybeUninit<f64>]>,
     ) -> core::result::Result<f64, usize> {
-        // (with the Hessian the register kernel runs from `kernel_upper`, by whole block rows)
         #[cfg(all(feature = "std", target_arch = "x86_64"))]
-        if cpu_has_avx2() && hrow.is_none() {
+        if cpu_has_avx2() {
             // SAFETY: `cpu_has_avx2()` reported AVX2 and FMA on this CPU, the one requirement
             // of a `#[target_feature(enable = "avx2,fma")]` function.
             #[allow(unsafe_code)]
-            return unsafe { self.row_lanes_avx2::<D>(ld, i, fm, fm_t, grad_i) };
+            return unsafe { self.row_lanes_avx2::<D>(ld, i, fm, fm_t, grad_i, hrow) };
         }
         self.row_lanes_body::<D, false>(ld, i, fm, fm_t, grad_i, hrow)
-    }
-
-    /// The register kernel's arguments for row i.
-    #[cfg(all(feature = "std", target_arch = "x86_64"))]
-    #[inline]
-    fn quad_args<'a, const D: usize>(
-        &'a self,
-        ld: &'a LaneData,
-        i: usize,
-        fm: &[f64],
-        fm_t: &'a [f64],
-    ) -> crate::quad::RowArgs<'a> {
-        let mut mi = [0.0_f64; 6];
-        mi[..D].copy_from_slice(&fm[i * D..i * D + D]);
-        let mut pi = [0.0_f64; 36];
-        for t in 0..D * D {
-            pi[t] = ld.fc_t[t * ld.jfp + i];
-        }
-        crate::quad::RowArgs {
-            i,
-            wi: self.fw[i],
-            lam: self.l2,
-            alpha: self.alpha,
-            mi,
-            pi,
-            jf: self.fw.len(),
-            fq: &ld.fq,
-            fmq: &fm_t[D * ld.jfp..],
-            jg: self.gw.len(),
-            gq: &ld.gq,
-        }
-    }
-
-    /// The value, gradient and Hessian of an unfactored cost by the register kernel
-    /// ([`crate::quad::row_hessian`]): each f–f pair (i, j > i) evaluated once, by row i, which
-    /// writes the block (i, j), and its share of row j's diagonal block and gradient accumulated
-    /// for row j. On one thread the rows run in order and row i also writes the mirror images
-    /// (j, i) and adds to the accumulators of the later rows (`side`); in parallel each row writes
-    /// only its own strip and its gradient contributions, and [`Self::finish_lower`] then adds the
-    /// rest in the same order with the same operations, so both give the same bits. Against both
-    /// rows evaluating every pair: a quarter fewer covariance sums factored at J_f = J_g.
-    #[cfg(all(feature = "std", target_arch = "x86_64"))]
-    #[allow(clippy::too_many_arguments)]
-    fn kernel_upper<const D: usize>(
-        &self,
-        ld: &LaneData,
-        fm: &[f64],
-        fm_t: &[f64],
-        grad: &mut [f64],
-        hbuf: &mut [MaybeUninit<f64>],
-        rows: &mut [f64],
-        side: &mut Vec<f64>,
-    ) -> core::result::Result<(), usize> {
-        use crate::quad::{ACC, GP, row_hessian};
-        let jf = self.fw.len();
-        let n = jf * D;
-        #[cfg(feature = "parallel")]
-        {
-            let work = jf * (jf + self.gw.len()) * 4;
-            if work >= PARALLEL_MIN_PAIRS && rayon::current_num_threads() > 1 {
-                use rayon::prelude::*;
-                let w = ld.jfp * GP;
-                side.clear();
-                side.resize(jf * w, 0.0);
-                rows.par_iter_mut()
-                    .zip(grad.par_chunks_mut(D))
-                    .zip(hbuf.par_chunks_mut(D * n))
-                    .zip(side.par_chunks_mut(w))
-                    .enumerate()
-                    .try_for_each(|(i, (((v, g), h), gp))| {
-                        let args = self.quad_args::<D>(ld, i, fm, fm_t);
-                        // SAFETY: the caller checked `cpu_has_avx2()` (AVX2 and FMA), the one
-                        // requirement of the `#[target_feature]` kernel.
-                        #[allow(unsafe_code)]
-                        let r = unsafe { row_hessian::<D, false>(&args, g, h, gp) };
-                        *v = r?;
-                        Ok::<(), usize>(())
-                    })?;
-                if self.l2 != 0.0 {
-                    Self::finish_lower::<D>(hbuf, grad, side, jf, w);
-                }
-                return Ok(());
-            }
-        }
-        side.clear();
-        side.resize(ld.jfp * ACC, 0.0);
-        for i in 0..jf {
-            let args = self.quad_args::<D>(ld, i, fm, fm_t);
-            // SAFETY: as above.
-            #[allow(unsafe_code)]
-            let r =
-                unsafe { row_hessian::<D, true>(&args, &mut grad[i * D..i * D + D], hbuf, side) };
-            rows[i] = r?;
-        }
-        Ok(())
-    }
-
-    /// After the rows of [`Self::kernel_upper`] ran in parallel, each having written its own strip
-    /// (blocks (i, j ≥ i)) and its gradient contributions `c s` to the later rows (`gp`, rows of
-    /// `w` values, group q of four columns at `q·GP·4`, value k of lane l at `4k + l`): the
-    /// mirror blocks (j, i < j), and the earlier rows' shares of each diagonal block (`−B`, B the
-    /// pair's block) and gradient, summed over i in increasing order — the operations the
-    /// one-thread kernel performs on its accumulators, so the bits are the same.
-    #[cfg(all(feature = "std", target_arch = "x86_64", feature = "parallel"))]
-    fn finish_lower<const D: usize>(
-        hbuf: &mut [MaybeUninit<f64>],
-        grad: &mut [f64],
-        gp: &[f64],
-        jf: usize,
-        w: usize,
-    ) {
-        use crate::quad::GP;
-        let n = jf * D;
-        for j in 1..jf {
-            let (lo, hi) = hbuf.split_at_mut(j * D * n);
-            let sj = &mut hi[..D * n];
-            let mut dacc = [0.0_f64; 36];
-            let mut gcol = [0.0_f64; 6];
-            let (q, l) = (j / 4, j % 4);
-            for i in 0..j {
-                for r in 0..D {
-                    let src = &lo[i * D * n + r * n + j * D..i * D * n + r * n + j * D + D];
-                    let dst = &mut sj[r * n + i * D..r * n + i * D + D];
-                    for c in 0..D {
-                        // SAFETY: row i wrote its whole strip, the block (i, j > i) included
-                        // (`row_hessian` stores every lane j > i of its groups).
-                        #[allow(unsafe_code)]
-                        let v = unsafe { src[c].assume_init() };
-                        dst[c] = MaybeUninit::new(v);
-                        if c <= r {
-                            dacc[r * D + c] -= v;
-                        }
-                    }
-                }
-                let g = &gp[i * w + q * GP * 4..];
-                for k in 0..D {
-                    gcol[k] += g[k * 4 + l];
-                }
-            }
-            for r in 0..D {
-                for c in 0..D {
-                    let e = &mut sj[r * n + j * D + c];
-                    let t = if c <= r { r * D + c } else { c * D + r };
-                    // SAFETY: row j wrote its diagonal block.
-                    #[allow(unsafe_code)]
-                    let v = unsafe { e.assume_init() };
-                    *e = MaybeUninit::new(v + dacc[t]);
-                }
-            }
-            for k in 0..D {
-                grad[j * D + k] += gcol[k];
-            }
-        }
     }
 
     #[cfg(all(feature = "std", target_arch = "x86_64"))]
@@ -2196,11 +2024,36 @@ impl RfsCost {
         fm: &[f64],
         fm_t: &[f64],
         grad_i: Option<&mut [f64]>,
+        hrow: Option<&mut [MaybeUninit<f64>]>,
     ) -> core::result::Result<f64, usize> {
-        let args = self.quad_args::<D>(ld, i, fm, fm_t);
-        match grad_i {
-            Some(g) => crate::quad::row_value::<D, true>(&args, g),
-            None => crate::quad::row_value::<D, false>(&args, &mut []),
+        let mut mi = [0.0_f64; 6];
+        mi[..D].copy_from_slice(&fm[i * D..i * D + D]);
+        let mut pi = [0.0_f64; 36];
+        for t in 0..D * D {
+            pi[t] = ld.fc_t[t * ld.jfp + i];
+        }
+        let args = crate::quad::RowArgs {
+            i,
+            wi: self.fw[i],
+            lam: self.l2,
+            alpha: self.alpha,
+            mi,
+            pi,
+            jf: self.fw.len(),
+            fq: &ld.fq,
+            fmq: &fm_t[D * ld.jfp..],
+            jg: self.gw.len(),
+            gq: &ld.gq,
+        };
+        match (grad_i, hrow) {
+            (Some(g), Some(h)) => crate::quad::row_hessian::<D>(&args, g, h),
+            (Some(g), None) => crate::quad::row_value::<D, true>(&args, g),
+            (None, None) => crate::quad::row_value::<D, false>(&args, &mut []),
+            // (the kernel asks for a Hessian only with the gradient; this one is discarded)
+            (None, Some(h)) => {
+                let mut g = [0.0_f64; 6];
+                crate::quad::row_hessian::<D>(&args, &mut g[..D], h)
+            }
         }
     }
 
@@ -2913,15 +2766,10 @@ mod tests {
 
     #[cfg(feature = "parallel")]
     #[test]
-    fn register_kernel_hessian_is_the_same_on_one_thread_and_two() {
-        // `kernel_upper`: on one thread row i writes the mirror blocks and the later rows'
-        // accumulators itself; on two, `finish_lower` does it after the rows. Same bits, at sizes
-        // above the parallel threshold, J_f not a multiple of the lane group, with and without
-        // g and the L2² part; and equal to the stored factors to rounding
-        if !cpu_has_avx2() {
-            eprintln!("skipped: this CPU has no AVX2 and FMA, the register kernel's requirement");
-            return;
-        }
+    fn unfactored_hessian_is_the_same_on_one_thread_and_two() {
+        // the unfactored rows (on an AVX2 CPU the register kernel) above the parallel threshold,
+        // J_f not a multiple of the lane group, with and without g and the L2² part: the same
+        // bits on a one-thread and a two-thread pool, and equal to the stored factors to rounding
         let pool = |t| {
             rayon::ThreadPoolBuilder::new()
                 .num_threads(t)
@@ -2969,13 +2817,6 @@ mod tests {
             assert!((a.value - c.value).abs() <= 1e-13 * c.value.abs(), "{at}");
             assert!(norm_rel(&a.grad, &c.grad) <= 1e-13, "{at}");
             assert!(norm_rel(&a.hess, &c.hess) <= 1e-13, "{at}");
-            // the Hessian is exactly symmetric: each pair's block is written once and mirrored
-            let n = jf * d;
-            for r in 0..n {
-                for col in 0..r {
-                    assert_eq!(a.hess[r * n + col].to_bits(), a.hess[col * n + r].to_bits());
-                }
-            }
         }
     }
 

@@ -24,7 +24,7 @@
 #![allow(unsafe_code)]
 
 use core::arch::x86_64::{
-    __m256d, _CMP_GT_OQ, _CMP_LT_OQ, _mm_storeu_pd, _mm256_add_pd, _mm256_and_pd, _mm256_blendv_pd,
+    __m256d, _CMP_GT_OQ, _CMP_LT_OQ, _mm_storeu_pd, _mm256_add_pd, _mm256_and_pd,
     _mm256_castpd256_pd128, _mm256_cmp_pd, _mm256_div_pd, _mm256_extractf128_pd, _mm256_fmadd_pd,
     _mm256_fnmadd_pd, _mm256_loadu_pd, _mm256_movemask_pd, _mm256_mul_pd, _mm256_permute2f128_pd,
     _mm256_set1_pd, _mm256_storeu_pd, _mm256_sub_pd, _mm256_unpackhi_pd, _mm256_unpacklo_pd,
@@ -69,10 +69,6 @@ lanewise!(vadd(a, b) => _mm256_add_pd);
 lanewise!(vsub(a, b) => _mm256_sub_pd);
 lanewise!(vmul(a, b) => _mm256_mul_pd);
 lanewise!(vdiv(a, b) => _mm256_div_pd);
-lanewise!(
-    /// lane by lane, `b` where the sign bit of `sel` is set, else `a`
-    vblend(a, b, sel) => _mm256_blendv_pd
-);
 lanewise!(
     /// a·b + c, one rounding
     vfmadd(a, b, c) => _mm256_fmadd_pd
@@ -592,56 +588,18 @@ unsafe fn ff_masks(j0: usize, i: usize) -> (V, V) {
     }
 }
 
-/// Values per lane of a group in the column accumulators of [`row_hessian`]: the packed lower
-/// triangle of the diagonal block (21, for every d ≤ 6), then the gradient (6).
-pub(crate) const ACC: usize = 27;
-
-/// Values per lane of a group in a row's gradient contributions ([`row_hessian`] without `SEQ`).
-pub(crate) const GP: usize = 6;
-
-/// `v` into `x[0..Q]`.
-#[inline(always)]
-unsafe fn store(v: V, x: &mut [f64]) {
-    let x = &mut x[..Q];
-    for h in 0..H {
-        // SAFETY: AVX2 (the caller's requirement); each store writes four of the Q values of
-        // `x`, unaligned.
-        unsafe { _mm256_storeu_pd(x.as_mut_ptr().add(4 * h), v[h]) };
-    }
-}
-
-/// Row i of the cost (value returned), its gradient `grad_i` (D values) and its block row of the
-/// Hessian, for d = D ≤ 6: the same sums as the lane row, see the module doc, from the f–f pairs
-/// j ≥ i only, so that each f–f covariance sum is factored once (by the row of its smaller index)
-/// rather than by both of its rows. The pair's block `B = c (S⁻¹ − s sᵀ)` is symmetric and the
-/// same for (i, j) and (j, i); its share of the diagonal block of row j is `−B` and of the
-/// gradient of row j `+c s` (s changes sign with the pair's order).
-///
-/// With `SEQ` (rows run in order 0, 1, …) `h` is the whole Hessian (J_f·D rows of J_f·D): the row
-/// writes its blocks (i, j > i), their mirror images (j, i) in the strips of the later rows, and
-/// its diagonal block; `side` holds the column accumulators of the later rows (group q of four
-/// columns at `q·ACC·Q`, value t of lane l at `t·Q + l`, zero to begin with), to which the row
-/// adds its contributions, and from which it takes its own, complete once rows 0..i are done.
-///
-/// Without `SEQ` (rows in parallel) `h` is the row's own strip (D rows of J_f·D) and `side` the
-/// row's J_fp·[`GP`] gradient contributions `c s` to the later rows (group q at `q·GP·Q`), and
-/// the blocks (j, i < j), the contributions to the diagonal blocks and the gradients of the later
-/// rows are left to the caller's pass over the finished rows
-/// (`RfsCost::finish_lower`), which adds them in the same order with the same operations: the two
-/// give the same bits.
-///
-/// `Err(j)` for a covariance sum that is not positive definite (column j of f, then of g).
+/// Row i of the cost (value returned), its gradient `grad_i` (D values) and its strip of the
+/// Hessian `h` (D rows of J_f·D), for d = D ≤ 6: the same sums as the lane row, see the module
+/// doc. `Err(j)` for a covariance sum that is not positive definite (column j of f, then of g).
 #[target_feature(enable = "avx2,fma")]
-pub(crate) fn row_hessian<const D: usize, const SEQ: bool>(
+pub(crate) fn row_hessian<const D: usize>(
     a: &RowArgs<'_>,
     grad_i: &mut [f64],
     h: &mut [MaybeUninit<f64>],
-    side: &mut [f64],
 ) -> Result<f64, usize> {
     // SAFETY: this function's target features are what every helper requires.
     unsafe {
         let n = a.jf * D;
-        let strip = if SEQ { a.i * D * n } else { 0 };
         let tri = tri_len(D);
         let zero = splat(0.0);
         let (pab, mib) = broadcast_row::<D>(a);
@@ -650,11 +608,11 @@ pub(crate) fn row_hessian<const D: usize, const SEQ: bool>(
         let mut diag = [zero; 21];
         // ---- f–f pairs (absent when λ = 0) ----
         if a.lam == 0.0 {
-            h[strip..strip + D * n].fill(MaybeUninit::new(0.0));
+            h[..D * n].fill(MaybeUninit::new(0.0));
         } else {
             let cw = a.lam * 2.0 * a.wi;
             let (fb, mb) = (block_len(D, false), Q * D);
-            let mut j0 = a.i / Q * Q;
+            let mut j0 = 0;
             while j0 < a.jf {
                 let q = j0 / Q;
                 let blk = &a.fq[q * fb..(q + 1) * fb];
@@ -662,70 +620,28 @@ pub(crate) fn row_hessian<const D: usize, const SEQ: bool>(
                 let (s, _, e) = pair::<D>(&mib, &a.fmq[q * mb..(q + 1) * mb], &fa);
                 let w = load(&blk[tri * Q..]);
                 let base = vmul(vmul(splat(cw), w), e);
-                // the value from j > i and half of `base` at j = i (the row's own term
-                // λ w_i² N(0; 0, 2P_i)); the derivatives from j > i, the lanes j ≤ i of the
-                // row's first group being zero
-                let (mv, mu) = upper_masks(j0, a.i);
+                // value: each pair once (j > i) and the row's own term λ w_i² N(0; 0, 2P_i) (half
+                // of `base` at j = i); derivatives from every j ≠ i
+                let (mv, mc) = ff_masks(j0, a.i);
                 val = vfmadd(base, mv, val);
-                let c = vmul(base, mu);
-                // m = c (S⁻¹ − s sᵀ), the block (i, j); −m adds to the diagonal block
+                let c = vmul(base, mc);
+                // M = c (s sᵀ − S⁻¹) adds to the diagonal block, −M is block (i, j)
                 let mut m = [zero; 21];
-                let mut cs = [zero; 6];
                 for r in 0..D {
-                    cs[r] = vmul(c, s[r]);
-                    gacc[r] = vsub(gacc[r], cs[r]);
+                    let cs = vmul(c, s[r]);
+                    gacc[r] = vsub(gacc[r], cs);
                     for cc in 0..D {
                         if cc <= r {
                             let t = lt(r, cc);
-                            m[t] = vfnmadd(cs[r], s[cc], vmul(c, fa.inv[t]));
+                            // −M, one rounding: exactly the negation of cs·s − c·S⁻¹ rounded
+                            m[t] = vfnmadd(cs, s[cc], vmul(c, fa.inv[t]));
                             diag[t] = vsub(diag[t], m[t]);
                         }
                     }
                 }
-                let l0 = if j0 <= a.i { a.i - j0 + 1 } else { 0 };
+                // the block (i, i) written here is zero and is overwritten by the diagonal block
                 let lanes = (a.jf - j0).min(Q);
-                store_blocks::<D>(&m, &mut h[strip..], n, (j0 + l0) * D, (l0, lanes), D);
-                if SEQ {
-                    if l0 < lanes {
-                        // the mirror images (j, i): row r of lane l's block at row
-                        // (j0 + l)·D + r, column i·D
-                        let at = (j0 + l0) * D * n;
-                        store_blocks::<D>(&m, &mut h[at..], n, a.i * D, (l0, lanes), D * n);
-                    }
-                    let acc = &mut side[q * ACC * Q..(q + 1) * ACC * Q];
-                    if l0 == 0 {
-                        for t in 0..tri {
-                            let v = vsub(load(&acc[t * Q..]), m[t]);
-                            store(v, &mut acc[t * Q..]);
-                        }
-                        for k in 0..D {
-                            let v = vadd(load(&acc[(21 + k) * Q..]), cs[k]);
-                            store(v, &mut acc[(21 + k) * Q..]);
-                        }
-                    } else {
-                        // the row's first group: only the lanes j > i, by a blend on the sign
-                        // of `sel` (the other lanes keep their bits; the loop over lanes had
-                        // compiled to masked loads and stores, slow on AMD's cores)
-                        let sel: [f64; Q] =
-                            core::array::from_fn(|l| if l >= l0 { -1.0 } else { 1.0 });
-                        let sel = load(&sel);
-                        for t in 0..tri {
-                            let old = load(&acc[t * Q..]);
-                            let v = vblend(old, vsub(old, m[t]), sel);
-                            store(v, &mut acc[t * Q..]);
-                        }
-                        for k in 0..D {
-                            let old = load(&acc[(21 + k) * Q..]);
-                            let v = vblend(old, vadd(old, cs[k]), sel);
-                            store(v, &mut acc[(21 + k) * Q..]);
-                        }
-                    }
-                } else {
-                    let gp = &mut side[q * GP * Q..(q + 1) * GP * Q];
-                    for k in 0..D {
-                        store(cs[k], &mut gp[k * Q..]);
-                    }
-                }
+                store_blocks::<D>(&m, h, n, j0 * D, (0, lanes), D);
                 j0 += Q;
             }
         }
@@ -761,63 +677,16 @@ pub(crate) fn row_hessian<const D: usize, const SEQ: bool>(
             }
             j0 += Q;
         }
-        // the earlier rows' contributions (column i's accumulators), when they are complete
-        let (mut dacc, mut gcol) = ([0.0_f64; 21], [0.0_f64; 6]);
-        if SEQ && a.lam != 0.0 {
-            let (q, l) = (a.i / Q, a.i % Q);
-            let acc = &side[q * ACC * Q..(q + 1) * ACC * Q];
-            for t in 0..tri {
-                dacc[t] = acc[t * Q + l];
-            }
-            for k in 0..D {
-                gcol[k] = acc[(21 + k) * Q + l];
-            }
-        }
         for k in 0..D {
-            grad_i[k] = if SEQ {
-                fold(gacc[k]) + gcol[k]
-            } else {
-                fold(gacc[k])
-            };
+            grad_i[k] = fold(gacc[k]);
         }
         for r in 0..D {
-            let out = &mut h[strip + r * n + a.i * D..strip + r * n + a.i * D + D];
+            let out = &mut h[r * n + a.i * D..r * n + a.i * D + D];
             for cc in 0..D {
-                let t = sym(r, cc);
-                let v = if SEQ {
-                    fold(diag[t]) + dacc[t]
-                } else {
-                    fold(diag[t])
-                };
-                out[cc] = MaybeUninit::new(v);
+                out[cc] = MaybeUninit::new(fold(diag[sym(r, cc)]));
             }
         }
         Ok(fold(val))
-    }
-}
-
-/// Lane weights of the f–f group j0.. of row i in [`row_hessian`]: `mv` for the value (1 for
-/// j > i, ½ at j = i, 0 for j < i) and `mu` for the derivatives (1 for j > i, else 0).
-#[inline(always)]
-unsafe fn upper_masks(j0: usize, i: usize) -> (V, V) {
-    // SAFETY: the caller's requirement (AVX2 and FMA).
-    unsafe {
-        if j0 > i {
-            (splat(1.0), splat(1.0))
-        } else {
-            let mut mv = [0.0_f64; Q];
-            let mut mu = [0.0_f64; Q];
-            for l in 0..Q {
-                let j = j0 + l;
-                if j > i {
-                    mv[l] = 1.0;
-                    mu[l] = 1.0;
-                } else if j == i {
-                    mv[l] = 0.5;
-                }
-            }
-            (load(&mv), load(&mu))
-        }
     }
 }
 
