@@ -2596,6 +2596,11 @@ mod tests {
     }
 
     /// ‖a − b‖ / ‖b‖ (2-norms).
+    /// The same length and the same bits, entry by entry.
+    fn same_bits(a: &[f64], b: &[f64]) -> bool {
+        a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+    }
+
     fn norm_rel(a: &[f64], b: &[f64]) -> f64 {
         let num: f64 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>();
         let den: f64 = b.iter().map(|y| y * y).sum::<f64>();
@@ -2746,11 +2751,7 @@ mod tests {
                     .unwrap();
                 let a = lazy.eval(f.means(), Derivatives::Hessian).unwrap();
                 assert_eq!(v.to_bits(), a.value.to_bits());
-                assert!(
-                    hess.iter()
-                        .zip(&a.hess)
-                        .all(|(x, y)| x.to_bits() == y.to_bits())
-                );
+                assert!(same_bits(&hess, &a.hess));
                 let cs_a = stored.cs_divergence(f.means(), Derivatives::Hessian);
                 let cs_b = lazy.cs_divergence(f.means(), Derivatives::Hessian);
                 if jg == 0 {
@@ -2795,20 +2796,8 @@ mod tests {
             let b = two.install(|| lazy.eval(f.means(), Derivatives::Hessian).unwrap());
             let at = format!("d={d} jf={jf} jg={jg} l2={l2}");
             assert_eq!(a.value.to_bits(), b.value.to_bits(), "{at}");
-            assert!(
-                a.grad
-                    .iter()
-                    .zip(&b.grad)
-                    .all(|(x, y)| x.to_bits() == y.to_bits()),
-                "{at}"
-            );
-            assert!(
-                a.hess
-                    .iter()
-                    .zip(&b.hess)
-                    .all(|(x, y)| x.to_bits() == y.to_bits()),
-                "{at}"
-            );
+            assert!(same_bits(&a.grad, &b.grad), "{at}");
+            assert!(same_bits(&a.hess, &b.hess), "{at}");
             let stored = RfsCost::new(&f, &g, 0.6)
                 .unwrap()
                 .with_l2_weight(l2)
