@@ -50,6 +50,8 @@ pub struct KdTree {
     removed: Vec<bool>,
     /// the loose boxes of the build, one (lo, hi) pair of k values per recursion depth
     loose: Vec<f64>,
+    /// the build's selection keys
+    keys: Vec<(u64, u32)>,
 }
 
 impl KdTree {
@@ -142,10 +144,19 @@ impl KdTree {
             }
         }
         let mid = start + (end - start) / 2;
-        let pts = &self.points;
-        self.perm[start..end].select_nth_unstable_by(mid - start, |&x, &y| {
-            pts[x * k + axis].total_cmp(&pts[y * k + axis])
-        });
+        // the median by integer keys (the coordinate's total-order bits beside the index) in a
+        // contiguous array: no indirect float comparisons (session 16: the builds' selections
+        // were about 5 % of the N = 1000 scan)
+        let keys = &mut self.keys;
+        keys.clear();
+        keys.extend(self.perm[start..end].iter().map(|&p| {
+            let b = self.points[p * k + axis].to_bits();
+            (if b >> 63 == 1 { !b } else { b | (1 << 63) }, p as u32)
+        }));
+        keys.select_nth_unstable(mid - start);
+        for (slot, &(_, p)) in self.perm[start..end].iter_mut().zip(keys.iter()) {
+            *slot = p as usize;
+        }
         let cut = self.points[self.perm[mid] * k + axis];
         // the children's loose boxes, one after the other, at the next level
         self.loose.copy_within(b..b + 2 * k, b + 2 * k);
@@ -231,6 +242,7 @@ impl KdTree {
     /// Indices (appended to `out`, unsorted) of live points `p` with `‖x_p − q‖ ≤ reach_p`.
     pub fn reaching(&self, q: &[f64], out: &mut Vec<usize>, stack: &mut Vec<usize>) {
         match self.k {
+            3 => self.reaching_k::<3>(q, out, stack),
             4 => self.reaching_k::<4>(q, out, stack),
             6 => self.reaching_k::<6>(q, out, stack),
             _ => self.reaching_k::<0>(q, out, stack),

@@ -107,6 +107,22 @@ pub struct PhdModel {
     pub(crate) p_detection: f64,
     pub(crate) birth: GaussianMixture,
     pub(crate) spawn: Vec<SpawnTerm>,
+    /// `Some(sel)` when `H` is a selection (row a is the unit row of column `sel[a]`)
+    pub(crate) h_sel: Option<Vec<usize>>,
+}
+
+/// The columns `sel` of a selection matrix `h` (dz×dx: every row a single 1 and zeros), or None.
+fn selection_of(h: &[f64], dz: usize, dx: usize) -> Option<Vec<usize>> {
+    (0..dz)
+        .map(|a| {
+            let row = &h[a * dx..(a + 1) * dx];
+            let mut nz = (0..dx).filter(|&c| row[c] != 0.0);
+            match (nz.next(), nz.next()) {
+                (Some(c), None) if row[c] == 1.0 => Some(c),
+                _ => None,
+            }
+        })
+        .collect()
 }
 
 /// Check that `m` (d×d) is symmetric positive semidefinite (eigenvalues ≥ −1e-12·scale).
@@ -196,12 +212,14 @@ impl PhdModel {
             check_finite(&arg("Q"), &s.q)?;
             check_psd(&arg("Q"), 0, &s.q, dx)?;
         }
+        let h_sel = selection_of(&h, dz, dx);
         Ok(Self {
             dim_x,
             dim_z,
             f,
             q,
             h,
+            h_sel,
             r,
             p_survival,
             p_detection,
@@ -369,7 +387,75 @@ pub(crate) fn congruence<const D: usize>(
     }
 }
 
-/// Affine image of every prior component into `means`/`covs` (J·dx, J·dx²).
+/// The non-zero entries of a dx×dx row-major matrix, row by row: `(col, value)` in increasing
+/// column order, row r's at `entries[start[r]..start[r + 1]]`.
+struct RowNonzeros {
+    start: Vec<usize>,
+    entries: Vec<(usize, f64)>,
+}
+
+impl RowNonzeros {
+    fn of(a: &[f64], d: usize) -> Self {
+        let mut start = Vec::with_capacity(d + 1);
+        let mut entries = Vec::new();
+        start.push(0);
+        for r in 0..d {
+            entries.extend(
+                (0..d)
+                    .filter(|&c| a[r * d + c] != 0.0)
+                    .map(|c| (c, a[r * d + c])),
+            );
+            start.push(entries.len());
+        }
+        Self { start, entries }
+    }
+    #[inline(always)]
+    fn row(&self, r: usize) -> &[(usize, f64)] {
+        &self.entries[self.start[r]..self.start[r + 1]]
+    }
+}
+
+/// [`congruence`] skipping the zero entries of `a` (`nz`, its non-zeros): the same sums of the
+/// same products in the same order, less the terms `0·x` (which add ±0 and change nothing for
+/// finite `x`), so the result has the same bits. A constant-velocity `F` has 9 non-zeros of 36:
+/// about a quarter of the multiply-adds.
+#[inline(always)]
+fn congruence_sparse<const D: usize>(
+    nz: &RowNonzeros,
+    x: &[f64],
+    q: &[f64],
+    out: &mut [f64],
+    tmp: &mut [f64],
+    d: usize,
+) {
+    let d = dsz::<D>(d);
+    let (x, q) = (&x[..d * d], &q[..d * d]);
+    let (out, tmp) = (&mut out[..d * d], &mut tmp[..d * d]);
+    for r in 0..d {
+        let row = &mut tmp[r * d..(r + 1) * d];
+        row.fill(0.0);
+        for &(k, v) in nz.row(r) {
+            let xk = &x[k * d..(k + 1) * d];
+            for c in 0..d {
+                row[c] += v * xk[c];
+            }
+        }
+    }
+    for r in 0..d {
+        for c in r..d {
+            let mut s = 0.0;
+            for &(k, v) in nz.row(c) {
+                s += tmp[r * d + k] * v;
+            }
+            let v = s + 0.5 * (q[r * d + c] + q[c * d + r]);
+            out[r * d + c] = v;
+            out[c * d + r] = v;
+        }
+    }
+}
+
+/// Affine image of every prior component into `means`/`covs` (J·dx, J·dx²), with the zero
+/// entries of `fm` skipped (the same bits as the dense products, see [`congruence_sparse`]).
 fn affine_all<const D: usize>(
     prior: &GaussianMixture,
     fm: &[f64],
@@ -381,6 +467,8 @@ fn affine_all<const D: usize>(
     let dx = dsz::<D>(prior.dim());
     let dd = dx * dx;
     let (pm, pp) = (prior.means(), prior.covs());
+    let nz = RowNonzeros::of(fm, dx);
+    let nz = &nz;
     for_chunks2(
         means,
         dx,
@@ -395,12 +483,12 @@ fn affine_all<const D: usize>(
                 let mi = &pm[i * dx..(i + 1) * dx];
                 for r in 0..dx {
                     let mut s = off.map_or(0.0, |o| o[r]);
-                    for c in 0..dx {
-                        s += fm[r * dx + c] * mi[c];
+                    for &(c, v) in nz.row(r) {
+                        s += v * mi[c];
                     }
                     mo[r] = s;
                 }
-                congruence::<D>(fm, &pp[i * dd..(i + 1) * dd], q, co, tmp, dx);
+                congruence_sparse::<D>(nz, &pp[i * dd..(i + 1) * dd], q, co, tmp, dx);
             }
             Ok(())
         },
@@ -624,21 +712,7 @@ pub(crate) fn prepare_one<const DX: usize, const DZ: usize>(
     };
     // K = PHt S⁻¹ = PHt L⁻ᵀ L⁻¹
     let (gain, post) = cold.split_at_mut(dx * dz);
-    for a in 0..dx {
-        let row = &pht[a * dz..(a + 1) * dz];
-        for b in 0..dz {
-            // (S⁻¹)_{cb} = Σ_t Linv[t,c] Linv[t,b], t ≥ max(c, b)
-            let mut v = 0.0;
-            for c in 0..dz {
-                let mut sinv = 0.0;
-                for t in c.max(b)..dz {
-                    sinv += linv[t * dz + c] * linv[t * dz + b];
-                }
-                v += row[c] * sinv;
-            }
-            gain[a * dz + b] = v;
-        }
-    }
+    gain_of::<DX, DZ>(|a, c| pht[a * dz + c], linv, s, gain, dx, dz);
     // Joseph form P⁺ = (I − K H) P (I − K H)ᵀ + K R Kᵀ, as X = P − K (H P) and
     // P⁺ = X − (X Hᵀ) Kᵀ + K (R Kᵀ), upper triangle mirrored (about 2/3 of the multiply-adds of
     // forming I − K H and two dense congruence products)
@@ -691,6 +765,151 @@ pub(crate) fn prepare_one<const DX: usize, const DZ: usize>(
     true
 }
 
+/// The gain `K = (P Hᵀ) S⁻¹` (dx×dz) from `pht(a, c) = (P Hᵀ)_{ac}` and `linv = L⁻¹`; `sinv`
+/// (dz² scratch) receives `S⁻¹ = L⁻ᵀ L⁻¹`, each entry `Σ_{t ≥ max(c, b)} L⁻¹_{tc} L⁻¹_{tb}` once
+/// (until session 16 it was recomputed for every row of `K`, with the same bits).
+#[inline(always)]
+fn gain_of<const DX: usize, const DZ: usize>(
+    pht: impl Fn(usize, usize) -> f64,
+    linv: &[f64],
+    sinv: &mut [f64],
+    gain: &mut [f64],
+    dx: usize,
+    dz: usize,
+) {
+    let (dx, dz) = (dsz::<DX>(dx), dsz::<DZ>(dz));
+    let (linv, sinv, gain) = (&linv[..dz * dz], &mut sinv[..dz * dz], &mut gain[..dx * dz]);
+    for c in 0..dz {
+        for b in 0..dz {
+            let mut v = 0.0;
+            for t in c.max(b)..dz {
+                v += linv[t * dz + c] * linv[t * dz + b];
+            }
+            sinv[c * dz + b] = v;
+        }
+    }
+    for a in 0..dx {
+        for b in 0..dz {
+            let mut v = 0.0;
+            for c in 0..dz {
+                v += pht(a, c) * sinv[c * dz + b];
+            }
+            gain[a * dz + b] = v;
+        }
+    }
+}
+
+/// [`prepare_one`] for a selection `H` (row a of `H` is the unit row of column `sel[a]`, as for
+/// position measurements): `H m`, `P Hᵀ`, `H P Hᵀ`, `H P` and `X Hᵀ` are entries of `m`, `P` and
+/// `X`, read instead of multiplied. Each of those products is a sum with one term `1·x` and
+/// zeros, so the records have the same bits as [`prepare_one`]'s (a Rust test checks it).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn prepare_one_sel<const DX: usize, const DZ: usize>(
+    sel: &[usize],
+    r: &[f64],
+    m: &[f64],
+    p: &[f64],
+    wpd: f64,
+    gamma: f64,
+    hot: &mut [f64],
+    cold: &mut [f64],
+    sc: &mut [f64],
+    dx: usize,
+    dz: usize,
+) -> bool {
+    let (dx, dz) = (dsz::<DX>(dx), dsz::<DZ>(dz));
+    let (sel, r, m, p) = (&sel[..dz], &r[..dz * dz], &m[..dx], &p[..dx * dx]);
+    let (s, rest) = sc.split_at_mut(dz * dz);
+    let (sinv, rest) = rest.split_at_mut(dz * dz);
+    let (hp, rest) = rest.split_at_mut(dz * dx);
+    let (x, rest) = rest.split_at_mut(dx * dx);
+    let (xht, rest) = rest.split_at_mut(dx * dz);
+    let (rkt, _) = rest.split_at_mut(dz * dx);
+    let (eta, rest) = hot.split_at_mut(dz);
+    let (linv, tail) = rest.split_at_mut(dz * dz);
+    for a in 0..dz {
+        eta[a] = 0.0 + m[sel[a]];
+    }
+    for a in 0..dz {
+        for b in a..dz {
+            // 0 + p, as the dense sum gives (0 + … + 1·p + 0·… ), then R
+            let v = (0.0 + p[sel[a] * dx + sel[b]]) + 0.5 * (r[a * dz + b] + r[b * dz + a]);
+            s[a * dz + b] = v;
+            s[b * dz + a] = v;
+        }
+    }
+    let mut lam = 0.0_f64;
+    let mut tr = 0.0;
+    for a in 0..dz {
+        tr += s[a * dz + a];
+        let mut rs = 0.0;
+        for b in 0..dz {
+            rs += s[a * dz + b].abs();
+        }
+        lam = lam.max(rs);
+    }
+    let lam = lam.min(tr);
+    let Some(logdet) = cholesky::<DZ>(s, dz) else {
+        return false;
+    };
+    lower_inverse::<DZ>(s, dz, linv);
+    tail[0] = if wpd > 0.0 {
+        ln(wpd) - 0.5 * logdet - 0.5 * dz as f64 * LN_2PI
+    } else {
+        f64::NEG_INFINITY
+    };
+    tail[1] = if gamma.is_finite() {
+        sqrt(gamma * lam)
+    } else {
+        f64::INFINITY
+    };
+    let (gain, post) = cold.split_at_mut(dx * dz);
+    gain_of::<DX, DZ>(|a, c| p[a * dx + sel[c]], linv, sinv, gain, dx, dz);
+    // H P: rows sel[b] of P, copied so that the products below are plain loops
+    for b in 0..dz {
+        for c in 0..dx {
+            hp[b * dx + c] = 0.0 + p[sel[b] * dx + c];
+        }
+    }
+    // X = P − K (H P)
+    for a in 0..dx {
+        for c in 0..dx {
+            let mut v = p[a * dx + c];
+            for b in 0..dz {
+                v -= gain[a * dz + b] * hp[b * dx + c];
+            }
+            x[a * dx + c] = v;
+        }
+    }
+    for a in 0..dx {
+        for b in 0..dz {
+            xht[a * dz + b] = 0.0 + x[a * dx + sel[b]];
+        }
+    }
+    for b in 0..dz {
+        for c in 0..dx {
+            let mut v = 0.0;
+            for e in 0..dz {
+                v += r[b * dz + e] * gain[c * dz + e];
+            }
+            rkt[b * dx + c] = v;
+        }
+    }
+    // P⁺ = X − (X Hᵀ) Kᵀ + K (R Kᵀ)
+    for a in 0..dx {
+        for c in a..dx {
+            let mut v = x[a * dx + c];
+            for b in 0..dz {
+                v += gain[a * dz + b] * rkt[b * dx + c] - xht[a * dz + b] * gain[c * dz + b];
+            }
+            post[a * dx + c] = v;
+            post[c * dx + a] = v;
+        }
+    }
+    true
+}
+
 fn prepare_dims<const DX: usize, const DZ: usize>(
     pred: &GaussianMixture,
     model: &PhdModel,
@@ -709,25 +928,23 @@ fn prepare_dims<const DX: usize, const DZ: usize>(
     let (pw, pm, pp) = (pred.weights(), pred.means(), pred.covs());
     let pd = model.p_detection;
     let (h, r) = (&model.h[..], &model.r[..]);
+    let sel = model.h_sel.as_deref();
     for_chunks2(hot, hl, cold, cl, j * dx * dx * dx, |first, hc, cc| {
         let (mut buf, mut heap) = ([0.0; 256], Vec::new());
         let sc =
             crate::small::scratch(&mut buf, &mut heap, 4 * dx * dx + 3 * dx * dz + 2 * dz * dz);
         for (k, (ho, co)) in hc.chunks_mut(hl).zip(cc.chunks_mut(cl)).enumerate() {
             let i = first + k;
-            let ok = prepare_one::<DX, DZ>(
-                h,
-                r,
+            let (mi, pi) = (
                 &pm[i * dx..(i + 1) * dx],
                 &pp[i * dx * dx..(i + 1) * dx * dx],
-                pd * pw[i],
-                gamma,
-                ho,
-                co,
-                sc,
-                dx,
-                dz,
             );
+            let ok = match sel {
+                Some(sel) => {
+                    prepare_one_sel::<DX, DZ>(sel, r, mi, pi, pd * pw[i], gamma, ho, co, sc, dx, dz)
+                }
+                None => prepare_one::<DX, DZ>(h, r, mi, pi, pd * pw[i], gamma, ho, co, sc, dx, dz),
+            };
             if !ok {
                 return Err(Error::NotPositiveDefinite {
                     arg: "innovation covariance H P Hᵀ + R of component".into(),
@@ -757,7 +974,9 @@ fn prepare(
 /// Moment-matched merge of the components `group` (ascending indices) of a mixture stored flat
 /// (`w`, `m` (·d); component i's covariance `cov(i)`, d²): writes the mean and covariance (with the spread-of-means term,
 /// exactly symmetric) and returns the total weight. All-zero weights give the unweighted average.
-pub(crate) fn merge_group<'a>(
+/// `D` = d, or 0 (read `d`).
+#[inline(always)]
+pub(crate) fn merge_group<'a, const D: usize>(
     d: usize,
     group: &[usize],
     w: &[f64],
@@ -766,7 +985,9 @@ pub(crate) fn merge_group<'a>(
     mbar: &mut [f64],
     pbar: &mut [f64],
 ) -> f64 {
+    let d = dsz::<D>(d);
     let dd = d * d;
+    let (mbar, pbar) = (&mut mbar[..d], &mut pbar[..dd]);
     let wsum: f64 = group.iter().map(|&i| w[i]).sum();
     let coef = |i: usize| {
         if wsum > 0.0 {
@@ -1401,6 +1622,8 @@ struct MergeWork {
     group: Vec<usize>,
     mbar: Vec<f64>,
     pbar: Vec<f64>,
+    /// the means on the tree's coordinates
+    proj: Vec<f64>,
 }
 
 /// `order` = the indices of `w` by weight descending, ties in index order (what a stable sort by
@@ -1467,13 +1690,28 @@ fn merge_view<'a, C: Fn(usize) -> &'a [f64]>(
     work: &mut MergeWork,
     out: &mut GaussianMixture,
 ) -> Result<()> {
+    match v.d {
+        6 => merge_view_d::<6, C>(v, threshold, work, out),
+        4 => merge_view_d::<4, C>(v, threshold, work, out),
+        2 => merge_view_d::<2, C>(v, threshold, work, out),
+        _ => merge_view_d::<0, C>(v, threshold, work, out),
+    }
+}
+
+/// [`merge_view`] for `D` = d (or 0: any d).
+fn merge_view_d<'a, const D: usize, C: Fn(usize) -> &'a [f64]>(
+    v: &MergeView<'a, C>,
+    threshold: f64,
+    work: &mut MergeWork,
+    out: &mut GaussianMixture,
+) -> Result<()> {
     if threshold.is_nan() || threshold < 0.0 {
         return Err(invalid(
             "merge_threshold",
             format!("must be >= 0, got {threshold}"),
         ));
     }
-    let d = v.d;
+    let d = dsz::<D>(v.d);
     let dd = d * d;
     let n = v.w.len();
     let MergeWork {
@@ -1490,22 +1728,49 @@ fn merge_view<'a, C: Fn(usize) -> &'a [f64]>(
         group,
         mbar,
         pbar,
+        proj,
     } = work;
-    // the reach bound `sqrt(U · min(tr P, max row sum))` of every covariance, then of every component
+    let use_tree = n >= TREE_MERGE_MIN && threshold.is_finite();
+    // The tree indexes the means on at most three coordinates `sub`, those over which they are
+    // the most spread (for a constant-velocity state, the positions). A candidate i in the
+    // group of the heaviest j has (m_i − m_j)ᵀ P_i⁻¹ (m_i − m_j) ≤ U, so its marginal distance on
+    // `sub` is ≤ U too and its offset there is at most `sqrt(U λ_max(P_i[sub, sub]))`, bounded by
+    // the reach `sqrt(U · min(tr, max row sum))` of that block, widened by 10⁻⁹ against rounding:
+    // a superset of the group, which the exact test filters (session 16; the six-coordinate tree
+    // over all of the state cost about twice as much to build and to query).
+    let k_tree = d.min(3);
+    let mut sub = [0usize; 3];
+    if use_tree {
+        let mut spread = [(0.0_f64, 0usize); 64];
+        let spread = &mut spread[..d.min(64)];
+        for (a, sa) in spread.iter_mut().enumerate() {
+            let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+            for i in 0..n {
+                let x = v.m[i * d + a];
+                lo = lo.min(x);
+                hi = hi.max(x);
+            }
+            *sa = (hi - lo, a);
+        }
+        // widest first, ties by coordinate
+        spread.sort_unstable_by(|x, y| y.0.total_cmp(&x.0).then(x.1.cmp(&y.1)));
+        for (t, s) in sub.iter_mut().zip(spread.iter()).take(k_tree) {
+            *t = s.1;
+        }
+        sub[..k_tree].sort_unstable();
+    }
+    let sub = &sub[..k_tree];
+    // the reach of every covariance, then of every component
     reach_c.clear();
     reach_c.extend((0..v.n_cov).map(|c| {
         let p = &(v.cov)(c)[..dd];
         let mut bound = 0.0_f64;
         let mut tr = 0.0;
-        for a in 0..d {
+        for &a in sub {
             tr += p[a * d + a];
-            bound = bound.max((0..d).map(|b| p[a * d + b].abs()).sum());
+            bound = bound.max(sub.iter().map(|&b| p[a * d + b].abs()).sum());
         }
-        if threshold.is_finite() {
-            sqrt(threshold * bound.min(tr))
-        } else {
-            f64::INFINITY
-        }
+        sqrt(threshold * bound.min(tr)) * (1.0 + 1e-9)
     }));
     reach.clear();
     reach.extend((0..n).map(|k| reach_c[v.id(k)]));
@@ -1517,9 +1782,12 @@ fn merge_view<'a, C: Fn(usize) -> &'a [f64]>(
     heaviest_first(v.w, keys, order);
     removed.clear();
     removed.resize(n, false);
-    let use_tree = n >= TREE_MERGE_MIN && threshold.is_finite();
     if use_tree {
-        tree.rebuild(v.m, d, reach);
+        proj.clear();
+        for i in 0..n {
+            proj.extend(sub.iter().map(|&a| v.m[i * d + a]));
+        }
+        tree.rebuild(proj, k_tree, reach);
     }
     mbar.clear();
     mbar.resize(d, 0.0);
@@ -1540,7 +1808,7 @@ fn merge_view<'a, C: Fn(usize) -> &'a [f64]>(
         let mj = &v.m[jh * d..(jh + 1) * d];
         cand.clear();
         if use_tree {
-            tree.reaching(mj, cand, stack);
+            tree.reaching(&proj[jh * k_tree..(jh + 1) * k_tree], cand, stack);
         } else {
             cand.extend((0..n).filter(|&i| !removed[i]));
         }
@@ -1554,13 +1822,7 @@ fn merge_view<'a, C: Fn(usize) -> &'a [f64]>(
             let li = &mut linv[c * dd..(c + 1) * dd];
             if !factored[c] {
                 l.copy_from_slice(&(v.cov)(c)[..dd]);
-                // const-size kernels for the usual state dimensions
-                let ok = match d {
-                    6 => cholesky::<6>(l, d).map(|_| lower_inverse::<6>(l, d, li)),
-                    4 => cholesky::<4>(l, d).map(|_| lower_inverse::<4>(l, d, li)),
-                    2 => cholesky::<2>(l, d).map(|_| lower_inverse::<2>(l, d, li)),
-                    _ => cholesky::<0>(l, d).map(|_| lower_inverse::<0>(l, d, li)),
-                };
+                let ok = cholesky::<D>(l, d).map(|_| lower_inverse::<D>(l, d, li));
                 ok.ok_or_else(|| Error::NotPositiveDefinite {
                     arg: "intensity.covs".into(),
                     index: i,
@@ -1568,18 +1830,13 @@ fn merge_view<'a, C: Fn(usize) -> &'a [f64]>(
                 factored[c] = true;
             }
             let mi = &v.m[i * d..(i + 1) * d];
-            let acc = match d {
-                6 => mahal2::<6>(mi, mj, li, d),
-                4 => mahal2::<4>(mi, mj, li, d),
-                2 => mahal2::<2>(mi, mj, li, d),
-                _ => mahal2::<0>(mi, mj, li, d),
-            };
+            let acc = mahal2::<D>(mi, mj, li, d);
             if acc <= threshold {
                 group.push(i);
             }
         }
         group.sort_unstable();
-        let wsum = merge_group(d, group, v.w, v.m, |k| (v.cov)(v.id(k)), mbar, pbar);
+        let wsum = merge_group::<D>(d, group, v.w, v.m, |k| (v.cov)(v.id(k)), mbar, pbar);
         for &i in group.iter() {
             removed[i] = true;
             if use_tree {
@@ -2108,6 +2365,126 @@ mod tests {
         let plain = merge_plain(&mix, 4.0);
         assert_eq!(fast, plain);
         assert!(fast.n_components() < n);
+    }
+
+    /// Components in clusters (so that groups form) with SPD covariances `L Lᵀ + 0.2 I`; the
+    /// first three coordinates spread 20× wider than the others (the tree's subspace).
+    fn clustered_mixture(d: usize, n: usize, seed: u64) -> GaussianMixture {
+        let mut s = seed;
+        let mut rnd = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 11) as f64) / ((1u64 << 53) as f64)
+        };
+        let centres: Vec<f64> = (0..40 * d)
+            .map(|k| (rnd() - 0.5) * if k % d < 3 { 200.0 } else { 10.0 })
+            .collect();
+        let w: Vec<f64> = (0..n).map(|_| rnd()).collect();
+        let mut means = Vec::new();
+        let mut covs = Vec::new();
+        for _ in 0..n {
+            let c = ((rnd() * 40.0) as usize).min(39);
+            means.extend((0..d).map(|a| centres[c * d + a] + (rnd() - 0.5) * 1.5));
+            let l: Vec<f64> = (0..d * d)
+                .map(|k| if k % d <= k / d { rnd() - 0.3 } else { 0.0 })
+                .collect();
+            for a in 0..d {
+                for b in 0..d {
+                    let v: f64 = (0..d).map(|t| l[a * d + t] * l[b * d + t]).sum();
+                    covs.push(v + if a == b { 0.2 } else { 0.0 });
+                }
+            }
+        }
+        GaussianMixture::new(d, w, means, covs).unwrap()
+    }
+
+    #[test]
+    fn merge_tree_on_a_subspace_equals_plain() {
+        // d > 3: the tree indexes three of the coordinates; d = 3: all of them
+        for (d, seed) in [(3usize, 5u64), (4, 6), (6, 7), (6, 8)] {
+            let mix = clustered_mixture(d, 400, seed);
+            let fast = merge(&mix, 4.0).unwrap();
+            assert_eq!(fast, merge_plain(&mix, 4.0), "d = {d}");
+            assert!(
+                fast.n_components() < 300,
+                "d = {d}: {} of 400, too few merges to test",
+                fast.n_components()
+            );
+        }
+    }
+
+    #[test]
+    fn sparse_and_selection_kernels_have_the_dense_bits() {
+        // congruence with F's zeros skipped, and the update records of a selection H read
+        // instead of multiplied, against the dense kernels: equal bit for bit
+        let (dx, dz) = (6usize, 3usize);
+        let mix = clustered_mixture(dx, 50, 9);
+        let mut f = eye(dx, 1.0);
+        for a in 0..3 {
+            f[a * dx + a + 3] = 0.7;
+        }
+        f[5 * dx + 1] = -0.3;
+        let nz = RowNonzeros::of(&f, dx);
+        let q = mix.cov(3).to_vec();
+        let mut h = vec![0.0; dz * dx];
+        let sel = [4usize, 0, 2];
+        for (a, &c) in sel.iter().enumerate() {
+            h[a * dx + c] = 1.0;
+        }
+        assert_eq!(selection_of(&h, dz, dx), Some(sel.to_vec()));
+        let mut h2 = h.clone();
+        h2[1] = 2.0;
+        assert_eq!(selection_of(&h2, dz, dx), None);
+        let r = vec![4.0, 0.5, 0.1, 0.5, 3.0, 0.2, 0.1, 0.2, 5.0];
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        for i in 0..mix.n_components() {
+            let (m, p) = (mix.mean(i), mix.cov(i));
+            let (mut dense, mut sparse, mut tmp) = (vec![0.0; 36], vec![0.0; 36], vec![0.0; 36]);
+            congruence::<6>(&f, p, &q, &mut dense, &mut tmp, dx);
+            congruence_sparse::<6>(&nz, p, &q, &mut sparse, &mut tmp, dx);
+            assert_eq!(bits(&dense), bits(&sparse), "congruence, component {i}");
+            congruence_sparse::<0>(&nz, p, &q, &mut sparse, &mut tmp, dx);
+            assert_eq!(
+                bits(&dense),
+                bits(&sparse),
+                "congruence (any d), component {i}"
+            );
+            let hl = Prepared::hot_len(dz);
+            let cl = Prepared::cold_len(dx, dz);
+            let mut sc = vec![0.0; 4 * dx * dx + 3 * dx * dz + 2 * dz * dz];
+            let (mut hot_a, mut cold_a) = (vec![0.0; hl], vec![0.0; cl]);
+            let (mut hot_b, mut cold_b) = (vec![0.0; hl], vec![0.0; cl]);
+            let wpd = 0.3 + i as f64 * 0.01;
+            assert!(prepare_one::<6, 3>(
+                &h,
+                &r,
+                m,
+                p,
+                wpd,
+                11.3,
+                &mut hot_a,
+                &mut cold_a,
+                &mut sc,
+                dx,
+                dz
+            ));
+            assert!(prepare_one_sel::<6, 3>(
+                &sel,
+                &r,
+                m,
+                p,
+                wpd,
+                11.3,
+                &mut hot_b,
+                &mut cold_b,
+                &mut sc,
+                dx,
+                dz
+            ));
+            assert_eq!(bits(&hot_a), bits(&hot_b), "hot record, component {i}");
+            assert_eq!(bits(&cold_a), bits(&cold_b), "cold record, component {i}");
+        }
     }
 
     fn merge_plain(mix: &GaussianMixture, u: f64) -> GaussianMixture {

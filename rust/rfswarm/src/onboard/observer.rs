@@ -592,7 +592,7 @@ impl FixedPhd {
                     ng += 1;
                 }
             }
-            let wsum = merge_group(
+            let wsum = merge_group::<0>(
                 d,
                 &self.group[..ng],
                 &self.ww,
