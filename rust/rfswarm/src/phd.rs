@@ -910,6 +910,275 @@ fn prepare_one_sel<const DX: usize, const DZ: usize>(
     true
 }
 
+/// Components per [`prepare4_sel`] call.
+const LANES: usize = 4;
+
+/// [`prepare_one_sel`] for four components at once, each value a vector of four lanes (one per
+/// component), so that the 256-bit build computes the four records in vector registers: the
+/// same operations in the same order as [`prepare_one_sel`] (no fused multiply-adds), hence the
+/// same bits (a Rust test checks it). `hot`/`cold` hold the four records one after the other.
+/// `Err(l)`: lane l's `S` is not positive definite (the first such lane). `DX`, `DZ` ≥ 1 and at
+/// most 6 and 3.
+#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
+#[inline(always)]
+fn prepare4_sel<const DX: usize, const DZ: usize>(
+    sel: &[usize],
+    r: &[f64],
+    m: [&[f64]; LANES],
+    p: [&[f64]; LANES],
+    wpd: [f64; LANES],
+    gamma: f64,
+    hot: &mut [f64],
+    cold: &mut [f64],
+) -> core::result::Result<(), usize> {
+    type V = [f64; LANES];
+    const Z: V = [0.0; LANES];
+    let (dx, dz) = (DX, DZ);
+    let sel = &sel[..dz];
+    let mut pl = [Z; 36];
+    for l in 0..LANES {
+        let pi = &p[l][..dx * dx];
+        for e in 0..dx * dx {
+            pl[e][l] = pi[e];
+        }
+    }
+    let mut eta = [Z; 3];
+    for a in 0..dz {
+        for l in 0..LANES {
+            eta[a][l] = 0.0 + m[l][sel[a]];
+        }
+    }
+    let mut sm = [Z; 9];
+    for a in 0..dz {
+        for b in a..dz {
+            let rr = 0.5 * (r[a * dz + b] + r[b * dz + a]);
+            let pe = pl[sel[a] * dx + sel[b]];
+            let mut v = Z;
+            for l in 0..LANES {
+                v[l] = (0.0 + pe[l]) + rr;
+            }
+            sm[a * dz + b] = v;
+            sm[b * dz + a] = v;
+        }
+    }
+    let (mut lam, mut tr) = (Z, Z);
+    for a in 0..dz {
+        let mut rs = Z;
+        for b in 0..dz {
+            for l in 0..LANES {
+                rs[l] += sm[a * dz + b][l].abs();
+            }
+        }
+        for l in 0..LANES {
+            tr[l] += sm[a * dz + a][l];
+            lam[l] = lam[l].max(rs[l]);
+        }
+    }
+    for l in 0..LANES {
+        lam[l] = lam[l].min(tr[l]);
+    }
+    // Cholesky, as `small::cholesky`
+    let (mut logsum, mut prod) = (Z, [1.0; LANES]);
+    for j in 0..dz {
+        let mut diag = sm[j * dz + j];
+        for k in 0..j {
+            let s = sm[j * dz + k];
+            for l in 0..LANES {
+                diag[l] -= s[l] * s[l];
+            }
+        }
+        if let Some(l) =
+            (0..LANES).find(|&l| diag[l].is_nan() || diag[l] <= 0.0 || !diag[l].is_finite())
+        {
+            return Err(l);
+        }
+        let mut ljj = Z;
+        for l in 0..LANES {
+            ljj[l] = sqrt(diag[l]);
+            prod[l] *= ljj[l];
+        }
+        sm[j * dz + j] = ljj;
+        for l in 0..LANES {
+            if !(1e-150..=1e150).contains(&prod[l]) {
+                logsum[l] += ln(prod[l]);
+                prod[l] = 1.0;
+            }
+        }
+        for i in (j + 1)..dz {
+            let mut v = sm[i * dz + j];
+            for k in 0..j {
+                let (a, b) = (sm[i * dz + k], sm[j * dz + k]);
+                for l in 0..LANES {
+                    v[l] -= a[l] * b[l];
+                }
+            }
+            for l in 0..LANES {
+                v[l] /= ljj[l];
+            }
+            sm[i * dz + j] = v;
+        }
+    }
+    // L⁻¹, as `small::lower_inverse`
+    let mut linv = [Z; 9];
+    for c in 0..dz {
+        let mut d = Z;
+        for l in 0..LANES {
+            d[l] = 1.0 / sm[c * dz + c][l];
+        }
+        linv[c * dz + c] = d;
+        for rr in (c + 1)..dz {
+            let mut v = Z;
+            for k in c..rr {
+                let (a, b) = (sm[rr * dz + k], linv[k * dz + c]);
+                for l in 0..LANES {
+                    v[l] -= a[l] * b[l];
+                }
+            }
+            for l in 0..LANES {
+                v[l] /= sm[rr * dz + rr][l];
+            }
+            linv[rr * dz + c] = v;
+        }
+    }
+    // S⁻¹ and K, as `gain_of`
+    let mut sinv = [Z; 9];
+    for c in 0..dz {
+        for b in 0..dz {
+            let mut v = Z;
+            for t in c.max(b)..dz {
+                let (x, y) = (linv[t * dz + c], linv[t * dz + b]);
+                for l in 0..LANES {
+                    v[l] += x[l] * y[l];
+                }
+            }
+            sinv[c * dz + b] = v;
+        }
+    }
+    let mut gain = [Z; 18];
+    for a in 0..dx {
+        for b in 0..dz {
+            let mut v = Z;
+            for c in 0..dz {
+                let (x, y) = (pl[a * dx + sel[c]], sinv[c * dz + b]);
+                for l in 0..LANES {
+                    v[l] += x[l] * y[l];
+                }
+            }
+            gain[a * dz + b] = v;
+        }
+    }
+    // the Joseph form, as `prepare_one_sel`
+    let mut x = [Z; 36];
+    for a in 0..dx {
+        for c in 0..dx {
+            let mut v = pl[a * dx + c];
+            for b in 0..dz {
+                let (g, h) = (gain[a * dz + b], pl[sel[b] * dx + c]);
+                for l in 0..LANES {
+                    v[l] -= g[l] * (0.0 + h[l]);
+                }
+            }
+            x[a * dx + c] = v;
+        }
+    }
+    let mut rkt = [Z; 18];
+    for b in 0..dz {
+        for c in 0..dx {
+            let mut v = Z;
+            for e in 0..dz {
+                let (rv, g) = (r[b * dz + e], gain[c * dz + e]);
+                for l in 0..LANES {
+                    v[l] += rv * g[l];
+                }
+            }
+            rkt[b * dx + c] = v;
+        }
+    }
+    let (hl, cl) = (Prepared::hot_len(dz), Prepared::cold_len(dx, dz));
+    for a in 0..dx {
+        for c in a..dx {
+            let mut v = x[a * dx + c];
+            for b in 0..dz {
+                let (g1, k1) = (gain[a * dz + b], rkt[b * dx + c]);
+                let (xh, g2) = (x[a * dx + sel[b]], gain[c * dz + b]);
+                for l in 0..LANES {
+                    v[l] += g1[l] * k1[l] - (0.0 + xh[l]) * g2[l];
+                }
+            }
+            for l in 0..LANES {
+                let post = &mut cold[l * cl + dx * dz..(l + 1) * cl];
+                post[a * dx + c] = v[l];
+                post[c * dx + a] = v[l];
+            }
+        }
+    }
+    for l in 0..LANES {
+        let ho = &mut hot[l * hl..(l + 1) * hl];
+        for a in 0..dz {
+            ho[a] = eta[a][l];
+        }
+        for e in 0..dz * dz {
+            ho[dz + e] = linv[e][l];
+        }
+        let logdet = 2.0 * (logsum[l] + ln(prod[l]));
+        ho[dz + dz * dz] = if wpd[l] > 0.0 {
+            ln(wpd[l]) - 0.5 * logdet - 0.5 * dz as f64 * LN_2PI
+        } else {
+            f64::NEG_INFINITY
+        };
+        ho[dz + dz * dz + 1] = if gamma.is_finite() {
+            sqrt(gamma * lam[l])
+        } else {
+            f64::INFINITY
+        };
+        let co = &mut cold[l * cl..l * cl + dx * dz];
+        for e in 0..dx * dz {
+            co[e] = gain[e][l];
+        }
+    }
+    Ok(())
+}
+
+/// [`prepare4_sel`] in the 256-bit build (the same operations: the same bits).
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+fn prepare4_sel_avx2<const DX: usize, const DZ: usize>(
+    sel: &[usize],
+    r: &[f64],
+    m: [&[f64]; LANES],
+    p: [&[f64]; LANES],
+    wpd: [f64; LANES],
+    gamma: f64,
+    hot: &mut [f64],
+    cold: &mut [f64],
+) -> core::result::Result<(), usize> {
+    prepare4_sel::<DX, DZ>(sel, r, m, p, wpd, gamma, hot, cold)
+}
+
+/// Four components' records by [`prepare4_sel`], in its 256-bit build when the CPU has AVX2.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn prepare4<const DX: usize, const DZ: usize>(
+    sel: &[usize],
+    r: &[f64],
+    m: [&[f64]; LANES],
+    p: [&[f64]; LANES],
+    wpd: [f64; LANES],
+    gamma: f64,
+    hot: &mut [f64],
+    cold: &mut [f64],
+) -> core::result::Result<(), usize> {
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    if crate::math::cpu_has_avx2() {
+        // SAFETY: the CPU reported AVX2, the one requirement of a
+        // `#[target_feature(enable = "avx2")]` function.
+        #[allow(unsafe_code)]
+        return unsafe { prepare4_sel_avx2::<DX, DZ>(sel, r, m, p, wpd, gamma, hot, cold) };
+    }
+    prepare4_sel::<DX, DZ>(sel, r, m, p, wpd, gamma, hot, cold)
+}
+
 fn prepare_dims<const DX: usize, const DZ: usize>(
     pred: &GaussianMixture,
     model: &PhdModel,
@@ -933,7 +1202,40 @@ fn prepare_dims<const DX: usize, const DZ: usize>(
         let (mut buf, mut heap) = ([0.0; 256], Vec::new());
         let sc =
             crate::small::scratch(&mut buf, &mut heap, 4 * dx * dx + 3 * dx * dz + 2 * dz * dz);
-        for (k, (ho, co)) in hc.chunks_mut(hl).zip(cc.chunks_mut(cl)).enumerate() {
+        let n = hc.len() / hl;
+        // four at a time in vector lanes for the usual sizes (a selection H, dx ≤ 6, dz ≤ 3),
+        // the rest one by one: the same bits either way
+        let quads = match sel {
+            Some(_) if DX > 0 && DZ > 0 && DX <= 6 && DZ <= 3 => n / LANES,
+            _ => 0,
+        };
+        if let Some(sel) = sel {
+            for qd in 0..quads {
+                let i0 = first + qd * LANES;
+                let mq: [&[f64]; LANES] =
+                    core::array::from_fn(|l| &pm[(i0 + l) * dx..(i0 + l + 1) * dx]);
+                let pq: [&[f64]; LANES] =
+                    core::array::from_fn(|l| &pp[(i0 + l) * dx * dx..(i0 + l + 1) * dx * dx]);
+                let wq: [f64; LANES] = core::array::from_fn(|l| pd * pw[i0 + l]);
+                let (ho, co) = (
+                    &mut hc[qd * LANES * hl..(qd + 1) * LANES * hl],
+                    &mut cc[qd * LANES * cl..(qd + 1) * LANES * cl],
+                );
+                if let Err(l) = prepare4::<DX, DZ>(sel, r, mq, pq, wq, gamma, ho, co) {
+                    return Err(Error::NotPositiveDefinite {
+                        arg: "innovation covariance H P Hᵀ + R of component".into(),
+                        index: i0 + l,
+                    });
+                }
+            }
+        }
+        let skip = quads * LANES;
+        for (k, (ho, co)) in hc
+            .chunks_mut(hl)
+            .zip(cc.chunks_mut(cl))
+            .enumerate()
+            .skip(skip)
+        {
             let i = first + k;
             let (mi, pi) = (
                 &pm[i * dx..(i + 1) * dx],
@@ -2485,6 +2787,44 @@ mod tests {
             assert_eq!(bits(&hot_a), bits(&hot_b), "hot record, component {i}");
             assert_eq!(bits(&cold_a), bits(&cold_b), "cold record, component {i}");
         }
+        // four at a time in vector lanes (the AVX2 build where the CPU has it), against the
+        // one-by-one records; then a lane whose S is not positive definite is reported
+        let (hl, cl) = (Prepared::hot_len(dz), Prepared::cold_len(dx, dz));
+        let mut sc = vec![0.0; 4 * dx * dx + 3 * dx * dz + 2 * dz * dz];
+        for i0 in (0..mix.n_components() - 3).step_by(3) {
+            let m4: [&[f64]; LANES] = core::array::from_fn(|l| mix.mean(i0 + l));
+            let p4: [&[f64]; LANES] = core::array::from_fn(|l| mix.cov(i0 + l));
+            let w4: [f64; LANES] = core::array::from_fn(|l| [0.7, 0.0, 1e-300, 3.0][l]);
+            let (mut hot4, mut cold4) = (vec![0.0; LANES * hl], vec![0.0; LANES * cl]);
+            prepare4::<6, 3>(&sel, &r, m4, p4, w4, 11.3, &mut hot4, &mut cold4).unwrap();
+            for l in 0..LANES {
+                let (mut hot1, mut cold1) = (vec![0.0; hl], vec![0.0; cl]);
+                assert!(prepare_one_sel::<6, 3>(
+                    &sel, &r, m4[l], p4[l], w4[l], 11.3, &mut hot1, &mut cold1, &mut sc, dx, dz
+                ));
+                assert_eq!(
+                    bits(&hot4[l * hl..(l + 1) * hl]),
+                    bits(&hot1),
+                    "lane {l} of {i0}"
+                );
+                assert_eq!(
+                    bits(&cold4[l * cl..(l + 1) * cl]),
+                    bits(&cold1),
+                    "lane {l} of {i0}"
+                );
+            }
+        }
+        let mut bad = mix.cov(2).to_vec();
+        for a in 0..dx {
+            for b in 0..dx {
+                bad[a * dx + b] = if a == b && a == sel[1] { -9.0 } else { 0.0 };
+            }
+        }
+        let m4: [&[f64]; LANES] = core::array::from_fn(|l| mix.mean(l));
+        let p4: [&[f64]; LANES] = [mix.cov(0), mix.cov(1), &bad, &bad];
+        let (mut hot4, mut cold4) = (vec![0.0; LANES * hl], vec![0.0; LANES * cl]);
+        let got = prepare4::<6, 3>(&sel, &r, m4, p4, [1.0; LANES], 11.3, &mut hot4, &mut cold4);
+        assert_eq!(got, Err(2));
     }
 
     fn merge_plain(mix: &GaussianMixture, u: f64) -> GaussianMixture {
