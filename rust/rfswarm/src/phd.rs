@@ -169,7 +169,7 @@ impl PhdModel {
         p_survival: f64,
         p_detection: f64,
         birth: GaussianMixture,
-        spawn: Vec<SpawnTerm>,
+        mut spawn: Vec<SpawnTerm>,
     ) -> Result<Self> {
         if dim_x == 0 {
             return Err(invalid("F", "state dimension must be >= 1"));
@@ -211,6 +211,15 @@ impl PhdModel {
             check_finite(&arg("d"), &s.d)?;
             check_finite(&arg("Q"), &s.q)?;
             check_psd(&arg("Q"), 0, &s.q, dx)?;
+        }
+        // a −0.0 offset would start a predicted mean's sum that skips F's zeros with a sign the
+        // dense sum (which adds their `0·m` terms) can lose: +0.0 is the same offset
+        // a −0.0 offset would start a predicted mean's sum that skips F's zeros with a sign the
+        // dense sum (which adds their `0·m` terms) can lose: +0.0 is the same offset
+        for s in spawn.iter_mut() {
+            for v in s.d.iter_mut() {
+                *v += 0.0;
+            }
         }
         let h_sel = selection_of(&h, dz, dx);
         Ok(Self {
@@ -579,7 +588,8 @@ fn predict_into(
 /// Per-component quantities of an update that do not depend on z, in two arrays:
 /// `hot` (read in the component × measurement loop): `η = H m` (dz), `L⁻¹` with `S = L Lᵀ`
 /// (dz², lower, row-major), `ln(p_d w) − ½ ln det S − ½ dz ln 2π` (−∞ when `p_d w = 0`) and the
-/// Euclidean bound `sqrt(γ λ̄(S))` of the gate ellipsoid; `cold`: `K` (dx·dz) and `P⁺` (dx²).
+/// Euclidean bound `sqrt(γ λ̄(S))·(1 + 10⁻⁶)` of the gate ellipsoid; `cold`: `K` (dx·dz) and
+/// `P⁺` (dx²).
 #[derive(Debug, Clone, Default)]
 struct Prepared {
     dz: usize,
@@ -587,6 +597,12 @@ struct Prepared {
     hot: Vec<f64>,
     cold: Vec<f64>,
 }
+
+/// The gate's Euclidean bound widened against rounding: `λ̄(S)` can equal `λ_max(S)` (a diagonal
+/// `S`), and the computed Mahalanobis distance is only within about d·ε·κ(S) of the true one, so a
+/// pair the exact gate accepts could otherwise fall a rounding outside the ball. The ball is only
+/// a candidate search; the exact test decides.
+const GATE_WIDEN: f64 = 1.0 + 1e-6;
 
 impl Prepared {
     #[inline(always)]
@@ -706,7 +722,7 @@ pub(crate) fn prepare_one<const DX: usize, const DZ: usize>(
         f64::NEG_INFINITY
     };
     tail[1] = if gamma.is_finite() {
-        sqrt(gamma * lam)
+        sqrt(gamma * lam) * GATE_WIDEN
     } else {
         f64::INFINITY
     };
@@ -860,7 +876,7 @@ fn prepare_one_sel<const DX: usize, const DZ: usize>(
         f64::NEG_INFINITY
     };
     tail[1] = if gamma.is_finite() {
-        sqrt(gamma * lam)
+        sqrt(gamma * lam) * GATE_WIDEN
     } else {
         f64::INFINITY
     };
@@ -917,8 +933,9 @@ const LANES: usize = 4;
 /// component), so that the 256-bit build computes the four records in vector registers: the
 /// same operations in the same order as [`prepare_one_sel`] (no fused multiply-adds), hence the
 /// same bits (a Rust test checks it). `hot`/`cold` hold the four records one after the other.
-/// `Err(l)`: lane l's `S` is not positive definite (the first such lane). `DX`, `DZ` ≥ 1 and at
-/// most 6 and 3.
+/// `Err(l)`: lane l's `S` is not positive definite (the lowest lane failing at the earliest
+/// Cholesky column, not necessarily the lowest failing lane: [`prepare_dims`] finds that one).
+/// `DX`, `DZ` ≥ 1 and at most 6 and 3.
 #[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
 #[inline(always)]
 fn prepare4_sel<const DX: usize, const DZ: usize>(
@@ -1127,7 +1144,7 @@ fn prepare4_sel<const DX: usize, const DZ: usize>(
             f64::NEG_INFINITY
         };
         ho[dz + dz * dz + 1] = if gamma.is_finite() {
-            sqrt(gamma * lam[l])
+            sqrt(gamma * lam[l]) * GATE_WIDEN
         } else {
             f64::INFINITY
         };
@@ -1222,9 +1239,28 @@ fn prepare_dims<const DX: usize, const DZ: usize>(
                     &mut cc[qd * LANES * cl..(qd + 1) * LANES * cl],
                 );
                 if let Err(l) = prepare4::<DX, DZ>(sel, r, mq, pq, wq, gamma, ho, co) {
+                    // the lanes stop at the first column where any of them fails, which need
+                    // not be the lowest failing component: find that one, one by one
+                    let bad = (0..LANES)
+                        .find(|&k| {
+                            !prepare_one_sel::<DX, DZ>(
+                                sel,
+                                r,
+                                mq[k],
+                                pq[k],
+                                wq[k],
+                                gamma,
+                                &mut ho[k * hl..(k + 1) * hl],
+                                &mut co[k * cl..(k + 1) * cl],
+                                sc,
+                                dx,
+                                dz,
+                            )
+                        })
+                        .unwrap_or(l);
                     return Err(Error::NotPositiveDefinite {
                         arg: "innovation covariance H P Hᵀ + R of component".into(),
-                        index: i0 + l,
+                        index: i0 + bad,
                     });
                 }
             }
@@ -2037,9 +2073,12 @@ fn merge_view_d<'a, const D: usize, C: Fn(usize) -> &'a [f64]>(
     // the most spread (for a constant-velocity state, the positions). A candidate i in the
     // group of the heaviest j has (m_i − m_j)ᵀ P_i⁻¹ (m_i − m_j) ≤ U, so its marginal distance on
     // `sub` is ≤ U too and its offset there is at most `sqrt(U λ_max(P_i[sub, sub]))`, bounded by
-    // the reach `sqrt(U · min(tr, max row sum))` of that block, widened by 10⁻⁹ against rounding:
+    // the reach `sqrt(U · min(tr, max row sum))` of that block, widened by 10⁻⁶ against rounding:
     // a superset of the group, which the exact test filters (session 16; the six-coordinate tree
-    // over all of the state cost about twice as much to build and to query).
+    // over all of the state cost about twice as much to build and to query). The widening covers
+    // the exact test's own rounding, a relative error of about d·ε·κ(P_i) in the computed
+    // distance, for κ(P_i) up to about 10⁹: a candidate the computed test accepts is then not
+    // cut by the tree.
     let k_tree = d.min(3);
     let mut sub = [0usize; 3];
     if use_tree {
@@ -2062,20 +2101,22 @@ fn merge_view_d<'a, const D: usize, C: Fn(usize) -> &'a [f64]>(
         sub[..k_tree].sort_unstable();
     }
     let sub = &sub[..k_tree];
-    // the reach of every covariance, then of every component
+    // the reach of every covariance, then of every component (for the tree only)
     reach_c.clear();
-    reach_c.extend((0..v.n_cov).map(|c| {
-        let p = &(v.cov)(c)[..dd];
-        let mut bound = 0.0_f64;
-        let mut tr = 0.0;
-        for &a in sub {
-            tr += p[a * d + a];
-            bound = bound.max(sub.iter().map(|&b| p[a * d + b].abs()).sum());
-        }
-        sqrt(threshold * bound.min(tr)) * (1.0 + 1e-9)
-    }));
     reach.clear();
-    reach.extend((0..n).map(|k| reach_c[v.id(k)]));
+    if use_tree {
+        reach_c.extend((0..v.n_cov).map(|c| {
+            let p = &(v.cov)(c)[..dd];
+            let mut bound = 0.0_f64;
+            let mut tr = 0.0;
+            for &a in sub {
+                tr += p[a * d + a];
+                bound = bound.max(sub.iter().map(|&b| p[a * d + b].abs()).sum());
+            }
+            sqrt(threshold * bound.min(tr)) * (1.0 + 1e-6)
+        }));
+        reach.extend((0..n).map(|k| reach_c[v.id(k)]));
+    }
     // read only once written (`factored`): no zero fill
     linv.resize(v.n_cov * dd, 0.0);
     factored.clear();
@@ -2669,9 +2710,18 @@ mod tests {
         assert!(fast.n_components() < n);
     }
 
-    /// Components in clusters (so that groups form) with SPD covariances `L Lᵀ + 0.2 I`; the
-    /// first three coordinates spread 20× wider than the others (the tree's subspace).
-    fn clustered_mixture(d: usize, n: usize, seed: u64) -> GaussianMixture {
+    /// Components in clusters (so that groups form) with SPD covariances `S (L Lᵀ + 0.2 I) S`; the
+    /// coordinates `wide` spread 20× wider than the others (the tree's subspace), and `S` is
+    /// `scale[0]` along them and `scale[1]` along the others, so that a tree on the wrong
+    /// coordinates (covariances narrower along the wide ones) or with the reach of the wrong block
+    /// (wider) misses candidates.
+    fn clustered_mixture(
+        d: usize,
+        n: usize,
+        seed: u64,
+        wide: &[usize],
+        scale: [f64; 2],
+    ) -> GaussianMixture {
         let mut s = seed;
         let mut rnd = || {
             s = s
@@ -2680,7 +2730,7 @@ mod tests {
             ((s >> 11) as f64) / ((1u64 << 53) as f64)
         };
         let centres: Vec<f64> = (0..40 * d)
-            .map(|k| (rnd() - 0.5) * if k % d < 3 { 200.0 } else { 10.0 })
+            .map(|k| (rnd() - 0.5) * if wide.contains(&(k % d)) { 200.0 } else { 10.0 })
             .collect();
         let w: Vec<f64> = (0..n).map(|_| rnd()).collect();
         let mut means = Vec::new();
@@ -2691,10 +2741,17 @@ mod tests {
             let l: Vec<f64> = (0..d * d)
                 .map(|k| if k % d <= k / d { rnd() - 0.3 } else { 0.0 })
                 .collect();
+            let sc = |a: usize| {
+                if wide.contains(&a) {
+                    scale[0]
+                } else {
+                    scale[1]
+                }
+            };
             for a in 0..d {
                 for b in 0..d {
                     let v: f64 = (0..d).map(|t| l[a * d + t] * l[b * d + t]).sum();
-                    covs.push(v + if a == b { 0.2 } else { 0.0 });
+                    covs.push(sc(a) * sc(b) * (v + if a == b { 0.2 } else { 0.0 }));
                 }
             }
         }
@@ -2703,11 +2760,25 @@ mod tests {
 
     #[test]
     fn merge_tree_on_a_subspace_equals_plain() {
-        // d > 3: the tree indexes three of the coordinates; d = 3: all of them
-        for (d, seed) in [(3usize, 5u64), (4, 6), (6, 7), (6, 8)] {
-            let mix = clustered_mixture(d, 400, seed);
+        // d > 3: the tree indexes three of the coordinates; d = 3: all of them. The wide
+        // coordinates first, then interleaved (a constant-velocity state stored as
+        // (v_x, x, v_y, y, v_z, z)), then in no pattern
+        let (narrow, wide_cov, iso) = ([0.6, 1.6], [1.6, 0.6], [1.0, 1.0]);
+        let cases: [(usize, u64, &[usize], [f64; 2]); 9] = [
+            (3, 5, &[0, 1, 2], iso),
+            (4, 6, &[0, 1, 2], iso),
+            (6, 7, &[0, 1, 2], iso),
+            (6, 8, &[0, 1, 2], narrow),
+            (6, 10, &[1, 3, 5], narrow),
+            (6, 13, &[1, 3, 5], wide_cov),
+            (6, 12, &[0, 4, 5], narrow),
+            (4, 11, &[0, 2, 3], narrow),
+            (4, 14, &[0, 2, 3], wide_cov),
+        ];
+        for (d, seed, wide, scale) in cases {
+            let mix = clustered_mixture(d, 400, seed, wide, scale);
             let fast = merge(&mix, 4.0).unwrap();
-            assert_eq!(fast, merge_plain(&mix, 4.0), "d = {d}");
+            assert_eq!(fast, merge_plain(&mix, 4.0), "d = {d}, wide {wide:?}");
             assert!(
                 fast.n_components() < 300,
                 "d = {d}: {} of 400, too few merges to test",
@@ -2721,7 +2792,7 @@ mod tests {
         // congruence with F's zeros skipped, and the update records of a selection H read
         // instead of multiplied, against the dense kernels: equal bit for bit
         let (dx, dz) = (6usize, 3usize);
-        let mix = clustered_mixture(dx, 50, 9);
+        let mix = clustered_mixture(dx, 50, 9, &[0, 1, 2], [1.0, 1.0]);
         let mut f = eye(dx, 1.0);
         for a in 0..3 {
             f[a * dx + a + 3] = 0.7;
@@ -2825,6 +2896,179 @@ mod tests {
         let (mut hot4, mut cold4) = (vec![0.0; LANES * hl], vec![0.0; LANES * cl]);
         let got = prepare4::<6, 3>(&sel, &r, m4, p4, [1.0; LANES], 11.3, &mut hot4, &mut cold4);
         assert_eq!(got, Err(2));
+    }
+
+    /// A model with a selection `H` (rows `sel`) and the dense model with the same `H` whose
+    /// selection is forgotten (the one-by-one dense update records).
+    fn selection_models(dx: usize, dz: usize, sel: &[usize]) -> (PhdModel, PhdModel) {
+        let mut f = eye(dx, 1.0);
+        for a in 0..dx / 2 {
+            f[a * dx + a + dx / 2] = 0.7;
+        }
+        let mut h = vec![0.0; dz * dx];
+        for (a, &c) in sel.iter().enumerate() {
+            h[a * dx + c] = 1.0;
+        }
+        let mut r = eye(dz, 3.0);
+        for a in 0..dz {
+            for b in 0..dz {
+                if a != b {
+                    r[a * dz + b] = 0.4;
+                }
+            }
+        }
+        let birth = GaussianMixture::new(dx, vec![], vec![], vec![]).unwrap();
+        let m = PhdModel::new(dx, dz, f, eye(dx, 0.1), h, r, 0.99, 0.9, birth, vec![]).unwrap();
+        assert_eq!(m.h_sel.as_deref(), Some(sel));
+        let mut dense = m.clone();
+        dense.h_sel = None;
+        (m, dense)
+    }
+
+    #[test]
+    fn lanes_and_whole_update_records_have_the_one_by_one_bits() {
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        // every size with a lane build, and every remainder of four (13 components)
+        for (dx, dz, sel) in [
+            (6usize, 3usize, &[4usize, 0, 2][..]),
+            (4, 2, &[3, 1][..]),
+            (2, 1, &[1][..]),
+        ] {
+            let mix = clustered_mixture(dx, 13, 20 + dx as u64, &[0], [1.0, 1.0]);
+            let (model, dense) = selection_models(dx, dz, sel);
+            for gamma in [11.3, f64::INFINITY] {
+                let (mut a, mut b) = (Prepared::default(), Prepared::default());
+                prepare(&mix, &model, gamma, &mut a).unwrap();
+                prepare(&mix, &dense, gamma, &mut b).unwrap();
+                assert_eq!(bits(&a.hot), bits(&b.hot), "hot, ({dx}, {dz}), γ = {gamma}");
+                assert_eq!(
+                    bits(&a.cold),
+                    bits(&b.cold),
+                    "cold, ({dx}, {dz}), γ = {gamma}"
+                );
+            }
+            // the portable lanes against the dispatched ones (the AVX2 build where the CPU
+            // has it)
+            let (hl, cl) = (Prepared::hot_len(dz), Prepared::cold_len(dx, dz));
+            let m4: [&[f64]; LANES] = core::array::from_fn(|l| mix.mean(l + 1));
+            let p4: [&[f64]; LANES] = core::array::from_fn(|l| mix.cov(l + 1));
+            let w4 = [0.7, 0.0, 1e-300, 3.0];
+            let (mut h1, mut c1) = (vec![0.0; LANES * hl], vec![0.0; LANES * cl]);
+            let (mut h2, mut c2) = (vec![0.0; LANES * hl], vec![0.0; LANES * cl]);
+            let r = &model.r;
+            let run = |h: &mut [f64], c: &mut [f64], portable: bool| match (dx, dz, portable) {
+                (6, 3, true) => prepare4_sel::<6, 3>(sel, r, m4, p4, w4, 11.3, h, c),
+                (6, 3, false) => prepare4::<6, 3>(sel, r, m4, p4, w4, 11.3, h, c),
+                (4, 2, true) => prepare4_sel::<4, 2>(sel, r, m4, p4, w4, 11.3, h, c),
+                (4, 2, false) => prepare4::<4, 2>(sel, r, m4, p4, w4, 11.3, h, c),
+                (2, 1, true) => prepare4_sel::<2, 1>(sel, r, m4, p4, w4, 11.3, h, c),
+                _ => prepare4::<2, 1>(sel, r, m4, p4, w4, 11.3, h, c),
+            };
+            run(&mut h1, &mut c1, true).unwrap();
+            run(&mut h2, &mut c2, false).unwrap();
+            assert_eq!(bits(&h1), bits(&h2), "portable lanes, ({dx}, {dz})");
+            assert_eq!(bits(&c1), bits(&c2), "portable lanes, ({dx}, {dz})");
+        }
+    }
+
+    #[test]
+    fn the_lowest_failing_component_is_reported_with_lanes_or_without() {
+        // components 2 and 3 have S not positive definite, 3 at the first Cholesky column and 2
+        // only at the third: the lanes stop at column 0 with lane 3, the filter reports 2
+        let (dx, dz, sel) = (6usize, 3usize, [4usize, 0, 2]);
+        let (model, dense) = selection_models(dx, dz, &sel);
+        let good = clustered_mixture(dx, 8, 31, &[0], [1.0, 1.0]);
+        let mut covs = good.covs().to_vec();
+        for (k, bad_row) in [(2usize, sel[2]), (3, sel[0])] {
+            let c = &mut covs[k * dx * dx..(k + 1) * dx * dx];
+            c.fill(0.0);
+            for a in 0..dx {
+                c[a * dx + a] = if a == bad_row { -9.0 } else { 1.0 };
+            }
+        }
+        let mix = GaussianMixture::from_parts_unchecked(
+            dx,
+            good.weights().to_vec(),
+            good.means().to_vec(),
+            covs,
+        );
+        for m in [&model, &dense] {
+            match prepare(&mix, m, 11.3, &mut Prepared::default()) {
+                Err(Error::NotPositiveDefinite { index, .. }) => assert_eq!(index, 2),
+                other => panic!("expected component 2 not positive definite, got {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn predicted_means_and_covariances_have_the_dense_bits() {
+        // the prediction skips F's zeros; against the dense sums in column order, with a spawn
+        // term whose offset has a −0.0 (the model stores +0.0) and negative and zero means
+        let dx = 6;
+        let (mut model, _) = selection_models(dx, 3, &[0, 1, 2]);
+        let mut fs = eye(dx, 0.9);
+        fs[5] = -0.2;
+        let spawn = SpawnTerm {
+            weight: 0.05,
+            f: fs.clone(),
+            d: vec![-0.0, 1.5, -0.0, 0.0, -2.0, -0.0],
+            q: eye(dx, 0.3),
+        };
+        model = PhdModel::new(
+            dx,
+            3,
+            model.f.clone(),
+            model.q.clone(),
+            model.h.clone(),
+            model.r.clone(),
+            0.99,
+            0.9,
+            model.birth.clone(),
+            vec![spawn.clone()],
+        )
+        .unwrap();
+        let base = clustered_mixture(dx, 9, 41, &[0], [1.0, 1.0]);
+        let mut means = base.means().to_vec();
+        // signed zeros: a skipped `0·1.0` is +0.0 where the kept `0.9·(−0.0)` is −0.0
+        means[..dx].copy_from_slice(&[-0.0, 1.0, -0.0, 0.5, -0.0, -0.0]);
+        for v in &mut means[dx..2 * dx] {
+            *v = -v.abs();
+        }
+        let prior =
+            GaussianMixture::new(dx, base.weights().to_vec(), means, base.covs().to_vec()).unwrap();
+        let pred = predict(&prior, &model).unwrap();
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let j = prior.n_components();
+        let zero_d: Vec<f64> = spawn.d.iter().map(|v| v + 0.0).collect();
+        for (b, (fm, off, q)) in [
+            (&fs[..], Some(&zero_d[..]), &spawn.q[..]),
+            (&model.f[..], None, &model.q[..]),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            for i in 0..j {
+                let mi = prior.mean(i);
+                let want: Vec<f64> = (0..dx)
+                    .map(|r| {
+                        let mut s = off.map_or(0.0, |o| o[r]);
+                        for c in 0..dx {
+                            s += fm[r * dx + c] * mi[c];
+                        }
+                        s
+                    })
+                    .collect();
+                let k = b * j + i;
+                assert_eq!(
+                    bits(pred.mean(k)),
+                    bits(&want),
+                    "mean, term {b}, component {i}"
+                );
+                let (mut p, mut tmp) = (vec![0.0; dx * dx], vec![0.0; dx * dx]);
+                congruence::<6>(fm, prior.cov(i), q, &mut p, &mut tmp, dx);
+                assert_eq!(bits(pred.cov(k)), bits(&p), "cov, term {b}, component {i}");
+            }
+        }
     }
 
     fn merge_plain(mix: &GaussianMixture, u: f64) -> GaussianMixture {
