@@ -214,8 +214,6 @@ impl PhdModel {
         }
         // a −0.0 offset would start a predicted mean's sum that skips F's zeros with a sign the
         // dense sum (which adds their `0·m` terms) can lose: +0.0 is the same offset
-        // a −0.0 offset would start a predicted mean's sum that skips F's zeros with a sign the
-        // dense sum (which adds their `0·m` terms) can lose: +0.0 is the same offset
         for s in spawn.iter_mut() {
             for v in s.d.iter_mut() {
                 *v += 0.0;
