@@ -2808,7 +2808,6 @@ mod tests {
         h2[1] = 2.0;
         assert_eq!(selection_of(&h2, dz, dx), None);
         let r = vec![4.0, 0.5, 0.1, 0.5, 3.0, 0.2, 0.1, 0.2, 5.0];
-        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         for i in 0..mix.n_components() {
             let (m, p) = (mix.mean(i), mix.cov(i));
             let (mut dense, mut sparse, mut tmp) = (vec![0.0; 36], vec![0.0; 36], vec![0.0; 36]);
@@ -2896,9 +2895,19 @@ mod tests {
         assert_eq!(got, Err(2));
     }
 
-    /// A model with a selection `H` (rows `sel`) and the dense model with the same `H` whose
-    /// selection is forgotten (the one-by-one dense update records).
-    fn selection_models(dx: usize, dz: usize, sel: &[usize]) -> (PhdModel, PhdModel) {
+    /// The bit patterns of `v`, for the bitwise comparisons of the specialized kernels.
+    fn bits(v: &[f64]) -> Vec<u64> {
+        v.iter().map(|x| x.to_bits()).collect()
+    }
+
+    /// A model with a selection `H` (rows `sel`) and the spawn terms `spawn`, and the dense model
+    /// with the same `H` whose selection is forgotten (the one-by-one dense update records).
+    fn selection_models(
+        dx: usize,
+        dz: usize,
+        sel: &[usize],
+        spawn: Vec<SpawnTerm>,
+    ) -> (PhdModel, PhdModel) {
         let mut f = eye(dx, 1.0);
         for a in 0..dx / 2 {
             f[a * dx + a + dx / 2] = 0.7;
@@ -2916,7 +2925,7 @@ mod tests {
             }
         }
         let birth = GaussianMixture::new(dx, vec![], vec![], vec![]).unwrap();
-        let m = PhdModel::new(dx, dz, f, eye(dx, 0.1), h, r, 0.99, 0.9, birth, vec![]).unwrap();
+        let m = PhdModel::new(dx, dz, f, eye(dx, 0.1), h, r, 0.99, 0.9, birth, spawn).unwrap();
         assert_eq!(m.h_sel.as_deref(), Some(sel));
         let mut dense = m.clone();
         dense.h_sel = None;
@@ -2925,7 +2934,6 @@ mod tests {
 
     #[test]
     fn lanes_and_whole_update_records_have_the_one_by_one_bits() {
-        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         // every size with a lane build, and every remainder of four (13 components)
         for (dx, dz, sel) in [
             (6usize, 3usize, &[4usize, 0, 2][..]),
@@ -2933,7 +2941,7 @@ mod tests {
             (2, 1, &[1][..]),
         ] {
             let mix = clustered_mixture(dx, 13, 20 + dx as u64, &[0], [1.0, 1.0]);
-            let (model, dense) = selection_models(dx, dz, sel);
+            let (model, dense) = selection_models(dx, dz, sel, vec![]);
             for gamma in [11.3, f64::INFINITY] {
                 let (mut a, mut b) = (Prepared::default(), Prepared::default());
                 prepare(&mix, &model, gamma, &mut a).unwrap();
@@ -2974,7 +2982,7 @@ mod tests {
         // components 2 and 3 have S not positive definite, 3 at the first Cholesky column and 2
         // only at the third: the lanes stop at column 0 with lane 3, the filter reports 2
         let (dx, dz, sel) = (6usize, 3usize, [4usize, 0, 2]);
-        let (model, dense) = selection_models(dx, dz, &sel);
+        let (model, dense) = selection_models(dx, dz, &sel, vec![]);
         let good = clustered_mixture(dx, 8, 31, &[0], [1.0, 1.0]);
         let mut covs = good.covs().to_vec();
         for (k, bad_row) in [(2usize, sel[2]), (3, sel[0])] {
@@ -3003,7 +3011,6 @@ mod tests {
         // the prediction skips F's zeros; against the dense sums in column order, with a spawn
         // term whose offset has a −0.0 (the model stores +0.0) and negative and zero means
         let dx = 6;
-        let (mut model, _) = selection_models(dx, 3, &[0, 1, 2]);
         let mut fs = eye(dx, 0.9);
         fs[5] = -0.2;
         let spawn = SpawnTerm {
@@ -3012,19 +3019,7 @@ mod tests {
             d: vec![-0.0, 1.5, -0.0, 0.0, -2.0, -0.0],
             q: eye(dx, 0.3),
         };
-        model = PhdModel::new(
-            dx,
-            3,
-            model.f.clone(),
-            model.q.clone(),
-            model.h.clone(),
-            model.r.clone(),
-            0.99,
-            0.9,
-            model.birth.clone(),
-            vec![spawn.clone()],
-        )
-        .unwrap();
+        let (model, _) = selection_models(dx, 3, &[0, 1, 2], vec![spawn.clone()]);
         let base = clustered_mixture(dx, 9, 41, &[0], [1.0, 1.0]);
         let mut means = base.means().to_vec();
         // signed zeros: a skipped `0·1.0` is +0.0 where the kept `0.9·(−0.0)` is −0.0
@@ -3035,7 +3030,6 @@ mod tests {
         let prior =
             GaussianMixture::new(dx, base.weights().to_vec(), means, base.covs().to_vec()).unwrap();
         let pred = predict(&prior, &model).unwrap();
-        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         let j = prior.n_components();
         let zero_d: Vec<f64> = spawn.d.iter().map(|v| v + 0.0).collect();
         for (b, (fm, off, q)) in [
