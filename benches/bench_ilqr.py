@@ -109,10 +109,14 @@ def side_by_side(n, k, repeat):
     t_ref = time.perf_counter() - t0
     sol = rust_solve(p, U0, k)
     if not (sol.iterations == ref["iterations"] == k):
-        raise SystemExit(f"N={n}: iteration counts differ (rust {sol.iterations}, numpy {ref['iterations']}, "
-                         f"budget {k})")
-    errs = dict(U=rel(sol.U, ref["U"]), K=rel(sol.K, ref["K"]),
-                cost=abs(sol.cost - ref["cost_history"][-1]) / abs(ref["cost_history"][-1]))
+        raise SystemExit(
+            f"N={n}: iteration counts differ (rust {sol.iterations}, numpy {ref['iterations']}, budget {k})"
+        )
+    errs = dict(
+        U=rel(sol.U, ref["U"]),
+        K=rel(sol.K, ref["K"]),
+        cost=abs(sol.cost - ref["cost_history"][-1]) / abs(ref["cost_history"][-1]),
+    )
     if max(errs.values()) > 1e-8:
         raise SystemExit(f"N={n}: Rust and NumPy iLQR disagree after {k} iterations: {errs}")
 
@@ -122,10 +126,22 @@ def side_by_side(n, k, repeat):
         rust_solve(p, U0, k)
         times.append(time.perf_counter() - t0)
     t_rust = min(times)
-    return dict(case=f"star{n}", N=n, T=p.horizon, iterations=k, rust_s_per_iter=t_rust / k,
-                numpy_s_per_iter=t_ref / k, ratio=t_ref / t_rust, rust_total_s=t_rust, numpy_total_s=t_ref,
-                rust_median_total_s=float(np.median(times)), max_rel_err=max(errs.values()), errors=errs,
-                cost_start=float(sol.cost_history[0]), cost_end=float(sol.cost))
+    return dict(
+        case=f"star{n}",
+        N=n,
+        T=p.horizon,
+        iterations=k,
+        rust_s_per_iter=t_rust / k,
+        numpy_s_per_iter=t_ref / k,
+        ratio=t_ref / t_rust,
+        rust_total_s=t_rust,
+        numpy_total_s=t_ref,
+        rust_median_total_s=float(np.median(times)),
+        max_rel_err=max(errs.values()),
+        errors=errs,
+        cost_start=float(sol.cost_history[0]),
+        cost_end=float(sol.cost),
+    )
 
 
 def peak_rss_kb():
@@ -154,16 +170,33 @@ def worker(n, k):
     tracemalloc.stop()
     rss_kb = peak_rss_kb()
     m, nx = p.n_agents * p.nu, p.n_agents * p.nx
-    return dict(case=f"rust-{n}", N=n, T=p.horizon, iterations=int(sol.iterations), rust_total_s=t,
-                rust_s_per_iter=t / max(sol.iterations, 1), peak_rss_mb=rss_kb / 1024.0,
-                rss_before_solve_mb=rss_before_kb / 1024.0, python_peak_mb=py_peak / 2**20,
-                gains_mb=p.horizon * m * nx * 8 / 2**20, cost_start=float(sol.cost_history[0]),
-                cost_end=float(sol.cost))
+    return dict(
+        case=f"rust-{n}",
+        N=n,
+        T=p.horizon,
+        iterations=int(sol.iterations),
+        rust_total_s=t,
+        rust_s_per_iter=t / max(sol.iterations, 1),
+        peak_rss_mb=rss_kb / 1024.0,
+        rss_before_solve_mb=rss_before_kb / 1024.0,
+        python_peak_mb=py_peak / 2**20,
+        gains_mb=p.horizon * m * nx * 8 / 2**20,
+        cost_start=float(sol.cost_history[0]),
+        cost_end=float(sol.cost),
+    )
 
 
 def run_worker(n, k, rust_threads):
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", str(n), "--iters", str(k),
-           "--rust-threads", str(rust_threads)]
+    cmd = [
+        sys.executable,
+        str(Path(__file__).resolve()),
+        "--worker",
+        str(n),
+        "--iters",
+        str(k),
+        "--rust-threads",
+        str(rust_threads),
+    ]
     out = subprocess.run(cmd, check=True, capture_output=True, text=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -196,38 +229,55 @@ def main(argv=None):
     print(f"side by side: N = 12, {args.iters} iterations ...", file=sys.stderr)
     side.append(side_by_side(12, args.iters, args.repeat))
     if not args.skip_ref_50:
-        print(f"side by side: N = 50, {args.ref_iters_50} iterations (the NumPy side takes a while) ...",
-              file=sys.stderr)
+        print(
+            f"side by side: N = 50, {args.ref_iters_50} iterations (the NumPy side takes a while) ...", file=sys.stderr
+        )
         side.append(side_by_side(50, args.ref_iters_50, args.repeat))
 
     print("| case | N | T | iterations | Rust s/iter | NumPy s/iter | ratio | max rel. diff |")
     print("|:---|---:|---:|---:|---:|---:|---:|---:|")
     for r in side:
-        print(f"| {r['case']} | {r['N']} | {r['T']} | {r['iterations']} | {r['rust_s_per_iter']:.4g} | "
-              f"{r['numpy_s_per_iter']:.4g} | {r['ratio']:.1f} | {r['max_rel_err']:.1e} |")
+        print(
+            f"| {r['case']} | {r['N']} | {r['T']} | {r['iterations']} | {r['rust_s_per_iter']:.4g} | "
+            f"{r['numpy_s_per_iter']:.4g} | {r['ratio']:.1f} | {r['max_rel_err']:.1e} |"
+        )
     print()
-    print("| Rust alone | N | T | iterations | s/iter | total s | peak RSS MB | RSS before solve MB | gains MB | NumPy-side peak MB |")
+    print(
+        "| Rust alone | N | T | iterations | s/iter | total s | peak RSS MB | RSS before solve MB | gains MB | NumPy-side peak MB |"
+    )
     print("|:---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in alone:
-        print(f"| {r['case']} | {r['N']} | {r['T']} | {r['iterations']} | {r['rust_s_per_iter']:.4g} | "
-              f"{r['rust_total_s']:.4g} | {r['peak_rss_mb']:.0f} | {r['rss_before_solve_mb']:.0f} | {r['gains_mb']:.0f} | "
-              f"{r['python_peak_mb']:.1f} |")
+        print(
+            f"| {r['case']} | {r['N']} | {r['T']} | {r['iterations']} | {r['rust_s_per_iter']:.4g} | "
+            f"{r['rust_total_s']:.4g} | {r['peak_rss_mb']:.0f} | {r['rss_before_solve_mb']:.0f} | {r['gains_mb']:.0f} | "
+            f"{r['python_peak_mb']:.1f} |"
+        )
     if len(alone) >= 2:
         a, b = alone[0], alone[-1]
         e = np.log(b["rust_s_per_iter"] / a["rust_s_per_iter"]) / np.log(b["N"] / a["N"])
         print(f"\nRust time per iteration grows as N^{e:.2f} from N = {a['N']} to N = {b['N']}.")
-    print(f"\nratio = NumPy s/iter / Rust s/iter (Rust: best of {args.repeat}; NumPy: one run). Time per "
-          f"iteration = total / iterations (includes the initial rollout and the final backward pass). "
-          f"BLAS threads = 1, RAYON_NUM_THREADS = {os.environ.get('RAYON_NUM_THREADS', 'default')}, "
-          f"numpy {np.__version__}, {platform.processor() or platform.machine()}. Peak RSS (VmHWM) is the "
-          f"whole worker process (Python, NumPy, the problem, the warm start, the solve); NumPy-side peak is what "
-          f"tracemalloc sees allocated through Python during the solve; gains MB = T·(3N)·(6N)·8 bytes: the core's "
-          f"flat buffer becomes the returned array (no copy), and one set is alive at a time during the solve.")
+    print(
+        f"\nratio = NumPy s/iter / Rust s/iter (Rust: best of {args.repeat}; NumPy: one run). Time per "
+        f"iteration = total / iterations (includes the initial rollout and the final backward pass). "
+        f"BLAS threads = 1, RAYON_NUM_THREADS = {os.environ.get('RAYON_NUM_THREADS', 'default')}, "
+        f"numpy {np.__version__}, {platform.processor() or platform.machine()}. Peak RSS (VmHWM) is the "
+        f"whole worker process (Python, NumPy, the problem, the warm start, the solve); NumPy-side peak is what "
+        f"tracemalloc sees allocated through Python during the solve; gains MB = T·(3N)·(6N)·8 bytes: the core's "
+        f"flat buffer becomes the returned array (no copy), and one set is alive at a time during the solve."
+    )
 
     if args.json:
-        meta = dict(numpy=np.__version__, python=platform.python_version(), machine=platform.machine(),
-                    T=T_STEPS, dt=DT, repeat=args.repeat, blas_threads=1,
-                    rayon_threads=os.environ.get("RAYON_NUM_THREADS"), rfswarm=getattr(rfswarm, "__version__", None))
+        meta = dict(
+            numpy=np.__version__,
+            python=platform.python_version(),
+            machine=platform.machine(),
+            T=T_STEPS,
+            dt=DT,
+            repeat=args.repeat,
+            blas_threads=1,
+            rayon_threads=os.environ.get("RAYON_NUM_THREADS"),
+            rfswarm=getattr(rfswarm, "__version__", None),
+        )
         args.json.write_text(json.dumps(dict(meta=meta, side_by_side=side, rust_alone=alone), indent=2) + "\n")
 
 

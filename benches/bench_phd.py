@@ -43,8 +43,13 @@ import os
 
 import sys
 
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "VECLIB_MAXIMUM_THREADS",
-             "RAYON_NUM_THREADS"):
+for _var in (
+    "OPENBLAS_NUM_THREADS",
+    "OMP_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "VECLIB_MAXIMUM_THREADS",
+    "RAYON_NUM_THREADS",
+):
     os.environ[_var] = "1"
 # rfswarm's own threads (rayon) may be raised with --rayon-threads N; the Python baselines stay on one
 # BLAS thread (parsed here because the variable must be set before rfswarm is imported)
@@ -116,19 +121,35 @@ def check_ospa(rng):
 
 
 def make_rfswarm(sc):
-    f = rfswarm.GmPhdFilter(sc.phd_model(), prune_threshold=PRUNE_T, merge_threshold=MERGE_U,
-                            max_components=j_max(sc.truth[0].shape[0]), initial=sc.initial,
-                            gate_probability=GATE_P)
+    f = rfswarm.GmPhdFilter(
+        sc.phd_model(),
+        prune_threshold=PRUNE_T,
+        merge_threshold=MERGE_U,
+        max_components=j_max(sc.truth[0].shape[0]),
+        initial=sc.initial,
+        gate_probability=GATE_P,
+    )
     Zs = sc.measurements
     return (lambda k: f.step(Zs[k])), f.extract, f
 
 
 def make_numpy(sc):
-    f = VectorizedGmPhd(sc.F, sc.Q, sc.H, sc.R, p_survival=sc.p_survival, p_detection=sc.p_detection,
-                        clutter_intensity=sc.clutter_intensity, birth=sc.birth, spawn=sc.spawn,
-                        prune_threshold=PRUNE_T, merge_threshold=MERGE_U,
-                        max_components=j_max(sc.truth[0].shape[0]), initial=sc.initial,
-                        gate_probability=GATE_P)
+    f = VectorizedGmPhd(
+        sc.F,
+        sc.Q,
+        sc.H,
+        sc.R,
+        p_survival=sc.p_survival,
+        p_detection=sc.p_detection,
+        clutter_intensity=sc.clutter_intensity,
+        birth=sc.birth,
+        spawn=sc.spawn,
+        prune_threshold=PRUNE_T,
+        merge_threshold=MERGE_U,
+        max_components=j_max(sc.truth[0].shape[0]),
+        initial=sc.initial,
+        gate_probability=GATE_P,
+    )
     Zs = sc.measurements
     return (lambda k: f.step(Zs[k])), f.extract, f
 
@@ -157,20 +178,28 @@ def make_stonesoup(sc, n_scans):
     # whenever max(diag S) >= min(diag R), which always holds since S = H P Hᵀ + R
     mult = float(np.sqrt(gamma * dz / np.min(np.diag(sc.R))))
     hypothesiser = GaussianMixtureKDTreeHypothesiser(
-        base, predictor=predictor, updater=kalman, order_by_detection=True,
-        max_distance_covariance_multiplier=mult)
-    updater = PHDUpdater(kalman, clutter_spatial_density=sc.clutter_intensity,
-                         prob_detection=sc.p_detection, prob_survival=sc.p_survival)
-    reducer = GaussianMixtureReducer(prune_threshold=PRUNE_T, merge_threshold=MERGE_U,
-                                     max_number_components=j_max(sc.truth[0].shape[0]))
+        base, predictor=predictor, updater=kalman, order_by_detection=True, max_distance_covariance_multiplier=mult
+    )
+    updater = PHDUpdater(
+        kalman, clutter_spatial_density=sc.clutter_intensity, prob_detection=sc.p_detection, prob_survival=sc.p_survival
+    )
+    reducer = GaussianMixtureReducer(
+        prune_threshold=PRUNE_T, merge_threshold=MERGE_U, max_number_components=j_max(sc.truth[0].shape[0])
+    )
     t0 = datetime.datetime(2026, 1, 1)
     stamps = [t0 + datetime.timedelta(seconds=sc.dt * (k + 1)) for k in range(n_scans)]
     # input conversion (not timed): Stone Soup detections
-    detections = [set(Detection(z.reshape(-1, 1), timestamp=stamps[k], measurement_model=measurement)
-                      for z in sc.measurements[k]) for k in range(n_scans)]
+    detections = [
+        set(Detection(z.reshape(-1, 1), timestamp=stamps[k], measurement_model=measurement) for z in sc.measurements[k])
+        for k in range(n_scans)
+    ]
     init = sc.initial
-    state = {"mix": [TaggedWeightedGaussianState(m.reshape(-1, 1), P, weight=float(w), tag=f"t{i}", timestamp=t0)
-                     for i, (w, m, P) in enumerate(zip(init.weights, init.means, init.covs))]}
+    state = {
+        "mix": [
+            TaggedWeightedGaussianState(m.reshape(-1, 1), P, weight=float(w), tag=f"t{i}", timestamp=t0)
+            for i, (w, m, P) in enumerate(zip(init.weights, init.means, init.covs))
+        ]
+    }
 
     def step(k):
         hyps = hypothesiser.hypothesise(state["mix"], detections[k], stamps[k])
@@ -216,14 +245,17 @@ def agreement(sc, n_scans):
         a = (np.asarray(I.weights), np.asarray(I.means), np.asarray(I.covs))
         b = (fn.w, fn.m, fn.P)
         if a[0].shape != b[0].shape:
-            raise SystemExit(f"N={sc.truth[0].shape[0]} scan {k}: rfswarm has {a[0].shape[0]} components, "
-                             f"NumPy {b[0].shape[0]}")
+            raise SystemExit(
+                f"N={sc.truth[0].shape[0]} scan {k}: rfswarm has {a[0].shape[0]} components, NumPy {b[0].shape[0]}"
+            )
         for x, y in zip(a, b):
             if y.size:
                 worst = max(worst, float(np.max(np.abs(x - y)) / max(float(np.max(np.abs(y))), 1e-300)))
         if worst > 1e-9:
-            raise SystemExit(f"N={sc.truth[0].shape[0]} scan {k}: rfswarm and NumPy disagree "
-                             f"(max deviation relative to the largest entry: {worst:.3g})")
+            raise SystemExit(
+                f"N={sc.truth[0].shape[0]} scan {k}: rfswarm and NumPy disagree "
+                f"(max deviation relative to the largest entry: {worst:.3g})"
+            )
     return worst
 
 
@@ -248,15 +280,24 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", type=int, nargs="+", default=None, help="numbers of targets (default 10 100 1000)")
     ap.add_argument("--scans", type=int, default=None, help="scans per run (default 50)")
-    ap.add_argument("--stonesoup-scans-large", type=int, default=10,
-                    help="Stone Soup's number of scans at N >= 1000 (default 10)")
+    ap.add_argument(
+        "--stonesoup-scans-large", type=int, default=10, help="Stone Soup's number of scans at N >= 1000 (default 10)"
+    )
     ap.add_argument("--quick", action="store_true", help="sizes 10 100, 20 scans")
     ap.add_argument("--skip-stonesoup", action="store_true")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--repeat", type=int, default=3,
-                    help="runs per filter, the best (lowest median ms/scan) reported (default 3, for every filter)")
-    ap.add_argument("--rayon-threads", type=int, default=1,
-                    help="rfswarm's worker threads (default 1; the baselines always use one BLAS thread)")
+    ap.add_argument(
+        "--repeat",
+        type=int,
+        default=3,
+        help="runs per filter, the best (lowest median ms/scan) reported (default 3, for every filter)",
+    )
+    ap.add_argument(
+        "--rayon-threads",
+        type=int,
+        default=1,
+        help="rfswarm's worker threads (default 1; the baselines always use one BLAS thread)",
+    )
     ap.add_argument("--out", type=Path, default=Path("/tmp/rfswarm_bench_phd.json"))
     args = ap.parse_args(argv)
     sizes = args.sizes or ([10, 100] if args.quick else [10, 100, 1000])
@@ -265,6 +306,7 @@ def main(argv=None):
     check_ospa(np.random.default_rng(1))
     try:
         import stonesoup
+
         ss_version = stonesoup.__version__
     except ImportError:
         ss_version = None
@@ -275,21 +317,41 @@ def main(argv=None):
         row = dict(N=n, scans=n_scans, agreement_max_rel=worst, true_cardinality_mean=float(sc.cardinality.mean()))
         for name, make in ((("rfswarm", make_rfswarm),) if HAVE_RFSWARM else ()) + (("numpy", make_numpy),):
             t, o, c = best_run(make, sc, n_scans, args.repeat)
-            row[name] = dict(ms_per_scan=med(t) * 1e3, mean_ospa=float(np.mean(o)), times_s=t, ospa=o,
-                             n_extracted=c, mean_abs_card_err=float(np.mean(np.abs(np.array(c) - sc.cardinality))))
-            print(f"  N={n:5d} {name:9s}: {row[name]['ms_per_scan']:9.3f} ms/scan, mean OSPA "
-                  f"{row[name]['mean_ospa']:.3f}", file=sys.stderr, flush=True)
+            row[name] = dict(
+                ms_per_scan=med(t) * 1e3,
+                mean_ospa=float(np.mean(o)),
+                times_s=t,
+                ospa=o,
+                n_extracted=c,
+                mean_abs_card_err=float(np.mean(np.abs(np.array(c) - sc.cardinality))),
+            )
+            print(
+                f"  N={n:5d} {name:9s}: {row[name]['ms_per_scan']:9.3f} ms/scan, mean OSPA "
+                f"{row[name]['mean_ospa']:.3f}",
+                file=sys.stderr,
+                flush=True,
+            )
         if not args.skip_stonesoup and ss_version is not None:
             k_ss = n_scans if n < 1000 else min(n_scans, args.stonesoup_scans_large)
             t, o, c = best_run(lambda sc_: make_stonesoup(sc_, k_ss), sc, k_ss, args.repeat)
-            row["stonesoup"] = dict(ms_per_scan=med(t) * 1e3, mean_ospa=float(np.mean(o)), scans=k_ss,
-                                    times_s=t, ospa=o, n_extracted=c,
-                                    mean_abs_card_err=float(np.mean(np.abs(np.array(c) - sc.cardinality[:k_ss]))))
+            row["stonesoup"] = dict(
+                ms_per_scan=med(t) * 1e3,
+                mean_ospa=float(np.mean(o)),
+                scans=k_ss,
+                times_s=t,
+                ospa=o,
+                n_extracted=c,
+                mean_abs_card_err=float(np.mean(np.abs(np.array(c) - sc.cardinality[:k_ss]))),
+            )
             if "rfswarm" in row:
                 row["rfswarm"]["mean_ospa_first_stonesoup_scans"] = float(np.mean(row["rfswarm"]["ospa"][:k_ss]))
                 row["stonesoup_over_rfswarm"] = row["stonesoup"]["ms_per_scan"] / row["rfswarm"]["ms_per_scan"]
-            print(f"  N={n:5d} stonesoup: {row['stonesoup']['ms_per_scan']:9.3f} ms/scan, mean OSPA "
-                  f"{row['stonesoup']['mean_ospa']:.3f} ({k_ss} scans)", file=sys.stderr, flush=True)
+            print(
+                f"  N={n:5d} stonesoup: {row['stonesoup']['ms_per_scan']:9.3f} ms/scan, mean OSPA "
+                f"{row['stonesoup']['mean_ospa']:.3f} ({k_ss} scans)",
+                file=sys.stderr,
+                flush=True,
+            )
         if "rfswarm" in row:
             row["numpy_over_rfswarm"] = row["numpy"]["ms_per_scan"] / row["rfswarm"]["ms_per_scan"]
         rows.append(row)
@@ -297,8 +359,10 @@ def main(argv=None):
     def cell(r, name, key, fmt):
         return format(r[name][key], fmt) if name in r else "—"
 
-    print("| N | rfswarm ms/scan | NumPy ms/scan | Stone Soup ms/scan (scans) | NumPy/rfswarm | "
-          "StoneSoup/rfswarm | OSPA rfswarm | OSPA NumPy | OSPA Stone Soup (rfswarm, same scans) |")
+    print(
+        "| N | rfswarm ms/scan | NumPy ms/scan | Stone Soup ms/scan (scans) | NumPy/rfswarm | "
+        "StoneSoup/rfswarm | OSPA rfswarm | OSPA NumPy | OSPA Stone Soup (rfswarm, same scans) |"
+    )
     print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         ss = r.get("stonesoup")
@@ -310,23 +374,40 @@ def main(argv=None):
             ss_o = f"{ss['mean_ospa']:.3f}"
             if ss["scans"] < r["scans"] and "rfswarm" in r:
                 ss_o += f" ({r['rfswarm']['mean_ospa_first_stonesoup_scans']:.3f})"
-        print(f"| {r['N']} | {cell(r, 'rfswarm', 'ms_per_scan', '.4g')} | {cell(r, 'numpy', 'ms_per_scan', '.4g')} | "
-              f"{ss_t} | {np_ratio} | {ss_ratio} | {cell(r, 'rfswarm', 'mean_ospa', '.3f')} | "
-              f"{cell(r, 'numpy', 'mean_ospa', '.3f')} | {ss_o} |")
+        print(
+            f"| {r['N']} | {cell(r, 'rfswarm', 'ms_per_scan', '.4g')} | {cell(r, 'numpy', 'ms_per_scan', '.4g')} | "
+            f"{ss_t} | {np_ratio} | {ss_ratio} | {cell(r, 'rfswarm', 'mean_ospa', '.3f')} | "
+            f"{cell(r, 'numpy', 'mean_ospa', '.3f')} | {ss_o} |"
+        )
     agree = max((r["agreement_max_rel"] for r in rows), default=float("nan"))
-    print(f"\n{n_scans} scans per run (Stone Soup: the first {args.stonesoup_scans_large} at N >= 1000); "
-          f"time = median over scans after the first {WARMUP}, best of {args.repeat} runs; OSPA c = {OSPA_C:g} m, p = {OSPA_P:g}, positions; "
-          f"gate P_G = {GATE_P} (γ = {chi2.ppf(GATE_P, 3):.3f}) for all three; T = {PRUNE_T:g}, U = {MERGE_U:g}, "
-          f"J_max = 2N + 100; rfswarm = NumPy to within {agree:.1e} relative on every scan; "
-          f"BLAS threads = 1, rayon threads = {os.environ['RAYON_NUM_THREADS']}; numpy {np.__version__}, Stone Soup {ss_version}, "
-          f"{platform.processor() or platform.machine()}"
-          + ("" if HAVE_RFSWARM else "\nrfswarm.GmPhdFilter is not available in this build: rfswarm not run"))
+    print(
+        f"\n{n_scans} scans per run (Stone Soup: the first {args.stonesoup_scans_large} at N >= 1000); "
+        f"time = median over scans after the first {WARMUP}, best of {args.repeat} runs; OSPA c = {OSPA_C:g} m, p = {OSPA_P:g}, positions; "
+        f"gate P_G = {GATE_P} (γ = {chi2.ppf(GATE_P, 3):.3f}) for all three; T = {PRUNE_T:g}, U = {MERGE_U:g}, "
+        f"J_max = 2N + 100; rfswarm = NumPy to within {agree:.1e} relative on every scan; "
+        f"BLAS threads = 1, rayon threads = {os.environ['RAYON_NUM_THREADS']}; numpy {np.__version__}, Stone Soup {ss_version}, "
+        f"{platform.processor() or platform.machine()}"
+        + ("" if HAVE_RFSWARM else "\nrfswarm.GmPhdFilter is not available in this build: rfswarm not run")
+    )
 
-    meta = dict(numpy=np.__version__, python=platform.python_version(), machine=platform.machine(),
-                stonesoup=ss_version, rfswarm=getattr(rfswarm, "__version__", None), gate_probability=GATE_P,
-                prune_threshold=PRUNE_T, merge_threshold=MERGE_U, max_components="2N+100",
-                ospa=dict(c=OSPA_C, p=OSPA_P, on="positions"), warmup_scans=WARMUP, repeat=args.repeat, blas_threads=1,
-                rayon_threads=1, seed=args.seed, scenario="rfswarm.targets.constant_velocity_3d")
+    meta = dict(
+        numpy=np.__version__,
+        python=platform.python_version(),
+        machine=platform.machine(),
+        stonesoup=ss_version,
+        rfswarm=getattr(rfswarm, "__version__", None),
+        gate_probability=GATE_P,
+        prune_threshold=PRUNE_T,
+        merge_threshold=MERGE_U,
+        max_components="2N+100",
+        ospa=dict(c=OSPA_C, p=OSPA_P, on="positions"),
+        warmup_scans=WARMUP,
+        repeat=args.repeat,
+        blas_threads=1,
+        rayon_threads=1,
+        seed=args.seed,
+        scenario="rfswarm.targets.constant_velocity_3d",
+    )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(dict(meta=meta, results=rows), indent=1) + "\n")
     print(f"wrote {args.out}")

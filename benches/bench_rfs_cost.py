@@ -80,8 +80,12 @@ def main(argv=None):
     ap.add_argument("--json", type=Path, help="write the results to this file")
     ap.add_argument("--sizes", type=int, nargs="+", default=[12, 100, 300])
     ap.add_argument("--repeat", type=int, default=7)
-    ap.add_argument("--rayon-threads", type=int, default=1,
-                    help="threads of the core's kernel (read before import; the baseline stays on one)")
+    ap.add_argument(
+        "--rayon-threads",
+        type=int,
+        default=1,
+        help="threads of the core's kernel (read before import; the baseline stays on one)",
+    )
     args = ap.parse_args(argv)
 
     rows = []
@@ -98,36 +102,59 @@ def main(argv=None):
             n0 = rfs_cost_vectorized(*f, *g, ALPHA, derivatives=0)
             errs += (rel(r0, n0),)
             if max(errs) > 1e-8:
-                raise SystemExit(f"N={n} general={general}: Rust and NumPy disagree "
-                                 f"(value, grad, hess, value@0 rel errors {errs})")
+                raise SystemExit(
+                    f"N={n} general={general}: Rust and NumPy disagree (value, grad, hess, value@0 rel errors {errs})"
+                )
 
             for der in (0, 2):
-                rust = best_and_median(lambda: rfswarm.rfs_cost(F, G, ALPHA, derivatives=der),
-                                       args.repeat)
-                nump = best_and_median(lambda: rfs_cost_vectorized(*f, *g, ALPHA, derivatives=der),
-                                       args.repeat)
-                rows.append(dict(
-                    N=n, covariances="general" if general else "equal", derivatives=der,
-                    rust_ms=rust[0] * 1e3, numpy_ms=nump[0] * 1e3, ratio=nump[0] / rust[0],
-                    rust_median_ms=rust[1] * 1e3, numpy_median_ms=nump[1] * 1e3,
-                    rust_loops=rust[2], numpy_loops=nump[2], max_rel_err=max(errs),
-                ))
+                rust = best_and_median(lambda: rfswarm.rfs_cost(F, G, ALPHA, derivatives=der), args.repeat)
+                nump = best_and_median(lambda: rfs_cost_vectorized(*f, *g, ALPHA, derivatives=der), args.repeat)
+                rows.append(
+                    dict(
+                        N=n,
+                        covariances="general" if general else "equal",
+                        derivatives=der,
+                        rust_ms=rust[0] * 1e3,
+                        numpy_ms=nump[0] * 1e3,
+                        ratio=nump[0] / rust[0],
+                        rust_median_ms=rust[1] * 1e3,
+                        numpy_median_ms=nump[1] * 1e3,
+                        rust_loops=rust[2],
+                        numpy_loops=nump[2],
+                        max_rel_err=max(errs),
+                    )
+                )
                 r = rows[-1]
-                print(f"  N={n:4d} {r['covariances']:8s} derivatives={der}: "
-                      f"rust {r['rust_ms']:.4g} ms, numpy {r['numpy_ms']:.4g} ms", file=sys.stderr)
+                print(
+                    f"  N={n:4d} {r['covariances']:8s} derivatives={der}: "
+                    f"rust {r['rust_ms']:.4g} ms, numpy {r['numpy_ms']:.4g} ms",
+                    file=sys.stderr,
+                )
 
     print("| N | covariances | derivatives | rust_ms | numpy_ms | ratio |")
     print("|---:|:---|---:|---:|---:|---:|")
     for r in rows:
-        print(f"| {r['N']} | {r['covariances']} | {r['derivatives']} | {r['rust_ms']:.4g} | "
-              f"{r['numpy_ms']:.4g} | {r['ratio']:.1f} |")
-    print(f"\nratio = numpy_ms / rust_ms (best of {args.repeat}); d = {D}, alpha = {ALPHA}, "
-          f"BLAS threads = 1, rayon threads = {os.environ['RAYON_NUM_THREADS']}, numpy {np.__version__}, {platform.processor() or platform.machine()}")
+        print(
+            f"| {r['N']} | {r['covariances']} | {r['derivatives']} | {r['rust_ms']:.4g} | "
+            f"{r['numpy_ms']:.4g} | {r['ratio']:.1f} |"
+        )
+    print(
+        f"\nratio = numpy_ms / rust_ms (best of {args.repeat}); d = {D}, alpha = {ALPHA}, "
+        f"BLAS threads = 1, rayon threads = {os.environ['RAYON_NUM_THREADS']}, numpy {np.__version__}, {platform.processor() or platform.machine()}"
+    )
 
     if args.json:
-        meta = dict(numpy=np.__version__, python=platform.python_version(),
-                    machine=platform.machine(), d=D, alpha=ALPHA, repeat=args.repeat,
-                    blas_threads=1, rayon_threads=int(os.environ['RAYON_NUM_THREADS']), rfswarm=getattr(rfswarm, "__version__", None))
+        meta = dict(
+            numpy=np.__version__,
+            python=platform.python_version(),
+            machine=platform.machine(),
+            d=D,
+            alpha=ALPHA,
+            repeat=args.repeat,
+            blas_threads=1,
+            rayon_threads=int(os.environ["RAYON_NUM_THREADS"]),
+            rfswarm=getattr(rfswarm, "__version__", None),
+        )
         args.json.write_text(json.dumps(dict(meta=meta, results=rows), indent=2) + "\n")
 
 

@@ -26,7 +26,13 @@ from __future__ import annotations
 
 import os
 
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "VECLIB_MAXIMUM_THREADS", "RAYON_NUM_THREADS"):
+for _var in (
+    "OPENBLAS_NUM_THREADS",
+    "OMP_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "VECLIB_MAXIMUM_THREADS",
+    "RAYON_NUM_THREADS",
+):
     os.environ[_var] = "1"
 
 import argparse  # noqa: E402
@@ -165,7 +171,10 @@ def bench_solvers(sizes, repeat, check):
             ok = res_r <= RESIDUAL_TOL and res_s <= RESIDUAL_TOL and diff <= AGREE_TOL
             row = dict(solver=name, n=n, residual_rust=res_r, residual_scipy=res_s, rel_diff=diff, agree=ok)
             if not ok:
-                print(f"DISAGREE {name} n={n}: residuals {res_r:.2e} / {res_s:.2e}, rel. difference {diff:.2e}", flush=True)
+                print(
+                    f"DISAGREE {name} n={n}: residuals {res_r:.2e} / {res_s:.2e}, rel. difference {diff:.2e}",
+                    flush=True,
+                )
                 if check:
                     raise SystemExit(1)
             tr, tr_med = timed(rust, repeat)
@@ -213,7 +222,12 @@ def path_problems(n_gammas):
     yield "CW swarm, 12 agents (72 states)", (A, B, Q, R), dict(), J_c / (m * n) * np.logspace(-7, -2, n_gammas)
     dt = 0.1
     A, B, Q, R, B2 = mass_spring_discrete(50, dt)
-    yield "mass-spring N=50, dt=0.1 (100 states)", (A, B, Q, R), dict(B2=B2, rho=100.0 * dt), dt * np.logspace(-4, -1, n_gammas)
+    yield (
+        "mass-spring N=50, dt=0.1 (100 states)",
+        (A, B, Q, R),
+        dict(B2=B2, rho=100.0 * dt),
+        dt * np.logspace(-4, -1, n_gammas),
+    )
 
 
 def compare_paths(path, ref):
@@ -240,16 +254,23 @@ def bench_paths(n_gammas, skip_reference, check):
         print(f"\n{name}: {len(gammas)} γ values, rust {tr:.2f} s; nnz(F_c) = {nnz_c} of {path.F_c.size}", flush=True)
         print(f"  {'γ':>10s} {'nnz':>6s} {'card %':>7s} {'loss %':>9s} {'ADMM it':>7s} {'conv':>5s}")
         for g in path:
-            print(f"  {g.gamma:10.3e} {g.nnz:6d} {100 * g.nnz / nnz_c:7.2f} {100 * g.loss:9.4f} {g.iterations:7d} {str(g.converged):>5s}")
-        row = dict(problem=name, n_gammas=len(gammas), rust_s=tr, nnz=[g.nnz for g in path], loss=[g.loss for g in path])
+            print(
+                f"  {g.gamma:10.3e} {g.nnz:6d} {100 * g.nnz / nnz_c:7.2f} {100 * g.loss:9.4f} {g.iterations:7d} {str(g.converged):>5s}"
+            )
+        row = dict(
+            problem=name, n_gammas=len(gammas), rust_s=tr, nnz=[g.nnz for g in path], loss=[g.loss for g in path]
+        )
         if not skip_reference:
             t0 = time.perf_counter()
             ref = sparse_lqr_ref(*args, gammas, **kw)
             tp = time.perf_counter() - t0
             compared, problem = compare_paths(path, ref)
             row.update(reference_s=tp, ratio=tp / tr, compared_gammas=compared, agree=problem is None)
-            print(f"  numpy reference {tp:.2f} s   reference/rust {tp / tr:.1f}   agreement on {compared} converged γ: "
-                  f"{'yes' if problem is None else 'NO, ' + problem}", flush=True)
+            print(
+                f"  numpy reference {tp:.2f} s   reference/rust {tp / tr:.1f}   agreement on {compared} converged γ: "
+                f"{'yes' if problem is None else 'NO, ' + problem}",
+                flush=True,
+            )
             if problem is not None and check:
                 raise SystemExit(1)
         rows.append(row)
@@ -268,8 +289,11 @@ def main(argv=None):
     ap.add_argument("--no-check", dest="check", action="store_false", help="time even if results disagree")
     args = ap.parse_args(argv)
 
-    print(f"rfswarm {rfswarm.__version__}, numpy {np.__version__}, scipy {scipy.__version__}, "
-          f"python {platform.python_version()}, {platform.machine()}; BLAS and rayon pinned to 1 thread\n", flush=True)
+    print(
+        f"rfswarm {rfswarm.__version__}, numpy {np.__version__}, scipy {scipy.__version__}, "
+        f"python {platform.python_version()}, {platform.machine()}; BLAS and rayon pinned to 1 thread\n",
+        flush=True,
+    )
     out = dict(
         machine=platform.machine(),
         python=platform.python_version(),

@@ -85,20 +85,48 @@ def main(argv=None):
     A, B, Q, R = mass_spring(args.N)
     gammas = np.logspace(np.log10(args.gamma_min), np.log10(args.gamma_max), args.num_gammas)
     t0 = time.perf_counter()
-    path = rfswarm.sparse_lqr(A, B, Q, R, gammas, B2=B, time="continuous", penalty="weighted_l1", rho=100.0, max_iter=100)
+    path = rfswarm.sparse_lqr(
+        A, B, Q, R, gammas, B2=B, time="continuous", penalty="weighted_l1", rho=100.0, max_iter=100
+    )
     elapsed = time.perf_counter() - t0
 
     nnz_c = np.count_nonzero(path.F_c)
-    print(f"mass–spring N = {args.N}: {2 * args.N} states, J_c = {path.J_c:.6g}, nnz(F_c) = {nnz_c}; "
-          f"{len(gammas)} γ values in {elapsed:.1f} s")
-    header = ["gamma", "nnz", "card_percent", "J", "loss_percent", "admm_iterations", "converged", "stability_margin", "polish_gradient"]
-    print(f"{'γ':>10s} {'nnz':>6s} {'card %':>7s} {'J':>12s} {'loss %':>8s} {'iter':>5s} {'conv':>5s} {'margin':>9s} {'‖Π∇J‖':>9s}")
+    print(
+        f"mass–spring N = {args.N}: {2 * args.N} states, J_c = {path.J_c:.6g}, nnz(F_c) = {nnz_c}; "
+        f"{len(gammas)} γ values in {elapsed:.1f} s"
+    )
+    header = [
+        "gamma",
+        "nnz",
+        "card_percent",
+        "J",
+        "loss_percent",
+        "admm_iterations",
+        "converged",
+        "stability_margin",
+        "polish_gradient",
+    ]
+    print(
+        f"{'γ':>10s} {'nnz':>6s} {'card %':>7s} {'J':>12s} {'loss %':>8s} {'iter':>5s} {'conv':>5s} {'margin':>9s} {'‖Π∇J‖':>9s}"
+    )
     rows = []
     for g in path:
-        row = [g.gamma, g.nnz, 100 * g.nnz / nnz_c, g.J, 100 * g.loss, g.iterations, g.converged, g.stability_margin, g.polish_gradient]
+        row = [
+            g.gamma,
+            g.nnz,
+            100 * g.nnz / nnz_c,
+            g.J,
+            100 * g.loss,
+            g.iterations,
+            g.converged,
+            g.stability_margin,
+            g.polish_gradient,
+        ]
         rows.append(row)
-        print(f"{g.gamma:10.3e} {g.nnz:6d} {row[2]:7.2f} {g.J:12.6f} {row[4]:8.3f} {g.iterations:5d} "
-              f"{str(g.converged):>5s} {g.stability_margin:9.2e} {g.polish_gradient:9.1e}")
+        print(
+            f"{g.gamma:10.3e} {g.nnz:6d} {row[2]:7.2f} {g.J:12.6f} {row[4]:8.3f} {g.iterations:5d} "
+            f"{str(g.converged):>5s} {g.stability_margin:9.2e} {g.polish_gradient:9.1e}"
+        )
 
     args.out.parent.mkdir(parents=True, exist_ok=True)
     csv_path = args.out.with_suffix(".csv")

@@ -45,8 +45,13 @@ def run(seed: int = 0):
         crd.append(d["cardinality"])
         estimates.append(X)
     return dict(
-        scenario=sc, n_true=np.array(n_true), n_hat=np.array(n_hat), cardinality=np.array(card),
-        ospa=np.array(ospa), ospa_localization=np.array(loc), ospa_cardinality=np.array(crd),
+        scenario=sc,
+        n_true=np.array(n_true),
+        n_hat=np.array(n_hat),
+        cardinality=np.array(card),
+        ospa=np.array(ospa),
+        ospa_localization=np.array(loc),
+        ospa_cardinality=np.array(crd),
         estimates=estimates,
     )
 
@@ -108,8 +113,10 @@ def main(argv=None) -> dict:
     if not args.quiet:
         print(" scan  true  extracted   Σw      OSPA (m)")
         for k in range(res["n_true"].size):
-            print(f" {k + 1:4d}  {res['n_true'][k]:4d}  {res['n_hat'][k]:9d}  {res['cardinality'][k]:6.2f}  "
-                  f"{res['ospa'][k]:8.2f}")
+            print(
+                f" {k + 1:4d}  {res['n_true'][k]:4d}  {res['n_hat'][k]:9d}  {res['cardinality'][k]:6.2f}  "
+                f"{res['ospa'][k]:8.2f}"
+            )
     after = slice(5, None)
     err = np.abs(res["n_hat"] - res["n_true"])
     summary = dict(
@@ -118,9 +125,11 @@ def main(argv=None) -> dict:
         mean_ospa=float(res["ospa"][after].mean()),
         mean_expected_number_error=float((res["cardinality"] - res["n_true"])[after].mean()),
     )
-    print(f"scans 6-100: mean |N̂ − N| = {summary['mean_abs_cardinality_error']:.3f}, mean OSPA = "
-          f"{summary['mean_ospa']:.2f} m (c = {OSPA_C:g}, p = {OSPA_P:g}), mean Σw − N = "
-          f"{summary['mean_expected_number_error']:+.3f}")
+    print(
+        f"scans 6-100: mean |N̂ − N| = {summary['mean_abs_cardinality_error']:.3f}, mean OSPA = "
+        f"{summary['mean_ospa']:.2f} m (c = {OSPA_C:g}, p = {OSPA_P:g}), mean Σw − N = "
+        f"{summary['mean_expected_number_error']:+.3f}"
+    )
     if not args.no_figure:
         out = Path(args.out)
         png = out if out.suffix == ".png" else out / "vo_ma_2d.png"

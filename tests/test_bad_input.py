@@ -135,8 +135,7 @@ def test_mixture_wrong_types(which, name):
 
 @pytest.mark.parametrize(
     "points",
-    [np.zeros((4, D + 1)), np.zeros(D), np.zeros((2, 2, D)), np.full((2, D), np.nan),
-     np.array([[0.0, np.inf, 0.0]])],
+    [np.zeros((4, D + 1)), np.zeros(D), np.zeros((2, 2, D)), np.full((2, D), np.nan), np.array([[0.0, np.inf, 0.0]])],
     ids=["dim", "1d", "3d", "nan", "inf"],
 )
 def test_evaluate_bad_points(points):
@@ -178,8 +177,9 @@ def test_propagate_bad(kwargs, names):
     raises_naming(ValueError, names, valid_mixture().propagate, **kwargs)
 
 
-@pytest.mark.parametrize("dims", [[D], [-1], [0, 0], [], [[0, 1]], [2**63]],
-                         ids=["high", "neg", "dup", "empty", "2d", "huge"])
+@pytest.mark.parametrize(
+    "dims", [[D], [-1], [0, 0], [], [[0, 1]], [2**63]], ids=["high", "neg", "dup", "empty", "2d", "huge"]
+)
 def test_marginal_bad(dims):
     raises_naming(ValueError, "dims", valid_mixture().marginal, dims)
 
@@ -216,8 +216,7 @@ def test_cost_dim_mismatch(name, fun):
 @pytest.mark.parametrize("name, fun", COSTS, ids=[c[0] for c in COSTS])
 @pytest.mark.parametrize("derivatives", [3, -1, 100])
 def test_cost_bad_derivatives_value(name, fun, derivatives):
-    raises_naming(ValueError, "derivatives", fun, valid_mixture(), valid_mixture(),
-                  derivatives=derivatives)
+    raises_naming(ValueError, "derivatives", fun, valid_mixture(), valid_mixture(), derivatives=derivatives)
 
 
 @pytest.mark.parametrize("name, fun", COSTS, ids=[c[0] for c in COSTS])
@@ -323,9 +322,11 @@ def call_allowing_only_value_type_errors(fun, *args, **kwargs):
 @given(fuzz_values, fuzz_values, fuzz_values, st.sampled_from(["all", 0, 1, 2]))
 def test_fuzz_mixture_construction(w, m, P, keep_valid):
     arrs = list(valid_arrays())
-    args = [w, m, P] if keep_valid == "all" else [w if keep_valid == 0 else arrs[0],
-                                                   m if keep_valid == 1 else arrs[1],
-                                                   P if keep_valid == 2 else arrs[2]]
+    args = (
+        [w, m, P]
+        if keep_valid == "all"
+        else [w if keep_valid == 0 else arrs[0], m if keep_valid == 1 else arrs[1], P if keep_valid == 2 else arrs[2]]
+    )
     call_allowing_only_value_type_errors(GM, *args)
 
 
@@ -341,8 +342,7 @@ def test_fuzz_evaluate(g, points):
     call_allowing_only_value_type_errors(g.evaluate, points)
 
 
-@given(small_mixtures(), fuzz_values, st.none() | fuzz_values, st.none() | fuzz_values,
-       st.none() | fuzz_values)
+@given(small_mixtures(), fuzz_values, st.none() | fuzz_values, st.none() | fuzz_values, st.none() | fuzz_values)
 def test_fuzz_propagate(g, A, B, u, Q):
     call_allowing_only_value_type_errors(g.propagate, A, B, u, Q)
 
@@ -388,9 +388,21 @@ def test_fuzz_dynamics(x, y):
     call_allowing_only_value_type_errors(rfswarm.cw_discrete, x, y)
 
 
-@given(st.sampled_from(["mixture_validate", "mixture_evaluate", "mixture_propagate", "rfs_cost",
-                        "cs_divergence", "cw_discrete", "cw_continuous", "mean_motion"]),
-       st.lists(fuzz_values, min_size=0, max_size=8))
+@given(
+    st.sampled_from(
+        [
+            "mixture_validate",
+            "mixture_evaluate",
+            "mixture_propagate",
+            "rfs_cost",
+            "cs_divergence",
+            "cw_discrete",
+            "cw_continuous",
+            "mean_motion",
+        ]
+    ),
+    st.lists(fuzz_values, min_size=0, max_size=8),
+)
 def test_fuzz_native_module(name, args):
     """The extension module itself (what the Python layer calls) must not panic either."""
     fun = getattr(rfswarm._core, name)

@@ -16,8 +16,15 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from rfswarm.closed_loop import (CONTROLS, ClosedLoopConfig, agent_control, initial_solution, make_plan,
-                                 simulate, simulate_cases)
+from rfswarm.closed_loop import (
+    CONTROLS,
+    ClosedLoopConfig,
+    agent_control,
+    initial_solution,
+    make_plan,
+    simulate,
+    simulate_cases,
+)
 
 SEEDS = (0, 1)
 N = 6
@@ -27,8 +34,15 @@ SHORT = ClosedLoopConfig(n_agents=N, duration=1200.0, death_times=(300.0,), birt
 # isolates the failure/newcomer logic from missed detections (the default sensor: the last tests)
 EVENTS = replace(SHORT, p_detection=1.0)
 # perfect sensing: every agent detected, no clutter, (almost) noiseless measurements, no process noise
-IDEAL = replace(SHORT, p_detection=1.0, clutter_rate=0.0, sigma_position=1e-9, sigma_velocity=1e-9,
-                process_noise_position=0.0, process_noise_velocity=0.0)
+IDEAL = replace(
+    SHORT,
+    p_detection=1.0,
+    clutter_rate=0.0,
+    sigma_position=1e-9,
+    sigma_velocity=1e-9,
+    process_noise_position=0.0,
+    process_noise_velocity=0.0,
+)
 
 
 def _event(res, kind):
@@ -197,7 +211,7 @@ def test_used_slots_are_the_plan_pattern(event_runs, seed, control):
             for i in range(p.n_slots):
                 for j in range(p.n_slots):
                     if i != j:
-                        assert not p.F[3 * i:3 * i + 3, 6 * j:6 * j + 6].any()
+                        assert not p.F[3 * i : 3 * i + 3, 6 * j : 6 * j + 6].any()
         elif control == "localized":  # some links, not all
             assert off.any() and not p.pattern.all()
         else:
@@ -276,13 +290,13 @@ def test_agent_control_uses_only_in_neighbours(plans, control):
         u4, _ = agent_control(plan, s, k, own + delta, states)
     else:
         u4, _ = agent_control(plan, s, k, own, {**states, j: states[j] + delta})
-    Fsj = plan.F[3 * s:3 * s + 3, 6 * j:6 * j + 6]
+    Fsj = plan.F[3 * s : 3 * s + 3, 6 * j : 6 * j + 6]
     assert np.linalg.norm(Fsj @ delta) > 0
     assert not np.array_equal(u, u4)
     assert np.allclose(u4, u - Fsj @ delta, rtol=1e-12, atol=1e-18)
     # the control is the plan's swarm law restricted to row block s
     x = np.concatenate([own if i == s else states[i] for i in range(n)])
-    u_swarm = plan.U[k].reshape(n, 3)[s] - plan.F[3 * s:3 * s + 3] @ (x - plan.X[k])
+    u_swarm = plan.U[k].reshape(n, 3)[s] - plan.F[3 * s : 3 * s + 3] @ (x - plan.X[k])
     assert np.allclose(u, u_swarm, rtol=1e-10, atol=1e-16)
 
 
@@ -314,7 +328,9 @@ def _check_aggregate(mc, ref):
         ser = mc.series[c]
         assert close(ser["t"], ref[SEEDS[0]][c]["t"])
         assert close(ser["ospa_formation_mean"], of.mean(0)) and close(ser["ospa_formation_std"], of.std(0, ddof=1))
-        assert close(ser["cardinality_error_mean"], ce.mean(0)) and close(ser["cardinality_error_std"], ce.std(0, ddof=1))
+        assert close(ser["cardinality_error_mean"], ce.mean(0)) and close(
+            ser["cardinality_error_std"], ce.std(0, ddof=1)
+        )
         for rec, s in zip(mc.runs, SEEDS):
             r = rec["controls"][c]
             assert rec["seed"] == s
@@ -370,28 +386,60 @@ def test_monte_carlo_rejects_bad_arguments():
 
 # (f) ------------------------------------------------------------------------------------------
 
-TOP_KEYS = {"t", "cardinality_true", "cardinality_estimated", "ospa_formation", "ospa_estimate", "delta_v",
-            "primary_control", "controls", "config"}
+TOP_KEYS = {
+    "t",
+    "cardinality_true",
+    "cardinality_estimated",
+    "ospa_formation",
+    "ospa_estimate",
+    "delta_v",
+    "primary_control",
+    "controls",
+    "config",
+}
 
 
 def test_cli_closed_loop_single_run_with_figures(tmp_path, capsys):
     from rfswarm.cli import main
 
     out = tmp_path / "cl"
-    assert main(["closed-loop", "--out", str(out), "--duration", "300", "--agents", "4",
-                 "--death-times", "100", "--birth-times", "200"]) == 0
+    assert (
+        main(
+            [
+                "closed-loop",
+                "--out",
+                str(out),
+                "--duration",
+                "300",
+                "--agents",
+                "4",
+                "--death-times",
+                "100",
+                "--birth-times",
+                "200",
+            ]
+        )
+        == 0
+    )
     s = json.loads((out / "summary.json").read_text())
     assert TOP_KEYS <= s.keys() and "monte_carlo" not in s
     assert s["primary_control"] == "decentralized" and set(s["controls"]) == set(CONTROLS)
     n = len(s["t"])
-    assert n == 31 and all(len(s[k]) == n for k in ("cardinality_true", "cardinality_estimated",
-                                                     "ospa_formation", "ospa_estimate"))
+    assert n == 31 and all(
+        len(s[k]) == n for k in ("cardinality_true", "cardinality_estimated", "ospa_formation", "ospa_estimate")
+    )
     assert s["cardinality_true"][0] == 4 and s["cardinality_true"][-1] == 4 and min(s["cardinality_true"]) == 3
     assert set(s["delta_v"]) == {"0", "1", "2", "3", "4"}
     assert s["ospa_formation"] == s["controls"]["decentralized"]["ospa_formation"]
     assert s["config"]["death_times"] == [100.0] and s["config"]["n_agents"] == 4
-    for f in ("ospa", "cardinality", "delta_v", "trajectory_centralized", "trajectory_localized",
-              "trajectory_decentralized"):
+    for f in (
+        "ospa",
+        "cardinality",
+        "delta_v",
+        "trajectory_centralized",
+        "trajectory_localized",
+        "trajectory_decentralized",
+    ):
         assert (out / f"{f}.png").stat().st_size > 1000
     table = capsys.readouterr().out
     assert all(c in table for c in CONTROLS) and "final OSPA" in table
@@ -401,9 +449,35 @@ def test_cli_closed_loop_monte_carlo(tmp_path, capsys):
     from rfswarm.cli import main
 
     out = tmp_path / "mc"
-    assert main(["closed-loop", "--out", str(out), "--duration", "200", "--agents", "4", "--control", "localized",
-                 "--death-times", "--birth-times", "120", "--clutter-rate", "1", "--p-detection", "0.99",
-                 "--runs", "2", "--workers", "0", "--seed", "3"]) == 0
+    assert (
+        main(
+            [
+                "closed-loop",
+                "--out",
+                str(out),
+                "--duration",
+                "200",
+                "--agents",
+                "4",
+                "--control",
+                "localized",
+                "--death-times",
+                "--birth-times",
+                "120",
+                "--clutter-rate",
+                "1",
+                "--p-detection",
+                "0.99",
+                "--runs",
+                "2",
+                "--workers",
+                "0",
+                "--seed",
+                "3",
+            ]
+        )
+        == 0
+    )
     s = json.loads((out / "summary.json").read_text())
     assert TOP_KEYS | {"monte_carlo"} <= s.keys()
     assert s["primary_control"] == "localized" and list(s["controls"]) == ["localized"]
@@ -411,8 +485,9 @@ def test_cli_closed_loop_monte_carlo(tmp_path, capsys):
     assert s["config"]["clutter_rate"] == 1.0 and s["config"]["p_detection"] == 0.99
     mc = s["monte_carlo"]
     assert mc["seeds"] == [3, 4] and mc["controls"] == ["localized"] and mc["runs_count"] == 2
-    assert {"ospa_formation_final", "ospa_formation_mean", "ospa_estimate_mean", "delta_v_total",
-            "delta_v_mean"} <= mc["metrics"]["localized"].keys()
+    assert {"ospa_formation_final", "ospa_formation_mean", "ospa_estimate_mean", "delta_v_total", "delta_v_mean"} <= mc[
+        "metrics"
+    ]["localized"].keys()
     # the seed of the single run is the first Monte Carlo run
     assert mc["runs"][0]["controls"]["localized"]["delta_v_total"] == s["controls"]["localized"]["delta_v_total"]
     for f in ("mc_ospa", "mc_box", "ospa", "cardinality", "delta_v", "trajectory_localized"):

@@ -57,9 +57,9 @@ def test_onboard_controller_equals_the_python_decentralized_execution(solution):
             assert ctl.neighbours == sorted(set(np.flatnonzero(pat[slot]).tolist()) | {slot})
             for k in (0, T // 2, T - 1):
                 x = _states(sol, k, rng)
-                want = agent_controls(F, x, sol.ilqr.X[k], sol.ilqr.U[k], 3, 6)[3 * slot:3 * slot + 3]
-                st = np.array([x[6 * j:6 * j + 6] for j in ctl.neighbours])
-                got = ctl.control(k, x[6 * slot:6 * slot + 6], st)
+                want = agent_controls(F, x, sol.ilqr.X[k], sol.ilqr.U[k], 3, 6)[3 * slot : 3 * slot + 3]
+                st = np.array([x[6 * j : 6 * j + 6] for j in ctl.neighbours])
+                got = ctl.control(k, x[6 * slot : 6 * slot + 6], st)
                 scale = np.abs(want).max() + np.abs(sol.ilqr.U[k]).max()
                 np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * scale)
                 checked += 1
@@ -79,13 +79,13 @@ def test_unavailable_neighbours_follow_the_closed_loop_rule(solution):
     k = 5
     x = _states(sol, k, rng)
     avail = [j == slot or i % 2 == 0 for i, j in enumerate(ctl.neighbours)]
-    slot_states = {j: x[6 * j:6 * j + 6] for i, j in enumerate(ctl.neighbours) if avail[i] and j != slot}
-    want, used = agent_control(plan, slot, k, x[6 * slot:6 * slot + 6], slot_states)
-    got = ctl.control(k, x[6 * slot:6 * slot + 6], np.array([x[6 * j:6 * j + 6] for j in ctl.neighbours]), avail)
+    slot_states = {j: x[6 * j : 6 * j + 6] for i, j in enumerate(ctl.neighbours) if avail[i] and j != slot}
+    want, used = agent_control(plan, slot, k, x[6 * slot : 6 * slot + 6], slot_states)
+    got = ctl.control(k, x[6 * slot : 6 * slot + 6], np.array([x[6 * j : 6 * j + 6] for j in ctl.neighbours]), avail)
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * (np.abs(want).max() + 1e-30))
     assert used == ctl.neighbours
     # and availability matters when the neighbour deviates from its nominal
-    full = ctl.control(k, x[6 * slot:6 * slot + 6], np.array([x[6 * j:6 * j + 6] for j in ctl.neighbours]))
+    full = ctl.control(k, x[6 * slot : 6 * slot + 6], np.array([x[6 * j : 6 * j + 6] for j in ctl.neighbours]))
     assert not np.allclose(full, got, rtol=0, atol=0)
 
 
@@ -144,14 +144,26 @@ def test_onboard_observer_equals_the_general_filter(solution):
     data = rfswarm.export_agent_package(sol, 1, case="localized", max_components=60, max_measurements=20)
     pkg = rfswarm.read_agent_package(data)
     o = pkg["observer"]
-    model = rfswarm.PhdModel(o["F"], o["Q"], o["H"], o["R"], p_survival=o["p_survival"],
-                             p_detection=o["p_detection"], clutter_intensity=o["clutter_intensity"],
-                             birth=rfswarm.GaussianMixture(o["birth_weights"], o["birth_means"], o["birth_covs"]))
+    model = rfswarm.PhdModel(
+        o["F"],
+        o["Q"],
+        o["H"],
+        o["R"],
+        p_survival=o["p_survival"],
+        p_detection=o["p_detection"],
+        clutter_intensity=o["clutter_intensity"],
+        birth=rfswarm.GaussianMixture(o["birth_weights"], o["birth_means"], o["birth_covs"]),
+    )
     init = _initial(sol, 12)
     onboard = rfswarm.OnboardObserver(data, init)
-    general = rfswarm.GmPhdFilter(model, prune_threshold=o["prune_threshold"], merge_threshold=o["merge_threshold"],
-                                  max_components=o["max_components"], gate_probability=o["gate_probability"],
-                                  initial=init)
+    general = rfswarm.GmPhdFilter(
+        model,
+        prune_threshold=o["prune_threshold"],
+        merge_threshold=o["merge_threshold"],
+        max_components=o["max_components"],
+        gate_probability=o["gate_probability"],
+        initial=init,
+    )
     rng = np.random.default_rng(2)
     for k, Z in enumerate(_scans(sol, rng)):
         rep = onboard.step(Z, predict=k > 0)
@@ -176,9 +188,26 @@ def c_example(tmp_path_factory):
     subprocess.run([cargo, "build", "-q", "-p", "rfswarm-ffi"], cwd=ROOT, check=True)
     lib = ROOT / "target" / "debug" / "librfswarm_ffi.a"
     exe = tmp_path_factory.mktemp("c") / "agent_cycle"
-    subprocess.run([gcc, "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-I", str(ROOT / "rust/rfswarm-ffi/include"),
-                    str(ROOT / "examples/c/agent_cycle.c"), str(lib), "-lm", "-lpthread", "-ldl", "-o", str(exe)],
-                   check=True)
+    subprocess.run(
+        [
+            gcc,
+            "-std=c99",
+            "-O2",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-I",
+            str(ROOT / "rust/rfswarm-ffi/include"),
+            str(ROOT / "examples/c/agent_cycle.c"),
+            str(lib),
+            "-lm",
+            "-lpthread",
+            "-ldl",
+            "-o",
+            str(exe),
+        ],
+        check=True,
+    )
     return exe
 
 
@@ -199,9 +228,9 @@ def test_c_example_prints_the_rust_results(solution, c_example, tmp_path):
     for k in steps:
         x = _states(sol, k, rng)
         avail = [j == slot or rng.random() < 0.7 for j in nb]
-        st = np.array([x[6 * j:6 * j + 6] for j in nb])
-        want_u.append(ctl.control(k, x[6 * slot:6 * slot + 6], st, avail))
-        vals = [repr(float(v)) for v in x[6 * slot:6 * slot + 6]] + [repr(float(v)) for v in st.ravel()]
+        st = np.array([x[6 * j : 6 * j + 6] for j in nb])
+        want_u.append(ctl.control(k, x[6 * slot : 6 * slot + 6], st, avail))
+        vals = [repr(float(v)) for v in x[6 * slot : 6 * slot + 6]] + [repr(float(v)) for v in st.ravel()]
         lines.append(" ".join([str(k)] + vals + [str(int(a)) for a in avail]))
     scans = _scans(sol, rng, n_scans=8)
     init = _initial(sol, 8)
@@ -212,14 +241,17 @@ def test_c_example_prints_the_rust_results(solution, c_example, tmp_path):
     for i, Z in enumerate(scans):
         lines.append(" ".join([str(int(i > 0)), str(Z.shape[0]), "6"] + [repr(float(v)) for v in Z.ravel()]))
     (tmp_path / "input.txt").write_text("\n".join(lines) + "\n")
-    res = subprocess.run([str(c_example), str(tmp_path / "agent.pkg"), str(tmp_path / "input.txt")],
-                         capture_output=True, text=True, check=True)
+    res = subprocess.run(
+        [str(c_example), str(tmp_path / "agent.pkg"), str(tmp_path / "input.txt")],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     out = res.stdout.splitlines()
     assert out[0].startswith(f"rfswarm {rfswarm.__version__} slot {slot} neighbours {len(nb)}")
     got_u = [list(map(float, ln.split()[2:])) for ln in out if ln.startswith("u ")]
     assert len(got_u) == len(steps)
-    np.testing.assert_allclose(np.array(got_u), np.array(want_u), rtol=0,
-                               atol=1e-12 * np.abs(np.array(want_u)).max())
+    np.testing.assert_allclose(np.array(got_u), np.array(want_u), rtol=0, atol=1e-12 * np.abs(np.array(want_u)).max())
     # the observer: the same initial intensity and scans through the Python binding of the same core
     assert f"init {init.n_components} 0" in out
     obs = rfswarm.OnboardObserver(data, init)

@@ -82,8 +82,9 @@ def squares(draw, n):
 
 def model_core(d=2):
     F = np.eye(d)
-    return _core.PhdModelCore(F, 0.1 * np.eye(d), np.eye(d), np.eye(d), 0.99, 0.9,
-                              np.ones(1), np.zeros((1, d)), np.eye(d)[None], [])
+    return _core.PhdModelCore(
+        F, 0.1 * np.eye(d), np.eye(d), np.eye(d), 0.99, 0.9, np.ones(1), np.zeros((1, d)), np.eye(d)[None], []
+    )
 
 
 # parameter name -> (mixture family, part): the three parts of one family come from one mixture
@@ -96,8 +97,19 @@ MIX_NAMES = {
 }
 MATRIX_NAMES = {"a", "b", "q", "r", "f", "h", "b2", "f0", "cost"}
 POINT_NAMES = {"x", "y", "points", "z", "offsets", "u", "u0", "low", "high"}
-OPTIONAL_NAMES = {"g_self", "b2", "f0", "block", "u0", "u_max", "gate_probability", "prune_threshold", "clutter",
-                  "offsets", "initial"}
+OPTIONAL_NAMES = {
+    "g_self",
+    "b2",
+    "f0",
+    "block",
+    "u0",
+    "u_max",
+    "gate_probability",
+    "prune_threshold",
+    "clutter",
+    "offsets",
+    "initial",
+}
 
 
 def plausible(draw, name, d, fam):
@@ -170,14 +182,42 @@ def call(fun, args):
 def test_every_binding_is_fuzzed():
     """The functions and classes below are what the module exports; if this fails, a binding was
     added or removed: fuzz it here (and in the method table) before anything else."""
-    assert FUNCTIONS == sorted([
-        "chi2_quantile", "cs_divergence", "cw_continuous", "cw_discrete", "dlqr", "linear_sum_assignment", "lqr",
-        "lqr_cost", "mean_motion", "mixture_evaluate", "mixture_propagate", "mixture_self_inner",
-        "mixture_validate", "ospa", "package_crc32", "phd_cap", "phd_extract", "phd_merge", "phd_predict",
-        "phd_prune", "phd_update", "read_agent_package", "rfs_control_cost", "rfs_cost", "rfs_cost_mix", "rfs_ilqr",
-        "solve_continuous_lyapunov", "solve_discrete_lyapunov", "solve_sylvester", "sparse_lqr", "threads",
-        "uniform_clutter",
-    ])
+    assert FUNCTIONS == sorted(
+        [
+            "chi2_quantile",
+            "cs_divergence",
+            "cw_continuous",
+            "cw_discrete",
+            "dlqr",
+            "linear_sum_assignment",
+            "lqr",
+            "lqr_cost",
+            "mean_motion",
+            "mixture_evaluate",
+            "mixture_propagate",
+            "mixture_self_inner",
+            "mixture_validate",
+            "ospa",
+            "package_crc32",
+            "phd_cap",
+            "phd_extract",
+            "phd_merge",
+            "phd_predict",
+            "phd_prune",
+            "phd_update",
+            "read_agent_package",
+            "rfs_control_cost",
+            "rfs_cost",
+            "rfs_cost_mix",
+            "rfs_ilqr",
+            "solve_continuous_lyapunov",
+            "solve_discrete_lyapunov",
+            "solve_sylvester",
+            "sparse_lqr",
+            "threads",
+            "uniform_clutter",
+        ]
+    )
     assert CLASSES == ["AgentControllerCore", "FixedPhdCore", "GmPhdFilterCore", "MixtureCore", "PhdModelCore"]
     public = {n for n in dir(_core.GmPhdFilterCore) if not n.startswith("_")}
     assert public == set(FILTER_METHODS) | FILTER_PROPERTIES

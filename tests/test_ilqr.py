@@ -39,8 +39,7 @@ def _spd(rng, d, lo, hi):
     return (Qm * rng.uniform(lo, hi, d)) @ Qm.T
 
 
-def random_problem(seed, N=2, J=3, T=12, *, alpha=1.0, l2_weight=1.0, covariance="fixed", terminal_weight=2.0,
-                   dt=10.0):
+def random_problem(seed, N=2, J=3, T=12, *, alpha=1.0, l2_weight=1.0, covariance="fixed", terminal_weight=2.0, dt=10.0):
     """A small RFS control problem with unequal weights, non-diagonal covariances (different per
     component), J ≠ N desired components moving slowly, and a non-diagonal R."""
     rng = np.random.default_rng(seed)
@@ -69,8 +68,19 @@ def random_problem(seed, N=2, J=3, T=12, *, alpha=1.0, l2_weight=1.0, covariance
         desired.append(GaussianMixture(gw, gm, gP))
     R = 1e9 * _spd(rng, 3, 0.5, 2.0)
     Q = np.diag([1e-3] * 3 + [1e-8] * 3) if covariance == "propagate" else None
-    return RfsControlProblem(A, B, R, initial, desired, alpha=alpha, Q=Q, covariance=covariance,
-                             terminal_weight=terminal_weight, dt=dt, l2_weight=l2_weight)
+    return RfsControlProblem(
+        A,
+        B,
+        R,
+        initial,
+        desired,
+        alpha=alpha,
+        Q=Q,
+        covariance=covariance,
+        terminal_weight=terminal_weight,
+        dt=dt,
+        l2_weight=l2_weight,
+    )
 
 
 def star(n_agents, duration, dt=10.0, **kw):
@@ -86,11 +96,13 @@ def lq_variant(problem):
 
 LQ_CASES = {
     "star3_fixed": lambda: lq_variant(star(3, 200)),
-    "star2_propagate": lambda: lq_variant(star(2, 150, covariance="propagate",
-                                               process_noise=np.diag([1e-3] * 3 + [1e-8] * 3))),
+    "star2_propagate": lambda: lq_variant(
+        star(2, 150, covariance="propagate", process_noise=np.diag([1e-3] * 3 + [1e-8] * 3))
+    ),
     "random_N3_J2": lambda: random_problem(3, N=3, J=2, T=15, l2_weight=0.0, alpha=0.7),
-    "random_N2_J4_propagate": lambda: random_problem(4, N=2, J=4, T=10, l2_weight=0.0, alpha=2.0,
-                                                     covariance="propagate", terminal_weight=4.0),
+    "random_N2_J4_propagate": lambda: random_problem(
+        4, N=2, J=4, T=10, l2_weight=0.0, alpha=2.0, covariance="propagate", terminal_weight=4.0
+    ),
 }
 
 
@@ -172,8 +184,7 @@ def test_lq_tracking_default_settings_gains(case):
 FULL_CASES = {
     "star2_T20": lambda: star(2, 200),
     "star3_T30": lambda: star(3, 300),
-    "star3_T15_propagate": lambda: star(3, 150, covariance="propagate",
-                                        process_noise=np.diag([1e-3] * 3 + [1e-8] * 3)),
+    "star3_T15_propagate": lambda: star(3, 150, covariance="propagate", process_noise=np.diag([1e-3] * 3 + [1e-8] * 3)),
     "random_N2_J3_T12": lambda: random_problem(7, N=2, J=3, T=12),
     "random_N3_J3_T10_propagate": lambda: random_problem(8, N=3, J=3, T=10, covariance="propagate", alpha=0.5),
 }
@@ -455,8 +466,11 @@ def _cut(g, d):
 @pytest.mark.parametrize("which", ["all", "one"])
 def test_desired_wrong_dimension(small, which, warm_start):
     """Desired mixtures of dimension 3 for a 6-state swarm: all of them, or one of them."""
-    des = [_cut(g, 3) for g in small.desired] if which == "all" else \
-        [(_cut(g, 3) if k == 2 else g) for k, g in enumerate(small.desired)]
+    des = (
+        [_cut(g, 3) for g in small.desired]
+        if which == "all"
+        else [(_cut(g, 3) if k == 2 else g) for k, g in enumerate(small.desired)]
+    )
 
     def run():
         p = RfsControlProblem(small.A, small.B, small.R, small.initial, des)

@@ -127,13 +127,32 @@ def phd_problems(draw, max_prior=6, max_birth=3, max_spawn=2, max_m=6):
     birth = draw(mixtures(dx, 0, max_birth))
     spawn = []
     for _ in range(draw(st.integers(0, max_spawn))):
-        spawn.append((draw(finite_floats(0.01, 0.5)), draw(transition_matrices(dx)),
-                      draw(hnp.arrays(np.float64, (dx,), elements=_unit)), draw(psd_matrices(dx))))
+        spawn.append(
+            (
+                draw(finite_floats(0.01, 0.5)),
+                draw(transition_matrices(dx)),
+                draw(hnp.arrays(np.float64, (dx,), elements=_unit)),
+                draw(psd_matrices(dx)),
+            )
+        )
     prior = draw(mixtures(dx, 0, max_prior))
     pred = predict_ref(*prior, F, Q, p_s, birth, spawn)
     Z = draw(measurement_sets(H, pred, max_m))
-    return dict(dx=dx, dz=dz, F=F, Q=Q, H=H, R=R, p_survival=p_s, p_detection=p_d, clutter=kappa,
-                birth=birth, spawn=spawn, prior=prior, Z=Z)
+    return dict(
+        dx=dx,
+        dz=dz,
+        F=F,
+        Q=Q,
+        H=H,
+        R=R,
+        p_survival=p_s,
+        p_detection=p_d,
+        clutter=kappa,
+        birth=birth,
+        spawn=spawn,
+        prior=prior,
+        Z=Z,
+    )
 
 
 def make_model(pb, spawn_as_tuples=False):
@@ -141,9 +160,15 @@ def make_model(pb, spawn_as_tuples=False):
     if pb["spawn"]:
         spawn = [tuple(t) if spawn_as_tuples else rfswarm.SpawnTerm(*t) for t in pb["spawn"]]
     return rfswarm.PhdModel(
-        pb["F"], pb["Q"], pb["H"], pb["R"],
-        p_survival=pb["p_survival"], p_detection=pb["p_detection"],
-        clutter_intensity=pb["clutter"], birth=gm(pb["birth"]), spawn=spawn,
+        pb["F"],
+        pb["Q"],
+        pb["H"],
+        pb["R"],
+        p_survival=pb["p_survival"],
+        p_detection=pb["p_detection"],
+        clutter_intensity=pb["clutter"],
+        birth=gm(pb["birth"]),
+        spawn=spawn,
     )
 
 
@@ -216,10 +241,12 @@ def test_reference_reduce_by_hand():
     assert dropped == 1e-6
     np.testing.assert_allclose(rw, [0.9, 0.5])
     np.testing.assert_allclose(rm[:, 0], [2.0 / 3.0, 5.2])
-    np.testing.assert_allclose(rP[:, 0, 0], [1 + (0.3 * (2 / 3) ** 2 + 0.6 * (1 / 3) ** 2) / 0.9,
-                                             1 + (0.3 * 0.2**2 + 0.2 * 0.3**2) / 0.5])
-    np.testing.assert_array_equal(extract_ref([0.5, 0.51, 1.5, 2.5, 2.49], np.arange(5.0)[:, None])[:, 0],
-                                  [1, 2, 2, 3, 3, 3, 4, 4])
+    np.testing.assert_allclose(
+        rP[:, 0, 0], [1 + (0.3 * (2 / 3) ** 2 + 0.6 * (1 / 3) ** 2) / 0.9, 1 + (0.3 * 0.2**2 + 0.2 * 0.3**2) / 0.5]
+    )
+    np.testing.assert_array_equal(
+        extract_ref([0.5, 0.51, 1.5, 2.5, 2.49], np.arange(5.0)[:, None])[:, 0], [1, 2, 2, 3, 3, 3, 4, 4]
+    )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -271,8 +298,7 @@ def test_gated_update_matches_reference(pb, gate):
     pred = predict_ref(*pb["prior"], pb["F"], pb["Q"], pb["p_survival"], pb["birth"], pb["spawn"])
     H, R, Z = pb["H"], pb["R"], pb["Z"]
     gamma = gate_threshold(gate, H.shape[0])
-    d2 = [mahalanobis2(z, H @ pred[1][j], H @ pred[2][j] @ H.T + R)
-          for z in Z for j in range(pred[0].shape[0])]
+    d2 = [mahalanobis2(z, H @ pred[1][j], H @ pred[2][j] @ H.T + R) for z in Z for j in range(pred[0].shape[0])]
     # no pair within rounding of the gate boundary (the decision would be a coin toss)
     assume(all(abs(v - gamma) > 1e-7 * gamma for v in d2))
     note(f"gamma={gamma}, d2={d2}")
@@ -284,8 +310,16 @@ def test_gated_update_matches_reference(pb, gate):
 def test_gating_drops_far_pairs_and_renormalizes_over_the_rest():
     """Two components at 0 and 10 (1-D, P = 1, R = 1, S = 2), z = 0.5: with P_G = 0.99
     (gamma = 6.63) the far pair (d^2 = 45.1) is dropped and the normalizer has the near term only."""
-    model = rfswarm.PhdModel(np.eye(1), np.zeros((1, 1)), np.eye(1), np.eye(1), p_survival=1.0,
-                             p_detection=0.9, clutter_intensity=0.0, birth=gm(empty(1)))
+    model = rfswarm.PhdModel(
+        np.eye(1),
+        np.zeros((1, 1)),
+        np.eye(1),
+        np.eye(1),
+        p_survival=1.0,
+        p_detection=0.9,
+        clutter_intensity=0.0,
+        birth=gm(empty(1)),
+    )
     pred = gm((np.array([1.0, 1.0]), np.array([[0.0], [10.0]]), np.ones((2, 1, 1))))
     out = phdf.update(pred, model, np.array([[0.5]]), gate_probability=0.99)
     assert out.weights.shape == (3,)  # 2 missed + 1 gated pair
@@ -299,8 +333,16 @@ def test_far_measurement_with_zero_clutter_is_normalized_in_log_space():
     """kappa = 0 and a measurement so far that every q underflows in floating point: the weights are
     the exact values of the formula, w_j q_j / sum_l w_l q_l (here 1/3, 2/3 since the components
     coincide), accurate to |ln q| eps relative -- not 0/0 and not an arbitrary 0 (docs/phd.md)."""
-    model = rfswarm.PhdModel(np.eye(2), np.zeros((2, 2)), np.eye(2), 0.01 * np.eye(2), p_survival=1.0,
-                             p_detection=0.5, clutter_intensity=0.0, birth=gm(empty(2)))
+    model = rfswarm.PhdModel(
+        np.eye(2),
+        np.zeros((2, 2)),
+        np.eye(2),
+        0.01 * np.eye(2),
+        p_survival=1.0,
+        p_detection=0.5,
+        clutter_intensity=0.0,
+        birth=gm(empty(2)),
+    )
     pred = gm((np.array([1.0, 2.0]), np.zeros((2, 2)), np.stack([0.01 * np.eye(2)] * 2)))
     z_far = np.array([1e4, -1e4])
     out = phdf.update(pred, model, np.array([z_far, [0.0, 0.0]]))
@@ -315,8 +357,16 @@ def test_far_measurement_with_zero_clutter_is_normalized_in_log_space():
 
 def test_zero_denominator_gives_zero_weights_not_nan():
     """kappa = 0 and p_d w = 0 for every component: the denominator is truly 0 -> weight 0."""
-    model = rfswarm.PhdModel(np.eye(2), np.zeros((2, 2)), np.eye(2), 0.01 * np.eye(2), p_survival=1.0,
-                             p_detection=0.5, clutter_intensity=0.0, birth=gm(empty(2)))
+    model = rfswarm.PhdModel(
+        np.eye(2),
+        np.zeros((2, 2)),
+        np.eye(2),
+        0.01 * np.eye(2),
+        p_survival=1.0,
+        p_detection=0.5,
+        clutter_intensity=0.0,
+        birth=gm(empty(2)),
+    )
     pred = gm((np.array([0.0, 0.0]), np.zeros((2, 2)), np.stack([0.01 * np.eye(2)] * 2)))
     out = phdf.update(pred, model, np.array([[0.0, 0.0]]))
     assert np.all(np.isfinite(out.weights))
@@ -414,11 +464,9 @@ def test_merge_happens_and_ties_take_the_lowest_index():
 def test_merge_uses_the_candidates_covariance():
     """Centre j: w = 1 at 0 with P_j = 100; candidate i: w = 0.5 at 3 with P_i = 1.
     (m_i - m_j)^2 / P_i = 9 > U = 4: not merged (with P_j it would be 0.09: merged)."""
-    out = phdf.merge(gm((np.array([1.0, 0.5]), np.array([[0.0], [3.0]]),
-                         np.array([[[100.0]], [[1.0]]]))), 4.0)
+    out = phdf.merge(gm((np.array([1.0, 0.5]), np.array([[0.0], [3.0]]), np.array([[[100.0]], [[1.0]]]))), 4.0)
     assert out.n_components == 2
-    out = phdf.merge(gm((np.array([1.0, 0.5]), np.array([[0.0], [3.0]]),
-                         np.array([[[1.0]], [[100.0]]]))), 4.0)
+    out = phdf.merge(gm((np.array([1.0, 0.5]), np.array([[0.0], [3.0]]), np.array([[[1.0]], [[100.0]]]))), 4.0)
     assert out.n_components == 1
 
 
@@ -449,9 +497,7 @@ weights_for_extract = st.one_of(
 )
 
 
-@given(st.sampled_from(PHD_DIMS).flatmap(
-    lambda d: st.tuples(st.lists(weights_for_extract, max_size=8),
-                        st.just(d))))
+@given(st.sampled_from(PHD_DIMS).flatmap(lambda d: st.tuples(st.lists(weights_for_extract, max_size=8), st.just(d))))
 def test_extract_matches_reference(case):
     wl, d = case
     J = len(wl)
@@ -496,10 +542,25 @@ def test_filter_run_matches_reference_loop(run):
     pb, scans, T, U, jmax, gate, use_initial = run
     model = make_model(pb)
     initial = pb["prior"] if use_initial else None
-    f = rfswarm.GmPhdFilter(model, prune_threshold=T, merge_threshold=U, max_components=jmax,
-                            initial=None if initial is None else gm(initial), gate_probability=gate)
-    mdict = dict(F=pb["F"], Q=pb["Q"], H=pb["H"], R=pb["R"], p_survival=pb["p_survival"],
-                 p_detection=pb["p_detection"], clutter=pb["clutter"], birth=pb["birth"], spawn=pb["spawn"])
+    f = rfswarm.GmPhdFilter(
+        model,
+        prune_threshold=T,
+        merge_threshold=U,
+        max_components=jmax,
+        initial=None if initial is None else gm(initial),
+        gate_probability=gate,
+    )
+    mdict = dict(
+        F=pb["F"],
+        Q=pb["Q"],
+        H=pb["H"],
+        R=pb["R"],
+        p_survival=pb["p_survival"],
+        p_detection=pb["p_detection"],
+        clutter=pb["clutter"],
+        birth=pb["birth"],
+        spawn=pb["spawn"],
+    )
     ref = filter_run_ref(mdict, scans, initial, T, U, jmax, gate)
     for k, (Z, (rmix, dropped, before)) in enumerate(zip(scans, ref)):
         f.step(Z)
@@ -511,7 +572,8 @@ def test_filter_run_matches_reference_loop(run):
         # weight lost in the reduction: prune's dropped mass (+ cap's, when cap drops some)
         lost = before - float(np.sum(rmix[0]))
         assert abs(f.pruned_weight - lost) <= 1e-9 * max(before, 1e-300) + 1e-300, (
-            f"scan {k}: pruned_weight {f.pruned_weight} vs weight dropped {lost} (prune alone {dropped})")
+            f"scan {k}: pruned_weight {f.pruned_weight} vs weight dropped {lost} (prune alone {dropped})"
+        )
         np.testing.assert_allclose(f.extract(), extract_ref(*rmix), rtol=1e-9, atol=1e-12)
 
 
@@ -519,14 +581,14 @@ def test_filter_run_matches_reference_loop(run):
 def test_pruned_weight_is_the_mass_prune_dropped(pb, T, U):
     """max_components large (cap inactive): pruned_weight is exactly Σ of the pruned weights."""
     model = make_model(pb)
-    f = rfswarm.GmPhdFilter(model, prune_threshold=T, merge_threshold=U, max_components=10_000,
-                            initial=gm(pb["prior"]))
+    f = rfswarm.GmPhdFilter(model, prune_threshold=T, merge_threshold=U, max_components=10_000, initial=gm(pb["prior"]))
     f.predict()
     f.update(pb["Z"], reduce=False)
     raw = arrays(f.intensity)
     pred = predict_ref(*pb["prior"], pb["F"], pb["Q"], pb["p_survival"], pb["birth"], pb["spawn"])
-    assert_mixture_equal(raw, update_ref(*pred, pb["H"], pb["R"], pb["p_detection"], pb["clutter"], pb["Z"]),
-                         "update(reduce=False)")
+    assert_mixture_equal(
+        raw, update_ref(*pred, pb["H"], pb["R"], pb["p_detection"], pb["clutter"], pb["Z"]), "update(reduce=False)"
+    )
     f.reduce()
     (ref, dropped) = reduce_ref(*raw, T, U, 10_000)
     assume(_merge_boundary_free(*prune_ref(*raw, T)[0], U))
@@ -544,10 +606,23 @@ def test_filter_tracks_two_targets():
     Q = 0.01 * G @ G.T  # singular (rank 2): must be accepted
     H = np.array([[1.0, 0, 0, 0], [0, 0, 1.0, 0]])
     R = 0.01 * np.eye(2)
-    birth = gm((np.array([0.1, 0.1]), np.array([[0.0, 0, 0, 0], [10.0, 0, 10.0, 0]]),
-                np.stack([np.diag([4.0, 1.0, 4.0, 1.0])] * 2)))
-    model = rfswarm.PhdModel(F, Q, H, R, p_survival=0.99, p_detection=0.98,
-                             clutter_intensity=rfswarm.uniform_clutter(1.0, [-50, -50], [50, 50]), birth=birth)
+    birth = gm(
+        (
+            np.array([0.1, 0.1]),
+            np.array([[0.0, 0, 0, 0], [10.0, 0, 10.0, 0]]),
+            np.stack([np.diag([4.0, 1.0, 4.0, 1.0])] * 2),
+        )
+    )
+    model = rfswarm.PhdModel(
+        F,
+        Q,
+        H,
+        R,
+        p_survival=0.99,
+        p_detection=0.98,
+        clutter_intensity=rfswarm.uniform_clutter(1.0, [-50, -50], [50, 50]),
+        birth=birth,
+    )
     f = rfswarm.GmPhdFilter(model)
     x = np.array([[0.0, 1.0, 0.0, 0.5], [10.0, -0.5, 10.0, 0.0]])
     for _ in range(8):
@@ -611,8 +686,11 @@ def _ospa_lsa(X, Y, c, p):
         r, k = linear_sum_assignment(D)
         loc = float(D[r, k].sum())
     card = c**p * (n - m)
-    return {"ospa": ((loc + card) / n) ** (1 / p), "localization": (loc / n) ** (1 / p),
-            "cardinality": (card / n) ** (1 / p)}
+    return {
+        "ospa": ((loc + card) / n) ** (1 / p),
+        "localization": (loc / n) ** (1 / p),
+        "cardinality": (card / n) ** (1 / p),
+    }
 
 
 @given(point_set_pairs(40, 55), cutoffs, orders)
@@ -661,17 +739,29 @@ def _prior(dx=2):
     return gm((np.array([1.0, 0.5]), np.array([[0.0] * dx, [1.0] * dx]), np.stack([np.eye(dx)] * 2)))
 
 
-@pytest.mark.parametrize("name, value", [
-    ("p_detection", -0.1), ("p_detection", 1.0000001), ("p_detection", float("nan")),
-    ("p_survival", -1e-9), ("p_survival", 2.0), ("p_survival", float("inf")),
-])
+@pytest.mark.parametrize(
+    "name, value",
+    [
+        ("p_detection", -0.1),
+        ("p_detection", 1.0000001),
+        ("p_detection", float("nan")),
+        ("p_survival", -1e-9),
+        ("p_survival", 2.0),
+        ("p_survival", float("inf")),
+    ],
+)
 def test_bad_probabilities(name, value):
     raises_naming(ValueError, name, _model, **{name: value})
 
 
-@pytest.mark.parametrize("R", [
-    np.array([[0.0]]), np.array([[-1.0]]), np.array([[float("nan")]]),
-])
+@pytest.mark.parametrize(
+    "R",
+    [
+        np.array([[0.0]]),
+        np.array([[-1.0]]),
+        np.array([[float("nan")]]),
+    ],
+)
 def test_non_spd_R_1d(R):
     raises_naming(ValueError, "R", _model, R=R)
 
@@ -679,19 +769,35 @@ def test_non_spd_R_1d(R):
 def test_non_spd_R():
     kw = _valid(dx=2, dz=2)
     H = np.eye(2)
-    for R in (np.array([[1.0, 2.0], [2.0, 1.0]]),  # indefinite
-              np.array([[1.0, 1.0], [1.0, 1.0]]),  # singular PSD: not SPD
-              np.array([[1.0, 0.5], [0.0, 1.0]])):  # not symmetric
-        raises_naming(ValueError, "R", rfswarm.PhdModel, kw["F"], kw["Q"], H, R,
-                      p_survival=0.9, p_detection=0.8, clutter_intensity=0.1, birth=kw["birth"])
+    for R in (
+        np.array([[1.0, 2.0], [2.0, 1.0]]),  # indefinite
+        np.array([[1.0, 1.0], [1.0, 1.0]]),  # singular PSD: not SPD
+        np.array([[1.0, 0.5], [0.0, 1.0]]),
+    ):  # not symmetric
+        raises_naming(
+            ValueError,
+            "R",
+            rfswarm.PhdModel,
+            kw["F"],
+            kw["Q"],
+            H,
+            R,
+            p_survival=0.9,
+            p_detection=0.8,
+            clutter_intensity=0.1,
+            birth=kw["birth"],
+        )
 
 
-@pytest.mark.parametrize("Q", [
-    np.array([[1.0, 0.0], [0.0, -0.1]]),  # not PSD
-    np.array([[1.0, 2.0], [2.0, 1.0]]),  # indefinite
-    np.array([[1.0, 0.3], [0.0, 1.0]]),  # not symmetric
-    np.array([[1.0, np.nan], [np.nan, 1.0]]),
-])
+@pytest.mark.parametrize(
+    "Q",
+    [
+        np.array([[1.0, 0.0], [0.0, -0.1]]),  # not PSD
+        np.array([[1.0, 2.0], [2.0, 1.0]]),  # indefinite
+        np.array([[1.0, 0.3], [0.0, 1.0]]),  # not symmetric
+        np.array([[1.0, np.nan], [np.nan, 1.0]]),
+    ],
+)
 def test_bad_Q(Q):
     raises_naming(ValueError, "Q", _model, Q=Q)
 
@@ -703,11 +809,16 @@ def test_singular_psd_Q_accepted():
     assert out.n_components == 3
 
 
-@pytest.mark.parametrize("F, names", [
-    (np.ones((2, 3)), ("F",)), (np.eye(2)[None], ("F",)), (np.array([[np.inf, 0], [0, 1]]), ("F",)),
-    # a square F of the wrong size: F, or the argument it disagrees with, may be blamed
-    (np.eye(3), ("F", "Q", "H", "birth")),
-])
+@pytest.mark.parametrize(
+    "F, names",
+    [
+        (np.ones((2, 3)), ("F",)),
+        (np.eye(2)[None], ("F",)),
+        (np.array([[np.inf, 0], [0, 1]]), ("F",)),
+        # a square F of the wrong size: F, or the argument it disagrees with, may be blamed
+        (np.eye(3), ("F", "Q", "H", "birth")),
+    ],
+)
 def test_bad_F(F, names):
     raises_naming(ValueError, names, _model, F=F)
 
@@ -727,11 +838,16 @@ def test_bad_clutter_constant():
     raises_naming(ValueError, "clutter_intensity", _model, clutter_intensity=float("nan"))
 
 
-@pytest.mark.parametrize("Z", [
-    np.zeros((2, 2)),  # wrong measurement dimension (dz = 1)
-    np.array([[np.nan]]), np.array([[np.inf]]), np.array([[0.0], [-np.inf]]),
-    np.zeros((1, 1, 1)),
-])
+@pytest.mark.parametrize(
+    "Z",
+    [
+        np.zeros((2, 2)),  # wrong measurement dimension (dz = 1)
+        np.array([[np.nan]]),
+        np.array([[np.inf]]),
+        np.array([[0.0], [-np.inf]]),
+        np.zeros((1, 1, 1)),
+    ],
+)
 def test_bad_Z(Z):
     m = _model()
     raises_naming(ValueError, "Z", phdf.update, _prior(), m, Z)
@@ -755,12 +871,15 @@ def test_bad_mixture_dimension_for_model():
     raises_naming(ValueError, "initial", rfswarm.GmPhdFilter, _model(), initial=_prior(dx=3))
 
 
-@pytest.mark.parametrize("ret", [
-    lambda Z: np.ones(Z.shape[0] + 1),  # wrong length
-    lambda Z: np.ones((Z.shape[0], 2)),  # wrong shape
-    lambda Z: -np.ones(Z.shape[0]),  # negative
-    lambda Z: np.full(Z.shape[0], np.nan),
-])
+@pytest.mark.parametrize(
+    "ret",
+    [
+        lambda Z: np.ones(Z.shape[0] + 1),  # wrong length
+        lambda Z: np.ones((Z.shape[0], 2)),  # wrong shape
+        lambda Z: -np.ones(Z.shape[0]),  # negative
+        lambda Z: np.full(Z.shape[0], np.nan),
+    ],
+)
 def test_bad_clutter_callable(ret):
     m = _model(clutter_intensity=ret)
     Z = np.array([[0.1], [0.2], [0.3]])
@@ -780,8 +899,9 @@ def test_bad_clutter_override():
 
 @pytest.mark.parametrize("gate", [-0.5, 1.5, float("nan")])
 def test_bad_gate_probability(gate):
-    raises_naming(ValueError, "gate_probability", phdf.update, _prior(), _model(), np.array([[0.1]]),
-                  gate_probability=gate)
+    raises_naming(
+        ValueError, "gate_probability", phdf.update, _prior(), _model(), np.array([[0.1]]), gate_probability=gate
+    )
 
 
 @pytest.mark.parametrize("bad", [0, -1, 2**70])
@@ -842,7 +962,7 @@ def test_large_update_matches_reference(seed):
     R = _rng_spd(rng, dz, 0.05, 0.5)
     near = rng.integers(0, J, M)
     Z = m[near] @ H.T + rng.normal(0.0, 1.0, (M, dz))
-    Z[M // 2:] = rng.uniform(-25.0, 25.0, (M - M // 2, dz))  # half of them clutter-like
+    Z[M // 2 :] = rng.uniform(-25.0, 25.0, (M - M // 2, dz))  # half of them clutter-like
     p_d = float(rng.uniform(0.5, 0.99))
     clutter = Clutter(1e-3, rng.uniform(-1, 1, dz)) if seed % 2 else 1e-3
     gate = float(rng.uniform(0.9, 0.999))
@@ -850,8 +970,16 @@ def test_large_update_matches_reference(seed):
     d2 = _all_d2(m, P, Z, H, R)
     assert np.all(np.abs(d2 - gamma) > 1e-7 * gamma), "seed with a pair on the gate boundary"
     assert 0 < np.sum(d2 <= gamma) < J * M  # the gate matters
-    model = rfswarm.PhdModel(np.eye(dx), np.zeros((dx, dx)), H, R, p_survival=1.0, p_detection=p_d,
-                             clutter_intensity=clutter, birth=gm(empty(dx)))
+    model = rfswarm.PhdModel(
+        np.eye(dx),
+        np.zeros((dx, dx)),
+        H,
+        R,
+        p_survival=1.0,
+        p_detection=p_d,
+        clutter_intensity=clutter,
+        birth=gm(empty(dx)),
+    )
     pred = (w, m, P)
     for g in (gate, None):
         out = phdf.update(gm(pred), model, Z, gate_probability=g)
@@ -909,8 +1037,9 @@ def test_large_filter_run_matches_reference_loop(seed):
         Zc = rng.uniform(low, high, (int(rng.poisson(40)), 2))
         scans.append(rng.permutation(np.vstack([Zt, Zc])))
     model = rfswarm.PhdModel(F, Q, H, R, p_survival=0.98, p_detection=0.9, clutter_intensity=kappa, birth=gm(birth))
-    f = rfswarm.GmPhdFilter(model, prune_threshold=1e-5, merge_threshold=4.0, max_components=150,
-                            gate_probability=0.999)
+    f = rfswarm.GmPhdFilter(
+        model, prune_threshold=1e-5, merge_threshold=4.0, max_components=150, gate_probability=0.999
+    )
     ref = filter_run_ref(mdict, scans, None, 1e-5, 4.0, 150, 0.999)
     for k, (Z, (rmix, dropped, before)) in enumerate(zip(scans, ref)):
         f.step(Z)

@@ -68,8 +68,9 @@ T1 = T0 + datetime.timedelta(seconds=1)
 # ----------------------------------------------------------------------------------------------
 
 
-def ss_phd_update(prior, mapping, R, p_detection, kappa, Z, *, F=None, Q=None, p_survival=1.0,
-                  birth=None, gate_probability=None):
+def ss_phd_update(
+    prior, mapping, R, p_detection, kappa, Z, *, F=None, Q=None, p_survival=1.0, birth=None, gate_probability=None
+):
     """Stone Soup's GM-PHD update.  ``prior`` (w, m, P) is predicted with the linear model (F, Q)
     (identity and zero when omitted, so that ``prior`` is the predicted mixture itself); ``birth``
     (w, m, P) components are tagged "birth" and predicted along (the Stone Soup tutorial's way).
@@ -86,18 +87,27 @@ def ss_phd_update(prior, mapping, R, p_detection, kappa, Z, *, F=None, Q=None, p
         base = DistanceHypothesiser(KalmanPredictor(tm), kupd, Mahalanobis(), include_all=True)
     else:
         gamma = gate_threshold(gate_probability, len(mapping))
-        base = DistanceHypothesiser(KalmanPredictor(tm), kupd, Mahalanobis(),
-                                    missed_distance=math.sqrt(gamma), include_all=False)
+        base = DistanceHypothesiser(
+            KalmanPredictor(tm), kupd, Mahalanobis(), missed_distance=math.sqrt(gamma), include_all=False
+        )
     hyp = GaussianMixtureHypothesiser(base, order_by_detection=True)
-    upd = PHDUpdater(kupd, clutter_spatial_density=kappa, prob_detection=p_detection,
-                     prob_survival=p_survival)
-    comps = [TaggedWeightedGaussianState(StateVector(m[j]), CovarianceMatrix(P[j]), weight=w[j],
-                                         timestamp=T0, tag=f"c{j}") for j in range(w.shape[0])]
+    upd = PHDUpdater(kupd, clutter_spatial_density=kappa, prob_detection=p_detection, prob_survival=p_survival)
+    comps = [
+        TaggedWeightedGaussianState(StateVector(m[j]), CovarianceMatrix(P[j]), weight=w[j], timestamp=T0, tag=f"c{j}")
+        for j in range(w.shape[0])
+    ]
     if birth is not None:
         bw, bm, bP = birth
-        comps += [TaggedWeightedGaussianState(StateVector(bm[i]), CovarianceMatrix(bP[i]), weight=bw[i],
-                                              timestamp=T0, tag=TaggedWeightedGaussianState.BIRTH)
-                  for i in range(bw.shape[0])]
+        comps += [
+            TaggedWeightedGaussianState(
+                StateVector(bm[i]),
+                CovarianceMatrix(bP[i]),
+                weight=bw[i],
+                timestamp=T0,
+                tag=TaggedWeightedGaussianState.BIRTH,
+            )
+            for i in range(bw.shape[0])
+        ]
     dets = {Detection(StateVector(z), timestamp=T1, measurement_model=mm) for z in Z}
     out = upd.update(hyp.hypothesise(comps, dets, T1))
     return _ss_arrays(out, dx)
@@ -132,9 +142,11 @@ def match_as_multisets(got, ref):
     C = np.zeros((n, n))
     for i in range(n):
         for k in range(n):
-            C[i, k] = (abs(gw[i] - rw[k]) / (abs(rw[k]) + 1e-300)
-                       + np.linalg.norm(gm_[i] - rm[k]) / (np.linalg.norm(rm[k]) + 1.0)
-                       + np.linalg.norm(gP[i] - rP[k]) / np.linalg.norm(rP[k]))
+            C[i, k] = (
+                abs(gw[i] - rw[k]) / (abs(rw[k]) + 1e-300)
+                + np.linalg.norm(gm_[i] - rm[k]) / (np.linalg.norm(rm[k]) + 1.0)
+                + np.linalg.norm(gP[i] - rP[k]) / np.linalg.norm(rP[k])
+            )
     r, c = linear_sum_assignment(C.T)  # row k of ref -> column c[k] of got
     order = c[np.argsort(r)]
     return gw[order], gm_[order], gP[order]
@@ -178,8 +190,16 @@ def ours_model(pb, F=None, Q=None, p_survival=1.0, birth=None):
     F = np.eye(dx) if F is None else F
     Q = np.zeros((dx, dx)) if Q is None else Q
     b = birth if birth is not None else (np.zeros(0), np.zeros((0, dx)), np.zeros((0, dx, dx)))
-    return rfswarm.PhdModel(F, Q, pb["H"], pb["R"], p_survival=p_survival, p_detection=pb["p_detection"],
-                            clutter_intensity=pb["kappa"], birth=rfswarm.GaussianMixture(*b))
+    return rfswarm.PhdModel(
+        F,
+        Q,
+        pb["H"],
+        pb["R"],
+        p_survival=p_survival,
+        p_detection=pb["p_detection"],
+        clutter_intensity=pb["kappa"],
+        birth=rfswarm.GaussianMixture(*b),
+    )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -236,14 +256,19 @@ def test_stonesoup_predict_update_with_one_birth_component(case):
     model = ours_model(pb, F=F, Q=Q, p_survival=p_s, birth=our_birth)
     pred = phdf.predict(rfswarm.GaussianMixture(*prior), model)
     ours = phdf.update(pred, model, pb["Z"])
-    ref = update_ref(*predict_ref(*prior, F, Q, p_s, our_birth), pb["H"], pb["R"], pb["p_detection"],
-                     pb["kappa"], pb["Z"])
+    ref = update_ref(
+        *predict_ref(*prior, F, Q, p_s, our_birth), pb["H"], pb["R"], pb["p_detection"], pb["kappa"], pb["Z"]
+    )
     assert_mixture_equal(ours, ref, "rfswarm step vs reference")
     # our component 0 is the birth's missed detection: (1 - p_d) p_s w_b at F m_b
-    assert_mixture_equal((ours.weights[:1], ours.means[:1], ours.covs[:1]),
-                         ((1 - pb["p_detection"]) * our_birth[0], our_birth[1], our_birth[2]), "birth missed term")
-    ss = ss_phd_update(prior, pb["mapping"], pb["R"], pb["p_detection"], pb["kappa"], pb["Z"],
-                       F=F, Q=Q, p_survival=p_s, birth=birth)
+    assert_mixture_equal(
+        (ours.weights[:1], ours.means[:1], ours.covs[:1]),
+        ((1 - pb["p_detection"]) * our_birth[0], our_birth[1], our_birth[2]),
+        "birth missed term",
+    )
+    ss = ss_phd_update(
+        prior, pb["mapping"], pb["R"], pb["p_detection"], pb["kappa"], pb["Z"], F=F, Q=Q, p_survival=p_s, birth=birth
+    )
     expect = (ss_weights(ours.weights[1:]), ours.means[1:], ours.covs[1:])
     assert_mixture_equal(match_as_multisets(ss, expect), expect, "Stone Soup vs rfswarm minus birth-missed")
 
@@ -267,10 +292,13 @@ def test_stonesoup_zero_weights_become_epsilon():
 
 
 def ss_reduce(w, m, P, prune_threshold, merge_threshold, max_components):
-    comps = [WeightedGaussianState(StateVector(m[i]), CovarianceMatrix(P[i]), weight=w[i], timestamp=T0)
-             for i in range(w.shape[0])]
-    red = GaussianMixtureReducer(prune_threshold=prune_threshold, merge_threshold=merge_threshold,
-                                 max_number_components=max_components)
+    comps = [
+        WeightedGaussianState(StateVector(m[i]), CovarianceMatrix(P[i]), weight=w[i], timestamp=T0)
+        for i in range(w.shape[0])
+    ]
+    red = GaussianMixtureReducer(
+        prune_threshold=prune_threshold, merge_threshold=merge_threshold, max_number_components=max_components
+    )
     return _ss_arrays(red.reduce(comps), m.shape[1])
 
 

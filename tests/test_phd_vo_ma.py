@@ -43,15 +43,34 @@ def _close_mix(a, b, what):
 
 
 def _vectorized(sc, **kw):
-    return VectorizedGmPhd(sc.F, sc.Q, sc.H, sc.R, p_survival=sc.p_survival, p_detection=sc.p_detection,
-                           clutter_intensity=sc.clutter_intensity, birth=sc.birth, spawn=sc.spawn,
-                           initial=sc.initial, **kw)
+    return VectorizedGmPhd(
+        sc.F,
+        sc.Q,
+        sc.H,
+        sc.R,
+        p_survival=sc.p_survival,
+        p_detection=sc.p_detection,
+        clutter_intensity=sc.clutter_intensity,
+        birth=sc.birth,
+        spawn=sc.spawn,
+        initial=sc.initial,
+        **kw,
+    )
 
 
 def _ref_model(sc):
     b = sc.birth
-    return dict(F=sc.F, Q=sc.Q, H=sc.H, R=sc.R, p_survival=sc.p_survival, p_detection=sc.p_detection,
-                clutter=sc.clutter_intensity, birth=(b.weights, b.means, b.covs), spawn=sc.spawn)
+    return dict(
+        F=sc.F,
+        Q=sc.Q,
+        H=sc.H,
+        R=sc.R,
+        p_survival=sc.p_survival,
+        p_detection=sc.p_detection,
+        clutter=sc.clutter_intensity,
+        birth=(b.weights, b.means, b.covs),
+        spawn=sc.spawn,
+    )
 
 
 def _intensity(f):

@@ -161,10 +161,10 @@ def test_agent_controls_use_only_in_neighbours(dec, source):
     assert (~pat).any() and (pat & ~np.eye(N_AGENTS, dtype=bool)).any()
     for j in range(N_AGENTS):
         xp = x.copy()
-        xp[j * NX:(j + 1) * NX] += rng.standard_normal(NX)
+        xp[j * NX : (j + 1) * NX] += rng.standard_normal(NX)
         up = agent_controls(F, xp, xbar, ubar, NU, NX)
         for i in range(N_AGENTS):
-            ui, upi = u[i * NU:(i + 1) * NU], up[i * NU:(i + 1) * NU]
+            ui, upi = u[i * NU : (i + 1) * NU], up[i * NU : (i + 1) * NU]
             if pat[i, j]:
                 assert not np.array_equal(ui, upi), (i, j)
             else:
@@ -174,17 +174,23 @@ def test_agent_controls_use_only_in_neighbours(dec, source):
     for i in range(N_AGENTS):
         for j in np.flatnonzero(~pat[i]):
             xn = x.copy()
-            xn[j * NX:(j + 1) * NX] = np.nan
-            assert np.array_equal(agent_controls(F, xn, xbar, ubar, NU, NX)[i * NU:(i + 1) * NU], u[i * NU:(i + 1) * NU])
+            xn[j * NX : (j + 1) * NX] = np.nan
+            assert np.array_equal(
+                agent_controls(F, xn, xbar, ubar, NU, NX)[i * NU : (i + 1) * NU], u[i * NU : (i + 1) * NU]
+            )
             xb = xbar.copy()
-            xb[j * NX:(j + 1) * NX] = np.nan
-            assert np.array_equal(agent_controls(F, x, xb, ubar, NU, NX)[i * NU:(i + 1) * NU], u[i * NU:(i + 1) * NU])
+            xb[j * NX : (j + 1) * NX] = np.nan
+            assert np.array_equal(
+                agent_controls(F, x, xb, ubar, NU, NX)[i * NU : (i + 1) * NU], u[i * NU : (i + 1) * NU]
+            )
     # the nominal of a non-neighbour does not matter either
     for i in range(N_AGENTS):
         for j in np.flatnonzero(~pat[i]):
             xb = xbar.copy()
-            xb[j * NX:(j + 1) * NX] += 1.0
-            assert np.array_equal(agent_controls(F, x, xb, ubar, NU, NX)[i * NU:(i + 1) * NU], u[i * NU:(i + 1) * NU])
+            xb[j * NX : (j + 1) * NX] += 1.0
+            assert np.array_equal(
+                agent_controls(F, x, xb, ubar, NU, NX)[i * NU : (i + 1) * NU], u[i * NU : (i + 1) * NU]
+            )
 
 
 def test_decentralized_case_is_block_diagonal_and_reaches_formation(dec, problem):
@@ -219,8 +225,17 @@ def test_decentralized_case_is_block_diagonal_and_reaches_formation(dec, problem
 # The command line
 # ----------------------------------------------------------------------------------------------
 
-CASE_KEYS = {"gamma", "nnz", "nnz_ratio", "loss", "block_diagonal", "links", "formation_error", "delta_v",
-             "stability_margin"}
+CASE_KEYS = {
+    "gamma",
+    "nnz",
+    "nnz_ratio",
+    "loss",
+    "block_diagonal",
+    "links",
+    "formation_error",
+    "delta_v",
+    "stability_margin",
+}
 
 
 def test_cli_reproduce_small(tmp_path, capsys):
@@ -266,8 +281,9 @@ def test_cli_reproduce_ilqr_iteration_cap(tmp_path):
     from rfswarm.cli import main
 
     out = tmp_path / "run"
-    rc = main(["reproduce", "--agents", "3", "--duration", "300", "--out", str(out), "--no-plots",
-               "--ilqr-max-iter", "1"])
+    rc = main(
+        ["reproduce", "--agents", "3", "--duration", "300", "--out", str(out), "--no-plots", "--ilqr-max-iter", "1"]
+    )
     assert rc == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["ilqr"]["iterations"] == 1
@@ -275,5 +291,6 @@ def test_cli_reproduce_ilqr_iteration_cap(tmp_path):
     assert rc == 0
     assert json.loads((out / "summary.json").read_text())["ilqr"]["iterations"] > 1
     with pytest.raises(ValueError, match="max_iter"):
-        main(["reproduce", "--agents", "3", "--duration", "300", "--out", str(out), "--no-plots",
-              "--ilqr-max-iter", "0"])
+        main(
+            ["reproduce", "--agents", "3", "--duration", "300", "--out", str(out), "--no-plots", "--ilqr-max-iter", "0"]
+        )

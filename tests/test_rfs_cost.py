@@ -54,8 +54,13 @@ def fd_gradient(fun, x, h):
         e = np.zeros_like(x)
         e[k] = h
         cols.append(
-            (-np.asarray(fun(x + 2 * e)) + 8 * np.asarray(fun(x + e)) - 8 * np.asarray(fun(x - e))
-             + np.asarray(fun(x - 2 * e))) / (12 * h)
+            (
+                -np.asarray(fun(x + 2 * e))
+                + 8 * np.asarray(fun(x + e))
+                - 8 * np.asarray(fun(x - e))
+                + np.asarray(fun(x - 2 * e))
+            )
+            / (12 * h)
         )
     return np.stack(cols, axis=-1)
 
@@ -82,8 +87,7 @@ def test_reference_derivatives_match_finite_differences(pair, alpha):
     sv, _, _ = rfs_cost_scale(*f, *g, alpha)
     sigma = min_std(P, g[2])
     assert_close(fd_gradient(val, x0, h), gr, 1e-7, 1e-10 * sv / sigma, "reference grad vs FD")
-    assert_close(fd_gradient(grd, x0, h), H, 1e-7, 1e-10 * math.sqrt(x0.size) * sv / sigma**2,
-                 "reference hess vs FD")
+    assert_close(fd_gradient(grd, x0, h), H, 1e-7, 1e-10 * math.sqrt(x0.size) * sv / sigma**2, "reference hess vs FD")
 
 
 @given(mixture_pairs(), alphas, st.sampled_from([None, "same", "per_mixture"]))
@@ -201,8 +205,7 @@ def test_rfs_hessian_matches_finite_differences_and_is_symmetric(pair, alpha):
     x0 = f[1].reshape(-1)
     sigma = min_std(f[2], g[2])
     h = 1e-3 * sigma
-    fd = fd_gradient(lambda x: rfswarm.rfs_cost(with_means(f, x), G, alpha, derivatives=1)[1],
-                     x0, h)
+    fd = fd_gradient(lambda x: rfswarm.rfs_cost(with_means(f, x), G, alpha, derivatives=1)[1], x0, h)
     _, _, H = rfswarm.rfs_cost(gm(f), G, alpha, derivatives=2)
     sv = rfs_cost_scale(*f, *g, alpha)[0]
     assert_close(fd, H, 1e-7, 1e-10 * math.sqrt(x0.size) * sv / sigma**2, what="hess vs FD")
@@ -219,8 +222,7 @@ def test_cs_derivatives_match_finite_differences(pair):
     sv, _, _ = cs_scale(f, g)
     _, grad, H = rfswarm.cs_divergence(gm(f), G, derivatives=2)
     fdg = fd_gradient(lambda x: rfswarm.cs_divergence(with_means(f, x), G, derivatives=0), x0, h)
-    fdh = fd_gradient(lambda x: rfswarm.cs_divergence(with_means(f, x), G, derivatives=1)[1],
-                      x0, h)
+    fdh = fd_gradient(lambda x: rfswarm.cs_divergence(with_means(f, x), G, derivatives=1)[1], x0, h)
     gscale = float(np.linalg.norm(grad)) + 1.0 / sigma
     assert_close(fdg, grad, 1e-7, 1e-10 * (sv + 1.0) / sigma, what="cs grad vs FD")
     assert_close(fdh, H, 1e-7, 1e-10 * math.sqrt(x0.size) * gscale / sigma, what="cs hess vs FD")
@@ -258,8 +260,9 @@ def test_l2_1d_equals_quadrature(pair):
     sd = math.sqrt(max(float(f[2].max()), float(g[2].max())))
     lo, hi = -3.0 - 40.0 * sd, 3.0 + 40.0 * sd
     pts = sorted(set(np.concatenate([f[1][:, 0], g[1][:, 0]]).tolist()))
-    integral, abserr = quad(lambda x: (dens(f, x) - dens(g, x)) ** 2, lo, hi, points=pts,
-                            limit=500, epsabs=1e-15, epsrel=1e-12)
+    integral, abserr = quad(
+        lambda x: (dens(f, x) - dens(g, x)) ** 2, lo, hi, points=pts, limit=500, epsabs=1e-15, epsrel=1e-12
+    )
     sv = rfs_cost_scale(*f, *g, 0.0)[0]
     note(f"quad = {integral!r} +- {abserr:.2e}, rfswarm = {value!r}")
     assert abs(value - integral) <= 1e-9 * abs(integral) + 10 * abserr + 1e-12 * sv
@@ -294,16 +297,14 @@ def test_translation_invariance(pair, alpha, shift):
     f, g = pair
     t = np.asarray(shift[: f[1].shape[1]])
     out = rfswarm.rfs_cost(gm(f), gm(g), alpha, derivatives=2)
-    out_t = rfswarm.rfs_cost(gm((f[0], f[1] + t, f[2])), gm((g[0], g[1] + t, g[2])), alpha,
-                             derivatives=2)
+    out_t = rfswarm.rfs_cost(gm((f[0], f[1] + t, f[2])), gm((g[0], g[1] + t, g[2])), alpha, derivatives=2)
     sv, sg, sh = rfs_cost_scale(*f, *g, alpha)
     sigma = min_std(f[2], g[2])
     # shifting rounds every mean difference by up to delta = 2 eps (|t| + 3) per coordinate; that
     # moves the value by ~ |grad| delta, the gradient by ~ |hess| delta, the Hessian by
     # ~ |hess| delta / sigma (third derivatives), on top of the usual floors
     delta = 2 * np.finfo(float).eps * (np.abs(t).max() + 3.0) * math.sqrt(f[1].size + g[1].size)
-    floors = (FLOOR * sv + 10 * sg * delta, FLOOR * sg + 10 * sh * delta,
-              FLOOR * sh + 10 * sh * delta / sigma)
+    floors = (FLOOR * sv + 10 * sg * delta, FLOOR * sg + 10 * sh * delta, FLOOR * sh + 10 * sh * delta / sigma)
     for k in range(3):
         assert_close(out_t[k], out[k], RTOL, floors[k], what=f"translated [{k}]")
 
@@ -357,8 +358,7 @@ def _check_equal_cov_case(pair, alpha):
     fast = rfswarm.rfs_cost(gm(f), gm(g), alpha, derivatives=2)
     check_against(fast, ref, scale, "equal covariances")
     # covariances perturbed by 0: still exactly equal, same result bit for bit
-    zero = rfswarm.rfs_cost(gm((f[0], f[1], f[2] + 0.0)), gm((g[0], g[1], g[2] + 0.0)), alpha,
-                            derivatives=2)
+    zero = rfswarm.rfs_cost(gm((f[0], f[1], f[2] + 0.0)), gm((g[0], g[1], g[2] + 0.0)), alpha, derivatives=2)
     for k in range(3):
         np.testing.assert_array_equal(zero[k], fast[k])
     # one ulp off: the general path must agree with the fast path
@@ -367,8 +367,12 @@ def _check_equal_cov_case(pair, alpha):
         for k in range(3):
             assert_close(gen[k], fast[k], RTOL, FLOOR * scale[k], what=f"general vs fast [{k}]")
     # CS and L2 on the same equal-covariance mixtures
-    check_against(rfswarm.cs_divergence(gm(f), gm(g), derivatives=2), cs_divergence_ref(*f, *g),
-                  cs_scale(f, g), "cs equal covariances")
+    check_against(
+        rfswarm.cs_divergence(gm(f), gm(g), derivatives=2),
+        cs_divergence_ref(*f, *g),
+        cs_scale(f, g),
+        "cs equal covariances",
+    )
 
 
 @given(mixture_pairs(), alphas)
@@ -405,8 +409,9 @@ def test_empty_g(f, alpha):
     d = f[1].shape[1]
     G = rfswarm.GaussianMixture(np.zeros(0), np.zeros((0, d)), np.zeros((0, d, d)))
     out = rfswarm.rfs_cost(gm(f), G, alpha, derivatives=2)
-    check_against(out, inner_ff_ref(*f), rfs_cost_scale(*f, *[np.zeros((0,) + s) for s in
-                                                          ((), (d,), (d, d))], alpha), "empty g")
+    check_against(
+        out, inner_ff_ref(*f), rfs_cost_scale(*f, *[np.zeros((0,) + s) for s in ((), (d,), (d, d))], alpha), "empty g"
+    )
 
 
 def test_both_empty():
@@ -454,8 +459,9 @@ def test_prepared_mixture_is_built_once_and_matches_the_array_binding():
         v, gr, h = rfswarm.rfs_cost(f, g, 0.3)
         handle = f._handle()
         assert f._handle() is handle and (handle.n_components, handle.dim) == (j, d)
-        v2, gr2, h2 = _core.rfs_cost(f.weights, f.means, f.covs, g.weights, g.means, g.covs, 0.3, 2, 1.0,
-                                     g.self_inner())
+        v2, gr2, h2 = _core.rfs_cost(
+            f.weights, f.means, f.covs, g.weights, g.means, g.covs, 0.3, 2, 1.0, g.self_inner()
+        )
         assert v == v2
         np.testing.assert_array_equal(gr, gr2)
         np.testing.assert_array_equal(h, h2)

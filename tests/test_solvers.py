@@ -51,9 +51,7 @@ except ImportError:  # pragma: no cover - depends on the environment
     control = None
     HAVE_CONTROL = False
 
-needs_control = pytest.mark.skipif(
-    not HAVE_CONTROL, reason="python-control is not installed (pip install control)"
-)
+needs_control = pytest.mark.skipif(not HAVE_CONTROL, reason="python-control is not installed (pip install control)")
 
 EPS = np.finfo(float).eps
 LYAP_TOL = 1e-12
@@ -215,7 +213,9 @@ def test_discrete_lyapunov_residual(prob):
     x = rfswarm.solve_discrete_lyapunov(a, q)
     assert_finite_shape(x, q.shape, desc)
     res = dlyap_residual(a, q, x)
-    assert res <= LYAP_TOL, f"{desc}: backward error {res:.3e} (scipy: {dlyap_residual(a, q, sla.solve_discrete_lyapunov(a, q)):.3e})"
+    assert res <= LYAP_TOL, (
+        f"{desc}: backward error {res:.3e} (scipy: {dlyap_residual(a, q, sla.solve_discrete_lyapunov(a, q)):.3e})"
+    )
 
 
 @given(discrete_lyapunov_problems(max_n=KRON_N))
@@ -256,7 +256,9 @@ def test_continuous_lyapunov_residual(prob):
     x = rfswarm.solve_continuous_lyapunov(a, q)
     assert_finite_shape(x, q.shape, desc)
     res = lyap_residual(a, q, x)
-    assert res <= LYAP_TOL, f"{desc}: backward error {res:.3e} (scipy: {lyap_residual(a, q, sla.solve_continuous_lyapunov(a, q)):.3e})"
+    assert res <= LYAP_TOL, (
+        f"{desc}: backward error {res:.3e} (scipy: {lyap_residual(a, q, sla.solve_continuous_lyapunov(a, q)):.3e})"
+    )
 
 
 @given(continuous_lyapunov_problems(max_n=KRON_N))
@@ -330,7 +332,9 @@ def test_sylvester_residual(prob):
     x = rfswarm.solve_sylvester(a, b, q)
     assert_finite_shape(x, q.shape, desc)
     res = sylvester_residual(a, b, q, x)
-    assert res <= LYAP_TOL, f"{desc}: backward error {res:.3e} (scipy: {sylvester_residual(a, b, q, sla.solve_sylvester(a, b, q)):.3e})"
+    assert res <= LYAP_TOL, (
+        f"{desc}: backward error {res:.3e} (scipy: {sylvester_residual(a, b, q, sla.solve_sylvester(a, b, q)):.3e})"
+    )
 
 
 @given(sylvester_problems(max_n=KRON_N))
@@ -418,7 +422,11 @@ def check_riccati(A, B, Q, R, K, P, P_ref, time, desc, check_residual=True):
         K_of_P = np.linalg.solve(M, B.T @ P @ A)
         # rounding in forming BᵀPA and BᵀPB: it can cancel far below ‖B‖‖P‖‖A‖ (nearly
         # unstabilizable draws), so the comparison must allow for the size of the parts
-        parts = np.linalg.norm(B, 2) * np.linalg.norm(P, 2) * (np.linalg.norm(A, 2) + np.linalg.norm(B, 2) * np.linalg.norm(K_of_P, 2))
+        parts = (
+            np.linalg.norm(B, 2)
+            * np.linalg.norm(P, 2)
+            * (np.linalg.norm(A, 2) + np.linalg.norm(B, 2) * np.linalg.norm(K_of_P, 2))
+        )
     else:
         M = R
         K_of_P = np.linalg.solve(R, B.T @ P)
@@ -528,8 +536,7 @@ def test_lqr_vs_control(prob):
     gap that the xfail ``test_lqr_residual_vs_scipy`` tracks (a draw n=11, m=1, abscissa 0.5,
     Q = CᵀC reached 12.7× python-control's residual)."""
     A, B, Q, R, desc = prob
-    riccati_vs_scipy(A, B, Q, R, "continuous", desc + " (python-control)", ref=control.lqr,
-                     check_residual=False)
+    riccati_vs_scipy(A, B, Q, R, "continuous", desc + " (python-control)", ref=control.lqr, check_residual=False)
 
 
 def test_lqr_scalar_closed_form():
@@ -640,7 +647,9 @@ def test_discrete_lyapunov_scalar(a):
     """1×1: x = q / (1 − a²) — solved exactly, or (|a| > 1, if the solver requires stability)
     refused with ValueError; never inf or NaN."""
     q = np.array([[6.5]])
-    x = solved_or_refused(rfswarm.solve_discrete_lyapunov, dlyap_residual, (np.array([[a]]), q), f"a={a}", ("stab", "singular"))
+    x = solved_or_refused(
+        rfswarm.solve_discrete_lyapunov, dlyap_residual, (np.array([[a]]), q), f"a={a}", ("stab", "singular")
+    )
     if x is not None:
         np.testing.assert_allclose(x, q / (1 - a * a), rtol=1e-12)
     else:
@@ -814,7 +823,9 @@ LYAP_BAD = [
 ]
 
 
-@pytest.mark.parametrize("fun, args, name", LYAP_BAD, ids=lambda v: getattr(v, "__name__", None) or (v if isinstance(v, str) else ""))
+@pytest.mark.parametrize(
+    "fun, args, name", LYAP_BAD, ids=lambda v: getattr(v, "__name__", None) or (v if isinstance(v, str) else "")
+)
 def test_lyapunov_bad_input(fun, args, name):
     raises_naming(ValueError, name, fun, *args)
 

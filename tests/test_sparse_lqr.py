@@ -111,7 +111,9 @@ def assert_path_matches(path, ref, time, A, B, desc, polish=True):
 
     Returns the number of gains compared."""
     assert len(path) == len(ref["gains"]), f"{desc}: {len(path)} gains, reference {len(ref['gains'])}"
-    np.testing.assert_allclose(path.F_c, ref["F_c"], rtol=1e-8, atol=1e-10 * np.abs(ref["F_c"]).max(), err_msg=f"{desc}: F_c")
+    np.testing.assert_allclose(
+        path.F_c, ref["F_c"], rtol=1e-8, atol=1e-10 * np.abs(ref["F_c"]).max(), err_msg=f"{desc}: F_c"
+    )
     assert abs(path.J_c - ref["J_c"]) <= 1e-9 * ref["J_c"], f"{desc}: J_c {path.J_c} vs {ref['J_c']}"
     compared = 0
     for k, (g, h) in enumerate(zip(path, ref["gains"])):
@@ -133,7 +135,9 @@ def assert_path_matches(path, ref, time, A, B, desc, polish=True):
         if not h["admm_converged"]:
             continue
         compared += 1
-        assert g.converged, f"{where}: the reference converged in {h['iterations']} ADMM iterations, rfswarm did not in {g.iterations}"
+        assert g.converged, (
+            f"{where}: the reference converged in {h['iterations']} ADMM iterations, rfswarm did not in {g.iterations}"
+        )
         pat, pat_ref = F != 0, h["F"] != 0
         assert np.array_equal(pat, pat_ref), (
             f"{where}: pattern differs at {np.argwhere(pat != pat_ref).tolist()} "
@@ -180,7 +184,9 @@ def option_gammas(A, B, Q, R, B2, time, opts, factors):
     F_c = lqr_gain_ref(A, B, Q, R, time)
     J_c, _ = lqr_cost_ref(A, B, Q, R, F_c, B2=B2, time=time)
     r, c = opts.get("block", (1, 1))
-    norms = [np.linalg.norm(F_c[i : i + r, j : j + c]) for i in range(0, F_c.shape[0], r) for j in range(0, F_c.shape[1], c)]
+    norms = [
+        np.linalg.norm(F_c[i : i + r, j : j + c]) for i in range(0, F_c.shape[0], r) for j in range(0, F_c.shape[1], c)
+    ]
     g_c = np.sum(norms) if opts.get("penalty") == "l1" else len(norms)
     return J_c / g_c * np.asarray(factors, dtype=float)
 
@@ -221,7 +227,9 @@ def test_user_F0_matches_reference(time):
     # γ = 0 from F0 ≠ F_c: ADMM and polishing (on the full pattern) reach the LQR optimum
     g = path.gains[0]
     assert np.linalg.norm(F0 - path.F_c) > 0.01 * np.linalg.norm(path.F_c)
-    assert np.linalg.norm(g.F - path.F_c) <= 1e-6 * np.linalg.norm(path.F_c), f"γ = 0 from F0: ‖F − F_c‖ = {np.linalg.norm(g.F - path.F_c):.2e}"
+    assert np.linalg.norm(g.F - path.F_c) <= 1e-6 * np.linalg.norm(path.F_c), (
+        f"γ = 0 from F0: ‖F − F_c‖ = {np.linalg.norm(g.F - path.F_c):.2e}"
+    )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -291,7 +299,8 @@ def test_lqr_cost_value_and_gradient(time, data):
     assert abs(J - J_ref) <= rtol * J_ref, f"{desc}: J {J} vs {J_ref} (κ = {kappa:.1e})"
     gn = np.linalg.norm(grad_ref)
     assert np.linalg.norm(grad - grad_ref) <= (1e-8 + 10 * EPS * kappa) * gn + rtol * 1e-2 * J_ref, (
-        f"{desc}: ∇J vs reference (κ = {kappa:.1e})")
+        f"{desc}: ∇J vs reference (κ = {kappa:.1e})"
+    )
 
     # central differences, entry by entry: error ≲ h² J''' + ε J / h (per evaluation, amplified by
     # the conditioning of the Lyapunov solves); h = 1e-6 max(1, |F|_max) balances the two.
@@ -300,10 +309,15 @@ def test_lqr_cost_value_and_gradient(time, data):
     for idx in np.ndindex(F.shape):
         E = np.zeros_like(F)
         E[idx] = h
-        fd[idx] = (rfswarm.lqr_cost(A, B, Q, R, F + E, B2=B2, time=time) - rfswarm.lqr_cost(A, B, Q, R, F - E, B2=B2, time=time)) / (2 * h)
+        fd[idx] = (
+            rfswarm.lqr_cost(A, B, Q, R, F + E, B2=B2, time=time)
+            - rfswarm.lqr_cost(A, B, Q, R, F - E, B2=B2, time=time)
+        ) / (2 * h)
     atol = 1e3 * EPS * J / h * np.sqrt(F.size)
     err = np.linalg.norm(fd - grad)
-    assert err <= 1e-5 * np.linalg.norm(grad) + atol, f"{desc}: ‖FD − ∇J‖ = {err:.3e}, ‖∇J‖ = {np.linalg.norm(grad):.3e}"
+    assert err <= 1e-5 * np.linalg.norm(grad) + atol, (
+        f"{desc}: ‖FD − ∇J‖ = {err:.3e}, ‖∇J‖ = {np.linalg.norm(grad):.3e}"
+    )
 
 
 @pytest.mark.parametrize("time", TIMES)
@@ -452,7 +466,10 @@ def test_non_stabilizing_F0_is_refused(time):
         rfswarm.lqr_cost(A, B, Q, R, t * K, time=time, gradient=True)
 
 
-@pytest.mark.parametrize("time, a", [("discrete", a) for a in (1.01, 1.5, 2.0, -2.0, 3.0, 10.0)] + [("continuous", a) for a in (1e-3, 0.5, 2.0)])
+@pytest.mark.parametrize(
+    "time, a",
+    [("discrete", a) for a in (1.01, 1.5, 2.0, -2.0, 3.0, 10.0)] + [("continuous", a) for a in (1e-3, 0.5, 2.0)],
+)
 def test_lqr_cost_refuses_unstable_scalar_loop(time, a):
     """x⁺ = a x (or ẋ = a x) with F = 0: J is infinite, the call must raise, not return inf/NaN."""
     one = np.ones((1, 1))
@@ -509,7 +526,9 @@ def test_discrete_converges_to_continuous():
         Ad, Bd = zoh(A, B, dt)
         K_d, _ = rfswarm.dlqr(Ad, Bd, Q * dt, R * dt)
         k_err.append(np.linalg.norm(K_d - K_c) / np.linalg.norm(K_c))
-        disc = rfswarm.sparse_lqr(Ad, Bd, Q * dt, R * dt, gammas * dt, B2=B2 * np.sqrt(dt), time="discrete", rho=100.0 * dt)
+        disc = rfswarm.sparse_lqr(
+            Ad, Bd, Q * dt, R * dt, gammas * dt, B2=B2 * np.sqrt(dt), time="discrete", rho=100.0 * dt
+        )
         j_err.append(abs(disc.J_c / dt - cont.J_c) / cont.J_c)
         for k, (gd, gc) in enumerate(zip(disc, cont)):
             Fd, Fc = np.asarray(gd.F), np.asarray(gc.F)

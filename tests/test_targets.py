@@ -49,10 +49,13 @@ def _same(a: TargetScenario, b: TargetScenario):
 # ------------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("make", [
-    lambda s: vo_ma_linear_2d(seed=s),
-    lambda s: constant_velocity_3d(20, n_steps=15, seed=s),
-])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda s: vo_ma_linear_2d(seed=s),
+        lambda s: constant_velocity_3d(20, n_steps=15, seed=s),
+    ],
+)
 def test_seeded_and_deterministic(make):
     a, b, c = make(3), make(3), make(4)
     _same(a, b)
@@ -189,14 +192,14 @@ def test_q_truth_zero_is_noiseless():
 def test_configured_births_deaths_spawns():
     F, Q, H, R = _cv2()
     births = [
-        TargetBirth(0, [0, 0, 1, 0], death=7),    # id 0: steps 0..6
+        TargetBirth(0, [0, 0, 1, 0], death=7),  # id 0: steps 0..6
         TargetBirth(3, [50, 0, 0, 1], death=12),  # id 1: steps 3..11
-        TargetBirth(5, [0, 80, 0, 0]),            # id 2: random death, p_s = 1: to the end
+        TargetBirth(5, [0, 80, 0, 0]),  # id 2: random death, p_s = 1: to the end
     ]
     spawns = [
         TargetSpawn(4, parent=0, offset=[0, 0, 0, 5], death=9),  # id 3: steps 4..8, from 0
-        TargetSpawn(10, parent=3, offset=[1, 1, 0, 0]),         # id 4: parent 3 is dead at 10: skipped
-        TargetSpawn(6, parent=2, offset=[0, 0, -3, 0]),         # id 5: from 2, to the end
+        TargetSpawn(10, parent=3, offset=[1, 1, 0, 0]),  # id 4: parent 3 is dead at 10: skipped
+        TargetSpawn(6, parent=2, offset=[0, 0, -3, 0]),  # id 5: from 2, to the end
     ]
     sc = simulate_targets(F, Q, H, R, n_steps=15, p_survival=1.0, births=births, spawns=spawns, seed=3)
     alive = {t: [k for k in range(15) if t in sc.truth_ids[k]] for t in range(6)}

@@ -20,9 +20,18 @@ def mixture_propagate(
 ) -> tuple[_F, _F]: ...
 def mixture_evaluate(weights: _F, means: _F, covs: _F, points: _F) -> _F: ...
 def rfs_cost(
-    fw: _F, fm: _F, fc: _F, gw: _F, gm: _F, gc: _F, alpha: float, derivatives: int = 2, l2_weight: float = 1.0,
+    fw: _F,
+    fm: _F,
+    fc: _F,
+    gw: _F,
+    gm: _F,
+    gc: _F,
+    alpha: float,
+    derivatives: int = 2,
+    l2_weight: float = 1.0,
     g_self: Optional[tuple[float, float]] = None,
 ) -> tuple[float, Optional[_F], Optional[_F]]: ...
+
 class MixtureCore:
     def __init__(self, weights: _F, means: _F, covs: _F) -> None: ...
     @property
@@ -31,7 +40,11 @@ class MixtureCore:
     def dim(self) -> int: ...
 
 def rfs_cost_mix(
-    fmix: MixtureCore, gmix: MixtureCore, alpha: float, derivatives: int = 2, l2_weight: float = 1.0,
+    fmix: MixtureCore,
+    gmix: MixtureCore,
+    alpha: float,
+    derivatives: int = 2,
+    l2_weight: float = 1.0,
     g_self: Optional[tuple[float, float]] = None,
 ) -> tuple[float, Optional[_F], Optional[_F]]: ...
 def mixture_self_inner(weights: _F, means: _F, covs: _F) -> tuple[float, float]: ...
@@ -43,35 +56,96 @@ def solve_discrete_lyapunov(a: _F, q: _F) -> _F: ...
 def solve_sylvester(a: _F, b: _F, q: _F) -> _F: ...
 def dlqr(a: _F, b: _F, q: _F, r: _F) -> tuple[_F, _F]: ...
 def lqr(a: _F, b: _F, q: _F, r: _F) -> tuple[_F, _F]: ...
-def lqr_cost(a: _F, b: _F, q: _F, r: _F, f: _F, b2: Optional[_F] = None, time: str = "discrete") -> tuple[float, _F]: ...
+def lqr_cost(
+    a: _F, b: _F, q: _F, r: _F, f: _F, b2: Optional[_F] = None, time: str = "discrete"
+) -> tuple[float, _F]: ...
 def sparse_lqr(
-    a: _F, b: _F, q: _F, r: _F, gammas: _F, b2: Optional[_F] = None, time: str = "discrete",
-    penalty: str = "weighted_l1", rho: float = 100.0, eps: float = 1e-4, max_iter: int = 100,
-    f0: Optional[_F] = None, polish: bool = True, block: Optional[tuple[int, int]] = None,
+    a: _F,
+    b: _F,
+    q: _F,
+    r: _F,
+    gammas: _F,
+    b2: Optional[_F] = None,
+    time: str = "discrete",
+    penalty: str = "weighted_l1",
+    rho: float = 100.0,
+    eps: float = 1e-4,
+    max_iter: int = 100,
+    f0: Optional[_F] = None,
+    polish: bool = True,
+    block: Optional[tuple[int, int]] = None,
     reweight_eps: float = 1e-3,
 ) -> tuple[_F, float, list[dict]]: ...
 def rfs_ilqr(
-    a: _F, b: _F, r: _F, q: _F, w0: _F, m0: _F, c0: _F, dw: _F, dm: _F, dc: _F, alpha: float,
-    l2_weight: float, terminal_weight: float, propagate: bool, u0: Optional[_F] = None, max_iter: int = 100,
-    tol_cost: float = 1e-7, tol_grad: float = 1e-6, mu0: float = 0.0, u_max: Optional[float] = None,
+    a: _F,
+    b: _F,
+    r: _F,
+    q: _F,
+    w0: _F,
+    m0: _F,
+    c0: _F,
+    dw: _F,
+    dm: _F,
+    dc: _F,
+    alpha: float,
+    l2_weight: float,
+    terminal_weight: float,
+    propagate: bool,
+    u0: Optional[_F] = None,
+    max_iter: int = 100,
+    tol_cost: float = 1e-7,
+    tol_grad: float = 1e-6,
+    mu0: float = 0.0,
+    u_max: Optional[float] = None,
 ) -> dict: ...
 def rfs_control_cost(
-    a: _F, b: _F, r: _F, q: _F, w0: _F, m0: _F, c0: _F, dw: _F, dm: _F, dc: _F, alpha: float,
-    l2_weight: float, terminal_weight: float, propagate: bool, u: _F,
+    a: _F,
+    b: _F,
+    r: _F,
+    q: _F,
+    w0: _F,
+    m0: _F,
+    c0: _F,
+    dw: _F,
+    dm: _F,
+    dc: _F,
+    alpha: float,
+    l2_weight: float,
+    terminal_weight: float,
+    propagate: bool,
+    u: _F,
 ) -> tuple[float, _F, _F]: ...
 
 class PhdModelCore:
     dim_x: int
     dim_z: int
     def __init__(
-        self, f: _F, q: _F, h: _F, r: _F, p_survival: float, p_detection: float,
-        birth_weights: _F, birth_means: _F, birth_covs: _F, spawn: list[tuple[float, _F, _F, _F]],
+        self,
+        f: _F,
+        q: _F,
+        h: _F,
+        r: _F,
+        p_survival: float,
+        p_detection: float,
+        birth_weights: _F,
+        birth_means: _F,
+        birth_covs: _F,
+        spawn: list[tuple[float, _F, _F, _F]],
     ) -> None: ...
 
-def phd_predict(model: PhdModelCore, weights: _F, means: _F, covs: _F, offsets: Optional[_F] = None) -> tuple[_F, _F, _F]: ...
+def phd_predict(
+    model: PhdModelCore, weights: _F, means: _F, covs: _F, offsets: Optional[_F] = None
+) -> tuple[_F, _F, _F]: ...
 def phd_update(
-    model: PhdModelCore, weights: _F, means: _F, covs: _F, z: _F, kappa: float, clutter: Optional[_F] = None,
-    gate_probability: Optional[float] = None, prune_threshold: Optional[float] = None,
+    model: PhdModelCore,
+    weights: _F,
+    means: _F,
+    covs: _F,
+    z: _F,
+    kappa: float,
+    clutter: Optional[_F] = None,
+    gate_probability: Optional[float] = None,
+    prune_threshold: Optional[float] = None,
 ) -> tuple[_F, _F, _F, float]: ...
 def phd_prune(weights: _F, means: _F, covs: _F, threshold: float) -> tuple[_F, _F, _F, float]: ...
 def phd_merge(weights: _F, means: _F, covs: _F, threshold: float) -> tuple[_F, _F, _F]: ...
@@ -83,8 +157,13 @@ class GmPhdFilterCore:
     pruned_weight: float
     n_components: int
     def __init__(
-        self, model: PhdModelCore, prune_threshold: float, merge_threshold: float, max_components: int,
-        gate_probability: Optional[float] = None, initial: Optional[tuple[_F, _F, _F]] = None,
+        self,
+        model: PhdModelCore,
+        prune_threshold: float,
+        merge_threshold: float,
+        max_components: int,
+        gate_probability: Optional[float] = None,
+        initial: Optional[tuple[_F, _F, _F]] = None,
     ) -> None: ...
     def predict(self, offsets: Optional[_F] = None) -> None: ...
     def means(self) -> _F: ...
@@ -100,7 +179,6 @@ def threads() -> int: ...
 def chi2_quantile(p: float, dof: int) -> float: ...
 def ospa(x: _F, y: _F, c: float, p: float) -> tuple[float, float, float]: ...
 def linear_sum_assignment(cost: _F) -> list[int]: ...
-
 def read_agent_package(data: bytes) -> dict: ...
 def package_crc32(data: bytes) -> int: ...
 

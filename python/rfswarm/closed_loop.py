@@ -184,9 +184,19 @@ class ClosedLoopResult:
             "ospa_formation_mean": float(np.mean(self.ospa_formation)),
             "ospa_estimate_mean": float(np.mean(self.ospa_estimate)),
             "events": self.events,
-            "plans": [{"start_step": p.start, "t": p.start * self.config.dt, "agents": p.n_slots,
-                       "horizon_steps": p.horizon, "gamma": p.gamma, "nnz_ratio": p.nnz_ratio,
-                       "reason": p.reason, "solve_time_s": p.solve_time} for p in self.plans],
+            "plans": [
+                {
+                    "start_step": p.start,
+                    "t": p.start * self.config.dt,
+                    "agents": p.n_slots,
+                    "horizon_steps": p.horizon,
+                    "gamma": p.gamma,
+                    "nnz_ratio": p.nnz_ratio,
+                    "reason": p.reason,
+                    "solve_time_s": p.solve_time,
+                }
+                for p in self.plans
+            ],
             "wall_time_s": self.wall_time,
         }
 
@@ -208,8 +218,9 @@ def _observer_model(cfg: ClosedLoopConfig, A: np.ndarray, B: np.ndarray) -> PhdM
     bm[0, :3] = cfg.deploy_point
     bP = np.diag([max(cfg.deploy_sigma, 0.1) ** 2 * 4] * 3 + [0.01**2] * 3)[None]
     birth = GaussianMixture(np.array([cfg.birth_weight]), bm, bP)
-    return PhdModel(A, Qf, H, R, p_survival=cfg.p_survival, p_detection=cfg.p_detection,
-                    clutter_intensity=kappa, birth=birth)
+    return PhdModel(
+        A, Qf, H, R, p_survival=cfg.p_survival, p_detection=cfg.p_detection, clutter_intensity=kappa, birth=birth
+    )
 
 
 def _desired(cfg: ClosedLoopConfig, n_slots: int, k0: int, T: int) -> tuple[list, np.ndarray]:
@@ -229,14 +240,29 @@ def plan_problem(cfg: ClosedLoopConfig, start: int, initial_states: np.ndarray) 
     P = np.diag([cfg.sigma_pos_component**2] * 3 + [cfg.sigma_vel_component**2] * 3)
     init = GaussianMixture(np.ones(n), initial_states, np.broadcast_to(P, (n, 6, 6)))
     desired, dpos = _desired(cfg, n, start, T)
-    problem = RfsControlProblem(A=A, B=B, R=cfg.control_weight * np.eye(3), initial=init, desired=desired,
-                                alpha=cfg.alpha, Q=np.zeros((6, 6)), covariance="fixed", dt=cfg.dt,
-                                n=cfg.mean_motion)
+    problem = RfsControlProblem(
+        A=A,
+        B=B,
+        R=cfg.control_weight * np.eye(3),
+        initial=init,
+        desired=desired,
+        alpha=cfg.alpha,
+        Q=np.zeros((6, 6)),
+        covariance="fixed",
+        dt=cfg.dt,
+        n=cfg.mean_motion,
+    )
     return problem, dpos
 
 
-def make_plan(cfg: ClosedLoopConfig, control: str, start: int, initial_states: np.ndarray,
-              reason: str, solution: Optional[IlqrSolution] = None) -> Plan:
+def make_plan(
+    cfg: ClosedLoopConfig,
+    control: str,
+    start: int,
+    initial_states: np.ndarray,
+    reason: str,
+    solution: Optional[IlqrSolution] = None,
+) -> Plan:
     """Plan from ``initial_states`` (n, 6) at step ``start``: iLQR (warm-started by assignment) on
     the desired formation for n agents, then the gain of ``control`` at the plan's design point.
     ``solution``: a precomputed iLQR solution of the same problem (shared between controls)."""
@@ -247,11 +273,14 @@ def make_plan(cfg: ClosedLoopConfig, control: str, start: int, initial_states: n
     sol = solution if solution is not None else rfs_ilqr(problem, max_iter=cfg.ilqr_max_iter)
     F, gamma, ratio = _decentralize_rel(problem, sol, cfg, control, decentralize)
     pat = block_pattern(F, 3, 6)
-    return Plan(start, initial_states.shape[0], sol.X, sol.U, F, pat, dpos, gamma, ratio, reason,
-                time.perf_counter() - t0)
+    return Plan(
+        start, initial_states.shape[0], sol.X, sol.U, F, pat, dpos, gamma, ratio, reason, time.perf_counter() - t0
+    )
 
 
-def agent_control(plan: Plan, slot: int, step: int, own_state: np.ndarray, slot_states: dict) -> tuple[np.ndarray, list]:
+def agent_control(
+    plan: Plan, slot: int, step: int, own_state: np.ndarray, slot_states: dict
+) -> tuple[np.ndarray, list]:
     """Control of the agent in ``slot`` at plan step ``step``:
     ``ū_s − Σ_{j ∈ in(s)} F_sj (x_j − x̄_j)`` with ``x_s = own_state`` and ``x_j = slot_states[j]``
     (``x̄_j`` when absent). Reads ``slot_states`` only at the in-neighbours of ``slot``; returns the
@@ -261,7 +290,7 @@ def agent_control(plan: Plan, slot: int, step: int, own_state: np.ndarray, slot_
     nb = [int(j) for j in np.flatnonzero(plan.pattern[slot])]
     for j in nb:
         xj = own_state if j == slot else slot_states.get(j, xbar[j])
-        u -= plan.F[slot * 3:(slot + 1) * 3, j * 6:(j + 1) * 6] @ (xj - xbar[j])
+        u -= plan.F[slot * 3 : (slot + 1) * 3, j * 6 : (j + 1) * 6] @ (xj - xbar[j])
     return u, nb
 
 
@@ -321,7 +350,7 @@ def _adaptive_birth(filt: GmPhdFilter, Z: np.ndarray, cfg: ClosedLoopConfig) -> 
     m = np.vstack([mix.means, new])
     c = np.concatenate([mix.covs, np.broadcast_to(P, (new.shape[0], 6, 6))])
     if w.shape[0] > cfg.max_components:  # keep the observer's cap
-        keep = np.sort(np.argsort(-w, kind="stable")[:cfg.max_components])
+        keep = np.sort(np.argsort(-w, kind="stable")[: cfg.max_components])
         w, m, c = w[keep], m[keep], c[keep]
     filt.intensity = GaussianMixture(w, m, c)
 
@@ -343,9 +372,15 @@ def initial_solution(config: Optional[ClosedLoopConfig] = None, seed: int = 0) -
     return rfs_ilqr(problem, max_iter=cfg.ilqr_max_iter)
 
 
-def simulate(config: Optional[ClosedLoopConfig] = None, *, control: str = "decentralized", seed: int = 0,
-             perfect_information: bool = False, initial_solution: Optional[IlqrSolution] = None,
-             progress: Optional[Callable[[str], None]] = None) -> ClosedLoopResult:
+def simulate(
+    config: Optional[ClosedLoopConfig] = None,
+    *,
+    control: str = "decentralized",
+    seed: int = 0,
+    perfect_information: bool = False,
+    initial_solution: Optional[IlqrSolution] = None,
+    progress: Optional[Callable[[str], None]] = None,
+) -> ClosedLoopResult:
     """Run one closed loop (see the module docstring). ``initial_solution``: the iLQR solution of
     the k = 0 plan (:func:`initial_solution`), shared by controls run on the same seed."""
     cfg = config or ClosedLoopConfig()
@@ -373,9 +408,14 @@ def simulate(config: Optional[ClosedLoopConfig] = None, *, control: str = "decen
     P0 = np.diag([cfg.initial_sigma_position**2] * 3 + [cfg.initial_sigma_velocity**2] * 3)
     truth = {i: x0[i].copy() for i in range(cfg.n_agents)}
     next_id = cfg.n_agents
-    filt = GmPhdFilter(model, prune_threshold=cfg.prune_threshold, merge_threshold=cfg.merge_threshold,
-                       max_components=cfg.max_components, gate_probability=cfg.gate_probability,
-                       initial=GaussianMixture(np.ones(cfg.n_agents), x0, np.broadcast_to(P0, (cfg.n_agents, 6, 6))))
+    filt = GmPhdFilter(
+        model,
+        prune_threshold=cfg.prune_threshold,
+        merge_threshold=cfg.merge_threshold,
+        max_components=cfg.max_components,
+        gate_probability=cfg.gate_probability,
+        initial=GaussianMixture(np.ones(cfg.n_agents), x0, np.broadcast_to(P0, (cfg.n_agents, 6, 6))),
+    )
     plan = make_plan(cfg, control, 0, x0, "initial", solution=initial_solution)
     say(f"plan at t = 0: {plan.n_slots} agents, {plan.horizon} steps, γ = {plan.gamma:.3g} ({plan.solve_time:.1f} s)")
     plans = [plan]
@@ -420,7 +460,7 @@ def simulate(config: Optional[ClosedLoopConfig] = None, *, control: str = "decen
         # detection removes one agent from a single scan's extraction, a clutter-born estimate adds
         # one; neither lasts), ties to the larger count
         counts.append(est.shape[0])
-        window = counts[-cfg.confirm_steps:]
+        window = counts[-cfg.confirm_steps :]
         n_hat = max(set(window), key=lambda c: (window.count(c), c))
         reason = None
         if len(window) >= cfg.confirm_steps and n_hat != plan.n_slots and n_hat > 0:
@@ -441,8 +481,10 @@ def simulate(config: Optional[ClosedLoopConfig] = None, *, control: str = "decen
             own = np.array([truth[i][:3] for i in ids]).reshape(-1, 3)
             a = _assign(own, plan.X[0].reshape(-1, 6)[:, :3], np.inf)
             slot_of = {ids[r]: int(c) for r, c in a.items()}
-            say(f"re-plan at t = {k * cfg.dt:.0f} s ({reason}): {plan.n_slots} agents, {plan.horizon} steps, "
-                f"γ = {plan.gamma:.3g} ({plan.solve_time:.1f} s)")
+            say(
+                f"re-plan at t = {k * cfg.dt:.0f} s ({reason}): {plan.n_slots} agents, {plan.horizon} steps, "
+                f"γ = {plan.gamma:.3g} ({plan.solve_time:.1f} s)"
+            )
         # 4. control
         xbar = plan.X[kk].reshape(-1, 6)
         ubar = plan.U[kk].reshape(-1, 3)
@@ -513,13 +555,30 @@ def simulate(config: Optional[ClosedLoopConfig] = None, *, control: str = "decen
             say(f"t = {(k + 1) * cfg.dt:.0f} s: agent {next_id} joins")
             next_id += 1
     t = np.arange(T + 1) * cfg.dt
-    return ClosedLoopResult(control, seed, t, series["card_true"], series["card_est"], series["n_ext"],
-                            series["ospa_form"], series["ospa_est"], delta_v, positions, estimates, controls,
-                            used, plans, events, cfg, time.perf_counter() - wall0)
+    return ClosedLoopResult(
+        control,
+        seed,
+        t,
+        series["card_true"],
+        series["card_est"],
+        series["n_ext"],
+        series["ospa_form"],
+        series["ospa_est"],
+        delta_v,
+        positions,
+        estimates,
+        controls,
+        used,
+        plans,
+        events,
+        cfg,
+        time.perf_counter() - wall0,
+    )
 
 
-def simulate_cases(config: Optional[ClosedLoopConfig] = None, *, seed: int = 0,
-                   controls: Sequence[str] = CONTROLS, progress=None) -> dict:
+def simulate_cases(
+    config: Optional[ClosedLoopConfig] = None, *, seed: int = 0, controls: Sequence[str] = CONTROLS, progress=None
+) -> dict:
     """The three controls on the same seed (common random numbers: same deployment, noise, clutter
     and events as long as the runs see the same draws; the k = 0 plan's iLQR is shared)."""
     sol0 = initial_solution(config, seed)

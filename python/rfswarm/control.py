@@ -76,8 +76,10 @@ class RfsControlProblem:
             if g.dim != self.initial.dim:
                 raise ValueError(f"desired: entry {k} has dimension {g.dim}, the initial intensity {self.initial.dim}")
             if g.n_components != self.desired[0].n_components:
-                raise ValueError(f"desired: entry {k} has {g.n_components} components, entry 0 has "
-                                 f"{self.desired[0].n_components} (the number must not change with k)")
+                raise ValueError(
+                    f"desired: entry {k} has {g.n_components} components, entry 0 has "
+                    f"{self.desired[0].n_components} (the number must not change with k)"
+                )
         if self.covariance not in ("fixed", "propagate"):
             raise ValueError(f'covariance: must be "fixed" or "propagate", got {self.covariance!r}')
         self.alpha = as_scalar(self.alpha, "alpha")
@@ -112,17 +114,43 @@ class RfsControlProblem:
 
     def with_initial(self, initial: GaussianMixture) -> "RfsControlProblem":
         """The same problem from another initial intensity."""
-        return RfsControlProblem(self.A, self.B, self.R, initial, self.desired, self.alpha, self.Q, self.covariance,
-                                 self.terminal_weight, self.dt, self.n,
-                                 {k: v for k, v in self.meta.items() if k != "_cov_cache"}, self.l2_weight)
+        return RfsControlProblem(
+            self.A,
+            self.B,
+            self.R,
+            initial,
+            self.desired,
+            self.alpha,
+            self.Q,
+            self.covariance,
+            self.terminal_weight,
+            self.dt,
+            self.n,
+            {k: v for k, v in self.meta.items() if k != "_cov_cache"},
+            self.l2_weight,
+        )
 
     def _core_args(self):
         dw = np.stack([g.weights for g in self.desired])
         dm = np.stack([g.means for g in self.desired])
         dc = np.stack([g.covs for g in self.desired])
         i = self.initial
-        return (self.A, self.B, self.R, self.Q, i.weights, i.means, i.covs, dw, dm, dc, self.alpha,
-                self.l2_weight, self.terminal_weight, self.covariance == "propagate")
+        return (
+            self.A,
+            self.B,
+            self.R,
+            self.Q,
+            i.weights,
+            i.means,
+            i.covs,
+            dw,
+            dm,
+            dc,
+            self.alpha,
+            self.l2_weight,
+            self.terminal_weight,
+            self.covariance == "propagate",
+        )
 
     def cost(self, U) -> tuple[float, np.ndarray, np.ndarray]:
         """``(J, X, ∇_U J)`` of the control sequence U (T × N·nu): the total cost, the rolled-out
@@ -188,9 +216,17 @@ class IlqrSolution:
         return u + self.k[step] if feedforward else u
 
 
-def rfs_ilqr(problem: RfsControlProblem, *, U0=None, warm_start: str = "assignment", max_iter: int = 100,
-             tol_cost: float = 1e-7, tol_grad: float = 1e-6, mu0: float = 0.0,
-             u_max: Optional[float] = None) -> IlqrSolution:
+def rfs_ilqr(
+    problem: RfsControlProblem,
+    *,
+    U0=None,
+    warm_start: str = "assignment",
+    max_iter: int = 100,
+    tol_cost: float = 1e-7,
+    tol_grad: float = 1e-6,
+    mu0: float = 0.0,
+    u_max: Optional[float] = None,
+) -> IlqrSolution:
     """Solve the RFS control problem by iLQR (Rust core).
 
     ``U0``: initial controls (T × N·nu). Without it, ``warm_start="assignment"`` (default) starts from
@@ -213,14 +249,26 @@ def rfs_ilqr(problem: RfsControlProblem, *, U0=None, warm_start: str = "assignme
         U0 = assignment_warm_start(problem, u_max=umax)
     if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or not 1 <= max_iter < 2**63:
         raise ValueError(f"max_iter: must be a positive integer below 2**63, got {max_iter!r}")
-    out = _core.rfs_ilqr(*problem._core_args(), None if U0 is None else as_f64(U0, "U0", 2), int(max_iter),
-                         as_scalar(tol_cost, "tol_cost"), as_scalar(tol_grad, "tol_grad"), as_scalar(mu0, "mu0"),
-                         umax)
+    out = _core.rfs_ilqr(
+        *problem._core_args(),
+        None if U0 is None else as_f64(U0, "U0", 2),
+        int(max_iter),
+        as_scalar(tol_cost, "tol_cost"),
+        as_scalar(tol_grad, "tol_grad"),
+        as_scalar(mu0, "mu0"),
+        umax,
+    )
     return IlqrSolution(**out)
 
 
-def simulate_policy(problem: RfsControlProblem, solution: IlqrSolution, x0=None, *, process_noise=None,
-                    rng: Optional[np.random.Generator] = None) -> tuple[np.ndarray, np.ndarray]:
+def simulate_policy(
+    problem: RfsControlProblem,
+    solution: IlqrSolution,
+    x0=None,
+    *,
+    process_noise=None,
+    rng: Optional[np.random.Generator] = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Apply ``u = ū_k + K_k (x − x̄_k)`` to the true agents from ``x0`` (default: the
     initial means). ``process_noise`` (nx×nx covariance per agent) adds seeded Gaussian noise.
     Returns states (T+1 × N·nx) and controls (T × N·nu)."""
@@ -267,8 +315,9 @@ def greedy_assignment(cost: np.ndarray) -> np.ndarray:
     return out
 
 
-def assignment_warm_start(problem: RfsControlProblem, *, max_iter: int = 200,
-                          u_max: Optional[float] = None) -> np.ndarray:
+def assignment_warm_start(
+    problem: RfsControlProblem, *, max_iter: int = 200, u_max: Optional[float] = None
+) -> np.ndarray:
     """An initial control sequence for :func:`rfs_ilqr`: assign each agent to a desired component
     (greedy on the distance between initial and desired means at k = 0), solve the single-agent RFS
     problem of every agent with its own target (each is well conditioned), and stack the controls.
@@ -283,18 +332,32 @@ def assignment_warm_start(problem: RfsControlProblem, *, max_iter: int = 200,
     N, nu = problem.n_agents, problem.nu
     m0 = problem.initial.means
     g0 = problem.desired[0].means
-    cost = np.linalg.norm(m0[:, None, :3] - g0[None, :, :3], axis=2) if problem.nx >= 3 else \
-        np.linalg.norm(m0[:, None, :] - g0[None, :, :], axis=2)
+    cost = (
+        np.linalg.norm(m0[:, None, :3] - g0[None, :, :3], axis=2)
+        if problem.nx >= 3
+        else np.linalg.norm(m0[:, None, :] - g0[None, :, :], axis=2)
+    )
     assign = greedy_assignment(cost)
     U0 = np.zeros((problem.horizon, N * nu))
     for i in range(N):
         j = assign[i]
         if j < 0:
             continue
-        init = GaussianMixture(problem.initial.weights[i:i + 1], m0[i:i + 1], problem.initial.covs[i:i + 1])
-        des = [GaussianMixture(g.weights[j:j + 1], g.means[j:j + 1], g.covs[j:j + 1]) for g in problem.desired]
-        sub = RfsControlProblem(problem.A, problem.B, problem.R, init, des, problem.alpha, problem.Q,
-                                problem.covariance, problem.terminal_weight, problem.dt, problem.n,
-                                l2_weight=problem.l2_weight)
-        U0[:, i * nu:(i + 1) * nu] = rfs_ilqr(sub, max_iter=max_iter, u_max=u_max).U
+        init = GaussianMixture(problem.initial.weights[i : i + 1], m0[i : i + 1], problem.initial.covs[i : i + 1])
+        des = [GaussianMixture(g.weights[j : j + 1], g.means[j : j + 1], g.covs[j : j + 1]) for g in problem.desired]
+        sub = RfsControlProblem(
+            problem.A,
+            problem.B,
+            problem.R,
+            init,
+            des,
+            problem.alpha,
+            problem.Q,
+            problem.covariance,
+            problem.terminal_weight,
+            problem.dt,
+            problem.n,
+            l2_weight=problem.l2_weight,
+        )
+        U0[:, i * nu : (i + 1) * nu] = rfs_ilqr(sub, max_iter=max_iter, u_max=u_max).U
     return U0

@@ -50,11 +50,21 @@ def _plan_arrays(solution, case: str):
     raise TypeError("solution: expected a DecentralizedSolution (rfswarm.decentralize) or a closed-loop Plan")
 
 
-def export_agent_package(solution, slot: int, *, case: str = "decentralized", observer: Optional[PhdModel] = None,
-                         prune_threshold: float = 1e-5, merge_threshold: float = 4.0, max_components: int = 100,
-                         max_measurements: int = 50, gate_probability: Optional[float] = 0.99999,
-                         u_max: Optional[float] = None, dt: Optional[float] = None,
-                         path: Union[str, Path, None] = None) -> bytes:
+def export_agent_package(
+    solution,
+    slot: int,
+    *,
+    case: str = "decentralized",
+    observer: Optional[PhdModel] = None,
+    prune_threshold: float = 1e-5,
+    merge_threshold: float = 4.0,
+    max_components: int = 100,
+    max_measurements: int = 50,
+    gate_probability: Optional[float] = 0.99999,
+    u_max: Optional[float] = None,
+    dt: Optional[float] = None,
+    path: Union[str, Path, None] = None,
+) -> bytes:
     """The agent package of ``slot`` (bytes; also written to ``path`` if given).
 
     ``solution``: a :class:`~rfswarm.pipeline.DecentralizedSolution` (``case`` picks its
@@ -90,12 +100,12 @@ def export_agent_package(solution, slot: int, *, case: str = "decentralized", ob
         raise ValueError("observer: spawn terms are not part of the on-board observer")
     if u_max is not None and not (np.isfinite(u_max) and u_max > 0):
         raise ValueError(f"u_max: must be finite and > 0, got {u_max}")
-    blocks = np.abs(F[3 * slot:3 * slot + 3].reshape(3, N, 6)).sum(axis=(0, 2)) > 0
+    blocks = np.abs(F[3 * slot : 3 * slot + 3].reshape(3, N, 6)).sum(axis=(0, 2)) > 0
     blocks[slot] = True
     nb = np.flatnonzero(blocks)
-    gains = np.stack([F[3 * slot:3 * slot + 3, 6 * j:6 * j + 6] for j in nb])
-    u_nom = U[:, 3 * slot:3 * slot + 3]
-    x_nom = np.stack([X[:T, 6 * j:6 * j + 6] for j in nb], axis=1)  # (T, n_in, 6)
+    gains = np.stack([F[3 * slot : 3 * slot + 3, 6 * j : 6 * j + 6] for j in nb])
+    u_nom = U[:, 3 * slot : 3 * slot + 3]
+    x_nom = np.stack([X[:T, 6 * j : 6 * j + 6] for j in nb], axis=1)  # (T, n_in, 6)
     form = np.asarray(form, dtype=float)[:, :, :3]
     if form.shape != (T + 1, N, 3):
         raise ValueError(f"solution: formation of shape {form.shape}, expected {(T + 1, N, 3)}")
@@ -106,12 +116,21 @@ def export_agent_package(solution, slot: int, *, case: str = "decentralized", ob
         struct.pack("<I", 0 if u_max is None else 1),
         _f64([0.0 if u_max is None else u_max]),
         struct.pack(f"<{len(nb)}I", *map(int, nb)),
-        _f64(gains), _f64(u_nom), _f64(x_nom),
-        struct.pack("<I", N), _f64(form),
+        _f64(gains),
+        _f64(u_nom),
+        _f64(x_nom),
+        struct.pack("<I", N),
+        _f64(form),
         struct.pack("<2I", observer.dim_x, observer.dim_z),
-        _f64(observer.F), _f64(observer.Q), _f64(observer.H), _f64(observer.R),
+        _f64(observer.F),
+        _f64(observer.Q),
+        _f64(observer.H),
+        _f64(observer.R),
         _f64([observer.p_survival, observer.p_detection, observer._kappa]),
-        struct.pack("<I", b.n_components), _f64(b.weights), _f64(b.means), _f64(b.covs),
+        struct.pack("<I", b.n_components),
+        _f64(b.weights),
+        _f64(b.means),
+        _f64(b.covs),
         _f64([prune_threshold, merge_threshold]),
         struct.pack("<2I", int(max_components), int(max_measurements)),
         _f64([0.0 if gate_probability is None else gate_probability]),

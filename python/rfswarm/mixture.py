@@ -124,8 +124,7 @@ class GaussianMixture:
 
     def __repr__(self) -> str:
         return (
-            f"GaussianMixture(n_components={self.n_components}, dim={self.dim}, "
-            f"total_weight={self.total_weight:.6g})"
+            f"GaussianMixture(n_components={self.n_components}, dim={self.dim}, total_weight={self.total_weight:.6g})"
         )
 
     def evaluate(self, points) -> np.ndarray:

@@ -39,8 +39,17 @@ SERIES = ("ospa_formation", "ospa_estimate", "cardinality_error")
 #: per-step lists dropped from the per-run records kept in the result (unless ``keep_series``)
 _SERIES_KEYS = ("t", "cardinality_true", "cardinality_estimated", "n_extracted", "ospa_formation", "ospa_estimate")
 #: environment of the worker processes (one thread per process)
-THREAD_ENV = {v: "1" for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "VECLIB_MAXIMUM_THREADS",
-                              "NUMEXPR_NUM_THREADS", "RAYON_NUM_THREADS")}
+THREAD_ENV = {
+    v: "1"
+    for v in (
+        "OMP_NUM_THREADS",
+        "OPENBLAS_NUM_THREADS",
+        "MKL_NUM_THREADS",
+        "VECLIB_MAXIMUM_THREADS",
+        "NUMEXPR_NUM_THREADS",
+        "RAYON_NUM_THREADS",
+    )
+}
 
 
 def run_seed(config: ClosedLoopConfig, seed: int, controls: Sequence[str]) -> dict:
@@ -50,8 +59,11 @@ def run_seed(config: ClosedLoopConfig, seed: int, controls: Sequence[str]) -> di
 
     t0 = time.perf_counter()
     res = simulate_cases(config, seed=int(seed), controls=tuple(controls))
-    return {"seed": int(seed), "wall_time_s": time.perf_counter() - t0,
-            "summaries": {c: r.summary() for c, r in res.items()}}
+    return {
+        "seed": int(seed),
+        "wall_time_s": time.perf_counter() - t0,
+        "summaries": {c: r.summary() for c, r in res.items()},
+    }
 
 
 @contextlib.contextmanager
@@ -71,9 +83,15 @@ def _thread_env():
 
 def _stats(x) -> dict:
     a = np.asarray(x, dtype=float)
-    return {"mean": float(a.mean()), "std": float(a.std(ddof=1)) if a.size > 1 else 0.0,
-            "median": float(np.median(a)), "p05": float(np.percentile(a, 5)), "p95": float(np.percentile(a, 95)),
-            "min": float(a.min()), "max": float(a.max())}
+    return {
+        "mean": float(a.mean()),
+        "std": float(a.std(ddof=1)) if a.size > 1 else 0.0,
+        "median": float(np.median(a)),
+        "p05": float(np.percentile(a, 5)),
+        "p95": float(np.percentile(a, 95)),
+        "min": float(a.min()),
+        "max": float(a.max()),
+    }
 
 
 def _series(summary: dict, name: str) -> np.ndarray:
@@ -98,8 +116,7 @@ def aggregate(runs: Sequence[dict], controls: Sequence[str]) -> tuple[dict, dict
         m["plans"] = _stats([len(s["plans"]) for s in sums])
         # the observer ends with the right number of agents: the most frequent N̂ over the last 10
         # scans (a single scan misses an agent with probability 1 − p_d^N) equals the true count
-        m["final_count_correct_fraction"] = float(np.mean(
-            [_final_count(s) == s["cardinality_true"][-1] for s in sums]))
+        m["final_count_correct_fraction"] = float(np.mean([_final_count(s) == s["cardinality_true"][-1] for s in sums]))
         metrics[c] = m
         ser = {"t": list(map(float, sums[0]["t"]))}
         for k in SERIES:
@@ -143,9 +160,18 @@ class MonteCarloResult:
     events: list = field(default_factory=list)  # events of the first run (scheduled ones are common)
 
     def to_dict(self) -> dict:
-        return {"config": self.config, "seeds": self.seeds, "controls": self.controls, "runs_count": len(self.runs),
-                "backend": self.backend, "workers": self.workers, "wall_time_s": self.wall_time_s,
-                "metrics": self.metrics, "series": self.series, "runs": self.runs}
+        return {
+            "config": self.config,
+            "seeds": self.seeds,
+            "controls": self.controls,
+            "runs_count": len(self.runs),
+            "backend": self.backend,
+            "workers": self.workers,
+            "wall_time_s": self.wall_time_s,
+            "metrics": self.metrics,
+            "series": self.series,
+            "runs": self.runs,
+        }
 
     def table(self) -> str:
         """A short text table: mean ± std (median) per control."""
@@ -153,8 +179,12 @@ class MonteCarloResult:
         lines = [head]
         for c in self.controls:
             m = self.metrics[c]
-            lines.append(f"{c:<14}" + "".join(
-                f"{m[k]['mean']:>12.4g} ± {m[k]['std']:<8.3g}({m[k]['median']:.3g})".rjust(28) for k in METRICS))
+            lines.append(
+                f"{c:<14}"
+                + "".join(
+                    f"{m[k]['mean']:>12.4g} ± {m[k]['std']:<8.3g}({m[k]['median']:.3g})".rjust(28) for k in METRICS
+                )
+            )
         return "\n".join(lines)
 
 
@@ -162,8 +192,12 @@ def markdown_table(mc: dict, digits: int = 3) -> str:
     """The Markdown table of docs/closed_loop.md from ``MonteCarloResult.to_dict()`` (or the
     ``monte_carlo`` entry of ``rfswarm closed-loop``'s summary.json): per control, mean ± std,
     median and the 5–95 % range of each metric."""
-    names = {"ospa_formation_final": "final OSPA to formation (m)", "ospa_formation_mean": "mean OSPA to formation (m)",
-             "ospa_estimate_mean": "mean OSPA estimate–truth (m)", "delta_v_total": "total Δv (m/s)"}
+    names = {
+        "ospa_formation_final": "final OSPA to formation (m)",
+        "ospa_formation_mean": "mean OSPA to formation (m)",
+        "ospa_estimate_mean": "mean OSPA estimate–truth (m)",
+        "delta_v_total": "total Δv (m/s)",
+    }
     g = lambda x: f"{x:.{digits}g}"
     lines = ["| metric | " + " | ".join(mc["controls"]) + " |", "|---|" + "---:|" * len(mc["controls"])]
     for k, lab in names.items():
@@ -172,8 +206,11 @@ def markdown_table(mc: dict, digits: int = 3) -> str:
             m = mc["metrics"][c][k]
             cells.append(f"{g(m['mean'])} ± {g(m['std'])}<br>median {g(m['median'])}<br>[{g(m['p05'])}, {g(m['p95'])}]")
         lines.append(f"| {lab} | " + " | ".join(cells) + " |")
-    lines.append("| runs ending with the right N̂ | " + " | ".join(
-        f"{mc['metrics'][c]['final_count_correct_fraction']:.0%}" for c in mc["controls"]) + " |")
+    lines.append(
+        "| runs ending with the right N̂ | "
+        + " | ".join(f"{mc['metrics'][c]['final_count_correct_fraction']:.0%}" for c in mc["controls"])
+        + " |"
+    )
     return "\n".join(lines)
 
 
@@ -191,10 +228,16 @@ def _fmt_s(s: float) -> str:
     return f"{int(s // 60)} min {int(s % 60):02d} s" if s >= 60 else f"{s:.0f} s"
 
 
-def monte_carlo(config: Optional[ClosedLoopConfig] = None, seeds: Iterable[int] = range(100),
-                controls: Sequence[str] = CONTROLS, *, workers: Optional[int] = None,
-                scheduler: Optional[str] = None, progress: Union[bool, Callable[[str], None]] = True,
-                keep_series: bool = False) -> MonteCarloResult:
+def monte_carlo(
+    config: Optional[ClosedLoopConfig] = None,
+    seeds: Iterable[int] = range(100),
+    controls: Sequence[str] = CONTROLS,
+    *,
+    workers: Optional[int] = None,
+    scheduler: Optional[str] = None,
+    progress: Union[bool, Callable[[str], None]] = True,
+    keep_series: bool = False,
+) -> MonteCarloResult:
     """Run :func:`rfswarm.closed_loop.simulate_cases` for every seed and aggregate per control.
 
     ``workers``: local processes (default ``os.cpu_count()``; ``0`` runs in this process, serially);
@@ -224,14 +267,18 @@ def monte_carlo(config: Optional[ClosedLoopConfig] = None, seeds: Iterable[int] 
         n = len(done)
         el = time.perf_counter() - t0
         eta = el / n * (len(seeds) - n)
-        say(f"run {n}/{len(seeds)} (seed {run['seed']}): {run['wall_time_s']:.1f} s, "
-            f"elapsed {_fmt_s(el)}, ETA {_fmt_s(eta)}")
+        say(
+            f"run {n}/{len(seeds)} (seed {run['seed']}): {run['wall_time_s']:.1f} s, "
+            f"elapsed {_fmt_s(el)}, ETA {_fmt_s(eta)}"
+        )
 
     if scheduler is None:
         nw = (os.cpu_count() or 1) if workers is None else workers
         backend = "serial" if nw == 0 else "processes"
-        say(f"Monte Carlo: {len(seeds)} runs × {len(controls)} controls, "
-            f"{'in this process' if nw == 0 else f'{nw} worker processes'}")
+        say(
+            f"Monte Carlo: {len(seeds)} runs × {len(controls)} controls, "
+            f"{'in this process' if nw == 0 else f'{nw} worker processes'}"
+        )
         if nw == 0:
             for s in seeds:
                 finished(run_seed(cfg, s, controls))
@@ -257,9 +304,18 @@ def monte_carlo(config: Optional[ClosedLoopConfig] = None, seeds: Iterable[int] 
     runs = [done[s] for s in seeds]
     metrics, series = aggregate(runs, controls)
     first = runs[0]["summaries"][controls[0]]
-    res = MonteCarloResult(config=cfg.to_dict(), seeds=seeds, controls=list(controls), metrics=metrics,
-                           series=series, runs=[_record(r, keep_series) for r in runs], backend=backend,
-                           workers=nw, wall_time_s=time.perf_counter() - t0, events=first["events"])
+    res = MonteCarloResult(
+        config=cfg.to_dict(),
+        seeds=seeds,
+        controls=list(controls),
+        metrics=metrics,
+        series=series,
+        runs=[_record(r, keep_series) for r in runs],
+        backend=backend,
+        workers=nw,
+        wall_time_s=time.perf_counter() - t0,
+        events=first["events"],
+    )
     say(f"Monte Carlo done: {len(seeds)} runs in {_fmt_s(res.wall_time_s)}")
     return res
 
@@ -286,8 +342,9 @@ def _run_dask(cfg, seeds, controls, scheduler, workers, say, finished) -> None:
         if scheduler == "local":
             n = workers or os.cpu_count() or 1
             with _thread_env():  # the worker processes inherit one thread each
-                cluster = stack.enter_context(LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                                           dashboard_address=":0"))
+                cluster = stack.enter_context(
+                    LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0")
+                )
             client = stack.enter_context(Client(cluster))
             say(f"Monte Carlo: {len(seeds)} runs × {len(controls)} controls on a Dask LocalCluster of {n} workers")
         else:

@@ -52,8 +52,19 @@ class PhdModel:
     spawn : sequence of SpawnTerm or (weight, F, d, Q) tuples, optional
     """
 
-    def __init__(self, F, Q, H, R, *, p_survival, p_detection, clutter_intensity: ClutterIntensity,
-                 birth: GaussianMixture, spawn: Sequence | None = None):
+    def __init__(
+        self,
+        F,
+        Q,
+        H,
+        R,
+        *,
+        p_survival,
+        p_detection,
+        clutter_intensity: ClutterIntensity,
+        birth: GaussianMixture,
+        spawn: Sequence | None = None,
+    ):
         if not isinstance(birth, GaussianMixture):
             raise TypeError(f"birth: expected a GaussianMixture, got {type(birth).__name__}")
         F = as_f64(F, "F", 2)
@@ -69,8 +80,14 @@ class PhdModel:
                     w, sF, sd, sQ = t
                 except (TypeError, ValueError):
                     raise TypeError(f"spawn[{k}]: expected a SpawnTerm or (weight, F, d, Q)") from None
-            terms.append((as_scalar(w, f"spawn[{k}].weight"), as_f64(sF, f"spawn[{k}].F", 2),
-                          as_f64(sd, f"spawn[{k}].d", 1), as_f64(sQ, f"spawn[{k}].Q", 2)))
+            terms.append(
+                (
+                    as_scalar(w, f"spawn[{k}].weight"),
+                    as_f64(sF, f"spawn[{k}].F", 2),
+                    as_f64(sd, f"spawn[{k}].d", 1),
+                    as_f64(sQ, f"spawn[{k}].Q", 2),
+                )
+            )
         if callable(clutter_intensity):
             self._kappa = 0.0
         else:
@@ -80,8 +97,17 @@ class PhdModel:
             self._kappa = kappa
         self.clutter_intensity = clutter_intensity
         self._core = _core.PhdModelCore(
-            F, Q, H, R, as_scalar(p_survival, "p_survival"), as_scalar(p_detection, "p_detection"),
-            birth.weights, birth.means, birth.covs, terms)
+            F,
+            Q,
+            H,
+            R,
+            as_scalar(p_survival, "p_survival"),
+            as_scalar(p_detection, "p_detection"),
+            birth.weights,
+            birth.means,
+            birth.covs,
+            terms,
+        )
         self.F, self.Q, self.H, self.R = F, Q, H, R
         self.p_survival = float(p_survival)
         self.p_detection = float(p_detection)
@@ -145,16 +171,31 @@ def predict(mixture: GaussianMixture, model: PhdModel, *, offsets=None) -> Gauss
     return _mix(_core.phd_predict(model._core, mixture.weights, mixture.means, mixture.covs, off))
 
 
-def update(mixture: GaussianMixture, model: PhdModel, Z, *, gate_probability: float | None = None,
-           clutter=None, prune_threshold: float | None = None) -> GaussianMixture:
+def update(
+    mixture: GaussianMixture,
+    model: PhdModel,
+    Z,
+    *,
+    gate_probability: float | None = None,
+    clutter=None,
+    prune_threshold: float | None = None,
+) -> GaussianMixture:
     """GM-PHD update of a predicted intensity with measurements ``Z`` (M, dz), without reduction
     (``prune_threshold`` fuses pruning in: the result equals update then :func:`prune`)."""
     _check_mixture(mixture, model.dim_x)
     Z = model._measurements(Z)
     per = model._clutter(Z, clutter)
-    out = _core.phd_update(model._core, mixture.weights, mixture.means, mixture.covs, Z, model._kappa,
-                           per, None if gate_probability is None else as_scalar(gate_probability, "gate_probability"),
-                           None if prune_threshold is None else as_scalar(prune_threshold, "prune_threshold"))
+    out = _core.phd_update(
+        model._core,
+        mixture.weights,
+        mixture.means,
+        mixture.covs,
+        Z,
+        model._kappa,
+        per,
+        None if gate_probability is None else as_scalar(gate_probability, "gate_probability"),
+        None if prune_threshold is None else as_scalar(prune_threshold, "prune_threshold"),
+    )
     return _mix(out)
 
 
@@ -177,8 +218,9 @@ def cap(mixture: GaussianMixture, max_components: int) -> GaussianMixture:
     return _mix(_core.phd_cap(mixture.weights, mixture.means, mixture.covs, _count(max_components, "max_components")))
 
 
-def reduce(mixture: GaussianMixture, prune_threshold: float, merge_threshold: float,
-           max_components: int) -> GaussianMixture:
+def reduce(
+    mixture: GaussianMixture, prune_threshold: float, merge_threshold: float, max_components: int
+) -> GaussianMixture:
     """Prune, merge, cap."""
     return cap(merge(prune(mixture, prune_threshold), merge_threshold), max_components)
 
@@ -207,9 +249,16 @@ class GmPhdFilter:
     component only inside the χ²(dz) ellipsoid of that probability (``None``: no gating).
     """
 
-    def __init__(self, model: PhdModel, *, prune_threshold: float = 1e-5, merge_threshold: float = 4.0,
-                 max_components: int = 100, initial: GaussianMixture | None = None,
-                 gate_probability: float | None = None):
+    def __init__(
+        self,
+        model: PhdModel,
+        *,
+        prune_threshold: float = 1e-5,
+        merge_threshold: float = 4.0,
+        max_components: int = 100,
+        initial: GaussianMixture | None = None,
+        gate_probability: float | None = None,
+    ):
         if not isinstance(model, PhdModel):
             raise TypeError(f"model: expected a PhdModel, got {type(model).__name__}")
         init = None
@@ -221,8 +270,9 @@ class GmPhdFilter:
         self.merge_threshold = as_scalar(merge_threshold, "merge_threshold")
         self.max_components = _count(max_components, "max_components")
         self.gate_probability = None if gate_probability is None else as_scalar(gate_probability, "gate_probability")
-        self._core = _core.GmPhdFilterCore(model._core, self.prune_threshold, self.merge_threshold,
-                                           self.max_components, self.gate_probability, init)
+        self._core = _core.GmPhdFilterCore(
+            model._core, self.prune_threshold, self.merge_threshold, self.max_components, self.gate_probability, init
+        )
         self._intensity = None
 
     def predict(self, *, offsets=None) -> None:

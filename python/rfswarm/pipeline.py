@@ -48,10 +48,12 @@ def agent_controls(F: np.ndarray, x: np.ndarray, xbar: np.ndarray, ubar: np.ndar
     pat = block_pattern(F, nu, nx)
     u = np.empty(N * nu)
     for i in range(N):
-        acc = ubar[i * nu:(i + 1) * nu].copy()
+        acc = ubar[i * nu : (i + 1) * nu].copy()
         for j in np.flatnonzero(pat[i]):
-            acc -= F[i * nu:(i + 1) * nu, j * nx:(j + 1) * nx] @ (x[j * nx:(j + 1) * nx] - xbar[j * nx:(j + 1) * nx])
-        u[i * nu:(i + 1) * nu] = acc
+            acc -= F[i * nu : (i + 1) * nu, j * nx : (j + 1) * nx] @ (
+                x[j * nx : (j + 1) * nx] - xbar[j * nx : (j + 1) * nx]
+            )
+        u[i * nu : (i + 1) * nu] = acc
     return u
 
 
@@ -67,8 +69,7 @@ class ClosedLoop:
     max_execution_mismatch: float
 
 
-def fly(problem: RfsControlProblem, sol: IlqrSolution, F: np.ndarray, x0: np.ndarray,
-        noise: np.ndarray) -> ClosedLoop:
+def fly(problem: RfsControlProblem, sol: IlqrSolution, F: np.ndarray, x0: np.ndarray, noise: np.ndarray) -> ClosedLoop:
     """Fly the gain F about the nominal (x̄, ū) from the true initial state x0 with the given
     per-step process noise (T × N·nx), executing per agent and checking it equals the swarm law."""
     N, nx, nu, T = problem.n_agents, problem.nx, problem.nu, problem.horizon
@@ -125,11 +126,20 @@ class DecentralizedCase:
 
     def as_dict(self) -> dict:
         return {
-            "gamma": self.gamma, "nnz": self.nnz, "nnz_ratio": self.nnz_ratio, "loss": self.loss, "J": self.J,
-            "block_diagonal": self.block_diagonal, "links": self.links, "stability_margin": self.stability_margin,
-            "converged": self.converged, "realized_cost": self.realized_cost,
-            "realized_cost_ratio": self.realized_cost_ratio, "formation_error": self.formation_error,
-            "delta_v": list(map(float, self.delta_v)), "delta_v_total": self.delta_v_total,
+            "gamma": self.gamma,
+            "nnz": self.nnz,
+            "nnz_ratio": self.nnz_ratio,
+            "loss": self.loss,
+            "J": self.J,
+            "block_diagonal": self.block_diagonal,
+            "links": self.links,
+            "stability_margin": self.stability_margin,
+            "converged": self.converged,
+            "realized_cost": self.realized_cost,
+            "realized_cost_ratio": self.realized_cost_ratio,
+            "formation_error": self.formation_error,
+            "delta_v": list(map(float, self.delta_v)),
+            "delta_v_total": self.delta_v_total,
             "execution_mismatch": self.execution_mismatch,
         }
 
@@ -241,18 +251,40 @@ def decentralize(
     # ADMM in the problem's own units: ρ relative to J_c/‖F_c‖² (Lin et al.'s ρ = 100 on problems with
     # J ~ 10²–10³ and gains of order 1 is ρ ≈ 1–10 · J_c/‖F_c‖²), tolerances relative to |F_c|
     rho_eff = rho * J_c / float(np.linalg.norm(F_c)) ** 2
-    path = sparse_lqr(A_s, B_s, Qd, Rd, gammas, time="discrete", penalty=penalty, rho=rho_eff,
-                      eps=1e-4 * fscale, max_iter=max_iter, F0=F_c, block=block, reweight_eps=1e-3 * fscale)
+    path = sparse_lqr(
+        A_s,
+        B_s,
+        Qd,
+        Rd,
+        gammas,
+        time="discrete",
+        penalty=penalty,
+        rho=rho_eff,
+        eps=1e-4 * fscale,
+        max_iter=max_iter,
+        F0=F_c,
+        block=block,
+        reweight_eps=1e-3 * fscale,
+    )
     timings["sparse_lqr"] = time.perf_counter() - t1
     nnz_c = int(np.count_nonzero(path.F_c))
     cases = []
     for g in path:
         pat = block_pattern(g.F, nu, nx)
-        cases.append(DecentralizedCase(
-            gamma=g.gamma, F=g.F, nnz=g.nnz, nnz_ratio=g.nnz / nnz_c, loss=g.loss, J=g.J,
-            block_diagonal=bool(not (pat & ~np.eye(N, dtype=bool)).any()),
-            links=int((pat & ~np.eye(N, dtype=bool)).sum()), stability_margin=g.stability_margin,
-            converged=g.converged))
+        cases.append(
+            DecentralizedCase(
+                gamma=g.gamma,
+                F=g.F,
+                nnz=g.nnz,
+                nnz_ratio=g.nnz / nnz_c,
+                loss=g.loss,
+                J=g.J,
+                block_diagonal=bool(not (pat & ~np.eye(N, dtype=bool)).any()),
+                links=int((pat & ~np.eye(N, dtype=bool)).sum()),
+                stability_margin=g.stability_margin,
+                converged=g.converged,
+            )
+        )
     # closed loops with common random numbers
     t2 = time.perf_counter()
     if simulate:
@@ -280,5 +312,6 @@ def decentralize(
             c.realized_cost_ratio = c.realized_cost / base if np.isfinite(base) else float("nan")
     timings["closed_loop"] = time.perf_counter() - t2
     timings["total"] = time.perf_counter() - t0
-    return DecentralizedSolution(problem, sol, design_point, k_d, lmin, projected, Qd, Rd, K_c, mismatch, path,
-                                 cases, timings)
+    return DecentralizedSolution(
+        problem, sol, design_point, k_d, lmin, projected, Qd, Rd, K_c, mismatch, path, cases, timings
+    )

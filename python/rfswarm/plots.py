@@ -61,8 +61,13 @@ def information_graph(positions_xy, pattern, path, title=""):
     for i in range(N):
         for j in range(N):
             if i != j and pattern[i, j]:
-                ax.plot([positions_xy[j, 0], positions_xy[i, 0]], [positions_xy[j, 1], positions_xy[i, 1]],
-                        "-", color="0.6", lw=0.6)
+                ax.plot(
+                    [positions_xy[j, 0], positions_xy[i, 0]],
+                    [positions_xy[j, 1], positions_xy[i, 1]],
+                    "-",
+                    color="0.6",
+                    lw=0.6,
+                )
     ax.plot(positions_xy[:, 0], positions_xy[:, 1], "o", color="C3")
     ax.set_title(f"{title} ({int((pattern & ~np.eye(N, dtype=bool)).sum())} links)")
     ax.set_xlabel("x (m)")
@@ -101,8 +106,7 @@ def _events(ax, events):
     seen = set()
     for e in events or []:
         color, label = _EVENT_STYLE.get(e["event"], ("0.5", e["event"]))
-        ax.axvline(e["t"], color=color, ls="--", lw=0.9, alpha=0.8,
-                   label=None if e["event"] in seen else label)
+        ax.axvline(e["t"], color=color, ls="--", lw=0.9, alpha=0.8, label=None if e["event"] in seen else label)
         seen.add(e["event"])
 
 
@@ -112,8 +116,10 @@ def closed_loop_ospa(t, ospa_formation, ospa_estimate, path, events=(), floor=1e
     (``{control: series}``), with the events."""
     plt = _plt()
     fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    for ax, data, lab in ((axes[0], ospa_formation, "OSPA to formation (m)"),
-                          (axes[1], ospa_estimate, "OSPA estimate vs truth (m)")):
+    for ax, data, lab in (
+        (axes[0], ospa_formation, "OSPA to formation (m)"),
+        (axes[1], ospa_estimate, "OSPA estimate vs truth (m)"),
+    ):
         for i, (name, y) in enumerate(data.items()):
             ax.semilogy(t, np.maximum(np.asarray(y, float), floor), lw=1.2, ls=["-", "--", ":"][i % 3], label=name)
         _events(ax, events)
@@ -162,8 +168,7 @@ def closed_loop_snapshots(result, path, steps=None, title=""):
     steps = _snapshot_steps(result) if steps is None else list(steps)
     born = {e["agent"] for e in result.events if e["event"] == "birth"}
     dying = {e["agent"] for e in result.events if e["event"] == "death"}
-    fig, axes = plt.subplots(1, len(steps), figsize=(3.6 * len(steps), 4.2), sharex=True, sharey=True,
-                             squeeze=False)
+    fig, axes = plt.subplots(1, len(steps), figsize=(3.6 * len(steps), 4.2), sharex=True, sharey=True, squeeze=False)
     axes = axes[0]
     cfg = result.config
     lim = 1.25 * max(cfg.outer_radius, abs(cfg.deploy_point[1]) if len(cfg.deploy_point) > 1 else 0, 1.0)
@@ -235,8 +240,14 @@ def mc_ospa_band(series, path, events=(), n_runs=None, floor=1e-4):
         if pct:
             med = np.maximum(np.asarray(s["ospa_formation_median"]), floor)
             axes[1].semilogy(t, med, lw=1.2, color=col, ls=["-", "--", ":"][i % 3], label=name)
-            axes[1].fill_between(t, np.maximum(s["ospa_formation_p05"], floor), np.maximum(s["ospa_formation_p95"], floor),
-                                 color=col, alpha=0.12, lw=0)
+            axes[1].fill_between(
+                t,
+                np.maximum(s["ospa_formation_p05"], floor),
+                np.maximum(s["ospa_formation_p95"], floor),
+                color=col,
+                alpha=0.12,
+                lw=0,
+            )
     for ax in axes:
         _events(ax, events)
         ax.grid(True, which="both", alpha=0.3)

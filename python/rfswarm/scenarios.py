@@ -29,7 +29,11 @@ def star_points(n_points: int, outer_radius: float = 5.0, inner_radius: float = 
     if n_points < 1:
         raise ValueError("n_points: must be >= 1")
     ang = 2 * np.pi * np.arange(n_points) / n_points
-    rad = np.where(np.arange(n_points) % 2 == 0, outer_radius, inner_radius) if n_points > 2 else np.full(n_points, outer_radius)
+    rad = (
+        np.where(np.arange(n_points) % 2 == 0, outer_radius, inner_radius)
+        if n_points > 2
+        else np.full(n_points, outer_radius)
+    )
     return np.column_stack([rad * np.cos(ang), rad * np.sin(ang)])
 
 
@@ -96,7 +100,16 @@ def star_formation(
     desired = [GaussianMixture(w, rotating_formation(pts, n, k * dt), covs) for k in range(T + 1)]
     Q = np.zeros((6, 6)) if process_noise is None else np.asarray(process_noise, dtype=float)
     return RfsControlProblem(
-        A=A, B=B, R=control_weight * np.eye(3), initial=initial, desired=desired, alpha=alpha, Q=Q,
-        covariance=covariance, terminal_weight=terminal_weight, dt=dt, n=n,
+        A=A,
+        B=B,
+        R=control_weight * np.eye(3),
+        initial=initial,
+        desired=desired,
+        alpha=alpha,
+        Q=Q,
+        covariance=covariance,
+        terminal_weight=terminal_weight,
+        dt=dt,
+        n=n,
         meta={"seed": seed, "scenario": "star_formation", "sigma_pos": sigma_pos, "sigma_vel": sigma_vel},
     )

@@ -143,9 +143,14 @@ class TargetScenario:
         import rfswarm  # late: the filter module may be imported after this one
 
         return rfswarm.PhdModel(
-            self.F, self.Q, self.H, self.R,
-            p_survival=self.p_survival, p_detection=self.p_detection,
-            clutter_intensity=self.clutter_intensity, birth=self.birth,
+            self.F,
+            self.Q,
+            self.H,
+            self.R,
+            p_survival=self.p_survival,
+            p_detection=self.p_detection,
+            clutter_intensity=self.clutter_intensity,
+            birth=self.birth,
             spawn=list(self.spawn) if self.spawn else None,
         )
 
@@ -196,7 +201,11 @@ def _state(x, dx, name) -> np.ndarray:
 
 
 def simulate_targets(
-    F, Q, H, R, *,
+    F,
+    Q,
+    H,
+    R,
+    *,
     n_steps: int,
     p_survival: float = 1.0,
     p_detection: float = 1.0,
@@ -375,14 +384,34 @@ def simulate_targets(
         n_clutter[k] = nc
 
     if birth_model is None:
-        birth_model = random_births if random_births is not None else GaussianMixture(
-            np.zeros(0), np.zeros((0, dx)), np.zeros((0, dx, dx)))
+        birth_model = (
+            random_births
+            if random_births is not None
+            else GaussianMixture(np.zeros(0), np.zeros((0, dx)), np.zeros((0, dx, dx)))
+        )
     return TargetScenario(
-        truth=truth, truth_ids=truth_ids, measurements=meas, origins=origins, n_clutter=n_clutter,
-        F=F, Q=Q, H=H, R=R, p_survival=p_s, p_detection=p_d, clutter_rate=rate,
-        clutter_low=low, clutter_high=high, Q_truth=Qt, birth=birth_model,
-        spawn=[tuple(t) for t in spawn_model] if spawn_model else [], initial=initial,
-        dt=float(dt), seed=seed, name=name, meta={"skipped_spawns": skipped},
+        truth=truth,
+        truth_ids=truth_ids,
+        measurements=meas,
+        origins=origins,
+        n_clutter=n_clutter,
+        F=F,
+        Q=Q,
+        H=H,
+        R=R,
+        p_survival=p_s,
+        p_detection=p_d,
+        clutter_rate=rate,
+        clutter_low=low,
+        clutter_high=high,
+        Q_truth=Qt,
+        birth=birth_model,
+        spawn=[tuple(t) for t in spawn_model] if spawn_model else [],
+        initial=initial,
+        dt=float(dt),
+        seed=seed,
+        name=name,
+        meta={"skipped_spawns": skipped},
     )
 
 
@@ -412,10 +441,10 @@ _VM_CLUTTER = 50.0
 _VM_LOW, _VM_HIGH = np.array([-1000.0, -1000.0]), np.array([1000.0, 1000.0])
 _VM_STEPS = 100
 #: the truth of :func:`vo_ma_linear_2d` (states [x, y, ẋ, ẏ] in m and m/s at their first scan)
-VO_MA_TARGET_1 = (260.0, 240.0, 2.5, -11.5)   # born at scan 1 (step 0), near the birth mean (250, 250)
+VO_MA_TARGET_1 = (260.0, 240.0, 2.5, -11.5)  # born at scan 1 (step 0), near the birth mean (250, 250)
 VO_MA_TARGET_2 = (-240.0, -255.0, 11.0, 3.0)  # born at scan 1 (step 0), near (−250, −250)
-VO_MA_SPAWN_STEP = 65                         # target 3 spawned from target 1 at scan 66
-VO_MA_SPAWN_OFFSET = (0.0, 0.0, -12.0, 8.0)   # its velocity: target 1's + (−12, 8) m/s
+VO_MA_SPAWN_STEP = 65  # target 3 spawned from target 1 at scan 66
+VO_MA_SPAWN_OFFSET = (0.0, 0.0, -12.0, 8.0)  # its velocity: target 1's + (−12, 8) m/s
 
 
 def _vo_ma_parts():
@@ -451,12 +480,24 @@ def vo_ma_linear_2d(seed: int = 0, *, n_steps: int = _VM_STEPS, truth_noise: boo
     F, Q, H, R, birth, spawn = _vo_ma_parts()
     end = int(n_steps)
     return simulate_targets(
-        F, Q, H, R, n_steps=n_steps, p_survival=_VM_PS, p_detection=_VM_PD,
-        clutter_rate=_VM_CLUTTER, clutter_low=_VM_LOW, clutter_high=_VM_HIGH,
+        F,
+        Q,
+        H,
+        R,
+        n_steps=n_steps,
+        p_survival=_VM_PS,
+        p_detection=_VM_PD,
+        clutter_rate=_VM_CLUTTER,
+        clutter_low=_VM_LOW,
+        clutter_high=_VM_HIGH,
         births=[TargetBirth(0, VO_MA_TARGET_1, death=end), TargetBirth(0, VO_MA_TARGET_2, death=end)],
         spawns=[TargetSpawn(VO_MA_SPAWN_STEP, 0, VO_MA_SPAWN_OFFSET, death=end)] if n_steps > VO_MA_SPAWN_STEP else [],
         Q_truth=None if truth_noise else np.zeros((4, 4)),
-        birth_model=birth, spawn_model=spawn, dt=_VM_DT, seed=seed, name="vo_ma_linear_2d",
+        birth_model=birth,
+        spawn_model=spawn,
+        dt=_VM_DT,
+        seed=seed,
+        name="vo_ma_linear_2d",
     )
 
 
@@ -466,12 +507,14 @@ def vo_ma_model():
 
     F, Q, H, R, birth, spawn = _vo_ma_parts()
     kappa = _VM_CLUTTER / float(np.prod(_VM_HIGH - _VM_LOW))
-    return rfswarm.PhdModel(F, Q, H, R, p_survival=_VM_PS, p_detection=_VM_PD,
-                            clutter_intensity=kappa, birth=birth, spawn=spawn)
+    return rfswarm.PhdModel(
+        F, Q, H, R, p_survival=_VM_PS, p_detection=_VM_PD, clutter_intensity=kappa, birth=birth, spawn=spawn
+    )
 
 
 def constant_velocity_3d(
-    n_targets: int, *,
+    n_targets: int,
+    *,
     n_steps: int = 50,
     p_d: float = 0.98,
     p_s: float = 0.99,
@@ -503,15 +546,25 @@ def constant_velocity_3d(
     rng = np.random.default_rng([seed, 7])  # initial states: a stream independent of the simulator's
     F, Q, H = cv_model(3, dt, sigma_a)
     R = sigma_r**2 * np.eye(3)
-    x0 = np.hstack([rng.uniform(-half_width, half_width, (n_targets, 3)),
-                    rng.normal(0.0, speed, (n_targets, 3))])
+    x0 = np.hstack([rng.uniform(-half_width, half_width, (n_targets, 3)), rng.normal(0.0, speed, (n_targets, 3))])
     P0 = np.diag([sigma_r**2] * 3 + [speed**2] * 3)
     m0 = np.hstack([x0[:, :3], np.zeros((n_targets, 3))])
     initial = GaussianMixture(np.ones(n_targets), m0, np.broadcast_to(P0, (n_targets, 6, 6)))
     low, high = np.full(3, -2.0 * half_width), np.full(3, 2.0 * half_width)
     return simulate_targets(
-        F, Q, H, R, n_steps=n_steps, p_survival=p_s, p_detection=p_d,
-        clutter_rate=clutter_rate, clutter_low=low, clutter_high=high,
-        births=[TargetBirth(0, x) for x in x0], initial=initial, dt=dt, seed=seed,
+        F,
+        Q,
+        H,
+        R,
+        n_steps=n_steps,
+        p_survival=p_s,
+        p_detection=p_d,
+        clutter_rate=clutter_rate,
+        clutter_low=low,
+        clutter_high=high,
+        births=[TargetBirth(0, x) for x in x0],
+        initial=initial,
+        dt=dt,
+        seed=seed,
         name=f"constant_velocity_3d(N={n_targets})",
     )

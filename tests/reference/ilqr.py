@@ -86,8 +86,23 @@ class RefProblem:
     benchmarks pass a vectorized one.
     """
 
-    def __init__(self, A, B, R, w0, m0, P0, desired, alpha, l2_weight=1.0, terminal_weight=1.0, Q=None,
-                 propagate=False, cost_fn=None, value_fn=None):
+    def __init__(
+        self,
+        A,
+        B,
+        R,
+        w0,
+        m0,
+        P0,
+        desired,
+        alpha,
+        l2_weight=1.0,
+        terminal_weight=1.0,
+        Q=None,
+        propagate=False,
+        cost_fn=None,
+        value_fn=None,
+    ):
         self.A = np.array(A, dtype=float)
         self.B = np.array(B, dtype=float)
         self.R = np.array(R, dtype=float)
@@ -128,24 +143,37 @@ class RefProblem:
     def stage(self, k, x):
         """Weighted D_k (w_T D_T at k = T) at stacked means x: (value, grad, hess)."""
         gw, gm, gP = self.desired[k]
-        v, g, H = self.cost_fn(self.w0, x.reshape(self.N, self.nx), self.P[k], gw, gm, gP, self.alpha,
-                               self.l2_weight)
+        v, g, H = self.cost_fn(self.w0, x.reshape(self.N, self.nx), self.P[k], gw, gm, gP, self.alpha, self.l2_weight)
         c = self._weight(k)
         return c * v, c * np.asarray(g), c * np.asarray(H)
 
     def stage_value(self, k, x):
         gw, gm, gP = self.desired[k]
-        return self._weight(k) * self.value_fn(self.w0, x.reshape(self.N, self.nx), self.P[k], gw, gm, gP,
-                                               self.alpha, self.l2_weight)
+        return self._weight(k) * self.value_fn(
+            self.w0, x.reshape(self.N, self.nx), self.P[k], gw, gm, gP, self.alpha, self.l2_weight
+        )
 
 
 def ref_problem(problem, cost_fn=None, value_fn=None) -> RefProblem:
     """A :class:`RefProblem` with the data of an ``rfswarm.RfsControlProblem`` (attributes only)."""
     i = problem.initial
     des = [(g.weights, g.means, g.covs) for g in problem.desired]
-    return RefProblem(problem.A, problem.B, problem.R, i.weights, i.means, i.covs, des, problem.alpha,
-                      problem.l2_weight, problem.terminal_weight, problem.Q, problem.covariance == "propagate",
-                      cost_fn=cost_fn, value_fn=value_fn)
+    return RefProblem(
+        problem.A,
+        problem.B,
+        problem.R,
+        i.weights,
+        i.means,
+        i.covs,
+        des,
+        problem.alpha,
+        problem.l2_weight,
+        problem.terminal_weight,
+        problem.Q,
+        problem.covariance == "propagate",
+        cost_fn=cost_fn,
+        value_fn=value_fn,
+    )
 
 
 def rollout_ref(p: RefProblem, U):
@@ -219,8 +247,19 @@ def step_sizes_ref():
     return 10.0 ** np.linspace(0.0, -3.0, 11)
 
 
-def ilqr_ref(p: RefProblem, U0=None, *, max_iter=100, tol_cost=1e-7, tol_grad=1e-6, mu0=0.0, mu_min=1e-6,
-             mu_max=1e10, mu_factor=1.6, accept_ratio=1e-4):
+def ilqr_ref(
+    p: RefProblem,
+    U0=None,
+    *,
+    max_iter=100,
+    tol_cost=1e-7,
+    tol_grad=1e-6,
+    mu0=0.0,
+    mu_min=1e-6,
+    mu_max=1e10,
+    mu_factor=1.6,
+    accept_ratio=1e-4,
+):
     """iLQR from ``U0`` (default zeros); returns a dict with the keys of ``rfswarm.IlqrSolution``
     (``X``, ``U``, ``K``, ``k``, ``cost_history``, ``iterations``, ``converged``, ``mu``)."""
     U = np.zeros((p.T, p.m)) if U0 is None else np.array(U0, dtype=float)
@@ -295,8 +334,16 @@ def ilqr_ref(p: RefProblem, U0=None, *, max_iter=100, tol_cost=1e-7, tol_grad=1e
             mu_final = 10.0 * mu_final
         if mu_final > mu_max:
             raise RuntimeError("iLQR reference: Q_uu not positive definite")
-    return {"X": X, "U": U, "K": bw["K"], "k": bw["k"], "cost_history": np.array(history),
-            "iterations": iterations, "converged": converged, "mu": mu}
+    return {
+        "X": X,
+        "U": U,
+        "K": bw["K"],
+        "k": bw["k"],
+        "cost_history": np.array(history),
+        "iterations": iterations,
+        "converged": converged,
+        "mu": mu,
+    }
 
 
 # ----------------------------------------------------------------------------------------------
@@ -367,5 +414,13 @@ def lq_tracking_ref(p: RefProblem):
         J += 0.5 * X[k] @ H @ X[k] + g @ X[k] + c
         if k < p.T:
             J += U[k] @ Rs @ U[k]
-    return {"K": K, "d": d, "X": X, "U": U, "J": float(J), "H": [q[0] for q in quad], "g": [q[1] for q in quad],
-            "c": [q[2] for q in quad]}
+    return {
+        "K": K,
+        "d": d,
+        "X": X,
+        "U": U,
+        "J": float(J),
+        "H": [q[0] for q in quad],
+        "g": [q[1] for q in quad],
+        "c": [q[2] for q in quad],
+    }

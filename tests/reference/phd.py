@@ -96,7 +96,7 @@ def predict_ref(w, m, P, F, Q, p_survival, birth, spawn=()):
         ms.append(bm[i].copy())
         Ps.append(bP[i].copy())
     # 2. spawns
-    for (wb, Fb, db, Qb) in spawn or ():
+    for wb, Fb, db, Qb in spawn or ():
         Fb = np.asarray(Fb, dtype=float)
         db = np.asarray(db, dtype=float).reshape(-1)
         Qb = np.asarray(Qb, dtype=float)
@@ -296,8 +296,9 @@ def extract_ref(w, m, P=None):
 # ----------------------------------------------------------------------------------------------
 
 
-def filter_run_ref(model, scans, initial=None, prune_threshold=1e-5, merge_threshold=4.0,
-                   max_components=100, gate_probability=None):
+def filter_run_ref(
+    model, scans, initial=None, prune_threshold=1e-5, merge_threshold=4.0, max_components=100, gate_probability=None
+):
     """The GmPhdFilter loop: for each scan Z, predict, update, reduce.
 
     ``model``: dict with keys F, Q, H, R, p_survival, p_detection, clutter, birth, spawn.
@@ -307,10 +308,10 @@ def filter_run_ref(model, scans, initial=None, prune_threshold=1e-5, merge_thres
     cur = empty(d) if initial is None else tuple(np.asarray(a, float) for a in initial)
     out = []
     for Z in scans:
-        pred = predict_ref(*cur, model["F"], model["Q"], model["p_survival"], model["birth"],
-                           model.get("spawn") or ())
-        upd = update_ref(*pred, model["H"], model["R"], model["p_detection"], model["clutter"], Z,
-                         gate_probability=gate_probability)
+        pred = predict_ref(*cur, model["F"], model["Q"], model["p_survival"], model["birth"], model.get("spawn") or ())
+        upd = update_ref(
+            *pred, model["H"], model["R"], model["p_detection"], model["clutter"], Z, gate_probability=gate_probability
+        )
         cur, dropped = reduce_ref(*upd, prune_threshold, merge_threshold, max_components)
         out.append((cur, dropped, float(np.sum(upd[0]))))
     return out

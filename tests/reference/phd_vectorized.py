@@ -89,8 +89,8 @@ def _sandwich(A, P):
     J, n, _ = P.shape
     if J == 0:
         return np.zeros((0, A.shape[0], A.shape[0]))
-    PAt = (P.reshape(J * n, n) @ A.T).reshape(J, n, A.shape[0])        # P_j Aᵀ
-    return np.matmul(A, PAt)                                          # A (P_j Aᵀ)
+    PAt = (P.reshape(J * n, n) @ A.T).reshape(J, n, A.shape[0])  # P_j Aᵀ
+    return np.matmul(A, PAt)  # A (P_j Aᵀ)
 
 
 def merge(w, m, P, U):
@@ -188,9 +188,25 @@ class VectorizedGmPhd:
     is set (same result).
     """
 
-    def __init__(self, F, Q, H, R, *, p_survival, p_detection, clutter_intensity, birth=None,
-                 spawn=None, prune_threshold=1e-5, merge_threshold=4.0, max_components=100,
-                 initial=None, gate_probability=None, gating="kdtree"):
+    def __init__(
+        self,
+        F,
+        Q,
+        H,
+        R,
+        *,
+        p_survival,
+        p_detection,
+        clutter_intensity,
+        birth=None,
+        spawn=None,
+        prune_threshold=1e-5,
+        merge_threshold=4.0,
+        max_components=100,
+        initial=None,
+        gate_probability=None,
+        gating="kdtree",
+    ):
         self.F = np.array(F, dtype=np.float64)
         self.Q = np.array(Q, dtype=np.float64)
         self.H = np.array(H, dtype=np.float64)
@@ -201,8 +217,10 @@ class VectorizedGmPhd:
         self.p_d = float(p_detection)
         self.clutter = clutter_intensity
         self.birth = _mixture_arrays(birth, self.dx)
-        self.spawn = [(float(wb), np.array(Fb, float), np.array(db, float).reshape(-1), np.array(Qb, float))
-                      for (wb, Fb, db, Qb) in (spawn or ())]
+        self.spawn = [
+            (float(wb), np.array(Fb, float), np.array(db, float).reshape(-1), np.array(Qb, float))
+            for (wb, Fb, db, Qb) in (spawn or ())
+        ]
         self.T = float(prune_threshold)
         self.U = float(merge_threshold)
         self.J_max = int(max_components)
@@ -279,8 +297,8 @@ class VectorizedGmPhd:
         js, ls, ds = [], [], []
         step = max(1, _PAIR_CHUNK // max(J, 1))
         for l0 in range(0, M, step):
-            Zc = Z[l0:l0 + step]
-            nu = Zc[:, None, :] - eta[None, :, :]                      # (Mc, J, dz)
+            Zc = Z[l0 : l0 + step]
+            nu = Zc[:, None, :] - eta[None, :, :]  # (Mc, J, dz)
             y = np.einsum("jab,ljb->lja", Linv, nu)
             d2 = np.einsum("lja,lja->lj", y, y)
             if self.gamma is None:
@@ -306,7 +324,7 @@ class VectorizedGmPhd:
         S = _sym(np.matmul(H, PHt) + R)
         Linv, logdet = _chol_inv(S)
         Sinv = np.matmul(np.swapaxes(Linv, 1, 2), Linv)
-        K = np.matmul(PHt, Sinv)                                        # P Hᵀ S⁻¹
+        K = np.matmul(PHt, Sinv)  # P Hᵀ S⁻¹
         Pplus = _sym(P - np.matmul(np.matmul(K, S), np.swapaxes(K, 1, 2)))
         self._trS = np.trace(S, axis1=1, axis2=2)
         jj, ll, d2 = self._pairs(Z, eta, Linv)
@@ -335,7 +353,8 @@ class VectorizedGmPhd:
 
     def reduce(self):
         (self.w, self.m, self.P), self.pruned_weight, self.capped_weight = reduce_mixture(
-            self.w, self.m, self.P, self.T, self.U, self.J_max)
+            self.w, self.m, self.P, self.T, self.U, self.J_max
+        )
         return self
 
     @property

@@ -237,7 +237,9 @@ def _hessian_parts_magnitude(fw, fm, fP, gw, gm, gP, alpha):
             Si = np.linalg.inv(S)
             sv = Si @ (fm[i] - gm[j])
             nv = abs(fw[i] * gw[j])
-            tot += 2.0 * nv * gauss(fm[i], gm[j], S) * (sv @ sv + np.linalg.norm(Si)) + abs(alpha) * nv * np.linalg.norm(Si)
+            tot += 2.0 * nv * gauss(fm[i], gm[j], S) * (sv @ sv + np.linalg.norm(Si)) + abs(
+                alpha
+            ) * nv * np.linalg.norm(Si)
     return tot
 
 
@@ -351,8 +353,7 @@ def cs_divergence_scale(fw, fm, fP, gw, gm, gP):
     logc = log_inner_ff_ref(gw, gm, gP)[0]
     sv = abs(loga) + 0.5 * abs(logb) + 0.5 * abs(logc)
     sg = np.linalg.norm(A1) + 0.5 * np.linalg.norm(B1)
-    sh = (np.linalg.norm(A2) + np.linalg.norm(A1) ** 2
-          + 0.5 * (np.linalg.norm(B2) + np.linalg.norm(B1) ** 2))
+    sh = np.linalg.norm(A2) + np.linalg.norm(A1) ** 2 + 0.5 * (np.linalg.norm(B2) + np.linalg.norm(B1) ** 2)
     return sv, sg, sh
 
 
