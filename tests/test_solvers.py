@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import re
 
+import control
 import numpy as np
 import pytest
 import scipy.linalg as sla
@@ -42,16 +43,6 @@ from reference.lyapunov import (
     sylvester_ref,
     sylvester_residual,
 )
-
-try:  # python-control is an optional, independent oracle
-    import control
-
-    HAVE_CONTROL = True
-except ImportError:  # pragma: no cover - depends on the environment
-    control = None
-    HAVE_CONTROL = False
-
-needs_control = pytest.mark.skipif(not HAVE_CONTROL, reason="python-control is not installed (pip install control)")
 
 EPS = np.finfo(float).eps
 LYAP_TOL = 1e-12
@@ -227,7 +218,6 @@ def test_discrete_lyapunov_vs_kronecker_and_scipy(prob):
     assert_forward(op, q, x, sla.solve_discrete_lyapunov(a, q), f"{desc} vs scipy")
 
 
-@needs_control
 @given(discrete_lyapunov_problems(max_n=KRON_N, q_kinds=("psd", "spd", "lowrank")))
 def test_discrete_lyapunov_vs_control(prob):
     a, q, desc = prob
@@ -270,7 +260,6 @@ def test_continuous_lyapunov_vs_kronecker_and_scipy(prob):
     assert_forward(op, q, x, sla.solve_continuous_lyapunov(a, q), f"{desc} vs scipy")
 
 
-@needs_control
 @given(continuous_lyapunov_problems(max_n=KRON_N, q_kinds=("psd", "spd", "lowrank")))
 def test_continuous_lyapunov_vs_control(prob):
     a, q, desc = prob
@@ -346,7 +335,6 @@ def test_sylvester_vs_kronecker_and_scipy(prob):
     assert_forward(op, q, x, sla.solve_sylvester(a, b, q), f"{desc} vs scipy")
 
 
-@needs_control
 @given(sylvester_problems(max_n=KRON_N))
 def test_sylvester_vs_control(prob):
     a, b, q, desc = prob
@@ -476,7 +464,7 @@ def riccati_vs_scipy(A, B, Q, R, time, desc, ref=None, check_residual=True):
         _, P_ref = ref(A, B, Q, R)[:2]
         P_ref = np.asarray(P_ref)
         res_ref = residual(A, B, Q, R, P_ref)
-    except (np.linalg.LinAlgError, ValueError, ArithmeticError) + ((control.ControlArgument,) if HAVE_CONTROL else ()):
+    except (np.linalg.LinAlgError, ValueError, ArithmeticError, control.ControlArgument):
         P_ref, res_ref = None, np.inf
     try:
         K, P = solve(A, B, Q, R)
@@ -519,7 +507,6 @@ def test_lqr_residual_vs_scipy(prob):
     riccati_vs_scipy(A, B, Q, R, "continuous", desc)
 
 
-@needs_control
 @settings(max_examples=20)
 @given(riccati_problems("discrete", max_n=KRON_N))
 def test_dlqr_vs_control(prob):
@@ -527,7 +514,6 @@ def test_dlqr_vs_control(prob):
     riccati_vs_scipy(A, B, Q, R, "discrete", desc + " (python-control)", ref=control.dlqr)
 
 
-@needs_control
 @settings(max_examples=20)
 @given(riccati_problems("continuous", max_n=KRON_N))
 def test_lqr_vs_control(prob):
