@@ -61,9 +61,9 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 import rfswarm  # noqa: E402
-from rfswarm.control import assignment_warm_start  # noqa: E402
 from reference.ilqr import ilqr_ref, ref_problem  # noqa: E402
 from reference.rfs_cost_vectorized import l2_vectorized, rfs_cost_vectorized  # noqa: E402
+from rfswarm.control import assignment_warm_start  # noqa: E402
 
 T_STEPS = 240
 DT = 10.0
@@ -243,13 +243,15 @@ def main(argv=None):
         )
     print()
     print(
-        "| Rust alone | N | T | iterations | s/iter | total s | peak RSS MB | RSS before solve MB | gains MB | NumPy-side peak MB |"
+        "| Rust alone | N | T | iterations | s/iter | total s | peak RSS MB | RSS before solve MB | gains MB "
+        "| NumPy-side peak MB |"
     )
     print("|:---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in alone:
         print(
             f"| {r['case']} | {r['N']} | {r['T']} | {r['iterations']} | {r['rust_s_per_iter']:.4g} | "
-            f"{r['rust_total_s']:.4g} | {r['peak_rss_mb']:.0f} | {r['rss_before_solve_mb']:.0f} | {r['gains_mb']:.0f} | "
+            f"{r['rust_total_s']:.4g} | {r['peak_rss_mb']:.0f} | {r['rss_before_solve_mb']:.0f} | "
+            f"{r['gains_mb']:.0f} | "
             f"{r['python_peak_mb']:.1f} |"
         )
     if len(alone) >= 2:

@@ -40,7 +40,6 @@ single-threaded. The JSON (``--out``, default /tmp/rfswarm_bench_phd.json) holds
 from __future__ import annotations
 
 import os
-
 import sys
 
 for _var in (
@@ -73,8 +72,8 @@ from scipy.stats import chi2  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 import rfswarm  # noqa: E402
-from rfswarm.targets import constant_velocity_3d  # noqa: E402
 from reference.phd_vectorized import VectorizedGmPhd  # noqa: E402
+from rfswarm.targets import constant_velocity_3d  # noqa: E402
 
 HAVE_RFSWARM = hasattr(rfswarm, "GmPhdFilter")  # False only while the filter is being built
 GATE_P = 0.9999
@@ -241,8 +240,8 @@ def agreement(sc, n_scans):
     for k in range(n_scans):
         sr(k)
         sn(k)
-        I = fr.intensity
-        a = (np.asarray(I.weights), np.asarray(I.means), np.asarray(I.covs))
+        intensity = fr.intensity
+        a = (np.asarray(intensity.weights), np.asarray(intensity.means), np.asarray(intensity.covs))
         b = (fn.w, fn.m, fn.P)
         if a[0].shape != b[0].shape:
             raise SystemExit(
@@ -333,7 +332,7 @@ def main(argv=None):
             )
         if not args.skip_stonesoup and ss_version is not None:
             k_ss = n_scans if n < 1000 else min(n_scans, args.stonesoup_scans_large)
-            t, o, c = best_run(lambda sc_: make_stonesoup(sc_, k_ss), sc, k_ss, args.repeat)
+            t, o, c = best_run(lambda sc_, k=k_ss: make_stonesoup(sc_, k), sc, k_ss, args.repeat)
             row["stonesoup"] = dict(
                 ms_per_scan=med(t) * 1e3,
                 mean_ospa=float(np.mean(o)),
@@ -382,10 +381,12 @@ def main(argv=None):
     agree = max((r["agreement_max_rel"] for r in rows), default=float("nan"))
     print(
         f"\n{n_scans} scans per run (Stone Soup: the first {args.stonesoup_scans_large} at N >= 1000); "
-        f"time = median over scans after the first {WARMUP}, best of {args.repeat} runs; OSPA c = {OSPA_C:g} m, p = {OSPA_P:g}, positions; "
+        f"time = median over scans after the first {WARMUP}, best of {args.repeat} runs; "
+        f"OSPA c = {OSPA_C:g} m, p = {OSPA_P:g}, positions; "
         f"gate P_G = {GATE_P} (γ = {chi2.ppf(GATE_P, 3):.3f}) for all three; T = {PRUNE_T:g}, U = {MERGE_U:g}, "
         f"J_max = 2N + 100; rfswarm = NumPy to within {agree:.1e} relative on every scan; "
-        f"BLAS threads = 1, rayon threads = {os.environ['RAYON_NUM_THREADS']}; numpy {np.__version__}, Stone Soup {ss_version}, "
+        f"BLAS threads = 1, rayon threads = {os.environ['RAYON_NUM_THREADS']}; "
+        f"numpy {np.__version__}, Stone Soup {ss_version}, "
         f"{platform.processor() or platform.machine()}"
         + ("" if HAVE_RFSWARM else "\nrfswarm.GmPhdFilter is not available in this build: rfswarm not run")
     )

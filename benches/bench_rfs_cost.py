@@ -13,7 +13,6 @@ anything is timed. Each timing is the best of ``--repeat`` runs of an auto-range
 from __future__ import annotations
 
 import os
-
 import sys
 
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "RAYON_NUM_THREADS"):
@@ -107,8 +106,12 @@ def main(argv=None):
                 )
 
             for der in (0, 2):
-                rust = best_and_median(lambda: rfswarm.rfs_cost(F, G, ALPHA, derivatives=der), args.repeat)
-                nump = best_and_median(lambda: rfs_cost_vectorized(*f, *g, ALPHA, derivatives=der), args.repeat)
+                rust = best_and_median(
+                    lambda F=F, G=G, der=der: rfswarm.rfs_cost(F, G, ALPHA, derivatives=der), args.repeat
+                )
+                nump = best_and_median(
+                    lambda f=f, g=g, der=der: rfs_cost_vectorized(*f, *g, ALPHA, derivatives=der), args.repeat
+                )
                 rows.append(
                     dict(
                         N=n,
@@ -140,7 +143,8 @@ def main(argv=None):
         )
     print(
         f"\nratio = numpy_ms / rust_ms (best of {args.repeat}); d = {D}, alpha = {ALPHA}, "
-        f"BLAS threads = 1, rayon threads = {os.environ['RAYON_NUM_THREADS']}, numpy {np.__version__}, {platform.processor() or platform.machine()}"
+        f"BLAS threads = 1, rayon threads = {os.environ['RAYON_NUM_THREADS']}, numpy {np.__version__}, "
+        f"{platform.processor() or platform.machine()}"
     )
 
     if args.json:

@@ -255,7 +255,8 @@ def bench_paths(n_gammas, skip_reference, check):
         print(f"  {'γ':>10s} {'nnz':>6s} {'card %':>7s} {'loss %':>9s} {'ADMM it':>7s} {'conv':>5s}")
         for g in path:
             print(
-                f"  {g.gamma:10.3e} {g.nnz:6d} {100 * g.nnz / nnz_c:7.2f} {100 * g.loss:9.4f} {g.iterations:7d} {str(g.converged):>5s}"
+                f"  {g.gamma:10.3e} {g.nnz:6d} {100 * g.nnz / nnz_c:7.2f} {100 * g.loss:9.4f} "
+                f"{g.iterations:7d} {str(g.converged):>5s}"
             )
         row = dict(
             problem=name, n_gammas=len(gammas), rust_s=tr, nnz=[g.nnz for g in path], loss=[g.loss for g in path]

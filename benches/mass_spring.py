@@ -107,7 +107,8 @@ def main(argv=None):
         "polish_gradient",
     ]
     print(
-        f"{'γ':>10s} {'nnz':>6s} {'card %':>7s} {'J':>12s} {'loss %':>8s} {'iter':>5s} {'conv':>5s} {'margin':>9s} {'‖Π∇J‖':>9s}"
+        f"{'γ':>10s} {'nnz':>6s} {'card %':>7s} {'J':>12s} {'loss %':>8s} {'iter':>5s} {'conv':>5s} "
+        f"{'margin':>9s} {'‖Π∇J‖':>9s}"
     )
     rows = []
     for g in path:

@@ -146,7 +146,7 @@ def test_evaluate_wrong_type():
     raises_naming(TypeError, "points", valid_mixture().evaluate, np.array([["x"] * D]))
 
 
-I = np.eye(D)
+eye = np.eye(D)
 Bok = np.ones((D, 2))
 
 
@@ -156,21 +156,21 @@ Bok = np.ones((D, 2))
         (dict(A=np.eye(D + 1)), "A"),
         (dict(A=np.ones((D, D + 1))), "A"),
         (dict(A=np.ones(D)), "A"),
-        (dict(A=np.where(I > 0, np.nan, 0.0)), "A"),
-        (dict(A=np.where(I > 0, np.inf, 0.0)), "A"),
-        (dict(A=I, B=np.ones((D + 1, 2)), u=np.ones(2)), "B"),
-        (dict(A=I, B=np.full((D, 2), np.nan), u=np.ones(2)), "B"),
-        (dict(A=I, B=Bok, u=np.ones(3)), "u"),
-        (dict(A=I, B=Bok, u=np.ones((J + 1, 2))), "u"),
-        (dict(A=I, B=Bok, u=np.ones((J, 3))), "u"),
-        (dict(A=I, B=Bok, u=np.ones((J, 2, 1))), "u"),
-        (dict(A=I, B=Bok, u=np.array([np.nan, 0.0])), "u"),
-        (dict(A=I, u=np.ones(2)), ("u", "B")),  # u without B
-        (dict(A=I, Q=np.eye(D + 1)), "Q"),
-        (dict(A=I, Q=np.ones(D)), "Q"),
-        (dict(A=I, Q=np.where(I > 0, np.nan, 0.0)), "Q"),
-        (dict(A=I, Q=np.triu(np.ones((D, D)))), "Q"),  # not symmetric
-        (dict(A=I, Q=-np.eye(D)), "Q"),  # not positive semidefinite
+        (dict(A=np.where(eye > 0, np.nan, 0.0)), "A"),
+        (dict(A=np.where(eye > 0, np.inf, 0.0)), "A"),
+        (dict(A=eye, B=np.ones((D + 1, 2)), u=np.ones(2)), "B"),
+        (dict(A=eye, B=np.full((D, 2), np.nan), u=np.ones(2)), "B"),
+        (dict(A=eye, B=Bok, u=np.ones(3)), "u"),
+        (dict(A=eye, B=Bok, u=np.ones((J + 1, 2))), "u"),
+        (dict(A=eye, B=Bok, u=np.ones((J, 3))), "u"),
+        (dict(A=eye, B=Bok, u=np.ones((J, 2, 1))), "u"),
+        (dict(A=eye, B=Bok, u=np.array([np.nan, 0.0])), "u"),
+        (dict(A=eye, u=np.ones(2)), ("u", "B")),  # u without B
+        (dict(A=eye, Q=np.eye(D + 1)), "Q"),
+        (dict(A=eye, Q=np.ones(D)), "Q"),
+        (dict(A=eye, Q=np.where(eye > 0, np.nan, 0.0)), "Q"),
+        (dict(A=eye, Q=np.triu(np.ones((D, D)))), "Q"),  # not symmetric
+        (dict(A=eye, Q=-np.eye(D)), "Q"),  # not positive semidefinite
     ],
 )
 def test_propagate_bad(kwargs, names):

@@ -315,7 +315,10 @@ def _check_aggregate(mc, ref):
     from rfswarm.montecarlo import METRICS
 
     assert mc.seeds == list(SEEDS) and mc.controls == list(CONTROLS)
-    close = lambda a, b: np.allclose(a, b, rtol=1e-9, atol=1e-12)
+
+    def close(a, b):
+        return np.allclose(a, b, rtol=1e-9, atol=1e-12)
+
     for c in CONTROLS:
         for m in METRICS:
             x = np.array([ref[s][c][m] for s in SEEDS])

@@ -19,10 +19,9 @@ import numpy as np
 import pytest
 
 import rfswarm
+from reference.ilqr import cost_gradient_ref, ilqr_ref, lq_tracking_ref, ref_problem
 from rfswarm import GaussianMixture, RfsControlProblem, cw_discrete, scenarios
 from rfswarm.control import assignment_warm_start
-
-from reference.ilqr import cost_gradient_ref, ilqr_ref, lq_tracking_ref, ref_problem
 
 N_MEAN_MOTION = scenarios.PAPER_MEAN_MOTION
 

@@ -167,7 +167,7 @@ def test_marginal_integrates_out():
     g = rfswarm.GaussianMixture(w, m, P)
     gx = g.marginal([0])
     for x in (-1.0, 0.2, 2.0):
-        val, _ = quad(lambda y: g.evaluate(np.array([[x, y]]))[0], -30, 30, epsabs=1e-14)
+        val, _ = quad(lambda y, x=x: g.evaluate(np.array([[x, y]]))[0], -30, 30, epsabs=1e-14)
         assert abs(gx.evaluate(np.array([[x]]))[0] - val) <= 1e-10
 
 

@@ -18,7 +18,6 @@ from hypothesis.extra import numpy as hnp
 from scipy.optimize import linear_sum_assignment
 
 import rfswarm
-from rfswarm import phd as phdf
 from reference.phd import (
     cap_ref,
     empty,
@@ -33,6 +32,7 @@ from reference.phd import (
     reduce_ref,
     update_ref,
 )
+from rfswarm import phd as phdf
 from strategies import assert_close, finite_floats, spd_matrices
 
 RTOL = 1e-9
@@ -101,13 +101,13 @@ def measurement_sets(draw, H, pred, max_m=6):
     w, m, P = pred
     M = draw(st.integers(0, max_m))
     Z = np.zeros((M, dz))
-    for l in range(M):
+    for i in range(M):
         u = draw(hnp.arrays(np.float64, (dz,), elements=finite_floats(-1.5, 1.5)))
         if w.shape[0] and draw(st.booleans()):
             j = draw(st.integers(0, w.shape[0] - 1))
-            Z[l] = H @ m[j] + u
+            Z[i] = H @ m[j] + u
         else:
-            Z[l] = 2.0 * u
+            Z[i] = 2.0 * u
     return Z
 
 
@@ -1041,7 +1041,7 @@ def test_large_filter_run_matches_reference_loop(seed):
         model, prune_threshold=1e-5, merge_threshold=4.0, max_components=150, gate_probability=0.999
     )
     ref = filter_run_ref(mdict, scans, None, 1e-5, 4.0, 150, 0.999)
-    for k, (Z, (rmix, dropped, before)) in enumerate(zip(scans, ref)):
+    for k, (Z, (rmix, _dropped, before)) in enumerate(zip(scans, ref)):
         f.step(Z)
         assert_mixture_equal(f.intensity, rmix, f"large run, scan {k}")
         assert abs(f.pruned_weight - (before - float(np.sum(rmix[0])))) <= 1e-9 * before

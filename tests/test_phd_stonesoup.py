@@ -26,12 +26,11 @@ import math
 
 import numpy as np
 import pytest
+import stonesoup  # noqa: F401  (a test dependency: an ImportError here is a setup error, not a skip)
 from hypothesis import assume, given
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from scipy.optimize import linear_sum_assignment
-
-import stonesoup  # noqa: F401  (a test dependency: an ImportError here is a setup error, not a skip)
 from stonesoup.hypothesiser.distance import DistanceHypothesiser
 from stonesoup.hypothesiser.gaussianmixture import GaussianMixtureHypothesiser
 from stonesoup.measures import Mahalanobis
@@ -46,7 +45,6 @@ from stonesoup.updater.kalman import KalmanUpdater
 from stonesoup.updater.pointprocess import PHDUpdater
 
 import rfswarm
-from rfswarm import phd as phdf
 from reference.phd import (
     gate_threshold,
     mahalanobis2,
@@ -55,6 +53,7 @@ from reference.phd import (
     reduce_ref,
     update_ref,
 )
+from rfswarm import phd as phdf
 from strategies import finite_floats, spd_matrices
 from test_phd import PHD_DIMS, assert_mixture_equal, mixtures, psd_matrices, transition_matrices
 
@@ -178,10 +177,10 @@ def ss_problems(draw, min_prior=1, max_prior=6, max_m=6):
     pred = draw(mixtures(dx, min_prior, max_prior))
     M = draw(st.integers(0, max_m))
     Z = np.zeros((M, dz))
-    for l in range(M):
+    for i in range(M):
         u = draw(hnp.arrays(np.float64, (dz,), elements=finite_floats(-1.5, 1.5)))
         j = draw(st.integers(0, pred[0].shape[0] - 1)) if pred[0].shape[0] else None
-        Z[l] = (H @ pred[1][j] + u) if (j is not None and draw(st.booleans())) else 2.0 * u
+        Z[i] = (H @ pred[1][j] + u) if (j is not None and draw(st.booleans())) else 2.0 * u
     return dict(dx=dx, dz=dz, mapping=mapping, H=H, R=R, p_detection=p_d, kappa=kappa, pred=pred, Z=Z)
 
 

@@ -74,8 +74,8 @@ def _ref_model(sc):
 
 
 def _intensity(f):
-    I = f.intensity
-    return I.weights, I.means, I.covs
+    intensity = f.intensity
+    return intensity.weights, intensity.means, intensity.covs
 
 
 # ------------------------------------------------------------------------------------------------

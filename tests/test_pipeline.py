@@ -44,8 +44,8 @@ def dec(request, problem, centralized):
 
 
 def swarm_matrices(problem):
-    I = np.eye(problem.n_agents)
-    return np.kron(I, problem.A), np.kron(I, problem.B)
+    eye = np.eye(problem.n_agents)
+    return np.kron(eye, problem.A), np.kron(eye, problem.B)
 
 
 def rel(a, b):

@@ -130,7 +130,8 @@ def assert_path_matches(path, ref, time, A, B, desc, polish=True):
             assert abs(g.loss - (g.J - path.J_c) / path.J_c) <= 1e-12 * max(1.0, abs(g.loss)), f"{where}: loss"
         else:
             assert g.J == np.inf and not g.converged, (
-                f"{where}: non-stabilizing gain (margin {mine:.3g}) reported with J = {g.J!r}, converged = {g.converged}"
+                f"{where}: non-stabilizing gain (margin {mine:.3g}) reported with J = {g.J!r}, "
+                f"converged = {g.converged}"
             )
         if not h["admm_converged"]:
             continue
@@ -261,8 +262,8 @@ def lyapunov_condition(Acl, time):
     """2-norm condition number of the Lyapunov operator X ↦ Aᵀ X + X A (continuous) or
     Aᵀ X A − X (discrete), from its n² × n² Kronecker matrix (the test problems have n ≤ 10)."""
     n = Acl.shape[0]
-    I = np.eye(n)
-    K = np.kron(I, Acl.T) + np.kron(Acl.T, I) if time == "continuous" else np.kron(Acl.T, Acl.T) - np.eye(n * n)
+    eye = np.eye(n)
+    K = np.kron(eye, Acl.T) + np.kron(Acl.T, eye) if time == "continuous" else np.kron(Acl.T, Acl.T) - np.eye(n * n)
     return float(np.linalg.cond(K))
 
 

@@ -4,16 +4,15 @@ A fast Rust core (``rfswarm._core``) with a thin NumPy front. Conventions: agent
 ``[x, y, z, ẋ, ẏ, ż]`` in the LVLH frame, SI units; swarm vectors stacked agent-major.
 """
 
+from . import phd, scenarios
 from ._core import ConvergenceError, NotStabilizingError, __version__, threads
+from .control import IlqrSolution, RfsControlProblem, rfs_ilqr, simulate_policy
 from .distance import cs_divergence, l2_distance, rfs_cost
 from .dynamics import MU_EARTH, cw_continuous, cw_discrete, mean_motion
-from .mixture import GaussianMixture
-from .control import IlqrSolution, RfsControlProblem, rfs_ilqr, simulate_policy
-from . import scenarios
-from .metrics import linear_sum_assignment, ospa
-from .phd import GmPhdFilter, PhdModel, SpawnTerm, uniform_clutter
-from . import phd
 from .flight import AgentController, OnboardObserver, export_agent_package, read_agent_package
+from .metrics import linear_sum_assignment, ospa
+from .mixture import GaussianMixture
+from .phd import GmPhdFilter, PhdModel, SpawnTerm, uniform_clutter
 from .pipeline import DecentralizedSolution, decentralize
 from .solvers import dlqr, lqr, lqr_cost, solve_continuous_lyapunov, solve_discrete_lyapunov, solve_sylvester
 from .sparse import SparseGain, SparseLqrPath, sparse_lqr

@@ -10,7 +10,6 @@ import sys
 import time
 from pathlib import Path
 
-
 PAPER = {"localized": {"nnz_ratio": 0.302, "loss": 6e-10}, "decentralized": {"nnz_ratio": 0.028, "loss": 0.004}}
 
 
@@ -22,7 +21,10 @@ def _reproduce(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    log = lambda s: print(f"[{time.perf_counter() - t0:7.1f}s] {s}", flush=True)
+
+    def log(s):
+        print(f"[{time.perf_counter() - t0:7.1f}s] {s}", flush=True)
+
     problem = star_formation(n_agents=args.agents, seed=args.seed, dt=args.dt, duration=args.duration)
     log(f"star formation: {problem.n_agents} agents, dt = {problem.dt} s, {problem.horizon} steps")
     sol = decentralize(
@@ -136,7 +138,10 @@ def _closed_loop(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    log = lambda s: print(f"[{time.perf_counter() - t0:7.1f}s] {s}", flush=True)
+
+    def log(s):
+        print(f"[{time.perf_counter() - t0:7.1f}s] {s}", flush=True)
+
     log(
         f"closed loop: {cfg.n_agents} agents, dt = {cfg.dt} s, {cfg.steps} steps, deaths at {list(cfg.death_times)} s"
         f" (+ rate {cfg.death_rate}/s), births at {list(cfg.birth_times)} s (+ rate {cfg.birth_rate}/s), "
@@ -168,9 +173,9 @@ def _closed_loop(args) -> int:
     }
     mc = None
     if args.runs > 1:
-        from .montecarlo import monte_carlo
-
         import signal
+
+        from .montecarlo import monte_carlo
 
         def _term(signum, frame):  # `kill` of this process: stop the worker processes too
             raise SystemExit(128 + signum)
@@ -197,7 +202,7 @@ def _closed_loop(args) -> int:
     print()
     print(
         f"seed {args.seed}: "
-        + (", ".join("%s of agent %d at %.0f s" % (e["event"], e["agent"], e["t"]) for e in p["events"]) or "no events")
+        + (", ".join(f"{e['event']} of agent {e['agent']} at {e['t']:.0f} s" for e in p["events"]) or "no events")
     )
     print(f"{'control':<14}{'final OSPA m':>13}{'mean OSPA m':>13}{'est. OSPA m':>13}{'total dv m/s':>14}{'plans':>7}")
     for c, s in sums.items():

@@ -40,8 +40,9 @@ filter run here; the decentralized variant differs in what each agent *uses* (it
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
-from typing import Callable, Optional, Sequence
+from typing import Callable, Optional
 
 import numpy as np
 

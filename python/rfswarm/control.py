@@ -112,7 +112,7 @@ class RfsControlProblem:
         """The desired component means at step k, shape (J, nx)."""
         return self.desired[k].means
 
-    def with_initial(self, initial: GaussianMixture) -> "RfsControlProblem":
+    def with_initial(self, initial: GaussianMixture) -> RfsControlProblem:
         """The same problem from another initial intensity."""
         return RfsControlProblem(
             self.A,

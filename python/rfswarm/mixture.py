@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -44,7 +44,7 @@ class GaussianMixture:
         self._core = core
 
     @classmethod
-    def _trusted(cls, w: np.ndarray, m: np.ndarray, c: np.ndarray) -> "GaussianMixture":
+    def _trusted(cls, w: np.ndarray, m: np.ndarray, c: np.ndarray) -> GaussianMixture:
         obj = cls.__new__(cls)
         obj._weights, obj._means, obj._covs = _readonly(w), _readonly(m), _readonly(c)
         obj._self_inner = None
@@ -62,7 +62,7 @@ class GaussianMixture:
         self._self_inner = si
         self._core = None
 
-    def _handle(self) -> "_core.MixtureCore":
+    def _handle(self) -> _core.MixtureCore:
         """The core's validated copy of this mixture (the arrays are read-only, so it stays valid):
         built by the constructor, which validates through it, or on first use for the mixtures the
         library derives (``propagate``, ``marginal``, filter intensities) and for unpickled ones;
@@ -81,7 +81,7 @@ class GaussianMixture:
         return self._self_inner
 
     @classmethod
-    def isotropic(cls, means, sigma: float, weights=None) -> "GaussianMixture":
+    def isotropic(cls, means, sigma: float, weights=None) -> GaussianMixture:
         """Components at ``means`` (J, d), each with covariance ``sigma² I``; weights default to 1."""
         m = as_f64(means, "means", 2)
         j, d = m.shape
@@ -132,7 +132,7 @@ class GaussianMixture:
         p = as_f64(points, "points", 2)
         return _core.mixture_evaluate(self._weights, self._means, self._covs, p)
 
-    def propagate(self, A, B=None, u=None, Q=None) -> "GaussianMixture":
+    def propagate(self, A, B=None, u=None, Q=None) -> GaussianMixture:
         """Linear propagation ``m' = A m + B u``, ``P' = A P Aᵀ + Q``.
 
         ``u`` is (J, du) per component, or (du,) applied to every component; ``Q`` is the
@@ -145,7 +145,7 @@ class GaussianMixture:
         m, c = _core.mixture_propagate(self._weights, self._means, self._covs, a, b, uu, q)
         return GaussianMixture._trusted(self._weights, m, c)
 
-    def marginal(self, dims: Sequence[int]) -> "GaussianMixture":
+    def marginal(self, dims: Sequence[int]) -> GaussianMixture:
         """The marginal mixture over the coordinates ``dims`` (e.g. ``[0, 1]`` for x–y positions)."""
         try:
             items = list(dims)
@@ -167,7 +167,7 @@ class GaussianMixture:
         c = np.ascontiguousarray(self._covs[:, idx[:, None], idx[None, :]])
         return GaussianMixture._trusted(self._weights, m, c)
 
-    def with_means(self, means) -> "GaussianMixture":
+    def with_means(self, means) -> GaussianMixture:
         """The same weights and covariances with new means (J, d)."""
         m = as_f64(means, "means", 2)
         if m.shape != self._means.shape:

@@ -25,8 +25,9 @@ import contextlib
 import os
 import sys
 import time
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Iterable, Optional, Sequence, Union
+from typing import Callable, Optional, Union
 
 import numpy as np
 
@@ -198,7 +199,10 @@ def markdown_table(mc: dict, digits: int = 3) -> str:
         "ospa_estimate_mean": "mean OSPA estimate–truth (m)",
         "delta_v_total": "total Δv (m/s)",
     }
-    g = lambda x: f"{x:.{digits}g}"
+
+    def g(x):
+        return f"{x:.{digits}g}"
+
     lines = ["| metric | " + " | ".join(mc["controls"]) + " |", "|---|" + "---:|" * len(mc["controls"])]
     for k, lab in names.items():
         cells = []

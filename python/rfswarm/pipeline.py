@@ -11,8 +11,9 @@ turns its optimum into localized and decentralized gains. Each gain is flown on 
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Optional, Sequence
+from typing import Callable, Optional
 
 import numpy as np
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-
 import numpy as np
 
 from .mixture import GaussianMixture
@@ -82,8 +81,8 @@ def nnz_loss(ratios, losses, path, named=None):
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5, 3.6))
     r = np.asarray(ratios) * 100
-    l = np.maximum(np.asarray(losses) * 100, 1e-14)
-    ax.semilogy(r, l, "o-", ms=3)
+    loss = np.maximum(np.asarray(losses) * 100, 1e-14)
+    ax.semilogy(r, loss, "o-", ms=3)
     for name, (rr, ll) in (named or {}).items():
         ax.semilogy([rr * 100], [max(ll * 100, 1e-14)], "s", label=name)
     ax.set_xlabel("nnz(F) / nnz(F_c)  (%)")

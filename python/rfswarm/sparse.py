@@ -3,8 +3,9 @@ decentralized ones. The algorithm is documented step by step in ``docs/sparse_lq
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, field
-from typing import Iterator, Optional
+from typing import Optional
 
 import numpy as np
 

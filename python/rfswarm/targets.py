@@ -24,8 +24,9 @@ its arguments.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Optional, Sequence
+from typing import Any, Optional
 
 import numpy as np
 
@@ -424,11 +425,11 @@ def cv_model(dim: int, dt: float, sigma_a: float):
     """Constant-velocity model in ``dim`` dimensions, state ``[positions, velocities]``:
     ``F = [[I, Δ I], [0, I]]`` and the piecewise-constant-acceleration noise
     ``Q = σ_a² [[Δ⁴/4 I, Δ³/2 I], [Δ³/2 I, Δ² I]]`` (singular: rank ``dim``)."""
-    I = np.eye(dim)
+    eye = np.eye(dim)
     Z = np.zeros((dim, dim))
-    F = np.block([[I, dt * I], [Z, I]])
-    Q = sigma_a**2 * np.block([[dt**4 / 4 * I, dt**3 / 2 * I], [dt**3 / 2 * I, dt**2 * I]])
-    H = np.hstack([I, Z])
+    F = np.block([[eye, dt * eye], [Z, eye]])
+    Q = sigma_a**2 * np.block([[dt**4 / 4 * eye, dt**3 / 2 * eye], [dt**3 / 2 * eye, dt**2 * eye]])
+    H = np.hstack([eye, Z])
     return F, Q, H
 
 

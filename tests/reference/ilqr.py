@@ -122,10 +122,10 @@ class RefProblem:
         for _ in range(self.T):
             prev = self.P[-1]
             self.P.append(np.array([self.A @ p @ self.A.T + Q for p in prev]) if propagate else prev)
-        I = np.eye(self.N)
-        self.As = np.kron(I, self.A)
-        self.Bs = np.kron(I, self.B)
-        self.Rs = np.kron(I, self.R)
+        eye = np.eye(self.N)
+        self.As = np.kron(eye, self.A)
+        self.Bs = np.kron(eye, self.B)
+        self.Rs = np.kron(eye, self.R)
         self.cost_fn = cost_fn or _rfs_cost_loops
         self.value_fn = value_fn or _rfs_value_loops
 
@@ -229,7 +229,7 @@ def backward_ref(p: RefProblem, X, U, mu):
         except np.linalg.LinAlgError:
             return None
 
-        def solve(rhs):
+        def solve(rhs, L=L):
             return np.linalg.solve(L.T, np.linalg.solve(L, rhs))
 
         kk = -solve(Qu)

@@ -186,8 +186,8 @@ def update_ref(w, m, P, H, R, p_detection, clutter, Z, gate_probability=None):
         ms.append(m[j].copy())
         Ps.append(P[j].copy())
     # 2. detections, measurement-major
-    for l in range(M):
-        z = Z[l]
+    for iz in range(M):
+        z = Z[iz]
         pairs = []  # (j, p_d w_j q_j(z))
         for j in range(J):
             r = z - eta[j]
@@ -195,7 +195,7 @@ def update_ref(w, m, P, H, R, p_detection, clutter, Z, gate_probability=None):
                 continue
             q = math.exp(_log_gauss(z, eta[j], S[j]))
             pairs.append((j, pd * w[j] * q))
-        denom = kappa[l] + sum(t for _, t in pairs)
+        denom = kappa[iz] + sum(t for _, t in pairs)
         for j, t in pairs:
             ws.append(t / denom if denom > 0 else 0.0)
             ms.append(m[j] + K[j] @ (z - eta[j]))

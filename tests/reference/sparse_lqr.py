@@ -380,7 +380,7 @@ def sparse_lqr_ref(
     for gamma in gammas:
         admm_converged = False
         k = 0
-        for k in range(1, max_iter + 1):
+        for k in range(1, max_iter + 1):  # noqa: B007 - k is read after the loop (iterations run)
             U = G - Lam / rho  # 1. F-step
             F, _ = f_step(A, B, Q, R, B2, time, F, U, rho)
             V = F + Lam / rho  # 2. G-step
