@@ -206,13 +206,23 @@ def fmt(v, spec=".4g"):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--json", type=Path, help="write the results to this file")
-    ap.add_argument("--iters", type=int, default=3, help="iteration budget (star12 and the Rust-alone runs)")
-    ap.add_argument("--ref-iters-50", type=int, default=2, help="iteration budget of the N = 50 comparison")
+    ap.add_argument(
+        "--iters", type=int, default=3, help="iteration budget (star12 and the Rust-alone runs)"
+    )
+    ap.add_argument(
+        "--ref-iters-50", type=int, default=2, help="iteration budget of the N = 50 comparison"
+    )
     ap.add_argument("--sizes-rust", type=int, nargs="+", default=[12, 50, 100])
-    ap.add_argument("--repeat", type=int, default=3, help="Rust runs per side-by-side case (best reported)")
-    ap.add_argument("--rust-threads", type=int, default=1, help="RAYON_NUM_THREADS (0: rayon's default)")
+    ap.add_argument(
+        "--repeat", type=int, default=3, help="Rust runs per side-by-side case (best reported)"
+    )
+    ap.add_argument(
+        "--rust-threads", type=int, default=1, help="RAYON_NUM_THREADS (0: rayon's default)"
+    )
     ap.add_argument("--skip-ref-50", action="store_true", help="skip the N = 50 NumPy comparison")
     ap.add_argument("--worker", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -230,7 +240,8 @@ def main(argv=None):
     side.append(side_by_side(12, args.iters, args.repeat))
     if not args.skip_ref_50:
         print(
-            f"side by side: N = 50, {args.ref_iters_50} iterations (the NumPy side takes a while) ...", file=sys.stderr
+            f"side by side: N = 50, {args.ref_iters_50} iterations (the NumPy side takes a while) ...",
+            file=sys.stderr,
         )
         side.append(side_by_side(50, args.ref_iters_50, args.repeat))
 
@@ -280,7 +291,9 @@ def main(argv=None):
             rayon_threads=os.environ.get("RAYON_NUM_THREADS"),
             rfswarm=getattr(rfswarm, "__version__", None),
         )
-        args.json.write_text(json.dumps(dict(meta=meta, side_by_side=side, rust_alone=alone), indent=2) + "\n")
+        args.json.write_text(
+            json.dumps(dict(meta=meta, side_by_side=side, rust_alone=alone), indent=2) + "\n"
+        )
 
 
 if __name__ == "__main__":

@@ -168,7 +168,9 @@ def make_stonesoup(sc, n_scans):
 
     dz = sc.dz
     gamma = float(chi2.ppf(GATE_P, dz))
-    transition = LinearGaussianTimeInvariantTransitionModel(transition_matrix=sc.F, covariance_matrix=sc.Q)
+    transition = LinearGaussianTimeInvariantTransitionModel(
+        transition_matrix=sc.F, covariance_matrix=sc.Q
+    )
     measurement = LinearGaussian(ndim_state=sc.dx, mapping=tuple(range(dz)), noise_covar=sc.R)
     predictor = KalmanPredictor(transition)
     kalman = KalmanUpdater(measurement)
@@ -177,25 +179,39 @@ def make_stonesoup(sc, n_scans):
     # whenever max(diag S) >= min(diag R), which always holds since S = H P Hᵀ + R
     mult = float(np.sqrt(gamma * dz / np.min(np.diag(sc.R))))
     hypothesiser = GaussianMixtureKDTreeHypothesiser(
-        base, predictor=predictor, updater=kalman, order_by_detection=True, max_distance_covariance_multiplier=mult
+        base,
+        predictor=predictor,
+        updater=kalman,
+        order_by_detection=True,
+        max_distance_covariance_multiplier=mult,
     )
     updater = PHDUpdater(
-        kalman, clutter_spatial_density=sc.clutter_intensity, prob_detection=sc.p_detection, prob_survival=sc.p_survival
+        kalman,
+        clutter_spatial_density=sc.clutter_intensity,
+        prob_detection=sc.p_detection,
+        prob_survival=sc.p_survival,
     )
     reducer = GaussianMixtureReducer(
-        prune_threshold=PRUNE_T, merge_threshold=MERGE_U, max_number_components=j_max(sc.truth[0].shape[0])
+        prune_threshold=PRUNE_T,
+        merge_threshold=MERGE_U,
+        max_number_components=j_max(sc.truth[0].shape[0]),
     )
     t0 = datetime.datetime(2026, 1, 1)
     stamps = [t0 + datetime.timedelta(seconds=sc.dt * (k + 1)) for k in range(n_scans)]
     # input conversion (not timed): Stone Soup detections
     detections = [
-        set(Detection(z.reshape(-1, 1), timestamp=stamps[k], measurement_model=measurement) for z in sc.measurements[k])
+        set(
+            Detection(z.reshape(-1, 1), timestamp=stamps[k], measurement_model=measurement)
+            for z in sc.measurements[k]
+        )
         for k in range(n_scans)
     ]
     init = sc.initial
     state = {
         "mix": [
-            TaggedWeightedGaussianState(m.reshape(-1, 1), P, weight=float(w), tag=f"t{i}", timestamp=t0)
+            TaggedWeightedGaussianState(
+                m.reshape(-1, 1), P, weight=float(w), tag=f"t{i}", timestamp=t0
+            )
             for i, (w, m, P) in enumerate(zip(init.weights, init.means, init.covs))
         ]
     }
@@ -249,7 +265,9 @@ def agreement(sc, n_scans):
             )
         for x, y in zip(a, b):
             if y.size:
-                worst = max(worst, float(np.max(np.abs(x - y)) / max(float(np.max(np.abs(y))), 1e-300)))
+                worst = max(
+                    worst, float(np.max(np.abs(x - y)) / max(float(np.max(np.abs(y))), 1e-300))
+                )
         if worst > 1e-9:
             raise SystemExit(
                 f"N={sc.truth[0].shape[0]} scan {k}: rfswarm and NumPy disagree "
@@ -276,11 +294,22 @@ def best_run(make, sc, n_scans, repeat):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--sizes", type=int, nargs="+", default=None, help="numbers of targets (default 10 100 1000)")
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument(
+        "--sizes",
+        type=int,
+        nargs="+",
+        default=None,
+        help="numbers of targets (default 10 100 1000)",
+    )
     ap.add_argument("--scans", type=int, default=None, help="scans per run (default 50)")
     ap.add_argument(
-        "--stonesoup-scans-large", type=int, default=10, help="Stone Soup's number of scans at N >= 1000 (default 10)"
+        "--stonesoup-scans-large",
+        type=int,
+        default=10,
+        help="Stone Soup's number of scans at N >= 1000 (default 10)",
     )
     ap.add_argument("--quick", action="store_true", help="sizes 10 100, 20 scans")
     ap.add_argument("--skip-stonesoup", action="store_true")
@@ -313,8 +342,15 @@ def main(argv=None):
     for n in sizes:
         sc = constant_velocity_3d(n, n_steps=n_scans, seed=args.seed)
         worst = agreement(sc, n_scans) if HAVE_RFSWARM else float("nan")
-        row = dict(N=n, scans=n_scans, agreement_max_rel=worst, true_cardinality_mean=float(sc.cardinality.mean()))
-        for name, make in ((("rfswarm", make_rfswarm),) if HAVE_RFSWARM else ()) + (("numpy", make_numpy),):
+        row = dict(
+            N=n,
+            scans=n_scans,
+            agreement_max_rel=worst,
+            true_cardinality_mean=float(sc.cardinality.mean()),
+        )
+        for name, make in ((("rfswarm", make_rfswarm),) if HAVE_RFSWARM else ()) + (
+            ("numpy", make_numpy),
+        ):
             t, o, c = best_run(make, sc, n_scans, args.repeat)
             row[name] = dict(
                 ms_per_scan=med(t) * 1e3,
@@ -343,8 +379,12 @@ def main(argv=None):
                 mean_abs_card_err=float(np.mean(np.abs(np.array(c) - sc.cardinality[:k_ss]))),
             )
             if "rfswarm" in row:
-                row["rfswarm"]["mean_ospa_first_stonesoup_scans"] = float(np.mean(row["rfswarm"]["ospa"][:k_ss]))
-                row["stonesoup_over_rfswarm"] = row["stonesoup"]["ms_per_scan"] / row["rfswarm"]["ms_per_scan"]
+                row["rfswarm"]["mean_ospa_first_stonesoup_scans"] = float(
+                    np.mean(row["rfswarm"]["ospa"][:k_ss])
+                )
+                row["stonesoup_over_rfswarm"] = (
+                    row["stonesoup"]["ms_per_scan"] / row["rfswarm"]["ms_per_scan"]
+                )
             print(
                 f"  N={n:5d} stonesoup: {row['stonesoup']['ms_per_scan']:9.3f} ms/scan, mean OSPA "
                 f"{row['stonesoup']['mean_ospa']:.3f} ({k_ss} scans)",
@@ -388,7 +428,11 @@ def main(argv=None):
         f"BLAS threads = 1, rayon threads = {os.environ['RAYON_NUM_THREADS']}; "
         f"numpy {np.__version__}, Stone Soup {ss_version}, "
         f"{platform.processor() or platform.machine()}"
-        + ("" if HAVE_RFSWARM else "\nrfswarm.GmPhdFilter is not available in this build: rfswarm not run")
+        + (
+            ""
+            if HAVE_RFSWARM
+            else "\nrfswarm.GmPhdFilter is not available in this build: rfswarm not run"
+        )
     )
 
     meta = dict(

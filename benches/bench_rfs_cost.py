@@ -75,7 +75,9 @@ def best_and_median(fun, repeat):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--json", type=Path, help="write the results to this file")
     ap.add_argument("--sizes", type=int, nargs="+", default=[12, 100, 300])
     ap.add_argument("--repeat", type=int, default=7)
@@ -107,10 +109,12 @@ def main(argv=None):
 
             for der in (0, 2):
                 rust = best_and_median(
-                    lambda F=F, G=G, der=der: rfswarm.rfs_cost(F, G, ALPHA, derivatives=der), args.repeat
+                    lambda F=F, G=G, der=der: rfswarm.rfs_cost(F, G, ALPHA, derivatives=der),
+                    args.repeat,
                 )
                 nump = best_and_median(
-                    lambda f=f, g=g, der=der: rfs_cost_vectorized(*f, *g, ALPHA, derivatives=der), args.repeat
+                    lambda f=f, g=g, der=der: rfs_cost_vectorized(*f, *g, ALPHA, derivatives=der),
+                    args.repeat,
                 )
                 rows.append(
                     dict(

@@ -84,7 +84,9 @@ def timed(fun, repeat):
 
 
 def rel(a, b):
-    return float(np.linalg.norm(np.asarray(a) - np.asarray(b)) / max(np.linalg.norm(b), np.finfo(float).tiny))
+    return float(
+        np.linalg.norm(np.asarray(a) - np.asarray(b)) / max(np.linalg.norm(b), np.finfo(float).tiny)
+    )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -169,7 +171,9 @@ def bench_solvers(sizes, repeat, check):
             # compare the gain for Riccati solvers (what users apply), the solution otherwise
             diff = rel(xr[0], xs[0]) if isinstance(xr, tuple) else rel(xr, xs)
             ok = res_r <= RESIDUAL_TOL and res_s <= RESIDUAL_TOL and diff <= AGREE_TOL
-            row = dict(solver=name, n=n, residual_rust=res_r, residual_scipy=res_s, rel_diff=diff, agree=ok)
+            row = dict(
+                solver=name, n=n, residual_rust=res_r, residual_scipy=res_s, rel_diff=diff, agree=ok
+            )
             if not ok:
                 print(
                     f"DISAGREE {name} n={n}: residuals {res_r:.2e} / {res_s:.2e}, rel. difference {diff:.2e}",
@@ -179,7 +183,9 @@ def bench_solvers(sizes, repeat, check):
                     raise SystemExit(1)
             tr, tr_med = timed(rust, repeat)
             ts, ts_med = timed(ref, repeat)
-            row.update(rust_s=tr, rust_median_s=tr_med, scipy_s=ts, scipy_median_s=ts_med, ratio=ts / tr)
+            row.update(
+                rust_s=tr, rust_median_s=tr_med, scipy_s=ts, scipy_median_s=ts_med, ratio=ts / tr
+            )
             rows.append(row)
             print(
                 f"{name:26s} n={n:4d}  rust {tr * 1e3:10.2f} ms  scipy {ts * 1e3:10.2f} ms  "
@@ -219,7 +225,12 @@ def path_problems(n_gammas):
     A, B, Q, R = cw_swarm()
     J_c = rfswarm.lqr_cost(A, B, Q, R, rfswarm.dlqr(A, B, Q, R)[0])
     m, n = B.shape[1], B.shape[0]
-    yield "CW swarm, 12 agents (72 states)", (A, B, Q, R), dict(), J_c / (m * n) * np.logspace(-7, -2, n_gammas)
+    yield (
+        "CW swarm, 12 agents (72 states)",
+        (A, B, Q, R),
+        dict(),
+        J_c / (m * n) * np.logspace(-7, -2, n_gammas),
+    )
     dt = 0.1
     A, B, Q, R, B2 = mass_spring_discrete(50, dt)
     yield (
@@ -251,22 +262,33 @@ def bench_paths(n_gammas, skip_reference, check):
         path = rfswarm.sparse_lqr(*args, gammas, **kw)
         tr = time.perf_counter() - t0
         nnz_c = np.count_nonzero(path.F_c)
-        print(f"\n{name}: {len(gammas)} γ values, rust {tr:.2f} s; nnz(F_c) = {nnz_c} of {path.F_c.size}", flush=True)
-        print(f"  {'γ':>10s} {'nnz':>6s} {'card %':>7s} {'loss %':>9s} {'ADMM it':>7s} {'conv':>5s}")
+        print(
+            f"\n{name}: {len(gammas)} γ values, rust {tr:.2f} s; nnz(F_c) = {nnz_c} of {path.F_c.size}",
+            flush=True,
+        )
+        print(
+            f"  {'γ':>10s} {'nnz':>6s} {'card %':>7s} {'loss %':>9s} {'ADMM it':>7s} {'conv':>5s}"
+        )
         for g in path:
             print(
                 f"  {g.gamma:10.3e} {g.nnz:6d} {100 * g.nnz / nnz_c:7.2f} {100 * g.loss:9.4f} "
                 f"{g.iterations:7d} {str(g.converged):>5s}"
             )
         row = dict(
-            problem=name, n_gammas=len(gammas), rust_s=tr, nnz=[g.nnz for g in path], loss=[g.loss for g in path]
+            problem=name,
+            n_gammas=len(gammas),
+            rust_s=tr,
+            nnz=[g.nnz for g in path],
+            loss=[g.loss for g in path],
         )
         if not skip_reference:
             t0 = time.perf_counter()
             ref = sparse_lqr_ref(*args, gammas, **kw)
             tp = time.perf_counter() - t0
             compared, problem = compare_paths(path, ref)
-            row.update(reference_s=tp, ratio=tp / tr, compared_gammas=compared, agree=problem is None)
+            row.update(
+                reference_s=tp, ratio=tp / tr, compared_gammas=compared, agree=problem is None
+            )
             print(
                 f"  numpy reference {tp:.2f} s   reference/rust {tp / tr:.1f}   agreement on {compared} converged γ: "
                 f"{'yes' if problem is None else 'NO, ' + problem}",
@@ -279,7 +301,9 @@ def bench_paths(n_gammas, skip_reference, check):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--json", type=Path, help="write the results to this file")
     ap.add_argument("--sizes", type=int, nargs="+", default=[72, 300, 600])
     ap.add_argument("--repeat", type=int, default=3)
@@ -287,7 +311,9 @@ def main(argv=None):
     ap.add_argument("--skip-solvers", action="store_true")
     ap.add_argument("--skip-path", action="store_true")
     ap.add_argument("--skip-reference", action="store_true", help="γ paths: time rfswarm only")
-    ap.add_argument("--no-check", dest="check", action="store_false", help="time even if results disagree")
+    ap.add_argument(
+        "--no-check", dest="check", action="store_false", help="time even if results disagree"
+    )
     args = ap.parse_args(argv)
 
     print(
@@ -302,7 +328,9 @@ def main(argv=None):
         scipy=scipy.__version__,
         rfswarm=rfswarm.__version__,
         solvers=[] if args.skip_solvers else bench_solvers(args.sizes, args.repeat, args.check),
-        paths=[] if args.skip_path else bench_paths(args.path_gammas, args.skip_reference, args.check),
+        paths=[]
+        if args.skip_path
+        else bench_paths(args.path_gammas, args.skip_reference, args.check),
     )
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -73,8 +73,12 @@ def plot(path, N, out_png):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", type=Path, default=Path("out/mass_spring"), help="output path without suffix")
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument(
+        "--out", type=Path, default=Path("out/mass_spring"), help="output path without suffix"
+    )
     ap.add_argument("--N", type=int, default=50, help="number of masses")
     ap.add_argument("--num-gammas", type=int, default=50)
     ap.add_argument("--gamma-min", type=float, default=1e-4)

@@ -38,13 +38,20 @@ def main(argv=None) -> dict:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     minutes = [m for m in (0, 15, 30, 40) if m * 60 <= args.duration]
-    plots.trajectory_snapshots(problem, X, out, title=f"RFS control by iLQR, {N} agents", minutes=minutes)
+    plots.trajectory_snapshots(
+        problem, X, out, title=f"RFS control by iLQR, {N} agents", minutes=minutes
+    )
     print(
         f"iLQR: {sol.iterations} iterations, converged={sol.converged}, {elapsed:.1f} s; "
         f"cost {sol.cost_history[0]:.4g} -> {sol.cost:.4g}; final OSPA to the formation {err:.4f} m; "
         f"max |u| {abs(U).max():.3e} m/s²; figure {out}"
     )
-    return {"converged": sol.converged, "ospa": err, "figure": str(out), "max_u": float(abs(U).max())}
+    return {
+        "converged": sol.converged,
+        "ospa": err,
+        "figure": str(out),
+        "max_u": float(abs(U).max()),
+    }
 
 
 if __name__ == "__main__":

@@ -31,7 +31,9 @@ OSPA_P = 1.0
 def run(seed: int = 0):
     """Run the filter on the scenario of ``seed``; returns the per-scan results (a dict of arrays)."""
     sc = vo_ma_linear_2d(seed)
-    f = rfswarm.GmPhdFilter(vo_ma_model(), prune_threshold=1e-5, merge_threshold=4.0, max_components=100)
+    f = rfswarm.GmPhdFilter(
+        vo_ma_model(), prune_threshold=1e-5, merge_threshold=4.0, max_components=100
+    )
     n_true, n_hat, card, ospa, loc, crd, estimates = [], [], [], [], [], [], []
     for k, Z in enumerate(sc.measurements):
         f.step(Z)

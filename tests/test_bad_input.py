@@ -135,7 +135,13 @@ def test_mixture_wrong_types(which, name):
 
 @pytest.mark.parametrize(
     "points",
-    [np.zeros((4, D + 1)), np.zeros(D), np.zeros((2, 2, D)), np.full((2, D), np.nan), np.array([[0.0, np.inf, 0.0]])],
+    [
+        np.zeros((4, D + 1)),
+        np.zeros(D),
+        np.zeros((2, 2, D)),
+        np.full((2, D), np.nan),
+        np.array([[0.0, np.inf, 0.0]]),
+    ],
     ids=["dim", "1d", "3d", "nan", "inf"],
 )
 def test_evaluate_bad_points(points):
@@ -178,13 +184,17 @@ def test_propagate_bad(kwargs, names):
 
 
 @pytest.mark.parametrize(
-    "dims", [[D], [-1], [0, 0], [], [[0, 1]], [2**63]], ids=["high", "neg", "dup", "empty", "2d", "huge"]
+    "dims",
+    [[D], [-1], [0, 0], [], [[0, 1]], [2**63]],
+    ids=["high", "neg", "dup", "empty", "2d", "huge"],
 )
 def test_marginal_bad(dims):
     raises_naming(ValueError, "dims", valid_mixture().marginal, dims)
 
 
-@pytest.mark.parametrize("dims", [[0.5], np.array([1.7]), ["0"]], ids=["float", "float-array", "str"])
+@pytest.mark.parametrize(
+    "dims", [[0.5], np.array([1.7]), ["0"]], ids=["float", "float-array", "str"]
+)
 def test_marginal_non_integer_dims(dims):
     """Non-integer indices must be refused, not truncated to an integer."""
     with pytest.raises((TypeError, ValueError)) as info:
@@ -216,7 +226,9 @@ def test_cost_dim_mismatch(name, fun):
 @pytest.mark.parametrize("name, fun", COSTS, ids=[c[0] for c in COSTS])
 @pytest.mark.parametrize("derivatives", [3, -1, 100])
 def test_cost_bad_derivatives_value(name, fun, derivatives):
-    raises_naming(ValueError, "derivatives", fun, valid_mixture(), valid_mixture(), derivatives=derivatives)
+    raises_naming(
+        ValueError, "derivatives", fun, valid_mixture(), valid_mixture(), derivatives=derivatives
+    )
 
 
 @pytest.mark.parametrize("name, fun", COSTS, ids=[c[0] for c in COSTS])
@@ -316,7 +328,9 @@ def call_allowing_only_value_type_errors(fun, *args, **kwargs):
     except BaseException as e:  # noqa: BLE001 - PanicException is a BaseException
         if isinstance(e, KeyboardInterrupt):
             raise
-        pytest.fail(f"{fun} raised {type(e).__module__}.{type(e).__name__}: {e!r} for {args!r} {kwargs!r}")
+        pytest.fail(
+            f"{fun} raised {type(e).__module__}.{type(e).__name__}: {e!r} for {args!r} {kwargs!r}"
+        )
 
 
 @given(fuzz_values, fuzz_values, fuzz_values, st.sampled_from(["all", 0, 1, 2]))
@@ -325,7 +339,11 @@ def test_fuzz_mixture_construction(w, m, P, keep_valid):
     args = (
         [w, m, P]
         if keep_valid == "all"
-        else [w if keep_valid == 0 else arrs[0], m if keep_valid == 1 else arrs[1], P if keep_valid == 2 else arrs[2]]
+        else [
+            w if keep_valid == 0 else arrs[0],
+            m if keep_valid == 1 else arrs[1],
+            P if keep_valid == 2 else arrs[2],
+        ]
     )
     call_allowing_only_value_type_errors(GM, *args)
 
@@ -342,7 +360,13 @@ def test_fuzz_evaluate(g, points):
     call_allowing_only_value_type_errors(g.evaluate, points)
 
 
-@given(small_mixtures(), fuzz_values, st.none() | fuzz_values, st.none() | fuzz_values, st.none() | fuzz_values)
+@given(
+    small_mixtures(),
+    fuzz_values,
+    st.none() | fuzz_values,
+    st.none() | fuzz_values,
+    st.none() | fuzz_values,
+)
 def test_fuzz_propagate(g, A, B, u, Q):
     call_allowing_only_value_type_errors(g.propagate, A, B, u, Q)
 

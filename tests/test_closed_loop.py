@@ -104,7 +104,9 @@ def test_ideal_sensing_equals_perfect_information(seed, control):
         for i in a.positions[k]:
             assert np.linalg.norm(a.positions[k][i] - b.positions[k][i]) <= 1e-5  # 10 µm
     assert a.delta_v.keys() == b.delta_v.keys()
-    assert all(abs(a.delta_v[i] - b.delta_v[i]) <= 1e-5 * max(b.delta_v[i], 1e-3) for i in a.delta_v)
+    assert all(
+        abs(a.delta_v[i] - b.delta_v[i]) <= 1e-5 * max(b.delta_v[i], 1e-3) for i in a.delta_v
+    )
 
 
 # (b) ------------------------------------------------------------------------------------------
@@ -277,7 +279,9 @@ def test_agent_control_uses_only_in_neighbours(plans, control):
     assert nb == list(np.flatnonzero(plan.pattern[s]))
     assert spy.read <= set(nb) - {s}  # never reads a non-neighbour, nor its own slot's estimate
     # non-neighbours' states changed arbitrarily (and its own slot's estimate): the same control
-    wild = {j: (rng.normal(size=6) * 1e3 if (j not in nb or j == s) else states[j]) for j in range(n)}
+    wild = {
+        j: (rng.normal(size=6) * 1e3 if (j not in nb or j == s) else states[j]) for j in range(n)
+    }
     u2, _ = agent_control(plan, s, k, own, wild)
     assert np.array_equal(u, u2)
     # a missing non-neighbour changes nothing either
@@ -324,13 +328,24 @@ def _check_aggregate(mc, ref):
             x = np.array([ref[s][c][m] for s in SEEDS])
             st = mc.metrics[c][m]
             assert close(st["mean"], x.mean()) and close(st["std"], x.std(ddof=1)), (c, m)
-            assert close(st["median"], np.median(x)) and close(st["min"], x.min()) and close(st["max"], x.max())
+            assert (
+                close(st["median"], np.median(x))
+                and close(st["min"], x.min())
+                and close(st["max"], x.max())
+            )
             assert close(st["p05"], np.percentile(x, 5)) and close(st["p95"], np.percentile(x, 95))
         of = np.array([ref[s][c]["ospa_formation"] for s in SEEDS])
-        ce = np.array([np.subtract(ref[s][c]["cardinality_estimated"], ref[s][c]["cardinality_true"]) for s in SEEDS])
+        ce = np.array(
+            [
+                np.subtract(ref[s][c]["cardinality_estimated"], ref[s][c]["cardinality_true"])
+                for s in SEEDS
+            ]
+        )
         ser = mc.series[c]
         assert close(ser["t"], ref[SEEDS[0]][c]["t"])
-        assert close(ser["ospa_formation_mean"], of.mean(0)) and close(ser["ospa_formation_std"], of.std(0, ddof=1))
+        assert close(ser["ospa_formation_mean"], of.mean(0)) and close(
+            ser["ospa_formation_std"], of.std(0, ddof=1)
+        )
         assert close(ser["cardinality_error_mean"], ce.mean(0)) and close(
             ser["cardinality_error_std"], ce.std(0, ddof=1)
         )
@@ -352,7 +367,11 @@ def test_monte_carlo_process_pool(mc_reference):
     assert mc.backend == "processes"
     _check_aggregate(mc, mc_reference)
     done = [s for s in lines if s.startswith("run ")]
-    assert len(done) == len(SEEDS) and "ETA" in done[-1] and f"run {len(SEEDS)}/{len(SEEDS)}" in done[-1]
+    assert (
+        len(done) == len(SEEDS)
+        and "ETA" in done[-1]
+        and f"run {len(SEEDS)}/{len(SEEDS)}" in done[-1]
+    )
 
 
 def test_monte_carlo_dask_local_cluster(mc_reference):
@@ -429,9 +448,14 @@ def test_cli_closed_loop_single_run_with_figures(tmp_path, capsys):
     assert s["primary_control"] == "decentralized" and set(s["controls"]) == set(CONTROLS)
     n = len(s["t"])
     assert n == 31 and all(
-        len(s[k]) == n for k in ("cardinality_true", "cardinality_estimated", "ospa_formation", "ospa_estimate")
+        len(s[k]) == n
+        for k in ("cardinality_true", "cardinality_estimated", "ospa_formation", "ospa_estimate")
     )
-    assert s["cardinality_true"][0] == 4 and s["cardinality_true"][-1] == 4 and min(s["cardinality_true"]) == 3
+    assert (
+        s["cardinality_true"][0] == 4
+        and s["cardinality_true"][-1] == 4
+        and min(s["cardinality_true"]) == 3
+    )
     assert set(s["delta_v"]) == {"0", "1", "2", "3", "4"}
     assert s["ospa_formation"] == s["controls"]["decentralized"]["ospa_formation"]
     assert s["config"]["death_times"] == [100.0] and s["config"]["n_agents"] == 4
@@ -488,11 +512,18 @@ def test_cli_closed_loop_monte_carlo(tmp_path, capsys):
     assert s["config"]["clutter_rate"] == 1.0 and s["config"]["p_detection"] == 0.99
     mc = s["monte_carlo"]
     assert mc["seeds"] == [3, 4] and mc["controls"] == ["localized"] and mc["runs_count"] == 2
-    assert {"ospa_formation_final", "ospa_formation_mean", "ospa_estimate_mean", "delta_v_total", "delta_v_mean"} <= mc[
-        "metrics"
-    ]["localized"].keys()
+    assert {
+        "ospa_formation_final",
+        "ospa_formation_mean",
+        "ospa_estimate_mean",
+        "delta_v_total",
+        "delta_v_mean",
+    } <= mc["metrics"]["localized"].keys()
     # the seed of the single run is the first Monte Carlo run
-    assert mc["runs"][0]["controls"]["localized"]["delta_v_total"] == s["controls"]["localized"]["delta_v_total"]
+    assert (
+        mc["runs"][0]["controls"]["localized"]["delta_v_total"]
+        == s["controls"]["localized"]["delta_v_total"]
+    )
     for f in ("mc_ospa", "mc_box", "ospa", "cardinality", "delta_v", "trajectory_localized"):
         assert (out / f"{f}.png").stat().st_size > 1000
     assert "Monte Carlo, 2 runs" in capsys.readouterr().out
@@ -508,7 +539,11 @@ def test_observer_keeps_every_deployed_agent():
     into a neighbour ≲ 1 m away, and its later returns were taken for clutter (births only at the
     deployment point) — it was lost for the whole run in ~25 % of the 12-agent runs."""
     cfg = ClosedLoopConfig(duration=100.0, death_times=(), birth_times=())
-    lost = [s for s in range(10) if np.median(simulate(cfg, control="centralized", seed=s).n_extracted[3:]) < 12]
+    lost = [
+        s
+        for s in range(10)
+        if np.median(simulate(cfg, control="centralized", seed=s).n_extracted[3:]) < 12
+    ]
     assert lost == []
 
 
@@ -521,6 +556,8 @@ def test_newcomer_confirmed_despite_missed_detections():
     late = []
     for s in range(10):
         r = simulate(cfg, control="centralized", seed=s)
-        if not [p for p in r.plans if p.n_slots == N + 1 and 10 <= p.start <= 10 + cfg.confirm_steps + 2]:
+        if not [
+            p for p in r.plans if p.n_slots == N + 1 and 10 <= p.start <= 10 + cfg.confirm_steps + 2
+        ]:
             late.append(s)
     assert late == []

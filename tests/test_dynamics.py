@@ -22,7 +22,9 @@ def test_mean_motion_leo():
     n = rfswarm.mean_motion(a)
     assert isinstance(n, float)
     assert abs(n - math.sqrt(MU / a**3)) <= 4 * np.finfo(float).eps * n
-    assert abs(rfswarm.mean_motion(a, mu=1.0) - math.sqrt(1.0 / a**3)) <= 4e-16 * math.sqrt(1 / a**3)
+    assert abs(rfswarm.mean_motion(a, mu=1.0) - math.sqrt(1.0 / a**3)) <= 4e-16 * math.sqrt(
+        1 / a**3
+    )
 
 
 def test_mean_motion_default_mu_is_earth():

@@ -23,6 +23,8 @@ def test_star_formation_example(tmp_path):
 
 def test_star_formation_example_with_thrust_bound(tmp_path):
     out = tmp_path / "star_bounded.png"
-    res = _load("star_formation").main(["--agents", "4", "--duration", "900", "--u-max", "2e-4", "--out", str(out)])
+    res = _load("star_formation").main(
+        ["--agents", "4", "--duration", "900", "--u-max", "2e-4", "--out", str(out)]
+    )
     assert res["max_u"] <= 2e-4 * (1 + 1e-12)
     assert res["ospa"] < 0.2

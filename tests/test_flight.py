@@ -33,7 +33,9 @@ def solution():
 def _cases(sol):
     named = sol.named_cases()
     out = {k: v for k, v in named.items() if v is not None}
-    assert "localized" in out and out["localized"].links > 0, "the path must contain a localized gain"
+    assert "localized" in out and out["localized"].links > 0, (
+        "the path must contain a localized gain"
+    )
     return out
 
 
@@ -57,7 +59,9 @@ def test_onboard_controller_equals_the_python_decentralized_execution(solution):
             assert ctl.neighbours == sorted(set(np.flatnonzero(pat[slot]).tolist()) | {slot})
             for k in (0, T // 2, T - 1):
                 x = _states(sol, k, rng)
-                want = agent_controls(F, x, sol.ilqr.X[k], sol.ilqr.U[k], 3, 6)[3 * slot : 3 * slot + 3]
+                want = agent_controls(F, x, sol.ilqr.X[k], sol.ilqr.U[k], 3, 6)[
+                    3 * slot : 3 * slot + 3
+                ]
                 st = np.array([x[6 * j : 6 * j + 6] for j in ctl.neighbours])
                 got = ctl.control(k, x[6 * slot : 6 * slot + 6], st)
                 scale = np.abs(want).max() + np.abs(sol.ilqr.U[k]).max()
@@ -71,7 +75,9 @@ def test_unavailable_neighbours_follow_the_closed_loop_rule(solution):
     rfswarm.closed_loop.agent_control does with a missing slot estimate."""
     sol = solution
     case = _cases(sol)["localized"]
-    plan = types.SimpleNamespace(X=sol.ilqr.X, U=sol.ilqr.U, F=case.F, pattern=block_pattern(case.F, 3, 6))
+    plan = types.SimpleNamespace(
+        X=sol.ilqr.X, U=sol.ilqr.U, F=case.F, pattern=block_pattern(case.F, 3, 6)
+    )
     pat = plan.pattern
     slot = int(np.argmax(pat.sum(axis=1)))
     ctl = rfswarm.AgentController(rfswarm.export_agent_package(sol, slot, case="localized"))
@@ -79,20 +85,33 @@ def test_unavailable_neighbours_follow_the_closed_loop_rule(solution):
     k = 5
     x = _states(sol, k, rng)
     avail = [j == slot or i % 2 == 0 for i, j in enumerate(ctl.neighbours)]
-    slot_states = {j: x[6 * j : 6 * j + 6] for i, j in enumerate(ctl.neighbours) if avail[i] and j != slot}
+    slot_states = {
+        j: x[6 * j : 6 * j + 6] for i, j in enumerate(ctl.neighbours) if avail[i] and j != slot
+    }
     want, used = agent_control(plan, slot, k, x[6 * slot : 6 * slot + 6], slot_states)
-    got = ctl.control(k, x[6 * slot : 6 * slot + 6], np.array([x[6 * j : 6 * j + 6] for j in ctl.neighbours]), avail)
+    got = ctl.control(
+        k,
+        x[6 * slot : 6 * slot + 6],
+        np.array([x[6 * j : 6 * j + 6] for j in ctl.neighbours]),
+        avail,
+    )
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * (np.abs(want).max() + 1e-30))
     assert used == ctl.neighbours
     # and availability matters when the neighbour deviates from its nominal
-    full = ctl.control(k, x[6 * slot : 6 * slot + 6], np.array([x[6 * j : 6 * j + 6] for j in ctl.neighbours]))
+    full = ctl.control(
+        k, x[6 * slot : 6 * slot + 6], np.array([x[6 * j : 6 * j + 6] for j in ctl.neighbours])
+    )
     assert not np.allclose(full, got, rtol=0, atol=0)
 
 
 def test_package_faults_are_clear_errors(solution):
     data = rfswarm.export_agent_package(solution, 0, case="localized")
     d = rfswarm.read_agent_package(data)
-    assert d["slot"] == 0 and d["n_slots"] == 6 and d["u_nominal"].shape == (solution.problem.horizon, 3)
+    assert (
+        d["slot"] == 0
+        and d["n_slots"] == 6
+        and d["u_nominal"].shape == (solution.problem.horizon, 3)
+    )
     bad = bytearray(data)
     bad[40] ^= 0x10
     with pytest.raises(ValueError, match="checksum"):
@@ -141,7 +160,9 @@ def _initial(sol, n_scans):
 
 def test_onboard_observer_equals_the_general_filter(solution):
     sol = solution
-    data = rfswarm.export_agent_package(sol, 1, case="localized", max_components=60, max_measurements=20)
+    data = rfswarm.export_agent_package(
+        sol, 1, case="localized", max_components=60, max_measurements=20
+    )
     pkg = rfswarm.read_agent_package(data)
     o = pkg["observer"]
     model = rfswarm.PhdModel(
@@ -184,7 +205,9 @@ def test_onboard_observer_equals_the_general_filter(solution):
 def c_example(tmp_path_factory):
     """Build the FFI static library (cargo, dev profile) and link the C example with gcc."""
     cargo, gcc = shutil.which("cargo"), shutil.which("gcc")
-    assert cargo and gcc, "the C example needs cargo and gcc on PATH (both are part of the build machine)"
+    assert cargo and gcc, (
+        "the C example needs cargo and gcc on PATH (both are part of the build machine)"
+    )
     subprocess.run([cargo, "build", "-q", "-p", "rfswarm-ffi"], cwd=ROOT, check=True)
     lib = ROOT / "target" / "debug" / "librfswarm_ffi.a"
     exe = tmp_path_factory.mktemp("c") / "agent_cycle"
@@ -216,7 +239,9 @@ def test_c_example_prints_the_rust_results(solution, c_example, tmp_path):
     case = _cases(sol)["localized"]
     pat = block_pattern(case.F, 3, 6)
     slot = int(np.argmax(pat.sum(axis=1)))
-    data = rfswarm.export_agent_package(sol, slot, case="localized", max_components=60, max_measurements=20)
+    data = rfswarm.export_agent_package(
+        sol, slot, case="localized", max_components=60, max_measurements=20
+    )
     (tmp_path / "agent.pkg").write_bytes(data)
     ctl = rfswarm.AgentController(data)
     nb = ctl.neighbours
@@ -230,7 +255,9 @@ def test_c_example_prints_the_rust_results(solution, c_example, tmp_path):
         avail = [j == slot or rng.random() < 0.7 for j in nb]
         st = np.array([x[6 * j : 6 * j + 6] for j in nb])
         want_u.append(ctl.control(k, x[6 * slot : 6 * slot + 6], st, avail))
-        vals = [repr(float(v)) for v in x[6 * slot : 6 * slot + 6]] + [repr(float(v)) for v in st.ravel()]
+        vals = [repr(float(v)) for v in x[6 * slot : 6 * slot + 6]] + [
+            repr(float(v)) for v in st.ravel()
+        ]
         lines.append(" ".join([str(k)] + vals + [str(int(a)) for a in avail]))
     scans = _scans(sol, rng, n_scans=8)
     init = _initial(sol, 8)
@@ -239,7 +266,9 @@ def test_c_example_prints_the_rust_results(solution, c_example, tmp_path):
         lines.append(" ".join(repr(float(v)) for v in [w, *m, *P.ravel()]))
     lines.append(f"SCANS {len(scans)}")
     for i, Z in enumerate(scans):
-        lines.append(" ".join([str(int(i > 0)), str(Z.shape[0]), "6"] + [repr(float(v)) for v in Z.ravel()]))
+        lines.append(
+            " ".join([str(int(i > 0)), str(Z.shape[0]), "6"] + [repr(float(v)) for v in Z.ravel()])
+        )
     (tmp_path / "input.txt").write_text("\n".join(lines) + "\n")
     res = subprocess.run(
         [str(c_example), str(tmp_path / "agent.pkg"), str(tmp_path / "input.txt")],
@@ -251,7 +280,9 @@ def test_c_example_prints_the_rust_results(solution, c_example, tmp_path):
     assert out[0].startswith(f"rfswarm {rfswarm.__version__} slot {slot} neighbours {len(nb)}")
     got_u = [list(map(float, ln.split()[2:])) for ln in out if ln.startswith("u ")]
     assert len(got_u) == len(steps)
-    np.testing.assert_allclose(np.array(got_u), np.array(want_u), rtol=0, atol=1e-12 * np.abs(np.array(want_u)).max())
+    np.testing.assert_allclose(
+        np.array(got_u), np.array(want_u), rtol=0, atol=1e-12 * np.abs(np.array(want_u)).max()
+    )
     # the observer: the same initial intensity and scans through the Python binding of the same core
     assert f"init {init.n_components} 0" in out
     obs = rfswarm.OnboardObserver(data, init)

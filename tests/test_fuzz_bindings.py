@@ -33,9 +33,13 @@ ALLOWED = (ValueError, TypeError, OverflowError, rfswarm.ConvergenceError)
 NOT_BINDINGS = {"ConvergenceError", "NotStabilizingError", "__version__"}
 
 FUNCTIONS = sorted(
-    n for n in dir(_core) if not n.startswith("__") and n not in NOT_BINDINGS and not inspect.isclass(getattr(_core, n))
+    n
+    for n in dir(_core)
+    if not n.startswith("__") and n not in NOT_BINDINGS and not inspect.isclass(getattr(_core, n))
 )
-CLASSES = sorted(n for n in dir(_core) if inspect.isclass(getattr(_core, n)) and n not in NOT_BINDINGS)
+CLASSES = sorted(
+    n for n in dir(_core) if inspect.isclass(getattr(_core, n)) and n not in NOT_BINDINGS
+)
 
 _float = st.floats(allow_nan=True, allow_infinity=True, width=64)
 _shapes = hnp.array_shapes(min_dims=0, max_dims=3, min_side=0, max_side=4)
@@ -77,13 +81,26 @@ def mixtures(draw, d=None):
 def squares(draw, n):
     """An n×n matrix: identity-like, random, SPD or negative definite (stable or not)."""
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
-    return draw(st.sampled_from([np.eye(n), 0.5 * np.eye(n), rng.standard_normal((n, n)), spd(rng, n), -spd(rng, n)]))
+    return draw(
+        st.sampled_from(
+            [np.eye(n), 0.5 * np.eye(n), rng.standard_normal((n, n)), spd(rng, n), -spd(rng, n)]
+        )
+    )
 
 
 def model_core(d=2):
     F = np.eye(d)
     return _core.PhdModelCore(
-        F, 0.1 * np.eye(d), np.eye(d), np.eye(d), 0.99, 0.9, np.ones(1), np.zeros((1, d)), np.eye(d)[None], []
+        F,
+        0.1 * np.eye(d),
+        np.eye(d),
+        np.eye(d),
+        0.99,
+        0.9,
+        np.ones(1),
+        np.zeros((1, d)),
+        np.eye(d)[None],
+        [],
     )
 
 
@@ -135,7 +152,9 @@ def plausible(draw, name, d, fam):
     if name == "gammas":
         return draw(hnp.arrays(np.float64, draw(st.integers(0, 3)), elements=st.floats(0, 1)))
     if name in ("time", "penalty"):
-        return draw(st.sampled_from(["discrete", "continuous", "l1", "weighted_l1", "cardinality", "x"]))
+        return draw(
+            st.sampled_from(["discrete", "continuous", "l1", "weighted_l1", "cardinality", "x"])
+        )
     if name in ("data",):
         return draw(st.binary(max_size=64))
     if name in ("propagate", "polish", "reduce"):
@@ -165,7 +184,9 @@ def arguments(draw, fun):
     bad = set(draw(st.lists(st.integers(0, max(len(params) - 1, 0)), max_size=2)))
     d = draw(st.integers(1, 3))
     fam = {}
-    return [draw(junk) if k in bad else plausible(draw, name, d, fam) for k, name in enumerate(params)]
+    return [
+        draw(junk) if k in bad else plausible(draw, name, d, fam) for k, name in enumerate(params)
+    ]
 
 
 def call(fun, args):
@@ -176,7 +197,9 @@ def call(fun, args):
     except BaseException as e:  # noqa: BLE001 - PanicException derives from BaseException
         if isinstance(e, KeyboardInterrupt):
             raise
-        pytest.fail(f"{fun.__qualname__} raised {type(e).__module__}.{type(e).__name__}: {e!r}\nargs = {args!r}")
+        pytest.fail(
+            f"{fun.__qualname__} raised {type(e).__module__}.{type(e).__name__}: {e!r}\nargs = {args!r}"
+        )
 
 
 def test_every_binding_is_fuzzed():
@@ -218,12 +241,22 @@ def test_every_binding_is_fuzzed():
             "uniform_clutter",
         ]
     )
-    assert CLASSES == ["AgentControllerCore", "FixedPhdCore", "GmPhdFilterCore", "MixtureCore", "PhdModelCore"]
+    assert CLASSES == [
+        "AgentControllerCore",
+        "FixedPhdCore",
+        "GmPhdFilterCore",
+        "MixtureCore",
+        "PhdModelCore",
+    ]
     public = {n for n in dir(_core.GmPhdFilterCore) if not n.startswith("_")}
     assert public == set(FILTER_METHODS) | FILTER_PROPERTIES
 
 
-@settings(max_examples=1500, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@settings(
+    max_examples=1500,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 @given(st.sampled_from(FUNCTIONS), st.data())
 def test_fuzz_every_function(name, data):
     fun = getattr(_core, name)
@@ -237,7 +270,16 @@ def test_fuzz_every_constructor(name, data):
     call(cls, data.draw(arguments(cls), label="args"))
 
 
-FILTER_METHODS = ["predict", "update", "step", "set_intensity", "reduce", "intensity", "means", "extract"]
+FILTER_METHODS = [
+    "predict",
+    "update",
+    "step",
+    "set_intensity",
+    "reduce",
+    "intensity",
+    "means",
+    "extract",
+]
 FILTER_PROPERTIES = {"cardinality", "pruned_weight", "n_components"}
 
 
@@ -247,7 +289,9 @@ def test_fuzz_filter_methods(method, data):
     """A valid 2-D filter, then one method with arbitrary arguments; whatever it raised, the filter
     is still usable (a valid step afterwards works and its intensity is a valid mixture)."""
     w, m, c = data.draw(mixtures(d=2), label="initial")
-    f = _core.GmPhdFilterCore(model_core(2), 1e-5, 4.0, 50, data.draw(st.sampled_from([None, 0.99])), (w, m, c))
+    f = _core.GmPhdFilterCore(
+        model_core(2), 1e-5, 4.0, 50, data.draw(st.sampled_from([None, 0.99])), (w, m, c)
+    )
     fun = getattr(f, method)
     call(fun, data.draw(arguments(fun), label="args"))
     f.step(np.array([[0.1, 0.2]]), 1e-3)

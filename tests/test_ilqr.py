@@ -38,7 +38,18 @@ def _spd(rng, d, lo, hi):
     return (Qm * rng.uniform(lo, hi, d)) @ Qm.T
 
 
-def random_problem(seed, N=2, J=3, T=12, *, alpha=1.0, l2_weight=1.0, covariance="fixed", terminal_weight=2.0, dt=10.0):
+def random_problem(
+    seed,
+    N=2,
+    J=3,
+    T=12,
+    *,
+    alpha=1.0,
+    l2_weight=1.0,
+    covariance="fixed",
+    terminal_weight=2.0,
+    dt=10.0,
+):
     """A small RFS control problem with unequal weights, non-diagonal covariances (different per
     component), J ≠ N desired components moving slowly, and a non-diagonal R."""
     rng = np.random.default_rng(seed)
@@ -130,7 +141,9 @@ def test_lq_tracking_exact_newton_step(case):
     assert rel(sol.K, ref["K"]) <= 1e-8
     # d_k can cancel to ~0 (symmetric targets pull every agent to their centroid): measure it
     # against the terms it is made of
-    scale = np.linalg.norm(ref["U"]) + np.linalg.norm(np.einsum("kij,kj->ki", ref["K"], ref["X"][:-1]))
+    scale = np.linalg.norm(ref["U"]) + np.linalg.norm(
+        np.einsum("kij,kj->ki", ref["K"], ref["X"][:-1])
+    )
     assert np.linalg.norm(_feedforward_abs(sol) - ref["d"]) <= 1e-8 * scale
     assert abs(sol.cost - ref["J"]) <= 1e-10 * abs(ref["J"])
     # the reported cost is the cost of the reported controls
@@ -183,9 +196,13 @@ def test_lq_tracking_default_settings_gains(case):
 FULL_CASES = {
     "star2_T20": lambda: star(2, 200),
     "star3_T30": lambda: star(3, 300),
-    "star3_T15_propagate": lambda: star(3, 150, covariance="propagate", process_noise=np.diag([1e-3] * 3 + [1e-8] * 3)),
+    "star3_T15_propagate": lambda: star(
+        3, 150, covariance="propagate", process_noise=np.diag([1e-3] * 3 + [1e-8] * 3)
+    ),
     "random_N2_J3_T12": lambda: random_problem(7, N=2, J=3, T=12),
-    "random_N3_J3_T10_propagate": lambda: random_problem(8, N=3, J=3, T=10, covariance="propagate", alpha=0.5),
+    "random_N3_J3_T10_propagate": lambda: random_problem(
+        8, N=3, J=3, T=10, covariance="propagate", alpha=0.5
+    ),
 }
 
 
@@ -270,7 +287,9 @@ def test_matches_numpy_reference_ilqr(case):
     assert sol.converged and ref["converged"]
     assert sol.iterations == ref["iterations"]
     assert len(sol.cost_history) == len(ref["cost_history"])
-    assert np.max(np.abs(sol.cost_history - ref["cost_history"])) <= 1e-6 * abs(ref["cost_history"][-1])
+    assert np.max(np.abs(sol.cost_history - ref["cost_history"])) <= 1e-6 * abs(
+        ref["cost_history"][-1]
+    )
     assert rel(sol.U, ref["U"]) <= 1e-6
     assert rel(sol.X, ref["X"]) <= 1e-6
     assert rel(sol.K, ref["K"]) <= 1e-6
@@ -288,7 +307,9 @@ def test_matches_numpy_reference_iterate_by_iterate(max_iter):
     assert sol.iterations == ref["iterations"] == max_iter
     assert not sol.converged and not ref["converged"]
     assert len(sol.cost_history) == len(ref["cost_history"]) == max_iter + 1
-    assert np.max(np.abs(sol.cost_history - ref["cost_history"])) <= 1e-10 * abs(ref["cost_history"][0])
+    assert np.max(np.abs(sol.cost_history - ref["cost_history"])) <= 1e-10 * abs(
+        ref["cost_history"][0]
+    )
     assert rel(sol.U, ref["U"]) <= 1e-9
     assert rel(sol.K, ref["K"]) <= 1e-9
     assert rel(sol.k, ref["k"]) <= 1e-9
@@ -316,7 +337,10 @@ def test_star12_converges_into_formation(star12):
     des = p.desired[-1].means[:, :3]
     assert rfswarm.ospa(pos, des, c=10, p=2)["ospa"] < 0.2
     # it starts out of formation (the test would be vacuous otherwise)
-    assert rfswarm.ospa(sol.X[0].reshape(N, 6)[:, :3], p.desired[0].means[:, :3], c=10, p=2)["ospa"] > 1.0
+    assert (
+        rfswarm.ospa(sol.X[0].reshape(N, 6)[:, :3], p.desired[0].means[:, :3], c=10, p=2)["ospa"]
+        > 1.0
+    )
     _, _, G = p.cost(sol.U)
     _, _, G0 = p.cost(np.zeros_like(sol.U))
     assert np.linalg.norm(G) <= 1e-3 * np.linalg.norm(G0)
@@ -334,7 +358,10 @@ def test_star12_simulate_policy_reproduces_nominal(star12):
     x0 = sol.X[0] + np.tile([0.05, -0.05, 0.05, 0.0, 0.0, 0.0], N)
     Xp, _ = rfswarm.simulate_policy(p, sol, x0)
     assert np.max(np.abs(Xp[-1] - sol.X[-1])) < 0.05
-    assert rfswarm.ospa(Xp[-1].reshape(N, 6)[:, :3], p.desired[-1].means[:, :3], c=10, p=2)["ospa"] < 0.2
+    assert (
+        rfswarm.ospa(Xp[-1].reshape(N, 6)[:, :3], p.desired[-1].means[:, :3], c=10, p=2)["ospa"]
+        < 0.2
+    )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -380,7 +407,10 @@ def test_pure_l2_stalls_far_from_target_and_quadratic_term_fixes_it():
 
 def names_arg(msg, name):
     """``name`` occurs in ``msg`` as a word (case-insensitive: ``U0`` / ``u0``)."""
-    return re.search(rf"(?<![A-Za-z0-9_]){re.escape(name)}(?![A-Za-z0-9_])", msg, re.IGNORECASE) is not None
+    return (
+        re.search(rf"(?<![A-Za-z0-9_]){re.escape(name)}(?![A-Za-z0-9_])", msg, re.IGNORECASE)
+        is not None
+    )
 
 
 def raises_naming(name, fun, *args, **kwargs):

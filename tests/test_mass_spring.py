@@ -87,4 +87,6 @@ def test_all_gains_stabilizing_and_polished(path):
         assert np.max(eig.real) < 0, f"γ = {g.gamma}: not stabilizing"
         assert np.isfinite(g.J) and g.J >= path.J_c * (1 - 1e-12)
         # the structured optimum: first-order optimal on its pattern
-        assert g.polish_gradient <= 1e-6 * path.J_c, f"γ = {g.gamma}: polish gradient {g.polish_gradient}"
+        assert g.polish_gradient <= 1e-6 * path.J_c, (
+            f"γ = {g.gamma}: polish gradient {g.polish_gradient}"
+        )

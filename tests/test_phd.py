@@ -53,7 +53,9 @@ def psd_matrices(draw, d):
     r = draw(st.integers(0, d))
     # factor entries are 0 or at least 1e-6 in magnitude: a tiny entry (hypothesis likes 1e-200)
     # underflows in B Bᵀ and makes the "PSD" matrix genuinely indefinite (e.g. b₂² → 0 but b₁b₂ ≠ 0)
-    B = draw(hnp.arrays(np.float64, (d, r), elements=_unit.map(lambda x: x if abs(x) >= 1e-6 else 0.0)))
+    B = draw(
+        hnp.arrays(np.float64, (d, r), elements=_unit.map(lambda x: x if abs(x) >= 1e-6 else 0.0))
+    )
     s = draw(finite_floats(0.01, 1.0))
     Q = s * (B @ B.T)
     return 0.5 * (Q + Q.T)
@@ -123,7 +125,11 @@ def phd_problems(draw, max_prior=6, max_birth=3, max_spawn=2, max_m=6):
     p_s = draw(probabilities)
     p_d = draw(probabilities)
     k0 = draw(finite_floats(1e-3, 1.0))
-    kappa = Clutter(k0, draw(hnp.arrays(np.float64, (dz,), elements=_unit))) if draw(st.booleans()) else k0
+    kappa = (
+        Clutter(k0, draw(hnp.arrays(np.float64, (dz,), elements=_unit)))
+        if draw(st.booleans())
+        else k0
+    )
     birth = draw(mixtures(dx, 0, max_birth))
     spawn = []
     for _ in range(draw(st.integers(0, max_spawn))):
@@ -192,7 +198,9 @@ def assert_mixture_equal(got, ref, what="mixture", rtol=RTOL):
     assert np.all(np.isfinite(gw)) and np.all(np.isfinite(gmn)) and np.all(np.isfinite(gP)), what
     werr = np.abs(gw - rw)
     bad = np.nonzero(werr > rtol * np.abs(rw) + 1e-290)[0]
-    assert bad.size == 0, f"{what}: weights differ at {bad.tolist()}: got {gw[bad]}, expected {rw[bad]}"
+    assert bad.size == 0, (
+        f"{what}: weights differ at {bad.tolist()}: got {gw[bad]}, expected {rw[bad]}"
+    )
     mscale = max(1.0, float(np.max(np.abs(rm)))) if rm.size else 1.0
     pscale = float(np.max(np.abs(rP))) if rP.size else 1.0
     for i in range(rw.shape[0]):
@@ -242,10 +250,15 @@ def test_reference_reduce_by_hand():
     np.testing.assert_allclose(rw, [0.9, 0.5])
     np.testing.assert_allclose(rm[:, 0], [2.0 / 3.0, 5.2])
     np.testing.assert_allclose(
-        rP[:, 0, 0], [1 + (0.3 * (2 / 3) ** 2 + 0.6 * (1 / 3) ** 2) / 0.9, 1 + (0.3 * 0.2**2 + 0.2 * 0.3**2) / 0.5]
+        rP[:, 0, 0],
+        [
+            1 + (0.3 * (2 / 3) ** 2 + 0.6 * (1 / 3) ** 2) / 0.9,
+            1 + (0.3 * 0.2**2 + 0.2 * 0.3**2) / 0.5,
+        ],
     )
     np.testing.assert_array_equal(
-        extract_ref([0.5, 0.51, 1.5, 2.5, 2.49], np.arange(5.0)[:, None])[:, 0], [1, 2, 2, 3, 3, 3, 4, 4]
+        extract_ref([0.5, 0.51, 1.5, 2.5, 2.49], np.arange(5.0)[:, None])[:, 0],
+        [1, 2, 2, 3, 3, 3, 4, 4],
     )
 
 
@@ -286,7 +299,9 @@ def test_update_with_clutter_override_matches_reference(pb, data):
     model = make_model(pb)
     pred = predict_ref(*pb["prior"], pb["F"], pb["Q"], pb["p_survival"], pb["birth"], pb["spawn"])
     M = pb["Z"].shape[0]
-    kap = data.draw(hnp.arrays(np.float64, (M,), elements=finite_floats(1e-4, 2.0)), label="clutter")
+    kap = data.draw(
+        hnp.arrays(np.float64, (M,), elements=finite_floats(1e-4, 2.0)), label="clutter"
+    )
     out = phdf.update(gm(pred), model, pb["Z"], clutter=kap)
     ref = update_ref(*pred, pb["H"], pb["R"], pb["p_detection"], kap, pb["Z"])
     assert_mixture_equal(out, ref, "update with clutter override")
@@ -298,7 +313,11 @@ def test_gated_update_matches_reference(pb, gate):
     pred = predict_ref(*pb["prior"], pb["F"], pb["Q"], pb["p_survival"], pb["birth"], pb["spawn"])
     H, R, Z = pb["H"], pb["R"], pb["Z"]
     gamma = gate_threshold(gate, H.shape[0])
-    d2 = [mahalanobis2(z, H @ pred[1][j], H @ pred[2][j] @ H.T + R) for z in Z for j in range(pred[0].shape[0])]
+    d2 = [
+        mahalanobis2(z, H @ pred[1][j], H @ pred[2][j] @ H.T + R)
+        for z in Z
+        for j in range(pred[0].shape[0])
+    ]
     # no pair within rounding of the gate boundary (the decision would be a coin toss)
     assume(all(abs(v - gamma) > 1e-7 * gamma for v in d2))
     note(f"gamma={gamma}, d2={d2}")
@@ -397,7 +416,9 @@ def test_zero_components_work(pb):
 
 def test_uniform_clutter():
     assert rfswarm.uniform_clutter(10.0, [0.0, -1.0], [4.0, 1.5]) == pytest.approx(1.0, rel=1e-15)
-    assert rfswarm.uniform_clutter(3.0, np.array([-2.0]), np.array([4.0])) == pytest.approx(0.5, rel=1e-15)
+    assert rfswarm.uniform_clutter(3.0, np.array([-2.0]), np.array([4.0])) == pytest.approx(
+        0.5, rel=1e-15
+    )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -464,9 +485,13 @@ def test_merge_happens_and_ties_take_the_lowest_index():
 def test_merge_uses_the_candidates_covariance():
     """Centre j: w = 1 at 0 with P_j = 100; candidate i: w = 0.5 at 3 with P_i = 1.
     (m_i - m_j)^2 / P_i = 9 > U = 4: not merged (with P_j it would be 0.09: merged)."""
-    out = phdf.merge(gm((np.array([1.0, 0.5]), np.array([[0.0], [3.0]]), np.array([[[100.0]], [[1.0]]]))), 4.0)
+    out = phdf.merge(
+        gm((np.array([1.0, 0.5]), np.array([[0.0], [3.0]]), np.array([[[100.0]], [[1.0]]]))), 4.0
+    )
     assert out.n_components == 2
-    out = phdf.merge(gm((np.array([1.0, 0.5]), np.array([[0.0], [3.0]]), np.array([[[1.0]], [[100.0]]]))), 4.0)
+    out = phdf.merge(
+        gm((np.array([1.0, 0.5]), np.array([[0.0], [3.0]]), np.array([[[1.0]], [[100.0]]]))), 4.0
+    )
     assert out.n_components == 1
 
 
@@ -483,7 +508,12 @@ def test_cap_matches_reference(arrs, jmax):
     assert_mixture_equal(out, cap_ref(*arrs, jmax), "cap", rtol=0.0)
 
 
-@given(clustered_mixtures(), st.sampled_from([1e-3, 0.1, 0.3]), finite_floats(1.0, 9.0), st.integers(1, 14))
+@given(
+    clustered_mixtures(),
+    st.sampled_from([1e-3, 0.1, 0.3]),
+    finite_floats(1.0, 9.0),
+    st.integers(1, 14),
+)
 def test_reduce_matches_reference(arrs, T, U, jmax):
     assume(_merge_boundary_free(*arrs, U))
     out = phdf.reduce(gm(arrs), T, U, jmax)
@@ -497,7 +527,11 @@ weights_for_extract = st.one_of(
 )
 
 
-@given(st.sampled_from(PHD_DIMS).flatmap(lambda d: st.tuples(st.lists(weights_for_extract, max_size=8), st.just(d))))
+@given(
+    st.sampled_from(PHD_DIMS).flatmap(
+        lambda d: st.tuples(st.lists(weights_for_extract, max_size=8), st.just(d))
+    )
+)
 def test_extract_matches_reference(case):
     wl, d = case
     J = len(wl)
@@ -581,20 +615,27 @@ def test_filter_run_matches_reference_loop(run):
 def test_pruned_weight_is_the_mass_prune_dropped(pb, T, U):
     """max_components large (cap inactive): pruned_weight is exactly Σ of the pruned weights."""
     model = make_model(pb)
-    f = rfswarm.GmPhdFilter(model, prune_threshold=T, merge_threshold=U, max_components=10_000, initial=gm(pb["prior"]))
+    f = rfswarm.GmPhdFilter(
+        model, prune_threshold=T, merge_threshold=U, max_components=10_000, initial=gm(pb["prior"])
+    )
     f.predict()
     f.update(pb["Z"], reduce=False)
     raw = arrays(f.intensity)
     pred = predict_ref(*pb["prior"], pb["F"], pb["Q"], pb["p_survival"], pb["birth"], pb["spawn"])
     assert_mixture_equal(
-        raw, update_ref(*pred, pb["H"], pb["R"], pb["p_detection"], pb["clutter"], pb["Z"]), "update(reduce=False)"
+        raw,
+        update_ref(*pred, pb["H"], pb["R"], pb["p_detection"], pb["clutter"], pb["Z"]),
+        "update(reduce=False)",
     )
     f.reduce()
     (ref, dropped) = reduce_ref(*raw, T, U, 10_000)
     assume(_merge_boundary_free(*prune_ref(*raw, T)[0], U))
     assert_mixture_equal(f.intensity, ref, "reduce()")
     before = float(np.sum(raw[0]))
-    assert abs(f.pruned_weight - dropped) <= 1e-12 * dropped + 1e-15 * before, (f.pruned_weight, dropped)
+    assert abs(f.pruned_weight - dropped) <= 1e-12 * dropped + 1e-15 * before, (
+        f.pruned_weight,
+        dropped,
+    )
 
 
 def test_filter_tracks_two_targets():
@@ -726,7 +767,9 @@ def _valid(dx=2, dz=1):
     H[0, 0] = 1.0
     R = 0.5 * np.eye(dz)
     birth = gm((np.array([0.1]), np.zeros((1, dx)), np.eye(dx)[None]))
-    return dict(F=F, Q=Q, H=H, R=R, p_survival=0.9, p_detection=0.8, clutter_intensity=0.1, birth=birth)
+    return dict(
+        F=F, Q=Q, H=H, R=R, p_survival=0.9, p_detection=0.8, clutter_intensity=0.1, birth=birth
+    )
 
 
 def _model(**over):
@@ -736,7 +779,9 @@ def _model(**over):
 
 
 def _prior(dx=2):
-    return gm((np.array([1.0, 0.5]), np.array([[0.0] * dx, [1.0] * dx]), np.stack([np.eye(dx)] * 2)))
+    return gm(
+        (np.array([1.0, 0.5]), np.array([[0.0] * dx, [1.0] * dx]), np.stack([np.eye(dx)] * 2))
+    )
 
 
 @pytest.mark.parametrize(
@@ -823,14 +868,18 @@ def test_bad_F(F, names):
     raises_naming(ValueError, names, _model, F=F)
 
 
-@pytest.mark.parametrize("H", [np.ones((1, 3)), np.ones(2), np.ones((2, 2)), np.array([[np.nan, 0.0]])])
+@pytest.mark.parametrize(
+    "H", [np.ones((1, 3)), np.ones(2), np.ones((2, 2)), np.array([[np.nan, 0.0]])]
+)
 def test_bad_H(H):
     # (2, 2) H with a (1, 1) R: either argument may be blamed for the mismatch
     raises_naming(ValueError, ("H", "R"), _model, H=H)
 
 
 def test_bad_birth_dimension():
-    raises_naming(ValueError, "birth", _model, birth=gm((np.array([0.1]), np.zeros((1, 3)), np.eye(3)[None])))
+    raises_naming(
+        ValueError, "birth", _model, birth=gm((np.array([0.1]), np.zeros((1, 3)), np.eye(3)[None]))
+    )
 
 
 def test_bad_clutter_constant():
@@ -867,7 +916,9 @@ def assert_unchanged(f, before):
 
 
 def test_bad_mixture_dimension_for_model():
-    raises_naming(ValueError, ("mixture", "initial", "intensity"), phdf.predict, _prior(dx=3), _model())
+    raises_naming(
+        ValueError, ("mixture", "initial", "intensity"), phdf.predict, _prior(dx=3), _model()
+    )
     raises_naming(ValueError, "initial", rfswarm.GmPhdFilter, _model(), initial=_prior(dx=3))
 
 
@@ -900,7 +951,13 @@ def test_bad_clutter_override():
 @pytest.mark.parametrize("gate", [-0.5, 1.5, float("nan")])
 def test_bad_gate_probability(gate):
     raises_naming(
-        ValueError, "gate_probability", phdf.update, _prior(), _model(), np.array([[0.1]]), gate_probability=gate
+        ValueError,
+        "gate_probability",
+        phdf.update,
+        _prior(),
+        _model(),
+        np.array([[0.1]]),
+        gate_probability=gate,
     )
 
 
@@ -999,7 +1056,11 @@ def test_large_merge_matches_reference(seed):
             Pk = _rng_spd(rng, d, 0.05, 1.0)
             ms.append(c + np.linalg.cholesky(Pk) @ rng.uniform(-1.5, 1.5, d))
             Ps.append(Pk)
-            ws.append(float(rng.choice([0.1, 0.25, 0.5])) if rng.random() < 0.3 else float(rng.uniform(1e-3, 2.0)))
+            ws.append(
+                float(rng.choice([0.1, 0.25, 0.5]))
+                if rng.random() < 0.3
+                else float(rng.uniform(1e-3, 2.0))
+            )
     w, m, P = np.array(ws), np.array(ms), np.array(Ps)
     U = float(rng.uniform(1.0, 9.0))
     d2 = _all_d2(m, P)
@@ -1024,11 +1085,19 @@ def test_large_filter_run_matches_reference_loop(seed):
     H = np.array([[1.0, 0, 0, 0], [0, 0, 1.0, 0]])
     R = 0.25 * np.eye(2)
     n = 50
-    x = np.column_stack([rng.uniform(-80, 80, n), rng.normal(0, 1, n), rng.uniform(-80, 80, n), rng.normal(0, 1, n)])
-    birth = (np.full(n, 0.05), x * np.array([1, 0, 1, 0]), np.stack([np.diag([4.0, 2.0, 4.0, 2.0])] * n))
+    x = np.column_stack(
+        [rng.uniform(-80, 80, n), rng.normal(0, 1, n), rng.uniform(-80, 80, n), rng.normal(0, 1, n)]
+    )
+    birth = (
+        np.full(n, 0.05),
+        x * np.array([1, 0, 1, 0]),
+        np.stack([np.diag([4.0, 2.0, 4.0, 2.0])] * n),
+    )
     low, high = np.array([-120.0, -120.0]), np.array([120.0, 120.0])
     kappa = rfswarm.uniform_clutter(40.0, low, high)
-    mdict = dict(F=F, Q=Q, H=H, R=R, p_survival=0.98, p_detection=0.9, clutter=kappa, birth=birth, spawn=())
+    mdict = dict(
+        F=F, Q=Q, H=H, R=R, p_survival=0.98, p_detection=0.9, clutter=kappa, birth=birth, spawn=()
+    )
     scans = []
     for _ in range(4):
         x = x @ F.T
@@ -1036,7 +1105,9 @@ def test_large_filter_run_matches_reference_loop(seed):
         Zt = x[det] @ H.T + rng.normal(0, 0.5, (int(det.sum()), 2))
         Zc = rng.uniform(low, high, (int(rng.poisson(40)), 2))
         scans.append(rng.permutation(np.vstack([Zt, Zc])))
-    model = rfswarm.PhdModel(F, Q, H, R, p_survival=0.98, p_detection=0.9, clutter_intensity=kappa, birth=gm(birth))
+    model = rfswarm.PhdModel(
+        F, Q, H, R, p_survival=0.98, p_detection=0.9, clutter_intensity=kappa, birth=gm(birth)
+    )
     f = rfswarm.GmPhdFilter(
         model, prune_threshold=1e-5, merge_threshold=4.0, max_components=150, gate_probability=0.999
     )
@@ -1053,5 +1124,7 @@ def test_fused_prune_in_update_equals_update_then_prune(pb, T):
     model = make_model(pb)
     pred = predict_ref(*pb["prior"], pb["F"], pb["Q"], pb["p_survival"], pb["birth"], pb["spawn"])
     fused = phdf.update(gm(pred), model, pb["Z"], prune_threshold=T)
-    ref, _ = prune_ref(*update_ref(*pred, pb["H"], pb["R"], pb["p_detection"], pb["clutter"], pb["Z"]), T)
+    ref, _ = prune_ref(
+        *update_ref(*pred, pb["H"], pb["R"], pb["p_detection"], pb["clutter"], pb["Z"]), T
+    )
     assert_mixture_equal(fused, ref, "update(prune_threshold=T)")

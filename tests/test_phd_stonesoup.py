@@ -68,7 +68,18 @@ T1 = T0 + datetime.timedelta(seconds=1)
 
 
 def ss_phd_update(
-    prior, mapping, R, p_detection, kappa, Z, *, F=None, Q=None, p_survival=1.0, birth=None, gate_probability=None
+    prior,
+    mapping,
+    R,
+    p_detection,
+    kappa,
+    Z,
+    *,
+    F=None,
+    Q=None,
+    p_survival=1.0,
+    birth=None,
+    gate_probability=None,
 ):
     """Stone Soup's GM-PHD update.  ``prior`` (w, m, P) is predicted with the linear model (F, Q)
     (identity and zero when omitted, so that ``prior`` is the predicted mixture itself); ``birth``
@@ -87,12 +98,20 @@ def ss_phd_update(
     else:
         gamma = gate_threshold(gate_probability, len(mapping))
         base = DistanceHypothesiser(
-            KalmanPredictor(tm), kupd, Mahalanobis(), missed_distance=math.sqrt(gamma), include_all=False
+            KalmanPredictor(tm),
+            kupd,
+            Mahalanobis(),
+            missed_distance=math.sqrt(gamma),
+            include_all=False,
         )
     hyp = GaussianMixtureHypothesiser(base, order_by_detection=True)
-    upd = PHDUpdater(kupd, clutter_spatial_density=kappa, prob_detection=p_detection, prob_survival=p_survival)
+    upd = PHDUpdater(
+        kupd, clutter_spatial_density=kappa, prob_detection=p_detection, prob_survival=p_survival
+    )
     comps = [
-        TaggedWeightedGaussianState(StateVector(m[j]), CovarianceMatrix(P[j]), weight=w[j], timestamp=T0, tag=f"c{j}")
+        TaggedWeightedGaussianState(
+            StateVector(m[j]), CovarianceMatrix(P[j]), weight=w[j], timestamp=T0, tag=f"c{j}"
+        )
         for j in range(w.shape[0])
     ]
     if birth is not None:
@@ -181,7 +200,9 @@ def ss_problems(draw, min_prior=1, max_prior=6, max_m=6):
         u = draw(hnp.arrays(np.float64, (dz,), elements=finite_floats(-1.5, 1.5)))
         j = draw(st.integers(0, pred[0].shape[0] - 1)) if pred[0].shape[0] else None
         Z[i] = (H @ pred[1][j] + u) if (j is not None and draw(st.booleans())) else 2.0 * u
-    return dict(dx=dx, dz=dz, mapping=mapping, H=H, R=R, p_detection=p_d, kappa=kappa, pred=pred, Z=Z)
+    return dict(
+        dx=dx, dz=dz, mapping=mapping, H=H, R=R, p_detection=p_d, kappa=kappa, pred=pred, Z=Z
+    )
 
 
 def ours_model(pb, F=None, Q=None, p_survival=1.0, birth=None):
@@ -221,9 +242,15 @@ def test_stonesoup_update_equals_reference_and_ours(pb):
 def test_stonesoup_gated_update_equals_ours(pb, gate):
     H, R, Z, pred = pb["H"], pb["R"], pb["Z"], pb["pred"]
     gamma = gate_threshold(gate, pb["dz"])
-    d2 = [mahalanobis2(z, H @ pred[1][j], H @ pred[2][j] @ H.T + R) for z in Z for j in range(pred[0].shape[0])]
+    d2 = [
+        mahalanobis2(z, H @ pred[1][j], H @ pred[2][j] @ H.T + R)
+        for z in Z
+        for j in range(pred[0].shape[0])
+    ]
     assume(all(abs(v - gamma) > 1e-7 * gamma for v in d2))  # Stone Soup gates with <, we with <=
-    ss = ss_phd_update(pred, pb["mapping"], R, pb["p_detection"], pb["kappa"], Z, gate_probability=gate)
+    ss = ss_phd_update(
+        pred, pb["mapping"], R, pb["p_detection"], pb["kappa"], Z, gate_probability=gate
+    )
     ours = phdf.update(rfswarm.GaussianMixture(*pred), ours_model(pb), Z, gate_probability=gate)
     ref = update_ref(*pred, H, R, pb["p_detection"], pb["kappa"], Z, gate_probability=gate)
     assert_mixture_equal(ours, ref, "gated: rfswarm vs reference")
@@ -256,7 +283,12 @@ def test_stonesoup_predict_update_with_one_birth_component(case):
     pred = phdf.predict(rfswarm.GaussianMixture(*prior), model)
     ours = phdf.update(pred, model, pb["Z"])
     ref = update_ref(
-        *predict_ref(*prior, F, Q, p_s, our_birth), pb["H"], pb["R"], pb["p_detection"], pb["kappa"], pb["Z"]
+        *predict_ref(*prior, F, Q, p_s, our_birth),
+        pb["H"],
+        pb["R"],
+        pb["p_detection"],
+        pb["kappa"],
+        pb["Z"],
     )
     assert_mixture_equal(ours, ref, "rfswarm step vs reference")
     # our component 0 is the birth's missed detection: (1 - p_d) p_s w_b at F m_b
@@ -266,10 +298,21 @@ def test_stonesoup_predict_update_with_one_birth_component(case):
         "birth missed term",
     )
     ss = ss_phd_update(
-        prior, pb["mapping"], pb["R"], pb["p_detection"], pb["kappa"], pb["Z"], F=F, Q=Q, p_survival=p_s, birth=birth
+        prior,
+        pb["mapping"],
+        pb["R"],
+        pb["p_detection"],
+        pb["kappa"],
+        pb["Z"],
+        F=F,
+        Q=Q,
+        p_survival=p_s,
+        birth=birth,
     )
     expect = (ss_weights(ours.weights[1:]), ours.means[1:], ours.covs[1:])
-    assert_mixture_equal(match_as_multisets(ss, expect), expect, "Stone Soup vs rfswarm minus birth-missed")
+    assert_mixture_equal(
+        match_as_multisets(ss, expect), expect, "Stone Soup vs rfswarm minus birth-missed"
+    )
 
 
 def test_stonesoup_zero_weights_become_epsilon():
@@ -296,7 +339,9 @@ def ss_reduce(w, m, P, prune_threshold, merge_threshold, max_components):
         for i in range(w.shape[0])
     ]
     red = GaussianMixtureReducer(
-        prune_threshold=prune_threshold, merge_threshold=merge_threshold, max_number_components=max_components
+        prune_threshold=prune_threshold,
+        merge_threshold=merge_threshold,
+        max_number_components=max_components,
     )
     return _ss_arrays(red.reduce(comps), m.shape[1])
 
@@ -365,7 +410,9 @@ def test_reduction_differs_merge_weight_is_clipped_at_one():
     assert phdf.extract(rfswarm.GaussianMixture(*ref)).shape == (2, 1)
     sw, sm, _ = ss_reduce(*case, 1e-5, 4.0, 100)
     np.testing.assert_array_equal(sw, [1.0])
-    np.testing.assert_allclose(sm[:, 0], [0.7 * 0.1 / 1.5], rtol=1e-14)  # the mean is moment-matched
+    np.testing.assert_allclose(
+        sm[:, 0], [0.7 * 0.1 / 1.5], rtol=1e-14
+    )  # the mean is moment-matched
 
 
 def test_reduction_differs_ties_and_threshold_equality():

@@ -135,7 +135,9 @@ def test_vectorized_merge_cap_extract_equal_reference():
         got = merge(w, m, P, 4.0)
         _close_mix(got, ref.merge_ref(w, m, P, 4.0), f"merge, trial {trial}")
         for jmax in (1, 3, J, J + 2):
-            _close_mix(cap(w, m, P, jmax)[0], ref.cap_ref(w, m, P, jmax), f"cap {jmax}, trial {trial}")
+            _close_mix(
+                cap(w, m, P, jmax)[0], ref.cap_ref(w, m, P, jmax), f"cap {jmax}, trial {trial}"
+            )
         _close(extract(w, m), ref.extract_ref(w, m), f"extract, trial {trial}")
     # rounding half up: 2.5 gives 3 copies, 0.5 none, 1.4999 one
     w = np.array([2.5, 0.5, 1.4999, 0.5000001])
@@ -148,7 +150,9 @@ def test_vectorized_inverse_cholesky(J, d):
     A = rng.normal(size=(J, d, d))
     S = A @ np.swapaxes(A, 1, 2) + 0.1 * np.eye(d)
     Li, logdet = _chol_inv(S)
-    np.testing.assert_allclose(Li @ S @ np.swapaxes(Li, 1, 2), np.broadcast_to(np.eye(d), S.shape), atol=1e-9)
+    np.testing.assert_allclose(
+        Li @ S @ np.swapaxes(Li, 1, 2), np.broadcast_to(np.eye(d), S.shape), atol=1e-9
+    )
     np.testing.assert_array_equal(np.triu(Li, 1), 0.0)
     np.testing.assert_allclose(logdet, np.linalg.slogdet(S)[1], rtol=1e-12, atol=1e-12)
 

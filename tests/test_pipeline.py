@@ -40,7 +40,9 @@ def dec(request, problem, centralized):
     agent reads which)."""
     scale = centralized.path.J_c / centralized.cases[0].nnz
     gammas = [scale * f for f in GAMMA_FACTORS]
-    return rfswarm.decentralize(problem, gammas, ilqr_solution=centralized.ilqr, block=BLOCKS[request.param])
+    return rfswarm.decentralize(
+        problem, gammas, ilqr_solution=centralized.ilqr, block=BLOCKS[request.param]
+    )
 
 
 def swarm_matrices(problem):
@@ -157,7 +159,9 @@ def test_agent_controls_use_only_in_neighbours(dec, source):
     x, xbar, ubar = rng.standard_normal(n), rng.standard_normal(n), rng.standard_normal(m)
     u = agent_controls(F, x, xbar, ubar, NU, NX)
     # the per-agent law is the swarm law
-    assert np.max(np.abs(u - (ubar - F @ (x - xbar)))) <= 1e-14 * (np.max(np.abs(ubar)) + np.abs(F).sum())
+    assert np.max(np.abs(u - (ubar - F @ (x - xbar)))) <= 1e-14 * (
+        np.max(np.abs(ubar)) + np.abs(F).sum()
+    )
     assert (~pat).any() and (pat & ~np.eye(N_AGENTS, dtype=bool)).any()
     for j in range(N_AGENTS):
         xp = x.copy()
@@ -176,12 +180,14 @@ def test_agent_controls_use_only_in_neighbours(dec, source):
             xn = x.copy()
             xn[j * NX : (j + 1) * NX] = np.nan
             assert np.array_equal(
-                agent_controls(F, xn, xbar, ubar, NU, NX)[i * NU : (i + 1) * NU], u[i * NU : (i + 1) * NU]
+                agent_controls(F, xn, xbar, ubar, NU, NX)[i * NU : (i + 1) * NU],
+                u[i * NU : (i + 1) * NU],
             )
             xb = xbar.copy()
             xb[j * NX : (j + 1) * NX] = np.nan
             assert np.array_equal(
-                agent_controls(F, x, xb, ubar, NU, NX)[i * NU : (i + 1) * NU], u[i * NU : (i + 1) * NU]
+                agent_controls(F, x, xb, ubar, NU, NX)[i * NU : (i + 1) * NU],
+                u[i * NU : (i + 1) * NU],
             )
     # the nominal of a non-neighbour does not matter either
     for i in range(N_AGENTS):
@@ -189,7 +195,8 @@ def test_agent_controls_use_only_in_neighbours(dec, source):
             xb = xbar.copy()
             xb[j * NX : (j + 1) * NX] += 1.0
             assert np.array_equal(
-                agent_controls(F, x, xb, ubar, NU, NX)[i * NU : (i + 1) * NU], u[i * NU : (i + 1) * NU]
+                agent_controls(F, x, xb, ubar, NU, NX)[i * NU : (i + 1) * NU],
+                u[i * NU : (i + 1) * NU],
             )
 
 
@@ -214,7 +221,12 @@ def test_decentralized_case_is_block_diagonal_and_reaches_formation(dec, problem
     assert err == pytest.approx(d.formation_error, rel=1e-12)
     assert err < 0.2
     # it did not start there
-    assert rfswarm.ospa(X[0].reshape(N_AGENTS, NX)[:, :3], problem.desired[0].means[:, :3], c=10, p=2)["ospa"] > 0.5
+    assert (
+        rfswarm.ospa(X[0].reshape(N_AGENTS, NX)[:, :3], problem.desired[0].means[:, :3], c=10, p=2)[
+            "ospa"
+        ]
+        > 0.5
+    )
     # the localized case of the table sits between the two
     loc = named["localized"]
     assert named["centralized"] is dec.cases[0]
@@ -260,7 +272,11 @@ def test_cli_reproduce_small(tmp_path, capsys):
     assert cen["stability_margin"] > 0 and cen["formation_error"] < 0.2
     dec_case = summary["cases"]["decentralized"]
     if dec_case is not None:
-        assert dec_case["block_diagonal"] and dec_case["links"] == 0 and dec_case["stability_margin"] > 0
+        assert (
+            dec_case["block_diagonal"]
+            and dec_case["links"] == 0
+            and dec_case["stability_margin"] > 0
+        )
     path = summary["path"]
     assert isinstance(path, list) and len(path) >= 2
     assert path[0]["gamma"] == 0.0
@@ -282,7 +298,18 @@ def test_cli_reproduce_ilqr_iteration_cap(tmp_path):
 
     out = tmp_path / "run"
     rc = main(
-        ["reproduce", "--agents", "3", "--duration", "300", "--out", str(out), "--no-plots", "--ilqr-max-iter", "1"]
+        [
+            "reproduce",
+            "--agents",
+            "3",
+            "--duration",
+            "300",
+            "--out",
+            str(out),
+            "--no-plots",
+            "--ilqr-max-iter",
+            "1",
+        ]
     )
     assert rc == 0
     summary = json.loads((out / "summary.json").read_text())
@@ -292,5 +319,16 @@ def test_cli_reproduce_ilqr_iteration_cap(tmp_path):
     assert json.loads((out / "summary.json").read_text())["ilqr"]["iterations"] > 1
     with pytest.raises(ValueError, match="max_iter"):
         main(
-            ["reproduce", "--agents", "3", "--duration", "300", "--out", str(out), "--no-plots", "--ilqr-max-iter", "0"]
+            [
+                "reproduce",
+                "--agents",
+                "3",
+                "--duration",
+                "300",
+                "--out",
+                str(out),
+                "--no-plots",
+                "--ilqr-max-iter",
+                "0",
+            ]
         )

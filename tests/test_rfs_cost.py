@@ -87,7 +87,13 @@ def test_reference_derivatives_match_finite_differences(pair, alpha):
     sv, _, _ = rfs_cost_scale(*f, *g, alpha)
     sigma = min_std(P, g[2])
     assert_close(fd_gradient(val, x0, h), gr, 1e-7, 1e-10 * sv / sigma, "reference grad vs FD")
-    assert_close(fd_gradient(grd, x0, h), H, 1e-7, 1e-10 * math.sqrt(x0.size) * sv / sigma**2, "reference hess vs FD")
+    assert_close(
+        fd_gradient(grd, x0, h),
+        H,
+        1e-7,
+        1e-10 * math.sqrt(x0.size) * sv / sigma**2,
+        "reference hess vs FD",
+    )
 
 
 @given(mixture_pairs(), alphas, st.sampled_from([None, "same", "per_mixture"]))
@@ -205,7 +211,9 @@ def test_rfs_hessian_matches_finite_differences_and_is_symmetric(pair, alpha):
     x0 = f[1].reshape(-1)
     sigma = min_std(f[2], g[2])
     h = 1e-3 * sigma
-    fd = fd_gradient(lambda x: rfswarm.rfs_cost(with_means(f, x), G, alpha, derivatives=1)[1], x0, h)
+    fd = fd_gradient(
+        lambda x: rfswarm.rfs_cost(with_means(f, x), G, alpha, derivatives=1)[1], x0, h
+    )
     _, _, H = rfswarm.rfs_cost(gm(f), G, alpha, derivatives=2)
     sv = rfs_cost_scale(*f, *g, alpha)[0]
     assert_close(fd, H, 1e-7, 1e-10 * math.sqrt(x0.size) * sv / sigma**2, what="hess vs FD")
@@ -261,7 +269,13 @@ def test_l2_1d_equals_quadrature(pair):
     lo, hi = -3.0 - 40.0 * sd, 3.0 + 40.0 * sd
     pts = sorted(set(np.concatenate([f[1][:, 0], g[1][:, 0]]).tolist()))
     integral, abserr = quad(
-        lambda x: (dens(f, x) - dens(g, x)) ** 2, lo, hi, points=pts, limit=500, epsabs=1e-15, epsrel=1e-12
+        lambda x: (dens(f, x) - dens(g, x)) ** 2,
+        lo,
+        hi,
+        points=pts,
+        limit=500,
+        epsabs=1e-15,
+        epsrel=1e-12,
     )
     sv = rfs_cost_scale(*f, *g, 0.0)[0]
     note(f"quad = {integral!r} +- {abserr:.2e}, rfswarm = {value!r}")
@@ -297,14 +311,20 @@ def test_translation_invariance(pair, alpha, shift):
     f, g = pair
     t = np.asarray(shift[: f[1].shape[1]])
     out = rfswarm.rfs_cost(gm(f), gm(g), alpha, derivatives=2)
-    out_t = rfswarm.rfs_cost(gm((f[0], f[1] + t, f[2])), gm((g[0], g[1] + t, g[2])), alpha, derivatives=2)
+    out_t = rfswarm.rfs_cost(
+        gm((f[0], f[1] + t, f[2])), gm((g[0], g[1] + t, g[2])), alpha, derivatives=2
+    )
     sv, sg, sh = rfs_cost_scale(*f, *g, alpha)
     sigma = min_std(f[2], g[2])
     # shifting rounds every mean difference by up to delta = 2 eps (|t| + 3) per coordinate; that
     # moves the value by ~ |grad| delta, the gradient by ~ |hess| delta, the Hessian by
     # ~ |hess| delta / sigma (third derivatives), on top of the usual floors
     delta = 2 * np.finfo(float).eps * (np.abs(t).max() + 3.0) * math.sqrt(f[1].size + g[1].size)
-    floors = (FLOOR * sv + 10 * sg * delta, FLOOR * sg + 10 * sh * delta, FLOOR * sh + 10 * sh * delta / sigma)
+    floors = (
+        FLOOR * sv + 10 * sg * delta,
+        FLOOR * sg + 10 * sh * delta,
+        FLOOR * sh + 10 * sh * delta / sigma,
+    )
     for k in range(3):
         assert_close(out_t[k], out[k], RTOL, floors[k], what=f"translated [{k}]")
 
@@ -358,11 +378,16 @@ def _check_equal_cov_case(pair, alpha):
     fast = rfswarm.rfs_cost(gm(f), gm(g), alpha, derivatives=2)
     check_against(fast, ref, scale, "equal covariances")
     # covariances perturbed by 0: still exactly equal, same result bit for bit
-    zero = rfswarm.rfs_cost(gm((f[0], f[1], f[2] + 0.0)), gm((g[0], g[1], g[2] + 0.0)), alpha, derivatives=2)
+    zero = rfswarm.rfs_cost(
+        gm((f[0], f[1], f[2] + 0.0)), gm((g[0], g[1], g[2] + 0.0)), alpha, derivatives=2
+    )
     for k in range(3):
         np.testing.assert_array_equal(zero[k], fast[k])
     # one ulp off: the general path must agree with the fast path
-    for f2, g2 in (((f[0], f[1], _nudge_last_cov(f[2])), g), (f, (g[0], g[1], _nudge_last_cov(g[2])))):
+    for f2, g2 in (
+        ((f[0], f[1], _nudge_last_cov(f[2])), g),
+        (f, (g[0], g[1], _nudge_last_cov(g[2]))),
+    ):
         gen = rfswarm.rfs_cost(gm(f2), gm(g2), alpha, derivatives=2)
         for k in range(3):
             assert_close(gen[k], fast[k], RTOL, FLOOR * scale[k], what=f"general vs fast [{k}]")
@@ -410,7 +435,10 @@ def test_empty_g(f, alpha):
     G = rfswarm.GaussianMixture(np.zeros(0), np.zeros((0, d)), np.zeros((0, d, d)))
     out = rfswarm.rfs_cost(gm(f), G, alpha, derivatives=2)
     check_against(
-        out, inner_ff_ref(*f), rfs_cost_scale(*f, *[np.zeros((0,) + s) for s in ((), (d,), (d, d))], alpha), "empty g"
+        out,
+        inner_ff_ref(*f),
+        rfs_cost_scale(*f, *[np.zeros((0,) + s) for s in ((), (d,), (d, d))], alpha),
+        "empty g",
     )
 
 
@@ -466,7 +494,9 @@ def test_prepared_mixture_is_built_once_and_matches_the_array_binding():
         np.testing.assert_array_equal(gr, gr2)
         np.testing.assert_array_equal(h, h2)
     with pytest.raises(ValueError, match="gmix"):
-        _core.rfs_cost_mix(f._handle(), _core.MixtureCore(np.ones(1), np.zeros((1, 2)), np.eye(2)[None]), 0.3)
+        _core.rfs_cost_mix(
+            f._handle(), _core.MixtureCore(np.ones(1), np.zeros((1, 2)), np.eye(2)[None]), 0.3
+        )
 
 
 def test_a_mixture_used_by_a_cost_still_pickles_and_copies():
@@ -476,8 +506,12 @@ def test_a_mixture_used_by_a_cost_still_pickles_and_copies():
     import pickle
 
     rng = np.random.default_rng(4)
-    f = rfswarm.GaussianMixture(np.ones(3), rng.standard_normal((3, 2)), np.broadcast_to(np.eye(2), (3, 2, 2)))
-    g = rfswarm.GaussianMixture(np.ones(2), rng.standard_normal((2, 2)), np.broadcast_to(2 * np.eye(2), (2, 2, 2)))
+    f = rfswarm.GaussianMixture(
+        np.ones(3), rng.standard_normal((3, 2)), np.broadcast_to(np.eye(2), (3, 2, 2))
+    )
+    g = rfswarm.GaussianMixture(
+        np.ones(2), rng.standard_normal((2, 2)), np.broadcast_to(2 * np.eye(2), (2, 2, 2))
+    )
     v = rfswarm.rfs_cost(f, g, 0.2, 0)
     for h in (pickle.loads(pickle.dumps(f)), copy.deepcopy(f), copy.copy(f)):
         assert not h.means.flags.writeable and not h.covs.flags.writeable

@@ -74,7 +74,9 @@ def random_matrix(rng, n, kind):
         D = np.zeros((n, n))
         for k in range(0, n - 1, 2):
             r, th = rng.uniform(0.2, 1.0), rng.uniform(0, np.pi)
-            D[k : k + 2, k : k + 2] = r * np.array([[np.cos(th), np.sin(th)], [-np.sin(th), np.cos(th)]])
+            D[k : k + 2, k : k + 2] = r * np.array(
+                [[np.cos(th), np.sin(th)], [-np.sin(th), np.cos(th)]]
+            )
         if n % 2:
             D[-1, -1] = rng.uniform(-1, 1)
         return Qo @ D @ Qo.T
@@ -180,7 +182,12 @@ def assert_forward(op, rhs, x, x_ref, what):
     xv, xr, bv = x.ravel(), x_ref.ravel(), rhs.ravel()
     smin = np.linalg.svd(op, compute_uv=False)[-1]
     opn = np.linalg.norm(op, 2)
-    rounding = 4 * op.shape[0] * EPS * (opn * (np.linalg.norm(xv) + np.linalg.norm(xr)) + 2 * np.linalg.norm(bv))
+    rounding = (
+        4
+        * op.shape[0]
+        * EPS
+        * (opn * (np.linalg.norm(xv) + np.linalg.norm(xr)) + 2 * np.linalg.norm(bv))
+    )
     bound = (np.linalg.norm(op @ xv - bv) + np.linalg.norm(op @ xr - bv) + rounding) / smin
     err = np.linalg.norm(xv - xr)
     assert err <= bound, f"{what}: ‖x − x_ref‖ = {err:.3e} > {bound:.3e} (σ_min(op) = {smin:.3e})"
@@ -307,7 +314,9 @@ def test_continuous_lyapunov_and_sylvester_strongly_nonnormal_vs_scipy(n, kind, 
     qs = rng.standard_normal((n, n))
     x = rfswarm.solve_sylvester(a, b, qs)
     assert sylvester_residual(a, b, qs, x) <= LYAP_TOL, desc
-    assert_forward(sylvester_op(a, b), qs, x, sla.solve_sylvester(a, b, qs), f"{desc} (Sylvester) vs scipy")
+    assert_forward(
+        sylvester_op(a, b), qs, x, sla.solve_sylvester(a, b, qs), f"{desc} (Sylvester) vs scipy"
+    )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -340,7 +349,9 @@ def test_sylvester_vs_control(prob):
     a, b, q, desc = prob
     x = rfswarm.solve_sylvester(a, b, q)
     # python-control: lyap(A, Q, C) solves A X + X Q + C = 0
-    assert_forward(sylvester_op(a, b), q, x, np.asarray(control.lyap(a, b, -q)), f"{desc} vs python-control")
+    assert_forward(
+        sylvester_op(a, b), q, x, np.asarray(control.lyap(a, b, -q)), f"{desc} vs python-control"
+    )
 
 
 def test_sylvester_rectangular_orientation():
@@ -425,7 +436,9 @@ def check_riccati(A, B, Q, R, K, P, P_ref, time, desc, check_residual=True):
     )
     Acl = A - B @ K
     if time == "discrete":
-        assert spectral_radius(Acl) < 1, f"{desc}: A − BK not Schur stable (ρ = {spectral_radius(Acl)})"
+        assert spectral_radius(Acl) < 1, (
+            f"{desc}: A − BK not Schur stable (ρ = {spectral_radius(Acl)})"
+        )
     else:
         assert spectral_abscissa(Acl) < 0, f"{desc}: A − BK not Hurwitz"
     if n <= KRON_N and P_ref is not None:
@@ -434,7 +447,10 @@ def check_riccati(A, B, Q, R, K, P, P_ref, time, desc, check_residual=True):
         # so ‖P − P_ref‖_F ≲ (‖r‖_F + ‖r_ref‖_F) / σ_min(op); the factor 2 covers second order.
         op = dlyap_op(Acl.T) if time == "discrete" else lyap_op(Acl.T)
         smin = np.linalg.svd(op, compute_uv=False)[-1]
-        r, r_ref = riccati_residual_matrix(A, B, Q, R, P, time), riccati_residual_matrix(A, B, Q, R, P_ref, time)
+        r, r_ref = (
+            riccati_residual_matrix(A, B, Q, R, P, time),
+            riccati_residual_matrix(A, B, Q, R, P_ref, time),
+        )
         scale = np.linalg.norm(A, 2) ** 2 * pn + pn + np.linalg.norm(Q, 2) + np.linalg.norm(R, 2)
         rounding = 4 * n * EPS * np.sqrt(n) * scale
         bound = 2 * (np.linalg.norm(r) + np.linalg.norm(r_ref) + rounding) / smin
@@ -469,7 +485,9 @@ def riccati_vs_scipy(A, B, Q, R, time, desc, ref=None, check_residual=True):
     try:
         K, P = solve(A, B, Q, R)
     except (ValueError, rfswarm.ConvergenceError) as e:
-        assert res_ref > WELL_POSED, f"{desc}: refused ({e!r}) a problem SciPy solves to {res_ref:.2e}"
+        assert res_ref > WELL_POSED, (
+            f"{desc}: refused ({e!r}) a problem SciPy solves to {res_ref:.2e}"
+        )
         return
     check_riccati(A, B, Q, R, K, P, P_ref, time, desc, check_residual)
 
@@ -522,7 +540,9 @@ def test_lqr_vs_control(prob):
     gap that the xfail ``test_lqr_residual_vs_scipy`` tracks (a draw n=11, m=1, abscissa 0.5,
     Q = CᵀC reached 12.7× python-control's residual)."""
     A, B, Q, R, desc = prob
-    riccati_vs_scipy(A, B, Q, R, "continuous", desc + " (python-control)", ref=control.lqr, check_residual=False)
+    riccati_vs_scipy(
+        A, B, Q, R, "continuous", desc + " (python-control)", ref=control.lqr, check_residual=False
+    )
 
 
 def test_lqr_scalar_closed_form():
@@ -570,7 +590,9 @@ def solved_or_refused(solve, residual, args, desc, refuse_words=None):
     except ValueError as e:
         if refuse_words is not None:
             msg = str(e).lower()
-            assert any(w in msg for w in refuse_words), f"{desc}: refusal {e!r} mentions none of {refuse_words}"
+            assert any(w in msg for w in refuse_words), (
+                f"{desc}: refusal {e!r} mentions none of {refuse_words}"
+            )
         return None
     x = np.asarray(x)
     assert np.all(np.isfinite(x)), f"{desc}: non-finite solution returned"
@@ -609,7 +631,9 @@ def test_continuous_lyapunov_near_unstable(n, seed):
     re[-1] = -1e-6
     a = eig_blocks(rng, n, re, rng.uniform(0.1, 3.0, n))
     q = random_q(rng, n, "psd")
-    solved_or_refused(rfswarm.solve_continuous_lyapunov, lyap_residual, (a, q), f"n={n} seed={seed}")
+    solved_or_refused(
+        rfswarm.solve_continuous_lyapunov, lyap_residual, (a, q), f"n={n} seed={seed}"
+    )
 
 
 @settings(max_examples=30)
@@ -618,14 +642,18 @@ def test_discrete_lyapunov_unstable(prob):
     """Unstable a: solved (the equation is uniquely solvable unless λ_i λ_j = 1) or refused with a
     ValueError about stability (or singularity)."""
     a, q, desc = prob
-    solved_or_refused(rfswarm.solve_discrete_lyapunov, dlyap_residual, (a, q), desc, ("stab", "singular"))
+    solved_or_refused(
+        rfswarm.solve_discrete_lyapunov, dlyap_residual, (a, q), desc, ("stab", "singular")
+    )
 
 
 @settings(max_examples=30)
 @given(continuous_lyapunov_problems(max_n=30, abscissa=(0.05, 2.0)))
 def test_continuous_lyapunov_unstable(prob):
     a, q, desc = prob
-    solved_or_refused(rfswarm.solve_continuous_lyapunov, lyap_residual, (a, q), desc, ("stab", "singular"))
+    solved_or_refused(
+        rfswarm.solve_continuous_lyapunov, lyap_residual, (a, q), desc, ("stab", "singular")
+    )
 
 
 @pytest.mark.parametrize("a", [1.5, 2.0, -2.0, 3.0, 0.5, -0.999])
@@ -634,7 +662,11 @@ def test_discrete_lyapunov_scalar(a):
     refused with ValueError; never inf or NaN."""
     q = np.array([[6.5]])
     x = solved_or_refused(
-        rfswarm.solve_discrete_lyapunov, dlyap_residual, (np.array([[a]]), q), f"a={a}", ("stab", "singular")
+        rfswarm.solve_discrete_lyapunov,
+        dlyap_residual,
+        (np.array([[a]]), q),
+        f"a={a}",
+        ("stab", "singular"),
     )
     if x is not None:
         np.testing.assert_allclose(x, q / (1 - a * a), rtol=1e-12)
@@ -659,7 +691,12 @@ def test_singular_equations_are_refused(seed):
     a = _hide(rng, [1.0, -1.0, -0.3])
     solved_or_refused(rfswarm.solve_continuous_lyapunov, lyap_residual, (a, q), "λ1 + λ2 = 0")
     a, b = _hide(rng, [1.0, -2.0]), _hide(rng, [-1.0, 3.0, 4.0])
-    solved_or_refused(rfswarm.solve_sylvester, sylvester_residual, (a, b, rng.standard_normal((2, 3))), "λ(a) ∩ λ(−b)")
+    solved_or_refused(
+        rfswarm.solve_sylvester,
+        sylvester_residual,
+        (a, b, rng.standard_normal((2, 3))),
+        "λ(a) ∩ λ(−b)",
+    )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -680,7 +717,11 @@ def mixed_sylvester_problems(draw, max_n=20):
     a = random_matrix(rng, n, ka) + draw(st.floats(-0.5, 0.5)) * np.eye(n)
     b = random_matrix(rng, m, kb) + draw(st.floats(-0.5, 0.5)) * np.eye(m)
     la, lb = np.linalg.eigvals(a), np.linalg.eigvals(b)
-    assume(la.real.min() < 0 < la.real.max() or lb.real.min() < 0 < lb.real.max() or la.real.max() * lb.real.max() < 0)
+    assume(
+        la.real.min() < 0 < la.real.max()
+        or lb.real.min() < 0 < lb.real.max()
+        or la.real.max() * lb.real.max() < 0
+    )
     scale = np.linalg.norm(a, 2) + np.linalg.norm(b, 2)
     assume(np.abs(la[:, None] + lb[None, :]).min() > GAP * scale)
     return a, b, rng.standard_normal((n, m)), f"n={n} m={m} kinds={ka},{kb}"
@@ -708,7 +749,9 @@ def mixed_lyapunov_problems(draw, max_n=20, discrete=False):
         a = a * draw(st.floats(1.05, 3.0)) / max(np.abs(lam).max(), 1e-12)
         lam = np.linalg.eigvals(a)
         assume(np.abs(lam).min() < 1 < np.abs(lam).max())
-        assume(np.abs(1 - lam[:, None] * lam[None, :]).min() > GAP * max(1.0, np.abs(lam).max() ** 2))
+        assume(
+            np.abs(1 - lam[:, None] * lam[None, :]).min() > GAP * max(1.0, np.abs(lam).max() ** 2)
+        )
     else:
         a = a + draw(st.floats(-0.3, 0.3)) * np.eye(n)
         lam = np.linalg.eigvals(a)
@@ -810,7 +853,9 @@ LYAP_BAD = [
 
 
 @pytest.mark.parametrize(
-    "fun, args, name", LYAP_BAD, ids=lambda v: getattr(v, "__name__", None) or (v if isinstance(v, str) else "")
+    "fun, args, name",
+    LYAP_BAD,
+    ids=lambda v: getattr(v, "__name__", None) or (v if isinstance(v, str) else ""),
 )
 def test_lyapunov_bad_input(fun, args, name):
     raises_naming(ValueError, name, fun, *args)

@@ -57,7 +57,9 @@ def problems(draw, time, n=(4, 10), m=(1, 4)):
     m_ = draw(st.integers(*m))
     seed = draw(seeds)
     b2 = draw(st.booleans())
-    return random_problem(seed, n_, m_, time, b2) + (f"{time} n={n_} m={m_} seed={seed} B2={'random' if b2 else 'I'}",)
+    return random_problem(seed, n_, m_, time, b2) + (
+        f"{time} n={n_} m={m_} seed={seed} B2={'random' if b2 else 'I'}",
+    )
 
 
 def mass_spring(N):
@@ -110,11 +112,19 @@ def assert_path_matches(path, ref, time, A, B, desc, polish=True):
       has not settled, and only the first point is checked.
 
     Returns the number of gains compared."""
-    assert len(path) == len(ref["gains"]), f"{desc}: {len(path)} gains, reference {len(ref['gains'])}"
-    np.testing.assert_allclose(
-        path.F_c, ref["F_c"], rtol=1e-8, atol=1e-10 * np.abs(ref["F_c"]).max(), err_msg=f"{desc}: F_c"
+    assert len(path) == len(ref["gains"]), (
+        f"{desc}: {len(path)} gains, reference {len(ref['gains'])}"
     )
-    assert abs(path.J_c - ref["J_c"]) <= 1e-9 * ref["J_c"], f"{desc}: J_c {path.J_c} vs {ref['J_c']}"
+    np.testing.assert_allclose(
+        path.F_c,
+        ref["F_c"],
+        rtol=1e-8,
+        atol=1e-10 * np.abs(ref["F_c"]).max(),
+        err_msg=f"{desc}: F_c",
+    )
+    assert abs(path.J_c - ref["J_c"]) <= 1e-9 * ref["J_c"], (
+        f"{desc}: J_c {path.J_c} vs {ref['J_c']}"
+    )
     compared = 0
     for k, (g, h) in enumerate(zip(path, ref["gains"])):
         where = f"{desc}, γ[{k}] = {h['gamma']:.4g}"
@@ -126,8 +136,12 @@ def assert_path_matches(path, ref, time, A, B, desc, polish=True):
             f"{where}: stability_margin {g.stability_margin} vs eigenvalues {mine}"
         )
         if mine > 0:
-            assert np.isfinite(g.J) and g.J >= path.J_c * (1 - 1e-9), f"{where}: stabilizing gain with J = {g.J!r}"
-            assert abs(g.loss - (g.J - path.J_c) / path.J_c) <= 1e-12 * max(1.0, abs(g.loss)), f"{where}: loss"
+            assert np.isfinite(g.J) and g.J >= path.J_c * (1 - 1e-9), (
+                f"{where}: stabilizing gain with J = {g.J!r}"
+            )
+            assert abs(g.loss - (g.J - path.J_c) / path.J_c) <= 1e-12 * max(1.0, abs(g.loss)), (
+                f"{where}: loss"
+            )
         else:
             assert g.J == np.inf and not g.converged, (
                 f"{where}: non-stabilizing gain (margin {mine:.3g}) reported with J = {g.J!r}, "
@@ -149,7 +163,9 @@ def assert_path_matches(path, ref, time, A, B, desc, polish=True):
             if np.isfinite(h["J"]):
                 assert abs(g.J - h["J"]) <= J_RTOL * h["J"], f"{where}: J {g.J!r} vs {h['J']!r}"
             else:
-                assert g.J == np.inf, f"{where}: J {g.J!r} where the reference has none (not stabilizing)"
+                assert g.J == np.inf, (
+                    f"{where}: J {g.J!r} where the reference has none (not stabilizing)"
+                )
     return compared
 
 
@@ -186,14 +202,18 @@ def option_gammas(A, B, Q, R, B2, time, opts, factors):
     J_c, _ = lqr_cost_ref(A, B, Q, R, F_c, B2=B2, time=time)
     r, c = opts.get("block", (1, 1))
     norms = [
-        np.linalg.norm(F_c[i : i + r, j : j + c]) for i in range(0, F_c.shape[0], r) for j in range(0, F_c.shape[1], c)
+        np.linalg.norm(F_c[i : i + r, j : j + c])
+        for i in range(0, F_c.shape[0], r)
+        for j in range(0, F_c.shape[1], c)
     ]
     g_c = np.sum(norms) if opts.get("penalty") == "l1" else len(norms)
     return J_c / g_c * np.asarray(factors, dtype=float)
 
 
 @pytest.mark.parametrize("time", TIMES)
-@pytest.mark.parametrize("opts", OPTION_CASES, ids=lambda o: ",".join(f"{k}={v}" for k, v in o.items()))
+@pytest.mark.parametrize(
+    "opts", OPTION_CASES, ids=lambda o: ",".join(f"{k}={v}" for k, v in o.items())
+)
 def test_options_match_reference(time, opts):
     """Every option of the API, on one fixed problem (n = 6, m = 4: tiled by every block size).
     ADMM gets up to 1000 iterations so that the runs converge and can be compared."""
@@ -202,9 +222,13 @@ def test_options_match_reference(time, opts):
     kw = dict(max_iter=1000, **opts)
     path = rfswarm.sparse_lqr(A, B, Q, R, gammas, B2=B2, time=time, **kw)
     ref = sparse_lqr_ref(A, B, Q, R, gammas, B2=B2, time=time, **kw)
-    compared = assert_path_matches(path, ref, time, A, B, f"{time} {opts}", polish=opts.get("polish", True))
+    compared = assert_path_matches(
+        path, ref, time, A, B, f"{time} {opts}", polish=opts.get("polish", True)
+    )
     assert compared >= 1, f"{time} {opts}: no converged gain to compare"
-    assert path.gains[-1].nnz < np.count_nonzero(path.F_c), f"{time} {opts}: the path does not sparsify"
+    assert path.gains[-1].nnz < np.count_nonzero(path.F_c), (
+        f"{time} {opts}: the path does not sparsify"
+    )
     if "block" in opts:
         r, c = opts["block"]
         for g in path:
@@ -212,7 +236,9 @@ def test_options_match_reference(time, opts):
             for i in range(0, F.shape[0], r):
                 for j in range(0, F.shape[1], c):
                     blk = F[i : i + r, j : j + c]
-                    assert np.all(blk != 0) or np.all(blk == 0), f"block ({i},{j}) partly zero: {blk}"
+                    assert np.all(blk != 0) or np.all(blk == 0), (
+                        f"block ({i},{j}) partly zero: {blk}"
+                    )
 
 
 @pytest.mark.parametrize("time", TIMES)
@@ -246,8 +272,12 @@ def test_gamma_zero_is_lqr(time, data):
     K = lqr_gain_ref(A, B, Q, R, time)
     path = rfswarm.sparse_lqr(A, B, Q, R, [0.0], B2=B2, time=time)
     g = path.gains[0]
-    np.testing.assert_allclose(path.F_c, K, rtol=0, atol=1e-6 * np.abs(K).max(), err_msg=f"{desc}: F_c")
-    np.testing.assert_allclose(g.F, K, rtol=0, atol=1e-6 * np.abs(K).max(), err_msg=f"{desc}: F at γ = 0")
+    np.testing.assert_allclose(
+        path.F_c, K, rtol=0, atol=1e-6 * np.abs(K).max(), err_msg=f"{desc}: F_c"
+    )
+    np.testing.assert_allclose(
+        g.F, K, rtol=0, atol=1e-6 * np.abs(K).max(), err_msg=f"{desc}: F at γ = 0"
+    )
     assert abs(g.loss) <= 1e-9, f"{desc}: loss at γ = 0 is {g.loss}"
     assert g.stability_margin > 0 and g.converged, desc
     assert g.nnz == int(np.count_nonzero(K)), desc
@@ -263,7 +293,11 @@ def lyapunov_condition(Acl, time):
     Aᵀ X A − X (discrete), from its n² × n² Kronecker matrix (the test problems have n ≤ 10)."""
     n = Acl.shape[0]
     eye = np.eye(n)
-    K = np.kron(eye, Acl.T) + np.kron(Acl.T, eye) if time == "continuous" else np.kron(Acl.T, Acl.T) - np.eye(n * n)
+    K = (
+        np.kron(eye, Acl.T) + np.kron(Acl.T, eye)
+        if time == "continuous"
+        else np.kron(Acl.T, Acl.T) - np.eye(n * n)
+    )
     return float(np.linalg.cond(K))
 
 
@@ -299,9 +333,9 @@ def test_lqr_cost_value_and_gradient(time, data):
     rtol = 1e-10 + 10 * EPS * kappa
     assert abs(J - J_ref) <= rtol * J_ref, f"{desc}: J {J} vs {J_ref} (κ = {kappa:.1e})"
     gn = np.linalg.norm(grad_ref)
-    assert np.linalg.norm(grad - grad_ref) <= (1e-8 + 10 * EPS * kappa) * gn + rtol * 1e-2 * J_ref, (
-        f"{desc}: ∇J vs reference (κ = {kappa:.1e})"
-    )
+    assert (
+        np.linalg.norm(grad - grad_ref) <= (1e-8 + 10 * EPS * kappa) * gn + rtol * 1e-2 * J_ref
+    ), f"{desc}: ∇J vs reference (κ = {kappa:.1e})"
 
     # central differences, entry by entry: error ≲ h² J''' + ε J / h (per evaluation, amplified by
     # the conditioning of the Lyapunov solves); h = 1e-6 max(1, |F|_max) balances the two.
@@ -373,10 +407,16 @@ def test_path_monotone_and_stabilizing(name, time):
         if g.converged:
             F = np.asarray(g.F)
             mine = margin_of(A, B, F, time)
-            assert g.stability_margin > 0, f"{name} γ={g.gamma:.3g}: converged but margin {g.stability_margin}"
+            assert g.stability_margin > 0, (
+                f"{name} γ={g.gamma:.3g}: converged but margin {g.stability_margin}"
+            )
             assert mine > 0, f"{name} γ={g.gamma:.3g}: converged but A − BF has margin {mine}"
-            assert abs(g.stability_margin - mine) <= 1e-8 * max(1.0, abs(mine)), f"{name} γ={g.gamma:.3g}"
-            assert np.isfinite(g.J) and g.J >= path.J_c * (1 - 1e-9), f"{name} γ={g.gamma:.3g}: J {g.J} < J_c"
+            assert abs(g.stability_margin - mine) <= 1e-8 * max(1.0, abs(mine)), (
+                f"{name} γ={g.gamma:.3g}"
+            )
+            assert np.isfinite(g.J) and g.J >= path.J_c * (1 - 1e-9), (
+                f"{name} γ={g.gamma:.3g}: J {g.J} < J_c"
+            )
 
 
 def cw_swarm_problem(agents):
@@ -412,7 +452,9 @@ def test_polishing_ends_at_working_precision():
         M, C = stationarity_terms(A, B, R, P, L, "discrete")
         D = pattern_cg(M, L, C, S, F) - F
         decrease = -float(np.sum(grad * D))
-        assert decrease <= 1e-12 * g.J, f"γ={g.gamma:.3g}: a full step would still gain {decrease:.3g} of J = {g.J:.6g}"
+        assert decrease <= 1e-12 * g.J, (
+            f"γ={g.gamma:.3g}: a full step would still gain {decrease:.3g} of J = {g.J:.6g}"
+        )
 
 
 @pytest.mark.parametrize("time", TIMES)
@@ -424,9 +466,13 @@ def test_converged_gains_are_stabilizing(time, data):
     path = rfswarm.sparse_lqr(A, B, Q, R, gammas, B2=B2, time=time, max_iter=30)
     for g in path:
         mine = margin_of(A, B, np.asarray(g.F), time)
-        assert abs(g.stability_margin - mine) <= 1e-8 * max(1.0, abs(mine)), f"{desc} γ={g.gamma:.3g}"
+        assert abs(g.stability_margin - mine) <= 1e-8 * max(1.0, abs(mine)), (
+            f"{desc} γ={g.gamma:.3g}"
+        )
         if g.converged:
-            assert mine > 0 and g.stability_margin > 0, f"{desc} γ={g.gamma:.3g}: converged, margin {mine}"
+            assert mine > 0 and g.stability_margin > 0, (
+                f"{desc} γ={g.gamma:.3g}: converged, margin {mine}"
+            )
         if not mine > 0:  # never silently: no finite cost for a non-stabilizing gain
             assert not g.converged and not np.isfinite(g.J), f"{desc} γ={g.gamma:.3g}"
 
@@ -469,7 +515,8 @@ def test_non_stabilizing_F0_is_refused(time):
 
 @pytest.mark.parametrize(
     "time, a",
-    [("discrete", a) for a in (1.01, 1.5, 2.0, -2.0, 3.0, 10.0)] + [("continuous", a) for a in (1e-3, 0.5, 2.0)],
+    [("discrete", a) for a in (1.01, 1.5, 2.0, -2.0, 3.0, 10.0)]
+    + [("continuous", a) for a in (1e-3, 0.5, 2.0)],
 )
 def test_lqr_cost_refuses_unstable_scalar_loop(time, a):
     """x⁺ = a x (or ẋ = a x) with F = 0: J is infinite, the call must raise, not return inf/NaN."""
@@ -497,7 +544,10 @@ def test_bad_sparse_lqr_arguments():
         rfswarm.sparse_lqr(A, B, Q, R, [0.1], rho=0.0)
     with pytest.raises(ValueError, match="B2"):
         rfswarm.sparse_lqr(A, B, Q, R, [0.1], B2=np.ones((3, 2)))
-    for bad in (0, 2**70):  # beyond a Rust integer: a ValueError naming it, not pyo3's OverflowError
+    for bad in (
+        0,
+        2**70,
+    ):  # beyond a Rust integer: a ValueError naming it, not pyo3's OverflowError
         with pytest.raises(ValueError, match="max_iter"):
             rfswarm.sparse_lqr(A, B, Q, R, [0.1], max_iter=bad)
     with pytest.raises(ValueError, match=r"(^|\W)F\W"):
@@ -528,13 +578,22 @@ def test_discrete_converges_to_continuous():
         K_d, _ = rfswarm.dlqr(Ad, Bd, Q * dt, R * dt)
         k_err.append(np.linalg.norm(K_d - K_c) / np.linalg.norm(K_c))
         disc = rfswarm.sparse_lqr(
-            Ad, Bd, Q * dt, R * dt, gammas * dt, B2=B2 * np.sqrt(dt), time="discrete", rho=100.0 * dt
+            Ad,
+            Bd,
+            Q * dt,
+            R * dt,
+            gammas * dt,
+            B2=B2 * np.sqrt(dt),
+            time="discrete",
+            rho=100.0 * dt,
         )
         j_err.append(abs(disc.J_c / dt - cont.J_c) / cont.J_c)
         for k, (gd, gc) in enumerate(zip(disc, cont)):
             Fd, Fc = np.asarray(gd.F), np.asarray(gc.F)
             if dt <= 0.01:
-                assert np.array_equal(Fd != 0, Fc != 0), f"dt={dt} γ={gammas[k]}: pattern differs from continuous time"
+                assert np.array_equal(Fd != 0, Fc != 0), (
+                    f"dt={dt} γ={gammas[k]}: pattern differs from continuous time"
+                )
             f_err[k].append(np.linalg.norm(Fd - Fc) / np.linalg.norm(Fc))
     ratios = [a / b for a, b in zip(DTS, DTS[1:])]
 
@@ -548,4 +607,6 @@ def test_discrete_converges_to_continuous():
     for k in f_err:
         # the patterns agree from dt = 0.01 on; compare the gains on those steps
         first_order(f_err[k][1:], f"sparse gain at γ = {gammas[k]}")
-        assert f_err[k][-1] < 1e-2, f"γ = {gammas[k]}: relative gain error {f_err[k][-1]} at dt = {DTS[-1]}"
+        assert f_err[k][-1] < 1e-2, (
+            f"γ = {gammas[k]}: relative gain error {f_err[k][-1]} at dt = {DTS[-1]}"
+        )

@@ -31,7 +31,10 @@ def _cv2(sigma_a=1.0):
 
 
 def _static_births(n, rng, step=0, death=None):
-    return [TargetBirth(step, np.r_[rng.uniform(-500, 500, 2), rng.normal(0, 3, 2)], death) for _ in range(n)]
+    return [
+        TargetBirth(step, np.r_[rng.uniform(-500, 500, 2), rng.normal(0, 3, 2)], death)
+        for _ in range(n)
+    ]
 
 
 def _same(a: TargetScenario, b: TargetScenario):
@@ -59,7 +62,10 @@ def _same(a: TargetScenario, b: TargetScenario):
 def test_seeded_and_deterministic(make):
     a, b, c = make(3), make(3), make(4)
     _same(a, b)
-    assert any(x.shape != y.shape or not np.array_equal(x, y) for x, y in zip(a.measurements, c.measurements))
+    assert any(
+        x.shape != y.shape or not np.array_equal(x, y)
+        for x, y in zip(a.measurements, c.measurements)
+    )
 
 
 def test_shapes_and_bookkeeping():
@@ -106,7 +112,9 @@ def test_clutter_is_poisson_uniform_in_the_box(rate):
     F, Q, H, R = _cv2()
     n = 4000
     low, high = np.array([-100.0, 20.0]), np.array([300.0, 60.0])
-    sc = simulate_targets(F, Q, H, R, n_steps=n, clutter_rate=rate, clutter_low=low, clutter_high=high, seed=11)
+    sc = simulate_targets(
+        F, Q, H, R, n_steps=n, clutter_rate=rate, clutter_low=low, clutter_high=high, seed=11
+    )
     c = sc.n_clutter.astype(float)
     # mean: standard error sqrt(λ/n); variance: Var(s²) ≈ (λ + 2λ²)/n for a Poisson sample
     assert abs(c.mean() - rate) < Z5 * np.sqrt(rate / n)
@@ -118,7 +126,9 @@ def test_clutter_is_poisson_uniform_in_the_box(rate):
     obs = np.array([(c == k).sum() for k in ks[keep]], dtype=float)
     exp = expected[keep]
     rest_obs, rest_exp = n - obs.sum(), n - exp.sum()
-    chi2 = ((obs - exp) ** 2 / exp).sum() + ((rest_obs - rest_exp) ** 2 / rest_exp if rest_exp > 20 else 0.0)
+    chi2 = ((obs - exp) ** 2 / exp).sum() + (
+        (rest_obs - rest_exp) ** 2 / rest_exp if rest_exp > 20 else 0.0
+    )
     assert stats.chi2.sf(chi2, keep.sum()) > 1e-6
     # positions: inside the box, uniform per coordinate (Kolmogorov–Smirnov)
     Z = np.vstack(sc.measurements)
@@ -141,7 +151,9 @@ def test_detection_rate_and_measurement_noise(p_d):
     rng = np.random.default_rng(5)
     F, Q, H, R = _cv2()
     R = np.array([[9.0, 2.0], [2.0, 4.0]])
-    sc = simulate_targets(F, Q, H, R, n_steps=40, p_detection=p_d, births=_static_births(200, rng), seed=6)
+    sc = simulate_targets(
+        F, Q, H, R, n_steps=40, p_detection=p_d, births=_static_births(200, rng), seed=6
+    )
     n_targets = sc.cardinality.sum()
     n_det = sc.n_detections().sum()
     assert abs(n_det / n_targets - p_d) < Z5 * np.sqrt(p_d * (1 - p_d) / n_targets)
@@ -179,9 +191,13 @@ def test_process_noise_singular_q():
 def test_q_truth_zero_is_noiseless():
     F, Q, H, R = _cv2()
     x0 = np.array([1.0, 2.0, 3.0, -4.0])
-    sc = simulate_targets(F, Q, H, R, n_steps=10, births=[TargetBirth(0, x0)], Q_truth=np.zeros((4, 4)), seed=0)
+    sc = simulate_targets(
+        F, Q, H, R, n_steps=10, births=[TargetBirth(0, x0)], Q_truth=np.zeros((4, 4)), seed=0
+    )
     for k in range(10):
-        np.testing.assert_allclose(sc.truth[k][0], np.linalg.matrix_power(F, k) @ x0, rtol=1e-14, atol=1e-12)
+        np.testing.assert_allclose(
+            sc.truth[k][0], np.linalg.matrix_power(F, k) @ x0, rtol=1e-14, atol=1e-12
+        )
 
 
 # ------------------------------------------------------------------------------------------------
@@ -201,7 +217,9 @@ def test_configured_births_deaths_spawns():
         TargetSpawn(10, parent=3, offset=[1, 1, 0, 0]),  # id 4: parent 3 is dead at 10: skipped
         TargetSpawn(6, parent=2, offset=[0, 0, -3, 0]),  # id 5: from 2, to the end
     ]
-    sc = simulate_targets(F, Q, H, R, n_steps=15, p_survival=1.0, births=births, spawns=spawns, seed=3)
+    sc = simulate_targets(
+        F, Q, H, R, n_steps=15, p_survival=1.0, births=births, spawns=spawns, seed=3
+    )
     alive = {t: [k for k in range(15) if t in sc.truth_ids[k]] for t in range(6)}
     assert alive[0] == list(range(0, 7))
     assert alive[1] == list(range(3, 12))
@@ -224,7 +242,9 @@ def test_random_deaths_follow_p_survival():
     F, Q, H, R = _cv2()
     rng = np.random.default_rng(0)
     n0, p_s = 3000, 0.9
-    sc = simulate_targets(F, Q, H, R, n_steps=6, p_survival=p_s, births=_static_births(n0, rng), seed=1)
+    sc = simulate_targets(
+        F, Q, H, R, n_steps=6, p_survival=p_s, births=_static_births(n0, rng), seed=1
+    )
     card = sc.cardinality
     assert card[0] == n0
     for k in (1, 5):
@@ -309,7 +329,9 @@ def test_bad_input():
     with pytest.raises(ValueError, match="clutter"):
         simulate_targets(F, Q, H, R, n_steps=2, clutter_rate=5.0)
     with pytest.raises(ValueError, match="clutter_high"):
-        simulate_targets(F, Q, H, R, n_steps=2, clutter_rate=5.0, clutter_low=[0, 0], clutter_high=[1, 0])
+        simulate_targets(
+            F, Q, H, R, n_steps=2, clutter_rate=5.0, clutter_low=[0, 0], clutter_high=[1, 0]
+        )
     with pytest.raises(ValueError, match="parent"):
         simulate_targets(F, Q, H, R, n_steps=2, spawns=[TargetSpawn(1, 3, np.zeros(4))])
     with pytest.raises(ValueError, match="state"):

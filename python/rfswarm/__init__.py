@@ -14,7 +14,14 @@ from .metrics import linear_sum_assignment, ospa
 from .mixture import GaussianMixture
 from .phd import GmPhdFilter, PhdModel, SpawnTerm, uniform_clutter
 from .pipeline import DecentralizedSolution, decentralize
-from .solvers import dlqr, lqr, lqr_cost, solve_continuous_lyapunov, solve_discrete_lyapunov, solve_sylvester
+from .solvers import (
+    dlqr,
+    lqr,
+    lqr_cost,
+    solve_continuous_lyapunov,
+    solve_discrete_lyapunov,
+    solve_sylvester,
+)
 from .sparse import SparseGain, SparseLqrPath, sparse_lqr
 
 __all__ = [

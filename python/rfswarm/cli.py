@@ -10,7 +10,10 @@ import sys
 import time
 from pathlib import Path
 
-PAPER = {"localized": {"nnz_ratio": 0.302, "loss": 6e-10}, "decentralized": {"nnz_ratio": 0.028, "loss": 0.004}}
+PAPER = {
+    "localized": {"nnz_ratio": 0.302, "loss": 6e-10},
+    "decentralized": {"nnz_ratio": 0.028, "loss": 0.004},
+}
 
 
 def _reproduce(args) -> int:
@@ -25,10 +28,16 @@ def _reproduce(args) -> int:
     def log(s):
         print(f"[{time.perf_counter() - t0:7.1f}s] {s}", flush=True)
 
-    problem = star_formation(n_agents=args.agents, seed=args.seed, dt=args.dt, duration=args.duration)
+    problem = star_formation(
+        n_agents=args.agents, seed=args.seed, dt=args.dt, duration=args.duration
+    )
     log(f"star formation: {problem.n_agents} agents, dt = {problem.dt} s, {problem.horizon} steps")
     sol = decentralize(
-        problem, design_point=args.design_point, seed=args.seed, progress=log, ilqr_max_iter=args.ilqr_max_iter
+        problem,
+        design_point=args.design_point,
+        seed=args.seed,
+        progress=log,
+        ilqr_max_iter=args.ilqr_max_iter,
     )
     named = sol.named_cases()
     rows = []
@@ -46,7 +55,11 @@ def _reproduce(args) -> int:
             "covariance": problem.covariance,
             "sigma": problem.meta,
         },
-        "ilqr": {"iterations": sol.ilqr.iterations, "converged": sol.ilqr.converged, "cost": sol.ilqr.cost},
+        "ilqr": {
+            "iterations": sol.ilqr.iterations,
+            "converged": sol.ilqr.converged,
+            "cost": sol.ilqr.cost,
+        },
         "quadratization": {
             "hessian_min_eigenvalue": sol.hessian_min_eigenvalue,
             "hessian_projected": sol.hessian_projected,
@@ -84,15 +97,23 @@ def _reproduce(args) -> int:
         for name, c in named.items():
             if c is None or c.closed_loop is None:
                 continue
-            plots.trajectory_snapshots(problem, c.closed_loop.X, out / f"trajectory_{name}.png", title=name)
+            plots.trajectory_snapshots(
+                problem, c.closed_loop.X, out / f"trajectory_{name}.png", title=name
+            )
             plots.spy(c.F, out / f"spy_{name}.png", title=name)
             pos = c.closed_loop.X[-1].reshape(N, nx)[:, :2]
-            plots.information_graph(pos, block_pattern(c.F, nu, nx), out / f"graph_{name}.png", title=name)
+            plots.information_graph(
+                pos, block_pattern(c.F, nu, nx), out / f"graph_{name}.png", title=name
+            )
         plots.nnz_loss(
             [c.nnz_ratio for c in sol.cases[1:]],
             [c.loss for c in sol.cases[1:]],
             out / "nnz_loss.png",
-            {k: (v.nnz_ratio, v.loss) for k, v in named.items() if v is not None and k != "centralized"},
+            {
+                k: (v.nnz_ratio, v.loss)
+                for k, v in named.items()
+                if v is not None and k != "centralized"
+            },
         )
     log(f"done: {out / 'summary.json'}")
     return 0
@@ -152,7 +173,11 @@ def _closed_loop(args) -> int:
     results = {}
     for c in controls:
         results[c] = simulate(
-            cfg, control=c, seed=args.seed, initial_solution=sol0, progress=lambda s, c=c: log(f"{c}: {s}")
+            cfg,
+            control=c,
+            seed=args.seed,
+            initial_solution=sol0,
+            progress=lambda s, c=c: log(f"{c}: {s}"),
         )
         log(f"{c}: done in {results[c].wall_time:.1f} s")
     sums = {c: r.summary() for c, r in results.items()}
@@ -202,9 +227,14 @@ def _closed_loop(args) -> int:
     print()
     print(
         f"seed {args.seed}: "
-        + (", ".join(f"{e['event']} of agent {e['agent']} at {e['t']:.0f} s" for e in p["events"]) or "no events")
+        + (
+            ", ".join(f"{e['event']} of agent {e['agent']} at {e['t']:.0f} s" for e in p["events"])
+            or "no events"
+        )
     )
-    print(f"{'control':<14}{'final OSPA m':>13}{'mean OSPA m':>13}{'est. OSPA m':>13}{'total dv m/s':>14}{'plans':>7}")
+    print(
+        f"{'control':<14}{'final OSPA m':>13}{'mean OSPA m':>13}{'est. OSPA m':>13}{'total dv m/s':>14}{'plans':>7}"
+    )
     for c, s in sums.items():
         print(
             f"{c:<14}{s['ospa_formation_final']:>13.4f}{s['ospa_formation_mean']:>13.4f}"
@@ -212,13 +242,22 @@ def _closed_loop(args) -> int:
         )
     if mc is not None:
         print()
-        print(f"Monte Carlo, {args.runs} runs (seeds {args.seed}..{args.seed + args.runs - 1}): mean ± std (median)")
-        print(f"{'control':<14}{'final OSPA m':>26}{'mean OSPA m':>26}{'est. OSPA m':>26}{'total dv m/s':>26}")
+        print(
+            f"Monte Carlo, {args.runs} runs (seeds {args.seed}..{args.seed + args.runs - 1}): mean ± std (median)"
+        )
+        print(
+            f"{'control':<14}{'final OSPA m':>26}{'mean OSPA m':>26}{'est. OSPA m':>26}{'total dv m/s':>26}"
+        )
         for c in controls:
             m = mc.metrics[c]
             cells = "".join(
                 f"{m[k]['mean']:.4g} ± {m[k]['std']:.2g} ({m[k]['median']:.4g})".rjust(26)
-                for k in ("ospa_formation_final", "ospa_formation_mean", "ospa_estimate_mean", "delta_v_total")
+                for k in (
+                    "ospa_formation_final",
+                    "ospa_formation_mean",
+                    "ospa_estimate_mean",
+                    "delta_v_total",
+                )
             )
             print(f"{c:<14}{cells}")
     if not args.no_plots:
@@ -240,8 +279,12 @@ def _closed_loop(args) -> int:
             n_extracted=p["n_extracted"],
         )
         for c, r in results.items():
-            plots.closed_loop_snapshots(r, out / f"trajectory_{c}.png", title=f"{c}, seed {args.seed}")
-        plots.delta_v_per_agent({c: s["delta_v"] for c, s in sums.items()}, out / "delta_v.png", p["events"])
+            plots.closed_loop_snapshots(
+                r, out / f"trajectory_{c}.png", title=f"{c}, seed {args.seed}"
+            )
+        plots.delta_v_per_agent(
+            {c: s["delta_v"] for c, s in sums.items()}, out / "delta_v.png", p["events"]
+        )
         if mc is not None:
             plots.mc_ospa_band(mc.series, out / "mc_ospa.png", p["events"], n_runs=len(mc.runs))
             plots.mc_boxplots(mc.runs, mc.controls, out / "mc_box.png")
@@ -252,8 +295,13 @@ def _closed_loop(args) -> int:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="rfswarm", description=__doc__)
     sub = ap.add_subparsers(dest="cmd", required=True)
-    r = sub.add_parser("reproduce", help="the paper's 12-agent rotating star: centralized, localized, decentralized")
-    r.add_argument("--out", default="out/reproduce", help="output directory (default out/reproduce)")
+    r = sub.add_parser(
+        "reproduce",
+        help="the paper's 12-agent rotating star: centralized, localized, decentralized",
+    )
+    r.add_argument(
+        "--out", default="out/reproduce", help="output directory (default out/reproduce)"
+    )
     r.add_argument("--agents", type=int, default=12)
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--dt", type=float, default=10.0, help="step (s)")
@@ -271,12 +319,23 @@ def main(argv=None) -> int:
         help="sensor → GM-PHD observer → RFS planner → agents, with failures, newcomers "
         "and clutter; --runs N for a Monte Carlo over seeds",
     )
-    c.add_argument("--out", default="out/closed-loop", help="output directory (default out/closed-loop)")
+    c.add_argument(
+        "--out", default="out/closed-loop", help="output directory (default out/closed-loop)"
+    )
     c.add_argument("--agents", type=int, default=None, help="initial number of agents (default 12)")
-    c.add_argument("--seed", type=int, default=0, help="seed of the single run; the Monte Carlo uses seed..seed+runs-1")
+    c.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="seed of the single run; the Monte Carlo uses seed..seed+runs-1",
+    )
     c.add_argument("--dt", type=float, default=None, help="step (s), default 10")
-    c.add_argument("--duration", type=float, default=None, help="length of the run (s), default 2400")
-    c.add_argument("--control", default="all", choices=["all", "centralized", "localized", "decentralized"])
+    c.add_argument(
+        "--duration", type=float, default=None, help="length of the run (s), default 2400"
+    )
+    c.add_argument(
+        "--control", default="all", choices=["all", "centralized", "localized", "decentralized"]
+    )
     c.add_argument(
         "--death-times",
         nargs="*",
@@ -291,10 +350,21 @@ def main(argv=None) -> int:
         metavar="T",
         help="scheduled newcomers (s); no value: none (default 1400)",
     )
-    c.add_argument("--death-rate", type=float, default=None, help="Poisson failure rate of the swarm (1/s), default 0")
-    c.add_argument("--birth-rate", type=float, default=None, help="Poisson newcomer rate (1/s), default 0")
-    c.add_argument("--clutter-rate", type=float, default=None, help="clutter returns per scan (default 2)")
-    c.add_argument("--p-detection", type=float, default=None, help="detection probability (default 0.98)")
+    c.add_argument(
+        "--death-rate",
+        type=float,
+        default=None,
+        help="Poisson failure rate of the swarm (1/s), default 0",
+    )
+    c.add_argument(
+        "--birth-rate", type=float, default=None, help="Poisson newcomer rate (1/s), default 0"
+    )
+    c.add_argument(
+        "--clutter-rate", type=float, default=None, help="clutter returns per scan (default 2)"
+    )
+    c.add_argument(
+        "--p-detection", type=float, default=None, help="detection probability (default 0.98)"
+    )
     c.add_argument("--runs", type=int, default=1, help="Monte Carlo runs (default 1: a single run)")
     c.add_argument(
         "--workers",
@@ -303,7 +373,9 @@ def main(argv=None) -> int:
         help="Monte Carlo processes (default: the number of cores; 0: serial in this process)",
     )
     c.add_argument(
-        "--scheduler", default=None, help="run the Monte Carlo on Dask: 'local' (a LocalCluster) or a scheduler address"
+        "--scheduler",
+        default=None,
+        help="run the Monte Carlo on Dask: 'local' (a LocalCluster) or a scheduler address",
     )
     c.add_argument("--no-plots", action="store_true")
     args = ap.parse_args(argv)

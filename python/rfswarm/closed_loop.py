@@ -220,7 +220,14 @@ def _observer_model(cfg: ClosedLoopConfig, A: np.ndarray, B: np.ndarray) -> PhdM
     bP = np.diag([max(cfg.deploy_sigma, 0.1) ** 2 * 4] * 3 + [0.01**2] * 3)[None]
     birth = GaussianMixture(np.array([cfg.birth_weight]), bm, bP)
     return PhdModel(
-        A, Qf, H, R, p_survival=cfg.p_survival, p_detection=cfg.p_detection, clutter_intensity=kappa, birth=birth
+        A,
+        Qf,
+        H,
+        R,
+        p_survival=cfg.p_survival,
+        p_detection=cfg.p_detection,
+        clutter_intensity=kappa,
+        birth=birth,
     )
 
 
@@ -229,10 +236,14 @@ def _desired(cfg: ClosedLoopConfig, n_slots: int, k0: int, T: int) -> tuple[list
     P = np.diag([cfg.sigma_pos_component**2] * 3 + [cfg.sigma_vel_component**2] * 3)
     covs = np.broadcast_to(P, (n_slots, 6, 6))
     states = [rotating_formation(pts, cfg.mean_motion, (k0 + i) * cfg.dt) for i in range(T + 1)]
-    return [GaussianMixture(np.ones(n_slots), s, covs) for s in states], np.array([s[:, :3] for s in states])
+    return [GaussianMixture(np.ones(n_slots), s, covs) for s in states], np.array(
+        [s[:, :3] for s in states]
+    )
 
 
-def plan_problem(cfg: ClosedLoopConfig, start: int, initial_states: np.ndarray) -> tuple[RfsControlProblem, np.ndarray]:
+def plan_problem(
+    cfg: ClosedLoopConfig, start: int, initial_states: np.ndarray
+) -> tuple[RfsControlProblem, np.ndarray]:
     """The RFS control problem of a plan from ``initial_states`` (n, 6) at step ``start`` over
     ``min(replan_horizon, remaining)`` steps, and the desired positions (T+1, n, 3)."""
     A, B = cw_discrete(cfg.mean_motion, cfg.dt)
@@ -275,7 +286,17 @@ def make_plan(
     F, gamma, ratio = _decentralize_rel(problem, sol, cfg, control, decentralize)
     pat = block_pattern(F, 3, 6)
     return Plan(
-        start, initial_states.shape[0], sol.X, sol.U, F, pat, dpos, gamma, ratio, reason, time.perf_counter() - t0
+        start,
+        initial_states.shape[0],
+        sol.X,
+        sol.U,
+        F,
+        pat,
+        dpos,
+        gamma,
+        ratio,
+        reason,
+        time.perf_counter() - t0,
     )
 
 
@@ -306,7 +327,9 @@ def _decentralize_rel(problem, sol, cfg, control, decentralize):
     rels = [cfg.gamma_localized_rel]
     if control == "decentralized":
         rels.append(cfg.gamma_decentralized_rel)
-    dec = decentralize(problem, gammas=[0.0] + [r * scale for r in rels], ilqr_solution=sol, simulate=False)
+    dec = decentralize(
+        problem, gammas=[0.0] + [r * scale for r in rels], ilqr_solution=sol, simulate=False
+    )
     want = dec.cases[-1]
     if want.stability_margin > 0:
         return want.F, want.gamma, want.nnz_ratio
@@ -340,8 +363,16 @@ def _adaptive_birth(filt: GmPhdFilter, Z: np.ndarray, cfg: ClosedLoopConfig) -> 
     mix = filt.intensity
     heavy = mix.weights > 0.2
     M = mix.means[heavy]
-    dp = np.linalg.norm(Z[:, None, :3] - M[None, :, :3], axis=2) if M.shape[0] else np.full((Z.shape[0], 1), np.inf)
-    dv = np.linalg.norm(Z[:, None, 3:6] - M[None, :, 3:6], axis=2) if M.shape[0] else np.full((Z.shape[0], 1), np.inf)
+    dp = (
+        np.linalg.norm(Z[:, None, :3] - M[None, :, :3], axis=2)
+        if M.shape[0]
+        else np.full((Z.shape[0], 1), np.inf)
+    )
+    dv = (
+        np.linalg.norm(Z[:, None, 3:6] - M[None, :, 3:6], axis=2)
+        if M.shape[0]
+        else np.full((Z.shape[0], 1), np.inf)
+    )
     explained = ((dp < 5 * cfg.sigma_position) & (dv < 5 * cfg.sigma_velocity)).any(axis=1)
     new = Z[~explained]
     if new.shape[0] == 0:
@@ -415,16 +446,25 @@ def simulate(
         merge_threshold=cfg.merge_threshold,
         max_components=cfg.max_components,
         gate_probability=cfg.gate_probability,
-        initial=GaussianMixture(np.ones(cfg.n_agents), x0, np.broadcast_to(P0, (cfg.n_agents, 6, 6))),
+        initial=GaussianMixture(
+            np.ones(cfg.n_agents), x0, np.broadcast_to(P0, (cfg.n_agents, 6, 6))
+        ),
     )
     plan = make_plan(cfg, control, 0, x0, "initial", solution=initial_solution)
-    say(f"plan at t = 0: {plan.n_slots} agents, {plan.horizon} steps, γ = {plan.gamma:.3g} ({plan.solve_time:.1f} s)")
+    say(
+        f"plan at t = 0: {plan.n_slots} agents, {plan.horizon} steps, γ = {plan.gamma:.3g} ({plan.solve_time:.1f} s)"
+    )
     plans = [plan]
-    slot_of = {int(a): int(s) for a, s in _assign(x0[:, :3], plan.X[0].reshape(-1, 6)[:, :3], np.inf).items()}
+    slot_of = {
+        int(a): int(s)
+        for a, s in _assign(x0[:, :3], plan.X[0].reshape(-1, 6)[:, :3], np.inf).items()
+    }
     death_steps = sorted(int(round(t / cfg.dt)) for t in cfg.death_times)
     birth_steps = sorted(int(round(t / cfg.dt)) for t in cfg.birth_times)
     events = []
-    series = {k: np.zeros(T + 1) for k in ("card_true", "card_est", "n_ext", "ospa_form", "ospa_est")}
+    series = {
+        k: np.zeros(T + 1) for k in ("card_true", "card_est", "n_ext", "ospa_form", "ospa_est")
+    }
     delta_v = {i: 0.0 for i in truth}
     positions, estimates, controls, used = [], [], [], []
     counts: list = []
@@ -451,7 +491,9 @@ def simulate(
         series["n_ext"][k] = est.shape[0]
         series["ospa_est"][k] = ospa(est[:, :3], X[:, :3], c=5.0, p=2.0)["ospa"]
         kk = k - plan.start
-        series["ospa_form"][k] = ospa(X[:, :3], plan.desired_positions[min(kk, plan.horizon)], c=10.0, p=2.0)["ospa"]
+        series["ospa_form"][k] = ospa(
+            X[:, :3], plan.desired_positions[min(kk, plan.horizon)], c=10.0, p=2.0
+        )["ospa"]
         positions.append({i: truth[i].copy() for i in ids})
         estimates.append(est.copy())
         if k == T:
@@ -552,7 +594,9 @@ def simulate(
             xb[:3] = np.asarray(cfg.deploy_point) + cfg.deploy_sigma * rng.standard_normal(3)
             truth[next_id] = xb
             delta_v[next_id] = 0.0
-            events.append({"t": (k + 1) * cfg.dt, "step": k + 1, "event": "birth", "agent": next_id})
+            events.append(
+                {"t": (k + 1) * cfg.dt, "step": k + 1, "event": "birth", "agent": next_id}
+            )
             say(f"t = {(k + 1) * cfg.dt:.0f} s: agent {next_id} joins")
             next_id += 1
     t = np.arange(T + 1) * cfg.dt
@@ -578,9 +622,16 @@ def simulate(
 
 
 def simulate_cases(
-    config: Optional[ClosedLoopConfig] = None, *, seed: int = 0, controls: Sequence[str] = CONTROLS, progress=None
+    config: Optional[ClosedLoopConfig] = None,
+    *,
+    seed: int = 0,
+    controls: Sequence[str] = CONTROLS,
+    progress=None,
 ) -> dict:
     """The three controls on the same seed (common random numbers: same deployment, noise, clutter
     and events as long as the runs see the same draws; the k = 0 plan's iLQR is shared)."""
     sol0 = initial_solution(config, seed)
-    return {c: simulate(config, control=c, seed=seed, initial_solution=sol0, progress=progress) for c in controls}
+    return {
+        c: simulate(config, control=c, seed=seed, initial_solution=sol0, progress=progress)
+        for c in controls
+    }

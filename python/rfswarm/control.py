@@ -74,7 +74,9 @@ class RfsControlProblem:
             if not isinstance(g, GaussianMixture):
                 raise TypeError(f"desired: entry {k} is not a GaussianMixture")
             if g.dim != self.initial.dim:
-                raise ValueError(f"desired: entry {k} has dimension {g.dim}, the initial intensity {self.initial.dim}")
+                raise ValueError(
+                    f"desired: entry {k} has dimension {g.dim}, the initial intensity {self.initial.dim}"
+                )
             if g.n_components != self.desired[0].n_components:
                 raise ValueError(
                     f"desired: entry {k} has {g.n_components} components, entry 0 has "
@@ -247,7 +249,11 @@ def rfs_ilqr(
         raise ValueError(f"u_max: must be finite and > 0, got {umax}")
     if U0 is None and warm_start == "assignment" and problem.n_agents > 1:
         U0 = assignment_warm_start(problem, u_max=umax)
-    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or not 1 <= max_iter < 2**63:
+    if (
+        isinstance(max_iter, bool)
+        or not isinstance(max_iter, (int, np.integer))
+        or not 1 <= max_iter < 2**63
+    ):
         raise ValueError(f"max_iter: must be a positive integer below 2**63, got {max_iter!r}")
     out = _core.rfs_ilqr(
         *problem._core_args(),
@@ -275,7 +281,11 @@ def simulate_policy(
     N, nx = problem.n_agents, problem.nx
     A = np.kron(np.eye(N), problem.A)
     B = np.kron(np.eye(N), problem.B)
-    x = problem.initial.means.reshape(-1).copy() if x0 is None else as_f64(x0, "x0").reshape(-1).copy()
+    x = (
+        problem.initial.means.reshape(-1).copy()
+        if x0 is None
+        else as_f64(x0, "x0").reshape(-1).copy()
+    )
     if x.shape[0] != N * nx:
         raise ValueError(f"x0: expected {N * nx} values, got {x.shape[0]}")
     T = problem.horizon
@@ -343,8 +353,13 @@ def assignment_warm_start(
         j = assign[i]
         if j < 0:
             continue
-        init = GaussianMixture(problem.initial.weights[i : i + 1], m0[i : i + 1], problem.initial.covs[i : i + 1])
-        des = [GaussianMixture(g.weights[j : j + 1], g.means[j : j + 1], g.covs[j : j + 1]) for g in problem.desired]
+        init = GaussianMixture(
+            problem.initial.weights[i : i + 1], m0[i : i + 1], problem.initial.covs[i : i + 1]
+        )
+        des = [
+            GaussianMixture(g.weights[j : j + 1], g.means[j : j + 1], g.covs[j : j + 1])
+            for g in problem.desired
+        ]
         sub = RfsControlProblem(
             problem.A,
             problem.B,

@@ -37,7 +37,12 @@ def _ret(out, k: int) -> CostReturn:
 
 
 def rfs_cost(
-    f: GaussianMixture, g: GaussianMixture, alpha: float, derivatives: int = 2, *, l2_weight: float = 1.0
+    f: GaussianMixture,
+    g: GaussianMixture,
+    alpha: float,
+    derivatives: int = 2,
+    *,
+    l2_weight: float = 1.0,
 ) -> CostReturn:
     """The RFS cost ``D(f, g) = λ L2²(f, g) − α Σ_ij w_fi w_gj ln N(m_fi; m_gj, P_fi + P_gj)``.
 

@@ -41,13 +41,17 @@ def _plan_arrays(solution, case: str):
             raise ValueError(f"case: must be one of {tuple(named)}, got {case!r}")
         c = named[case]
         if c is None:
-            raise ValueError(f"case: the solution has no {case!r} gain (none stabilizing on its γ path)")
+            raise ValueError(
+                f"case: the solution has no {case!r} gain (none stabilizing on its γ path)"
+            )
         prob = solution.problem
         form = np.array([g.means[:, :3] for g in prob.desired])
         return solution.ilqr.X, solution.ilqr.U, c.F, form, prob.dt, prob.n, prob
     if hasattr(solution, "F") and hasattr(solution, "desired_positions"):
         return solution.X, solution.U, solution.F, solution.desired_positions, None, None, None
-    raise TypeError("solution: expected a DecentralizedSolution (rfswarm.decentralize) or a closed-loop Plan")
+    raise TypeError(
+        "solution: expected a DecentralizedSolution (rfswarm.decentralize) or a closed-loop Plan"
+    )
 
 
 def export_agent_package(
@@ -95,7 +99,9 @@ def export_agent_package(
     if not isinstance(observer, PhdModel):
         raise TypeError(f"observer: expected a PhdModel, got {type(observer).__name__}")
     if callable(observer.clutter_intensity):
-        raise ValueError("observer: the on-board observer takes a constant clutter intensity, not a callable")
+        raise ValueError(
+            "observer: the on-board observer takes a constant clutter intensity, not a callable"
+        )
     if observer.spawn:
         raise ValueError("observer: spawn terms are not part of the on-board observer")
     if u_max is not None and not (np.isfinite(u_max) and u_max > 0):

@@ -31,7 +31,9 @@ class GaussianMixture:
         w = as_f64(weights, "weights", 1)
         m = as_f64(means, "means")
         if m.ndim == 1 and w.shape[0] == 0 and m.shape[0] == 0:
-            raise ValueError("means: expected a 2-D array (0, d) for an empty mixture, got shape (0,)")
+            raise ValueError(
+                "means: expected a 2-D array (0, d) for an empty mixture, got shape (0,)"
+            )
         if m.ndim != 2:
             raise ValueError(f"means: expected a 2-D array (J, d), got shape {m.shape}")
         c = as_f64(covs, "covs", 3)
@@ -124,7 +126,8 @@ class GaussianMixture:
 
     def __repr__(self) -> str:
         return (
-            f"GaussianMixture(n_components={self.n_components}, dim={self.dim}, total_weight={self.total_weight:.6g})"
+            f"GaussianMixture(n_components={self.n_components}, dim={self.dim}, "
+            f"total_weight={self.total_weight:.6g})"
         )
 
     def evaluate(self, points) -> np.ndarray:

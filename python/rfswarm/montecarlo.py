@@ -34,11 +34,24 @@ import numpy as np
 from .closed_loop import CONTROLS, ClosedLoopConfig
 
 #: scalar metrics of :meth:`ClosedLoopResult.summary` aggregated over runs
-METRICS = ("ospa_formation_final", "ospa_formation_mean", "ospa_estimate_mean", "delta_v_total", "delta_v_mean")
+METRICS = (
+    "ospa_formation_final",
+    "ospa_formation_mean",
+    "ospa_estimate_mean",
+    "delta_v_total",
+    "delta_v_mean",
+)
 #: per-step series aggregated over runs (``cardinality_error`` = estimated − true cardinality)
 SERIES = ("ospa_formation", "ospa_estimate", "cardinality_error")
 #: per-step lists dropped from the per-run records kept in the result (unless ``keep_series``)
-_SERIES_KEYS = ("t", "cardinality_true", "cardinality_estimated", "n_extracted", "ospa_formation", "ospa_estimate")
+_SERIES_KEYS = (
+    "t",
+    "cardinality_true",
+    "cardinality_estimated",
+    "n_extracted",
+    "ospa_formation",
+    "ospa_estimate",
+)
 #: environment of the worker processes (one thread per process)
 THREAD_ENV = {
     v: "1"
@@ -97,7 +110,9 @@ def _stats(x) -> dict:
 
 def _series(summary: dict, name: str) -> np.ndarray:
     if name == "cardinality_error":
-        return np.asarray(summary["cardinality_estimated"], float) - np.asarray(summary["cardinality_true"], float)
+        return np.asarray(summary["cardinality_estimated"], float) - np.asarray(
+            summary["cardinality_true"], float
+        )
     return np.asarray(summary[name], float)
 
 
@@ -117,13 +132,17 @@ def aggregate(runs: Sequence[dict], controls: Sequence[str]) -> tuple[dict, dict
         m["plans"] = _stats([len(s["plans"]) for s in sums])
         # the observer ends with the right number of agents: the most frequent N̂ over the last 10
         # scans (a single scan misses an agent with probability 1 − p_d^N) equals the true count
-        m["final_count_correct_fraction"] = float(np.mean([_final_count(s) == s["cardinality_true"][-1] for s in sums]))
+        m["final_count_correct_fraction"] = float(
+            np.mean([_final_count(s) == s["cardinality_true"][-1] for s in sums])
+        )
         metrics[c] = m
         ser = {"t": list(map(float, sums[0]["t"]))}
         for k in SERIES:
             S = np.array([_series(s, k) for s in sums])
             ser[f"{k}_mean"] = S.mean(axis=0).tolist()
-            ser[f"{k}_std"] = (S.std(axis=0, ddof=1) if S.shape[0] > 1 else np.zeros(S.shape[1])).tolist()
+            ser[f"{k}_std"] = (
+                S.std(axis=0, ddof=1) if S.shape[0] > 1 else np.zeros(S.shape[1])
+            ).tolist()
             if k == "ospa_formation":  # skewed (a run with a missing agent sits at c·(1/N)^(1/2))
                 for q, name in ((50, "median"), (5, "p05"), (95, "p95")):
                     ser[f"{k}_{name}"] = np.percentile(S, q, axis=0).tolist()
@@ -158,7 +177,9 @@ class MonteCarloResult:
     backend: str
     workers: Optional[int]
     wall_time_s: float
-    events: list = field(default_factory=list)  # events of the first run (scheduled ones are common)
+    events: list = field(
+        default_factory=list
+    )  # events of the first run (scheduled ones are common)
 
     def to_dict(self) -> dict:
         return {
@@ -183,7 +204,8 @@ class MonteCarloResult:
             lines.append(
                 f"{c:<14}"
                 + "".join(
-                    f"{m[k]['mean']:>12.4g} ± {m[k]['std']:<8.3g}({m[k]['median']:.3g})".rjust(28) for k in METRICS
+                    f"{m[k]['mean']:>12.4g} ± {m[k]['std']:<8.3g}({m[k]['median']:.3g})".rjust(28)
+                    for k in METRICS
                 )
             )
         return "\n".join(lines)
@@ -203,16 +225,23 @@ def markdown_table(mc: dict, digits: int = 3) -> str:
     def g(x):
         return f"{x:.{digits}g}"
 
-    lines = ["| metric | " + " | ".join(mc["controls"]) + " |", "|---|" + "---:|" * len(mc["controls"])]
+    lines = [
+        "| metric | " + " | ".join(mc["controls"]) + " |",
+        "|---|" + "---:|" * len(mc["controls"]),
+    ]
     for k, lab in names.items():
         cells = []
         for c in mc["controls"]:
             m = mc["metrics"][c][k]
-            cells.append(f"{g(m['mean'])} ± {g(m['std'])}<br>median {g(m['median'])}<br>[{g(m['p05'])}, {g(m['p95'])}]")
+            cells.append(
+                f"{g(m['mean'])} ± {g(m['std'])}<br>median {g(m['median'])}<br>[{g(m['p05'])}, {g(m['p95'])}]"
+            )
         lines.append(f"| {lab} | " + " | ".join(cells) + " |")
     lines.append(
         "| runs ending with the right N̂ | "
-        + " | ".join(f"{mc['metrics'][c]['final_count_correct_fraction']:.0%}" for c in mc["controls"])
+        + " | ".join(
+            f"{mc['metrics'][c]['final_count_correct_fraction']:.0%}" for c in mc["controls"]
+        )
         + " |"
     )
     return "\n".join(lines)
@@ -223,7 +252,9 @@ def _printer(progress) -> Callable[[str], None]:
         return progress
     if progress:
         t0 = time.perf_counter()
-        return lambda s: print(f"[{time.perf_counter() - t0:7.1f}s] {s}", file=sys.stderr, flush=True)
+        return lambda s: print(
+            f"[{time.perf_counter() - t0:7.1f}s] {s}", file=sys.stderr, flush=True
+        )
     return lambda s: None
 
 
@@ -338,22 +369,32 @@ def _run_dask(cfg, seeds, controls, scheduler, workers, say, finished) -> None:
     try:
         from dask.distributed import Client, LocalCluster, as_completed
     except ImportError as e:  # pragma: no cover - depends on the environment
-        raise ImportError(f"scheduler={scheduler!r} needs Dask: pip install 'dask[distributed]' ({e})") from e
+        raise ImportError(
+            f"scheduler={scheduler!r} needs Dask: pip install 'dask[distributed]' ({e})"
+        ) from e
     if not isinstance(scheduler, str) or not scheduler:
-        raise ValueError(f"scheduler: expected 'local' or a Dask scheduler address, got {scheduler!r}")
+        raise ValueError(
+            f"scheduler: expected 'local' or a Dask scheduler address, got {scheduler!r}"
+        )
     cluster = None
     with contextlib.ExitStack() as stack:
         if scheduler == "local":
             n = workers or os.cpu_count() or 1
             with _thread_env():  # the worker processes inherit one thread each
                 cluster = stack.enter_context(
-                    LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0")
+                    LocalCluster(
+                        n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0"
+                    )
                 )
             client = stack.enter_context(Client(cluster))
-            say(f"Monte Carlo: {len(seeds)} runs × {len(controls)} controls on a Dask LocalCluster of {n} workers")
+            say(
+                f"Monte Carlo: {len(seeds)} runs × {len(controls)} controls on a Dask LocalCluster of {n} workers"
+            )
         else:
             client = stack.enter_context(Client(scheduler))
-            say(f"Monte Carlo: {len(seeds)} runs × {len(controls)} controls on the Dask scheduler {scheduler}")
+            say(
+                f"Monte Carlo: {len(seeds)} runs × {len(controls)} controls on the Dask scheduler {scheduler}"
+            )
         futs = [client.submit(run_seed, cfg, s, controls, pure=False) for s in seeds]
         try:
             for f in as_completed(futs):

@@ -32,7 +32,11 @@ class SpawnTerm:
 
 def uniform_clutter(rate: float, low, high) -> float:
     """κ of uniform clutter: ``rate`` expected points per scan over the box ``[low, high]``."""
-    return float(_core.uniform_clutter(as_scalar(rate, "rate"), as_f64(low, "low", 1), as_f64(high, "high", 1)))
+    return float(
+        _core.uniform_clutter(
+            as_scalar(rate, "rate"), as_f64(low, "low", 1), as_f64(high, "high", 1)
+        )
+    )
 
 
 class PhdModel:
@@ -80,7 +84,9 @@ class PhdModel:
                 try:
                     w, sF, sd, sQ = t
                 except (TypeError, ValueError):
-                    raise TypeError(f"spawn[{k}]: expected a SpawnTerm or (weight, F, d, Q)") from None
+                    raise TypeError(
+                        f"spawn[{k}]: expected a SpawnTerm or (weight, F, d, Q)"
+                    ) from None
             terms.append(
                 (
                     as_scalar(w, f"spawn[{k}].weight"),
@@ -133,9 +139,13 @@ class PhdModel:
         if callable(self.clutter_intensity):
             c = np.asarray(self.clutter_intensity(Z), dtype=np.float64)
             if c.shape != (Z.shape[0],):
-                raise ValueError(f"clutter_intensity: the callable must return shape ({Z.shape[0]},), got {c.shape}")
+                raise ValueError(
+                    f"clutter_intensity: the callable must return shape ({Z.shape[0]},), got {c.shape}"
+                )
             if not np.all(np.isfinite(c)) or np.any(c < 0):
-                raise ValueError("clutter_intensity: the callable returned negative or non-finite values")
+                raise ValueError(
+                    "clutter_intensity: the callable returned negative or non-finite values"
+                )
             return np.ascontiguousarray(c)
         return None
 
@@ -203,20 +213,32 @@ def update(
 def prune(mixture: GaussianMixture, threshold: float) -> GaussianMixture:
     """Keep components with ``w > threshold`` (dropped weight is not redistributed)."""
     _check_mixture(mixture)
-    return _mix(_core.phd_prune(mixture.weights, mixture.means, mixture.covs, as_scalar(threshold, "threshold")))
+    return _mix(
+        _core.phd_prune(
+            mixture.weights, mixture.means, mixture.covs, as_scalar(threshold, "threshold")
+        )
+    )
 
 
 def merge(mixture: GaussianMixture, threshold: float) -> GaussianMixture:
     """Greedy merge around the heaviest component, Mahalanobis ``≤ threshold`` in each candidate's
     own covariance, moment-matched with the spread-of-means term (Vo & Ma, Table II)."""
     _check_mixture(mixture)
-    return _mix(_core.phd_merge(mixture.weights, mixture.means, mixture.covs, as_scalar(threshold, "threshold")))
+    return _mix(
+        _core.phd_merge(
+            mixture.weights, mixture.means, mixture.covs, as_scalar(threshold, "threshold")
+        )
+    )
 
 
 def cap(mixture: GaussianMixture, max_components: int) -> GaussianMixture:
     """Keep the ``max_components`` heaviest components (sorted by weight) if there are more."""
     _check_mixture(mixture)
-    return _mix(_core.phd_cap(mixture.weights, mixture.means, mixture.covs, _count(max_components, "max_components")))
+    return _mix(
+        _core.phd_cap(
+            mixture.weights, mixture.means, mixture.covs, _count(max_components, "max_components")
+        )
+    )
 
 
 def reduce(
@@ -270,9 +292,16 @@ class GmPhdFilter:
         self.prune_threshold = as_scalar(prune_threshold, "prune_threshold")
         self.merge_threshold = as_scalar(merge_threshold, "merge_threshold")
         self.max_components = _count(max_components, "max_components")
-        self.gate_probability = None if gate_probability is None else as_scalar(gate_probability, "gate_probability")
+        self.gate_probability = (
+            None if gate_probability is None else as_scalar(gate_probability, "gate_probability")
+        )
         self._core = _core.GmPhdFilterCore(
-            model._core, self.prune_threshold, self.merge_threshold, self.max_components, self.gate_probability, init
+            model._core,
+            self.prune_threshold,
+            self.merge_threshold,
+            self.max_components,
+            self.gate_probability,
+            init,
         )
         self._intensity = None
 

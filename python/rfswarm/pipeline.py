@@ -42,7 +42,9 @@ def block_pattern(F: np.ndarray, nu: int, nx: int) -> np.ndarray:
     return np.abs(F.reshape(N, nu, N, nx)).sum(axis=(1, 3)) > 0
 
 
-def agent_controls(F: np.ndarray, x: np.ndarray, xbar: np.ndarray, ubar: np.ndarray, nu: int, nx: int) -> np.ndarray:
+def agent_controls(
+    F: np.ndarray, x: np.ndarray, xbar: np.ndarray, ubar: np.ndarray, nu: int, nx: int
+) -> np.ndarray:
     """Decentralized execution: each agent i computes ``u_i = ū_i − Σ_{j∈in(i)} F_ij (x_j − x̄_j)`` from
     its in-neighbours' states only (the non-zero blocks of its row of F)."""
     N = F.shape[0] // nu
@@ -70,7 +72,9 @@ class ClosedLoop:
     max_execution_mismatch: float
 
 
-def fly(problem: RfsControlProblem, sol: IlqrSolution, F: np.ndarray, x0: np.ndarray, noise: np.ndarray) -> ClosedLoop:
+def fly(
+    problem: RfsControlProblem, sol: IlqrSolution, F: np.ndarray, x0: np.ndarray, noise: np.ndarray
+) -> ClosedLoop:
     """Fly the gain F about the nominal (x̄, ū) from the true initial state x0 with the given
     per-step process noise (T × N·nx), executing per agent and checking it equals the swarm law."""
     N, nx, nu, T = problem.n_agents, problem.nx, problem.nu, problem.horizon
@@ -90,7 +94,9 @@ def fly(problem: RfsControlProblem, sol: IlqrSolution, F: np.ndarray, x0: np.nda
     cost = 0.0
     R = problem.R
     for k in range(T + 1):
-        f = problem._mixture_at(k, X[k])  # the intensity's covariances at step k ("fixed" or propagated)
+        f = problem._mixture_at(
+            k, X[k]
+        )  # the intensity's covariances at step k ("fixed" or propagated)
         d = rfs_cost(f, problem.desired[k], problem.alpha, 0, l2_weight=problem.l2_weight)
         cost += problem.terminal_weight * d if k == T else d
         if k < T:
@@ -294,7 +300,11 @@ def decentralize(
         if initial_error:
             L0 = np.linalg.cholesky(problem.initial.covs[0])
             x0 = x0 + (rng.standard_normal((N, nx)) @ L0.T).reshape(-1) * 0.1
-        Wn = np.diag([1e-4**2] * 3 + [1e-6**2] * 3) if process_noise is None else np.asarray(process_noise, float)
+        Wn = (
+            np.diag([1e-4**2] * 3 + [1e-6**2] * 3)
+            if process_noise is None
+            else np.asarray(process_noise, float)
+        )
         Lw = np.linalg.cholesky(Wn)
         noise = (rng.standard_normal((T, N, nx)) @ Lw.T).reshape(T, N * nx)
         for i, c in enumerate(cases):
@@ -314,5 +324,17 @@ def decentralize(
     timings["closed_loop"] = time.perf_counter() - t2
     timings["total"] = time.perf_counter() - t0
     return DecentralizedSolution(
-        problem, sol, design_point, k_d, lmin, projected, Qd, Rd, K_c, mismatch, path, cases, timings
+        problem,
+        sol,
+        design_point,
+        k_d,
+        lmin,
+        projected,
+        Qd,
+        Rd,
+        K_c,
+        mismatch,
+        path,
+        cases,
+        timings,
     )

@@ -20,13 +20,17 @@ def trajectory_snapshots(problem, X, path, title="", minutes=(0, 15, 30, 40)):
     """Snapshots of the swarm intensity (x–y marginal contours), agents and desired points."""
     plt = _plt()
     N, nx = problem.n_agents, problem.nx
-    fig, axes = plt.subplots(1, len(minutes), figsize=(4 * len(minutes), 4), sharex=True, sharey=True)
+    fig, axes = plt.subplots(
+        1, len(minutes), figsize=(4 * len(minutes), 4), sharex=True, sharey=True
+    )
     lim = 1.3 * max(np.abs(problem.desired[0].means[:, :2]).max(), 1.0)
     gx, gy = np.meshgrid(np.linspace(-lim, lim, 120), np.linspace(-lim, lim, 120))
     pts = np.column_stack([gx.ravel(), gy.ravel()])
     for ax, mnt in zip(axes, minutes):
         k = min(int(round(mnt * 60 / problem.dt)), problem.horizon)
-        f = GaussianMixture(problem.initial.weights, X[k].reshape(N, nx), problem.initial.covs).marginal([0, 1])
+        f = GaussianMixture(
+            problem.initial.weights, X[k].reshape(N, nx), problem.initial.covs
+        ).marginal([0, 1])
         ax.contour(gx, gy, f.evaluate(pts).reshape(gx.shape), levels=6, linewidths=0.7)
         xs = X[k].reshape(N, nx)
         ax.plot(xs[:, 0], xs[:, 1], ".", color="C0", ms=5)
@@ -105,7 +109,14 @@ def _events(ax, events):
     seen = set()
     for e in events or []:
         color, label = _EVENT_STYLE.get(e["event"], ("0.5", e["event"]))
-        ax.axvline(e["t"], color=color, ls="--", lw=0.9, alpha=0.8, label=None if e["event"] in seen else label)
+        ax.axvline(
+            e["t"],
+            color=color,
+            ls="--",
+            lw=0.9,
+            alpha=0.8,
+            label=None if e["event"] in seen else label,
+        )
         seen.add(e["event"])
 
 
@@ -120,7 +131,13 @@ def closed_loop_ospa(t, ospa_formation, ospa_estimate, path, events=(), floor=1e
         (axes[1], ospa_estimate, "OSPA estimate vs truth (m)"),
     ):
         for i, (name, y) in enumerate(data.items()):
-            ax.semilogy(t, np.maximum(np.asarray(y, float), floor), lw=1.2, ls=["-", "--", ":"][i % 3], label=name)
+            ax.semilogy(
+                t,
+                np.maximum(np.asarray(y, float), floor),
+                lw=1.2,
+                ls=["-", "--", ":"][i % 3],
+                label=name,
+            )
         _events(ax, events)
         ax.set_ylabel(lab)
         ax.grid(True, which="both", alpha=0.3)
@@ -131,7 +148,9 @@ def closed_loop_ospa(t, ospa_formation, ospa_estimate, path, events=(), floor=1e
     plt.close(fig)
 
 
-def closed_loop_cardinality(t, cardinality_true, cardinality_estimated, path, events=(), n_extracted=None):
+def closed_loop_cardinality(
+    t, cardinality_true, cardinality_estimated, path, events=(), n_extracted=None
+):
     """True number of agents, the observer's expected number Σw (``{control: series}``) and,
     optionally, the number of extracted states (the planner's N̂) against time."""
     plt = _plt()
@@ -155,7 +174,12 @@ def _snapshot_steps(result):
     T = len(result.t) - 1
     deaths = [e["step"] for e in result.events if e["event"] == "death"]
     births = [e["step"] for e in result.events if e["event"] == "birth"]
-    ks = [0, max(deaths[0] - 1, 0) if deaths else T // 3, (births[-1] + T) // 2 if births else 2 * T // 3, T]
+    ks = [
+        0,
+        max(deaths[0] - 1, 0) if deaths else T // 3,
+        (births[-1] + T) // 2 if births else 2 * T // 3,
+        T,
+    ]
     return sorted(set(min(max(k, 0), T) for k in ks))
 
 
@@ -167,10 +191,14 @@ def closed_loop_snapshots(result, path, steps=None, title=""):
     steps = _snapshot_steps(result) if steps is None else list(steps)
     born = {e["agent"] for e in result.events if e["event"] == "birth"}
     dying = {e["agent"] for e in result.events if e["event"] == "death"}
-    fig, axes = plt.subplots(1, len(steps), figsize=(3.6 * len(steps), 4.2), sharex=True, sharey=True, squeeze=False)
+    fig, axes = plt.subplots(
+        1, len(steps), figsize=(3.6 * len(steps), 4.2), sharex=True, sharey=True, squeeze=False
+    )
     axes = axes[0]
     cfg = result.config
-    lim = 1.25 * max(cfg.outer_radius, abs(cfg.deploy_point[1]) if len(cfg.deploy_point) > 1 else 0, 1.0)
+    lim = 1.25 * max(
+        cfg.outer_radius, abs(cfg.deploy_point[1]) if len(cfg.deploy_point) > 1 else 0, 1.0
+    )
     for ax, k in zip(axes, steps):
         plan = [p for p in result.plans if p.start <= k][-1]
         d = plan.desired_positions[min(k - plan.start, plan.horizon)]
@@ -191,7 +219,9 @@ def closed_loop_snapshots(result, path, steps=None, title=""):
         ax.grid(True, alpha=0.3)
     axes[0].set_ylabel("y along-track (m)")
     axes[0].legend(fontsize=7, loc="upper left")
-    fig.suptitle(f"{title}  (dots: agents; red: fails later; green stars: newcomers)".strip(), fontsize=10)
+    fig.suptitle(
+        f"{title}  (dots: agents; red: fails later; green stars: newcomers)".strip(), fontsize=10
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -111,5 +111,10 @@ def star_formation(
         terminal_weight=terminal_weight,
         dt=dt,
         n=n,
-        meta={"seed": seed, "scenario": "star_formation", "sigma_pos": sigma_pos, "sigma_vel": sigma_vel},
+        meta={
+            "seed": seed,
+            "scenario": "star_formation",
+            "sigma_pos": sigma_pos,
+            "sigma_vel": sigma_vel,
+        },
     )

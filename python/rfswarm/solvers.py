@@ -59,6 +59,12 @@ def lqr_cost(A, B, Q, R, F, *, B2=None, time: str = "discrete", gradient: bool =
     """
     b2 = None if B2 is None else as_f64(B2, "B2", 2)
     j, g = _core.lqr_cost(
-        as_f64(A, "A", 2), as_f64(B, "B", 2), as_f64(Q, "Q", 2), as_f64(R, "R", 2), as_f64(F, "F", 2), b2, _time(time)
+        as_f64(A, "A", 2),
+        as_f64(B, "B", 2),
+        as_f64(Q, "Q", 2),
+        as_f64(R, "R", 2),
+        as_f64(F, "F", 2),
+        b2,
+        _time(time),
     )
     return (j, g) if gradient else j

@@ -101,10 +101,16 @@ def sparse_lqr(
         raise ValueError(f'penalty: must be "weighted_l1", "l1" or "cardinality", got {penalty!r}')
     if time not in ("discrete", "continuous"):
         raise ValueError(f'time: must be "discrete" or "continuous", got {time!r}')
-    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or not 1 <= max_iter < 2**63:
+    if (
+        isinstance(max_iter, bool)
+        or not isinstance(max_iter, (int, np.integer))
+        or not 1 <= max_iter < 2**63
+    ):
         raise ValueError(f"max_iter: must be a positive integer below 2**63, got {max_iter!r}")
     if block is not None:
-        if len(block) != 2 or any(isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1 for v in block):
+        if len(block) != 2 or any(
+            isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1 for v in block
+        ):
             raise ValueError(f"block: expected (rows, cols) of positive integers, got {block!r}")
         block = (int(block[0]), int(block[1]))
     F_c, J_c, raw = _core.sparse_lqr(

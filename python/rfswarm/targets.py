@@ -180,12 +180,16 @@ def _prob(p, name) -> float:
 
 def _noise_factor(Q: np.ndarray, name: str) -> np.ndarray:
     """G with G Gᵀ = Q for a symmetric PSD Q (eigen-decomposition; singular Q allowed)."""
-    if not np.allclose(Q, Q.T, rtol=1e-12, atol=1e-12 * max(1.0, float(np.abs(Q).max(initial=0.0)))):
+    if not np.allclose(
+        Q, Q.T, rtol=1e-12, atol=1e-12 * max(1.0, float(np.abs(Q).max(initial=0.0)))
+    ):
         raise ValueError(f"{name}: must be symmetric")
     lam, V = np.linalg.eigh(0.5 * (Q + Q.T))
     scale = max(1.0, float(np.abs(lam).max(initial=0.0)))
     if lam.size and lam.min() < -1e-10 * scale:
-        raise ValueError(f"{name}: must be positive semidefinite (smallest eigenvalue {lam.min():.3g})")
+        raise ValueError(
+            f"{name}: must be positive semidefinite (smallest eigenvalue {lam.min():.3g})"
+        )
     return V * np.sqrt(np.clip(lam, 0.0, None))
 
 
@@ -442,7 +446,12 @@ _VM_CLUTTER = 50.0
 _VM_LOW, _VM_HIGH = np.array([-1000.0, -1000.0]), np.array([1000.0, 1000.0])
 _VM_STEPS = 100
 #: the truth of :func:`vo_ma_linear_2d` (states [x, y, ẋ, ẏ] in m and m/s at their first scan)
-VO_MA_TARGET_1 = (260.0, 240.0, 2.5, -11.5)  # born at scan 1 (step 0), near the birth mean (250, 250)
+VO_MA_TARGET_1 = (
+    260.0,
+    240.0,
+    2.5,
+    -11.5,
+)  # born at scan 1 (step 0), near the birth mean (250, 250)
 VO_MA_TARGET_2 = (-240.0, -255.0, 11.0, 3.0)  # born at scan 1 (step 0), near (−250, −250)
 VO_MA_SPAWN_STEP = 65  # target 3 spawned from target 1 at scan 66
 VO_MA_SPAWN_OFFSET = (0.0, 0.0, -12.0, 8.0)  # its velocity: target 1's + (−12, 8) m/s
@@ -461,7 +470,9 @@ def _vo_ma_parts():
     return F, Q, H, R, birth, spawn
 
 
-def vo_ma_linear_2d(seed: int = 0, *, n_steps: int = _VM_STEPS, truth_noise: bool = False) -> TargetScenario:
+def vo_ma_linear_2d(
+    seed: int = 0, *, n_steps: int = _VM_STEPS, truth_noise: bool = False
+) -> TargetScenario:
     """The linear example of Vo & Ma (2006), Section V-A.
 
     Model: 2-D constant velocity, Δ = 1 s, σ_v = 5 m/s², ``H = [I₂ 0]``, ``R = 10² I₂`` m²,
@@ -491,8 +502,13 @@ def vo_ma_linear_2d(seed: int = 0, *, n_steps: int = _VM_STEPS, truth_noise: boo
         clutter_rate=_VM_CLUTTER,
         clutter_low=_VM_LOW,
         clutter_high=_VM_HIGH,
-        births=[TargetBirth(0, VO_MA_TARGET_1, death=end), TargetBirth(0, VO_MA_TARGET_2, death=end)],
-        spawns=[TargetSpawn(VO_MA_SPAWN_STEP, 0, VO_MA_SPAWN_OFFSET, death=end)] if n_steps > VO_MA_SPAWN_STEP else [],
+        births=[
+            TargetBirth(0, VO_MA_TARGET_1, death=end),
+            TargetBirth(0, VO_MA_TARGET_2, death=end),
+        ],
+        spawns=[TargetSpawn(VO_MA_SPAWN_STEP, 0, VO_MA_SPAWN_OFFSET, death=end)]
+        if n_steps > VO_MA_SPAWN_STEP
+        else [],
         Q_truth=None if truth_noise else np.zeros((4, 4)),
         birth_model=birth,
         spawn_model=spawn,
@@ -509,7 +525,15 @@ def vo_ma_model():
     F, Q, H, R, birth, spawn = _vo_ma_parts()
     kappa = _VM_CLUTTER / float(np.prod(_VM_HIGH - _VM_LOW))
     return rfswarm.PhdModel(
-        F, Q, H, R, p_survival=_VM_PS, p_detection=_VM_PD, clutter_intensity=kappa, birth=birth, spawn=spawn
+        F,
+        Q,
+        H,
+        R,
+        p_survival=_VM_PS,
+        p_detection=_VM_PD,
+        clutter_intensity=kappa,
+        birth=birth,
+        spawn=spawn,
     )
 
 
@@ -544,10 +568,17 @@ def constant_velocity_3d(
     n_targets = int(n_targets)
     if n_targets < 0:
         raise ValueError("n_targets: must be >= 0")
-    rng = np.random.default_rng([seed, 7])  # initial states: a stream independent of the simulator's
+    rng = np.random.default_rng(
+        [seed, 7]
+    )  # initial states: a stream independent of the simulator's
     F, Q, H = cv_model(3, dt, sigma_a)
     R = sigma_r**2 * np.eye(3)
-    x0 = np.hstack([rng.uniform(-half_width, half_width, (n_targets, 3)), rng.normal(0.0, speed, (n_targets, 3))])
+    x0 = np.hstack(
+        [
+            rng.uniform(-half_width, half_width, (n_targets, 3)),
+            rng.normal(0.0, speed, (n_targets, 3)),
+        ]
+    )
     P0 = np.diag([sigma_r**2] * 3 + [speed**2] * 3)
     m0 = np.hstack([x0[:, :3], np.zeros((n_targets, 3))])
     initial = GaussianMixture(np.ones(n_targets), m0, np.broadcast_to(P0, (n_targets, 6, 6)))

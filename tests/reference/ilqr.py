@@ -74,7 +74,9 @@ def _rfs_value_loops(fw, fm, fP, gw, gm, gP, alpha, l2_weight):
     ff = sum(fw[i] * fw[j] * gauss(fm[i], fm[j], fP[i] + fP[j]) for i in range(J) for j in range(J))
     gg = sum(gw[i] * gw[j] * gauss(gm[i], gm[j], gP[i] + gP[j]) for i in range(K) for j in range(K))
     fg = sum(fw[i] * gw[j] * gauss(fm[i], gm[j], fP[i] + gP[j]) for i in range(J) for j in range(K))
-    lg = sum(fw[i] * gw[j] * log_gauss(fm[i], gm[j], fP[i] + gP[j]) for i in range(J) for j in range(K))
+    lg = sum(
+        fw[i] * gw[j] * log_gauss(fm[i], gm[j], fP[i] + gP[j]) for i in range(J) for j in range(K)
+    )
     return l2_weight * (ff + gg - 2.0 * fg) - alpha * lg
 
 
@@ -121,7 +123,9 @@ class RefProblem:
         self.P = [self.P0]
         for _ in range(self.T):
             prev = self.P[-1]
-            self.P.append(np.array([self.A @ p @ self.A.T + Q for p in prev]) if propagate else prev)
+            self.P.append(
+                np.array([self.A @ p @ self.A.T + Q for p in prev]) if propagate else prev
+            )
         eye = np.eye(self.N)
         self.As = np.kron(eye, self.A)
         self.Bs = np.kron(eye, self.B)
@@ -143,7 +147,9 @@ class RefProblem:
     def stage(self, k, x):
         """Weighted D_k (w_T D_T at k = T) at stacked means x: (value, grad, hess)."""
         gw, gm, gP = self.desired[k]
-        v, g, H = self.cost_fn(self.w0, x.reshape(self.N, self.nx), self.P[k], gw, gm, gP, self.alpha, self.l2_weight)
+        v, g, H = self.cost_fn(
+            self.w0, x.reshape(self.N, self.nx), self.P[k], gw, gm, gP, self.alpha, self.l2_weight
+        )
         c = self._weight(k)
         return c * v, c * np.asarray(g), c * np.asarray(H)
 

@@ -129,7 +129,9 @@ def _log_gauss(z, eta, S):
     sign, logdet = np.linalg.slogdet(S)
     if sign <= 0:
         raise ValueError("S is not positive definite")
-    return -0.5 * float(r @ np.linalg.solve(S, r)) - 0.5 * logdet - 0.5 * dz * math.log(2.0 * math.pi)
+    return (
+        -0.5 * float(r @ np.linalg.solve(S, r)) - 0.5 * logdet - 0.5 * dz * math.log(2.0 * math.pi)
+    )
 
 
 def _kappa_values(clutter, Z):
@@ -297,7 +299,13 @@ def extract_ref(w, m, P=None):
 
 
 def filter_run_ref(
-    model, scans, initial=None, prune_threshold=1e-5, merge_threshold=4.0, max_components=100, gate_probability=None
+    model,
+    scans,
+    initial=None,
+    prune_threshold=1e-5,
+    merge_threshold=4.0,
+    max_components=100,
+    gate_probability=None,
 ):
     """The GmPhdFilter loop: for each scan Z, predict, update, reduce.
 
@@ -308,9 +316,22 @@ def filter_run_ref(
     cur = empty(d) if initial is None else tuple(np.asarray(a, float) for a in initial)
     out = []
     for Z in scans:
-        pred = predict_ref(*cur, model["F"], model["Q"], model["p_survival"], model["birth"], model.get("spawn") or ())
+        pred = predict_ref(
+            *cur,
+            model["F"],
+            model["Q"],
+            model["p_survival"],
+            model["birth"],
+            model.get("spawn") or (),
+        )
         upd = update_ref(
-            *pred, model["H"], model["R"], model["p_detection"], model["clutter"], Z, gate_probability=gate_probability
+            *pred,
+            model["H"],
+            model["R"],
+            model["p_detection"],
+            model["clutter"],
+            Z,
+            gate_probability=gate_probability,
         )
         cur, dropped = reduce_ref(*upd, prune_threshold, merge_threshold, max_components)
         out.append((cur, dropped, float(np.sum(upd[0]))))

@@ -158,7 +158,9 @@ def cap(w, m, P, max_components):
     if w.shape[0] <= max_components:
         return (w, m, P), 0.0
     o = np.argsort(-w, kind="stable")
-    return (w[o[:max_components]], m[o[:max_components]], P[o[:max_components]]), float(w[o[max_components:]].sum())
+    return (w[o[:max_components]], m[o[:max_components]], P[o[:max_components]]), float(
+        w[o[max_components:]].sum()
+    )
 
 
 def reduce_mixture(w, m, P, T, U, J_max):
@@ -224,7 +226,9 @@ class VectorizedGmPhd:
         self.T = float(prune_threshold)
         self.U = float(merge_threshold)
         self.J_max = int(max_components)
-        self.gamma = None if gate_probability is None else float(chi2.ppf(gate_probability, self.dz))
+        self.gamma = (
+            None if gate_probability is None else float(chi2.ppf(gate_probability, self.dz))
+        )
         if gating not in ("kdtree", "dense"):
             raise ValueError("gating: 'kdtree' or 'dense'")
         self.gating = gating

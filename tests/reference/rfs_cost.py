@@ -231,7 +231,12 @@ def _hessian_parts_magnitude(fw, fm, fP, gw, gm, gP, alpha):
                 S = fP[i] + fP[j]
                 Si = np.linalg.inv(S)
                 sv = Si @ (fm[i] - fm[j])
-                tot += 2.0 * abs(fw[i] * fw[j]) * gauss(fm[i], fm[j], S) * (sv @ sv + np.linalg.norm(Si))
+                tot += (
+                    2.0
+                    * abs(fw[i] * fw[j])
+                    * gauss(fm[i], fm[j], S)
+                    * (sv @ sv + np.linalg.norm(Si))
+                )
         for j in range(gm.shape[0]):
             S = fP[i] + gP[j]
             Si = np.linalg.inv(S)
@@ -353,7 +358,11 @@ def cs_divergence_scale(fw, fm, fP, gw, gm, gP):
     logc = log_inner_ff_ref(gw, gm, gP)[0]
     sv = abs(loga) + 0.5 * abs(logb) + 0.5 * abs(logc)
     sg = np.linalg.norm(A1) + 0.5 * np.linalg.norm(B1)
-    sh = np.linalg.norm(A2) + np.linalg.norm(A1) ** 2 + 0.5 * (np.linalg.norm(B2) + np.linalg.norm(B1) ** 2)
+    sh = (
+        np.linalg.norm(A2)
+        + np.linalg.norm(A1) ** 2
+        + 0.5 * (np.linalg.norm(B2) + np.linalg.norm(B1) ** 2)
+    )
     return sv, sg, sh
 
 
