@@ -402,7 +402,7 @@ def test_monte_carlo_rejects_bad_arguments():
     with pytest.raises(ValueError, match="seeds"):
         monte_carlo(MC_CFG, seeds=[], progress=False)
     # a run that fails in a worker fails the Monte Carlo (the pool is torn down, nothing hangs)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="n_agents"):
         monte_carlo(replace(MC_CFG, n_agents=0), seeds=[0, 1, 2], workers=2, progress=False)
 
 

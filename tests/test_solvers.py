@@ -14,9 +14,9 @@ What is checked, and why it is the right check:
   backward errors grow with ``‖P‖``; SciPy's own is the yardstick), the gain is the formula of its
   ``P`` and stabilizes, and for n ≤ 12 the distance to SciPy's ``P`` is within the first-order
   perturbation bound through the closed-loop Lyapunov operator (the Riccati map's derivative).
-- Hard cases are never wrong silently: near-unstable and singular equations are solved to the
-  residual tolerance or refused with ValueError; NaN and bad shapes raise ValueError naming the
-  argument.
+- Hard cases are never wrong silently: near-unstable and unstable equations that are uniquely
+  solvable are solved to the residual tolerance; singular ones are refused with ValueError; NaN
+  and bad shapes raise ValueError naming the argument.
 """
 
 from __future__ import annotations
@@ -573,29 +573,41 @@ def test_riccati_unstabilizable_is_refused(time):
     A = V @ A @ V.T
     B = V @ np.array([[0.0], [1.0]])  # reaches only the stable mode
     solver = rfswarm.dlqr if time == "discrete" else rfswarm.lqr
-    with pytest.raises((ValueError, rfswarm.ConvergenceError)):
+    with pytest.raises(rfswarm.NotStabilizingError, match="stabilizable"):
         solver(A, B, np.eye(2), np.eye(1))
 
 
 # ----------------------------------------------------------------------------------------------
-# near-unstable, unstable and singular equations: solved to tolerance or refused, never wrong
+# near-unstable, unstable and singular equations: solved when uniquely solvable, else refused
 # ----------------------------------------------------------------------------------------------
 
+# Eigenvalue separation (relative) above which an equation is uniquely solvable far from rounding
+# level: such a draw must be solved to LYAP_TOL. Singular equations, exactly or to rounding level,
+# are the refusal tests at the end of this section.
+SOLVABLE_SEP = 1e-6
 
-def solved_or_refused(solve, residual, args, desc, refuse_words=None):
-    """Either a finite solution with backward error ≤ LYAP_TOL, or ValueError (mentioning one of
-    ``refuse_words`` when given)."""
+
+def discrete_separation(a):
+    """min |1 − λ_i λ_j| over the eigenvalues of a, relative to max(1, ρ(a)²): zero exactly when
+    a x aᵀ − x + q = 0 is singular."""
+    lam = np.linalg.eigvals(a)
+    return float(np.abs(1 - lam[:, None] * lam[None, :]).min() / max(1.0, np.abs(lam).max() ** 2))
+
+
+def continuous_separation(a):
+    """min |λ_i + λ_j| over the eigenvalues of a, relative to 2‖a‖₂: zero exactly when
+    a x + x aᵀ = q is singular."""
+    lam = np.linalg.eigvals(a)
+    return float(np.abs(lam[:, None] + lam[None, :]).min() / max(2 * np.linalg.norm(a, 2), 1e-300))
+
+
+def assert_solved(solve, residual, args, desc):
+    """A finite float64 solution of q's shape with backward error ≤ LYAP_TOL; a refusal fails."""
     try:
         x = solve(*args)
     except ValueError as e:
-        if refuse_words is not None:
-            msg = str(e).lower()
-            assert any(w in msg for w in refuse_words), (
-                f"{desc}: refusal {e!r} mentions none of {refuse_words}"
-            )
-        return None
-    x = np.asarray(x)
-    assert np.all(np.isfinite(x)), f"{desc}: non-finite solution returned"
+        pytest.fail(f"{desc}: refused a uniquely solvable equation: {e}")
+    assert_finite_shape(x, args[-1].shape, desc)
     res = residual(*args, x)
     assert res <= LYAP_TOL, f"{desc}: returned a solution with backward error {res:.3e}"
     return x
@@ -618,60 +630,55 @@ def eig_blocks(rng, n, re, im):
 @settings(max_examples=30)
 @given(discrete_lyapunov_problems(max_n=30, radius=0.999))
 def test_discrete_lyapunov_near_unstable(prob):
+    """ρ(a) = 0.999: stable, so |1 − λ_i λ_j| ≥ 1 − ρ² ≈ 2e-3 and the equation is uniquely
+    solvable: it must be solved."""
     a, q, desc = prob
-    solved_or_refused(rfswarm.solve_discrete_lyapunov, dlyap_residual, (a, q), desc)
+    assert_solved(rfswarm.solve_discrete_lyapunov, dlyap_residual, (a, q), desc)
 
 
 @settings(max_examples=30)
 @given(st.integers(1, 30), seeds)
 def test_continuous_lyapunov_near_unstable(n, seed):
-    """Some eigenvalues at real part −1e-6 (lightly damped oscillators, a slow real mode)."""
+    """Some eigenvalues at real part −1e-6 (lightly damped oscillators, a slow real mode): still
+    Hurwitz, so λ_i + λ_j ≠ 0 and the equation must be solved."""
     rng = np.random.default_rng(seed)
     re = np.where(rng.random(n) < 0.5, -1e-6, -rng.uniform(1e-6, 2.0, n))
     re[-1] = -1e-6
     a = eig_blocks(rng, n, re, rng.uniform(0.1, 3.0, n))
     q = random_q(rng, n, "psd")
-    solved_or_refused(
-        rfswarm.solve_continuous_lyapunov, lyap_residual, (a, q), f"n={n} seed={seed}"
-    )
+    assert_solved(rfswarm.solve_continuous_lyapunov, lyap_residual, (a, q), f"n={n} seed={seed}")
 
 
 @settings(max_examples=30)
 @given(discrete_lyapunov_problems(max_n=30, radius=(1.01, 3.0)))
 def test_discrete_lyapunov_unstable(prob):
-    """Unstable a: solved (the equation is uniquely solvable unless λ_i λ_j = 1) or refused with a
-    ValueError about stability (or singularity)."""
+    """ρ(a) > 1: the equation is uniquely solvable unless some λ_i λ_j = 1, so every draw whose
+    products stay SOLVABLE_SEP away from 1 must be solved (instability is no reason to refuse)."""
     a, q, desc = prob
-    solved_or_refused(
-        rfswarm.solve_discrete_lyapunov, dlyap_residual, (a, q), desc, ("stab", "singular")
-    )
+    sep = discrete_separation(a)
+    assume(sep > SOLVABLE_SEP)
+    assert_solved(rfswarm.solve_discrete_lyapunov, dlyap_residual, (a, q), f"{desc} sep={sep:.2e}")
 
 
 @settings(max_examples=30)
 @given(continuous_lyapunov_problems(max_n=30, abscissa=(0.05, 2.0)))
 def test_continuous_lyapunov_unstable(prob):
+    """Some Re λ > 0: uniquely solvable unless some λ_i + λ_j = 0, so every draw whose sums stay
+    SOLVABLE_SEP away from 0 must be solved."""
     a, q, desc = prob
-    solved_or_refused(
-        rfswarm.solve_continuous_lyapunov, lyap_residual, (a, q), desc, ("stab", "singular")
-    )
+    sep = continuous_separation(a)
+    assume(sep > SOLVABLE_SEP)
+    assert_solved(rfswarm.solve_continuous_lyapunov, lyap_residual, (a, q), f"{desc} sep={sep:.2e}")
 
 
 @pytest.mark.parametrize("a", [1.5, 2.0, -2.0, 3.0, 0.5, -0.999])
 def test_discrete_lyapunov_scalar(a):
-    """1×1: x = q / (1 − a²) — solved exactly, or (|a| > 1, if the solver requires stability)
-    refused with ValueError; never inf or NaN."""
+    """1×1 with a² ≠ 1: x = q / (1 − a²), stable or not."""
     q = np.array([[6.5]])
-    x = solved_or_refused(
-        rfswarm.solve_discrete_lyapunov,
-        dlyap_residual,
-        (np.array([[a]]), q),
-        f"a={a}",
-        ("stab", "singular"),
+    x = assert_solved(
+        rfswarm.solve_discrete_lyapunov, dlyap_residual, (np.array([[a]]), q), f"a={a}"
     )
-    if x is not None:
-        np.testing.assert_allclose(x, q / (1 - a * a), rtol=1e-12)
-    else:
-        assert abs(a) > 1, f"a={a}: refused a stable scalar equation"
+    np.testing.assert_allclose(x, q / (1 - a * a), rtol=1e-12)
 
 
 def _hide(rng, d):
@@ -681,22 +688,102 @@ def _hide(rng, d):
 
 @pytest.mark.parametrize("seed", range(3))
 def test_singular_equations_are_refused(seed):
-    """λ_i λ_j = 1 (discrete), λ_i + λ_j = 0 (continuous), λ(a) ∩ λ(−b) ≠ ∅ (Sylvester): no solution
-    for a generic right-hand side, so the only right answer is an exception."""
+    """λ_i λ_j = 1 (discrete), λ_i + λ_j = 0 (continuous), λ(a) ∩ λ(−b) ≠ ∅ (Sylvester), behind a
+    random similarity (so singular to rounding level): no solution for a generic right-hand side,
+    so the only right answer is ValueError."""
     rng = np.random.default_rng(seed)
     a = _hide(rng, [2.0, 0.5, 0.3])
     q = rng.standard_normal((3, 3))
     q = q + q.T
-    solved_or_refused(rfswarm.solve_discrete_lyapunov, dlyap_residual, (a, q), "λ1 λ2 = 1")
+    with pytest.raises(ValueError, match="singular"):
+        rfswarm.solve_discrete_lyapunov(a, q)
     a = _hide(rng, [1.0, -1.0, -0.3])
-    solved_or_refused(rfswarm.solve_continuous_lyapunov, lyap_residual, (a, q), "λ1 + λ2 = 0")
+    with pytest.raises(ValueError, match="singular"):
+        rfswarm.solve_continuous_lyapunov(a, q)
     a, b = _hide(rng, [1.0, -2.0]), _hide(rng, [-1.0, 3.0, 4.0])
-    solved_or_refused(
+    with pytest.raises(ValueError, match="singular"):
+        rfswarm.solve_sylvester(a, b, rng.standard_normal((2, 3)))
+
+
+def _rotation(theta, r=1.0):
+    c, s = np.cos(theta), np.sin(theta)
+    return r * np.array([[c, -s], [s, c]])
+
+
+_ROT = np.array([[0.6, -0.8], [0.8, 0.6]])  # eigenvalues 0.6 ± 0.8i: |λ| = 1, λ1 λ2 = 1
+_J = np.array([[0.0, -1.0], [1.0, 0.0]])  # eigenvalues ±i, exactly
+
+SINGULAR = [
+    # discrete: a x aᵀ − x + q = 0 with some λ_i λ_j = 1. For a rotation, aᵀ I a = I, so tr(q) ≠ 0
+    # puts q outside the operator's range: there is no solution at all.
+    ("dlyap rotation 0.6 ± 0.8i", rfswarm.solve_discrete_lyapunov, (_ROT, np.eye(2))),
+    ("dlyap rotation 0.3 rad", rfswarm.solve_discrete_lyapunov, (_rotation(0.3), np.eye(2))),
+    ("dlyap rotation ±i", rfswarm.solve_discrete_lyapunov, (_J, np.eye(2))),
+    (
+        "dlyap rotation π/2 rounded",
+        rfswarm.solve_discrete_lyapunov,
+        (_rotation(np.pi / 2), np.eye(2)),
+    ),
+    (
+        "dlyap rotation ⊕ 0.3",
+        rfswarm.solve_discrete_lyapunov,
+        (
+            np.block([[_ROT, np.zeros((2, 1))], [np.zeros((1, 2)), 0.3 * np.ones((1, 1))]]),
+            np.eye(3),
+        ),
+    ),
+    ("dlyap diag(2, 0.5)", rfswarm.solve_discrete_lyapunov, (np.diag([2.0, 0.5]), np.eye(2))),
+    ("dlyap diag(1, −1)", rfswarm.solve_discrete_lyapunov, (np.diag([1.0, -1.0]), np.eye(2))),
+    ("dlyap a = 1", rfswarm.solve_discrete_lyapunov, (np.ones((1, 1)), 6.5 * np.ones((1, 1)))),
+    ("dlyap a = −1", rfswarm.solve_discrete_lyapunov, (-np.ones((1, 1)), 6.5 * np.ones((1, 1)))),
+    # continuous: a x + x aᵀ = q with some λ_i + λ_j = 0
+    ("lyap rotation ±i", rfswarm.solve_continuous_lyapunov, (_J, np.eye(2))),
+    (
+        "lyap rotation π/2 rounded",
+        rfswarm.solve_continuous_lyapunov,
+        (_rotation(np.pi / 2), np.eye(2)),
+    ),
+    (
+        "lyap ±3i ⊕ −1",
+        rfswarm.solve_continuous_lyapunov,
+        (
+            np.block(
+                [
+                    [3.0 * _J, np.zeros((2, 1))],
+                    [np.zeros((1, 2)), -np.ones((1, 1))],
+                ]
+            ),
+            np.eye(3),
+        ),
+    ),
+    ("lyap diag(1, −1)", rfswarm.solve_continuous_lyapunov, (np.diag([1.0, -1.0]), np.eye(2))),
+    ("lyap a = 0", rfswarm.solve_continuous_lyapunov, (np.zeros((1, 1)), np.ones((1, 1)))),
+    # Sylvester: a x + x b = q with λ(a) ∩ λ(−b) ≠ ∅
+    (
+        "sylvester 1 and −1",
         rfswarm.solve_sylvester,
-        sylvester_residual,
-        (a, b, rng.standard_normal((2, 3))),
-        "λ(a) ∩ λ(−b)",
-    )
+        (np.ones((1, 1)), -np.ones((1, 1)), np.ones((1, 1))),
+    ),
+    (
+        "sylvester diag(1, 2), diag(−2, 5)",
+        rfswarm.solve_sylvester,
+        (np.diag([1.0, 2.0]), np.diag([-2.0, 5.0]), np.ones((2, 2))),
+    ),
+]
+
+
+@pytest.mark.parametrize("desc, solve, args", SINGULAR, ids=[c[0] for c in SINGULAR])
+def test_singular_equations_of_known_spectrum_are_refused(desc, solve, args):
+    """Equations singular in exact arithmetic (eigenvalues on the unit circle or the imaginary axis
+    in pairs, or shared by a and −b) or to rounding level (the entries of a rotation by 0.3 rad or
+    π/2 are rounded, so its |λ| is 1, or its Re λ is 0, to within an ulp): ValueError, never a
+    solution. A backward-error test cannot catch a wrong answer here: an x of the size 1/ε leaves
+    a residual that is small relative to ‖a‖²‖x‖, so only the refusal is right."""
+    with pytest.raises(ValueError, match="singular"):
+        x = solve(*args)
+        pytest.fail(
+            f"{desc}: returned a solution (max |x| = {np.abs(x).max():.3g}) of a singular equation"
+        )
 
 
 # ----------------------------------------------------------------------------------------------

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
+import rfswarm
 from rfswarm.mixture import GaussianMixture
 from rfswarm.targets import (
     TargetBirth,
@@ -339,7 +340,6 @@ def test_bad_input():
 
 
 def test_phd_model_of_a_scenario():
-    rfswarm = pytest.importorskip("rfswarm")
     sc = vo_ma_linear_2d(seed=0)
     model = sc.phd_model()
     assert isinstance(model, rfswarm.PhdModel)
