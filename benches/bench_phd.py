@@ -75,7 +75,8 @@ import rfswarm  # noqa: E402
 from reference.phd_vectorized import VectorizedGmPhd  # noqa: E402
 from rfswarm.targets import constant_velocity_3d  # noqa: E402
 
-HAVE_RFSWARM = hasattr(rfswarm, "GmPhdFilter")  # False only while the filter is being built
+# False for a build of rfswarm without the GM-PHD filter: NumPy and Stone Soup then run alone
+HAVE_RFSWARM = hasattr(rfswarm, "GmPhdFilter")
 GATE_P = 0.9999
 PRUNE_T = 1e-5
 MERGE_U = 4.0

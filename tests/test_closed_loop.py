@@ -529,15 +529,16 @@ def test_cli_closed_loop_monte_carlo(tmp_path, capsys):
     assert "Monte Carlo, 2 runs" in capsys.readouterr().out
 
 
-# the default sensor (p_d = 0.98): regression tests of two former defects ------------------------
+# the default sensor (p_d = 0.98): missed detections lose no agent and delay no newcomer ----------
 
 
 def test_observer_keeps_every_deployed_agent():
-    """Every deployed agent stays tracked (12 agents, default sensor, 10 seeds). Guards against the
-    former defect: the observer's prior at k = 0 had the formation cost's component covariance
-    (σ = 0.5 m); an agent missed at the first scan kept weight 0.02 with that covariance, was merged
-    into a neighbour ≲ 1 m away, and its later returns were taken for clutter (births only at the
-    deployment point) — it was lost for the whole run in ~25 % of the 12-agent runs."""
+    """Every deployed agent stays tracked (12 agents, default sensor, 10 seeds). The failure this
+    guards against: with the formation cost's component covariance (σ = 0.5 m) as the observer's
+    prior at k = 0, an agent missed at the first scan keeps weight 0.02 with that covariance, is
+    merged into a neighbour ≲ 1 m away, and its later returns are taken for clutter (births only at
+    the deployment point), so it is lost for the whole run — in about one 12-agent run in four, so
+    ten seeds catch it with probability ≈ 0.94."""
     cfg = ClosedLoopConfig(duration=100.0, death_times=(), birth_times=())
     lost = [
         s
@@ -549,9 +550,10 @@ def test_observer_keeps_every_deployed_agent():
 
 def test_newcomer_confirmed_despite_missed_detections():
     """A newcomer gets a plan within confirm_steps + 2 scans (6 agents, default sensor, 10 seeds).
-    Guards against the former trigger (confirm_steps *consecutive* scans with N̂ ≠ the plan's count):
-    any missed detection of another agent made N̂ equal the old count and restarted the count
-    (P(8 clean scans) = 0.98^(8·7) ≈ 0.32 for 7 agents), so newcomers waited minutes or the whole run."""
+    A trigger that needs confirm_steps *consecutive* scans with N̂ ≠ the plan's count fails this:
+    any missed detection of another agent makes N̂ equal the plan's count and restarts the count
+    (P(8 clean scans) = 0.98^(8·7) ≈ 0.32 for 7 agents), so newcomers would wait minutes or the
+    whole run."""
     cfg = ClosedLoopConfig(n_agents=N, duration=400.0, death_times=(), birth_times=(100.0,))
     late = []
     for s in range(10):

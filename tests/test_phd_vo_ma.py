@@ -264,8 +264,9 @@ def test_vo_ma_filter_follows_the_truth(seed):
       again at the next scan with probability ≈ 0.2, so false mass comes in bursts: ≈ 0.25 false
       estimates per scan, and Σw exceeds N by ≈ 0.15 (2 targets) to ≈ 0.2 (3 targets) on average.
 
-    Observed over 30 seeds (brackets) — every threshold has a margin over them, and each fails for
-    a filter that loses a target (≥ 1 per scan in |N̂ − N|, ≈ −0.8 in the Σw bias, ≥ c/3 in OSPA):
+    The ranges over 30 seeds are in brackets — every threshold has a margin over them, and each
+    fails for a filter that loses a target (≥ 1 per scan in |N̂ − N|, ≈ −0.8 in the Σw bias, ≥ c/3
+    in OSPA):
 
     * mean |N̂ − N| ≤ 0.6 [0.26, 0.42];
     * mean Σw − N, scans 6–65 (2 targets) in [−0.5, 0.5] [−0.03, +0.25]; scans 70–100 (3 targets)

@@ -300,8 +300,8 @@ def _strongly_nonnormal(n, kind, seed):
 
 @pytest.mark.parametrize("n,kind,seed", [(12, "jordan", 0), (10, "similar", 1), (12, "similar", 2)])
 def test_continuous_lyapunov_and_sylvester_strongly_nonnormal_vs_scipy(n, kind, seed):
-    """Regression for the tenth session's Cayley–Smith solver: its fallback must give SciPy's answer
-    where the doubling would lose digits."""
+    """Strongly non-normal stable matrices, on which the Cayley–Smith doubling would lose digits:
+    the solvers' fallback must give SciPy's answer."""
     a = _strongly_nonnormal(n, kind, seed)
     rng = np.random.default_rng(100 + seed)
     g = rng.standard_normal((n, n))
@@ -499,9 +499,10 @@ def test_dlqr_vs_scipy(prob):
 
 
 def test_dlqr_ill_conditioned_nonnormal_draw():
-    """A hypothesis draw (session 9) with ‖P‖ ≈ 3·10¹¹ and ρ(A − BK) = 0.979: Hewer's polishing
-    step P⁺ = dlyap(A_clᵀ, Q + KᵀRK) wandered between residuals 10⁻¹⁰ and 10⁻⁶ and stopped at
-    1.2·10⁻⁶, 84× SciPy's 1.5·10⁻⁸; the defect-correction form reaches 4·10⁻¹¹."""
+    """An ill-conditioned draw, ‖P‖ ≈ 3·10¹¹ and ρ(A − BK) = 0.979, kept as a fixed case: on it
+    Hewer's polishing step P⁺ = dlyap(A_clᵀ, Q + KᵀRK) wanders between residuals 10⁻¹⁰ and 10⁻⁶
+    (far above SciPy's 1.5·10⁻⁸), while polishing in defect-correction form reaches about 4·10⁻¹¹,
+    within the test's bound of 10× SciPy's residual."""
     A, B, Q, R, desc = riccati_problem("discrete", 46, 1, "nonnormal", "output", 1, 1.15625)
     riccati_vs_scipy(A, B, Q, R, "discrete", desc)
 
@@ -537,8 +538,8 @@ def test_dlqr_vs_control(prob):
 def test_lqr_vs_control(prob):
     """Every check but the residual bound, like ``test_lqr_vs_scipy``: without slycot (not a
     dependency here) python-control's ``lqr`` calls SciPy's CARE solver, so the bound is the known
-    gap that the xfail ``test_lqr_residual_vs_scipy`` tracks (a draw n=11, m=1, abscissa 0.5,
-    Q = CᵀC reached 12.7× python-control's residual)."""
+    gap that the xfail ``test_lqr_residual_vs_scipy`` tracks (draws such as n = 11, m = 1,
+    abscissa 0.5, Q = CᵀC exceed 10× python-control's residual)."""
     A, B, Q, R, desc = prob
     riccati_vs_scipy(
         A, B, Q, R, "continuous", desc + " (python-control)", ref=control.lqr, check_residual=False
@@ -871,8 +872,9 @@ def test_discrete_lyapunov_mixed_spectrum_vs_scipy(prob):
 
 @pytest.mark.parametrize("s", [1e155, 1e200, 1e-155])
 def test_extreme_scales_are_solved(s):
-    """Entries beyond 1e154 overflow a plain sum of squares (the sign iteration's carried norms
-    once did, and refused these as singular); a x + x b = q with a = s I, b = I/s has x = q/(s + 1/s)."""
+    """Entries beyond 1e154 overflow a plain sum of squares: norms computed that way would be
+    infinite and make these equations look singular. a x + x b = q with a = s I, b = I/s has
+    x = q/(s + 1/s)."""
     q = np.array([[1.0, 2.0], [3.0, 4.0]])
     x = rfswarm.solve_sylvester(s * np.eye(2), np.eye(2) / s, q)
     np.testing.assert_allclose(x, q / (s + 1 / s), rtol=1e-13, atol=0)

@@ -432,9 +432,9 @@ def test_polishing_ends_at_working_precision():
     (a relative first-order measure near 1e-5, above the 1e-6 tolerance). Each must still end as
     converged well before the 50-step cap, and be optimal on its pattern to working precision,
     checked with the reference's own Gramians and Anderson–Moore direction: the full step's
-    predicted decrease −⟨Π_S ∇J, D⟩ is negligible against J. (Before the decrement test the first
-    gain, at γ = 1e-7 J_c/(m n), took all 50 steps, each a line search of about 30 halvings
-    accepted by rounding, and reported polish_converged = False; the second converged in 2.)"""
+    predicted decrease −⟨Π_S ∇J, D⟩ is negligible against J. (Without a stopping test on that
+    decrement, the first gain, at γ = 1e-7 J_c/(m n), would take all 50 steps, each a line search
+    of about 30 halvings accepted by rounding, and report polish_converged = False.)"""
     from reference.sparse_lqr import gradient, gramians, pattern_cg, stationarity_terms
 
     A, B, Q, R = cw_swarm_problem(12)

@@ -334,11 +334,10 @@ def assignment_warm_start(
     The RFS cost itself is assignment-free; this only picks the basin iLQR starts in.
 
     ``max_iter`` caps each single-agent solve. The default lets them converge: for the paper's
-    12-agent star about 30–105 iterations each, 1.2 s in all. With the earlier cap of 50, eight of the
-    twelve stopped unconverged at large regularization, so the warm start (and the swarm solve's
-    59–74 iterations and final cost from it) moved with rounding-level changes of the kernels; from
-    converged single-agent solves the swarm iLQR converges in 9 iterations to a 2 % lower cost, the
-    same on both builds compared."""
+    12-agent star about 30–105 iterations each, 1.2 s in all. A cap of 50 stops eight of the twelve
+    unconverged at large regularization, and a warm start from unconverged solves (with the swarm
+    solve's iteration count and final cost) moves with rounding-level changes of the kernels; from
+    converged single-agent solves the swarm iLQR converges in 9 iterations to a 2 % lower cost."""
     N, nu = problem.n_agents, problem.nu
     m0 = problem.initial.means
     g0 = problem.desired[0].means
