@@ -10,7 +10,9 @@ parsed with ``ast`` (never imported) and compared with what the module exposes a
   and the default's value where both sides spell it out, against ``inspect.signature`` of the
   compiled object (pyo3 gives every binding a ``__text_signature__``);
 - classes: the same public members (methods, and attributes or properties), each of the same kind,
-  and, for the exception classes, the same base classes.
+  and, for the exception classes, the same base classes;
+- attributes, on instances of the classes that are cheap to build: an attribute that refuses
+  assignment is a ``@property`` (without a setter) in the stub, one that takes it is not.
 
 Every mismatch is collected, so one failure lists all of them.
 """
