@@ -3,13 +3,13 @@
 //! worst case — every pair inside every gate — with a work set of 400). Criterion's estimate, then
 //! the maximum (and 99.9th percentile) over many timed runs, since flight software budgets the worst.
 //! (The maximum on a shared, non-real-time machine includes OS preemption; the callgrind
-//! instruction count of `examples/onboard_cycle.rs` is the repeatable measure.)
+//! instruction count of `benches/onboard_cycle.rs` is the repeatable measure.)
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 use std::time::Instant;
 
-include!("../examples/common/onboard_setup.rs");
+use rfswarm::testing::onboard as setup;
 
 fn max_over(runs: usize, mut f: impl FnMut()) -> (f64, f64, f64) {
     let mut t: Vec<f64> = (0..runs)

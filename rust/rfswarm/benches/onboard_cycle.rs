@@ -1,17 +1,18 @@
 //! Runs N on-board control cycles and N observer scans (at the capacity limits: 12 in-neighbours;
 //! 100 components, 50 measurements), for instruction counts under callgrind:
 //!
-//!     cargo build --release -p rfswarm --example onboard_cycle
-//!     valgrind --tool=callgrind target/release/examples/onboard_cycle control 0
-//!     valgrind --tool=callgrind target/release/examples/onboard_cycle control 1000
+//!     cargo bench -p rfswarm --bench onboard_cycle --no-run   # prints the executable
+//!     valgrind --tool=callgrind <executable> control 0
+//!     valgrind --tool=callgrind <executable> control 1000
 //!
 //! The difference of the two totals divided by 1000 is the count per call (set-up cancels).
 //! Modes: `control`, `scan` (separated agents), `scan-dense` (one cluster, work set 400).
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
-include!("common/onboard_setup.rs");
+use rfswarm::testing::onboard as setup;
 
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
+    // (cargo bench passes `--bench`; only the positional arguments count)
+    let args: Vec<String> = std::env::args().filter(|a| !a.starts_with("--")).collect();
     let mode = args.get(1).map(String::as_str).unwrap_or("control");
     let n: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(1000);
     let mut acc = 0.0;

@@ -4,30 +4,9 @@
 //! 100 birth components. Also the same scan without gating, at N = 1000.
 #![allow(clippy::unwrap_used)]
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use rfswarm::testing::{Lcg, diag};
 use rfswarm::{Clutter, GaussianMixture, GmPhdFilter, PhdModel};
 use std::hint::black_box;
-
-struct Lcg(u64);
-impl Lcg {
-    fn next(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((self.0 >> 11) as f64) / ((1u64 << 53) as f64)
-    }
-    fn normal(&mut self) -> f64 {
-        let (u, v) = (self.next().max(1e-300), self.next());
-        (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
-    }
-}
-
-fn diag(v: &[f64]) -> Vec<f64> {
-    let d = v.len();
-    (0..d * d)
-        .map(|k| if k % (d + 1) == 0 { v[k / d] } else { 0.0 })
-        .collect()
-}
 
 fn setup(n: usize, gate: Option<f64>) -> (GmPhdFilter, Vec<f64>) {
     let mut rng = Lcg(42);

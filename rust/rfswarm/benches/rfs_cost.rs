@@ -2,22 +2,12 @@
 #![allow(clippy::unwrap_used)]
 //! covariances, value only and value + gradient + Hessian.
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use rfswarm::testing::Lcg;
 use rfswarm::{Derivatives, GaussianMixture, RfsCost};
 use std::hint::black_box;
 
 /// How a benchmarked call builds its cost.
 type Build = fn(&GaussianMixture, &GaussianMixture) -> rfswarm::error::Result<RfsCost>;
-
-struct Lcg(u64);
-impl Lcg {
-    fn next(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((self.0 >> 11) as f64) / ((1u64 << 53) as f64)
-    }
-}
 
 fn mixture(rng: &mut Lcg, j: usize, equal: bool, spread: f64) -> GaussianMixture {
     let d = 6;

@@ -1,8 +1,8 @@
 //! Times the one-shot RFS cost as `rfswarm.rfs_cost` makes it (`RfsCost::unfactored` with `⟨g, g⟩`
 //! given, then one evaluation), for alternating A/B runs of two builds on a noisy machine:
 //!
-//!     cargo build --release -p rfswarm --example rfs_cost_timing
-//!     cp target/release/examples/rfs_cost_timing /tmp/new   # and /tmp/old from the other commit
+//!     cargo bench -p rfswarm --bench rfs_cost_timing --no-run   # prints the executable
+//!     cp <executable> /tmp/new   # and /tmp/old from the other commit
 //!     for i in $(seq 10); do /tmp/old 100 2 1; /tmp/new 100 2 1; done
 //!
 //! Arguments: N (components of f and of g, default 100), the derivative order (0, 1, 2; default
@@ -11,20 +11,9 @@
 //! [−3, 3]; α = 0.5. Prints the mean time per call over the run. Set `RAYON_NUM_THREADS=1` for
 //! the single-threaded kernel.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+use rfswarm::testing::Lcg;
 use rfswarm::{Derivatives, GaussianMixture, RfsCost};
 use std::hint::black_box;
-
-struct Lcg(u64);
-
-impl Lcg {
-    fn next(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((self.0 >> 11) as f64) / ((1u64 << 53) as f64)
-    }
-}
 
 fn mixture(rng: &mut Lcg, j: usize, equal: bool) -> GaussianMixture {
     const D: usize = 6;
@@ -48,7 +37,8 @@ fn mixture(rng: &mut Lcg, j: usize, equal: bool) -> GaussianMixture {
 }
 
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
+    // (cargo bench passes `--bench`; only the positional arguments count)
+    let args: Vec<String> = std::env::args().filter(|a| !a.starts_with("--")).collect();
     let n: usize = args.get(1).map_or(100, |s| s.parse().expect("N"));
     let deriv = match args.get(2).map(String::as_str) {
         Some("0") => Derivatives::Value,

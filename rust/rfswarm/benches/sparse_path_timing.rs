@@ -1,8 +1,8 @@
 //! Times the sparse-LQR γ path of `benches/bench_solvers.py`'s CW swarm from Rust alone, for
 //! alternating A/B runs of two builds on a noisy machine:
 //!
-//!     cargo build --release -p rfswarm --example sparse_path_timing
-//!     cp target/release/examples/sparse_path_timing /tmp/new   # and /tmp/old from the other commit
+//!     cargo bench -p rfswarm --bench sparse_path_timing --no-run   # prints the executable
+//!     cp <executable> /tmp/new   # and /tmp/old from the other commit
 //!     for i in $(seq 3); do /tmp/old; /tmp/new; done
 //!
 //! Arguments: the number of agents (default 12: 72 states, 36 inputs), the number of γ values
@@ -17,6 +17,7 @@ use rfswarm::sparse_lqr::{LqrProblem, SparseLqrOptions, Time, sparse_lqr};
 
 fn arg(k: usize, default: usize) -> usize {
     std::env::args()
+        .filter(|a| !a.starts_with("--"))
         .nth(k)
         .map(|s| s.parse().expect("arguments are positive integers"))
         .unwrap_or(default)

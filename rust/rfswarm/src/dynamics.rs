@@ -9,7 +9,7 @@
 //!
 //! Matrices are returned row-major as fixed-size arrays.
 
-use crate::error::{Error, Result, invalid};
+use crate::error::{Error, Result, check_finite, invalid, shape_err};
 use crate::math::{sin_cos, sqrt};
 
 /// Standard gravitational parameter of the Earth (m³/s²).
@@ -166,9 +166,97 @@ pub fn cw_discrete(n: f64, dt: f64) -> Result<(Mat6, Mat63)> {
     Ok((a, b))
 }
 
+/// One step of N identical, decoupled agents: `x_i⁺ = A x_i + B u_i` for every agent, `a`
+/// (nx×nx) and `b` (nx×nu) row-major, `x` (N·nx) and `u` (N·nu) stacked agent-major. Each entry
+/// is the sum `Σ_c A_rc x_c + Σ_c B_rc u_c` in column order. Returns the N·nx next states.
+pub fn propagate_agents(
+    a: &[f64],
+    b: &[f64],
+    x: &[f64],
+    u: &[f64],
+) -> Result<alloc::vec::Vec<f64>> {
+    let nx = sqrt(a.len() as f64) as usize;
+    if nx == 0 || nx * nx != a.len() {
+        return Err(shape_err(
+            "A",
+            "(nx, nx)",
+            alloc::format!("{} values", a.len()),
+        ));
+    }
+    if b.is_empty() || !b.len().is_multiple_of(nx) {
+        return Err(shape_err(
+            "B",
+            alloc::format!("({nx}, nu)"),
+            alloc::format!("{} values", b.len()),
+        ));
+    }
+    let nu = b.len() / nx;
+    if x.is_empty() || !x.len().is_multiple_of(nx) {
+        return Err(shape_err(
+            "x",
+            alloc::format!("N·{nx} values"),
+            alloc::format!("{} values", x.len()),
+        ));
+    }
+    let n = x.len() / nx;
+    if u.len() != n * nu {
+        return Err(shape_err(
+            "u",
+            alloc::format!("({},) for {n} agents", n * nu),
+            alloc::format!("({},)", u.len()),
+        ));
+    }
+    check_finite("A", a)?;
+    check_finite("B", b)?;
+    check_finite("x", x)?;
+    check_finite("u", u)?;
+    let mut out = alloc::vec![0.0; n * nx];
+    for i in 0..n {
+        let (xi, ui) = (&x[i * nx..(i + 1) * nx], &u[i * nu..(i + 1) * nu]);
+        for r in 0..nx {
+            let mut v = 0.0;
+            for c in 0..nx {
+                v += a[r * nx + c] * xi[c];
+            }
+            for c in 0..nu {
+                v += b[r * nu + c] * ui[c];
+            }
+            out[i * nx + r] = v;
+        }
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn propagate_agents_is_the_block_diagonal_product() {
+        let (a, b) = cw_discrete(0.00113, 10.0).unwrap();
+        let (af, bf): (alloc::vec::Vec<f64>, alloc::vec::Vec<f64>) = (
+            a.iter().flatten().copied().collect(),
+            b.iter().flatten().copied().collect(),
+        );
+        let mut rng = crate::testing::Lcg(4);
+        let n = 5;
+        let x = rng.vec(6 * n, -3.0, 3.0);
+        let u = rng.vec(3 * n, -1e-3, 1e-3);
+        let got = propagate_agents(&af, &bf, &x, &u).unwrap();
+        for i in 0..n {
+            for r in 0..6 {
+                let want: f64 = (0..6).map(|c| a[r][c] * x[6 * i + c]).sum::<f64>()
+                    + (0..3).map(|c| b[r][c] * u[3 * i + c]).sum::<f64>();
+                assert!((got[6 * i + r] - want).abs() <= 1e-14 * (1.0 + want.abs()));
+            }
+        }
+        assert!(propagate_agents(&af, &bf, &x[1..], &u).is_err());
+        assert!(propagate_agents(&af, &bf, &x, &u[1..]).is_err());
+        assert!(propagate_agents(&af[1..], &bf, &x, &u).is_err());
+        let mut bad = u.clone();
+        bad[0] = f64::INFINITY;
+        assert!(propagate_agents(&af, &bf, &x, &bad).is_err());
+    }
 
     fn expm_taylor(m: &[[f64; 9]; 9]) -> [[f64; 9]; 9] {
         // scaling and squaring with a long Taylor series: adequate as a test oracle

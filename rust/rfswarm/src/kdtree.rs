@@ -145,8 +145,8 @@ impl KdTree {
         }
         let mid = start + (end - start) / 2;
         // the median by integer keys (the coordinate's total-order bits beside the index) in a
-        // contiguous array: no indirect float comparisons (session 16: the builds' selections
-        // were about 5 % of the N = 1000 scan)
+        // contiguous array: no indirect float comparisons (with them the builds' selections
+        // take about 5 % of the N = 1000 scan)
         let keys = &mut self.keys;
         keys.clear();
         keys.extend(self.perm[start..end].iter().map(|&p| {
@@ -321,18 +321,18 @@ mod tests {
     fn a_rebuilt_tree_answers_like_a_new_one() {
         // one tree reused over point sets of varying sizes (with removals in between), as a
         // filter does every scan: no stale removal flag, reach or box may leak into the next set
-        let mut s = 3u64;
+        let mut s = crate::testing::Lcg(3);
         let mut t = KdTree::default();
         let (mut out, mut st) = (Vec::new(), Vec::new());
         for &n in &[300usize, 40, 0, 1, 17, 500] {
             let k = 3;
-            let pts: Vec<f64> = (0..n * k).map(|_| lcg(&mut s) * 20.0 - 10.0).collect();
-            let reach: Vec<f64> = (0..n).map(|_| lcg(&mut s) * 2.0).collect();
+            let pts: Vec<f64> = (0..n * k).map(|_| s.next() * 20.0 - 10.0).collect();
+            let reach: Vec<f64> = (0..n).map(|_| s.next() * 2.0).collect();
             t.rebuild(&pts, k, &reach);
             let mut fresh = KdTree::new(&pts, k, &reach);
             for trial in 0..30 {
-                let q: Vec<f64> = (0..k).map(|_| lcg(&mut s) * 20.0 - 10.0).collect();
-                let rad = lcg(&mut s) * 4.0;
+                let q: Vec<f64> = (0..k).map(|_| s.next() * 20.0 - 10.0).collect();
+                let rad = s.next() * 4.0;
                 {
                     let (a, b) = (&t, &fresh);
                     let mut x = Vec::new();
@@ -351,7 +351,7 @@ mod tests {
                     assert_eq!(out, x);
                 }
                 if trial % 4 == 0 && n > 0 {
-                    let p = (lcg(&mut s) * n as f64) as usize % n;
+                    let p = (s.next() * n as f64) as usize % n;
                     t.remove(p);
                     fresh.remove(p);
                 }
@@ -370,25 +370,18 @@ mod tests {
         }
     }
 
-    fn lcg(seed: &mut u64) -> f64 {
-        *seed = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((*seed >> 11) as f64) / ((1u64 << 53) as f64)
-    }
-
     #[test]
     fn queries_equal_brute_force() {
-        let mut s = 7u64;
+        let mut s = crate::testing::Lcg(7);
         for &(n, k) in &[(1usize, 1usize), (5, 2), (100, 3), (700, 6)] {
-            let pts: Vec<f64> = (0..n * k).map(|_| lcg(&mut s) * 10.0 - 5.0).collect();
-            let reach: Vec<f64> = (0..n).map(|_| lcg(&mut s) * 2.0).collect();
+            let pts: Vec<f64> = (0..n * k).map(|_| s.next() * 10.0 - 5.0).collect();
+            let reach: Vec<f64> = (0..n).map(|_| s.next() * 2.0).collect();
             let mut t = KdTree::new(&pts, k, &reach);
             let mut out = Vec::new();
             let mut st = Vec::new();
             for trial in 0..40 {
-                let q: Vec<f64> = (0..k).map(|_| lcg(&mut s) * 10.0 - 5.0).collect();
-                let rad = lcg(&mut s) * 3.0;
+                let q: Vec<f64> = (0..k).map(|_| s.next() * 10.0 - 5.0).collect();
+                let rad = s.next() * 3.0;
                 let d2 = |p: usize| -> f64 {
                     (0..k).map(|a| (pts[p * k + a] - q[a]).powi(2)).sum::<f64>()
                 };
@@ -407,7 +400,7 @@ mod tests {
                     .collect();
                 assert_eq!(out, want);
                 if trial % 3 == 0 {
-                    t.remove((lcg(&mut s) * n as f64) as usize % n);
+                    t.remove((s.next() * n as f64) as usize % n);
                 }
             }
         }

@@ -42,28 +42,34 @@
 
 extern crate alloc;
 
-pub mod distance;
+pub mod cost;
 pub mod dynamics;
 pub mod error;
 pub mod ilqr;
 pub mod kdtree;
-pub mod lyapunov;
+pub mod linalg;
 pub(crate) mod math;
 pub mod mixture;
 pub mod onboard;
 pub mod ospa;
+pub mod par;
 pub mod phd;
-mod quad;
-mod schur;
-pub(crate) mod small;
+pub(crate) mod simd;
 pub mod sparse_lqr;
 pub mod stats;
+#[doc(hidden)]
+pub mod testing;
 
-pub use distance::{
+/// The RFS cost module under its former name: [`cost`].
+pub use cost as distance;
+/// The solvers under the module name of their SciPy counterparts: [`linalg`].
+pub use linalg as lyapunov;
+
+pub use cost::{
     CostValue, CostWork, Derivatives, RfsCost, SelfInner, cs_divergence, l2_distance, rfs_cost,
     self_inner,
 };
-pub use dynamics::{MU_EARTH, cw_continuous, cw_discrete, mean_motion};
+pub use dynamics::{MU_EARTH, cw_continuous, cw_discrete, mean_motion, propagate_agents};
 pub use error::{Error, Result};
 pub use mixture::GaussianMixture;
 pub use ospa::{Ospa, linear_sum_assignment, ospa};
@@ -80,21 +86,5 @@ pub fn threads() -> usize {
     #[cfg(not(feature = "parallel"))]
     {
         1
-    }
-}
-
-/// What the unit tests share: a seeded generator (a 64-bit LCG, uniform on [0, 1)).
-#[cfg(test)]
-pub(crate) mod testing {
-    pub(crate) struct Lcg(pub(crate) u64);
-
-    impl Lcg {
-        pub(crate) fn next(&mut self) -> f64 {
-            self.0 = self
-                .0
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((self.0 >> 11) as f64) / ((1u64 << 53) as f64)
-        }
     }
 }

@@ -1,4 +1,5 @@
 //! Scalar functions that work with and without `std`.
+use crate::simd::madd;
 
 #[cfg(feature = "std")]
 #[inline(always)]
@@ -63,35 +64,6 @@ pub(crate) fn floor(x: f64) -> f64 {
 #[inline(always)]
 pub(crate) fn floor(x: f64) -> f64 {
     libm::floor(x)
-}
-
-/// Whether the running CPU has AVX2 and FMA (checked once, then cached by `std`); kernels with a
-/// `#[target_feature(enable = "avx2,fma")]` build of their hot loop call it only when this is
-/// true. (Every x86-64 CPU with AVX2 so far has FMA too; both are checked.)
-#[cfg(all(feature = "std", target_arch = "x86_64"))]
-#[inline]
-pub(crate) fn cpu_has_avx2() -> bool {
-    std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
-}
-/// `a·b + c`: one fused multiply-add (one rounding) when `F`, which only the builds of a kernel
-/// compiled with `#[target_feature(enable = "avx2,fma")]` pass (there `mul_add` is one
-/// instruction); otherwise a product and a sum. The portable builds keep `F = false`: without
-/// the FMA unit `mul_add` is a libm call. So the AVX2 and portable builds of a kernel agree to
-/// rounding, not bitwise.
-#[inline(always)]
-pub(crate) fn madd<const F: bool>(a: f64, b: f64, c: f64) -> f64 {
-    #[cfg(feature = "std")]
-    if F {
-        return a.mul_add(b, c);
-    }
-    a * b + c
-}
-
-/// No runtime dispatch without `std` or off x86-64: the portable build of every kernel runs.
-#[cfg(not(all(feature = "std", target_arch = "x86_64")))]
-#[inline]
-pub(crate) fn cpu_has_avx2() -> bool {
-    false
 }
 
 /// `exp` of every entry of `xs`, in place, written so that the compiler vectorizes it (no calls,

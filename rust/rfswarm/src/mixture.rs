@@ -46,13 +46,13 @@ pub(crate) fn check_spd(arg: &str, index: usize, m: &[f64], d: usize) -> Result<
     let dd = d * d;
     let mut buf = [0.0_f64; 256];
     let mut heap = Vec::new();
-    let s = crate::small::scratch(&mut buf, &mut heap, dd);
+    let s = crate::linalg::small::scratch(&mut buf, &mut heap, dd);
     for r in 0..d {
         for c in 0..d {
             s[r * d + c] = 0.5 * (m[r * d + c] + m[c * d + r]);
         }
     }
-    match crate::small::cholesky::<0>(s, d) {
+    match crate::linalg::small::cholesky::<0>(s, d) {
         Some(_) => Ok(()),
         None => Err(Error::NotPositiveDefinite {
             arg: arg.into(),

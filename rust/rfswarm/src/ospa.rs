@@ -206,11 +206,8 @@ mod tests {
 
     #[test]
     fn assignment_is_optimal() {
-        let mut s = 3u64;
-        let mut rnd = || {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1);
-            ((s >> 11) as f64) / ((1u64 << 53) as f64)
-        };
+        let mut s = crate::testing::Lcg(3);
+        let mut rnd = || s.next();
         for rows in 1..=6 {
             for cols in rows..=7 {
                 let cost: Vec<f64> = (0..rows * cols).map(|_| (rnd() * 10.0).floor()).collect();

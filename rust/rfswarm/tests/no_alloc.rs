@@ -44,17 +44,14 @@ fn diag(v: &[f64]) -> Vec<f64> {
         .collect()
 }
 
+use rfswarm::testing::Lcg;
+
 fn main() {
     // a 12-in-neighbour agent, 1000-step schedule, observer for 100 components / 50 measurements
     let n_slots = 12;
     let steps = 1000;
-    let mut seed = 1u64;
-    let mut rnd = move || {
-        seed = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((seed >> 11) as f64) / ((1u64 << 53) as f64) - 0.5
-    };
+    let mut seed = Lcg(1);
+    let mut rnd = move || seed.next() - 0.5;
     let mut f = diag(&[1.0; 6]);
     for a in 0..3 {
         f[a * 6 + a + 3] = 1.0;

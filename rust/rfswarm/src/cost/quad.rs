@@ -16,7 +16,7 @@
 //!
 //! Every helper is an `unsafe fn` whose one requirement is that the CPU has AVX2 and FMA; they
 //! are inlined into [`row_hessian`] and [`row_value`], which have those target features and which
-//! the caller runs only after `cpu_has_avx2()`.
+//! the caller runs only after `has_avx2_fma()`.
 //!
 //! Lanes are folded in a fixed order, so the result does not depend on the thread count; it
 //! agrees with the portable build to rounding (fused multiply-adds, `LDLᵀ`, a different fold).
@@ -31,8 +31,8 @@ use core::arch::x86_64::{
 };
 use core::mem::MaybeUninit;
 
+use crate::linalg::small::spd_inverse;
 use crate::math::{LN_2PI, exp_in_place, ln_in_place};
-use crate::small::spd_inverse;
 
 /// Registers per value, and pairs per group (Q = 4H). With H = 2 (eight pairs as two interleaved
 /// registers, so that the halves' chains of dependent divisions and polynomial steps overlap)
@@ -865,7 +865,7 @@ mod tests {
     /// `None`.
     fn factored<const D: usize>(mats: &[[f64; 36]; Q]) -> Option<([[f64; Q]; 21], [f64; Q])> {
         let blk = block::<D>(mats);
-        // SAFETY: the caller checked `cpu_has_avx2()`.
+        // SAFETY: the caller checked `has_avx2_fma()`.
         unsafe {
             let pab = [splat(0.0); 21];
             factor::<D>(&pab, &blk).map(|f| {
@@ -934,7 +934,7 @@ mod tests {
 
     #[test]
     fn ldl_lanes_agree_with_spd_inverse_and_refuse_what_is_not_positive_definite() {
-        if !crate::math::cpu_has_avx2() {
+        if !crate::simd::has_avx2_fma() {
             // nothing to run: the kernel is only used on CPUs with AVX2 and FMA
             eprintln!("skipped: this CPU has no AVX2 and FMA, the register kernel's requirement");
             return;

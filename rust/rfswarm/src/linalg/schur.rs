@@ -372,13 +372,8 @@ mod tests {
     use super::*;
 
     fn lcg_matrix(n: usize, m: usize, seed: u64) -> Mat<f64> {
-        let mut s = seed;
-        Mat::from_fn(n, m, |_, _| {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((s >> 11) as f64) / ((1u64 << 53) as f64) - 0.5
-        })
+        let mut s = crate::testing::Lcg(seed);
+        Mat::from_fn(n, m, |_, _| s.next() - 0.5)
     }
 
     #[test]

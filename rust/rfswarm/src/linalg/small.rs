@@ -7,7 +7,8 @@
 
 use alloc::vec::Vec;
 
-use crate::math::{ln, madd};
+use crate::math::ln;
+use crate::simd::madd;
 
 /// Effective size: the const `D` if non-zero, else the runtime `d`.
 #[inline(always)]
@@ -319,15 +320,11 @@ mod tests {
 
     #[test]
     fn lanes_agree_with_one_at_a_time() {
+        use crate::testing::Lcg;
         // F: the fused multiply-adds of the AVX2 build (here through `mul_add`, whatever the CPU)
         fn run<const D: usize, const F: bool>(seed: u64) {
-            let mut st = seed;
-            let mut rnd = || {
-                st = st
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
-                ((st >> 11) as f64) / ((1u64 << 53) as f64) - 0.5
-            };
+            let mut st = Lcg(seed);
+            let mut rnd = || st.next() - 0.5;
             let dd = D * D;
             let mut lanes = [[0.0_f64; SPD_LANES]; 36];
             let mut mats = vec![vec![0.0; dd]; SPD_LANES];

@@ -7,7 +7,10 @@
 //! `n_in` in-neighbours 6 subtractions and 18 multiply–adds (42 flops), plus 3 clamps; no branches
 //! on data other than the availability mask and the clamp.
 
+use alloc::format;
 use alloc::vec::Vec;
+
+use crate::error::{check_finite, shape_err};
 
 use super::{AgentPackage, Fault};
 
@@ -88,18 +91,7 @@ impl AgentController {
             } else {
                 continue; // x_j = x̄_j: no correction
             };
-            let mut dev = [0.0; 6];
-            for c in 0..6 {
-                dev[c] = x[c] - xbar[c];
-            }
-            let g = &self.gains[i * 18..(i + 1) * 18];
-            for (r, ur) in u.iter_mut().enumerate() {
-                let mut acc = 0.0;
-                for c in 0..6 {
-                    acc += g[r * 6 + c] * dev[c];
-                }
-                *ur -= acc;
-            }
+            subtract_block(&mut u, &self.gains[i * 18..(i + 1) * 18], x, xbar, 6);
         }
         if let Some(m) = self.u_max {
             for ur in u.iter_mut() {
@@ -108,4 +100,91 @@ impl AgentController {
         }
         Ok(u)
     }
+}
+
+/// The law's one kernel: `u ← u − G (x − x̄)` for one gain block `G` (`u.len()` × `nx`,
+/// row-major): each row's sum `Σ_c G_rc (x_c − x̄_c)` in column order, then subtracted.
+#[inline(always)]
+fn subtract_block(u: &mut [f64], g: &[f64], x: &[f64], xbar: &[f64], nx: usize) {
+    for (r, ur) in u.iter_mut().enumerate() {
+        let mut acc = 0.0;
+        for c in 0..nx {
+            acc += g[r * nx + c] * (x[c] - xbar[c]);
+        }
+        *ur -= acc;
+    }
+}
+
+/// Per-agent execution of a swarm gain: for each of the `k` agents whose row blocks `f` holds
+/// (`k·nu` rows of the swarm gain, `N·nx` columns), `u_i = ū_i − Σ_{j: F_ij ≠ 0} F_ij (x_j − x̄_j)`
+/// with the same kernel as [`AgentController::control`]: agent i reads only the states of its
+/// in-neighbours (the non-zero blocks of its rows). `x`, `xbar`: the swarm state and its nominal
+/// (N·nx); `ubar`: the agents' nominal controls (k·nu). Returns the k·nu controls.
+pub fn agent_controls(
+    f: &[f64],
+    nu: usize,
+    nx: usize,
+    x: &[f64],
+    xbar: &[f64],
+    ubar: &[f64],
+) -> crate::Result<Vec<f64>> {
+    if nu == 0 || nx == 0 {
+        return Err(shape_err(
+            "F",
+            "nu, nx >= 1",
+            format!("nu = {nu}, nx = {nx}"),
+        ));
+    }
+    let n = x.len();
+    if n == 0 || !n.is_multiple_of(nx) {
+        return Err(shape_err(
+            "x",
+            format!("N·{nx} values"),
+            format!("{n} values"),
+        ));
+    }
+    if xbar.len() != n {
+        return Err(shape_err(
+            "xbar",
+            format!("({n},) like x"),
+            format!("({},)", xbar.len()),
+        ));
+    }
+    if ubar.is_empty() || !ubar.len().is_multiple_of(nu) {
+        return Err(shape_err(
+            "ubar",
+            format!("k·{nu} values"),
+            format!("{} values", ubar.len()),
+        ));
+    }
+    let rows = ubar.len();
+    if f.len() != rows * n {
+        return Err(shape_err(
+            "F",
+            format!("({rows}, {n})"),
+            format!("{} values", f.len()),
+        ));
+    }
+    check_finite("F", f)?;
+    check_finite("x", x)?;
+    check_finite("xbar", xbar)?;
+    check_finite("ubar", ubar)?;
+    let n_agents = n / nx;
+    let mut u = ubar.to_vec();
+    let mut block = Vec::with_capacity(nu * nx);
+    for (i, ui) in u.chunks_exact_mut(nu).enumerate() {
+        let rows_i = &f[i * nu * n..(i + 1) * nu * n];
+        for j in 0..n_agents {
+            block.clear();
+            for r in 0..nu {
+                block.extend_from_slice(&rows_i[r * n + j * nx..r * n + (j + 1) * nx]);
+            }
+            if block.iter().all(|v| *v == 0.0) {
+                continue; // not an in-neighbour: its state is not read
+            }
+            let (xj, xbj) = (&x[j * nx..(j + 1) * nx], &xbar[j * nx..(j + 1) * nx]);
+            subtract_block(ui, &block, xj, xbj, nx);
+        }
+    }
+    Ok(u)
 }

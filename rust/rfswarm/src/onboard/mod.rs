@@ -11,7 +11,7 @@ mod controller;
 mod observer;
 mod package;
 
-pub use controller::AgentController;
+pub use controller::{AgentController, agent_controls};
 pub use observer::{FixedPhd, ScanReport};
 pub use package::{
     AgentPackage, HEADER_LEN, MAGIC, MAX_CAPACITY, MAX_DIM, MAX_SLOTS, MAX_STEPS, ObserverParams,

@@ -21,10 +21,10 @@ use alloc::vec;
 use alloc::vec::Vec;
 
 use super::{Fault, ObserverParams};
+use crate::linalg::small::{cholesky, lower_inverse};
 use crate::math::{LN_2PI, exp, floor, ln};
 use crate::mixture::GaussianMixture;
-use crate::phd::{PhdModel, congruence, log_denominator, mahal2, merge_group, prepare_one};
-use crate::small::{cholesky, lower_inverse};
+use crate::phd::{DenseH, PhdModel, congruence, log_denominator, mahal2, merge_group, prepare_one};
 use crate::stats::chi2_quantile;
 
 /// What one scan did.
@@ -194,26 +194,8 @@ impl FixedPhd {
 
     /// Build from a package's observer parameters (validated through [`PhdModel::new`]).
     pub fn from_params(o: &ObserverParams) -> Result<Self, crate::Error> {
-        let birth = GaussianMixture::new(
-            o.dim_x,
-            o.birth_weights.clone(),
-            o.birth_means.clone(),
-            o.birth_covs.clone(),
-        )?;
-        let model = PhdModel::new(
-            o.dim_x,
-            o.dim_z,
-            o.f.clone(),
-            o.q.clone(),
-            o.h.clone(),
-            o.r.clone(),
-            o.p_survival,
-            o.p_detection,
-            birth,
-            Vec::new(),
-        )?;
         Self::new(
-            model,
+            o.phd_model()?,
             o.prune_threshold,
             o.merge_threshold,
             o.max_components,
@@ -335,7 +317,7 @@ impl FixedPhd {
                 _ => prepare_one::<0, 0>,
             };
             let ok = prep(
-                &self.model.h,
+                DenseH(&self.model.h),
                 &self.model.r,
                 &self.pm[j * dx..(j + 1) * dx],
                 &self.pp[j * dd..(j + 1) * dd],
@@ -666,5 +648,30 @@ impl FixedPhd {
     /// Capacity of the predicted set `J_pred` (for sizing buffers).
     pub fn predicted_capacity(&self) -> usize {
         self.jpred_cap
+    }
+}
+
+impl ObserverParams {
+    /// The GM-PHD model these parameters describe (motion, observation, survival, detection, one
+    /// birth mixture, no spawning), validated through [`PhdModel::new`].
+    pub fn phd_model(&self) -> Result<PhdModel, crate::Error> {
+        let birth = GaussianMixture::new(
+            self.dim_x,
+            self.birth_weights.clone(),
+            self.birth_means.clone(),
+            self.birth_covs.clone(),
+        )?;
+        PhdModel::new(
+            self.dim_x,
+            self.dim_z,
+            self.f.clone(),
+            self.q.clone(),
+            self.h.clone(),
+            self.r.clone(),
+            self.p_survival,
+            self.p_detection,
+            birth,
+            Vec::new(),
+        )
     }
 }

@@ -1,33 +1,9 @@
 use super::*;
 use crate::GaussianMixture;
 use crate::phd::{Clutter, GmPhdFilter, PhdModel};
+use crate::testing::{Lcg, diag};
 use alloc::vec;
 use alloc::vec::Vec;
-
-struct Lcg(u64);
-impl Lcg {
-    fn next(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((self.0 >> 11) as f64) / ((1u64 << 53) as f64)
-    }
-    fn normal(&mut self) -> f64 {
-        let (u, v) = (self.next().max(1e-300), self.next());
-        (-2.0 * u.ln()).sqrt() * (2.0 * core::f64::consts::PI * v).cos()
-    }
-    fn below(&mut self, n: usize) -> usize {
-        ((self.next() * n as f64) as usize).min(n - 1)
-    }
-}
-
-fn diag(v: &[f64]) -> Vec<f64> {
-    let d = v.len();
-    (0..d * d)
-        .map(|k| if k % (d + 1) == 0 { v[k / d] } else { 0.0 })
-        .collect()
-}
 
 /// 6-state CV model, 3-D position measurements, one birth component.
 pub(crate) fn cv_params(
@@ -233,6 +209,80 @@ fn controller_matches_the_dense_law() {
     assert!(u.iter().all(|v| v.abs() <= 1e-7));
 }
 
+#[test]
+fn swarm_execution_equals_every_agents_controller() {
+    // the swarm gain whose row blocks are the packages' gains: each agent's row of
+    // `agent_controls` is its controller's control bit for bit (every neighbour available)
+    let (n, steps, k) = (6usize, 4usize, 2usize);
+    let pkgs: Vec<AgentPackage> = (0..n)
+        .map(|s| sample_package(n, s, steps, 20 + s as u64))
+        .collect();
+    let mut f = vec![0.0; 3 * n * 6 * n];
+    let mut xbar = vec![0.0; 6 * n];
+    let mut ubar = vec![0.0; 3 * n];
+    for (s, p) in pkgs.iter().enumerate() {
+        for (i, &j) in p.neighbours.iter().enumerate() {
+            for r in 0..3 {
+                for c in 0..6 {
+                    f[(3 * s + r) * 6 * n + 6 * j + c] = p.gains[i * 18 + r * 6 + c];
+                }
+            }
+        }
+        ubar[3 * s..3 * s + 3].copy_from_slice(&p.u_nominal[3 * k..3 * k + 3]);
+    }
+    // one nominal per slot: the packages' nominal states of slot j must agree, so take slot
+    // j's own package's record of itself and write it into every package that reads j
+    let mut pkgs = pkgs;
+    for j in 0..n {
+        let pj = &pkgs[j];
+        let ij = pj.neighbours.iter().position(|&v| v == j).unwrap();
+        let n_in = pj.neighbours.len();
+        xbar[6 * j..6 * j + 6]
+            .copy_from_slice(&pj.x_nominal[(k * n_in + ij) * 6..(k * n_in + ij + 1) * 6]);
+    }
+    for p in pkgs.iter_mut() {
+        let n_in = p.neighbours.len();
+        for (i, &j) in p.neighbours.clone().iter().enumerate() {
+            p.x_nominal[(k * n_in + i) * 6..(k * n_in + i + 1) * 6]
+                .copy_from_slice(&xbar[6 * j..6 * j + 6]);
+        }
+    }
+    let mut rng = Lcg(9);
+    let x: Vec<f64> = (0..6 * n).map(|_| rng.normal()).collect();
+    let u = crate::onboard::agent_controls(&f, 3, 6, &x, &xbar, &ubar).unwrap();
+    for (s, p) in pkgs.iter().enumerate() {
+        let c = AgentController::new(p);
+        let states: Vec<[f64; 6]> = p
+            .neighbours
+            .iter()
+            .map(|&j| core::array::from_fn(|q| x[6 * j + q]))
+            .collect();
+        let own: [f64; 6] = core::array::from_fn(|q| x[6 * s + q]);
+        let want = c
+            .control(k, &own, &states, &vec![true; states.len()])
+            .unwrap();
+        for r in 0..3 {
+            assert_eq!(
+                u[3 * s + r].to_bits(),
+                want[r].to_bits(),
+                "agent {s} axis {r}"
+            );
+        }
+    }
+    // one agent's rows alone give that agent's control
+    let s = 3;
+    let rows = &f[3 * s * 6 * n..3 * (s + 1) * 6 * n];
+    let one =
+        crate::onboard::agent_controls(rows, 3, 6, &x, &xbar, &ubar[3 * s..3 * s + 3]).unwrap();
+    assert_eq!(one, u[3 * s..3 * s + 3].to_vec());
+    // shapes and non-finite input are errors
+    assert!(crate::onboard::agent_controls(&f[1..], 3, 6, &x, &xbar, &ubar).is_err());
+    assert!(crate::onboard::agent_controls(&f, 3, 6, &x[1..], &xbar, &ubar).is_err());
+    let mut bad = x.clone();
+    bad[4] = f64::NAN;
+    assert!(crate::onboard::agent_controls(&f, 3, 6, &bad, &xbar, &ubar).is_err());
+}
+
 fn scenario(rng: &mut Lcg, n_targets: usize, scans: usize) -> Vec<Vec<f64>> {
     let mut x: Vec<[f64; 6]> = (0..n_targets)
         .map(|_| {
@@ -269,26 +319,7 @@ fn scenario(rng: &mut Lcg, n_targets: usize, scans: usize) -> Vec<Vec<f64>> {
 }
 
 fn general(o: &ObserverParams) -> GmPhdFilter {
-    let birth = GaussianMixture::new(
-        6,
-        o.birth_weights.clone(),
-        o.birth_means.clone(),
-        o.birth_covs.clone(),
-    )
-    .unwrap();
-    let model = PhdModel::new(
-        6,
-        3,
-        o.f.clone(),
-        o.q.clone(),
-        o.h.clone(),
-        o.r.clone(),
-        o.p_survival,
-        o.p_detection,
-        birth,
-        vec![],
-    )
-    .unwrap();
+    let model = o.phd_model().unwrap();
     GmPhdFilter::new(
         model,
         o.prune_threshold,
