@@ -21,8 +21,14 @@ pub(super) struct SmithLimits {
 
 /// The discrete Lyapunov solver's limits: growth to 1e100 shows `ρ(a) ≥ 1`; the solver checks
 /// its residual itself.
+/// Squarings of the plain doubling: 2⁵⁰ terms of the series. An equation whose series needs more
+/// has `λ_i λ_j` within about 10⁻¹³ of 1 (the tail `ρ²^(2^k)` is still above 10⁻¹⁷), singular to
+/// working precision: the doubling declines it, and the separation check refuses it, instead of
+/// returning a sum that grew to about 1/ε.
+const SMITH_MAX_STEPS: usize = 50;
+
 pub(super) const SMITH_PLAIN: SmithLimits = SmithLimits {
-    max_steps: MAX_ITER,
+    max_steps: SMITH_MAX_STEPS,
     max_norm: 1e100,
     max_error: f64::INFINITY,
     symmetric: false,

@@ -20,6 +20,15 @@ pub fn solve_continuous_lyapunov(a: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Resu
             return Ok(if symmetric { sym(&x) } else { x });
         }
     }
+    // the paths below also take spectra near the imaginary axis: refuse a singular equation first
+    let cs = ComplexSchur::new(a, "a")?;
+    let eig = cs.eigenvalues();
+    check_separation(
+        &eig,
+        &eig,
+        false,
+        "a x + x aᵀ = q is singular (two eigenvalues of a sum to zero)",
+    )?;
     let by_sign = refined(
         |r| {
             let mut out =
@@ -34,7 +43,7 @@ pub fn solve_continuous_lyapunov(a: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Resu
         Ok(x) => x,
         // mixed spectrum (or one the sign iteration cannot resolve): Bartels–Stewart
         Err(_) => {
-            let bs = crate::linalg::schur::LyapunovSchur::new(a, false)?;
+            let bs = LyapunovSchur::from_schur(cs, false);
             refined(
                 |r| bs.solve(r),
                 residual,
@@ -78,6 +87,15 @@ pub fn solve_discrete_lyapunov(a: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Result
         }
         return Ok(if symmetric { sym(&x) } else { x });
     }
+    // ρ(a) ≥ 1 (or close to it): refuse a singular equation before the other paths
+    let cs = ComplexSchur::new(a, "a")?;
+    let eig = cs.eigenvalues();
+    check_separation(
+        &eig,
+        &eig,
+        true,
+        "a x aᵀ − x + q = 0 is singular (two eigenvalues of a have product one)",
+    )?;
     let na = a.fro();
     let residual = |x: &Mat<f64>| {
         let res = a * x * a.transpose() - x + q;
@@ -87,7 +105,7 @@ pub fn solve_discrete_lyapunov(a: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Result
         Ok(x) => x,
         // eigenvalues on both sides of the unit circle (or near −1): Bartels–Stewart
         Err(_) => {
-            let bs = crate::linalg::schur::LyapunovSchur::new(a, true)?;
+            let bs = LyapunovSchur::from_schur(cs, true);
             refined(
                 |r| bs.solve(r),
                 residual,

@@ -36,6 +36,7 @@ use faer::prelude::*;
 use faer::{Mat, MatRef};
 
 use crate::error::{Error, Result, invalid, shape_err};
+use schur::{ComplexSchur, LyapunovSchur, check_separation};
 
 mod checks;
 mod doubling;

@@ -95,6 +95,44 @@ impl ComplexSchur {
     }
 }
 
+impl ComplexSchur {
+    /// The eigenvalues of `a` (the diagonal of `T`).
+    pub(crate) fn eigenvalues(&self) -> alloc::vec::Vec<c64> {
+        (0..self.t.nrows()).map(|i| self.t[(i, i)]).collect()
+    }
+}
+
+/// Relative separation below which a Lyapunov or Sylvester operator counts as singular: its
+/// smallest eigenvalue (`λ_i + μ_j`, or `λ_i λ_j − 1`) is then at the rounding level of the
+/// computed eigenvalues, and any answer is dominated by rounding (entries of order 1/ε).
+const SEPARATION_TOL: f64 = 1e-12;
+
+/// `Singular` (with `what`) when the operator of the eigenvalues `la` (of `a`) and `lb` (of the
+/// right-hand factor: `b`, or `aᵀ`) is singular to working precision: for the continuous form
+/// (`a x + x b`) an eigenvalue sum `λ_i + μ_j` below [`SEPARATION_TOL`] times `max(|λ_i|, |μ_j|)`,
+/// for the discrete form (`a x aᵀ − x`) a product `λ_i μ_j` within that of 1. Complex pairs on the
+/// unit circle (or the imaginary axis) are caught here; the backward error of a computed answer
+/// does not see them (it is small relative to the huge `x`).
+pub(crate) fn check_separation(la: &[c64], lb: &[c64], discrete: bool, what: &str) -> Result<()> {
+    let mut worst = f64::INFINITY;
+    for &l in la {
+        for &m in lb {
+            let sep = if discrete {
+                cabs(l * m - c64::new(1.0, 0.0)) / cabs(l * m).max(1.0)
+            } else {
+                cabs(l + m) / cabs(l).max(cabs(m)).max(f64::MIN_POSITIVE)
+            };
+            worst = worst.min(sep);
+        }
+    }
+    if worst <= SEPARATION_TOL {
+        return Err(Error::Singular {
+            what: format!("{what} (relative eigenvalue separation {worst:.1e})"),
+        });
+    }
+    Ok(())
+}
+
 /// Rotate the 2×2 diagonal block at `k` of `t` (a complex-conjugate or real pair) to upper
 /// triangular form by a unitary `G` whose first column is an eigenvector: `t ← Gᴴ t G`, `w ← w G`.
 fn triangularize_block(t: &mut Mat<c64>, w: &mut Mat<c64>, k: usize) {
@@ -273,11 +311,14 @@ pub(crate) struct LyapunovSchur {
 }
 
 impl LyapunovSchur {
+    #[cfg(test)]
     pub(crate) fn new(a: MatRef<'_, f64>, discrete: bool) -> Result<Self> {
-        Ok(Self {
-            s: ComplexSchur::new(a, "a")?,
-            discrete,
-        })
+        Ok(Self::from_schur(ComplexSchur::new(a, "a")?, discrete))
+    }
+
+    /// From the Schur form of `a`.
+    pub(crate) fn from_schur(s: ComplexSchur, discrete: bool) -> Self {
+        Self { s, discrete }
     }
 
     pub(crate) fn solve(&self, q: MatRef<'_, f64>) -> Result<Mat<f64>> {

@@ -24,6 +24,15 @@ pub fn solve_sylvester(
             return Ok(x);
         }
     }
+    // the paths below also take spectra near −λ(b): refuse a singular equation first
+    let eig_a = ComplexSchur::new(a, "a")?.eigenvalues();
+    let eig_b = ComplexSchur::new(b, "b")?.eigenvalues();
+    check_separation(
+        &eig_a,
+        &eig_b,
+        false,
+        "a x + x b = q is singular (a and −b share an eigenvalue)",
+    )?;
     // refined and checked like every other path: unrefined, the sign iteration's answer on a
     // very non-normal pair (cond(a) ≈ 4·10¹⁰) has a backward error of 5.7·10⁻⁶ where SciPy
     // reaches 5.5·10⁻¹⁷

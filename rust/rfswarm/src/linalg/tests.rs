@@ -298,3 +298,38 @@ fn mixed_spectrum_is_solved() {
     let x = solve_continuous_lyapunov(a.as_ref(), q.as_ref()).unwrap();
     assert!((&a * &x + &x * a.transpose() - &q).norm_max() <= 1e-14);
 }
+
+#[test]
+fn singular_equations_with_complex_pairs_are_refused() {
+    // rotations: eigenvalues e^{±iθ} (λ₁λ₂ = 1 and, at θ = π/2 rounded, λ₁ + λ₂ ≈ 1.2·10⁻¹⁶)
+    let rot = |t: f64| {
+        let (s, c) = t.sin_cos();
+        Mat::from_fn(2, 2, |i, j| [[c, -s], [s, c]][i][j])
+    };
+    let q = Mat::<f64>::identity(2, 2);
+    for t in [0.3, 0.6435011087932844, core::f64::consts::FRAC_PI_2] {
+        let got = solve_discrete_lyapunov(rot(t).as_ref(), q.as_ref());
+        assert!(
+            matches!(got, Err(Error::Singular { .. })),
+            "dlyap θ = {t}: {got:?}"
+        );
+    }
+    let got = solve_continuous_lyapunov(rot(core::f64::consts::FRAC_PI_2).as_ref(), q.as_ref());
+    assert!(matches!(got, Err(Error::Singular { .. })), "lyap: {got:?}");
+    let r = rot(0.3);
+    let got = solve_sylvester(r.as_ref(), (-r.transpose().to_owned()).as_ref(), q.as_ref());
+    assert!(
+        matches!(got, Err(Error::Singular { .. })),
+        "sylvester: {got:?}"
+    );
+    // a well-separated rotation (|λ| = 0.9 and 1.1) is solved to the residual level
+    for s in [0.9, 1.1] {
+        let a = rot(0.3) * s;
+        let x = solve_discrete_lyapunov(a.as_ref(), q.as_ref()).unwrap();
+        let res = (&a * &x * a.transpose() - &x + &q).norm_l2();
+        assert!(
+            res <= 1e-12 * (1.0 + x.norm_l2()),
+            "scale {s}: residual {res}"
+        );
+    }
+}
