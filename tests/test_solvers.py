@@ -21,7 +21,10 @@ What is checked, and why it is the right check:
 
 from __future__ import annotations
 
+import functools
 import re
+from collections.abc import Callable
+from typing import NamedTuple
 
 import control
 import numpy as np
@@ -123,25 +126,27 @@ def random_q(rng, n, kind, cols=None):
 
 
 @st.composite
-def discrete_lyapunov_problems(draw, max_n=60, radius=(0.1, 0.99), q_kinds=Q_KINDS):
+def lyapunov_problems(draw, time, max_n=60, spectrum=None, q_kinds=Q_KINDS):
+    """(a, q, desc): a of one of KINDS scaled to a spectral radius (``time`` "discrete", default
+    range [0.1, 0.99]) or shifted to a spectral abscissa ("continuous", default [−2, −0.05]) drawn
+    from ``spectrum`` (a range, or one value); q of one of ``q_kinds``."""
+    if spectrum is None:
+        spectrum = (0.1, 0.99) if time == "discrete" else (-2.0, -0.05)
     n = draw(st.integers(1, max_n))
     kind = draw(st.sampled_from(KINDS))
-    r = draw(st.floats(*radius)) if isinstance(radius, tuple) else radius
+    s = draw(st.floats(*spectrum)) if isinstance(spectrum, tuple) else spectrum
     qk = draw(st.sampled_from(q_kinds))
     rng = np.random.default_rng(draw(seeds))
-    a = with_radius(random_matrix(rng, n, kind), r)
-    return a, random_q(rng, n, qk), f"n={n} kind={kind} radius={r:.4g} q={qk}"
+    M = random_matrix(rng, n, kind)
+    if time == "discrete":
+        a, what = with_radius(M, s), "radius"
+    else:
+        a, what = with_abscissa(M, s), "abscissa"
+    return a, random_q(rng, n, qk), f"n={n} kind={kind} {what}={s:.4g} q={qk}"
 
 
-@st.composite
-def continuous_lyapunov_problems(draw, max_n=60, abscissa=(-2.0, -0.05), q_kinds=Q_KINDS):
-    n = draw(st.integers(1, max_n))
-    kind = draw(st.sampled_from(KINDS))
-    s = draw(st.floats(*abscissa)) if isinstance(abscissa, tuple) else abscissa
-    qk = draw(st.sampled_from(q_kinds))
-    rng = np.random.default_rng(draw(seeds))
-    a = with_abscissa(random_matrix(rng, n, kind), s)
-    return a, random_q(rng, n, qk), f"n={n} kind={kind} abscissa={s:.4g} q={qk}"
+discrete_lyapunov_problems = functools.partial(lyapunov_problems, "discrete")
+continuous_lyapunov_problems = functools.partial(lyapunov_problems, "continuous")
 
 
 @st.composite
@@ -200,36 +205,114 @@ def assert_finite_shape(x, shape, what):
     assert np.all(np.isfinite(x)), f"{what}: non-finite entries"
 
 
-# ----------------------------------------------------------------------------------------------
-# discrete Lyapunov  a x aᵀ − x + q = 0
-# ----------------------------------------------------------------------------------------------
+class Equation(NamedTuple):
+    """A linear matrix equation in the coefficients ``coef`` (``a``, or ``a, b``) and the
+    right-hand side ``q``: its solvers, its backward error and its Kronecker form. rfswarm and
+    scipy.linalg name its solver alike, ``name``."""
+
+    name: str
+    control: Callable  # python-control's solution of the same equation, (*coef, q) -> x
+    residual: Callable  # backward error, (*coef, q, x)
+    op: Callable  # Kronecker matrix, (*coef)
+    kron: Callable  # Kronecker reference solution, (*coef, q)
+
+    def solve(self, *coef_and_q):
+        return getattr(rfswarm, self.name)(*coef_and_q)
+
+    def scipy(self, *coef_and_q):
+        return getattr(sla, self.name)(*coef_and_q)
 
 
-@given(discrete_lyapunov_problems())
-def test_discrete_lyapunov_residual(prob):
-    a, q, desc = prob
-    x = rfswarm.solve_discrete_lyapunov(a, q)
+def check_residual(eq, prob):
+    """Backward error within LYAP_TOL (SciPy's in the message, for scale)."""
+    *coef, q, desc = prob
+    x = eq.solve(*coef, q)
     assert_finite_shape(x, q.shape, desc)
-    res = dlyap_residual(a, q, x)
+    res = eq.residual(*coef, q, x)
     assert res <= LYAP_TOL, (
-        f"{desc}: backward error {res:.3e} (scipy: {dlyap_residual(a, q, sla.solve_discrete_lyapunov(a, q)):.3e})"
+        f"{desc}: backward error {res:.3e} (scipy: {eq.residual(*coef, q, eq.scipy(*coef, q)):.3e})"
     )
 
 
-@given(discrete_lyapunov_problems(max_n=KRON_N))
-def test_discrete_lyapunov_vs_kronecker_and_scipy(prob):
-    a, q, desc = prob
-    x = rfswarm.solve_discrete_lyapunov(a, q)
-    op = dlyap_op(a)
-    assert_forward(op, q, x, dlyap_ref(a, q), f"{desc} vs Kronecker")
-    assert_forward(op, q, x, sla.solve_discrete_lyapunov(a, q), f"{desc} vs scipy")
+def check_vs_kronecker_and_scipy(eq, prob):
+    *coef, q, desc = prob
+    x = eq.solve(*coef, q)
+    op = eq.op(*coef)
+    assert_forward(op, q, x, eq.kron(*coef, q), f"{desc} vs Kronecker")
+    assert_forward(op, q, x, eq.scipy(*coef, q), f"{desc} vs scipy")
 
 
-@given(discrete_lyapunov_problems(max_n=KRON_N, q_kinds=("psd", "spd", "lowrank")))
-def test_discrete_lyapunov_vs_control(prob):
-    a, q, desc = prob
-    x = rfswarm.solve_discrete_lyapunov(a, q)
-    assert_forward(dlyap_op(a), q, x, np.asarray(control.dlyap(a, q)), f"{desc} vs python-control")
+def check_vs_control(eq, prob):
+    *coef, q, desc = prob
+    x = eq.solve(*coef, q)
+    ref = np.asarray(eq.control(*coef, q))
+    assert_forward(eq.op(*coef), q, x, ref, f"{desc} vs python-control")
+
+
+DISCRETE_LYAPUNOV = Equation(
+    "solve_discrete_lyapunov",
+    control=control.dlyap,
+    residual=dlyap_residual,
+    op=dlyap_op,
+    kron=dlyap_ref,
+)
+CONTINUOUS_LYAPUNOV = Equation(
+    "solve_continuous_lyapunov",
+    # python-control: lyap(A, Q) solves A X + X Aᵀ + Q = 0
+    control=lambda a, q: control.lyap(a, -q),
+    residual=lyap_residual,
+    op=lyap_op,
+    kron=lyap_ref,
+)
+SYLVESTER = Equation(
+    "solve_sylvester",
+    # python-control: lyap(A, Q, C) solves A X + X Q + C = 0
+    control=lambda a, b, q: control.lyap(a, b, -q),
+    residual=sylvester_residual,
+    op=sylvester_op,
+    kron=sylvester_ref,
+)
+
+
+# ----------------------------------------------------------------------------------------------
+# the three linear equations: backward error at every size, forward error at n ≤ KRON_N
+# ----------------------------------------------------------------------------------------------
+
+# python-control's Lyapunov solvers are compared on symmetric right-hand sides only
+SYMMETRIC_Q = dict(q_kinds=("psd", "spd", "lowrank"))
+
+equations = pytest.mark.parametrize(
+    "eq, problems, control_problems",
+    [
+        (DISCRETE_LYAPUNOV, discrete_lyapunov_problems, SYMMETRIC_Q),
+        (CONTINUOUS_LYAPUNOV, continuous_lyapunov_problems, SYMMETRIC_Q),
+        (SYLVESTER, sylvester_problems, {}),
+    ],
+    ids=["discrete_lyapunov", "continuous_lyapunov", "sylvester"],
+)
+
+
+@equations
+@given(data=st.data())
+def test_residual(eq, problems, control_problems, data):
+    check_residual(eq, data.draw(problems()))
+
+
+@equations
+@given(data=st.data())
+def test_vs_kronecker_and_scipy(eq, problems, control_problems, data):
+    check_vs_kronecker_and_scipy(eq, data.draw(problems(max_n=KRON_N)))
+
+
+@equations
+@given(data=st.data())
+def test_vs_control(eq, problems, control_problems, data):
+    check_vs_control(eq, data.draw(problems(max_n=KRON_N, **control_problems)))
+
+
+# ----------------------------------------------------------------------------------------------
+# discrete Lyapunov  a x aᵀ − x + q = 0
+# ----------------------------------------------------------------------------------------------
 
 
 def test_discrete_lyapunov_symmetric_solution_for_symmetric_q():
@@ -245,34 +328,6 @@ def test_discrete_lyapunov_symmetric_solution_for_symmetric_q():
 # ----------------------------------------------------------------------------------------------
 # continuous Lyapunov  a x + x aᵀ = q
 # ----------------------------------------------------------------------------------------------
-
-
-@given(continuous_lyapunov_problems())
-def test_continuous_lyapunov_residual(prob):
-    a, q, desc = prob
-    x = rfswarm.solve_continuous_lyapunov(a, q)
-    assert_finite_shape(x, q.shape, desc)
-    res = lyap_residual(a, q, x)
-    assert res <= LYAP_TOL, (
-        f"{desc}: backward error {res:.3e} (scipy: {lyap_residual(a, q, sla.solve_continuous_lyapunov(a, q)):.3e})"
-    )
-
-
-@given(continuous_lyapunov_problems(max_n=KRON_N))
-def test_continuous_lyapunov_vs_kronecker_and_scipy(prob):
-    a, q, desc = prob
-    x = rfswarm.solve_continuous_lyapunov(a, q)
-    op = lyap_op(a)
-    assert_forward(op, q, x, lyap_ref(a, q), f"{desc} vs Kronecker")
-    assert_forward(op, q, x, sla.solve_continuous_lyapunov(a, q), f"{desc} vs scipy")
-
-
-@given(continuous_lyapunov_problems(max_n=KRON_N, q_kinds=("psd", "spd", "lowrank")))
-def test_continuous_lyapunov_vs_control(prob):
-    a, q, desc = prob
-    x = rfswarm.solve_continuous_lyapunov(a, q)
-    # python-control: lyap(A, Q) solves A X + X Aᵀ + Q = 0
-    assert_forward(lyap_op(a), q, x, np.asarray(control.lyap(a, -q)), f"{desc} vs python-control")
 
 
 def test_continuous_lyapunov_sign_convention():
@@ -322,36 +377,6 @@ def test_continuous_lyapunov_and_sylvester_strongly_nonnormal_vs_scipy(n, kind, 
 # ----------------------------------------------------------------------------------------------
 # Sylvester  a x + x b = q
 # ----------------------------------------------------------------------------------------------
-
-
-@given(sylvester_problems())
-def test_sylvester_residual(prob):
-    a, b, q, desc = prob
-    x = rfswarm.solve_sylvester(a, b, q)
-    assert_finite_shape(x, q.shape, desc)
-    res = sylvester_residual(a, b, q, x)
-    assert res <= LYAP_TOL, (
-        f"{desc}: backward error {res:.3e} (scipy: {sylvester_residual(a, b, q, sla.solve_sylvester(a, b, q)):.3e})"
-    )
-
-
-@given(sylvester_problems(max_n=KRON_N))
-def test_sylvester_vs_kronecker_and_scipy(prob):
-    a, b, q, desc = prob
-    x = rfswarm.solve_sylvester(a, b, q)
-    op = sylvester_op(a, b)
-    assert_forward(op, q, x, sylvester_ref(a, b, q), f"{desc} vs Kronecker")
-    assert_forward(op, q, x, sla.solve_sylvester(a, b, q), f"{desc} vs scipy")
-
-
-@given(sylvester_problems(max_n=KRON_N))
-def test_sylvester_vs_control(prob):
-    a, b, q, desc = prob
-    x = rfswarm.solve_sylvester(a, b, q)
-    # python-control: lyap(A, Q, C) solves A X + X Q + C = 0
-    assert_forward(
-        sylvester_op(a, b), q, x, np.asarray(control.lyap(a, b, -q)), f"{desc} vs python-control"
-    )
 
 
 def test_sylvester_rectangular_orientation():
@@ -629,7 +654,7 @@ def eig_blocks(rng, n, re, im):
 
 
 @settings(max_examples=30)
-@given(discrete_lyapunov_problems(max_n=30, radius=0.999))
+@given(discrete_lyapunov_problems(max_n=30, spectrum=0.999))
 def test_discrete_lyapunov_near_unstable(prob):
     """ρ(a) = 0.999: stable, so |1 − λ_i λ_j| ≥ 1 − ρ² ≈ 2e-3 and the equation is uniquely
     solvable: it must be solved."""
@@ -651,7 +676,7 @@ def test_continuous_lyapunov_near_unstable(n, seed):
 
 
 @settings(max_examples=30)
-@given(discrete_lyapunov_problems(max_n=30, radius=(1.01, 3.0)))
+@given(discrete_lyapunov_problems(max_n=30, spectrum=(1.01, 3.0)))
 def test_discrete_lyapunov_unstable(prob):
     """ρ(a) > 1: the equation is uniquely solvable unless some λ_i λ_j = 1, so every draw whose
     products stay SOLVABLE_SEP away from 1 must be solved (instability is no reason to refuse)."""
@@ -662,7 +687,7 @@ def test_discrete_lyapunov_unstable(prob):
 
 
 @settings(max_examples=30)
-@given(continuous_lyapunov_problems(max_n=30, abscissa=(0.05, 2.0)))
+@given(continuous_lyapunov_problems(max_n=30, spectrum=(0.05, 2.0)))
 def test_continuous_lyapunov_unstable(prob):
     """Some Re λ > 0: uniquely solvable unless some λ_i + λ_j = 0, so every draw whose sums stay
     SOLVABLE_SEP away from 0 must be solved."""
@@ -714,39 +739,31 @@ def _rotation(theta, r=1.0):
 _ROT = np.array([[0.6, -0.8], [0.8, 0.6]])  # eigenvalues 0.6 ± 0.8i: |λ| = 1, λ1 λ2 = 1
 _J = np.array([[0.0, -1.0], [1.0, 0.0]])  # eigenvalues ±i, exactly
 
-SINGULAR = [
-    # discrete: a x aᵀ − x + q = 0 with some λ_i λ_j = 1. For a rotation, aᵀ I a = I, so tr(q) ≠ 0
-    # puts q outside the operator's range: there is no solution at all.
-    ("dlyap rotation 0.6 ± 0.8i", rfswarm.solve_discrete_lyapunov, (_ROT, np.eye(2))),
-    ("dlyap rotation 0.3 rad", rfswarm.solve_discrete_lyapunov, (_rotation(0.3), np.eye(2))),
-    ("dlyap rotation ±i", rfswarm.solve_discrete_lyapunov, (_J, np.eye(2))),
+# discrete: a x aᵀ − x + q = 0 with some λ_i λ_j = 1. For a rotation, aᵀ I a = I, so tr(q) ≠ 0
+# puts q outside the operator's range: there is no solution at all.
+SINGULAR_DISCRETE = [
+    ("rotation 0.6 ± 0.8i", (_ROT, np.eye(2))),
+    ("rotation 0.3 rad", (_rotation(0.3), np.eye(2))),
+    ("rotation ±i", (_J, np.eye(2))),
+    ("rotation π/2 rounded", (_rotation(np.pi / 2), np.eye(2))),
     (
-        "dlyap rotation π/2 rounded",
-        rfswarm.solve_discrete_lyapunov,
-        (_rotation(np.pi / 2), np.eye(2)),
-    ),
-    (
-        "dlyap rotation ⊕ 0.3",
-        rfswarm.solve_discrete_lyapunov,
+        "rotation ⊕ 0.3",
         (
             np.block([[_ROT, np.zeros((2, 1))], [np.zeros((1, 2)), 0.3 * np.ones((1, 1))]]),
             np.eye(3),
         ),
     ),
-    ("dlyap diag(2, 0.5)", rfswarm.solve_discrete_lyapunov, (np.diag([2.0, 0.5]), np.eye(2))),
-    ("dlyap diag(1, −1)", rfswarm.solve_discrete_lyapunov, (np.diag([1.0, -1.0]), np.eye(2))),
-    ("dlyap a = 1", rfswarm.solve_discrete_lyapunov, (np.ones((1, 1)), 6.5 * np.ones((1, 1)))),
-    ("dlyap a = −1", rfswarm.solve_discrete_lyapunov, (-np.ones((1, 1)), 6.5 * np.ones((1, 1)))),
-    # continuous: a x + x aᵀ = q with some λ_i + λ_j = 0
-    ("lyap rotation ±i", rfswarm.solve_continuous_lyapunov, (_J, np.eye(2))),
+    ("diag(2, 0.5)", (np.diag([2.0, 0.5]), np.eye(2))),
+    ("diag(1, −1)", (np.diag([1.0, -1.0]), np.eye(2))),
+    ("a = 1", (np.ones((1, 1)), 6.5 * np.ones((1, 1)))),
+    ("a = −1", (-np.ones((1, 1)), 6.5 * np.ones((1, 1)))),
+]
+# continuous: a x + x aᵀ = q with some λ_i + λ_j = 0
+SINGULAR_CONTINUOUS = [
+    ("rotation ±i", (_J, np.eye(2))),
+    ("rotation π/2 rounded", (_rotation(np.pi / 2), np.eye(2))),
     (
-        "lyap rotation π/2 rounded",
-        rfswarm.solve_continuous_lyapunov,
-        (_rotation(np.pi / 2), np.eye(2)),
-    ),
-    (
-        "lyap ±3i ⊕ −1",
-        rfswarm.solve_continuous_lyapunov,
+        "±3i ⊕ −1",
         (
             np.block(
                 [
@@ -757,19 +774,22 @@ SINGULAR = [
             np.eye(3),
         ),
     ),
-    ("lyap diag(1, −1)", rfswarm.solve_continuous_lyapunov, (np.diag([1.0, -1.0]), np.eye(2))),
-    ("lyap a = 0", rfswarm.solve_continuous_lyapunov, (np.zeros((1, 1)), np.ones((1, 1)))),
-    # Sylvester: a x + x b = q with λ(a) ∩ λ(−b) ≠ ∅
-    (
-        "sylvester 1 and −1",
-        rfswarm.solve_sylvester,
-        (np.ones((1, 1)), -np.ones((1, 1)), np.ones((1, 1))),
-    ),
-    (
-        "sylvester diag(1, 2), diag(−2, 5)",
-        rfswarm.solve_sylvester,
-        (np.diag([1.0, 2.0]), np.diag([-2.0, 5.0]), np.ones((2, 2))),
-    ),
+    ("diag(1, −1)", (np.diag([1.0, -1.0]), np.eye(2))),
+    ("a = 0", (np.zeros((1, 1)), np.ones((1, 1)))),
+]
+# Sylvester: a x + x b = q with λ(a) ∩ λ(−b) ≠ ∅
+SINGULAR_SYLVESTER = [
+    ("1 and −1", (np.ones((1, 1)), -np.ones((1, 1)), np.ones((1, 1)))),
+    ("diag(1, 2), diag(−2, 5)", (np.diag([1.0, 2.0]), np.diag([-2.0, 5.0]), np.ones((2, 2)))),
+]
+SINGULAR = [
+    (f"{prefix} {desc}", solve, args)
+    for prefix, solve, cases in [
+        ("dlyap", rfswarm.solve_discrete_lyapunov, SINGULAR_DISCRETE),
+        ("lyap", rfswarm.solve_continuous_lyapunov, SINGULAR_CONTINUOUS),
+        ("sylvester", rfswarm.solve_sylvester, SINGULAR_SYLVESTER),
+    ]
+    for desc, args in cases
 ]
 
 
@@ -815,17 +835,6 @@ def mixed_sylvester_problems(draw, max_n=20):
     return a, b, rng.standard_normal((n, m)), f"n={n} m={m} kinds={ka},{kb}"
 
 
-@settings(max_examples=60)
-@given(mixed_sylvester_problems())
-def test_sylvester_mixed_spectra_vs_scipy(prob):
-    a, b, q, desc = prob
-    x = rfswarm.solve_sylvester(a, b, q)
-    assert_finite_shape(x, q.shape, desc)
-    assert sylvester_residual(a, b, q, x) <= LYAP_TOL, desc
-    if max(a.shape[0], b.shape[0]) <= KRON_N:
-        assert_forward(sylvester_op(a, b), q, x, sla.solve_sylvester(a, b, q), f"{desc} vs scipy")
-
-
 @st.composite
 def mixed_lyapunov_problems(draw, max_n=20, discrete=False):
     n = draw(st.integers(2, max_n))
@@ -849,25 +858,23 @@ def mixed_lyapunov_problems(draw, max_n=20, discrete=False):
 
 
 @settings(max_examples=60)
-@given(mixed_lyapunov_problems())
-def test_continuous_lyapunov_mixed_spectrum_vs_scipy(prob):
-    a, q, desc = prob
-    x = rfswarm.solve_continuous_lyapunov(a, q)
+@pytest.mark.parametrize(
+    "eq, problems",
+    [
+        (SYLVESTER, mixed_sylvester_problems()),
+        (CONTINUOUS_LYAPUNOV, mixed_lyapunov_problems()),
+        (DISCRETE_LYAPUNOV, mixed_lyapunov_problems(discrete=True)),
+    ],
+    ids=["sylvester", "continuous_lyapunov", "discrete_lyapunov"],
+)
+@given(data=st.data())
+def test_mixed_spectra_vs_scipy(eq, problems, data):
+    *coef, q, desc = data.draw(problems)
+    x = eq.solve(*coef, q)
     assert_finite_shape(x, q.shape, desc)
-    assert lyap_residual(a, q, x) <= LYAP_TOL, desc
-    if a.shape[0] <= KRON_N:
-        assert_forward(lyap_op(a), q, x, sla.solve_continuous_lyapunov(a, q), f"{desc} vs scipy")
-
-
-@settings(max_examples=60)
-@given(mixed_lyapunov_problems(discrete=True))
-def test_discrete_lyapunov_mixed_spectrum_vs_scipy(prob):
-    a, q, desc = prob
-    x = rfswarm.solve_discrete_lyapunov(a, q)
-    assert_finite_shape(x, q.shape, desc)
-    assert dlyap_residual(a, q, x) <= LYAP_TOL, desc
-    if a.shape[0] <= KRON_N:
-        assert_forward(dlyap_op(a), q, x, sla.solve_discrete_lyapunov(a, q), f"{desc} vs scipy")
+    assert eq.residual(*coef, q, x) <= LYAP_TOL, desc
+    if max(c.shape[0] for c in coef) <= KRON_N:
+        assert_forward(eq.op(*coef), q, x, eq.scipy(*coef, q), f"{desc} vs scipy")
 
 
 @pytest.mark.parametrize("s", [1e155, 1e200, 1e-155])
