@@ -70,11 +70,34 @@ def gauss(a, b, S):
     return math.exp(log_gauss(a, b, S))
 
 
-def _pair(a, b, S):
-    """(N, s, S^{-1}) for one pair: the density, s = S^{-1}(a - b) and the inverse."""
+def _s_and_inverse(a, b, S):
+    """(s, S^{-1}) for one pair: s = S^{-1}(a - b) and the inverse."""
     Sinv = np.linalg.inv(S)
     s = Sinv @ (np.asarray(a, float) - np.asarray(b, float))
+    return s, Sinv
+
+
+def _pair(a, b, S):
+    """(N, s, S^{-1}) for one pair: the density, s = S^{-1}(a - b) and the inverse."""
+    s, Sinv = _s_and_inverse(a, b, S)
     return gauss(a, b, S), s, Sinv
+
+
+def _gauss_and_derivatives(a, b, S):
+    """(N, dN/da, d2N/da2) = (N, -N s, N (s s^T - S^{-1}))."""
+    N, s, Sinv = _pair(a, b, S)
+    return N, -N * s, N * (np.outer(s, s) - Sinv)
+
+
+def _log_gauss_and_derivatives(a, b, S):
+    """(ln N, d lnN/da, d2 lnN/da2) = (ln N, -s, -S^{-1})."""
+    s, Sinv = _s_and_inverse(a, b, S)
+    return log_gauss(a, b, S), -s, -Sinv
+
+
+def _zero_derivatives(n):
+    """A gradient (n,) and a Hessian (n, n) to accumulate into, both zero."""
+    return np.zeros(n), np.zeros((n, n))
 
 
 def _as_mixture(w, m, P):
@@ -94,42 +117,71 @@ def _as_mixture(w, m, P):
 # ----------------------------------------------------------------------------------------------
 
 
+def _add_ff_pair(grad, hess, i, j, d, weight, s, Sinv):
+    """Add the derivatives of the term weight * N(fm_i; fm_j, S) / N, i != j, of an <f, f> sum:
+    it depends on fm_i (through a) and on fm_j (through b), so
+        d/dfm_i  = -weight s           d/dfm_j  = +weight s
+        d2/dfm_i2 = d2/dfm_j2 = weight (s s^T - S^{-1})
+        d2/dfm_i dfm_j = d2/dfm_j dfm_i = -weight (s s^T - S^{-1})
+    with s = S^{-1}(fm_i - fm_j)."""
+    bi = slice(i * d, (i + 1) * d)
+    bj = slice(j * d, (j + 1) * d)
+    # first derivatives
+    grad[bi] += -weight * s
+    grad[bj] += weight * s
+    # second derivatives
+    second = weight * (np.outer(s, s) - Sinv)
+    hess[bi, bi] += second
+    hess[bj, bj] += second
+    hess[bi, bj] += -second
+    hess[bj, bi] += -second
+
+
 def inner_ff_ref(fw, fm, fP):
     """<f, f> = sum_ij fw_i fw_j N(fm_i; fm_j, fP_i + fP_j), with gradient and Hessian.
 
     Term (i, j) with i == j is N(fm_i; fm_i, 2 fP_i): it does not depend on the means.
-    Term (i, j) with i != j depends on fm_i (through a) and on fm_j (through b):
-        d/dfm_i  = -c N s              d/dfm_j  = +c N s
-        d2/dfm_i2 = d2/dfm_j2 = c N (s s^T - S^{-1})
-        d2/dfm_i dfm_j = d2/dfm_j dfm_i = -c N (s s^T - S^{-1})
-    with c = fw_i fw_j, s = S^{-1}(fm_i - fm_j).  The ordered pair (j, i) is a separate term of
+    Term (i, j) with i != j depends on fm_i (through a) and on fm_j (through b), with weight
+    c N, c = fw_i fw_j (see :func:`_add_ff_pair`).  The ordered pair (j, i) is a separate term of
     the double sum and is added by its own loop iteration.
     """
     fw, fm, fP = _as_mixture(fw, fm, fP)
     J, d = fm.shape
     value = 0.0
-    grad = np.zeros(J * d)
-    hess = np.zeros((J * d, J * d))
+    grad, hess = _zero_derivatives(J * d)
     for i in range(J):
-        bi = slice(i * d, (i + 1) * d)
         for j in range(J):
             c = fw[i] * fw[j]
             S = fP[i] + fP[j]
             if i == j:
                 value += c * gauss(fm[i], fm[i], S)
                 continue
-            bj = slice(j * d, (j + 1) * d)
             N, s, Sinv = _pair(fm[i], fm[j], S)
             value += c * N
-            # first derivatives
-            grad[bi] += -c * N * s
-            grad[bj] += c * N * s
-            # second derivatives
-            second = c * N * (np.outer(s, s) - Sinv)
-            hess[bi, bi] += second
-            hess[bj, bj] += second
-            hess[bi, bj] += -second
-            hess[bj, bi] += -second
+            _add_ff_pair(grad, hess, i, j, d, c * N, s, Sinv)
+    return value, grad, hess
+
+
+def _cross_sum(fw, fm, fP, gw, gm, gP, term):
+    """sum_ij fw_i gw_j t(fm_i; gm_j, fP_i + gP_j), with derivatives w.r.t. fm, for a function t
+    of one pair: ``term(a, b, S)`` returns (t, dt/da, d2t/da2).
+
+    Only a = fm_i moves:  d/dfm_i = c dt/da,  d2/dfm_i2 = c d2t/da2,  c = fw_i gw_j.
+    """
+    fw, fm, fP = _as_mixture(fw, fm, fP)
+    gw, gm, gP = _as_mixture(gw, gm, gP)
+    J, d = fm.shape
+    K = gm.shape[0]
+    value = 0.0
+    grad, hess = _zero_derivatives(J * d)
+    for i in range(J):
+        bi = slice(i * d, (i + 1) * d)
+        for j in range(K):
+            c = fw[i] * gw[j]
+            t, dt, d2t = term(fm[i], gm[j], fP[i] + gP[j])
+            value += c * t
+            grad[bi] += c * dt
+            hess[bi, bi] += c * d2t
     return value, grad, hess
 
 
@@ -138,22 +190,7 @@ def inner_fg_ref(fw, fm, fP, gw, gm, gP):
 
     Only a = fm_i moves:  d/dfm_i = -c N s,  d2/dfm_i2 = c N (s s^T - S^{-1}),  c = fw_i gw_j.
     """
-    fw, fm, fP = _as_mixture(fw, fm, fP)
-    gw, gm, gP = _as_mixture(gw, gm, gP)
-    J, d = fm.shape
-    K = gm.shape[0]
-    value = 0.0
-    grad = np.zeros(J * d)
-    hess = np.zeros((J * d, J * d))
-    for i in range(J):
-        bi = slice(i * d, (i + 1) * d)
-        for j in range(K):
-            c = fw[i] * gw[j]
-            N, s, Sinv = _pair(fm[i], gm[j], fP[i] + gP[j])
-            value += c * N
-            grad[bi] += -c * N * s
-            hess[bi, bi] += c * N * (np.outer(s, s) - Sinv)
-    return value, grad, hess
+    return _cross_sum(fw, fm, fP, gw, gm, gP, _gauss_and_derivatives)
 
 
 def inner_gg_ref(gw, gm, gP):
@@ -166,24 +203,7 @@ def log_cross_ref(fw, fm, fP, gw, gm, gP):
 
     d/dfm_i = -c s,  d2/dfm_i2 = -c S^{-1},  c = fw_i gw_j.
     """
-    fw, fm, fP = _as_mixture(fw, fm, fP)
-    gw, gm, gP = _as_mixture(gw, gm, gP)
-    J, d = fm.shape
-    K = gm.shape[0]
-    value = 0.0
-    grad = np.zeros(J * d)
-    hess = np.zeros((J * d, J * d))
-    for i in range(J):
-        bi = slice(i * d, (i + 1) * d)
-        for j in range(K):
-            c = fw[i] * gw[j]
-            S = fP[i] + gP[j]
-            Sinv = np.linalg.inv(S)
-            s = Sinv @ (fm[i] - gm[j])
-            value += c * log_gauss(fm[i], gm[j], S)
-            grad[bi] += -c * s
-            hess[bi, bi] += -c * Sinv
-    return value, grad, hess
+    return _cross_sum(fw, fm, fP, gw, gm, gP, _log_gauss_and_derivatives)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -272,6 +292,19 @@ def _logsumexp(xs):
     return top + math.log(sum(math.exp(x - top) for x in xs))
 
 
+def _log_terms(fw, fm, fP, gw, gm, gP):
+    """The terms c N = fw_i gw_j N(fm_i; gm_j, fP_i + gP_j) of <f, g> with c != 0, as
+    (ln c + ln N, i, j, S), and the log-sum-exp of their logarithms: ln <f, g>."""
+    terms = []
+    for i in range(fm.shape[0]):
+        for j in range(gm.shape[0]):
+            if fw[i] == 0 or gw[j] == 0:
+                continue
+            S = fP[i] + gP[j]
+            terms.append((math.log(fw[i] * gw[j]) + log_gauss(fm[i], gm[j], S), i, j, S))
+    return terms, _logsumexp([t[0] for t in terms])
+
+
 def log_inner_ff_ref(fw, fm, fP):
     """(ln b, b'/b, b''/b) for b = <f, f>, computed in the log domain.
 
@@ -280,31 +313,14 @@ def log_inner_ff_ref(fw, fm, fP):
     apart relative to their spread) without the ratios b'/b, b''/b losing meaning."""
     fw, fm, fP = _as_mixture(fw, fm, fP)
     J, d = fm.shape
-    terms = []  # (log weight, [(block_row, block_col, sign, kind)], s, Sinv)
-    for i in range(J):
-        for j in range(J):
-            if fw[i] == 0 or fw[j] == 0:
-                continue
-            S = fP[i] + fP[j]
-            terms.append((math.log(fw[i] * fw[j]) + log_gauss(fm[i], fm[j], S), i, j, S))
-    logb = _logsumexp([t[0] for t in terms])
-    grad = np.zeros(J * d)
-    hess = np.zeros((J * d, J * d))
+    terms, logb = _log_terms(fw, fm, fP, fw, fm, fP)
+    grad, hess = _zero_derivatives(J * d)
     for lw, i, j, S in terms:
         if i == j:
             continue
         r = math.exp(lw - logb)  # c N / b
-        bi = slice(i * d, (i + 1) * d)
-        bj = slice(j * d, (j + 1) * d)
-        Sinv = np.linalg.inv(S)
-        s = Sinv @ (fm[i] - fm[j])
-        grad[bi] += -r * s
-        grad[bj] += r * s
-        second = r * (np.outer(s, s) - Sinv)
-        hess[bi, bi] += second
-        hess[bj, bj] += second
-        hess[bi, bj] += -second
-        hess[bj, bi] += -second
+        s, Sinv = _s_and_inverse(fm[i], fm[j], S)
+        _add_ff_pair(grad, hess, i, j, d, r, s, Sinv)
     return logb, grad, hess
 
 
@@ -313,22 +329,12 @@ def log_inner_fg_ref(fw, fm, fP, gw, gm, gP):
     fw, fm, fP = _as_mixture(fw, fm, fP)
     gw, gm, gP = _as_mixture(gw, gm, gP)
     J, d = fm.shape
-    K = gm.shape[0]
-    terms = []
-    for i in range(J):
-        for j in range(K):
-            if fw[i] == 0 or gw[j] == 0:
-                continue
-            S = fP[i] + gP[j]
-            terms.append((math.log(fw[i] * gw[j]) + log_gauss(fm[i], gm[j], S), i, j, S))
-    loga = _logsumexp([t[0] for t in terms])
-    grad = np.zeros(J * d)
-    hess = np.zeros((J * d, J * d))
+    terms, loga = _log_terms(fw, fm, fP, gw, gm, gP)
+    grad, hess = _zero_derivatives(J * d)
     for lw, i, j, S in terms:
         r = math.exp(lw - loga)  # c N / a
         bi = slice(i * d, (i + 1) * d)
-        Sinv = np.linalg.inv(S)
-        s = Sinv @ (fm[i] - gm[j])
+        s, Sinv = _s_and_inverse(fm[i], gm[j], S)
         grad[bi] += -r * s
         hess[bi, bi] += r * (np.outer(s, s) - Sinv)
     return loga, grad, hess
