@@ -33,31 +33,36 @@ def _square(x, name):
     return x
 
 
-def dlyap_ref(a, q):
-    """Solve ``a x aᵀ − x + q = 0`` by the Kronecker form ``(I − a ⊗ a) vec x = vec q``."""
+def _lyapunov_args(a, q, name):
+    """(a, q, n): a and q as float64 n×n arrays, n within the Kronecker form's limit."""
     a = _square(a, "a")
     q = _square(q, "q")
     n = a.shape[0]
     if q.shape != (n, n):
         raise ValueError(f"q: expected shape {(n, n)}, got {q.shape}")
     if n > KRON_MAX_N:
-        raise ValueError(f"dlyap_ref: Kronecker form limited to n <= {KRON_MAX_N}, got {n}")
+        raise ValueError(f"{name}: Kronecker form limited to n <= {KRON_MAX_N}, got {n}")
+    return a, q, n
+
+
+def _solve_vec(op, q):
+    """The x of q's shape with ``op vec x = vec q`` (row-major vec)."""
+    return np.linalg.solve(op, q.ravel()).reshape(q.shape)
+
+
+def dlyap_ref(a, q):
+    """Solve ``a x aᵀ − x + q = 0`` by the Kronecker form ``(I − a ⊗ a) vec x = vec q``."""
+    a, q, n = _lyapunov_args(a, q, "dlyap_ref")
     op = np.eye(n * n) - np.kron(a, a)
-    return np.linalg.solve(op, q.ravel()).reshape(n, n)
+    return _solve_vec(op, q)
 
 
 def lyap_ref(a, q):
     """Solve ``a x + x aᵀ = q`` by the Kronecker form ``(a ⊗ I + I ⊗ a) vec x = vec q``."""
-    a = _square(a, "a")
-    q = _square(q, "q")
-    n = a.shape[0]
-    if q.shape != (n, n):
-        raise ValueError(f"q: expected shape {(n, n)}, got {q.shape}")
-    if n > KRON_MAX_N:
-        raise ValueError(f"lyap_ref: Kronecker form limited to n <= {KRON_MAX_N}, got {n}")
+    a, q, n = _lyapunov_args(a, q, "lyap_ref")
     eye = np.eye(n)
     op = np.kron(a, eye) + np.kron(eye, a)
-    return np.linalg.solve(op, q.ravel()).reshape(n, n)
+    return _solve_vec(op, q)
 
 
 def sylvester_ref(a, b, q):
@@ -71,15 +76,16 @@ def sylvester_ref(a, b, q):
     if n * m > KRON_MAX_N * KRON_MAX_N:
         raise ValueError(f"sylvester_ref: Kronecker form limited to n*m <= {KRON_MAX_N**2}")
     op = np.kron(a, np.eye(m)) + np.kron(np.eye(n), b.T)
-    return np.linalg.solve(op, q.ravel()).reshape(n, m)
+    return _solve_vec(op, q)
+
+
+def _float64(*arrays):
+    return [np.asarray(x, dtype=np.float64) for x in arrays]
 
 
 def dlqr_ref(A, B, Q, R):
     """Discrete LQR: ``P = dare(A, B, Q, R)``, ``K = (R + BᵀPB)⁻¹ BᵀPA`` (``u = −K x``)."""
-    A = np.asarray(A, dtype=np.float64)
-    B = np.asarray(B, dtype=np.float64)
-    Q = np.asarray(Q, dtype=np.float64)
-    R = np.asarray(R, dtype=np.float64)
+    A, B, Q, R = _float64(A, B, Q, R)
     P = sla.solve_discrete_are(A, B, Q, R)
     P = 0.5 * (P + P.T)
     K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
@@ -88,10 +94,7 @@ def dlqr_ref(A, B, Q, R):
 
 def lqr_ref(A, B, Q, R):
     """Continuous LQR: ``P = care(A, B, Q, R)``, ``K = R⁻¹ BᵀP`` (``u = −K x``)."""
-    A = np.asarray(A, dtype=np.float64)
-    B = np.asarray(B, dtype=np.float64)
-    Q = np.asarray(Q, dtype=np.float64)
-    R = np.asarray(R, dtype=np.float64)
+    A, B, Q, R = _float64(A, B, Q, R)
     P = sla.solve_continuous_are(A, B, Q, R)
     P = 0.5 * (P + P.T)
     K = np.linalg.solve(R, B.T @ P)
