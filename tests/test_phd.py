@@ -182,6 +182,21 @@ def gm(arrs):
     return rfswarm.GaussianMixture(*arrs)
 
 
+def update_only_model(H, R, p_detection, clutter=0.0):
+    """F = I, Q = 0, p_survival = 1 and no birth: a model for tests of the update alone."""
+    dx = H.shape[1]
+    return rfswarm.PhdModel(
+        np.eye(dx),
+        np.zeros((dx, dx)),
+        H,
+        R,
+        p_survival=1.0,
+        p_detection=p_detection,
+        clutter_intensity=clutter,
+        birth=gm(empty(dx)),
+    )
+
+
 def arrays(mix):
     assert isinstance(mix, rfswarm.GaussianMixture), f"expected a GaussianMixture, got {type(mix)}"
     return mix.weights, mix.means, mix.covs
@@ -329,16 +344,7 @@ def test_gated_update_matches_reference(pb, gate):
 def test_gating_drops_far_pairs_and_renormalizes_over_the_rest():
     """Two components at 0 and 10 (1-D, P = 1, R = 1, S = 2), z = 0.5: with P_G = 0.99
     (gamma = 6.63) the far pair (d^2 = 45.1) is dropped and the normalizer has the near term only."""
-    model = rfswarm.PhdModel(
-        np.eye(1),
-        np.zeros((1, 1)),
-        np.eye(1),
-        np.eye(1),
-        p_survival=1.0,
-        p_detection=0.9,
-        clutter_intensity=0.0,
-        birth=gm(empty(1)),
-    )
+    model = update_only_model(np.eye(1), np.eye(1), p_detection=0.9)
     pred = gm((np.array([1.0, 1.0]), np.array([[0.0], [10.0]]), np.ones((2, 1, 1))))
     out = phdf.update(pred, model, np.array([[0.5]]), gate_probability=0.99)
     assert out.weights.shape == (3,)  # 2 missed + 1 gated pair
@@ -352,16 +358,7 @@ def test_far_measurement_with_zero_clutter_is_normalized_in_log_space():
     """kappa = 0 and a measurement so far that every q underflows in floating point: the weights are
     the exact values of the formula, w_j q_j / sum_l w_l q_l (here 1/3, 2/3 since the components
     coincide), accurate to |ln q| eps relative -- not 0/0 and not an arbitrary 0 (docs/phd.md)."""
-    model = rfswarm.PhdModel(
-        np.eye(2),
-        np.zeros((2, 2)),
-        np.eye(2),
-        0.01 * np.eye(2),
-        p_survival=1.0,
-        p_detection=0.5,
-        clutter_intensity=0.0,
-        birth=gm(empty(2)),
-    )
+    model = update_only_model(np.eye(2), 0.01 * np.eye(2), p_detection=0.5)
     pred = gm((np.array([1.0, 2.0]), np.zeros((2, 2)), np.stack([0.01 * np.eye(2)] * 2)))
     z_far = np.array([1e4, -1e4])
     out = phdf.update(pred, model, np.array([z_far, [0.0, 0.0]]))
@@ -376,16 +373,7 @@ def test_far_measurement_with_zero_clutter_is_normalized_in_log_space():
 
 def test_zero_denominator_gives_zero_weights_not_nan():
     """kappa = 0 and p_d w = 0 for every component: the denominator is truly 0 -> weight 0."""
-    model = rfswarm.PhdModel(
-        np.eye(2),
-        np.zeros((2, 2)),
-        np.eye(2),
-        0.01 * np.eye(2),
-        p_survival=1.0,
-        p_detection=0.5,
-        clutter_intensity=0.0,
-        birth=gm(empty(2)),
-    )
+    model = update_only_model(np.eye(2), 0.01 * np.eye(2), p_detection=0.5)
     pred = gm((np.array([0.0, 0.0]), np.zeros((2, 2)), np.stack([0.01 * np.eye(2)] * 2)))
     out = phdf.update(pred, model, np.array([[0.0, 0.0]]))
     assert np.all(np.isfinite(out.weights))
@@ -1027,16 +1015,7 @@ def test_large_update_matches_reference(seed):
     d2 = _all_d2(m, P, Z, H, R)
     assert np.all(np.abs(d2 - gamma) > 1e-7 * gamma), "seed with a pair on the gate boundary"
     assert 0 < np.sum(d2 <= gamma) < J * M  # the gate matters
-    model = rfswarm.PhdModel(
-        np.eye(dx),
-        np.zeros((dx, dx)),
-        H,
-        R,
-        p_survival=1.0,
-        p_detection=p_d,
-        clutter_intensity=clutter,
-        birth=gm(empty(dx)),
-    )
+    model = update_only_model(H, R, p_d, clutter)
     pred = (w, m, P)
     for g in (gate, None):
         out = phdf.update(gm(pred), model, Z, gate_probability=g)
