@@ -42,22 +42,6 @@ def _close_mix(a, b, what):
         _close(x, y, f"{what}: {name}")
 
 
-def _vectorized(sc, **kw):
-    return VectorizedGmPhd(
-        sc.F,
-        sc.Q,
-        sc.H,
-        sc.R,
-        p_survival=sc.p_survival,
-        p_detection=sc.p_detection,
-        clutter_intensity=sc.clutter_intensity,
-        birth=sc.birth,
-        spawn=sc.spawn,
-        initial=sc.initial,
-        **kw,
-    )
-
-
 def _ref_model(sc):
     b = sc.birth
     return dict(
@@ -88,7 +72,7 @@ def test_vectorized_equals_clear_reference_vo_ma(gate, gating):
     sc = vo_ma_linear_2d(seed=1)
     scans = sc.measurements[:70]  # includes the spawn at scan 66
     out = ref.filter_run_ref(_ref_model(sc), scans, gate_probability=gate)
-    f = _vectorized(sc, gate_probability=gate, gating=gating)
+    f = VectorizedGmPhd.from_scenario(sc, gate_probability=gate, gating=gating)
     for k, Z in enumerate(scans):
         f.step(Z)
         _close_mix((f.w, f.m, f.P), out[k][0], f"scan {k}")
@@ -99,7 +83,7 @@ def test_vectorized_equals_clear_reference_vo_ma(gate, gating):
 def test_vectorized_raw_update_equals_clear_reference():
     sc = vo_ma_linear_2d(seed=2)
     m = _ref_model(sc)
-    f = _vectorized(sc)
+    f = VectorizedGmPhd.from_scenario(sc)
     for Z in sc.measurements[:5]:
         f.step(Z)
     cur = (f.w.copy(), f.m.copy(), f.P.copy())
@@ -115,8 +99,12 @@ def test_vectorized_raw_update_equals_clear_reference():
 
 def test_vectorized_dense_equals_kdtree_on_many_targets():
     sc = constant_velocity_3d(60, n_steps=12, seed=3)
-    a = _vectorized(sc, gate_probability=0.9999, gating="kdtree", max_components=220)
-    b = _vectorized(sc, gate_probability=0.9999, gating="dense", max_components=220)
+    a = VectorizedGmPhd.from_scenario(
+        sc, gate_probability=0.9999, gating="kdtree", max_components=220
+    )
+    b = VectorizedGmPhd.from_scenario(
+        sc, gate_probability=0.9999, gating="dense", max_components=220
+    )
     for k, Z in enumerate(sc.measurements):
         a.step(Z)
         b.step(Z)
@@ -164,7 +152,7 @@ def test_vectorized_inverse_cholesky(J, d):
 
 def _compare_runs(sc, model, n_scans, **kw):
     f = rfswarm.GmPhdFilter(model, initial=sc.initial, **kw)
-    g = _vectorized(sc, **kw)
+    g = VectorizedGmPhd.from_scenario(sc, **kw)
     for k in range(n_scans):
         Z = sc.measurements[k]
         f.step(Z)
@@ -197,7 +185,7 @@ def test_rfswarm_equals_vectorized_many_targets_gated(n, scans):
 def test_rfswarm_raw_update_and_clutter_array_equal_vectorized():
     sc = vo_ma_linear_2d(seed=8)
     f = rfswarm.GmPhdFilter(vo_ma_model())
-    g = _vectorized(sc)
+    g = VectorizedGmPhd.from_scenario(sc)
     for k in range(6):
         f.step(sc.measurements[k])
         g.step(sc.measurements[k])

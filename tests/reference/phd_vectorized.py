@@ -236,6 +236,17 @@ class VectorizedGmPhd:
         self.pruned_weight = 0.0  # weight dropped by the last prune (docs/phd.md)
         self.capped_weight = 0.0  # weight dropped by the last cap
 
+    # the fields of a rfswarm.targets.TargetScenario that are arguments of the same name here
+    SCENARIO_ARGS = ("p_survival", "p_detection", "clutter_intensity", "birth", "spawn", "initial")
+
+    @classmethod
+    def from_scenario(cls, sc, **options):
+        """The filter of a ``rfswarm.targets.TargetScenario``: its model, birth and spawn terms,
+        started from its initial intensity; ``options``: the thresholds, gate and gating."""
+        return cls(
+            sc.F, sc.Q, sc.H, sc.R, **{k: getattr(sc, k) for k in cls.SCENARIO_ARGS}, **options
+        )
+
     # -- intensity -------------------------------------------------------------------------------
     @property
     def intensity(self):
