@@ -39,26 +39,16 @@ single-threaded. The JSON (``--out``, default /tmp/rfswarm_bench_phd.json) holds
 
 from __future__ import annotations
 
-import os
-import sys
+from _common import add_rayon_threads, argument_parser, argv_option, pin_threads
 
-for _var in (
-    "OPENBLAS_NUM_THREADS",
-    "OMP_NUM_THREADS",
-    "MKL_NUM_THREADS",
-    "VECLIB_MAXIMUM_THREADS",
-    "RAYON_NUM_THREADS",
-):
-    os.environ[_var] = "1"
 # rfswarm's own threads (rayon) may be raised with --rayon-threads N; the Python baselines stay on one
 # BLAS thread (parsed here because the variable must be set before rfswarm is imported)
-if "--rayon-threads" in sys.argv:
-    os.environ["RAYON_NUM_THREADS"] = sys.argv[sys.argv.index("--rayon-threads") + 1]
+pin_threads(argv_option("--rayon-threads", "1"))
 
-import argparse  # noqa: E402
 import datetime  # noqa: E402
 import gc  # noqa: E402
 import json  # noqa: E402
+import os  # noqa: E402
 import platform  # noqa: E402
 import statistics  # noqa: E402
 import sys  # noqa: E402
@@ -68,8 +58,6 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.optimize import linear_sum_assignment  # noqa: E402
 from scipy.stats import chi2  # noqa: E402
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 import rfswarm  # noqa: E402
 from reference.phd_vectorized import VectorizedGmPhd  # noqa: E402
@@ -134,20 +122,11 @@ def make_rfswarm(sc):
 
 
 def make_numpy(sc):
-    f = VectorizedGmPhd(
-        sc.F,
-        sc.Q,
-        sc.H,
-        sc.R,
-        p_survival=sc.p_survival,
-        p_detection=sc.p_detection,
-        clutter_intensity=sc.clutter_intensity,
-        birth=sc.birth,
-        spawn=sc.spawn,
+    f = VectorizedGmPhd.from_scenario(
+        sc,
         prune_threshold=PRUNE_T,
         merge_threshold=MERGE_U,
         max_components=j_max(sc.truth[0].shape[0]),
-        initial=sc.initial,
         gate_probability=GATE_P,
     )
     Zs = sc.measurements
@@ -295,9 +274,7 @@ def best_run(make, sc, n_scans, repeat):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    ap = argument_parser(__doc__)
     ap.add_argument(
         "--sizes",
         type=int,
@@ -321,11 +298,8 @@ def main(argv=None):
         default=3,
         help="runs per filter, the best (lowest median ms/scan) reported (default 3, for every filter)",
     )
-    ap.add_argument(
-        "--rayon-threads",
-        type=int,
-        default=1,
-        help="rfswarm's worker threads (default 1; the baselines always use one BLAS thread)",
+    add_rayon_threads(
+        ap, "rfswarm's worker threads (default 1; the baselines always use one BLAS thread)"
     )
     ap.add_argument("--out", type=Path, default=Path("/tmp/rfswarm_bench_phd.json"))
     args = ap.parse_args(argv)
