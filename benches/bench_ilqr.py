@@ -27,38 +27,23 @@ row-parallel RFS cost kernel the same way (0: leave rayon's default).
 
 from __future__ import annotations
 
-import os
-import sys
+from _common import argument_parser, argv_option, pin_threads, run_meta
 
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[_var] = "1"
-
-
-def _rust_threads_from_argv(argv):
-    for i, a in enumerate(argv):
-        if a == "--rust-threads" and i + 1 < len(argv):
-            return argv[i + 1]
-        if a.startswith("--rust-threads="):
-            return a.split("=", 1)[1]
-    return "1"
-
-
-_RT = _rust_threads_from_argv(sys.argv[1:])
-if _RT != "0":
-    os.environ["RAYON_NUM_THREADS"] = _RT
+_RT = argv_option("--rust-threads", "1")
+pin_threads(None if _RT == "0" else _RT)
 
 import argparse  # noqa: E402
 import json  # noqa: E402
+import os  # noqa: E402
 import platform  # noqa: E402
 import resource  # noqa: E402
 import subprocess  # noqa: E402
+import sys  # noqa: E402
 import time  # noqa: E402
 import tracemalloc  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 import rfswarm  # noqa: E402
 from reference.ilqr import ilqr_ref, ref_problem  # noqa: E402
@@ -206,9 +191,7 @@ def fmt(v, spec=".4g"):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    ap = argument_parser(__doc__)
     ap.add_argument("--json", type=Path, help="write the results to this file")
     ap.add_argument(
         "--iters", type=int, default=3, help="iteration budget (star12 and the Rust-alone runs)"
@@ -280,16 +263,8 @@ def main(argv=None):
     )
 
     if args.json:
-        meta = dict(
-            numpy=np.__version__,
-            python=platform.python_version(),
-            machine=platform.machine(),
-            T=T_STEPS,
-            dt=DT,
-            repeat=args.repeat,
-            blas_threads=1,
-            rayon_threads=os.environ.get("RAYON_NUM_THREADS"),
-            rfswarm=getattr(rfswarm, "__version__", None),
+        meta = run_meta(
+            repeat=args.repeat, rayon_threads=os.environ.get("RAYON_NUM_THREADS"), T=T_STEPS, dt=DT
         )
         args.json.write_text(
             json.dumps(dict(meta=meta, side_by_side=side, rust_alone=alone), indent=2) + "\n"

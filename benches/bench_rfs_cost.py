@@ -12,25 +12,20 @@ anything is timed. Each timing is the best of ``--repeat`` runs of an auto-range
 
 from __future__ import annotations
 
-import os
-import sys
+from _common import add_rayon_threads, argument_parser, argv_option, pin_threads, run_meta
 
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "RAYON_NUM_THREADS"):
-    os.environ[_var] = "1"
 # parsed here: the variable must be set before rfswarm is imported
-if "--rayon-threads" in sys.argv:
-    os.environ["RAYON_NUM_THREADS"] = sys.argv[sys.argv.index("--rayon-threads") + 1]
+pin_threads(argv_option("--rayon-threads", "1"))
 
-import argparse  # noqa: E402
 import json  # noqa: E402
+import os  # noqa: E402
 import platform  # noqa: E402
 import statistics  # noqa: E402
+import sys  # noqa: E402
 import timeit  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 import rfswarm  # noqa: E402
 from reference.rfs_cost_vectorized import rfs_cost_vectorized  # noqa: E402
@@ -75,17 +70,12 @@ def best_and_median(fun, repeat):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    ap = argument_parser(__doc__)
     ap.add_argument("--json", type=Path, help="write the results to this file")
     ap.add_argument("--sizes", type=int, nargs="+", default=[12, 100, 300])
     ap.add_argument("--repeat", type=int, default=7)
-    ap.add_argument(
-        "--rayon-threads",
-        type=int,
-        default=1,
-        help="threads of the core's kernel (read before import; the baseline stays on one)",
+    add_rayon_threads(
+        ap, "threads of the core's kernel (read before import; the baseline stays on one)"
     )
     args = ap.parse_args(argv)
 
@@ -152,16 +142,8 @@ def main(argv=None):
     )
 
     if args.json:
-        meta = dict(
-            numpy=np.__version__,
-            python=platform.python_version(),
-            machine=platform.machine(),
-            d=D,
-            alpha=ALPHA,
-            repeat=args.repeat,
-            blas_threads=1,
-            rayon_threads=int(os.environ["RAYON_NUM_THREADS"]),
-            rfswarm=getattr(rfswarm, "__version__", None),
+        meta = run_meta(
+            repeat=args.repeat, rayon_threads=int(os.environ["RAYON_NUM_THREADS"]), d=D, alpha=ALPHA
         )
         args.json.write_text(json.dumps(dict(meta=meta, results=rows), indent=2) + "\n")
 

@@ -24,30 +24,19 @@ best of ``--repeat`` runs (each run at least 0.2 s, or one call if a call is slo
 
 from __future__ import annotations
 
-import os
+from _common import argument_parser, pin_threads
 
-for _var in (
-    "OPENBLAS_NUM_THREADS",
-    "OMP_NUM_THREADS",
-    "MKL_NUM_THREADS",
-    "VECLIB_MAXIMUM_THREADS",
-    "RAYON_NUM_THREADS",
-):
-    os.environ[_var] = "1"
+pin_threads()
 
-import argparse  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
 import statistics  # noqa: E402
-import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402
 import scipy.linalg as sla  # noqa: E402
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 import rfswarm  # noqa: E402
 from reference.lyapunov import (  # noqa: E402
@@ -301,9 +290,7 @@ def bench_paths(n_gammas, skip_reference, check):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    ap = argument_parser(__doc__)
     ap.add_argument("--json", type=Path, help="write the results to this file")
     ap.add_argument("--sizes", type=int, nargs="+", default=[72, 300, 600])
     ap.add_argument("--repeat", type=int, default=3)
