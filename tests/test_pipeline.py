@@ -297,38 +297,13 @@ def test_cli_reproduce_ilqr_iteration_cap(tmp_path):
     from rfswarm.cli import main
 
     out = tmp_path / "run"
-    rc = main(
-        [
-            "reproduce",
-            "--agents",
-            "3",
-            "--duration",
-            "300",
-            "--out",
-            str(out),
-            "--no-plots",
-            "--ilqr-max-iter",
-            "1",
-        ]
-    )
+    args = ["reproduce", "--agents", "3", "--duration", "300", "--out", str(out), "--no-plots"]
+    rc = main([*args, "--ilqr-max-iter", "1"])
     assert rc == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["ilqr"]["iterations"] == 1
-    rc = main(["reproduce", "--agents", "3", "--duration", "300", "--out", str(out), "--no-plots"])
+    rc = main(args)
     assert rc == 0
     assert json.loads((out / "summary.json").read_text())["ilqr"]["iterations"] > 1
     with pytest.raises(ValueError, match="max_iter"):
-        main(
-            [
-                "reproduce",
-                "--agents",
-                "3",
-                "--duration",
-                "300",
-                "--out",
-                str(out),
-                "--no-plots",
-                "--ilqr-max-iter",
-                "0",
-            ]
-        )
+        main([*args, "--ilqr-max-iter", "0"])
