@@ -207,6 +207,7 @@ def test_every_binding_is_fuzzed():
     added or removed: fuzz it here (and in the method table) before anything else."""
     assert FUNCTIONS == sorted(
         [
+            "agent_controls",
             "chi2_quantile",
             "cs_divergence",
             "cw_continuous",
@@ -228,17 +229,17 @@ def test_every_binding_is_fuzzed():
             "phd_predict",
             "phd_prune",
             "phd_update",
+            "propagate_agents",
             "read_agent_package",
-            "rfs_control_cost",
             "rfs_cost",
             "rfs_cost_mix",
-            "rfs_ilqr",
             "solve_continuous_lyapunov",
             "solve_discrete_lyapunov",
             "solve_sylvester",
             "sparse_lqr",
             "threads",
             "uniform_clutter",
+            "write_agent_package",
         ]
     )
     assert CLASSES == [
@@ -247,6 +248,7 @@ def test_every_binding_is_fuzzed():
         "GmPhdFilterCore",
         "MixtureCore",
         "PhdModelCore",
+        "RfsControlProblemCore",
     ]
     public = {n for n in dir(_core.GmPhdFilterCore) if not n.startswith("_")}
     assert public == set(FILTER_METHODS) | FILTER_PROPERTIES
@@ -268,6 +270,23 @@ def test_fuzz_every_function(name, data):
 def test_fuzz_every_constructor(name, data):
     cls = getattr(_core, name)
     call(cls, data.draw(arguments(cls), label="args"))
+
+
+PROBLEM_METHODS = ["solve", "cost"]
+
+
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.sampled_from(PROBLEM_METHODS), st.data())
+def test_fuzz_control_problem_methods(method, data):
+    """A valid 3-agent, 4-step control problem, then one method with arbitrary arguments; the
+    problem stays usable (a valid solve afterwards converges to a finite cost)."""
+    prob = rfswarm.scenarios.star_formation(3, duration=40.0)._core()
+    fun = getattr(prob, method)
+    call(fun, data.draw(arguments(fun), label="args"))
+    out = prob.solve(None, 5)
+    assert np.isfinite(out["cost_history"]).all()
+    public = {n for n in dir(_core.RfsControlProblemCore) if not n.startswith("_")}
+    assert public == set(PROBLEM_METHODS) | {"horizon", "n_agents"}
 
 
 FILTER_METHODS = [

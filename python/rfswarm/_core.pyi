@@ -83,45 +83,54 @@ def sparse_lqr(
     block: tuple[int, int] | None = None,
     reweight_eps: float = 1e-3,
 ) -> tuple[_F, float, list[dict]]: ...
-def rfs_ilqr(
-    a: _F,
-    b: _F,
-    r: _F,
-    q: _F,
-    w0: _F,
-    m0: _F,
-    c0: _F,
-    dw: _F,
-    dm: _F,
-    dc: _F,
-    alpha: float,
-    l2_weight: float,
-    terminal_weight: float,
-    propagate: bool,
-    u0: _F | None = None,
-    max_iter: int = 100,
-    tol_cost: float = 1e-7,
-    tol_grad: float = 1e-6,
-    mu0: float = 0.0,
-    u_max: float | None = None,
-) -> dict: ...
-def rfs_control_cost(
-    a: _F,
-    b: _F,
-    r: _F,
-    q: _F,
-    w0: _F,
-    m0: _F,
-    c0: _F,
-    dw: _F,
-    dm: _F,
-    dc: _F,
-    alpha: float,
-    l2_weight: float,
-    terminal_weight: float,
-    propagate: bool,
-    u: _F,
-) -> tuple[float, _F, _F]: ...
+
+class RfsControlProblemCore:
+    def __init__(
+        self,
+        a: _F,
+        b: _F,
+        r: _F,
+        q: _F,
+        w0: _F,
+        m0: _F,
+        c0: _F,
+        dw: _F,
+        dm: _F,
+        dc: _F,
+        alpha: float,
+        l2_weight: float,
+        terminal_weight: float,
+        propagate: bool,
+    ) -> None: ...
+    @property
+    def horizon(self) -> int: ...
+    @property
+    def n_agents(self) -> int: ...
+    def solve(
+        self,
+        u0: _F | None = None,
+        max_iter: int = 100,
+        tol_cost: float = 1e-7,
+        tol_grad: float = 1e-6,
+        mu0: float = 0.0,
+        u_max: float | None = None,
+    ) -> dict: ...
+    def cost(self, u: _F) -> tuple[float, _F, _F]: ...
+
+def propagate_agents(a: _F, b: _F, x: _F, u: _F) -> _F: ...
+def agent_controls(f: _F, x: _F, xbar: _F, ubar: _F, nu: int, nx: int) -> _F: ...
+def write_agent_package(
+    slot: int,
+    n_slots: int,
+    dt: float,
+    u_max: float | None,
+    neighbours: list[int],
+    gains: _F,
+    u_nominal: _F,
+    x_nominal: _F,
+    formation: _F,
+    observer: dict,
+) -> bytes: ...
 
 class PhdModelCore:
     @property

@@ -52,6 +52,8 @@ class RfsControlProblem:
     n: float = 0.0
     meta: dict = field(default_factory=dict)
     l2_weight: float = 1.0
+    # derived data, rebuilt on demand: the prepared core problem and the propagated covariances
+    _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self):
         self.A = as_f64(self.A, "A", 2)
@@ -87,6 +89,13 @@ class RfsControlProblem:
         self.alpha = as_scalar(self.alpha, "alpha")
         self.terminal_weight = as_scalar(self.terminal_weight, "terminal_weight")
         self.l2_weight = as_scalar(self.l2_weight, "l2_weight")
+
+    def __getstate__(self) -> dict:
+        # pickles and copies carry the problem, not its derived data (the core object is not
+        # picklable; it is rebuilt on first use)
+        state = self.__dict__.copy()
+        state["_cache"] = {}
+        return state
 
     @property
     def horizon(self) -> int:
@@ -128,36 +137,58 @@ class RfsControlProblem:
             self.terminal_weight,
             self.dt,
             self.n,
-            {k: v for k, v in self.meta.items() if k != "_cov_cache"},
+            dict(self.meta),
             self.l2_weight,
         )
 
-    def _core_args(self):
-        dw = np.stack([g.weights for g in self.desired])
-        dm = np.stack([g.means for g in self.desired])
-        dc = np.stack([g.covs for g in self.desired])
-        i = self.initial
+    def _core_key(self) -> tuple:
+        """What the prepared core problem depends on (the attributes are public and mutable)."""
         return (
-            self.A,
-            self.B,
-            self.R,
-            self.Q,
-            i.weights,
-            i.means,
-            i.covs,
-            dw,
-            dm,
-            dc,
+            id(self.A),
+            id(self.B),
+            id(self.R),
+            id(self.Q),
+            id(self.initial),
+            tuple(id(g) for g in self.desired),
             self.alpha,
             self.l2_weight,
             self.terminal_weight,
-            self.covariance == "propagate",
+            self.covariance,
         )
+
+    def _core(self):
+        """The problem prepared once in the Rust core (validated, every stage cost factored);
+        rebuilt only when an attribute it depends on is replaced."""
+        key = self._core_key()
+        entry = self._cache.get("core")
+        if entry is None or entry[0] != key:
+            i = self.initial
+            entry = (
+                key,
+                _core.RfsControlProblemCore(
+                    self.A,
+                    self.B,
+                    self.R,
+                    self.Q,
+                    i.weights,
+                    i.means,
+                    i.covs,
+                    np.stack([g.weights for g in self.desired]),
+                    np.stack([g.means for g in self.desired]),
+                    np.stack([g.covs for g in self.desired]),
+                    self.alpha,
+                    self.l2_weight,
+                    self.terminal_weight,
+                    self.covariance == "propagate",
+                ),
+            )
+            self._cache["core"] = entry
+        return entry[1]
 
     def cost(self, U) -> tuple[float, np.ndarray, np.ndarray]:
         """``(J, X, ∇_U J)`` of the control sequence U (T × N·nu): the total cost, the rolled-out
         stacked means and the gradient w.r.t. the controls (adjoint method)."""
-        return _core.rfs_control_cost(*self._core_args(), as_f64(U, "U", 2))
+        return self._core().cost(as_f64(U, "U", 2))
 
     def stage_cost_hessian(self, k: int, X_k) -> tuple[float, np.ndarray, np.ndarray]:
         """RFS cost value, gradient and Hessian at step k for stacked means ``X_k`` (N·nx)."""
@@ -172,14 +203,14 @@ class RfsControlProblem:
         if self.covariance != "propagate":
             return self.initial.covs
         key = (id(self.initial.covs), id(self.A), id(self.Q))
-        entry = self.meta.get("_cov_cache")
+        entry = self._cache.get("covariances")
         if entry is None or entry[0] != key:
             entry = (key, [self.initial.covs])
-            self.meta["_cov_cache"] = entry
+            self._cache["covariances"] = entry
         cache = entry[1]
         while len(cache) <= k:
-            P = cache[-1]
-            cache.append(np.einsum("ij,njk,lk->nil", self.A, P, self.A) + self.Q)
+            prev = GaussianMixture._trusted(self.initial.weights, self.initial.means, cache[-1])
+            cache.append(prev.propagate(self.A, Q=self.Q).covs)
         return cache[k]
 
     def _mixture_at(self, k: int, X_k) -> GaussianMixture:
@@ -255,8 +286,7 @@ def rfs_ilqr(
         or not 1 <= max_iter < 2**63
     ):
         raise ValueError(f"max_iter: must be a positive integer below 2**63, got {max_iter!r}")
-    out = _core.rfs_ilqr(
-        *problem._core_args(),
+    out = problem._core().solve(
         None if U0 is None else as_f64(U0, "U0", 2),
         int(max_iter),
         as_scalar(tol_cost, "tol_cost"),
@@ -278,31 +308,21 @@ def simulate_policy(
     """Apply ``u = ū_k + K_k (x − x̄_k)`` to the true agents from ``x0`` (default: the
     initial means). ``process_noise`` (nx×nx covariance per agent) adds seeded Gaussian noise.
     Returns states (T+1 × N·nx) and controls (T × N·nu)."""
+    from .simulate import fly
+
     N, nx = problem.n_agents, problem.nx
-    A = np.kron(np.eye(N), problem.A)
-    B = np.kron(np.eye(N), problem.B)
-    x = (
-        problem.initial.means.reshape(-1).copy()
-        if x0 is None
-        else as_f64(x0, "x0").reshape(-1).copy()
-    )
+    x = problem.initial.means.reshape(-1) if x0 is None else as_f64(x0, "x0").reshape(-1)
     if x.shape[0] != N * nx:
         raise ValueError(f"x0: expected {N * nx} values, got {x.shape[0]}")
     T = problem.horizon
-    X = np.zeros((T + 1, N * nx))
-    U = np.zeros((T, N * problem.nu))
-    X[0] = x
-    L = None
+    noise = None
     if process_noise is not None:
         L = np.linalg.cholesky(as_f64(process_noise, "process_noise", 2))
         rng = rng if rng is not None else np.random.default_rng(0)
-    for k in range(T):
-        u = solution.policy(k, X[k])
-        U[k] = u
-        X[k + 1] = A @ X[k] + B @ u
-        if L is not None:
-            X[k + 1] += (L @ rng.standard_normal((nx, N))).T.reshape(-1)
-    return X, U
+        # one (nx, N) draw per step, in step order
+        draws = rng.standard_normal((T, nx, N))
+        noise = np.stack([(L @ draws[k]).T.reshape(-1) for k in range(T)])
+    return fly(problem.A, problem.B, x, T, solution.policy, noise)
 
 
 def greedy_assignment(cost: np.ndarray) -> np.ndarray:

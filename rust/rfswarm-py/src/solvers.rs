@@ -1,0 +1,82 @@
+//! Bindings of the Lyapunov, Sylvester and Riccati solvers.
+
+use super::*;
+
+/// Solve a x + x a^T = q.
+#[pyfunction]
+pub(super) fn solve_continuous_lyapunov<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArrayDyn<'py, f64>,
+    q: PyReadonlyArrayDyn<'py, f64>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let (a, q) = (mat_in("a", &a)?, mat_in("q", &q)?);
+    let x = py.detach(|| rfswarm::lyapunov::solve_continuous_lyapunov(a.as_ref(), q.as_ref()));
+    mat_out(py, &core(x)?)
+}
+
+/// Solve a x a^T - x + q = 0.
+#[pyfunction]
+pub(super) fn solve_discrete_lyapunov<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArrayDyn<'py, f64>,
+    q: PyReadonlyArrayDyn<'py, f64>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let (a, q) = (mat_in("a", &a)?, mat_in("q", &q)?);
+    let x = py.detach(|| rfswarm::lyapunov::solve_discrete_lyapunov(a.as_ref(), q.as_ref()));
+    mat_out(py, &core(x)?)
+}
+
+/// Solve a x + x b = q.
+#[pyfunction]
+pub(super) fn solve_sylvester<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArrayDyn<'py, f64>,
+    b: PyReadonlyArrayDyn<'py, f64>,
+    q: PyReadonlyArrayDyn<'py, f64>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let (a, b, q) = (mat_in("a", &a)?, mat_in("b", &b)?, mat_in("q", &q)?);
+    let x = py.detach(|| rfswarm::lyapunov::solve_sylvester(a.as_ref(), b.as_ref(), q.as_ref()));
+    mat_out(py, &core(x)?)
+}
+
+pub(super) type Pair<'py> = (Bound<'py, PyAny>, Bound<'py, PyAny>);
+
+/// Discrete-time LQR (K, P), u = -K x.
+#[pyfunction]
+pub(super) fn dlqr<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArrayDyn<'py, f64>,
+    b: PyReadonlyArrayDyn<'py, f64>,
+    q: PyReadonlyArrayDyn<'py, f64>,
+    r: PyReadonlyArrayDyn<'py, f64>,
+) -> PyResult<Pair<'py>> {
+    let (a, b, q, r) = (
+        mat_in("A", &a)?,
+        mat_in("B", &b)?,
+        mat_in("Q", &q)?,
+        mat_in("R", &r)?,
+    );
+    let out = py.detach(|| rfswarm::lyapunov::dlqr(a.as_ref(), b.as_ref(), q.as_ref(), r.as_ref()));
+    let (k, p) = core(out)?;
+    Ok((mat_out(py, &k)?, mat_out(py, &p)?))
+}
+
+/// Continuous-time LQR (K, P), u = -K x.
+#[pyfunction]
+pub(super) fn lqr<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArrayDyn<'py, f64>,
+    b: PyReadonlyArrayDyn<'py, f64>,
+    q: PyReadonlyArrayDyn<'py, f64>,
+    r: PyReadonlyArrayDyn<'py, f64>,
+) -> PyResult<Pair<'py>> {
+    let (a, b, q, r) = (
+        mat_in("A", &a)?,
+        mat_in("B", &b)?,
+        mat_in("Q", &q)?,
+        mat_in("R", &r)?,
+    );
+    let out = py.detach(|| rfswarm::lyapunov::lqr(a.as_ref(), b.as_ref(), q.as_ref(), r.as_ref()));
+    let (k, p) = core(out)?;
+    Ok((mat_out(py, &k)?, mat_out(py, &p)?))
+}
