@@ -52,6 +52,7 @@ from .metrics import linear_sum_assignment, ospa
 from .mixture import GaussianMixture
 from .phd import GmPhdFilter, PhdModel
 from .scenarios import PAPER_MEAN_MOTION, rotating_formation, star_points
+from .simulate import agent_controls, step_agents
 
 CONTROLS = ("centralized", "localized", "decentralized")
 
@@ -308,11 +309,13 @@ def agent_control(
     (``x̄_j`` when absent). Reads ``slot_states`` only at the in-neighbours of ``slot``; returns the
     control and the slots read."""
     xbar = plan.X[step].reshape(-1, 6)
-    u = plan.U[step].reshape(-1, 3)[slot].copy()
     nb = [int(j) for j in np.flatnonzero(plan.pattern[slot])]
+    x = xbar.copy()
     for j in nb:
-        xj = own_state if j == slot else slot_states.get(j, xbar[j])
-        u -= plan.F[slot * 3 : (slot + 1) * 3, j * 6 : (j + 1) * 6] @ (xj - xbar[j])
+        x[j] = own_state if j == slot else slot_states.get(j, xbar[j])
+    u = agent_controls(
+        plan.F[slot * 3 : (slot + 1) * 3], x, xbar, plan.U[step].reshape(-1, 3)[slot], 3, 6
+    )
     return u, nb
 
 
@@ -578,8 +581,18 @@ def simulate(
         controls.append({a: u_all[a].copy() for a in ids})
         used.append(used_k)
         # 5. truth
-        for a in ids:
-            truth[a] = A @ truth[a] + B @ u_all[a] + Lw @ rng.standard_normal(6)
+        stepped = (
+            step_agents(
+                A,
+                B,
+                np.concatenate([truth[a] for a in ids]),
+                np.concatenate([u_all[a] for a in ids]),
+            ).reshape(-1, 6)
+            if ids
+            else np.zeros((0, 6))
+        )
+        for r, a in enumerate(ids):
+            truth[a] = stepped[r] + Lw @ rng.standard_normal(6)
             delta_v[a] += float(np.linalg.norm(u_all[a])) * cfg.dt
         n_death = death_steps.count(k + 1) + rng.poisson(cfg.death_rate * cfg.dt)
         for _ in range(min(n_death, len(truth))):

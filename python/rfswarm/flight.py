@@ -3,15 +3,13 @@
 :func:`export_agent_package` writes what the ground computes and one agent flies — its row of the
 sparse gain (in-neighbour blocks only), its nominal control schedule, its in-neighbours' nominal
 states, the desired formation and the observer's GM-PHD parameters — in the versioned, CRC-32
-checked little-endian format of ``docs/flight.md``. The Rust core (``rfswarm::onboard``), the C
-interface (``rust/rfswarm-ffi``) and :class:`AgentController` / :class:`OnboardObserver` here read
-the same bytes.
+checked little-endian format of ``docs/flight.md``, written and read by the Rust core only
+(``rfswarm::onboard::{write_package, read_package}``): the C interface (``rust/rfswarm-ffi``) and
+:class:`AgentController` / :class:`OnboardObserver` here read the same bytes.
 """
 
 from __future__ import annotations
 
-import struct
-import zlib
 from pathlib import Path
 from typing import Optional, Union
 
@@ -20,16 +18,6 @@ import numpy as np
 from . import _core
 from .mixture import GaussianMixture
 from .phd import PhdModel
-
-MAGIC = b"RFSWAGNT"
-VERSION = 1
-
-
-def _f64(a) -> bytes:
-    a = np.asarray(a, dtype=np.float64)
-    if not np.all(np.isfinite(a)):
-        raise ValueError("package: every number must be finite")
-    return a.astype("<f8").tobytes()
 
 
 def _plan_arrays(solution, case: str):
@@ -116,37 +104,36 @@ def export_agent_package(
     if form.shape != (T + 1, N, 3):
         raise ValueError(f"solution: formation of shape {form.shape}, expected {(T + 1, N, 3)}")
     b = observer.birth
-    parts = [
-        struct.pack("<4I", slot, N, len(nb), T),
-        _f64([step]),
-        struct.pack("<I", 0 if u_max is None else 1),
-        _f64([0.0 if u_max is None else u_max]),
-        struct.pack(f"<{len(nb)}I", *map(int, nb)),
-        _f64(gains),
-        _f64(u_nom),
-        _f64(x_nom),
-        struct.pack("<I", N),
-        _f64(form),
-        struct.pack("<2I", observer.dim_x, observer.dim_z),
-        _f64(observer.F),
-        _f64(observer.Q),
-        _f64(observer.H),
-        _f64(observer.R),
-        _f64([observer.p_survival, observer.p_detection, observer._kappa]),
-        struct.pack("<I", b.n_components),
-        _f64(b.weights),
-        _f64(b.means),
-        _f64(b.covs),
-        _f64([prune_threshold, merge_threshold]),
-        struct.pack("<2I", int(max_components), int(max_measurements)),
-        _f64([0.0 if gate_probability is None else gate_probability]),
-    ]
-    body = b"".join(parts)
-    total = 16 + len(body) + 4
-    head = MAGIC + struct.pack("<HHI", VERSION, 0, total)
-    data = head + body
-    data += struct.pack("<I", zlib.crc32(data) & 0xFFFFFFFF)
-    read_agent_package(data)  # the core validates what we wrote (SPD, ranges, ...)
+    obs = {
+        "F": observer.F,
+        "Q": observer.Q,
+        "H": observer.H,
+        "R": observer.R,
+        "p_survival": float(observer.p_survival),
+        "p_detection": float(observer.p_detection),
+        "clutter_intensity": float(observer._kappa),
+        "birth_weights": b.weights,
+        "birth_means": b.means,
+        "birth_covs": b.covs,
+        "prune_threshold": float(prune_threshold),
+        "merge_threshold": float(merge_threshold),
+        "max_components": int(max_components),
+        "max_measurements": int(max_measurements),
+        "gate_probability": None if gate_probability is None else float(gate_probability),
+    }
+    # the core writes the format (and reads it back: SPD, ranges, finiteness, ...)
+    data = _core.write_agent_package(
+        slot,
+        N,
+        float(step),
+        None if u_max is None else float(u_max),
+        [int(j) for j in nb],
+        np.ascontiguousarray(gains),
+        np.ascontiguousarray(u_nom),
+        np.ascontiguousarray(x_nom),
+        np.ascontiguousarray(form),
+        obs,
+    )
     if path is not None:
         Path(path).write_bytes(data)
     return data

@@ -20,6 +20,8 @@ import numpy as np
 from .control import IlqrSolution, RfsControlProblem, rfs_ilqr
 from .distance import rfs_cost
 from .metrics import ospa
+from .simulate import agent_controls
+from .simulate import fly as fly_agents
 from .solvers import dlqr, lqr_cost
 from .sparse import SparseLqrPath, sparse_lqr
 
@@ -42,24 +44,6 @@ def block_pattern(F: np.ndarray, nu: int, nx: int) -> np.ndarray:
     return np.abs(F.reshape(N, nu, N, nx)).sum(axis=(1, 3)) > 0
 
 
-def agent_controls(
-    F: np.ndarray, x: np.ndarray, xbar: np.ndarray, ubar: np.ndarray, nu: int, nx: int
-) -> np.ndarray:
-    """Decentralized execution: each agent i computes ``u_i = ū_i − Σ_{j∈in(i)} F_ij (x_j − x̄_j)`` from
-    its in-neighbours' states only (the non-zero blocks of its row of F)."""
-    N = F.shape[0] // nu
-    pat = block_pattern(F, nu, nx)
-    u = np.empty(N * nu)
-    for i in range(N):
-        acc = ubar[i * nu : (i + 1) * nu].copy()
-        for j in np.flatnonzero(pat[i]):
-            acc -= F[i * nu : (i + 1) * nu, j * nx : (j + 1) * nx] @ (
-                x[j * nx : (j + 1) * nx] - xbar[j * nx : (j + 1) * nx]
-            )
-        u[i * nu : (i + 1) * nu] = acc
-    return u
-
-
 @dataclass
 class ClosedLoop:
     """A flown closed loop: states X (T+1 × N·nx), controls U (T × N·nu) and metrics."""
@@ -78,19 +62,16 @@ def fly(
     """Fly the gain F about the nominal (x̄, ū) from the true initial state x0 with the given
     per-step process noise (T × N·nx), executing per agent and checking it equals the swarm law."""
     N, nx, nu, T = problem.n_agents, problem.nx, problem.nu, problem.horizon
-    A, B = problem.A, problem.B
-    X = np.zeros((T + 1, N * nx))
-    U = np.zeros((T, N * nu))
-    X[0] = x0
-    mism = 0.0
-    for k in range(T):
-        u = agent_controls(F, X[k], sol.X[k], sol.U[k], nu, nx)
-        swarm = sol.U[k] - F @ (X[k] - sol.X[k])
-        mism = max(mism, float(np.abs(u - swarm).max()))
-        U[k] = u
-        xs = X[k].reshape(N, nx)
-        us = u.reshape(N, nu)
-        X[k + 1] = (xs @ A.T + us @ B.T).reshape(-1) + noise[k]
+    mism = [0.0]
+
+    def control(k: int, x: np.ndarray) -> np.ndarray:
+        u = agent_controls(F, x, sol.X[k], sol.U[k], nu, nx)
+        swarm = sol.U[k] - F @ (x - sol.X[k])
+        mism[0] = max(mism[0], float(np.abs(u - swarm).max()))
+        return u
+
+    X, U = fly_agents(problem.A, problem.B, x0, T, control, noise)
+    mism = mism[0]
     cost = 0.0
     R = problem.R
     for k in range(T + 1):

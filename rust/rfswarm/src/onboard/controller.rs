@@ -119,7 +119,8 @@ fn subtract_block(u: &mut [f64], g: &[f64], x: &[f64], xbar: &[f64], nx: usize) 
 /// (`k·nu` rows of the swarm gain, `N·nx` columns), `u_i = ū_i − Σ_{j: F_ij ≠ 0} F_ij (x_j − x̄_j)`
 /// with the same kernel as [`AgentController::control`]: agent i reads only the states of its
 /// in-neighbours (the non-zero blocks of its rows). `x`, `xbar`: the swarm state and its nominal
-/// (N·nx); `ubar`: the agents' nominal controls (k·nu). Returns the k·nu controls.
+/// (N·nx); `ubar`: the agents' nominal controls (k·nu). Returns the k·nu controls; a non-finite
+/// entry of `x` or `xbar` reaches only the controls of the agents that read it.
 pub fn agent_controls(
     f: &[f64],
     nu: usize,
@@ -166,9 +167,10 @@ pub fn agent_controls(
         ));
     }
     check_finite("F", f)?;
-    check_finite("x", x)?;
-    check_finite("xbar", xbar)?;
     check_finite("ubar", ubar)?;
+    // states are not checked: agent i reads only its in-neighbours', so a non-finite state
+    // reaches the controls of exactly the agents that read it (a fault in one agent's navigation
+    // does not stop the others)
     let n_agents = n / nx;
     let mut u = ubar.to_vec();
     let mut block = Vec::with_capacity(nu * nx);

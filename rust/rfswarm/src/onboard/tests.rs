@@ -278,9 +278,17 @@ fn swarm_execution_equals_every_agents_controller() {
     // shapes and non-finite input are errors
     assert!(crate::onboard::agent_controls(&f[1..], 3, 6, &x, &xbar, &ubar).is_err());
     assert!(crate::onboard::agent_controls(&f, 3, 6, &x[1..], &xbar, &ubar).is_err());
-    let mut bad = x.clone();
+    let mut bad = f.clone();
     bad[4] = f64::NAN;
-    assert!(crate::onboard::agent_controls(&f, 3, 6, &bad, &xbar, &ubar).is_err());
+    assert!(crate::onboard::agent_controls(&bad, 3, 6, &x, &xbar, &ubar).is_err());
+    // a non-finite state reaches exactly the agents that read it
+    let mut xn = x.clone();
+    xn[6 * 2] = f64::NAN;
+    let un = crate::onboard::agent_controls(&f, 3, 6, &xn, &xbar, &ubar).unwrap();
+    for (s, p) in pkgs.iter().enumerate() {
+        let reads = p.neighbours.contains(&2);
+        assert_eq!(un[3 * s].is_nan(), reads, "agent {s}");
+    }
 }
 
 fn scenario(rng: &mut Lcg, n_targets: usize, scans: usize) -> Vec<Vec<f64>> {
