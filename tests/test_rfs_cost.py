@@ -65,6 +65,13 @@ def fd_gradient(fun, x, h):
     return np.stack(cols, axis=-1)
 
 
+def fd_in_means(fun, f, g):
+    """Finite differences (:func:`fd_gradient`) of ``fun(x)`` in the stacked means x of f, with the
+    step h = 1e-3 σ, σ the smallest standard deviation of f and g: (the differences, σ)."""
+    sigma = min_std(f[2], g[2])
+    return fd_gradient(fun, f[1].reshape(-1), 1e-3 * sigma), sigma
+
+
 def cs_scale(f, g):
     """Magnitudes of the terms of CS = -ln a + ln b / 2 + ln c / 2 and of their derivatives."""
     return cs_divergence_scale(*f, *g)
@@ -79,20 +86,15 @@ def cs_scale(f, g):
 def test_reference_derivatives_match_finite_differences(pair, alpha):
     f, g = pair
     w, m, P = f
-    h = 1e-3 * min_std(P, g[2])
-    x0 = m.reshape(-1)
-    val = lambda x: rfs_cost_ref(w, x.reshape(m.shape), P, *g, alpha)[0]  # noqa: E731
-    grd = lambda x: rfs_cost_ref(w, x.reshape(m.shape), P, *g, alpha)[1]  # noqa: E731
+    fd_grad, sigma = fd_in_means(
+        lambda x: rfs_cost_ref(w, x.reshape(m.shape), P, *g, alpha)[0], f, g
+    )
+    fd_hess, _ = fd_in_means(lambda x: rfs_cost_ref(w, x.reshape(m.shape), P, *g, alpha)[1], f, g)
     v, gr, H = rfs_cost_ref(*f, *g, alpha)
     sv, _, _ = rfs_cost_scale(*f, *g, alpha)
-    sigma = min_std(P, g[2])
-    assert_close(fd_gradient(val, x0, h), gr, 1e-7, 1e-10 * sv / sigma, "reference grad vs FD")
+    assert_close(fd_grad, gr, 1e-7, 1e-10 * sv / sigma, "reference grad vs FD")
     assert_close(
-        fd_gradient(grd, x0, h),
-        H,
-        1e-7,
-        1e-10 * math.sqrt(x0.size) * sv / sigma**2,
-        "reference hess vs FD",
+        fd_hess, H, 1e-7, 1e-10 * math.sqrt(m.size) * sv / sigma**2, "reference hess vs FD"
     )
 
 
@@ -194,10 +196,9 @@ def test_default_derivatives():
 def test_rfs_gradient_matches_finite_differences(pair, alpha):
     f, g = pair
     G = gm(g)
-    x0 = f[1].reshape(-1)
-    sigma = min_std(f[2], g[2])
-    h = 1e-3 * sigma
-    fd = fd_gradient(lambda x: rfswarm.rfs_cost(with_means(f, x), G, alpha, derivatives=0), x0, h)
+    fd, sigma = fd_in_means(
+        lambda x: rfswarm.rfs_cost(with_means(f, x), G, alpha, derivatives=0), f, g
+    )
     _, grad = rfswarm.rfs_cost(gm(f), G, alpha, derivatives=1)
     sv = rfs_cost_scale(*f, *g, alpha)[0]
     # 5-point stencil: truncation ~ (h/sigma)^4 |grad|, rounding ~ eps * sv / h
@@ -208,15 +209,12 @@ def test_rfs_gradient_matches_finite_differences(pair, alpha):
 def test_rfs_hessian_matches_finite_differences_and_is_symmetric(pair, alpha):
     f, g = pair
     G = gm(g)
-    x0 = f[1].reshape(-1)
-    sigma = min_std(f[2], g[2])
-    h = 1e-3 * sigma
-    fd = fd_gradient(
-        lambda x: rfswarm.rfs_cost(with_means(f, x), G, alpha, derivatives=1)[1], x0, h
+    fd, sigma = fd_in_means(
+        lambda x: rfswarm.rfs_cost(with_means(f, x), G, alpha, derivatives=1)[1], f, g
     )
     _, _, H = rfswarm.rfs_cost(gm(f), G, alpha, derivatives=2)
     sv = rfs_cost_scale(*f, *g, alpha)[0]
-    assert_close(fd, H, 1e-7, 1e-10 * math.sqrt(x0.size) * sv / sigma**2, what="hess vs FD")
+    assert_close(fd, H, 1e-7, 1e-10 * math.sqrt(f[1].size) * sv / sigma**2, what="hess vs FD")
     assert_close(H, H.T, 1e-13, 0.0, what="hess symmetry")
 
 
@@ -224,16 +222,17 @@ def test_rfs_hessian_matches_finite_differences_and_is_symmetric(pair, alpha):
 def test_cs_derivatives_match_finite_differences(pair):
     f, g = pair
     G = gm(g)
-    x0 = f[1].reshape(-1)
-    sigma = min_std(f[2], g[2])
-    h = 1e-3 * sigma
     sv, _, _ = cs_scale(f, g)
     _, grad, H = rfswarm.cs_divergence(gm(f), G, derivatives=2)
-    fdg = fd_gradient(lambda x: rfswarm.cs_divergence(with_means(f, x), G, derivatives=0), x0, h)
-    fdh = fd_gradient(lambda x: rfswarm.cs_divergence(with_means(f, x), G, derivatives=1)[1], x0, h)
+    fdg, sigma = fd_in_means(
+        lambda x: rfswarm.cs_divergence(with_means(f, x), G, derivatives=0), f, g
+    )
+    fdh, _ = fd_in_means(
+        lambda x: rfswarm.cs_divergence(with_means(f, x), G, derivatives=1)[1], f, g
+    )
     gscale = float(np.linalg.norm(grad)) + 1.0 / sigma
     assert_close(fdg, grad, 1e-7, 1e-10 * (sv + 1.0) / sigma, what="cs grad vs FD")
-    assert_close(fdh, H, 1e-7, 1e-10 * math.sqrt(x0.size) * gscale / sigma, what="cs hess vs FD")
+    assert_close(fdh, H, 1e-7, 1e-10 * math.sqrt(f[1].size) * gscale / sigma, what="cs hess vs FD")
     assert_close(H, H.T, 1e-13, 0.0, what="cs hess symmetry")
 
 
