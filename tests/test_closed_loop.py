@@ -10,6 +10,7 @@ default sensor (p_d = 0.98) because what they guard against happened in ~25 % of
 from __future__ import annotations
 
 import json
+import shlex
 import sys
 from dataclasses import replace
 
@@ -421,28 +422,18 @@ TOP_KEYS = {
 }
 
 
-def test_cli_closed_loop_single_run_with_figures(tmp_path, capsys):
+def closed_loop_cli(out, options):
+    """``rfswarm closed-loop --out OUT OPTIONS`` (``options``: a command-line string): the exit
+    status."""
     from rfswarm.cli import main
 
+    return main(["closed-loop", "--out", str(out), *shlex.split(options)])
+
+
+def test_cli_closed_loop_single_run_with_figures(tmp_path, capsys):
     out = tmp_path / "cl"
-    assert (
-        main(
-            [
-                "closed-loop",
-                "--out",
-                str(out),
-                "--duration",
-                "300",
-                "--agents",
-                "4",
-                "--death-times",
-                "100",
-                "--birth-times",
-                "200",
-            ]
-        )
-        == 0
-    )
+    options = "--duration 300 --agents 4 --death-times 100 --birth-times 200"
+    assert closed_loop_cli(out, options) == 0
     s = json.loads((out / "summary.json").read_text())
     assert TOP_KEYS <= s.keys() and "monte_carlo" not in s
     assert s["primary_control"] == "decentralized" and set(s["controls"]) == set(CONTROLS)
@@ -473,38 +464,12 @@ def test_cli_closed_loop_single_run_with_figures(tmp_path, capsys):
 
 
 def test_cli_closed_loop_monte_carlo(tmp_path, capsys):
-    from rfswarm.cli import main
-
     out = tmp_path / "mc"
-    assert (
-        main(
-            [
-                "closed-loop",
-                "--out",
-                str(out),
-                "--duration",
-                "200",
-                "--agents",
-                "4",
-                "--control",
-                "localized",
-                "--death-times",
-                "--birth-times",
-                "120",
-                "--clutter-rate",
-                "1",
-                "--p-detection",
-                "0.99",
-                "--runs",
-                "2",
-                "--workers",
-                "0",
-                "--seed",
-                "3",
-            ]
-        )
-        == 0
+    options = (
+        "--duration 200 --agents 4 --control localized --death-times --birth-times 120"
+        " --clutter-rate 1 --p-detection 0.99 --runs 2 --workers 0 --seed 3"
     )
+    assert closed_loop_cli(out, options) == 0
     s = json.loads((out / "summary.json").read_text())
     assert TOP_KEYS | {"monte_carlo"} <= s.keys()
     assert s["primary_control"] == "localized" and list(s["controls"]) == ["localized"]
