@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
@@ -100,6 +101,23 @@ def assert_close(actual, expected, rtol=1e-9, atol=0.0, what="value"):
         f"{what}: ||actual - expected|| = {err:.3e} > {bound:.3e} "
         f"(rtol {rtol:g}, atol {atol:.3e}, ||expected|| = {np.linalg.norm(expected):.3e})"
     )
+
+
+def call_allowing(allowed, fun, *args, **kwargs):
+    """Call ``fun``: an exception of the types ``allowed`` is a clean refusal of bad input; any
+    other exception (a Rust panic is a BaseException) fails the test, naming the call."""
+    try:
+        fun(*args, **kwargs)
+    except allowed:
+        pass
+    except BaseException as e:  # noqa: BLE001 - PanicException derives from BaseException
+        if isinstance(e, KeyboardInterrupt):
+            raise
+        name = getattr(fun, "__qualname__", repr(fun))
+        pytest.fail(
+            f"{name} raised {type(e).__module__}.{type(e).__name__}: {e!r}\n"
+            f"args = {args!r}, kwargs = {kwargs!r}"
+        )
 
 
 def min_std(*covs):

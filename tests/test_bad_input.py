@@ -4,6 +4,7 @@ arrays never get anything else out of the extension (a Rust panic surfaces in Py
 
 from __future__ import annotations
 
+import functools
 import re
 
 import numpy as np
@@ -13,6 +14,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 import rfswarm
+from strategies import call_allowing
 
 D = 3
 J = 2
@@ -320,17 +322,7 @@ def maybe_valid_mixtures(draw):
     return draw(fuzz_values)
 
 
-def call_allowing_only_value_type_errors(fun, *args, **kwargs):
-    try:
-        fun(*args, **kwargs)
-    except (ValueError, TypeError):
-        pass
-    except BaseException as e:  # noqa: BLE001 - PanicException is a BaseException
-        if isinstance(e, KeyboardInterrupt):
-            raise
-        pytest.fail(
-            f"{fun} raised {type(e).__module__}.{type(e).__name__}: {e!r} for {args!r} {kwargs!r}"
-        )
+call_allowing_only_value_type_errors = functools.partial(call_allowing, (ValueError, TypeError))
 
 
 @given(fuzz_values, fuzz_values, fuzz_values, st.sampled_from(["all", 0, 1, 2]))

@@ -19,13 +19,13 @@ from __future__ import annotations
 import inspect
 
 import numpy as np
-import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 import rfswarm
 from rfswarm import _core
+from strategies import call_allowing
 
 ALLOWED = (ValueError, TypeError, OverflowError, rfswarm.ConvergenceError)
 
@@ -190,16 +190,7 @@ def arguments(draw, fun):
 
 
 def call(fun, args):
-    try:
-        fun(*args)
-    except ALLOWED:
-        pass
-    except BaseException as e:  # noqa: BLE001 - PanicException derives from BaseException
-        if isinstance(e, KeyboardInterrupt):
-            raise
-        pytest.fail(
-            f"{fun.__qualname__} raised {type(e).__module__}.{type(e).__name__}: {e!r}\nargs = {args!r}"
-        )
+    call_allowing(ALLOWED, fun, *args)
 
 
 def test_every_binding_is_fuzzed():
