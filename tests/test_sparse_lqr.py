@@ -27,6 +27,18 @@ seeds = st.integers(0, 2**32 - 1)
 NO_SHRINK = (Phase.explicit, Phase.reuse, Phase.generate)
 
 
+def for_both_times_with_draws(**hypothesis_settings):
+    """A test ``(time, data)`` for each of TIMES, with hypothesis's ``data`` to draw problems from,
+    under ``hypothesis_settings``."""
+
+    def decorate(test):
+        test = given(data=st.data())(test)
+        test = settings(**hypothesis_settings)(test)
+        return pytest.mark.parametrize("time", TIMES)(test)
+
+    return decorate
+
+
 # ----------------------------------------------------------------------------------------------
 # problems
 # ----------------------------------------------------------------------------------------------
@@ -169,9 +181,7 @@ def assert_path_matches(path, ref, time, A, B, desc, polish=True):
     return compared
 
 
-@pytest.mark.parametrize("time", TIMES)
-@settings(max_examples=8, phases=NO_SHRINK)
-@given(data=st.data())
+@for_both_times_with_draws(max_examples=8, phases=NO_SHRINK)
 def test_path_matches_reference(time, data):
     """Default options; continuous-time ADMM converges more slowly on these problems, so it gets
     more iterations (the comparison needs converged runs)."""
@@ -264,9 +274,7 @@ def test_user_F0_matches_reference(time):
 # ----------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("time", TIMES)
-@settings(max_examples=15)
-@given(data=st.data())
+@for_both_times_with_draws(max_examples=15)
 def test_gamma_zero_is_lqr(time, data):
     A, B, Q, R, B2, desc = data.draw(problems(time))
     K = lqr_gain_ref(A, B, Q, R, time)
@@ -313,9 +321,7 @@ def stabilizing_perturbation(A, B, F_c, time, rng):
     return F_c
 
 
-@pytest.mark.parametrize("time", TIMES)
-@settings(max_examples=25)
-@given(data=st.data())
+@for_both_times_with_draws(max_examples=25)
 def test_lqr_cost_value_and_gradient(time, data):
     A, B, Q, R, B2, desc = data.draw(problems(time, n=(1, 10), m=(1, 4)))
     rng = np.random.default_rng(data.draw(seeds))
@@ -457,9 +463,7 @@ def test_polishing_ends_at_working_precision():
         )
 
 
-@pytest.mark.parametrize("time", TIMES)
-@settings(max_examples=15)
-@given(data=st.data())
+@for_both_times_with_draws(max_examples=15)
 def test_converged_gains_are_stabilizing(time, data):
     A, B, Q, R, B2, desc = data.draw(problems(time))
     gammas = relative_gammas(A, B, Q, R, B2, time, [0.03, 0.3, 3.0])
