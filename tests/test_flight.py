@@ -166,10 +166,7 @@ def test_onboard_observer_equals_the_general_filter(solution):
     pkg = rfswarm.read_agent_package(data)
     o = pkg["observer"]
     model = rfswarm.PhdModel(
-        o["F"],
-        o["Q"],
-        o["H"],
-        o["R"],
+        *(o[k] for k in ("F", "Q", "H", "R")),
         p_survival=o["p_survival"],
         p_detection=o["p_detection"],
         clutter_intensity=o["clutter_intensity"],

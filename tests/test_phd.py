@@ -572,18 +572,7 @@ def test_filter_run_matches_reference_loop(run):
         initial=None if initial is None else gm(initial),
         gate_probability=gate,
     )
-    mdict = dict(
-        F=pb["F"],
-        Q=pb["Q"],
-        H=pb["H"],
-        R=pb["R"],
-        p_survival=pb["p_survival"],
-        p_detection=pb["p_detection"],
-        clutter=pb["clutter"],
-        birth=pb["birth"],
-        spawn=pb["spawn"],
-    )
-    ref = filter_run_ref(mdict, scans, initial, T, U, jmax, gate)
+    ref = filter_run_ref(pb, scans, initial, T, U, jmax, gate)  # pb has the model's keys
     for k, (Z, (rmix, dropped, before)) in enumerate(zip(scans, ref)):
         f.step(Z)
         assert_mixture_equal(f.intensity, rmix, f"scan {k}")
