@@ -1,6 +1,6 @@
 //! The general-covariance RFS cost row, four pairs per AVX2 register.
 //!
-//! [`row_hessian`] (and, without the Hessian, [`row_value`]) computes the same sums as the lane
+//! [`row`] (with or without the gradient and the Hessian) computes the same sums as the lane
 //! row of `distance` (`RfsCost::row_lanes`) for one row i of an unfactored cost with d = D ≤ 6,
 //! but holds every per-pair quantity of four pairs — the covariance sum, its factor, inverse and
 //! normalizer, `s = S⁻¹(m_i − m_j)`, the exponential and the Hessian block — in `__m256d` values,
@@ -15,7 +15,7 @@
 //! one per load. About 970 instructions (6 KB) per four f–f pairs against 3 750 (26 KB) per eight.
 //!
 //! Every helper is an `unsafe fn` whose one requirement is that the CPU has AVX2 and FMA; they
-//! are inlined into [`row_hessian`] and [`row_value`], which have those target features and which
+//! are inlined into [`row`], which has those target features and which
 //! the caller runs only after `has_avx2_fma()`.
 //!
 //! Lanes are folded in a fixed order, so the result does not depend on the thread count; it
@@ -588,108 +588,6 @@ unsafe fn ff_masks(j0: usize, i: usize) -> (V, V) {
     }
 }
 
-/// Row i of the cost (value returned), its gradient `grad_i` (D values) and its strip of the
-/// Hessian `h` (D rows of J_f·D), for d = D ≤ 6: the same sums as the lane row, see the module
-/// doc. `Err(j)` for a covariance sum that is not positive definite (column j of f, then of g).
-#[target_feature(enable = "avx2,fma")]
-pub(crate) fn row_hessian<const D: usize>(
-    a: &RowArgs<'_>,
-    grad_i: &mut [f64],
-    h: &mut [MaybeUninit<f64>],
-) -> Result<f64, usize> {
-    // SAFETY: this function's target features are what every helper requires.
-    unsafe {
-        let n = a.jf * D;
-        let tri = tri_len(D);
-        let zero = splat(0.0);
-        let (pab, mib) = broadcast_row::<D>(a);
-        let mut val = zero;
-        let mut gacc = [zero; 6];
-        let mut diag = [zero; 21];
-        // ---- f–f pairs (absent when λ = 0) ----
-        if a.lam == 0.0 {
-            h[..D * n].fill(MaybeUninit::new(0.0));
-        } else {
-            let cw = a.lam * 2.0 * a.wi;
-            let (fb, mb) = (block_len(D, false), Q * D);
-            let mut j0 = 0;
-            while j0 < a.jf {
-                let q = j0 / Q;
-                let blk = &a.fq[q * fb..(q + 1) * fb];
-                let fa = factor_or_fallback::<D>(&pab, &a.pi, blk, j0, a.jf)?;
-                let (s, _, e) = pair::<D>(&mib, &a.fmq[q * mb..(q + 1) * mb], &fa);
-                let w = load(&blk[tri * Q..]);
-                let base = vmul(vmul(splat(cw), w), e);
-                // value: each pair once (j > i) and the row's own term λ w_i² N(0; 0, 2P_i) (half
-                // of `base` at j = i); derivatives from every j ≠ i
-                let (mv, mc) = ff_masks(j0, a.i);
-                val = vfmadd(base, mv, val);
-                let c = vmul(base, mc);
-                // M = c (s sᵀ − S⁻¹) adds to the diagonal block, −M is block (i, j)
-                let mut m = [zero; 21];
-                for r in 0..D {
-                    let cs = vmul(c, s[r]);
-                    gacc[r] = vsub(gacc[r], cs);
-                    for cc in 0..D {
-                        if cc <= r {
-                            let t = lt(r, cc);
-                            // −M, one rounding: exactly the negation of cs·s − c·S⁻¹ rounded
-                            m[t] = vfnmadd(cs, s[cc], vmul(c, fa.inv[t]));
-                            diag[t] = vsub(diag[t], m[t]);
-                        }
-                    }
-                }
-                // the block (i, i) written here is zero and is overwritten by the diagonal block
-                let lanes = (a.jf - j0).min(Q);
-                store_blocks::<D>(&m, h, n, j0 * D, (0, lanes), D);
-                j0 += Q;
-            }
-        }
-        // ---- f–g cross term and the quadratic (log) term: block diagonal ----
-        let gb = block_len(D, true);
-        let mut j0 = 0;
-        while j0 < a.jg {
-            let q = j0 / Q;
-            let blk = &a.gq[q * gb..(q + 1) * gb];
-            let fa = factor_or_fallback::<D>(&pab, &a.pi, blk, j0, a.jg)?;
-            let (s, lnv, e) = pair::<D>(&mib, &blk[tri * Q..], &fa);
-            let w = load(&blk[(tri + D) * Q..]);
-            let ww = vmul(splat(a.wi), w);
-            let nv = vmul(vmul(splat(a.lam), ww), e);
-            let two = splat(2.0);
-            let aww = vmul(splat(a.alpha), ww);
-            // val += −2 nv − α ww lnv
-            val = vfnmadd(two, nv, val);
-            val = vfnmadd(aww, lnv, val);
-            let a2 = vfmadd(two, nv, aww);
-            let a1 = vmul(splat(-2.0), nv);
-            for k in 0..D {
-                gacc[k] = vfmadd(a2, s[k], gacc[k]);
-            }
-            for r in 0..D {
-                let a1s = vmul(a1, s[r]);
-                for cc in 0..D {
-                    if cc <= r {
-                        let t = lt(r, cc);
-                        diag[t] = vadd(diag[t], vfmadd(a1s, s[cc], vmul(a2, fa.inv[t])));
-                    }
-                }
-            }
-            j0 += Q;
-        }
-        for k in 0..D {
-            grad_i[k] = fold(gacc[k]);
-        }
-        for r in 0..D {
-            let out = &mut h[r * n + a.i * D..r * n + a.i * D + D];
-            for cc in 0..D {
-                out[cc] = MaybeUninit::new(fold(diag[sym(r, cc)]));
-            }
-        }
-        Ok(fold(val))
-    }
-}
-
 /// For a group's columns with factored sums `f` ([`Ldl`]): `s = S⁻¹(m_i − m_j)` (when `GRAD`,
 /// else zero), `lnv` the log of `N(m_i; m_j, S)` and `e = exp(lnv)`, by triangular solves:
 /// `y = L⁻¹(m_i − m_j)`, `q = Σ y_k² / d_k`, `s = L⁻ᵀ D⁻¹ y`.
@@ -759,39 +657,104 @@ unsafe fn pair_solve<const D: usize, const GRAD: bool>(
     }
 }
 
-/// Row i of the cost (value returned) and, with `GRAD`, its gradient `grad_i` (D values), without
-/// the Hessian, for d = D ≤ 6: [`row_hessian`]'s sums from triangular solves instead of inverses
-/// (no `L⁻¹`, no `L⁻ᵀ D⁻¹ L⁻¹`). The value alone takes each f–f pair once (j > i) and the row's own
-/// term. `Err(j)` as there.
+/// The pair terms of a group of [`row`]: `s`, the log-density, its exponential, and `S⁻¹` with
+/// `HESS` (zeros without: the triangular solves of [`pair_solve`] serve the value and gradient).
+///
+/// # Safety
+/// The CPU has AVX2 and FMA.
+#[inline(always)]
+#[allow(clippy::type_complexity)]
+unsafe fn group<const D: usize, const GRAD: bool, const HESS: bool>(
+    pab: &[V; 21],
+    mib: &[V; 6],
+    a: &RowArgs<'_>,
+    blk: &[f64],
+    means: &[f64],
+    j0: usize,
+    valid: usize,
+) -> Result<([V; 6], V, V, [V; 21]), usize> {
+    // SAFETY: see the function's requirement (AVX2 and FMA on this CPU).
+    unsafe {
+        if HESS {
+            let fa = factor_or_fallback::<D>(pab, &a.pi, blk, j0, valid)?;
+            let (s, lnv, e) = pair::<D>(mib, means, &fa);
+            Ok((s, lnv, e, fa.inv))
+        } else {
+            let (s, lnv, e) = pair_solve::<D, GRAD>(pab, mib, (&a.pi, blk, means), j0, valid)?;
+            Ok((s, lnv, e, [splat(0.0); 21]))
+        }
+    }
+}
+
+/// Row i of the cost (value returned) and, with `GRAD`, its gradient `grad_i` (D values) and,
+/// with `HESS` (which needs `GRAD`), its strip of the Hessian `h` (D rows of J_f·D), for
+/// d = D ≤ 6: the same sums as the lane row, see the module doc. The Hessian needs the inverses
+/// `S⁻¹` of the covariance sums; without it the sums come from triangular solves instead
+/// ([`pair_solve`]: no `L⁻¹`, no `L⁻ᵀ D⁻¹ L⁻¹`), and the value alone takes each f–f pair once
+/// (j > i) and the row's own term. `Err(j)` for a covariance sum that is not positive definite
+/// (column j of f, then of g).
 #[target_feature(enable = "avx2,fma")]
-pub(crate) fn row_value<const D: usize, const GRAD: bool>(
+pub(crate) fn row<const D: usize, const GRAD: bool, const HESS: bool>(
     a: &RowArgs<'_>,
     grad_i: &mut [f64],
+    h: &mut [MaybeUninit<f64>],
 ) -> Result<f64, usize> {
     // SAFETY: this function's target features are what every helper requires.
     unsafe {
+        let n = a.jf * D;
         let tri = tri_len(D);
         let zero = splat(0.0);
         let (pab, mib) = broadcast_row::<D>(a);
         let mut val = zero;
         let mut gacc = [zero; 6];
+        let mut diag = [zero; 21];
         // ---- f–f pairs (absent when λ = 0) ----
-        if a.lam != 0.0 {
+        if a.lam == 0.0 {
+            if HESS {
+                h[..D * n].fill(MaybeUninit::new(0.0));
+            }
+        } else {
             let cw = a.lam * 2.0 * a.wi;
             let (fb, mb) = (block_len(D, false), Q * D);
             let mut j0 = if GRAD { 0 } else { a.i / Q * Q };
             while j0 < a.jf {
                 let q = j0 / Q;
                 let blk = &a.fq[q * fb..(q + 1) * fb];
-                let means = &a.fmq[q * mb..(q + 1) * mb];
-                let (s, _, e) = pair_solve::<D, GRAD>(&pab, &mib, (&a.pi, blk, means), j0, a.jf)?;
+                let (s, _, e, inv) = group::<D, GRAD, HESS>(
+                    &pab,
+                    &mib,
+                    a,
+                    blk,
+                    &a.fmq[q * mb..(q + 1) * mb],
+                    j0,
+                    a.jf,
+                )?;
                 let w = load(&blk[tri * Q..]);
                 let base = vmul(vmul(splat(cw), w), e);
-                // as in `row_hessian`: the value from j > i and half of `base` at j = i
+                // value: each pair once (j > i) and the row's own term λ w_i² N(0; 0, 2P_i) (half
+                // of `base` at j = i); derivatives from every j ≠ i
                 let (mv, mc) = ff_masks(j0, a.i);
                 val = vfmadd(base, mv, val);
-                if GRAD {
-                    let c = vmul(base, mc);
+                let c = vmul(base, mc);
+                if HESS {
+                    // M = c (s sᵀ − S⁻¹) adds to the diagonal block, −M is block (i, j)
+                    let mut m = [zero; 21];
+                    for r in 0..D {
+                        let cs = vmul(c, s[r]);
+                        gacc[r] = vsub(gacc[r], cs);
+                        for cc in 0..D {
+                            if cc <= r {
+                                let t = lt(r, cc);
+                                // −M, one rounding: exactly the negation of cs·s − c·S⁻¹ rounded
+                                m[t] = vfnmadd(cs, s[cc], vmul(c, inv[t]));
+                                diag[t] = vsub(diag[t], m[t]);
+                            }
+                        }
+                    }
+                    // the block (i, i) written here is zero and is overwritten by the diagonal
+                    let lanes = (a.jf - j0).min(Q);
+                    store_blocks::<D>(&m, h, n, j0 * D, (0, lanes), D);
+                } else if GRAD {
                     for k in 0..D {
                         gacc[k] = vfnmadd(c, s[k], gacc[k]);
                     }
@@ -799,19 +762,20 @@ pub(crate) fn row_value<const D: usize, const GRAD: bool>(
                 j0 += Q;
             }
         }
-        // ---- f–g cross term and the quadratic (log) term ----
+        // ---- f–g cross term and the quadratic (log) term: block diagonal ----
         let gb = block_len(D, true);
         let mut j0 = 0;
         while j0 < a.jg {
             let q = j0 / Q;
             let blk = &a.gq[q * gb..(q + 1) * gb];
-            let means = &blk[tri * Q..];
-            let (s, lnv, e) = pair_solve::<D, GRAD>(&pab, &mib, (&a.pi, blk, means), j0, a.jg)?;
+            let (s, lnv, e, inv) =
+                group::<D, GRAD, HESS>(&pab, &mib, a, blk, &blk[tri * Q..], j0, a.jg)?;
             let w = load(&blk[(tri + D) * Q..]);
             let ww = vmul(splat(a.wi), w);
             let nv = vmul(vmul(splat(a.lam), ww), e);
             let two = splat(2.0);
             let aww = vmul(splat(a.alpha), ww);
+            // val += −2 nv − α ww lnv
             val = vfnmadd(two, nv, val);
             val = vfnmadd(aww, lnv, val);
             if GRAD {
@@ -819,12 +783,32 @@ pub(crate) fn row_value<const D: usize, const GRAD: bool>(
                 for k in 0..D {
                     gacc[k] = vfmadd(a2, s[k], gacc[k]);
                 }
+                if HESS {
+                    let a1 = vmul(splat(-2.0), nv);
+                    for r in 0..D {
+                        let a1s = vmul(a1, s[r]);
+                        for cc in 0..D {
+                            if cc <= r {
+                                let t = lt(r, cc);
+                                diag[t] = vadd(diag[t], vfmadd(a1s, s[cc], vmul(a2, inv[t])));
+                            }
+                        }
+                    }
+                }
             }
             j0 += Q;
         }
         if GRAD {
             for k in 0..D {
                 grad_i[k] = fold(gacc[k]);
+            }
+        }
+        if HESS {
+            for r in 0..D {
+                let out = &mut h[r * n + a.i * D..r * n + a.i * D + D];
+                for cc in 0..D {
+                    out[cc] = MaybeUninit::new(fold(diag[sym(r, cc)]));
+                }
             }
         }
         Ok(fold(val))

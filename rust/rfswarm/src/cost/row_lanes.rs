@@ -71,13 +71,13 @@ impl RfsCost {
             gq: &ld.gq,
         };
         match (grad_i, hrow) {
-            (Some(g), Some(h)) => quad::row_hessian::<D>(&args, g, h),
-            (Some(g), None) => quad::row_value::<D, true>(&args, g),
-            (None, None) => quad::row_value::<D, false>(&args, &mut []),
+            (Some(g), Some(h)) => quad::row::<D, true, true>(&args, g, h),
+            (Some(g), None) => quad::row::<D, true, false>(&args, g, &mut []),
+            (None, None) => quad::row::<D, false, false>(&args, &mut [], &mut []),
             // (the kernel asks for a Hessian only with the gradient; this one is discarded)
             (None, Some(h)) => {
                 let mut g = [0.0_f64; 6];
-                quad::row_hessian::<D>(&args, &mut g[..D], h)
+                quad::row::<D, true, true>(&args, &mut g[..D], h)
             }
         }
     }
