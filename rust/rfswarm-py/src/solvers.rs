@@ -2,6 +2,18 @@
 
 use super::*;
 
+/// A Lyapunov binding: `a`, `q` (n, n) in, the core solver without the GIL, `x` out.
+fn lyapunov<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArrayDyn<'py, f64>,
+    q: PyReadonlyArrayDyn<'py, f64>,
+    solve: fn(faer::MatRef<'_, f64>, faer::MatRef<'_, f64>) -> rfswarm::Result<Mat<f64>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let (a, q) = (mat_in("a", &a)?, mat_in("q", &q)?);
+    let x = py.detach(|| solve(a.as_ref(), q.as_ref()));
+    mat_out(py, &core(x)?)
+}
+
 /// Solve a x + x a^T = q.
 #[pyfunction]
 pub(super) fn solve_continuous_lyapunov<'py>(
@@ -9,9 +21,7 @@ pub(super) fn solve_continuous_lyapunov<'py>(
     a: PyReadonlyArrayDyn<'py, f64>,
     q: PyReadonlyArrayDyn<'py, f64>,
 ) -> PyResult<Bound<'py, PyAny>> {
-    let (a, q) = (mat_in("a", &a)?, mat_in("q", &q)?);
-    let x = py.detach(|| rfswarm::lyapunov::solve_continuous_lyapunov(a.as_ref(), q.as_ref()));
-    mat_out(py, &core(x)?)
+    lyapunov(py, a, q, rfswarm::lyapunov::solve_continuous_lyapunov)
 }
 
 /// Solve a x a^T - x + q = 0.
@@ -21,9 +31,7 @@ pub(super) fn solve_discrete_lyapunov<'py>(
     a: PyReadonlyArrayDyn<'py, f64>,
     q: PyReadonlyArrayDyn<'py, f64>,
 ) -> PyResult<Bound<'py, PyAny>> {
-    let (a, q) = (mat_in("a", &a)?, mat_in("q", &q)?);
-    let x = py.detach(|| rfswarm::lyapunov::solve_discrete_lyapunov(a.as_ref(), q.as_ref()));
-    mat_out(py, &core(x)?)
+    lyapunov(py, a, q, rfswarm::lyapunov::solve_discrete_lyapunov)
 }
 
 /// Solve a x + x b = q.
@@ -41,6 +49,39 @@ pub(super) fn solve_sylvester<'py>(
 
 pub(super) type Pair<'py> = (Bound<'py, PyAny>, Bound<'py, PyAny>);
 
+/// A core Riccati solver: `(A, B, Q, R)` to `(K, P)`.
+type RiccatiSolver = for<'a> fn(
+    faer::MatRef<'a, f64>,
+    faer::MatRef<'a, f64>,
+    faer::MatRef<'a, f64>,
+    faer::MatRef<'a, f64>,
+) -> rfswarm::Result<(Mat<f64>, Mat<f64>)>;
+
+/// Four float64 arrays, as a Riccati binding takes them.
+type Arrays4<'py> = (
+    PyReadonlyArrayDyn<'py, f64>,
+    PyReadonlyArrayDyn<'py, f64>,
+    PyReadonlyArrayDyn<'py, f64>,
+    PyReadonlyArrayDyn<'py, f64>,
+);
+
+/// A Riccati binding: `A`, `B`, `Q`, `R` in, the core solver without the GIL, `(K, P)` out.
+fn riccati<'py>(
+    py: Python<'py>,
+    (a, b, q, r): Arrays4<'py>,
+    solve: RiccatiSolver,
+) -> PyResult<Pair<'py>> {
+    let (a, b, q, r) = (
+        mat_in("A", &a)?,
+        mat_in("B", &b)?,
+        mat_in("Q", &q)?,
+        mat_in("R", &r)?,
+    );
+    let out = py.detach(|| solve(a.as_ref(), b.as_ref(), q.as_ref(), r.as_ref()));
+    let (k, p) = core(out)?;
+    Ok((mat_out(py, &k)?, mat_out(py, &p)?))
+}
+
 /// Discrete-time LQR (K, P), u = -K x.
 #[pyfunction]
 pub(super) fn dlqr<'py>(
@@ -50,15 +91,7 @@ pub(super) fn dlqr<'py>(
     q: PyReadonlyArrayDyn<'py, f64>,
     r: PyReadonlyArrayDyn<'py, f64>,
 ) -> PyResult<Pair<'py>> {
-    let (a, b, q, r) = (
-        mat_in("A", &a)?,
-        mat_in("B", &b)?,
-        mat_in("Q", &q)?,
-        mat_in("R", &r)?,
-    );
-    let out = py.detach(|| rfswarm::lyapunov::dlqr(a.as_ref(), b.as_ref(), q.as_ref(), r.as_ref()));
-    let (k, p) = core(out)?;
-    Ok((mat_out(py, &k)?, mat_out(py, &p)?))
+    riccati(py, (a, b, q, r), rfswarm::lyapunov::dlqr)
 }
 
 /// Continuous-time LQR (K, P), u = -K x.
@@ -70,13 +103,5 @@ pub(super) fn lqr<'py>(
     q: PyReadonlyArrayDyn<'py, f64>,
     r: PyReadonlyArrayDyn<'py, f64>,
 ) -> PyResult<Pair<'py>> {
-    let (a, b, q, r) = (
-        mat_in("A", &a)?,
-        mat_in("B", &b)?,
-        mat_in("Q", &q)?,
-        mat_in("R", &r)?,
-    );
-    let out = py.detach(|| rfswarm::lyapunov::lqr(a.as_ref(), b.as_ref(), q.as_ref(), r.as_ref()));
-    let (k, p) = core(out)?;
-    Ok((mat_out(py, &k)?, mat_out(py, &p)?))
+    riccati(py, (a, b, q, r), rfswarm::lyapunov::lqr)
 }

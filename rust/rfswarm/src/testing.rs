@@ -70,9 +70,7 @@ pub mod onboard {
     use alloc::vec;
     use alloc::vec::Vec;
 
-    use crate::GaussianMixture;
     use crate::onboard::{AgentController, AgentPackage, FixedPhd, ObserverParams};
-    use crate::phd::PhdModel;
 
     /// An agent with 12 in-neighbours and a 240-step schedule.
     pub fn controller() -> (AgentController, Vec<[f64; 6]>, Vec<bool>) {
@@ -132,26 +130,7 @@ pub mod onboard {
     pub fn observer(dense: bool, work: usize) -> (FixedPhd, Vec<f64>, [Vec<f64>; 3]) {
         let mut r = Lcg(5);
         let o = params(100, 50, Some(0.999));
-        let birth = GaussianMixture::new(
-            6,
-            o.birth_weights.clone(),
-            o.birth_means.clone(),
-            o.birth_covs.clone(),
-        )
-        .unwrap();
-        let model = PhdModel::new(
-            6,
-            3,
-            o.f.clone(),
-            o.q.clone(),
-            o.h.clone(),
-            o.r.clone(),
-            o.p_survival,
-            o.p_detection,
-            birth,
-            vec![],
-        )
-        .unwrap();
+        let model = o.phd_model().unwrap();
         let mut f = FixedPhd::with_work_capacity(
             model,
             o.prune_threshold,

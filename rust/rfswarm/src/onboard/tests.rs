@@ -1,6 +1,5 @@
 use super::*;
-use crate::GaussianMixture;
-use crate::phd::{Clutter, GmPhdFilter, PhdModel};
+use crate::phd::{Clutter, GmPhdFilter};
 use crate::testing::{Lcg, diag};
 use alloc::vec;
 use alloc::vec::Vec;
@@ -378,26 +377,7 @@ fn fixed_observer_equals_the_general_filter_below_capacity() {
 fn fixed_observer_degrades_as_documented_and_never_panics() {
     // tiny work set: overflow counted, the heaviest kept
     let o = cv_params(10, 5, None);
-    let birth = GaussianMixture::new(
-        6,
-        o.birth_weights.clone(),
-        o.birth_means.clone(),
-        o.birth_covs.clone(),
-    )
-    .unwrap();
-    let model = PhdModel::new(
-        6,
-        3,
-        o.f.clone(),
-        o.q.clone(),
-        o.h.clone(),
-        o.r.clone(),
-        0.99,
-        0.9,
-        birth,
-        vec![],
-    )
-    .unwrap();
+    let model = o.phd_model().unwrap();
     let mut f = FixedPhd::with_work_capacity(model, 1e-5, 4.0, 10, 5, None, 1e-4, 4).unwrap();
     let mut rng = Lcg(7);
     for z in scenario(&mut rng, 6, 10) {
