@@ -20,15 +20,7 @@ pub fn solve_continuous_lyapunov(a: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Resu
             return Ok(if symmetric { sym(&x) } else { x });
         }
     }
-    // the paths below also take spectra near the imaginary axis: refuse a singular equation first
-    let cs = ComplexSchur::new(a, "a")?;
-    let eig = cs.eigenvalues();
-    check_separation(
-        &eig,
-        &eig,
-        false,
-        "a x + x aᵀ = q is singular (two eigenvalues of a sum to zero)",
-    )?;
+    const SINGULAR_C: &str = "a x + x aᵀ = q is singular (two eigenvalues of a sum to zero)";
     let by_sign = refined(
         |r| {
             let mut out =
@@ -40,9 +32,20 @@ pub fn solve_continuous_lyapunov(a: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Resu
         "a x + x aᵀ = q is nearly singular (eigenvalues of a near the imaginary axis)",
     );
     let x = match by_sign {
-        Ok(x) => x,
+        // spectra near the imaginary axis pass the sign iteration: a solution that grew past the
+        // data is checked for a singular operator, which its backward error cannot show
+        Ok(x) => {
+            if grown(&x, 2.0 * na, q) {
+                let eig = ComplexSchur::new(a, "a")?.eigenvalues();
+                check_separation(&eig, &eig, false, SINGULAR_C)?;
+            }
+            x
+        }
         // mixed spectrum (or one the sign iteration cannot resolve): Bartels–Stewart
         Err(_) => {
+            let cs = ComplexSchur::new(a, "a")?;
+            let eig = cs.eigenvalues();
+            check_separation(&eig, &eig, false, SINGULAR_C)?;
             let bs = LyapunovSchur::from_schur(cs, false);
             refined(
                 |r| bs.solve(r),
@@ -87,24 +90,28 @@ pub fn solve_discrete_lyapunov(a: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Result
         }
         return Ok(if symmetric { sym(&x) } else { x });
     }
-    // ρ(a) ≥ 1 (or close to it): refuse a singular equation before the other paths
-    let cs = ComplexSchur::new(a, "a")?;
-    let eig = cs.eigenvalues();
-    check_separation(
-        &eig,
-        &eig,
-        true,
-        "a x aᵀ − x + q = 0 is singular (two eigenvalues of a have product one)",
-    )?;
+    const SINGULAR_D: &str =
+        "a x aᵀ − x + q = 0 is singular (two eigenvalues of a have product one)";
     let na = a.fro();
     let residual = |x: &Mat<f64>| {
         let res = a * x * a.transpose() - x + q;
         (res, na * na * x.fro() + q.fro())
     };
     let x = match cayley_lyapunov(a, q, residual) {
-        Ok(x) => x,
+        // eigenvalues near the unit circle pass the transform: a solution that grew past the
+        // data is checked for a singular operator, which its backward error cannot show
+        Ok(x) => {
+            if grown(&x, na * na + 1.0, q) {
+                let eig = ComplexSchur::new(a, "a")?.eigenvalues();
+                check_separation(&eig, &eig, true, SINGULAR_D)?;
+            }
+            x
+        }
         // eigenvalues on both sides of the unit circle (or near −1): Bartels–Stewart
         Err(_) => {
+            let cs = ComplexSchur::new(a, "a")?;
+            let eig = cs.eigenvalues();
+            check_separation(&eig, &eig, true, SINGULAR_D)?;
             let bs = LyapunovSchur::from_schur(cs, true);
             refined(
                 |r| bs.solve(r),

@@ -36,7 +36,7 @@ use faer::prelude::*;
 use faer::{Mat, MatRef};
 
 use crate::error::{Error, Result, invalid, shape_err};
-use schur::{ComplexSchur, LyapunovSchur, check_separation};
+use schur::{ComplexSchur, LyapunovSchur, check_separation, grown};
 
 mod checks;
 mod doubling;

@@ -133,6 +133,18 @@ pub(crate) fn check_separation(la: &[c64], lb: &[c64], discrete: bool, what: &st
     Ok(())
 }
 
+/// Solution growth above which a computed solution is checked for a singular operator: a
+/// well-separated equation has `‖x‖ ‖op‖ ≤ cond(op) ‖q‖`, so a solution 10¹⁰ times the data is
+/// either badly conditioned or the sum of order 1/ε that a singular operator yields; only then is
+/// the Schur form (about 25n³ flops) computed for [`check_separation`].
+const GROWTH_CHECK: f64 = 1e10;
+
+/// Whether `x` (with the operator's norm `op_norm`) has grown past [`GROWTH_CHECK`] times `q`.
+pub(crate) fn grown(x: &Mat<f64>, op_norm: f64, q: MatRef<'_, f64>) -> bool {
+    let nx = x.as_ref().norm_l2();
+    !nx.is_finite() || nx * op_norm > GROWTH_CHECK * q.norm_l2()
+}
+
 /// Rotate the 2×2 diagonal block at `k` of `t` (a complex-conjugate or real pair) to upper
 /// triangular form by a unitary `G` whose first column is an eigenvector: `t ← Gᴴ t G`, `w ← w G`.
 fn triangularize_block(t: &mut Mat<c64>, w: &mut Mat<c64>, k: usize) {
@@ -255,6 +267,11 @@ impl SylvesterSchur {
             sa: ComplexSchur::new(a, "a")?,
             sb: ComplexSchur::new(b, "b")?,
         })
+    }
+
+    /// The eigenvalues of `a` and of `b`.
+    pub(crate) fn eigenvalues(&self) -> (alloc::vec::Vec<c64>, alloc::vec::Vec<c64>) {
+        (self.sa.eigenvalues(), self.sb.eigenvalues())
     }
 
     pub(crate) fn solve(&self, q: MatRef<'_, f64>) -> Result<Mat<f64>> {

@@ -24,15 +24,7 @@ pub fn solve_sylvester(
             return Ok(x);
         }
     }
-    // the paths below also take spectra near −λ(b): refuse a singular equation first
-    let eig_a = ComplexSchur::new(a, "a")?.eigenvalues();
-    let eig_b = ComplexSchur::new(b, "b")?.eigenvalues();
-    check_separation(
-        &eig_a,
-        &eig_b,
-        false,
-        "a x + x b = q is singular (a and −b share an eigenvalue)",
-    )?;
+    const SINGULAR: &str = "a x + x b = q is singular (a and −b share an eigenvalue)";
     // refined and checked like every other path: unrefined, the sign iteration's answer on a
     // very non-normal pair (cond(a) ≈ 4·10¹⁰) has a backward error of 5.7·10⁻⁶ where SciPy
     // reaches 5.5·10⁻¹⁷
@@ -46,11 +38,21 @@ pub fn solve_sylvester(
         "sign function",
     );
     match by_sign {
-        Ok(x) => Ok(x),
+        // a solution that grew past the data is checked for a singular operator
+        Ok(x) => {
+            if grown(&x, na + nb, q) {
+                let eig_a = ComplexSchur::new(a, "a")?.eigenvalues();
+                let eig_b = ComplexSchur::new(b, "b")?.eigenvalues();
+                check_separation(&eig_a, &eig_b, false, SINGULAR)?;
+            }
+            Ok(x)
+        }
         // mixed spectra, an eigenvalue near the imaginary axis, scales too far apart, or a
         // backward error the sign iteration cannot bring below 1e-12
         Err(_) => {
             let bs = crate::linalg::schur::SylvesterSchur::new(a, b)?;
+            let (eig_a, eig_b) = bs.eigenvalues();
+            check_separation(&eig_a, &eig_b, false, SINGULAR)?;
             refined(
                 |r| bs.solve(r),
                 residual,
