@@ -7,6 +7,13 @@
 //! is inlined, so the whole kernel is compiled for the wider registers. Without `std` or off
 //! x86-64 there is no runtime detection and the portable build runs. The two builds agree to
 //! rounding (the fused multiply-adds), not bitwise; each build is deterministic.
+//!
+//! Two hot kernels, the equal-covariance RFS-cost row and the four-lane GM-PHD record builder,
+//! keep a `#[target_feature]` entry of their own beside the portable call (`row_shared_avx2`,
+//! `prepare4_avx2`) instead of `dispatch!`: through the closure the row measured 30 % slower
+//! (the kernel is optimized before it is inlined into the wide entry), while the entry has the
+//! kernel inlined into an AVX2 function from the start. Both use [`has_avx2_fma`] and [`madd`]
+//! from here.
 
 /// Whether the running CPU has AVX2 and FMA (checked once, then cached by `std`). Every x86-64 CPU
 /// with AVX2 so far has FMA too; both are checked.

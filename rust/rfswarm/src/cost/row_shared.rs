@@ -29,8 +29,28 @@ impl RfsCost {
         sc: &mut Scratch,
         wide: bool,
     ) -> f64 {
-        crate::simd::dispatch!(wide, |F| self
-            .row_shared_body::<D, F>(i, fm, ys, grad_i, hrow, sc))
+        #[cfg(all(feature = "std", target_arch = "x86_64"))]
+        if wide && crate::simd::has_avx2_fma() {
+            // SAFETY: the CPU reported AVX2 and FMA, the one requirement of the target features
+            #[allow(unsafe_code)]
+            return unsafe { self.row_shared_avx2::<D>(i, fm, ys, grad_i, hrow, sc) };
+        }
+        let _ = wide;
+        self.row_shared_body::<D, false>(i, fm, ys, grad_i, hrow, sc)
+    }
+
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) fn row_shared_avx2<const D: usize>(
+        &self,
+        i: usize,
+        fm: &[f64],
+        ys: &[f64],
+        grad_i: Option<&mut [f64]>,
+        hrow: Option<&mut [MaybeUninit<f64>]>,
+        sc: &mut Scratch,
+    ) -> f64 {
+        self.row_shared_body::<D, true>(i, fm, ys, grad_i, hrow, sc)
     }
 
     #[inline(always)]

@@ -534,6 +534,48 @@ pub(super) fn prepare4_sel<const DX: usize, const DZ: usize>(
     Ok(())
 }
 
+/// Four components' records by [`prepare4_sel`], in its 256-bit build when the CPU has AVX2
+/// (the same operations: the same bits).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub(super) fn prepare4<const DX: usize, const DZ: usize>(
+    sel: &[usize],
+    r: &[f64],
+    m: [&[f64]; LANES],
+    p: [&[f64]; LANES],
+    wpd: [f64; LANES],
+    gamma: f64,
+    hot: &mut [f64],
+    cold: &mut [f64],
+) -> core::result::Result<(), usize> {
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    if crate::simd::has_avx2_fma() {
+        // SAFETY: the CPU reported AVX2 and FMA, the one requirement of the target features
+        #[allow(unsafe_code)]
+        return unsafe { prepare4_avx2::<DX, DZ>(sel, r, m, p, wpd, gamma, hot, cold) };
+    }
+    prepare4_sel::<DX, DZ>(sel, r, m, p, wpd, gamma, hot, cold)
+}
+
+/// [`prepare4_sel`] compiled for AVX2: a `#[target_feature]` entry into which the kernel is
+/// inlined from the start (see [`crate::simd`] for why this kernel does not go through
+/// `dispatch!`).
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+fn prepare4_avx2<const DX: usize, const DZ: usize>(
+    sel: &[usize],
+    r: &[f64],
+    m: [&[f64]; LANES],
+    p: [&[f64]; LANES],
+    wpd: [f64; LANES],
+    gamma: f64,
+    hot: &mut [f64],
+    cold: &mut [f64],
+) -> core::result::Result<(), usize> {
+    prepare4_sel::<DX, DZ>(sel, r, m, p, wpd, gamma, hot, cold)
+}
+
 pub(super) fn prepare_dims<const DX: usize, const DZ: usize>(
     pred: &GaussianMixture,
     model: &PhdModel,
@@ -579,11 +621,7 @@ pub(super) fn prepare_dims<const DX: usize, const DZ: usize>(
                     &mut hc[qd * LANES * hl..(qd + 1) * LANES * hl],
                     &mut cc[qd * LANES * cl..(qd + 1) * LANES * cl],
                 );
-                // in the 256-bit build where the CPU has AVX2 (the same operations: the same bits)
-                let four = crate::simd::dispatch!(
-                    true,
-                    prepare4_sel::<DX, DZ>(sel, r, mq, pq, wq, gamma, ho, co)
-                );
+                let four = prepare4::<DX, DZ>(sel, r, mq, pq, wq, gamma, ho, co);
                 if let Err(l) = four {
                     // the lanes stop at the first column where any of them fails, which need
                     // not be the lowest failing component: find that one, one by one

@@ -372,11 +372,7 @@ fn sparse_and_selection_kernels_have_the_dense_bits() {
         let p4: [&[f64]; LANES] = core::array::from_fn(|l| mix.cov(i0 + l));
         let w4: [f64; LANES] = core::array::from_fn(|l| [0.7, 0.0, 1e-300, 3.0][l]);
         let (mut hot4, mut cold4) = (vec![0.0; LANES * hl], vec![0.0; LANES * cl]);
-        crate::simd::dispatch!(
-            true,
-            prepare4_sel::<6, 3>(&sel, &r, m4, p4, w4, 11.3, &mut hot4, &mut cold4)
-        )
-        .unwrap();
+        prepare4::<6, 3>(&sel, &r, m4, p4, w4, 11.3, &mut hot4, &mut cold4).unwrap();
         for l in 0..LANES {
             let (mut hot1, mut cold1) = (vec![0.0; hl], vec![0.0; cl]);
             assert!(prepare_one::<6, 3>(
@@ -413,10 +409,7 @@ fn sparse_and_selection_kernels_have_the_dense_bits() {
     let m4: [&[f64]; LANES] = core::array::from_fn(|l| mix.mean(l));
     let p4: [&[f64]; LANES] = [mix.cov(0), mix.cov(1), &bad, &bad];
     let (mut hot4, mut cold4) = (vec![0.0; LANES * hl], vec![0.0; LANES * cl]);
-    let got = crate::simd::dispatch!(
-        true,
-        prepare4_sel::<6, 3>(&sel, &r, m4, p4, [1.0; LANES], 11.3, &mut hot4, &mut cold4)
-    );
+    let got = prepare4::<6, 3>(&sel, &r, m4, p4, [1.0; LANES], 11.3, &mut hot4, &mut cold4);
     assert_eq!(got, Err(2));
 }
 
@@ -489,15 +482,11 @@ fn lanes_and_whole_update_records_have_the_one_by_one_bits() {
         let r = &model.r;
         let run = |h: &mut [f64], c: &mut [f64], portable: bool| match (dx, dz, portable) {
             (6, 3, true) => prepare4_sel::<6, 3>(sel, r, m4, p4, w4, 11.3, h, c),
-            (6, 3, false) => {
-                crate::simd::dispatch!(true, prepare4_sel::<6, 3>(sel, r, m4, p4, w4, 11.3, h, c))
-            }
+            (6, 3, false) => prepare4::<6, 3>(sel, r, m4, p4, w4, 11.3, h, c),
             (4, 2, true) => prepare4_sel::<4, 2>(sel, r, m4, p4, w4, 11.3, h, c),
-            (4, 2, false) => {
-                crate::simd::dispatch!(true, prepare4_sel::<4, 2>(sel, r, m4, p4, w4, 11.3, h, c))
-            }
+            (4, 2, false) => prepare4::<4, 2>(sel, r, m4, p4, w4, 11.3, h, c),
             (2, 1, true) => prepare4_sel::<2, 1>(sel, r, m4, p4, w4, 11.3, h, c),
-            _ => crate::simd::dispatch!(true, prepare4_sel::<2, 1>(sel, r, m4, p4, w4, 11.3, h, c)),
+            _ => prepare4::<2, 1>(sel, r, m4, p4, w4, 11.3, h, c),
         };
         run(&mut h1, &mut c1, true).unwrap();
         run(&mut h2, &mut c2, false).unwrap();
