@@ -1,7 +1,7 @@
 """NumPy reference of iLQR for RFS control, and an exact LQ-tracking solver: the test oracle.
 
 Written for clarity, with dense swarm matrices (``kron(I_N, A)`` etc.); nothing here is shared with
-the code under test (``rust/rfswarm/src/ilqr.rs``). The problem, in the notation of the Rust core:
+the code under test (``rust/rfswarm/src/ilqr/``). The problem, in the notation of the Rust core:
 
 * N components, per-agent dynamics ``m⁺ = A m + B u`` (state nx, control nu), stacked agent-major:
   swarm dynamics ``x⁺ = A_s x + B_s u`` with ``A_s = I_N ⊗ A``, ``B_s = I_N ⊗ B``;
@@ -12,7 +12,7 @@ the code under test (``rust/rfswarm/src/ilqr.rs``). The problem, in the notation
   mixture ``g_k = (v, n, S)``;
 * policy ``u = ū_k + k_k + K_k (x − x̄_k)`` (the paper's sign).
 
-The iLQR is the algorithm of ``ilqr.rs`` step for step (so that the two agree iterate by iterate):
+The iLQR is the algorithm of ``rust/rfswarm/src/ilqr/`` step for step (so that the two agree iterate by iterate):
 
 backward pass (``mu`` given)
     ``V_x = w_T ∇D_T``, ``V_xx = w_T ∇²D_T``; for k = T−1 … 0:

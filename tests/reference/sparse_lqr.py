@@ -1,7 +1,7 @@
 """NumPy/SciPy reference of sparse LQR by ADMM, written for clarity (the test oracle).
 
 This is ``docs/sparse_lqr.md`` transcribed step for step: the same defaults, the same stopping
-rules and the same order of operations as the Rust core (``rust/rfswarm/src/sparse_lqr.rs``), so
+rules and the same order of operations as the Rust core (``rust/rfswarm/src/sparse_lqr/``), so
 that the two can be compared gain by gain along a γ path. Read the doc beside this file's
 comments; every constant below is named after the doc.
 
