@@ -105,12 +105,21 @@ def test_the_core_problem_is_prepared_once_and_follows_the_attributes():
     p = scenarios.star_formation(3, duration=60.0)
     core = p._core()
     assert p._core() is core  # prepared once
-    U = np.zeros((p.horizon, 9))
+    U = np.full((p.horizon, 9), 1e-5)
     j0, _, _ = p.cost(U)
-    p.alpha = 2.0 * p.alpha  # an attribute it depends on: rebuilt
+    p.alpha = 2.0 * p.alpha  # an attribute it depends on, replaced: rebuilt
     assert p._core() is not core
     j1, _, _ = p.cost(U)
     assert j1 != j0
+    # a dynamics or weight matrix changed in place is a change too (the control cost is ∝ R)
+    core = p._core()
+    p.R *= 2.0
+    assert p._core() is not core
+    j2, _, _ = p.cost(U)
+    assert j2 != j1
+    p.R /= 2.0
+    assert p.cost(U)[0] == j1
     # pickles (for Dask and multiprocessing) without the core object, and rebuilds it
     q = pickle.loads(pickle.dumps(p))
+    assert "core" not in q._cache
     assert q.cost(U)[0] == j1

@@ -141,49 +141,62 @@ class RfsControlProblem:
             self.l2_weight,
         )
 
-    def _core_key(self) -> tuple:
-        """What the prepared core problem depends on (the attributes are public and mutable)."""
+    def _depends_on(self) -> tuple:
+        """What derived data depends on: the dynamics and weights by value (they are small and
+        may be changed in place), the mixtures by identity (they are immutable)."""
         return (
-            id(self.A),
-            id(self.B),
-            id(self.R),
-            id(self.Q),
-            id(self.initial),
-            tuple(id(g) for g in self.desired),
+            self.A.tobytes(),
+            self.B.tobytes(),
+            self.R.tobytes(),
+            self.Q.tobytes(),
+            self.A.shape,
+            self.B.shape,
             self.alpha,
             self.l2_weight,
             self.terminal_weight,
             self.covariance,
         )
 
+    def _cached(self, name: str, build):
+        """``build()`` cached under ``name`` until an attribute it depends on changes (the
+        mixtures are held by the cache, so their identities cannot be reused meanwhile)."""
+        key = (self._depends_on(), (self.initial, *self.desired))
+        entry = self._cache.get(name)
+        stale = (
+            entry is None
+            or entry[0][0] != key[0]
+            or len(entry[0][1]) != len(key[1])
+            or any(x is not y for x, y in zip(entry[0][1], key[1]))
+        )
+        if stale:
+            entry = (key, build())
+            self._cache[name] = entry
+        return entry[1]
+
     def _core(self):
         """The problem prepared once in the Rust core (validated, every stage cost factored);
-        rebuilt only when an attribute it depends on is replaced."""
-        key = self._core_key()
-        entry = self._cache.get("core")
-        if entry is None or entry[0] != key:
+        rebuilt when an attribute it depends on changes."""
+
+        def build():
             i = self.initial
-            entry = (
-                key,
-                _core.RfsControlProblemCore(
-                    self.A,
-                    self.B,
-                    self.R,
-                    self.Q,
-                    i.weights,
-                    i.means,
-                    i.covs,
-                    np.stack([g.weights for g in self.desired]),
-                    np.stack([g.means for g in self.desired]),
-                    np.stack([g.covs for g in self.desired]),
-                    self.alpha,
-                    self.l2_weight,
-                    self.terminal_weight,
-                    self.covariance == "propagate",
-                ),
+            return _core.RfsControlProblemCore(
+                self.A,
+                self.B,
+                self.R,
+                self.Q,
+                i.weights,
+                i.means,
+                i.covs,
+                np.stack([g.weights for g in self.desired]),
+                np.stack([g.means for g in self.desired]),
+                np.stack([g.covs for g in self.desired]),
+                self.alpha,
+                self.l2_weight,
+                self.terminal_weight,
+                self.covariance == "propagate",
             )
-            self._cache["core"] = entry
-        return entry[1]
+
+        return self._cached("core", build)
 
     def cost(self, U) -> tuple[float, np.ndarray, np.ndarray]:
         """``(J, X, ∇_U J)`` of the control sequence U (T × N·nu): the total cost, the rolled-out
@@ -202,12 +215,7 @@ class RfsControlProblem:
         ``P⁺ = A P Aᵀ + Q`` when ``covariance == "propagate"`` (cached)."""
         if self.covariance != "propagate":
             return self.initial.covs
-        key = (id(self.initial.covs), id(self.A), id(self.Q))
-        entry = self._cache.get("covariances")
-        if entry is None or entry[0] != key:
-            entry = (key, [self.initial.covs])
-            self._cache["covariances"] = entry
-        cache = entry[1]
+        cache = self._cached("covariances", lambda: [self.initial.covs])
         while len(cache) <= k:
             prev = GaussianMixture._trusted(self.initial.weights, self.initial.means, cache[-1])
             cache.append(prev.propagate(self.A, Q=self.Q).covs)
