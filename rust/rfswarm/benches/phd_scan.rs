@@ -4,28 +4,13 @@
 //! 100 birth components. Also the same scan without gating, at N = 1000.
 #![allow(clippy::unwrap_used)]
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
-use rfswarm::testing::{Lcg, diag};
+use rfswarm::testing::{Lcg, cv_noise, cv_transition, diag, position_selection};
 use rfswarm::{Clutter, GaussianMixture, GmPhdFilter, PhdModel};
 use std::hint::black_box;
 
 fn setup(n: usize, gate: Option<f64>) -> (GmPhdFilter, Vec<f64>) {
     let mut rng = Lcg(42);
-    let mut f = diag(&[1.0; 6]);
-    for a in 0..3 {
-        f[a * 6 + a + 3] = 1.0;
-    }
-    let q0 = 0.1;
-    let mut q = vec![0.0; 36];
-    for a in 0..3 {
-        q[a * 6 + a] = q0 / 3.0;
-        q[a * 6 + a + 3] = q0 / 2.0;
-        q[(a + 3) * 6 + a] = q0 / 2.0;
-        q[(a + 3) * 6 + a + 3] = q0;
-    }
-    let mut h = vec![0.0; 18];
-    for a in 0..3 {
-        h[a * 6 + a] = 1.0;
-    }
+    let (f, q, h) = (cv_transition(1.0), cv_noise(0.1), position_selection());
     let r = diag(&[1.0; 3]);
     let p0 = diag(&[4.0, 4.0, 4.0, 1.0, 1.0, 1.0]);
     let pos = |rng: &mut Lcg| -> Vec<f64> {

@@ -53,18 +53,7 @@ fn bench(c: &mut Criterion) {
                 group.bench_with_input(
                     BenchmarkId::new(format!("{name}_{label}"), n),
                     &n,
-                    |b, _| {
-                        b.iter(|| {
-                            let cost = build(&f, &g).unwrap();
-                            cost.eval_into(
-                                black_box(f.means()),
-                                Derivatives::Hessian,
-                                &mut grad,
-                                &mut hess,
-                            )
-                            .unwrap()
-                        })
-                    },
+                    |b, _| b.iter(|| hessian(&build(&f, &g).unwrap(), &f, &mut grad, &mut hess)),
                 );
             }
             // prepared cost (what iLQR does per step): evaluation only
@@ -82,17 +71,7 @@ fn bench(c: &mut Criterion) {
             group.bench_with_input(
                 BenchmarkId::new(format!("prepared_hessian_{label}"), n),
                 &n,
-                |b, _| {
-                    b.iter(|| {
-                        cost.eval_into(
-                            black_box(f.means()),
-                            Derivatives::Hessian,
-                            &mut grad,
-                            &mut hess,
-                        )
-                        .unwrap()
-                    })
-                },
+                |b, _| b.iter(|| hessian(&cost, &f, &mut grad, &mut hess)),
             );
         }
     }
@@ -101,3 +80,9 @@ fn bench(c: &mut Criterion) {
 
 criterion_group!(benches, bench);
 criterion_main!(benches);
+
+/// The cost's value, gradient and Hessian at f's means, into `grad` and `hess`.
+fn hessian(cost: &RfsCost, f: &GaussianMixture, grad: &mut [f64], hess: &mut [f64]) -> f64 {
+    cost.eval_into(black_box(f.means()), Derivatives::Hessian, grad, hess)
+        .unwrap()
+}

@@ -63,10 +63,42 @@ pub fn diag(v: &[f64]) -> Vec<f64> {
         .collect()
 }
 
+/// The 6-state constant-velocity transition `[[I, dt·I], [0, I]]` (3-D position and velocity),
+/// row-major.
+pub fn cv_transition(dt: f64) -> Vec<f64> {
+    let mut f = eye(6, 1.0);
+    for a in 0..3 {
+        f[a * 6 + a + 3] = dt;
+    }
+    f
+}
+
+/// The constant-velocity process noise of a unit step with acceleration intensity `q0`:
+/// `q0·[[I/3, I/2], [I/2, I]]`, row-major.
+pub fn cv_noise(q0: f64) -> Vec<f64> {
+    let mut q = alloc::vec![0.0; 36];
+    for a in 0..3 {
+        q[a * 6 + a] = q0 / 3.0;
+        q[a * 6 + a + 3] = q0 / 2.0;
+        q[(a + 3) * 6 + a] = q0 / 2.0;
+        q[(a + 3) * 6 + a + 3] = q0;
+    }
+    q
+}
+
+/// The 3×6 measurement matrix `[I 0]` that reads the position of a 6-state agent, row-major.
+pub fn position_selection() -> Vec<f64> {
+    let mut h = alloc::vec![0.0; 18];
+    for a in 0..3 {
+        h[a * 6 + a] = 1.0;
+    }
+    h
+}
+
 /// Fixtures of the on-board flight profile at its capacity limits (benches and examples).
 #[allow(clippy::unwrap_used, missing_docs)]
 pub mod onboard {
-    use super::{Lcg, diag};
+    use super::{Lcg, cv_transition, diag, position_selection};
     use alloc::vec;
     use alloc::vec::Vec;
 
@@ -95,20 +127,12 @@ pub mod onboard {
     }
 
     pub fn params(jmax: usize, mmax: usize, gate: Option<f64>) -> ObserverParams {
-        let mut f = diag(&[1.0; 6]);
-        for a in 0..3 {
-            f[a * 6 + a + 3] = 10.0;
-        }
-        let mut h = vec![0.0; 18];
-        for a in 0..3 {
-            h[a * 6 + a] = 1.0;
-        }
         ObserverParams {
             dim_x: 6,
             dim_z: 3,
-            f,
+            f: cv_transition(10.0),
             q: diag(&[1e-4, 1e-4, 1e-4, 1e-6, 1e-6, 1e-6]),
-            h,
+            h: position_selection(),
             r: diag(&[0.01; 3]),
             p_survival: 0.999,
             p_detection: 0.98,

@@ -37,14 +37,7 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
-fn diag(v: &[f64]) -> Vec<f64> {
-    let d = v.len();
-    (0..d * d)
-        .map(|k| if k % (d + 1) == 0 { v[k / d] } else { 0.0 })
-        .collect()
-}
-
-use rfswarm::testing::Lcg;
+use rfswarm::testing::{Lcg, cv_transition, diag, position_selection};
 
 fn main() {
     // a 12-in-neighbour agent, 1000-step schedule, observer for 100 components / 50 measurements
@@ -52,14 +45,6 @@ fn main() {
     let steps = 1000;
     let mut seed = Lcg(1);
     let mut rnd = move || seed.next() - 0.5;
-    let mut f = diag(&[1.0; 6]);
-    for a in 0..3 {
-        f[a * 6 + a + 3] = 1.0;
-    }
-    let mut h = vec![0.0; 18];
-    for a in 0..3 {
-        h[a * 6 + a] = 1.0;
-    }
     let pkg = AgentPackage {
         slot: 5,
         n_slots,
@@ -73,9 +58,9 @@ fn main() {
         observer: ObserverParams {
             dim_x: 6,
             dim_z: 3,
-            f,
+            f: cv_transition(1.0),
             q: diag(&[0.01, 0.01, 0.01, 0.1, 0.1, 0.1]),
-            h,
+            h: position_selection(),
             r: diag(&[1.0; 3]),
             p_survival: 0.99,
             p_detection: 0.95,

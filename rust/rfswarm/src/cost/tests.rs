@@ -281,18 +281,7 @@ fn deferred_factors_match_stored_ones() {
             assert_eq!(lazy.ff.deferred, !fe);
             assert_eq!(lazy.fg.deferred, !(fe && ge));
             assert!(lazy.ff.inv.is_empty() || fe);
-            for deriv in [
-                Derivatives::Value,
-                Derivatives::Gradient,
-                Derivatives::Hessian,
-            ] {
-                let a = stored.eval(f.means(), deriv).unwrap();
-                let b = lazy.eval(f.means(), deriv).unwrap();
-                assert!((a.value - b.value).abs() <= 1e-13 * a.value.abs().max(1e-300));
-                assert!(norm_rel(&b.grad, &a.grad) <= 1e-13);
-                assert!(norm_rel(&b.hess, &a.hess) <= 1e-13);
-                assert_eq!((a.grad.len(), a.hess.len()), (b.grad.len(), b.hess.len()));
-            }
+            assert_agree(&stored, &lazy, f.means(), 1e-13);
             let n = jf * d;
             let (mut grad, mut hess) = (vec![f64::NAN; n], vec![f64::NAN; n * n]);
             let v = lazy
@@ -374,20 +363,25 @@ fn lane_groups_refused_for_their_determinant_fall_back_one_at_a_time() {
     let g = scale(random_mixture(&mut rng, 9, d, false));
     let stored = RfsCost::new(&f, &g, 0.6).unwrap();
     let lazy = RfsCost::unfactored(&f, &g, 0.6, None).unwrap();
+    let value = stored.eval(f.means(), Derivatives::Value).unwrap().value;
+    assert!(value.is_finite() && value != 0.0);
+    assert_agree(&stored, &lazy, f.means(), 1e-12);
+}
+
+/// `a` and `b` give the same value, gradient and Hessian at `means` to relative `tol`, at every
+/// derivative order.
+fn assert_agree(a: &RfsCost, b: &RfsCost, means: &[f64], tol: f64) {
     for deriv in [
         Derivatives::Value,
         Derivatives::Gradient,
         Derivatives::Hessian,
     ] {
-        let a = stored.eval(f.means(), deriv).unwrap();
-        let b = lazy.eval(f.means(), deriv).unwrap();
-        assert!(a.value.is_finite() && a.value != 0.0);
-        assert!(
-            (a.value - b.value).abs() <= 1e-12 * a.value.abs(),
-            "{deriv:?}"
-        );
-        assert!(norm_rel(&b.grad, &a.grad) <= 1e-12, "{deriv:?}");
-        assert!(norm_rel(&b.hess, &a.hess) <= 1e-12, "{deriv:?}");
+        let (x, y) = (a.eval(means, deriv).unwrap(), b.eval(means, deriv).unwrap());
+        let scale = x.value.abs().max(1e-300);
+        assert!((x.value - y.value).abs() <= tol * scale, "{deriv:?}");
+        assert!(norm_rel(&y.grad, &x.grad) <= tol, "{deriv:?}");
+        assert!(norm_rel(&y.hess, &x.hess) <= tol, "{deriv:?}");
+        assert_eq!((x.grad.len(), x.hess.len()), (y.grad.len(), y.hess.len()));
     }
 }
 

@@ -232,51 +232,31 @@ pub(super) fn stage_blocks_body<const F: bool>(
             // pa = V_IJ A₁, pb = V_IJ B₁
             for r in 0..nx {
                 for k in 0..nx {
-                    let mut acc = 0.0;
-                    for l in 0..nx {
-                        acc = madd::<F>(vb[r * nx + l], a1[l * nx + k], acc);
-                    }
-                    pa[r * nx + k] = acc;
+                    pa[r * nx + k] = dot::<F>(&vb[r * nx..], 1, &a1[k..], nx, nx, 0.0);
                 }
                 for k in 0..nu {
-                    let mut acc = 0.0;
-                    for l in 0..nx {
-                        acc = madd::<F>(vb[r * nx + l], b1[l * nu + k], acc);
-                    }
-                    pb[r * nu + k] = acc;
+                    pb[r * nu + k] = dot::<F>(&vb[r * nx..], 1, &b1[k..], nu, nx, 0.0);
                 }
             }
             // Q_xx(I, J) = H_IJ + A₁ᵀ pa
             for k in 0..nx {
                 let base = (c0 + k) * n + r0;
                 for r in 0..nx {
-                    let mut acc = h[base + r];
-                    for l in 0..nx {
-                        acc = madd::<F>(a1[l * nx + r], pa[l * nx + k], acc);
-                    }
-                    qxx[base + r] = acc;
+                    qxx[base + r] = dot::<F>(&a1[r..], nx, &pa[k..], nx, nx, h[base + r]);
                 }
             }
             // Q_ux(I, J) = B₁ᵀ pa (row-major)
             for s in 0..nu {
                 let base = (ru0 + s) * n + c0;
                 for k in 0..nx {
-                    let mut acc = 0.0;
-                    for l in 0..nx {
-                        acc = madd::<F>(b1[l * nu + s], pa[l * nx + k], acc);
-                    }
-                    qux[base + k] = acc;
+                    qux[base + k] = dot::<F>(&b1[s..], nu, &pa[k..], nx, nx, 0.0);
                 }
             }
             // Q_uu(I, J) = B₁ᵀ pb
             for t in 0..nu {
                 let base = (cu0 + t) * m + ru0;
                 for s in 0..nu {
-                    let mut acc = 0.0;
-                    for l in 0..nx {
-                        acc = madd::<F>(b1[l * nu + s], pb[l * nu + t], acc);
-                    }
-                    quu[base + s] = acc;
+                    quu[base + s] = dot::<F>(&b1[s..], nu, &pb[t..], nu, nx, 0.0);
                 }
             }
             if ib != jb {
@@ -284,16 +264,22 @@ pub(super) fn stage_blocks_body<const F: bool>(
                 for s in 0..nu {
                     let base = (cu0 + s) * n + r0;
                     for k in 0..nx {
-                        let mut acc = 0.0;
-                        for l in 0..nx {
-                            acc = madd::<F>(a1[l * nx + k], pb[l * nu + s], acc);
-                        }
-                        qux[base + k] = acc;
+                        qux[base + k] = dot::<F>(&a1[k..], nx, &pb[s..], nu, nx, 0.0);
                     }
                 }
             }
         }
     }
+}
+
+/// `init + Σ_{l < len} x[l·sx]·y[l·sy]`, summed in order (fused when `F`).
+#[inline(always)]
+fn dot<const F: bool>(x: &[f64], sx: usize, y: &[f64], sy: usize, len: usize, init: f64) -> f64 {
+    let mut acc = init;
+    for l in 0..len {
+        acc = madd::<F>(x[l * sx], y[l * sy], acc);
+    }
+    acc
 }
 
 /// Copy the strict lower triangle of the column-major n×n `v` onto its upper triangle, in 8×8

@@ -10,20 +10,20 @@ fn tiny() -> RfsControlProblem {
     let b = [0.5, 1.0];
     let f = GaussianMixture::new(2, vec![1.0], vec![0.3, 0.0], vec![0.2, 0.0, 0.0, 0.2]).unwrap();
     let g = GaussianMixture::new(2, vec![1.0], vec![0.0, 0.0], vec![0.2, 0.0, 0.0, 0.2]).unwrap();
-    let desired = vec![g; 4];
-    RfsControlProblem::new(
-        &a,
-        &b,
-        &[1.0],
-        &[0.0; 4],
-        &f,
-        &desired,
-        1.0,
-        1.0,
-        1.0,
-        false,
-    )
-    .unwrap()
+    problem(&a, &b, &[1.0], &[0.0; 4], &f, &vec![g; 4])
+}
+
+/// The problem of dynamics (a, b), weights (r, q), initial f and desired formations, at
+/// α = 1, unit L2 and terminal weights, the covariances not propagated.
+fn problem(
+    a: &[f64],
+    b: &[f64],
+    r: &[f64],
+    q: &[f64],
+    f: &GaussianMixture,
+    desired: &[GaussianMixture],
+) -> RfsControlProblem {
+    RfsControlProblem::new(a, b, r, q, f, desired, 1.0, 1.0, 1.0, false).unwrap()
 }
 
 /// A problem of `na` agents with random per-agent (nx × nu) dynamics (only A₁, B₁ and the sizes
@@ -43,20 +43,7 @@ fn random_problem(na: usize, nx: usize, nu: usize, seed: u64) -> RfsControlProbl
     }
     let means: Vec<f64> = (0..na * nx).map(|_| rnd()).collect();
     let f = GaussianMixture::new(nx, vec![1.0; na], means.clone(), cov.repeat(na)).unwrap();
-    let desired = vec![f.clone(); 2];
-    RfsControlProblem::new(
-        &a,
-        &b,
-        &r,
-        &vec![0.0; nx * nx],
-        &f,
-        &desired,
-        1.0,
-        1.0,
-        1.0,
-        false,
-    )
-    .unwrap()
+    problem(&a, &b, &r, &vec![0.0; nx * nx], &f, &vec![f.clone(); 2])
 }
 
 #[test]

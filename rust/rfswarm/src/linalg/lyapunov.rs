@@ -31,31 +31,52 @@ pub fn solve_continuous_lyapunov(a: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Resu
         q,
         "a x + x aᵀ = q is nearly singular (eigenvalues of a near the imaginary axis)",
     );
-    let x = match by_sign {
-        // spectra near the imaginary axis pass the sign iteration: a solution that grew past the
-        // data is checked for a singular operator, which its backward error cannot show
+    let x = checked_or_schur(
+        by_sign,
+        a,
+        q,
+        2.0 * na,
+        false,
+        residual,
+        [
+            SINGULAR_C,
+            "a x + x aᵀ = q is nearly singular (two eigenvalues of a nearly sum to zero)",
+        ],
+    )?;
+    Ok(if symmetric { sym(&x) } else { x })
+}
+
+/// The tail of both Lyapunov solvers once the fast path (`fast`: the sign iteration or the
+/// Cayley transform) has run. Spectra near the stability boundary pass the fast path, so a
+/// solution that grew past the data (`grown` against `scale`) is checked for a singular operator,
+/// which its backward error cannot show. A spectrum the fast path refuses (on both sides of the
+/// boundary) goes to Bartels–Stewart on the complex Schur form, after the same check, refined
+/// against `residual`. `msgs`: the singular and the nearly singular message.
+fn checked_or_schur(
+    fast: Result<Mat<f64>>,
+    a: MatRef<'_, f64>,
+    q: MatRef<'_, f64>,
+    scale: f64,
+    discrete: bool,
+    residual: impl Fn(&Mat<f64>) -> (Mat<f64>, f64),
+    msgs: [&str; 2],
+) -> Result<Mat<f64>> {
+    match fast {
         Ok(x) => {
-            if grown(&x, 2.0 * na, q) {
+            if grown(&x, scale, q) {
                 let eig = ComplexSchur::new(a, "a")?.eigenvalues();
-                check_separation(&eig, &eig, false, SINGULAR_C)?;
+                check_separation(&eig, &eig, discrete, msgs[0])?;
             }
-            x
+            Ok(x)
         }
-        // mixed spectrum (or one the sign iteration cannot resolve): Bartels–Stewart
         Err(_) => {
             let cs = ComplexSchur::new(a, "a")?;
             let eig = cs.eigenvalues();
-            check_separation(&eig, &eig, false, SINGULAR_C)?;
-            let bs = LyapunovSchur::from_schur(cs, false);
-            refined(
-                |r| bs.solve(r),
-                residual,
-                q,
-                "a x + x aᵀ = q is nearly singular (two eigenvalues of a nearly sum to zero)",
-            )?
+            check_separation(&eig, &eig, discrete, msgs[0])?;
+            let bs = LyapunovSchur::from_schur(cs, discrete);
+            refined(|r| bs.solve(r), residual, q, msgs[1])
         }
-    };
-    Ok(if symmetric { sym(&x) } else { x })
+    }
 }
 
 pub(super) fn is_symmetric(q: MatRef<'_, f64>) -> bool {
@@ -97,30 +118,18 @@ pub fn solve_discrete_lyapunov(a: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Result
         let res = a * x * a.transpose() - x + q;
         (res, na * na * x.fro() + q.fro())
     };
-    let x = match cayley_lyapunov(a, q, residual) {
-        // eigenvalues near the unit circle pass the transform: a solution that grew past the
-        // data is checked for a singular operator, which its backward error cannot show
-        Ok(x) => {
-            if grown(&x, na * na + 1.0, q) {
-                let eig = ComplexSchur::new(a, "a")?.eigenvalues();
-                check_separation(&eig, &eig, true, SINGULAR_D)?;
-            }
-            x
-        }
-        // eigenvalues on both sides of the unit circle (or near −1): Bartels–Stewart
-        Err(_) => {
-            let cs = ComplexSchur::new(a, "a")?;
-            let eig = cs.eigenvalues();
-            check_separation(&eig, &eig, true, SINGULAR_D)?;
-            let bs = LyapunovSchur::from_schur(cs, true);
-            refined(
-                |r| bs.solve(r),
-                residual,
-                q,
-                "a x aᵀ − x + q = 0 is nearly singular (two eigenvalues of a have product near 1)",
-            )?
-        }
-    };
+    let x = checked_or_schur(
+        cayley_lyapunov(a, q, residual),
+        a,
+        q,
+        na * na + 1.0,
+        true,
+        residual,
+        [
+            SINGULAR_D,
+            "a x aᵀ − x + q = 0 is nearly singular (two eigenvalues of a have product near 1)",
+        ],
+    )?;
     Ok(if symmetric { sym(&x) } else { x })
 }
 

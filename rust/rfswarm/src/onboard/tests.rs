@@ -1,6 +1,6 @@
 use super::*;
 use crate::phd::{Clutter, GmPhdFilter};
-use crate::testing::{Lcg, diag};
+use crate::testing::{Lcg, cv_noise, cv_transition, diag, position_selection};
 use alloc::vec;
 use alloc::vec::Vec;
 
@@ -10,27 +10,12 @@ pub(crate) fn cv_params(
     max_measurements: usize,
     gate: Option<f64>,
 ) -> ObserverParams {
-    let mut f = diag(&[1.0; 6]);
-    for a in 0..3 {
-        f[a * 6 + a + 3] = 1.0;
-    }
-    let mut q = vec![0.0; 36];
-    for a in 0..3 {
-        q[a * 6 + a] = 0.1 / 3.0;
-        q[a * 6 + a + 3] = 0.05;
-        q[(a + 3) * 6 + a] = 0.05;
-        q[(a + 3) * 6 + a + 3] = 0.1;
-    }
-    let mut h = vec![0.0; 18];
-    for a in 0..3 {
-        h[a * 6 + a] = 1.0;
-    }
     ObserverParams {
         dim_x: 6,
         dim_z: 3,
-        f,
-        q,
-        h,
+        f: cv_transition(1.0),
+        q: cv_noise(0.1),
+        h: position_selection(),
         r: diag(&[1.0; 3]),
         p_survival: 0.99,
         p_detection: 0.9,

@@ -114,129 +114,121 @@ pub(super) struct PairSet {
 }
 
 impl PairSet {
-    /// All pairs inside the gate, measurement by measurement (every component tested).
-    pub(super) fn gather_plain<const DZ: usize>(
+    /// All pairs inside the gate, grouped by measurement with each measurement's components
+    /// ascending. `by_tree`: found per component by a k-d tree over the measurements, then
+    /// grouped with a stable counting sort; otherwise measurement by measurement, every component
+    /// tested. Both give the same pairs.
+    pub(super) fn gather<const DZ: usize>(
         &mut self,
         prep: &Prepared,
         z: &[f64],
         gamma: f64,
         kappa: &(dyn Fn(usize) -> f64 + Sync),
         prune: Option<f64>,
+        by_tree: bool,
     ) {
         let dz = dsz::<DZ>(prep.dz);
         let j = prep.n();
         let m = z.len() / dz;
-        let hl = Prepared::hot_len(dz);
-        // one measurement's pairs appended to `out` and finalized there while they are in cache
-        // (without a gate there are J·M of them, far more than are kept)
-        let scan = |l: usize, out: &mut Vec<(u32, f64)>| -> f64 {
-            let s = out.len();
-            let zl = &z[l * dz..(l + 1) * dz];
-            for (i, rec) in prep.hot.chunks_exact(hl).enumerate() {
-                let d2 = mahal2::<DZ>(zl, &rec[..dz], &rec[dz..dz + dz * dz], dz);
-                if d2 <= gamma {
-                    out.push((i as u32, rec[dz + dz * dz] - 0.5 * d2));
-                }
-            }
-            let (kept, dropped) = finalize(&mut out[s..], kappa(l), prune);
-            out.truncate(s + kept);
-            dropped
-        };
-        self.start.clear();
-        self.start.push(0);
-        self.pairs.clear();
-        self.dropped.clear();
-        if crate::par::parallel(m * j * 16, PHD_MIN_WORK) {
-            // in parallel (when enabled) over measurements, concatenated in order
-            let per: Vec<(Vec<(u32, f64)>, f64)> = par_map(m, m * j * 16, PHD_MIN_WORK, |l| {
-                let mut out = Vec::new();
-                let d = scan(l, &mut out);
-                (out, d)
-            });
-            for (list, d) in per {
-                self.pairs.extend_from_slice(&list);
-                self.start.push(self.pairs.len());
-                self.dropped.push(d);
-            }
-        } else {
-            for l in 0..m {
-                let d = scan(l, &mut self.pairs);
-                self.start.push(self.pairs.len());
-                self.dropped.push(d);
-            }
-        }
-    }
-
-    /// The same pairs, found per component by a k-d tree over the measurements, then grouped by
-    /// measurement with a stable counting sort (so each measurement's components stay ascending).
-    pub(super) fn gather_tree<const DZ: usize>(
-        &mut self,
-        prep: &Prepared,
-        z: &[f64],
-        gamma: f64,
-        kappa: &(dyn Fn(usize) -> f64 + Sync),
-        prune: Option<f64>,
-    ) {
-        let dz = dsz::<DZ>(prep.dz);
-        let j = prep.n();
-        let m = z.len() / dz;
-        self.tree.rebuild(z, dz, &[]);
-        let tree = &self.tree;
-        // one component's measurements inside its gate (a query costs about a microsecond:
-        // ~10³ work units)
-        let gate = |i: usize,
-                    cand: &mut Vec<usize>,
-                    stack: &mut Vec<usize>,
-                    out: &mut Vec<(u32, u32, f64)>| {
-            let rec = prep.hot(i);
-            let (eta, linv) = (&rec[..dz], &rec[dz..dz + dz * dz]);
-            cand.clear();
-            tree.within(eta, prep.reach(i), cand, stack);
-            for &l in cand.iter() {
-                let d2 = mahal2::<DZ>(&z[l * dz..(l + 1) * dz], eta, linv, dz);
-                if d2 <= gamma {
-                    out.push((l as u32, i as u32, prep.lognorm(i) - 0.5 * d2));
-                }
-            }
-        };
-        self.flat.clear();
-        if crate::par::parallel(j * 1024, PHD_MIN_WORK) {
-            // in parallel (when enabled), chunks of components, concatenated in order
-            let per: Vec<Vec<(u32, u32, f64)>> =
-                par_map(j.div_ceil(CHUNK), j * 1024, PHD_MIN_WORK, |c| {
-                    let (mut cand, mut stack, mut out) = (Vec::new(), Vec::new(), Vec::new());
-                    for i in c * CHUNK..((c + 1) * CHUNK).min(j) {
-                        gate(i, &mut cand, &mut stack, &mut out);
+        if by_tree {
+            self.tree.rebuild(z, dz, &[]);
+            let tree = &self.tree;
+            // one component's measurements inside its gate (a query costs about a microsecond:
+            // ~10³ work units)
+            let gate = |i: usize,
+                        cand: &mut Vec<usize>,
+                        stack: &mut Vec<usize>,
+                        out: &mut Vec<(u32, u32, f64)>| {
+                let rec = prep.hot(i);
+                let (eta, linv) = (&rec[..dz], &rec[dz..dz + dz * dz]);
+                cand.clear();
+                tree.within(eta, prep.reach(i), cand, stack);
+                for &l in cand.iter() {
+                    let d2 = mahal2::<DZ>(&z[l * dz..(l + 1) * dz], eta, linv, dz);
+                    if d2 <= gamma {
+                        out.push((l as u32, i as u32, prep.lognorm(i) - 0.5 * d2));
                     }
-                    out
-                });
-            for list in per {
-                self.flat.extend_from_slice(&list);
+                }
+            };
+            self.flat.clear();
+            if crate::par::parallel(j * 1024, PHD_MIN_WORK) {
+                // in parallel (when enabled), chunks of components, concatenated in order
+                let per: Vec<Vec<(u32, u32, f64)>> =
+                    par_map(j.div_ceil(CHUNK), j * 1024, PHD_MIN_WORK, |c| {
+                        let (mut cand, mut stack, mut out) = (Vec::new(), Vec::new(), Vec::new());
+                        for i in c * CHUNK..((c + 1) * CHUNK).min(j) {
+                            gate(i, &mut cand, &mut stack, &mut out);
+                        }
+                        out
+                    });
+                for list in per {
+                    self.flat.extend_from_slice(&list);
+                }
+            } else {
+                for i in 0..j {
+                    gate(i, &mut self.cand, &mut self.stack, &mut self.flat);
+                }
             }
+            // counting sort by measurement (stable: components ascending within each)
+            self.start.clear();
+            self.start.resize(m + 1, 0);
+            for &(l, _, _) in &self.flat {
+                self.start[l as usize + 1] += 1;
+            }
+            for l in 0..m {
+                self.start[l + 1] += self.start[l];
+            }
+            self.cursor.clear();
+            self.cursor.extend_from_slice(&self.start[..m]);
+            // every slot is written below
+            self.pairs.resize(self.flat.len(), (0, 0.0));
+            for &(l, i, lw) in &self.flat {
+                let c = &mut self.cursor[l as usize];
+                self.pairs[*c] = (i, lw);
+                *c += 1;
+            }
+            self.finalize(kappa, prune);
         } else {
-            for i in 0..j {
-                gate(i, &mut self.cand, &mut self.stack, &mut self.flat);
+            let hl = Prepared::hot_len(dz);
+            // one measurement's pairs appended to `out` and finalized there while they are in cache
+            // (without a gate there are J·M of them, far more than are kept)
+            let scan = |l: usize, out: &mut Vec<(u32, f64)>| -> f64 {
+                let s = out.len();
+                let zl = &z[l * dz..(l + 1) * dz];
+                for (i, rec) in prep.hot.chunks_exact(hl).enumerate() {
+                    let d2 = mahal2::<DZ>(zl, &rec[..dz], &rec[dz..dz + dz * dz], dz);
+                    if d2 <= gamma {
+                        out.push((i as u32, rec[dz + dz * dz] - 0.5 * d2));
+                    }
+                }
+                let (kept, dropped) = finalize(&mut out[s..], kappa(l), prune);
+                out.truncate(s + kept);
+                dropped
+            };
+            self.start.clear();
+            self.start.push(0);
+            self.pairs.clear();
+            self.dropped.clear();
+            if crate::par::parallel(m * j * 16, PHD_MIN_WORK) {
+                // in parallel (when enabled) over measurements, concatenated in order
+                let per: Vec<(Vec<(u32, f64)>, f64)> = par_map(m, m * j * 16, PHD_MIN_WORK, |l| {
+                    let mut out = Vec::new();
+                    let d = scan(l, &mut out);
+                    (out, d)
+                });
+                for (list, d) in per {
+                    self.pairs.extend_from_slice(&list);
+                    self.start.push(self.pairs.len());
+                    self.dropped.push(d);
+                }
+            } else {
+                for l in 0..m {
+                    let d = scan(l, &mut self.pairs);
+                    self.start.push(self.pairs.len());
+                    self.dropped.push(d);
+                }
             }
         }
-        // counting sort by measurement (stable: components ascending within each)
-        self.start.clear();
-        self.start.resize(m + 1, 0);
-        for &(l, _, _) in &self.flat {
-            self.start[l as usize + 1] += 1;
-        }
-        for l in 0..m {
-            self.start[l + 1] += self.start[l];
-        }
-        self.cursor.clear();
-        self.cursor.extend_from_slice(&self.start[..m]);
-        // every slot is written below
-        self.pairs.resize(self.flat.len(), (0, 0.0));
-        for &(l, i, lw) in &self.flat {
-            let c = &mut self.cursor[l as usize];
-            self.pairs[*c] = (i, lw);
-            *c += 1;
-        }
-        self.finalize(kappa, prune);
     }
 
     /// Normalize every measurement's pairs (and prune them, fused) and compact the survivors.

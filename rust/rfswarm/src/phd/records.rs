@@ -307,6 +307,18 @@ pub(super) fn gain_of<const DX: usize, const DZ: usize>(
 /// Components per [`prepare4_sel`] call.
 pub(super) const LANES: usize = 4;
 
+/// What [`prepare4_sel`] reads: the model's selection H and R, four components' means,
+/// covariances and weights·p_D, and the gate's γ.
+#[derive(Clone, Copy)]
+pub(super) struct Quad<'a> {
+    pub(super) sel: &'a [usize],
+    pub(super) r: &'a [f64],
+    pub(super) m: [&'a [f64]; LANES],
+    pub(super) p: [&'a [f64]; LANES],
+    pub(super) wpd: [f64; LANES],
+    pub(super) gamma: f64,
+}
+
 /// [`prepare_one`] with a [`SelectionH`] for four components at once, each value a vector of four lanes (one per
 /// component), so that the 256-bit build computes the four records in vector registers: the
 /// same operations in the same order as [`prepare_one`] (no fused multiply-adds), hence the
@@ -314,20 +326,23 @@ pub(super) const LANES: usize = 4;
 /// `Err(l)`: lane l's `S` is not positive definite (the lowest lane failing at the earliest
 /// Cholesky column, not necessarily the lowest failing lane: [`prepare_dims`] finds that one).
 /// `DX`, `DZ` ≥ 1 and at most 6 and 3.
-#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
+#[allow(clippy::needless_range_loop)]
 #[inline(always)]
 pub(super) fn prepare4_sel<const DX: usize, const DZ: usize>(
-    sel: &[usize],
-    r: &[f64],
-    m: [&[f64]; LANES],
-    p: [&[f64]; LANES],
-    wpd: [f64; LANES],
-    gamma: f64,
+    x: &Quad<'_>,
     hot: &mut [f64],
     cold: &mut [f64],
 ) -> core::result::Result<(), usize> {
     type V = [f64; LANES];
     const Z: V = [0.0; LANES];
+    let Quad {
+        sel,
+        r,
+        m,
+        p,
+        wpd,
+        gamma,
+    } = *x;
     let (dx, dz) = (DX, DZ);
     let sel = &sel[..dz];
     let mut pl = [Z; 36];
@@ -536,15 +551,9 @@ pub(super) fn prepare4_sel<const DX: usize, const DZ: usize>(
 
 /// Four components' records by [`prepare4_sel`], in its 256-bit build when the CPU has AVX2
 /// (the same operations: the same bits).
-#[allow(clippy::too_many_arguments)]
 #[inline(always)]
 pub(super) fn prepare4<const DX: usize, const DZ: usize>(
-    sel: &[usize],
-    r: &[f64],
-    m: [&[f64]; LANES],
-    p: [&[f64]; LANES],
-    wpd: [f64; LANES],
-    gamma: f64,
+    x: &Quad<'_>,
     hot: &mut [f64],
     cold: &mut [f64],
 ) -> core::result::Result<(), usize> {
@@ -552,9 +561,9 @@ pub(super) fn prepare4<const DX: usize, const DZ: usize>(
     if crate::simd::has_avx2_fma() {
         // SAFETY: the CPU reported AVX2 and FMA, the one requirement of the target features
         #[allow(unsafe_code)]
-        return unsafe { prepare4_avx2::<DX, DZ>(sel, r, m, p, wpd, gamma, hot, cold) };
+        return unsafe { prepare4_avx2::<DX, DZ>(x, hot, cold) };
     }
-    prepare4_sel::<DX, DZ>(sel, r, m, p, wpd, gamma, hot, cold)
+    prepare4_sel::<DX, DZ>(x, hot, cold)
 }
 
 /// [`prepare4_sel`] compiled for AVX2: a `#[target_feature]` entry into which the kernel is
@@ -562,18 +571,12 @@ pub(super) fn prepare4<const DX: usize, const DZ: usize>(
 /// `dispatch!`).
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
 #[target_feature(enable = "avx2,fma")]
-#[allow(clippy::too_many_arguments)]
 fn prepare4_avx2<const DX: usize, const DZ: usize>(
-    sel: &[usize],
-    r: &[f64],
-    m: [&[f64]; LANES],
-    p: [&[f64]; LANES],
-    wpd: [f64; LANES],
-    gamma: f64,
+    x: &Quad<'_>,
     hot: &mut [f64],
     cold: &mut [f64],
 ) -> core::result::Result<(), usize> {
-    prepare4_sel::<DX, DZ>(sel, r, m, p, wpd, gamma, hot, cold)
+    prepare4_sel::<DX, DZ>(x, hot, cold)
 }
 
 pub(super) fn prepare_dims<const DX: usize, const DZ: usize>(
@@ -621,7 +624,15 @@ pub(super) fn prepare_dims<const DX: usize, const DZ: usize>(
                     &mut hc[qd * LANES * hl..(qd + 1) * LANES * hl],
                     &mut cc[qd * LANES * cl..(qd + 1) * LANES * cl],
                 );
-                let four = prepare4::<DX, DZ>(sel, r, mq, pq, wq, gamma, ho, co);
+                let quad = Quad {
+                    sel,
+                    r,
+                    m: mq,
+                    p: pq,
+                    wpd: wq,
+                    gamma,
+                };
+                let four = prepare4::<DX, DZ>(&quad, ho, co);
                 if let Err(l) = four {
                     // the lanes stop at the first column where any of them fails, which need
                     // not be the lowest failing component: find that one, one by one

@@ -83,8 +83,8 @@ fn gating_tree_equals_plain() {
     let mut b = PairSet::default();
     for pr in [None, Some(1e-5), None] {
         let mut a = PairSet::default();
-        a.gather_plain::<1>(&prep, &z, gamma, &kappa, pr);
-        b.gather_tree::<1>(&prep, &z, gamma, &kappa, pr);
+        a.gather::<1>(&prep, &z, gamma, &kappa, pr, false);
+        b.gather::<1>(&prep, &z, gamma, &kappa, pr, true);
         assert_eq!(
             (&a.start, &a.pairs, &a.dropped),
             (&b.start, &b.pairs, &b.dropped)
@@ -372,7 +372,15 @@ fn sparse_and_selection_kernels_have_the_dense_bits() {
         let p4: [&[f64]; LANES] = core::array::from_fn(|l| mix.cov(i0 + l));
         let w4: [f64; LANES] = core::array::from_fn(|l| [0.7, 0.0, 1e-300, 3.0][l]);
         let (mut hot4, mut cold4) = (vec![0.0; LANES * hl], vec![0.0; LANES * cl]);
-        prepare4::<6, 3>(&sel, &r, m4, p4, w4, 11.3, &mut hot4, &mut cold4).unwrap();
+        let quad = Quad {
+            sel: &sel,
+            r: &r,
+            m: m4,
+            p: p4,
+            wpd: w4,
+            gamma: 11.3,
+        };
+        prepare4::<6, 3>(&quad, &mut hot4, &mut cold4).unwrap();
         for l in 0..LANES {
             let (mut hot1, mut cold1) = (vec![0.0; hl], vec![0.0; cl]);
             assert!(prepare_one::<6, 3>(
@@ -409,7 +417,15 @@ fn sparse_and_selection_kernels_have_the_dense_bits() {
     let m4: [&[f64]; LANES] = core::array::from_fn(|l| mix.mean(l));
     let p4: [&[f64]; LANES] = [mix.cov(0), mix.cov(1), &bad, &bad];
     let (mut hot4, mut cold4) = (vec![0.0; LANES * hl], vec![0.0; LANES * cl]);
-    let got = prepare4::<6, 3>(&sel, &r, m4, p4, [1.0; LANES], 11.3, &mut hot4, &mut cold4);
+    let quad = Quad {
+        sel: &sel,
+        r: &r,
+        m: m4,
+        p: p4,
+        wpd: [1.0; LANES],
+        gamma: 11.3,
+    };
+    let got = prepare4::<6, 3>(&quad, &mut hot4, &mut cold4);
     assert_eq!(got, Err(2));
 }
 
@@ -479,14 +495,21 @@ fn lanes_and_whole_update_records_have_the_one_by_one_bits() {
         let w4 = [0.7, 0.0, 1e-300, 3.0];
         let (mut h1, mut c1) = (vec![0.0; LANES * hl], vec![0.0; LANES * cl]);
         let (mut h2, mut c2) = (vec![0.0; LANES * hl], vec![0.0; LANES * cl]);
-        let r = &model.r;
+        let q = &Quad {
+            sel,
+            r: &model.r,
+            m: m4,
+            p: p4,
+            wpd: w4,
+            gamma: 11.3,
+        };
         let run = |h: &mut [f64], c: &mut [f64], portable: bool| match (dx, dz, portable) {
-            (6, 3, true) => prepare4_sel::<6, 3>(sel, r, m4, p4, w4, 11.3, h, c),
-            (6, 3, false) => prepare4::<6, 3>(sel, r, m4, p4, w4, 11.3, h, c),
-            (4, 2, true) => prepare4_sel::<4, 2>(sel, r, m4, p4, w4, 11.3, h, c),
-            (4, 2, false) => prepare4::<4, 2>(sel, r, m4, p4, w4, 11.3, h, c),
-            (2, 1, true) => prepare4_sel::<2, 1>(sel, r, m4, p4, w4, 11.3, h, c),
-            _ => prepare4::<2, 1>(sel, r, m4, p4, w4, 11.3, h, c),
+            (6, 3, true) => prepare4_sel::<6, 3>(q, h, c),
+            (6, 3, false) => prepare4::<6, 3>(q, h, c),
+            (4, 2, true) => prepare4_sel::<4, 2>(q, h, c),
+            (4, 2, false) => prepare4::<4, 2>(q, h, c),
+            (2, 1, true) => prepare4_sel::<2, 1>(q, h, c),
+            _ => prepare4::<2, 1>(q, h, c),
         };
         run(&mut h1, &mut c1, true).unwrap();
         run(&mut h2, &mut c2, false).unwrap();
@@ -639,36 +662,14 @@ fn bad_input_is_an_error() {
         &model,
     )
     .unwrap();
-    assert!(
-        update(
-            &pred,
-            &model,
-            &[f64::NAN],
-            Clutter::Constant(1.0),
-            UpdateOptions::default()
-        )
-        .is_err()
-    );
-    assert!(
-        update(
-            &pred,
-            &model,
-            &[1.0],
-            Clutter::Constant(-1.0),
-            UpdateOptions::default()
-        )
-        .is_err()
-    );
-    assert!(
-        update(
-            &pred,
-            &model,
-            &[1.0],
-            Clutter::PerMeasurement(&[]),
-            UpdateOptions::default()
-        )
-        .is_err()
-    );
+    let opts = UpdateOptions::default();
+    for (z, clutter) in [
+        (f64::NAN, Clutter::Constant(1.0)),
+        (1.0, Clutter::Constant(-1.0)),
+        (1.0, Clutter::PerMeasurement(&[])),
+    ] {
+        assert!(update(&pred, &model, &[z], clutter, opts).is_err());
+    }
     let e = PhdModel::new(
         2,
         1,

@@ -32,7 +32,22 @@ pub fn update(
         None => f64::INFINITY,
         Some(pg) => chi2_quantile(pg, model.dim_z)?,
     };
-    update_gamma(pred, model, z, clutter, opts.prune_threshold, gamma)
+    let mut work = UpdateWork::default();
+    let pruned_weight = update_terms(
+        pred,
+        model,
+        z,
+        clutter,
+        opts.prune_threshold,
+        gamma,
+        &mut work,
+    )?;
+    let mut intensity = GaussianMixture::empty(model.dim_x);
+    materialize(pred, &work, &mut intensity);
+    Ok(Updated {
+        intensity,
+        pruned_weight,
+    })
 }
 
 /// Scratch of one update, kept between a filter's scans.
@@ -44,50 +59,6 @@ pub(super) struct UpdateWork {
     pub(super) w: Vec<f64>,
     pub(super) mean: Vec<f64>,
     pub(super) cid: Vec<u32>,
-}
-
-/// [`update`] with the gate given as the χ² threshold `gamma` (∞: no gating), so that a filter
-/// computes the quantile once, not every scan.
-pub(super) fn update_gamma(
-    pred: &GaussianMixture,
-    model: &PhdModel,
-    z: &[f64],
-    clutter: Clutter<'_>,
-    prune_threshold: Option<f64>,
-    gamma: f64,
-) -> Result<Updated> {
-    let mut intensity = GaussianMixture::empty(model.dim_x);
-    let pruned_weight = update_into(
-        pred,
-        model,
-        z,
-        clutter,
-        prune_threshold,
-        gamma,
-        &mut UpdateWork::default(),
-        &mut intensity,
-    )?;
-    Ok(Updated {
-        intensity,
-        pruned_weight,
-    })
-}
-
-/// [`update_gamma`] into `out` (storage reused) with scratch `work`; returns the pruned weight.
-#[allow(clippy::too_many_arguments)]
-pub(super) fn update_into(
-    pred: &GaussianMixture,
-    model: &PhdModel,
-    z: &[f64],
-    clutter: Clutter<'_>,
-    prune_threshold: Option<f64>,
-    gamma: f64,
-    work: &mut UpdateWork,
-    out: &mut GaussianMixture,
-) -> Result<f64> {
-    let pruned = update_terms(pred, model, z, clutter, prune_threshold, gamma, work)?;
-    materialize(pred, work, out);
-    Ok(pruned)
 }
 
 /// The update's components into `work`: weights `w`, means `mean` and covariance ids `cid`
@@ -168,15 +139,11 @@ pub(super) fn update_terms(
         Clutter::PerMeasurement(k) => k[l],
     };
     let pr = prune_threshold;
-    match (dz, use_tree) {
-        (1, false) => pairs.gather_plain::<1>(prep, z, gamma, &kappa, pr),
-        (2, false) => pairs.gather_plain::<2>(prep, z, gamma, &kappa, pr),
-        (3, false) => pairs.gather_plain::<3>(prep, z, gamma, &kappa, pr),
-        (_, false) => pairs.gather_plain::<0>(prep, z, gamma, &kappa, pr),
-        (1, true) => pairs.gather_tree::<1>(prep, z, gamma, &kappa, pr),
-        (2, true) => pairs.gather_tree::<2>(prep, z, gamma, &kappa, pr),
-        (3, true) => pairs.gather_tree::<3>(prep, z, gamma, &kappa, pr),
-        (_, true) => pairs.gather_tree::<0>(prep, z, gamma, &kappa, pr),
+    match dz {
+        1 => pairs.gather::<1>(prep, z, gamma, &kappa, pr, use_tree),
+        2 => pairs.gather::<2>(prep, z, gamma, &kappa, pr, use_tree),
+        3 => pairs.gather::<3>(prep, z, gamma, &kappa, pr, use_tree),
+        _ => pairs.gather::<0>(prep, z, gamma, &kappa, pr, use_tree),
     }
     let mut pruned_weight = 0.0;
     // missed detections

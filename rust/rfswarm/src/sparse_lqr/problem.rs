@@ -151,20 +151,16 @@ impl LqrProblem {
 
     /// The centralized optimum (LQR gain).
     pub fn optimal_gain(&self) -> Result<Mat<f64>> {
-        let (k, _) = match self.time {
-            Time::Discrete => dlqr(
-                self.a.as_ref(),
-                self.b.as_ref(),
-                self.q.as_ref(),
-                self.r.as_ref(),
-            )?,
-            Time::Continuous => lqr(
-                self.a.as_ref(),
-                self.b.as_ref(),
-                self.q.as_ref(),
-                self.r.as_ref(),
-            )?,
+        let solve = match self.time {
+            Time::Discrete => dlqr,
+            Time::Continuous => lqr,
         };
+        let (k, _) = solve(
+            self.a.as_ref(),
+            self.b.as_ref(),
+            self.q.as_ref(),
+            self.r.as_ref(),
+        )?;
         Ok(k)
     }
 
