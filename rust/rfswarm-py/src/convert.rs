@@ -24,9 +24,17 @@ pub(super) fn take(
             shape_str(&shape)
         )));
     }
-    let v = match a.as_slice() {
-        Ok(s) => s.to_vec(),
-        Err(_) => a.as_array().iter().copied().collect(),
+    // the copy is allocated fallibly: an input the process can hold once may not fit twice
+    let mut v = Vec::new();
+    v.try_reserve_exact(a.len()).map_err(|_| {
+        PyMemoryError::new_err(format!(
+            "{name}: no memory for a copy of the input ({:.3} GB)",
+            (a.len() * 8) as f64 / 1e9
+        ))
+    })?;
+    match a.as_slice() {
+        Ok(s) => v.extend_from_slice(s),
+        Err(_) => v.extend(a.as_array().iter().copied()),
     };
     Ok((v, shape))
 }
@@ -106,12 +114,16 @@ pub(super) fn to_3d<'py>(
 pub(super) fn mat_in(name: &str, a: &PyReadonlyArrayDyn<'_, f64>) -> PyResult<Mat<f64>> {
     let (v, s) = take(name, a, 2)?;
     let (r, c) = (s[0], s[1]);
+    // faer's constructor aborts on a failed allocation: its size is checked first
+    core(rfswarm::budget::check_f64s(v.len(), name))?;
     Ok(Mat::from_fn(r, c, |i, j| v[i * c + j]))
 }
 
 pub(super) fn mat_out<'py>(py: Python<'py>, m: &Mat<f64>) -> PyResult<Bound<'py, PyAny>> {
     let (r, c) = (m.nrows(), m.ncols());
-    let mut v = Vec::with_capacity(r * c);
+    let mut v = Vec::new();
+    v.try_reserve_exact(r * c)
+        .map_err(|_| PyMemoryError::new_err("no memory for the result array"))?;
     for i in 0..r {
         for j in 0..c {
             v.push(m[(i, j)]);

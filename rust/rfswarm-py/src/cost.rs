@@ -59,12 +59,12 @@ pub(super) fn one_shot_cost<'py>(
 ) -> PyResult<CostTuple<'py>> {
     let n = f.n_components() * f.dim();
     let gs = g_self.map(|(value, log)| rfswarm::SelfInner { value, log });
-    let v = py.detach(|| {
+    let v = run(py, || {
         RfsCost::unfactored(f, g, alpha, gs)?
             .with_l2_weight(l2_weight)?
             .eval(f.means(), k)
-    });
-    cost_out(py, core(v)?, n, k)
+    })?;
+    cost_out(py, v, n, k)
 }
 
 /// A validated Gaussian mixture held by the core: `rfswarm.GaussianMixture` builds one the first
@@ -134,7 +134,7 @@ pub(super) fn mixture_self_inner(
     covs: PyReadonlyArrayDyn<'_, f64>,
 ) -> PyResult<(f64, f64)> {
     let g = mixture("", &weights, &means, &covs)?;
-    let si = core(py.detach(|| rfswarm::self_inner(&g)))?;
+    let si = run(py, || rfswarm::self_inner(&g))?;
     Ok((si.value, si.log))
 }
 
@@ -155,9 +155,9 @@ pub(super) fn cs_divergence<'py>(
     let f = mixture("f", &fw, &fm, &fc)?;
     let g = mixture("g", &gw, &gm, &gc)?;
     let n = f.n_components() * f.dim();
-    let v = py.detach(|| -> rfswarm::Result<_> {
+    let v = run(py, || {
         let c = RfsCost::new(&f, &g, 0.0)?;
         c.cs_divergence(f.means(), k)
-    });
-    cost_out(py, core(v)?, n, k)
+    })?;
+    cost_out(py, v, n, k)
 }

@@ -82,7 +82,7 @@ impl RfsControlProblemCore {
                 cv[k * jg * d * d..(k + 1) * jg * d * d].to_vec(),
             ))?);
         }
-        let inner = core(py.detach(|| {
+        let inner = run(py, || {
             rfswarm::ilqr::RfsControlProblem::new(
                 &av,
                 &bv,
@@ -95,7 +95,7 @@ impl RfsControlProblemCore {
                 terminal_weight,
                 propagate,
             )
-        }))?;
+        })?;
         Ok(Self { inner })
     }
 
@@ -145,7 +145,7 @@ impl RfsControlProblemCore {
             u_max,
             ..Default::default()
         };
-        let sol = core(py.detach(|| rfswarm::ilqr::solve(&self.inner, &u0v, &opt)))?;
+        let sol = run(py, || rfswarm::ilqr::solve(&self.inner, &u0v, &opt))?;
         let d = pyo3::types::PyDict::new(py);
         d.set_item("X", to_2d(py, sol.x, t + 1, n)?)?;
         d.set_item("U", to_2d(py, sol.u, t, m)?)?;
@@ -168,11 +168,8 @@ impl RfsControlProblemCore {
     ) -> PyResult<(f64, Bound<'py, PyAny>, Bound<'py, PyAny>)> {
         let (t, n, m) = self.sizes();
         let uv = self.controls("U", &u)?;
-        let ((x, j), g) = py.detach(|| -> PyResult<_> {
-            Ok((
-                core(self.inner.rollout(&uv))?,
-                core(self.inner.control_gradient(&uv))?,
-            ))
+        let ((x, j), g) = run(py, || {
+            Ok((self.inner.rollout(&uv)?, self.inner.control_gradient(&uv)?))
         })?;
         Ok((j, to_2d(py, x, t + 1, n)?, to_2d(py, g, t, m)?))
     }

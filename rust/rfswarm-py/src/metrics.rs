@@ -32,7 +32,7 @@ pub(super) fn ospa(
             ys[1], xs[1]
         )));
     }
-    let r = core(py.detach(|| rfswarm::ospa(&xv, &yv, d.max(1), c, p)))?;
+    let r = run(py, || rfswarm::ospa(&xv, &yv, d.max(1), c, p))?;
     Ok((r.ospa, r.localization, r.cardinality))
 }
 
@@ -43,5 +43,5 @@ pub(super) fn linear_sum_assignment(
     cost: PyReadonlyArrayDyn<'_, f64>,
 ) -> PyResult<Vec<usize>> {
     let (v, s) = take("cost", &cost, 2)?;
-    core(py.detach(|| rfswarm::linear_sum_assignment(&v, s[0], s[1])))
+    run(py, || rfswarm::linear_sum_assignment(&v, s[0], s[1]))
 }

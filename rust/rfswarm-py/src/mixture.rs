@@ -72,6 +72,5 @@ pub(super) fn mixture_evaluate<'py>(
 ) -> PyResult<Bound<'py, PyArray1<f64>>> {
     let mix = mixture("", &weights, &means, &covs)?;
     let (pv, _, _) = mat("points", &points, None, Some(mix.dim()))?;
-    let out = py.detach(|| mix.evaluate(&pv));
-    Ok(core(out)?.into_pyarray(py))
+    Ok(run(py, || mix.evaluate(&pv))?.into_pyarray(py))
 }

@@ -108,8 +108,9 @@ pub(super) fn phd_predict<'py>(
         }
         None => None,
     };
-    let out =
-        core(py.detach(|| rfswarm::phd::predict_with_input(&mix, &model.inner, off.as_deref())))?;
+    let out = run(py, || {
+        rfswarm::phd::predict_with_input(&mix, &model.inner, off.as_deref())
+    })?;
     mixture_out(py, &out)
 }
 
@@ -136,10 +137,9 @@ pub(super) fn phd_update<'py>(
         gate_probability,
         prune_threshold,
     };
-    let up =
-        core(py.detach(|| {
-            rfswarm::phd::update(&mix, &model.inner, &zv, clutter_of(kappa, &per), opts)
-        }))?;
+    let up = run(py, || {
+        rfswarm::phd::update(&mix, &model.inner, &zv, clutter_of(kappa, &per), opts)
+    })?;
     let (w, m, c) = mixture_out(py, &up.intensity)?;
     Ok((w, m, c, up.pruned_weight))
 }
@@ -169,7 +169,7 @@ pub(super) fn phd_merge<'py>(
     threshold: f64,
 ) -> PyResult<MixOut<'py>> {
     let mix = mixture("mixture", &weights, &means, &covs)?;
-    let out = core(py.detach(|| rfswarm::phd::merge(&mix, threshold)))?;
+    let out = run(py, || rfswarm::phd::merge(&mix, threshold))?;
     mixture_out(py, &out)
 }
 
@@ -248,7 +248,7 @@ impl GmPhdFilterCore {
     ) -> PyResult<()> {
         let f = &mut self.inner;
         match offsets {
-            None => core(py.detach(|| f.predict())),
+            None => run(py, || f.predict()),
             Some(o) => {
                 let (j, d) = (f.intensity().n_components(), f.intensity().dim());
                 let (v, sh) = take("offsets", &o, 2)?;
@@ -258,7 +258,7 @@ impl GmPhdFilterCore {
                         shape_str(&sh)
                     )));
                 }
-                core(py.detach(|| f.predict_with_input(&v)))
+                run(py, || f.predict_with_input(&v))
             }
         }
     }
@@ -280,7 +280,7 @@ impl GmPhdFilterCore {
         let zv = measurements(&z, self.inner.model().dim_z())?;
         let per = vec1("clutter", &clutter)?;
         let f = &mut self.inner;
-        core(py.detach(|| f.update(&zv, clutter_of(kappa, &per), reduce)))
+        run(py, || f.update(&zv, clutter_of(kappa, &per), reduce))
     }
 
     #[pyo3(signature = (z, kappa, clutter = None))]
@@ -294,12 +294,12 @@ impl GmPhdFilterCore {
         let zv = measurements(&z, self.inner.model().dim_z())?;
         let per = vec1("clutter", &clutter)?;
         let f = &mut self.inner;
-        core(py.detach(|| f.step(&zv, clutter_of(kappa, &per))))
+        run(py, || f.step(&zv, clutter_of(kappa, &per)))
     }
 
     pub(super) fn reduce(&mut self, py: Python<'_>) -> PyResult<()> {
         let f = &mut self.inner;
-        core(py.detach(|| f.reduce()))
+        run(py, || f.reduce())
     }
 
     pub(super) fn intensity<'py>(&self, py: Python<'py>) -> PyResult<MixOut<'py>> {

@@ -10,8 +10,8 @@ fn lyapunov<'py>(
     solve: fn(faer::MatRef<'_, f64>, faer::MatRef<'_, f64>) -> rfswarm::Result<Mat<f64>>,
 ) -> PyResult<Bound<'py, PyAny>> {
     let (a, q) = (mat_in("a", &a)?, mat_in("q", &q)?);
-    let x = py.detach(|| solve(a.as_ref(), q.as_ref()));
-    mat_out(py, &core(x)?)
+    let x = run(py, || solve(a.as_ref(), q.as_ref()))?;
+    mat_out(py, &x)
 }
 
 /// Solve a x + x a^T = q.
@@ -43,8 +43,10 @@ pub(super) fn solve_sylvester<'py>(
     q: PyReadonlyArrayDyn<'py, f64>,
 ) -> PyResult<Bound<'py, PyAny>> {
     let (a, b, q) = (mat_in("a", &a)?, mat_in("b", &b)?, mat_in("q", &q)?);
-    let x = py.detach(|| rfswarm::lyapunov::solve_sylvester(a.as_ref(), b.as_ref(), q.as_ref()));
-    mat_out(py, &core(x)?)
+    let x = run(py, || {
+        rfswarm::lyapunov::solve_sylvester(a.as_ref(), b.as_ref(), q.as_ref())
+    })?;
+    mat_out(py, &x)
 }
 
 pub(super) type Pair<'py> = (Bound<'py, PyAny>, Bound<'py, PyAny>);
@@ -77,8 +79,7 @@ fn riccati<'py>(
         mat_in("Q", &q)?,
         mat_in("R", &r)?,
     );
-    let out = py.detach(|| solve(a.as_ref(), b.as_ref(), q.as_ref(), r.as_ref()));
-    let (k, p) = core(out)?;
+    let (k, p) = run(py, || solve(a.as_ref(), b.as_ref(), q.as_ref(), r.as_ref()))?;
     Ok((mat_out(py, &k)?, mat_out(py, &p)?))
 }
 

@@ -65,14 +65,15 @@ pub(super) fn lqr_cost<'py>(
             f.ncols()
         )));
     }
-    let out = py.detach(|| prob.cost_grad(f.as_ref()));
-    let (j, g, _, _) = core(out.map_err(|e| match e {
-        Error::NotStabilizing { margin, .. } => Error::NotStabilizing {
-            arg: "F".into(),
-            margin,
-        },
-        e => e,
-    }))?;
+    let (j, g, _, _) = run(py, || {
+        prob.cost_grad(f.as_ref()).map_err(|e| match e {
+            Error::NotStabilizing { margin, .. } => Error::NotStabilizing {
+                arg: "F".into(),
+                margin,
+            },
+            e => e,
+        })
+    })?;
     Ok((j, mat_out(py, &g)?))
 }
 
@@ -124,10 +125,9 @@ pub(super) fn sparse_lqr<'py>(
         reweight_eps,
         ..SparseLqrOptions::default()
     };
-    let out = py.detach(|| {
+    let path = run(py, || {
         rfswarm::sparse_lqr::sparse_lqr(&prob, &gv, f0.as_ref().map(|m| m.as_ref()), &opt)
-    });
-    let path = core(out)?;
+    })?;
     let mut gains = Vec::with_capacity(path.gains.len());
     for g in &path.gains {
         let d = pyo3::types::PyDict::new(py);

@@ -34,7 +34,29 @@ pub fn mean_motion(a: f64, mu: f64) -> Result<f64> {
     if mu <= 0.0 {
         return Err(invalid("mu", "gravitational parameter must be > 0"));
     }
-    Ok(sqrt(mu / (a * a * a)))
+    let n = sqrt(mu / (a * a * a));
+    if !n.is_finite() {
+        return Err(invalid(
+            "a",
+            "orbit radius too small: the mean motion overflows f64",
+        ));
+    }
+    Ok(n)
+}
+
+/// `(a, b)` when every entry is finite, else an error naming `args`: finite inputs whose result
+/// overflows.
+fn finite_out(a: Mat6, b: Mat63, args: &str, reason: &str) -> Result<(Mat6, Mat63)> {
+    let finite = a
+        .iter()
+        .flatten()
+        .chain(b.iter().flatten())
+        .all(|v| v.is_finite());
+    if finite {
+        Ok((a, b))
+    } else {
+        Err(invalid(args, reason))
+    }
 }
 
 fn check_n(n: f64) -> Result<()> {
@@ -62,7 +84,7 @@ pub fn cw_continuous(n: f64) -> Result<(Mat6, Mat63)> {
     b[3][0] = 1.0;
     b[4][1] = 1.0;
     b[5][2] = 1.0;
-    Ok((a, b))
+    finite_out(a, b, "n", "n² overflows f64")
 }
 
 /// `(1 − cos θ)/θ²`, accurate for every θ (1/2 at θ = 0).
@@ -163,7 +185,12 @@ pub fn cw_discrete(n: f64, dt: f64) -> Result<(Mat6, Mat63)> {
     b[4][0] = -2.0 * omc_n;
     b[4][1] = tmt;
     b[5][2] = sn;
-    Ok((a, b))
+    finite_out(
+        a,
+        b,
+        "n, dt",
+        "the transition matrix overflows f64 (n or dt too large)",
+    )
 }
 
 /// One step of N identical, decoupled agents: `x_i⁺ = A x_i + B u_i` for every agent, `a`
@@ -230,6 +257,29 @@ pub fn propagate_agents(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn finite_input_that_overflows_is_an_error() {
+        assert!(matches!(
+            cw_discrete(1e-3, 1e300),
+            Err(Error::InvalidValue { .. })
+        ));
+        assert!(matches!(
+            cw_discrete(1e300, 10.0),
+            Err(Error::InvalidValue { .. })
+        ));
+        assert!(matches!(
+            cw_continuous(1e200),
+            Err(Error::InvalidValue { .. })
+        ));
+        assert!(matches!(
+            mean_motion(1e-300, MU_EARTH),
+            Err(Error::InvalidValue { .. })
+        ));
+        // large but representable: finite
+        let (a, _) = cw_discrete(1e-3, 1e6).unwrap();
+        assert!(a.iter().flatten().all(|v| v.is_finite()));
+    }
 
     #[test]
     fn propagate_agents_is_the_block_diagonal_product() {

@@ -65,6 +65,15 @@ pub enum Error {
         /// what was singular
         what: String,
     },
+    /// The memory an operation needs cannot be had (see [`crate::budget`]).
+    OutOfMemory {
+        /// what needed it (the buffer, named after the argument that sizes it)
+        what: String,
+        /// bytes requested (`usize::MAX`: the size overflows)
+        bytes: usize,
+    },
+    /// The caller's interrupt check stopped the computation (see [`crate::budget::checkpoint`]).
+    Interrupted,
 }
 
 impl fmt::Display for Error {
@@ -97,6 +106,15 @@ impl fmt::Display for Error {
                 "{method}: no convergence after {iterations} iterations (residual {residual:.3e})"
             ),
             Error::Singular { what } => write!(f, "singular problem: {what}"),
+            Error::OutOfMemory { what, bytes } if *bytes == usize::MAX => {
+                write!(f, "{what}: the size overflows the address space")
+            }
+            Error::OutOfMemory { what, bytes } => write!(
+                f,
+                "{what}: needs {:.3} GB, which cannot be allocated",
+                *bytes as f64 / 1e9
+            ),
+            Error::Interrupted => write!(f, "interrupted"),
         }
     }
 }
@@ -120,6 +138,20 @@ pub(crate) fn invalid(arg: &str, reason: impl Into<String>) -> Error {
         arg: arg.into(),
         reason: reason.into(),
     }
+}
+
+/// Whether every value of `x` is finite, in one vectorized pass (`0·v` is ±0 for a finite `v`
+/// and NaN otherwise; eight independent sums).
+pub(crate) fn all_finite(x: &[f64]) -> bool {
+    let mut acc = [0.0_f64; 8];
+    let mut chunks = x.chunks_exact(8);
+    for c in &mut chunks {
+        for k in 0..8 {
+            acc[k] += c[k] * 0.0;
+        }
+    }
+    let rest = chunks.remainder().iter().fold(0.0, |a, &v| a + v * 0.0);
+    (acc.iter().sum::<f64>() + rest) == 0.0
 }
 
 /// Check that every value of `x` is finite.

@@ -42,6 +42,7 @@
 
 extern crate alloc;
 
+pub mod budget;
 pub mod cost;
 pub mod dynamics;
 pub mod error;

@@ -302,6 +302,8 @@ impl GaussianMixture {
         let mut out = alloc::vec![0.0; m];
         let mut diff = DVector::zeros(d);
         for i in 0..self.n_components() {
+            // one component over every point per pass: a stop request is seen between components
+            crate::budget::checkpoint()?;
             let p = DMatrix::from_row_slice(d, d, self.cov(i));
             let ch = p.cholesky().ok_or(Error::NotPositiveDefinite {
                 arg: "covs".into(),

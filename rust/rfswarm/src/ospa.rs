@@ -50,6 +50,8 @@ pub fn linear_sum_assignment(cost: &[f64], rows: usize, cols: usize) -> Result<V
     let mut minv = vec![0.0; cols + 1];
     let mut used = vec![false; cols + 1];
     for i in 1..=rows {
+        // one augmenting path per row, O(rows·cols) each: a stop request is seen between them
+        crate::budget::checkpoint()?;
         p[0] = i;
         let mut j0 = 0usize;
         minv.fill(inf);
@@ -157,7 +159,8 @@ pub fn ospa(x: &[f64], y: &[f64], d: usize, c: f64, p: f64) -> Result<Ospa> {
         });
     }
     let cp = powf(c, p);
-    let mut cost = vec![0.0; m * n];
+    let what = "x, y (the m×n assignment costs)";
+    let mut cost = crate::budget::try_vec(crate::budget::count(&[m, n], what)?, 0.0, what)?;
     for i in 0..m {
         for j in 0..n {
             let mut s = 0.0;

@@ -138,6 +138,20 @@ pub struct CostWork {
     pub(super) rf: RowFactors,
     /// the means of f in the lane layout ([`LaneData`]), per evaluation
     pub(super) fm_t: Vec<f64>,
+    /// check every row's value, gradient and Hessian strip for NaN and infinity while it is in
+    /// cache (set by [`RfsCost::eval`]); `overflow` reports whether one was found
+    pub(super) check: bool,
+    pub(super) overflow: bool,
+}
+
+/// Whether a row's value, gradient and Hessian strip (`h`: written in full by the row) are finite.
+#[inline]
+pub(super) fn row_finite(v: f64, g: &[f64], h: &[MaybeUninit<f64>]) -> bool {
+    // SAFETY: `MaybeUninit<f64>` has the layout of `f64`, and the row kernel has written every
+    // entry of its strip before this is called (see `hess_written`).
+    #[allow(unsafe_code)]
+    let h = unsafe { core::slice::from_raw_parts(h.as_ptr().cast::<f64>(), h.len()) };
+    v.is_finite() && all_finite(g) && all_finite(h)
 }
 
 /// `(d(d+1)/2, w)`: the number of products z_r z_k (r ≤ k) and the width of a `g_rec` record
@@ -241,8 +255,9 @@ pub(super) fn factor_rows(
 ) -> Result<(Vec<f64>, Vec<f64>)> {
     let dd = d * d;
     let total: usize = (0..n_rows).map(|i| cols(i).len()).sum();
-    let mut inv = vec![0.0; total * dd];
-    let mut lognorm = vec![0.0; total];
+    let what = "covs (the stored covariance-pair factors)";
+    let mut inv = crate::budget::try_vec(crate::budget::count(&[total, dd], what)?, 0.0, what)?;
+    let mut lognorm = crate::budget::try_vec(total, 0.0, what)?;
     // split the outputs into per-row segments
     let mut segs: Vec<(usize, &mut [f64], &mut [f64])> = Vec::with_capacity(n_rows);
     {
@@ -266,19 +281,20 @@ pub(super) fn factor_rows(
             }
         })
     };
+    // (a 6×6 factorization and inverse is ~150 ns: split only ≳ 1 ms of them)
     #[cfg(feature = "parallel")]
-    {
-        // (a 6×6 factorization and inverse is ~150 ns: split only ≳ 1 ms of them)
-        if crate::par::parallel(total, crate::par::FACTOR_MIN_PAIRS) {
+    let par = crate::par::parallel(total, crate::par::FACTOR_MIN_PAIRS);
+    // rows in interruptible blocks (see `crate::budget`), each in parallel when large
+    let unit = total / n_rows.max(1) + 1;
+    crate::budget::blocks(n_rows, unit, |rr| -> Result<()> {
+        let block = &mut segs[rr];
+        #[cfg(feature = "parallel")]
+        if par {
             use rayon::prelude::*;
-            segs.par_iter_mut().map(row).collect::<Result<Vec<()>>>()?;
-            drop(segs);
-            return Ok((inv, lognorm));
+            return block.par_iter_mut().try_for_each(row);
         }
-    }
-    for sgm in segs.iter_mut() {
-        row(sgm)?;
-    }
+        block.iter_mut().try_for_each(row)
+    })?;
     drop(segs);
     Ok((inv, lognorm))
 }

@@ -19,7 +19,7 @@ use alloc::vec;
 use alloc::vec::Vec;
 use core::mem::MaybeUninit;
 
-use crate::error::{Error, Result, check_finite, invalid, shape_err};
+use crate::error::{Error, Result, all_finite, check_finite, invalid, shape_err};
 use crate::linalg::small::{
     SPD_LANES, cholesky, dot, dsz, matvec, scratch, spd_cholesky_lanes, spd_inverse,
     spd_inverse_lanes,

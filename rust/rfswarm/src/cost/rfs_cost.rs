@@ -106,6 +106,22 @@ impl RfsCost {
         let (jf, jg) = (f.n_components(), g.n_components());
         let dd = d * d;
         let mut work = vec![0.0; dd];
+        {
+            // the stored pair factors (J_f(J_f+1)/2 f–f and J_f·J_g f–g sums, each d² + 1 values)
+            use crate::budget::{check_f64s, count, total};
+            let what = "covs (the stored covariance-pair factors; RfsCost::unfactored keeps none)";
+            let ff = if defer || f.has_equal_covariances() {
+                0
+            } else {
+                count(&[jf, jf.saturating_add(1) / 2 + 1, dd + 1], what)?
+            };
+            let fg = if defer || (f.has_equal_covariances() && g.has_equal_covariances()) {
+                0
+            } else {
+                count(&[jf, jg, dd + 1], what)?
+            };
+            check_f64s(total(&[ff, fg], what)?, what)?;
+        }
         let f_eq = f.has_equal_covariances();
         let g_eq = g.has_equal_covariances();
 
@@ -330,7 +346,7 @@ impl RfsCost {
         grad: &mut [f64],
         hess: HessOut<'_>,
     ) -> Result<f64> {
-        let r = match self.dim {
+        match self.dim {
             1 => self.kernel::<1>(work, f_means, deriv, grad, hess),
             2 => self.kernel::<2>(work, f_means, deriv, grad, hess),
             3 => self.kernel::<3>(work, f_means, deriv, grad, hess),
@@ -338,12 +354,7 @@ impl RfsCost {
             5 => self.kernel::<5>(work, f_means, deriv, grad, hess),
             6 => self.kernel::<6>(work, f_means, deriv, grad, hess),
             _ => self.kernel::<0>(work, f_means, deriv, grad, hess),
-        };
-        // only a deferred family's sums are factored here (see `RfsCost::unfactored`)
-        r.map_err(|j| Error::NotPositiveDefinite {
-            arg: "covs (sum of a covariance pair)".into(),
-            index: j,
-        })
+        }
     }
 
     /// Evaluate at `f_means`, allocating the outputs.
@@ -353,13 +364,20 @@ impl RfsCost {
     /// of the call, and writing block rows into a small strip and appending it, 24 %).
     pub fn eval(&self, f_means: &[f64], deriv: Derivatives) -> Result<CostValue> {
         let n = self.check_means(f_means)?;
+        if deriv >= Derivatives::Hessian {
+            let nn = crate::budget::count(&[n, n], "Hessian")?;
+            crate::budget::check_f64s(nn, "Hessian (of the RFS cost, (J·d)² values)")?;
+        }
         let mut grad = if deriv >= Derivatives::Gradient {
             vec![0.0; n]
         } else {
             Vec::new()
         };
         let mut hess = Vec::new();
-        let mut work = CostWork::default();
+        let mut work = CostWork {
+            check: true,
+            ..CostWork::default()
+        };
         let value = if deriv >= Derivatives::Hessian {
             hess.reserve_exact(n * n);
             self.dispatch(
@@ -378,6 +396,15 @@ impl RfsCost {
                 HessOut::Slice(&mut []),
             )?
         };
+        // finite data whose magnitudes overflow f64 (weights near 1e300, means near 1e155) would
+        // otherwise come out as NaN or infinity
+        if work.overflow || !value.is_finite() {
+            return Err(invalid(
+                "f, g",
+                "the cost or its derivatives overflow f64 (weights, means or covariances too \
+                 extreme in magnitude; rescale the problem)",
+            ));
+        }
         Ok(CostValue { value, grad, hess })
     }
 
@@ -393,7 +420,7 @@ impl RfsCost {
         deriv: Derivatives,
         grad: &mut [f64],
         hess: HessOut<'_>,
-    ) -> core::result::Result<f64, usize> {
+    ) -> Result<f64> {
         let d = dsz::<D>(self.dim);
         let jf = self.fw.len();
         let n = jf * d;
@@ -406,7 +433,11 @@ impl RfsCost {
             sc,
             rf,
             fm_t,
+            check,
+            overflow,
         } = work;
+        let bad = core::sync::atomic::AtomicBool::new(false);
+        let flag = check.then_some(&bad);
         if let Some(ld) = self.lanes.as_ref() {
             ld.means_into(fm, d, fm_t);
         }
@@ -457,96 +488,182 @@ impl RfsCost {
             &[]
         };
         let mut hess = hess;
+        let hbuf = hess_storage(&mut hess, if want_h { n * n } else { 0 });
+        // rows in blocks, with a checkpoint (interruption) between blocks; within a block in
+        // parallel above the threshold (every path, an appended Hessian too: the rows write their
+        // strips straight into the vector's capacity, so nothing needs zeroing first)
+        let unit = (jf + self.gw.len()) * if want_h { 4 } else { 1 };
         #[cfg(feature = "parallel")]
-        {
-            let work = jf * (jf + self.gw.len()) * if want_h { 4 } else { 1 };
-            // every path goes parallel above the threshold, an appended Hessian too: the rows
-            // write their strips straight into the vector's capacity, so nothing needs zeroing
-            // first (zero-filling the matrix makes the equal-covariance N = 100 call slower on
-            // two threads than on one). The general path is compute-bound and gains the most
-            // (N = 300: 17 ms on two threads against 29 on one).
-            if crate::par::parallel(work, crate::par::COST_MIN_PAIRS) {
-                use rayon::prelude::*;
-                let hbuf = hess_storage(&mut hess, if want_h { n * n } else { 0 });
-                if self.is_shared() {
-                    let init = || Scratch::new(jf.max(self.gw.len()), d);
-                    if want_h {
-                        rows.par_iter_mut()
-                            .zip(grad.par_chunks_mut(d))
-                            .zip(hbuf.par_chunks_mut(d * n))
-                            .enumerate()
-                            .for_each_init(init, |sc, (i, ((v, g), h))| {
-                                *v = self.row_shared::<D>(i, fm, ys, Some(g), Some(h), sc, wide)
-                            });
-                    } else if want_g {
-                        rows.par_iter_mut()
-                            .zip(grad.par_chunks_mut(d))
-                            .enumerate()
-                            .for_each_init(init, |sc, (i, (v, g))| {
-                                *v = self.row_shared::<D>(i, fm, ys, Some(g), None, sc, wide)
-                            });
-                    } else {
-                        rows.par_iter_mut()
-                            .enumerate()
-                            .for_each_init(init, |sc, (i, v)| {
-                                *v = self.row_shared::<D>(i, fm, ys, None, None, sc, wide)
-                            });
-                    }
-                } else if want_h {
-                    rows.par_iter_mut()
-                        .zip(grad.par_chunks_mut(d))
-                        .zip(hbuf.par_chunks_mut(d * n))
-                        .enumerate()
-                        .try_for_each_init(RowFactors::default, |rf, (i, ((v, g), h))| {
-                            *v = self.row::<D>(i, fm, fm_t, Some(g), Some(h), rf)?;
-                            Ok::<(), usize>(())
-                        })?;
-                } else if want_g {
-                    rows.par_iter_mut()
-                        .zip(grad.par_chunks_mut(d))
-                        .enumerate()
-                        .try_for_each_init(RowFactors::default, |rf, (i, (v, g))| {
-                            *v = self.row::<D>(i, fm, fm_t, Some(g), None, rf)?;
-                            Ok::<(), usize>(())
-                        })?;
-                } else {
-                    rows.par_iter_mut().enumerate().try_for_each_init(
-                        RowFactors::default,
-                        |rf, (i, v)| {
-                            *v = self.row::<D>(i, fm, fm_t, None, None, rf)?;
-                            Ok::<(), usize>(())
-                        },
-                    )?;
-                }
-                hess_written(&mut hess, if want_h { n * n } else { 0 });
-                return Ok(self.l2 * self.gg_value + rows.iter().sum::<f64>());
-            }
-        }
-        let mut scratch = if self.is_shared() {
+        let par = crate::par::parallel(jf * unit, crate::par::COST_MIN_PAIRS);
+        #[cfg(not(feature = "parallel"))]
+        let par = false;
+        let mut scratch = if self.is_shared() && !par {
             sc.fit(jf.max(self.gw.len()), d);
             Some(sc)
         } else {
             None
         };
-        let hbuf = hess_storage(&mut hess, if want_h { n * n } else { 0 });
-        for i in 0..jf {
-            let g = if want_g {
-                Some(&mut grad[i * d..(i + 1) * d])
+        let not_pd = |j: usize| Error::NotPositiveDefinite {
+            arg: "covs (sum of a covariance pair)".into(),
+            index: j,
+        };
+        crate::budget::blocks(jf, unit, |rr: core::ops::Range<usize>| -> Result<()> {
+            let (i0, i1) = (rr.start, rr.end);
+            let rows = &mut rows[i0..i1];
+            let grad = if want_g {
+                &mut grad[i0 * d..i1 * d]
             } else {
-                None
+                &mut grad[..0]
             };
-            let h = if want_h {
-                Some(&mut hbuf[i * d * n..(i + 1) * d * n])
+            let hbuf = if want_h {
+                &mut hbuf[i0 * d * n..i1 * d * n]
             } else {
-                None
+                &mut hbuf[..0]
             };
-            rows[i] = match scratch.as_mut() {
-                Some(sc) => self.row_shared::<D>(i, fm, ys, g, h, sc, wide),
-                // (on an error the appended vector keeps length 0: `hess_written` is not reached)
-                None => self.row::<D>(i, fm, fm_t, g, h, rf)?,
-            };
-        }
+            if par {
+                #[cfg(feature = "parallel")]
+                self.rows_parallel::<D>(
+                    i0, fm, fm_t, ys, rows, grad, hbuf, want_g, want_h, wide, flag,
+                )
+                .map_err(not_pd)?;
+                return Ok(());
+            }
+            for (k, v) in rows.iter_mut().enumerate() {
+                let i = i0 + k;
+                let g = if want_g {
+                    Some(&mut grad[k * d..(k + 1) * d])
+                } else {
+                    None
+                };
+                let h = if want_h {
+                    Some(&mut hbuf[k * d * n..(k + 1) * d * n])
+                } else {
+                    None
+                };
+                *v = match scratch.as_mut() {
+                    Some(sc) => self.row_shared::<D>(i, fm, ys, g, h, sc, wide),
+                    // (on an error the appended vector keeps length 0: `hess_written` is not
+                    // reached)
+                    None => self.row::<D>(i, fm, fm_t, g, h, rf).map_err(not_pd)?,
+                };
+                if let Some(b) = flag {
+                    let g = if want_g {
+                        &grad[k * d..(k + 1) * d]
+                    } else {
+                        &[][..]
+                    };
+                    let h = if want_h {
+                        &hbuf[k * d * n..(k + 1) * d * n]
+                    } else {
+                        &[][..]
+                    };
+                    if !row_finite(*v, g, h) {
+                        b.store(true, core::sync::atomic::Ordering::Relaxed);
+                    }
+                }
+            }
+            Ok(())
+        })?;
         hess_written(&mut hess, if want_h { n * n } else { 0 });
+        *overflow = bad.into_inner();
         Ok(self.l2 * self.gg_value + rows.iter().sum::<f64>())
+    }
+
+    /// Rows `i0..i0 + rows.len()` of [`RfsCost::kernel`] in parallel (`grad`, `hbuf`: those rows'
+    /// parts, empty when not wanted); `Err(j)`: a deferred sum with column j is not positive
+    /// definite. Rows are independent and their values are summed in order by the caller, so the
+    /// result does not depend on the thread count.
+    #[cfg(feature = "parallel")]
+    #[allow(clippy::too_many_arguments)]
+    fn rows_parallel<const D: usize>(
+        &self,
+        i0: usize,
+        fm: &[f64],
+        fm_t: &[f64],
+        ys: &[f64],
+        rows: &mut [f64],
+        grad: &mut [f64],
+        hbuf: &mut [MaybeUninit<f64>],
+        want_g: bool,
+        want_h: bool,
+        wide: bool,
+        flag: Option<&core::sync::atomic::AtomicBool>,
+    ) -> core::result::Result<(), usize> {
+        use rayon::prelude::*;
+        let mark = |v: f64, g: &[f64], h: &[MaybeUninit<f64>]| {
+            if let Some(b) = flag {
+                if !row_finite(v, g, h) {
+                    b.store(true, core::sync::atomic::Ordering::Relaxed);
+                }
+            }
+        };
+        let d = dsz::<D>(self.dim);
+        let jf = self.fw.len();
+        let n = jf * d;
+        if self.is_shared() {
+            let init = || Scratch::new(jf.max(self.gw.len()), d);
+            if want_h {
+                rows.par_iter_mut()
+                    .zip(grad.par_chunks_mut(d))
+                    .zip(hbuf.par_chunks_mut(d * n))
+                    .enumerate()
+                    .for_each_init(init, |sc, (k, ((v, g), h))| {
+                        *v = self.row_shared::<D>(
+                            i0 + k,
+                            fm,
+                            ys,
+                            Some(&mut *g),
+                            Some(&mut *h),
+                            sc,
+                            wide,
+                        );
+                        mark(*v, g, h);
+                    });
+            } else if want_g {
+                rows.par_iter_mut()
+                    .zip(grad.par_chunks_mut(d))
+                    .enumerate()
+                    .for_each_init(init, |sc, (k, (v, g))| {
+                        *v = self.row_shared::<D>(i0 + k, fm, ys, Some(&mut *g), None, sc, wide);
+                        mark(*v, g, &[]);
+                    });
+            } else {
+                rows.par_iter_mut()
+                    .enumerate()
+                    .for_each_init(init, |sc, (k, v)| {
+                        *v = self.row_shared::<D>(i0 + k, fm, ys, None, None, sc, wide);
+                        mark(*v, &[], &[]);
+                    });
+            }
+        } else if want_h {
+            rows.par_iter_mut()
+                .zip(grad.par_chunks_mut(d))
+                .zip(hbuf.par_chunks_mut(d * n))
+                .enumerate()
+                .try_for_each_init(RowFactors::default, |rf, (k, ((v, g), h))| {
+                    *v = self.row::<D>(i0 + k, fm, fm_t, Some(&mut *g), Some(&mut *h), rf)?;
+                    mark(*v, g, h);
+                    Ok::<(), usize>(())
+                })?;
+        } else if want_g {
+            rows.par_iter_mut()
+                .zip(grad.par_chunks_mut(d))
+                .enumerate()
+                .try_for_each_init(RowFactors::default, |rf, (k, (v, g))| {
+                    *v = self.row::<D>(i0 + k, fm, fm_t, Some(&mut *g), None, rf)?;
+                    mark(*v, g, &[]);
+                    Ok::<(), usize>(())
+                })?;
+        } else {
+            rows.par_iter_mut().enumerate().try_for_each_init(
+                RowFactors::default,
+                |rf, (k, v)| {
+                    *v = self.row::<D>(i0 + k, fm, fm_t, None, None, rf)?;
+                    mark(*v, &[], &[]);
+                    Ok::<(), usize>(())
+                },
+            )?;
+        }
+        Ok(())
     }
 }

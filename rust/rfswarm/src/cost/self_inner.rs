@@ -25,13 +25,20 @@ pub fn self_inner(g: &GaussianMixture) -> Result<SelfInner> {
     let jg = g.n_components();
     let g_eq = g.has_equal_covariances();
     let mut work = vec![0.0; d * d];
-    let mut terms = Vec::with_capacity(jg * (jg + 1) / 2);
+    // row by row (memory O(J), not O(J²)), each row's terms exponentiated in one vectorized
+    // pass relative to the row's largest term, and the rows combined as a running log-sum-exp
+    // (m, sum): Σ eᵗ = eᵐ·sum
+    let mut terms = Vec::with_capacity(jg);
     let mut inv = Vec::new();
     let mut lnn = Vec::new();
     let mut diff = vec![0.0; d];
     let mut s = vec![0.0; d];
     let lnw: Vec<f64> = g.weights().iter().map(|&w| ln(w)).collect();
+    let (mut m, mut sum) = (f64::NEG_INFINITY, 0.0);
     for i in 0..jg {
+        // a row is O(J) pairs: a stop request is seen between rows
+        crate::budget::checkpoint()?;
+        terms.clear();
         for j in i..jg {
             if !g_eq || inv.is_empty() {
                 inv.clear();
@@ -50,21 +57,28 @@ pub fn self_inner(g: &GaussianMixture) -> Result<SelfInner> {
                 lw + core::f64::consts::LN_2
             });
         }
+        let mr = terms.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b));
+        if mr == f64::NEG_INFINITY {
+            continue;
+        }
+        for t in terms.iter_mut() {
+            *t -= mr;
+        }
+        exp_in_place::<false>(&mut terms);
+        let sr: f64 = terms.iter().sum();
+        if mr > m {
+            sum = sum * exp(m - mr) + sr;
+            m = mr;
+        } else {
+            sum += sr * exp(mr - m);
+        }
     }
-    // one vectorized exponential per pair for both the value and its logarithm:
-    // Σ eᵗ = eᵐ Σ eᵗ⁻ᵐ with m the largest term (a problem builds this for each of its T + 1 stages)
-    let m = terms.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b));
     if m == f64::NEG_INFINITY {
         return Ok(SelfInner {
             value: 0.0,
             log: f64::NEG_INFINITY,
         });
     }
-    for t in terms.iter_mut() {
-        *t -= m;
-    }
-    exp_in_place::<false>(&mut terms);
-    let sum: f64 = terms.iter().sum();
     Ok(SelfInner {
         value: exp(m) * sum,
         log: m + ln(sum),

@@ -477,3 +477,40 @@ fn bad_inputs() {
     let v = rfs_cost(&empty, &f, 1.0, Derivatives::Hessian).unwrap();
     assert!(v.grad.is_empty() && v.hess.is_empty() && v.value > 0.0);
 }
+
+#[test]
+fn magnitudes_that_overflow_are_an_error_not_nan() {
+    let mut rng = Lcg(23);
+    let f = random_mixture(&mut rng, 5, 3, false);
+    let g = random_mixture(&mut rng, 4, 3, false);
+    let big = GaussianMixture::new(
+        3,
+        f.weights().to_vec(),
+        f.means().iter().map(|m| m * 1e155).collect(),
+        f.covs().to_vec(),
+    )
+    .unwrap();
+    let heavy = GaussianMixture::new(
+        3,
+        f.weights().iter().map(|w| w * 1e300).collect(),
+        f.means().to_vec(),
+        f.covs().to_vec(),
+    )
+    .unwrap();
+    for deriv in [
+        Derivatives::Value,
+        Derivatives::Gradient,
+        Derivatives::Hessian,
+    ] {
+        for (a, b) in [(&big, &g), (&heavy, &g)] {
+            let r = rfs_cost(a, b, 0.5, deriv);
+            assert!(
+                matches!(r, Err(Error::InvalidValue { .. })),
+                "{deriv:?}: {r:?}"
+            );
+        }
+        // the same problem at ordinary magnitudes is finite
+        let v = rfs_cost(&f, &g, 0.5, deriv).unwrap();
+        assert!(v.value.is_finite() && v.grad.iter().chain(&v.hess).all(|h| h.is_finite()));
+    }
+}

@@ -116,6 +116,7 @@ pub(super) fn backward(
     }
     let (mut dv1, mut dv2) = (0.0, 0.0);
     for k in (0..t).rev() {
+        crate::budget::checkpoint()?;
         let xk = &x[k * n..(k + 1) * n];
         let uk = &u[k * m..(k + 1) * m];
         p.costs[k].eval_with(cost, xk, Derivatives::Hessian, lx, hess)?;

@@ -78,10 +78,25 @@ pub fn solve(p: &RfsControlProblem, u0: &[f64], opt: &IlqrOptions) -> Result<Ilq
     let mut xn = vec![0.0; (t + 1) * n];
     let mut un = vec![0.0; t * m];
     let mut dx = vec![0.0; n];
+    {
+        // the gains (T·m·n), the n×n value function, stage Hessian and Q_xx, and the trajectories
+        use crate::budget::{check_f64s, count, total};
+        let what = "the iLQR workspace (T·N·nu·N·nx gains and (N·nx)² matrices)";
+        let need = total(
+            &[
+                count(&[t, m, n], what)?,
+                count(&[4, n, n], what)?,
+                count(&[4 * (t + 1), n + m], what)?,
+            ],
+            what,
+        )?;
+        check_f64s(need, what)?;
+    }
     let mut ws = Workspace::new(p);
     // μ of the last successful backward pass at the current nominal (None once a step moved it)
     let mut mu_ok: Option<f64> = None;
     'outer: while iterations < opt.max_iter {
+        crate::budget::checkpoint()?;
         iterations += 1;
         // backward pass, raising μ until Q_uu is positive definite
         let bw = loop {

@@ -2,6 +2,13 @@
 
 use super::*;
 
+/// Refuse a solve whose workspace — about `mats` n×n real matrices (a complex one counts twice)
+/// — cannot be allocated (see [`crate::budget`]): faer's constructors abort on a failed allocation.
+pub(crate) fn check_workspace(arg: &str, mats: usize, n: usize) -> Result<()> {
+    let what = alloc::format!("{arg} (solver workspace of about {mats} {n}×{n} matrices)");
+    crate::budget::check_f64s(crate::budget::count(&[mats, n, n], &what)?, &what)
+}
+
 /// Frobenius norm by a plain sum of squares. faer's `norm_l2` is overflow-safe but recurses over
 /// column pairs with a SIMD dispatch per call: on the 72×72 Gramians of the sparse-LQR path it
 /// took two thirds of the whole path (measured). The plain sum falls back to it only when the

@@ -141,6 +141,7 @@ pub(super) fn smith(
     let mut na = ak.fro();
     let mut nb = bk.as_ref().map_or(na, |bk| bk.fro());
     for _ in 0..lim.max_steps {
+        crate::budget::checkpoint()?;
         let mut small = true;
         let mut finite = true;
         let nq = xs.len();

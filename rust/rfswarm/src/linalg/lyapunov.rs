@@ -5,6 +5,7 @@ use super::*;
 /// Solve `a x + x aᵀ = q` (SciPy's `solve_continuous_lyapunov`).
 pub fn solve_continuous_lyapunov(a: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Result<Mat<f64>> {
     let n = check_square("a", a)?;
+    check_workspace("a", 14, n)?;
     check_shape("q", q, n, n)?;
     if n == 0 {
         return Ok(Mat::zeros(0, 0));
@@ -88,6 +89,7 @@ pub(super) fn is_symmetric(q: MatRef<'_, f64>) -> bool {
 /// Solve `a x aᵀ − x + q = 0` (SciPy's `solve_discrete_lyapunov`).
 pub fn solve_discrete_lyapunov(a: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Result<Mat<f64>> {
     let n = check_square("a", a)?;
+    check_workspace("a", 14, n)?;
     check_shape("q", q, n, n)?;
     if n == 0 {
         return Ok(Mat::zeros(0, 0));
@@ -159,6 +161,7 @@ pub fn gramians_continuous(
     let mut sched = SignSchedule::new();
     let mut na = ak.fro();
     for it in 0..MAX_ITER {
+        crate::budget::checkpoint()?;
         let (ai, nai) = inverse_norms(
             ak.as_ref(),
             na,

@@ -31,6 +31,8 @@ pub(super) fn check_lqr_data(
     r: MatRef<'_, f64>,
 ) -> Result<(usize, usize)> {
     let (n, m) = check_lqr_shapes(a, b, q, r)?;
+    // the 2n×2n Hamiltonian (or symplectic pencil) and its iterates
+    check_workspace("A", 24, n)?;
     if !is_symmetric(q) {
         return Err(Error::NotSymmetric {
             arg: "Q".into(),
@@ -108,6 +110,7 @@ pub fn dlqr(
     let mut conv = false;
     let mut last = f64::INFINITY;
     for _ in 0..MAX_ITER {
+        crate::budget::checkpoint()?;
         let w = &i + &gk * &hk;
         let lu = w.partial_piv_lu();
         let y1 = lu.solve(&ak); // W⁻¹ A
@@ -208,6 +211,7 @@ pub fn lqr(
     }
     let mut sched = SignSchedule::new();
     for it in 0..MAX_ITER {
+        crate::budget::checkpoint()?;
         let hi = inverse(
             h.as_ref(),
             "Hamiltonian (eigenvalues on the imaginary axis: (A, B) not stabilizable or (A, Q) not detectable)",

@@ -251,6 +251,7 @@ pub(super) fn sign_core(
     let mut sched = SignSchedule::new();
     let (mut na, mut nb) = (ak.fro(), if b_is_at { 0.0 } else { bk.fro() });
     for it in 0..MAX_ITER {
+        crate::budget::checkpoint()?;
         let (ai, nai) = inverse_norms(
             ak.as_ref(),
             na,

@@ -10,6 +10,7 @@ pub fn solve_sylvester(
 ) -> Result<Mat<f64>> {
     let n = check_square("a", a)?;
     let m = check_square("b", b)?;
+    check_workspace("a, b", 14, n.max(m))?;
     check_shape("q", q, n, m)?;
     if n == 0 || m == 0 {
         return Ok(Mat::zeros(n, m));

@@ -48,7 +48,7 @@ pub(super) fn selection_of(h: &[f64], dz: usize, dx: usize) -> Option<Vec<usize>
 }
 
 /// Check that `m` (d×d) is symmetric positive semidefinite (eigenvalues ≥ −1e-12·scale).
-pub(super) fn check_psd(arg: &str, index: usize, m: &[f64], d: usize) -> Result<()> {
+pub(crate) fn check_psd(arg: &str, index: usize, m: &[f64], d: usize) -> Result<()> {
     check_symmetric(arg, index, m, d)?;
     let a = nalgebra::DMatrix::from_row_slice(d, d, m);
     let sym = (&a + a.transpose()) * 0.5;
@@ -219,5 +219,12 @@ pub fn uniform_clutter(rate: f64, low: &[f64], high: &[f64]) -> Result<f64> {
         }
         vol *= b - a;
     }
-    Ok(rate / vol)
+    let kappa = rate / vol;
+    if !(vol.is_finite() && kappa.is_finite()) {
+        return Err(invalid(
+            "low, high",
+            format!("the surveillance volume {vol:e} makes the clutter density {kappa:e} overflow"),
+        ));
+    }
+    Ok(kappa)
 }

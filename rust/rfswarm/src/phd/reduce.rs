@@ -85,14 +85,20 @@ pub fn reduce(
     Ok((c, d1 + d2))
 }
 
-/// Multi-target state estimate: `floor(w + 0.5)` copies of the mean of each component with
-/// `w > 0.5`, in component order (n·d values).
+/// The most copies of one component's mean that [`extract`] reports. A component carries the
+/// expected number of targets near its mean; a weight in the thousands is a diffuse or
+/// mis-specified intensity rather than that many co-located targets, and repeating its mean
+/// 10¹⁰ times would only exhaust memory.
+pub const EXTRACT_MAX_COPIES: usize = 1024;
+
+/// Multi-target state estimate: `floor(w + 0.5)` copies (at most [`EXTRACT_MAX_COPIES`]) of the
+/// mean of each component with `w > 0.5`, in component order (n·d values).
 pub fn extract(mix: &GaussianMixture) -> Vec<f64> {
     let mut out = Vec::new();
     for i in 0..mix.n_components() {
         let w = mix.weights()[i];
         if w > 0.5 {
-            let copies = floor(w + 0.5) as usize;
+            let copies = (floor(w + 0.5) as usize).min(EXTRACT_MAX_COPIES);
             for _ in 0..copies {
                 out.extend_from_slice(mix.mean(i));
             }

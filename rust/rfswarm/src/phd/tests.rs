@@ -643,6 +643,17 @@ fn merge_plain(mix: &GaussianMixture, u: f64) -> GaussianMixture {
 }
 
 #[test]
+fn extract_caps_the_copies_and_clutter_density_must_be_finite() {
+    let mix = GaussianMixture::new(1, vec![1e10, 2.0], vec![0.0, 1.0], vec![1.0; 2]).unwrap();
+    let x = extract(&mix);
+    assert_eq!(x.len(), EXTRACT_MAX_COPIES + 2);
+    assert_eq!(&x[EXTRACT_MAX_COPIES..], &[1.0, 1.0]);
+    assert!(uniform_clutter(1.0, &[0.0, 0.0], &[1e-200, 1e-200]).is_err());
+    assert!(uniform_clutter(1.0, &[-1e300, -1e300], &[1e300, 1e300]).is_err());
+    assert_eq!(uniform_clutter(2.0, &[0.0, 0.0], &[1.0, 4.0]).unwrap(), 0.5);
+}
+
+#[test]
 fn extract_rounds_half_up() {
     let mix = GaussianMixture::new(
         1,

@@ -90,6 +90,13 @@ pub(super) fn update_terms(
     }
     check_finite("Z", z)?;
     let m = z.len() / dz;
+    if !gamma.is_finite() {
+        // without a gate every (component, measurement) pair is a term: its weight, mean and
+        // pair record (a gated update keeps only the pairs inside the gates)
+        use crate::budget::{check_f64s, count};
+        let what = "Z (the ungated update's J·M detection terms; a gate_probability bounds them)";
+        check_f64s(count(&[pred.n_components(), m, dx + 4], what)?, what)?;
+    }
     match clutter {
         Clutter::Constant(k) => {
             if !(k.is_finite() && k >= 0.0) {

@@ -110,6 +110,7 @@ pub fn sparse_lqr(
         let mut converged = false;
         let mut iters = 0;
         for k in 0..opt.max_iter {
+            crate::budget::checkpoint()?;
             iters = k + 1;
             // F-step
             let u = &g - &lam * (1.0 / rho);

@@ -82,6 +82,7 @@ pub(super) fn polish(
     let g0 = project(&gj, s).fro().max(1.0);
     let mut pg = project(&gj, s).fro();
     for it in 0..max_iter {
+        crate::budget::checkpoint()?;
         if pg <= POLISH_RTOL * g0 {
             return Ok((f, j, pg, it, true));
         }

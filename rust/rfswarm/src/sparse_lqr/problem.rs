@@ -28,6 +28,8 @@ impl LqrProblem {
         time: Time,
     ) -> Result<Self> {
         let (n, _m) = check_lqr_shapes(a, b, q, r)?;
+        // the problem's matrices, both Gramians, the ADMM iterates and the solvers' scratch
+        crate::linalg::check_workspace("A", 30, n)?;
         if r.llt(Side::Lower).is_err() {
             return Err(Error::NotPositiveDefinite {
                 arg: "R".into(),
