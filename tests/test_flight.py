@@ -128,6 +128,10 @@ def test_package_faults_are_clear_errors(solution):
         rfswarm.export_agent_package(solution, 6)
     with pytest.raises(ValueError, match="u_max"):
         rfswarm.export_agent_package(solution, 0, u_max=-1.0)
+    with pytest.raises(ValueError, match="max_components"):
+        rfswarm.export_agent_package(solution, 0, max_components=2.7)
+    with pytest.raises(ValueError, match="max_measurements"):
+        rfswarm.export_agent_package(solution, 0, max_measurements=0)
     ctl = rfswarm.AgentController(data)
     n_in = len(ctl.neighbours)
     with pytest.raises(ValueError, match="step"):

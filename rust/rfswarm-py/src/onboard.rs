@@ -7,8 +7,7 @@ pub(super) fn fault(f: rfswarm::onboard::Fault) -> PyErr {
 }
 
 pub(super) fn package_bytes(b: &[u8]) -> PyResult<rfswarm::onboard::AgentPackage> {
-    rfswarm::onboard::read_package(b)
-        .map_err(|f| PyValueError::new_err(format!("package: {f} (fault code {})", f.code())))
+    rfswarm::onboard::check_package(b).map_err(|e| PyValueError::new_err(e.to_string()))
 }
 
 /// Parse and validate an agent package; returns a dict of its fields.

@@ -15,7 +15,7 @@ pub use controller::{AgentController, agent_controls};
 pub use observer::{FixedPhd, ScanReport};
 pub use package::{
     AgentPackage, HEADER_LEN, MAGIC, MAX_CAPACITY, MAX_DIM, MAX_SLOTS, MAX_STEPS, ObserverParams,
-    VERSION, crc32, read_package, write_package,
+    PackageError, VERSION, check_package, crc32, read_package, write_package,
 };
 
 /// On-board error codes (stable integers for the C interface).

@@ -7,6 +7,7 @@
 //! finite, indices in range, probabilities in [0, 1], covariances symmetric positive (semi)definite.
 //! Any failure is a [`Fault`], never a panic.
 
+use alloc::string::ToString;
 use alloc::vec::Vec;
 
 use super::Fault;
@@ -110,33 +111,87 @@ impl AgentPackage {
     }
 }
 
+/// Why a package was refused: the [`Fault`] (its code for C callers), the field of the format
+/// (`docs/flight.md` names them) and what is wrong with it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PackageError {
+    /// the fault class
+    pub fault: Fault,
+    /// the field, as `docs/flight.md` names it (`header`, `gains`, `observer.R`, ...)
+    pub field: &'static str,
+    /// what is wrong
+    pub reason: alloc::string::String,
+}
+
+impl core::fmt::Display for PackageError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(
+            f,
+            "agent package, field {}: {} (fault {:?}, code {})",
+            self.field,
+            self.reason,
+            self.fault,
+            self.fault.code()
+        )
+    }
+}
+
+fn bad(
+    fault: Fault,
+    field: &'static str,
+    reason: impl Into<alloc::string::String>,
+) -> PackageError {
+    PackageError {
+        fault,
+        field,
+        reason: reason.into(),
+    }
+}
+
 struct Reader<'a> {
     b: &'a [u8],
     pos: usize,
+    /// the field being read, named in errors
+    field: &'static str,
 }
 
 impl<'a> Reader<'a> {
-    fn take(&mut self, n: usize) -> Result<&'a [u8], Fault> {
-        let end = self.pos.checked_add(n).ok_or(Fault::PackageSize)?;
+    fn at(&mut self, field: &'static str) -> &mut Self {
+        self.field = field;
+        self
+    }
+    fn short(&self) -> PackageError {
+        bad(
+            Fault::PackageSize,
+            self.field,
+            "size mismatch: the package ends inside this field (an earlier size does not fit)",
+        )
+    }
+    fn take(&mut self, n: usize) -> Result<&'a [u8], PackageError> {
+        let end = self.pos.checked_add(n).ok_or_else(|| self.short())?;
         if end > self.b.len() {
-            return Err(Fault::PackageSize);
+            return Err(self.short());
         }
         let s = &self.b[self.pos..end];
         self.pos = end;
         Ok(s)
     }
-    fn u32(&mut self) -> Result<u32, Fault> {
+    fn u32(&mut self) -> Result<u32, PackageError> {
         let s = self.take(4)?;
         Ok(u32::from_le_bytes([s[0], s[1], s[2], s[3]]))
     }
-    fn size(&mut self, max: usize) -> Result<usize, Fault> {
+    fn size(&mut self, max: usize) -> Result<usize, PackageError> {
         let v = self.u32()? as usize;
         if v > max {
-            return Err(Fault::PackageSize);
+            return Err(bad(
+                Fault::PackageSize,
+                self.field,
+                alloc::format!("{v} exceeds the limit {max}"),
+            ));
         }
         Ok(v)
     }
-    fn f64(&mut self) -> Result<f64, Fault> {
+    fn f64(&mut self) -> Result<f64, PackageError> {
         let s = self.take(8)?;
         let mut a = [0u8; 8];
         a.copy_from_slice(s);
@@ -144,14 +199,14 @@ impl<'a> Reader<'a> {
         if v.is_finite() {
             Ok(v)
         } else {
-            Err(Fault::NonFinite)
+            Err(bad(Fault::NonFinite, self.field, "NaN or infinity"))
         }
     }
     /// `n` finite f64 values; the byte count is checked before allocating.
-    fn f64s(&mut self, n: usize) -> Result<Vec<f64>, Fault> {
-        let bytes = n.checked_mul(8).ok_or(Fault::PackageSize)?;
+    fn f64s(&mut self, n: usize) -> Result<Vec<f64>, PackageError> {
+        let bytes = n.checked_mul(8).ok_or_else(|| self.short())?;
         if self.pos.checked_add(bytes).is_none_or(|e| e > self.b.len()) {
-            return Err(Fault::PackageSize);
+            return Err(self.short());
         }
         let mut v = Vec::with_capacity(n);
         for _ in 0..n {
@@ -161,25 +216,48 @@ impl<'a> Reader<'a> {
     }
 }
 
-fn mul(a: usize, b: usize) -> Result<usize, Fault> {
-    a.checked_mul(b).ok_or(Fault::PackageSize)
+fn mul(a: usize, b: usize, field: &'static str) -> Result<usize, PackageError> {
+    a.checked_mul(b)
+        .ok_or_else(|| bad(Fault::PackageSize, field, "the declared sizes overflow"))
 }
 
-/// Parse and validate a package.
+/// Parse and validate a package (see [`check_package`] for which field is wrong).
 pub fn read_package(bytes: &[u8]) -> Result<AgentPackage, Fault> {
+    check_package(bytes).map_err(|e| e.fault)
+}
+
+/// Parse and validate a package, naming the field at fault: every check of [`read_package`], which
+/// is this function without the field.
+pub fn check_package(bytes: &[u8]) -> Result<AgentPackage, PackageError> {
+    use Fault::{PackageChecksum, PackageInvalid, PackageMagic, PackageSize, PackageVersion};
     if bytes.len() < HEADER_LEN + 4 {
-        return Err(Fault::PackageSize);
+        return Err(bad(
+            PackageSize,
+            "header",
+            "shorter than the header and checksum",
+        ));
     }
     if bytes[..8] != MAGIC {
-        return Err(Fault::PackageMagic);
+        return Err(bad(PackageMagic, "magic", "not an rfswarm agent package"));
     }
     let version = u16::from_le_bytes([bytes[8], bytes[9]]);
     if version != VERSION {
-        return Err(Fault::PackageVersion);
+        return Err(bad(
+            PackageVersion,
+            "version",
+            alloc::format!("version {version}, this reader reads {VERSION}"),
+        ));
     }
     let total = u32::from_le_bytes([bytes[12], bytes[13], bytes[14], bytes[15]]) as usize;
     if total != bytes.len() {
-        return Err(Fault::PackageSize);
+        return Err(bad(
+            PackageSize,
+            "length",
+            alloc::format!(
+                "size mismatch: declares {total} bytes, the buffer has {}",
+                bytes.len()
+            ),
+        ));
     }
     let body_end = total - 4;
     let stored = u32::from_le_bytes([
@@ -189,87 +267,192 @@ pub fn read_package(bytes: &[u8]) -> Result<AgentPackage, Fault> {
         bytes[body_end + 3],
     ]);
     if crc32(&bytes[..body_end]) != stored {
-        return Err(Fault::PackageChecksum);
+        return Err(bad(PackageChecksum, "crc32", "checksum mismatch"));
     }
     let mut r = Reader {
         b: &bytes[..body_end],
         pos: HEADER_LEN,
+        field: "slot",
     };
     let slot = r.size(MAX_SLOTS)?;
-    let n_slots = r.size(MAX_SLOTS)?;
-    let n_in = r.size(MAX_SLOTS)?;
-    let steps = r.size(MAX_STEPS)?;
-    if n_slots == 0 || slot >= n_slots || n_in == 0 || n_in > n_slots || steps == 0 {
-        return Err(Fault::PackageInvalid);
+    let n_slots = r.at("n_slots").size(MAX_SLOTS)?;
+    let n_in = r.at("n_in").size(MAX_SLOTS)?;
+    let steps = r.at("steps").size(MAX_STEPS)?;
+    if n_slots == 0 || slot >= n_slots {
+        return Err(bad(
+            PackageInvalid,
+            "slot",
+            "must be < n_slots (and n_slots >= 1)",
+        ));
     }
-    let dt = r.f64()?;
+    if n_in == 0 || n_in > n_slots {
+        return Err(bad(PackageInvalid, "n_in", "must be in 1..=n_slots"));
+    }
+    if steps == 0 {
+        return Err(bad(PackageInvalid, "steps", "must be >= 1"));
+    }
+    let dt = r.at("dt").f64()?;
     if dt <= 0.0 {
-        return Err(Fault::PackageInvalid);
+        return Err(bad(PackageInvalid, "dt", "must be > 0"));
     }
-    let has_umax = r.u32()?;
+    let has_umax = r.at("u_max").u32()?;
     let umax = r.f64()?;
     let u_max = match has_umax {
         0 => None,
         1 if umax > 0.0 => Some(umax),
-        _ => return Err(Fault::PackageInvalid),
+        _ => {
+            return Err(bad(
+                PackageInvalid,
+                "u_max",
+                "flag 0, or flag 1 and a bound > 0",
+            ));
+        }
     };
     let mut neighbours = Vec::with_capacity(n_in);
+    r.at("neighbours");
     for _ in 0..n_in {
         let j = r.size(MAX_SLOTS)?;
         if j >= n_slots || neighbours.last().is_some_and(|&p| j <= p) {
-            return Err(Fault::PackageInvalid); // out of range, or not strictly ascending
+            return Err(bad(
+                PackageInvalid,
+                "neighbours",
+                "slots must be < n_slots and strictly ascending",
+            ));
         }
         neighbours.push(j);
     }
     if !neighbours.contains(&slot) {
-        return Err(Fault::PackageInvalid);
+        return Err(bad(
+            PackageInvalid,
+            "neighbours",
+            "must include the agent's own slot",
+        ));
     }
-    let gains = r.f64s(mul(n_in, 18)?)?;
-    let u_nominal = r.f64s(mul(steps, 3)?)?;
-    let x_nominal = r.f64s(mul(mul(steps, n_in)?, 6)?)?;
-    let n_form = r.size(MAX_SLOTS)?;
+    let gains = r.at("gains").f64s(mul(n_in, 18, "gains")?)?;
+    let u_nominal = r.at("u_nominal").f64s(mul(steps, 3, "u_nominal")?)?;
+    let x_nominal = r
+        .at("x_nominal")
+        .f64s(mul(mul(steps, n_in, "x_nominal")?, 6, "x_nominal")?)?;
+    let n_form = r.at("formation").size(MAX_SLOTS)?;
     if n_form != n_slots {
-        return Err(Fault::PackageInvalid);
+        return Err(bad(
+            PackageInvalid,
+            "formation",
+            "slot count must equal n_slots",
+        ));
     }
-    let formation = r.f64s(mul(mul(steps + 1, n_form)?, 3)?)?;
+    let formation = r.f64s(mul(mul(steps + 1, n_form, "formation")?, 3, "formation")?)?;
     // observer
-    let dim_x = r.size(MAX_DIM)?;
-    let dim_z = r.size(MAX_DIM)?;
+    let dim_x = r.at("observer.dim_x").size(MAX_DIM)?;
+    let dim_z = r.at("observer.dim_z").size(MAX_DIM)?;
     if dim_x == 0 || dim_z == 0 {
-        return Err(Fault::PackageInvalid);
+        return Err(bad(
+            PackageInvalid,
+            "observer.dim_x",
+            "dimensions must be >= 1",
+        ));
     }
-    let f = r.f64s(dim_x * dim_x)?;
-    let q = r.f64s(dim_x * dim_x)?;
-    let h = r.f64s(dim_z * dim_x)?;
-    let rr = r.f64s(dim_z * dim_z)?;
-    let p_survival = r.f64()?;
-    let p_detection = r.f64()?;
-    let clutter_intensity = r.f64()?;
-    let n_birth = r.size(MAX_CAPACITY)?;
-    let birth_weights = r.f64s(n_birth)?;
-    let birth_means = r.f64s(mul(n_birth, dim_x)?)?;
-    let birth_covs = r.f64s(mul(n_birth, dim_x * dim_x)?)?;
-    let prune_threshold = r.f64()?;
-    let merge_threshold = r.f64()?;
-    let max_components = r.size(MAX_CAPACITY)?;
-    let max_measurements = r.size(MAX_CAPACITY)?;
-    let gate = r.f64()?;
+    let f = r.at("observer.F").f64s(dim_x * dim_x)?;
+    let q = r.at("observer.Q").f64s(dim_x * dim_x)?;
+    let h = r.at("observer.H").f64s(dim_z * dim_x)?;
+    let rr = r.at("observer.R").f64s(dim_z * dim_z)?;
+    let p_survival = r.at("observer.p_survival").f64()?;
+    let p_detection = r.at("observer.p_detection").f64()?;
+    let clutter_intensity = r.at("observer.clutter_intensity").f64()?;
+    let n_birth = r.at("observer.birth").size(MAX_CAPACITY)?;
+    let birth_weights = r.at("observer.birth_weights").f64s(n_birth)?;
+    let birth_means =
+        r.at("observer.birth_means")
+            .f64s(mul(n_birth, dim_x, "observer.birth_means")?)?;
+    let birth_covs =
+        r.at("observer.birth_covs")
+            .f64s(mul(n_birth, dim_x * dim_x, "observer.birth_covs")?)?;
+    let prune_threshold = r.at("observer.prune_threshold").f64()?;
+    let merge_threshold = r.at("observer.merge_threshold").f64()?;
+    let max_components = r.at("observer.max_components").size(MAX_CAPACITY)?;
+    let max_measurements = r.at("observer.max_measurements").size(MAX_CAPACITY)?;
+    let gate = r.at("observer.gate_probability").f64()?;
     if r.pos != body_end {
-        return Err(Fault::PackageSize); // trailing bytes
+        return Err(bad(
+            PackageSize,
+            "crc32",
+            "trailing bytes before the checksum",
+        ));
     }
-    let probs_ok = [p_survival, p_detection]
-        .iter()
-        .all(|p| (0.0..=1.0).contains(p));
     let gate_probability = if gate == 0.0 { None } else { Some(gate) };
-    if !probs_ok
-        || clutter_intensity < 0.0
-        || prune_threshold < 0.0
-        || merge_threshold < 0.0
-        || max_components == 0
-        || gate_probability.is_some_and(|g| !(g > 0.0 && g <= 1.0))
-        || birth_weights.iter().any(|w| *w < 0.0)
-    {
-        return Err(Fault::PackageInvalid);
+    let checks: [(bool, &'static str, &str); 8] = [
+        (
+            (0.0..=1.0).contains(&p_survival),
+            "observer.p_survival",
+            "must be in [0, 1]",
+        ),
+        (
+            (0.0..=1.0).contains(&p_detection),
+            "observer.p_detection",
+            "must be in [0, 1]",
+        ),
+        (
+            clutter_intensity >= 0.0,
+            "observer.clutter_intensity",
+            "must be >= 0",
+        ),
+        (
+            prune_threshold >= 0.0,
+            "observer.prune_threshold",
+            "must be >= 0",
+        ),
+        (
+            merge_threshold >= 0.0,
+            "observer.merge_threshold",
+            "must be >= 0",
+        ),
+        (
+            max_components > 0,
+            "observer.max_components",
+            "must be >= 1",
+        ),
+        (
+            max_measurements > 0,
+            "observer.max_measurements",
+            "must be >= 1",
+        ),
+        (
+            gate_probability.is_none_or(|g| g > 0.0 && g <= 1.0),
+            "observer.gate_probability",
+            "must be 0 (no gate) or in (0, 1]",
+        ),
+    ];
+    if let Some((_, field, reason)) = checks.iter().find(|c| !c.0) {
+        return Err(bad(PackageInvalid, field, *reason));
+    }
+    if birth_weights.iter().any(|w| *w < 0.0) {
+        return Err(bad(
+            PackageInvalid,
+            "observer.birth_weights",
+            "must be >= 0",
+        ));
+    }
+    // the matrices as the observer's model checks them: Q symmetric positive semidefinite, R
+    // and every birth covariance symmetric positive definite
+    let matrix = |e: crate::Error| match e {
+        crate::Error::NotSymmetric { .. } => "not symmetric".into(),
+        crate::Error::NotPositiveDefinite { .. } => "not symmetric positive definite".into(),
+        crate::Error::InvalidValue { reason, .. } => reason,
+        e => e.to_string(),
+    };
+    crate::phd::check_psd("Q", 0, &q, dim_x)
+        .map_err(|e| bad(PackageInvalid, "observer.Q", matrix(e)))?;
+    crate::mixture::check_spd("R", 0, &rr, dim_z)
+        .map_err(|e| bad(PackageInvalid, "observer.R", matrix(e)))?;
+    for k in 0..n_birth {
+        let c = &birth_covs[k * dim_x * dim_x..(k + 1) * dim_x * dim_x];
+        crate::mixture::check_spd("birth_covs", k, c, dim_x).map_err(|e| {
+            bad(
+                PackageInvalid,
+                "observer.birth_covs",
+                alloc::format!("covariance {k}: {}", matrix(e)),
+            )
+        })?;
     }
     Ok(AgentPackage {
         slot,

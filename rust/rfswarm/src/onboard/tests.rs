@@ -88,6 +88,41 @@ fn package_round_trip_and_every_corruption_is_an_error() {
 }
 
 #[test]
+fn package_checks_name_the_field() {
+    let p = sample_package(6, 2, 10, 3);
+    let refuse = |q: &AgentPackage, field: &str| {
+        let e = check_package(&write_package(q)).unwrap_err();
+        assert_eq!(e.field, field, "{e}");
+        assert_eq!(read_package(&write_package(q)), Err(e.fault));
+        assert!(e.to_string().contains(field), "{e}");
+    };
+    let mut q = p.clone();
+    q.observer.r = diag(&[-1.0; 3]);
+    refuse(&q, "observer.R");
+    let mut q = p.clone();
+    q.observer.q[0] = -1.0;
+    refuse(&q, "observer.Q");
+    let mut q = p.clone();
+    q.observer.birth_covs[1] = 0.5;
+    refuse(&q, "observer.birth_covs");
+    let mut q = p.clone();
+    q.observer.max_measurements = 0;
+    refuse(&q, "observer.max_measurements");
+    let mut q = p.clone();
+    q.observer.p_survival = -0.1;
+    refuse(&q, "observer.p_survival");
+    let mut q = p.clone();
+    q.dt = 0.0;
+    refuse(&q, "dt");
+    let mut q = p.clone();
+    q.gains[0] = f64::INFINITY;
+    refuse(&q, "gains");
+    let mut b = write_package(&p);
+    b.truncate(b.len() - 10);
+    assert_eq!(check_package(&b).unwrap_err().fault, Fault::PackageSize);
+}
+
+#[test]
 fn package_reader_never_panics_on_arbitrary_bytes() {
     let good = write_package(&sample_package(6, 2, 10, 2));
     let mut rng = Lcg(99);
