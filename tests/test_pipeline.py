@@ -291,7 +291,7 @@ def test_cli_reproduce_small(tmp_path, capsys):
     assert "centralized" in printed and "decentralized" in printed
 
 
-def test_cli_reproduce_ilqr_iteration_cap(tmp_path):
+def test_cli_reproduce_ilqr_iteration_cap(tmp_path, capsys):
     """``--ilqr-max-iter`` reaches the iLQR solve (a cap of 1 stops it after one iteration; the
     default run of this case takes more), and a non-positive cap is refused with the argument's name."""
     from rfswarm.cli import main
@@ -305,5 +305,8 @@ def test_cli_reproduce_ilqr_iteration_cap(tmp_path):
     rc = main(args)
     assert rc == 0
     assert json.loads((out / "summary.json").read_text())["ilqr"]["iterations"] > 1
-    with pytest.raises(ValueError, match="max_iter"):
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as info:  # an argparse usage error naming the flag
         main([*args, "--ilqr-max-iter", "0"])
+    assert info.value.code == 2
+    assert "argument --ilqr-max-iter" in capsys.readouterr().err

@@ -1,11 +1,17 @@
 """Command line: ``rfswarm reproduce`` — the paper's three cases, table, summary.json and figures;
 ``rfswarm closed-loop`` — the closed loop with failures, newcomers and clutter (one run, or a Monte
-Carlo over seeds), table, summary.json and figures."""
+Carlo over seeds), table, summary.json and figures.
+
+Every flag is checked when the command line is parsed, and combinations of flags before any work
+starts; a bad value or combination is a usage error (exit status 2, no traceback), as is a
+``ValueError`` the library raises during a run. summary.json is strict JSON: a value that is not
+finite is written as ``null`` beside a ``"<key>_note"`` saying what it was (``write_summary``)."""
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -15,22 +21,191 @@ PAPER = {
     "decentralized": {"nnz_ratio": 0.028, "loss": 0.004},
 }
 
+# ----------------------------------------------------------------------------------------------
+# flag values (argparse ``type=`` functions: a bad value is a one-line usage error naming the flag)
+# ----------------------------------------------------------------------------------------------
 
-def _reproduce(args) -> int:
+_INT_MAX = 2**63 - 1
+
+
+def _int_type(low: int, name: str):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            v = None
+        if v is None or not low <= v <= _INT_MAX:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {low}, got {text!r}")
+        return v
+
+    parse.__name__ = name
+    return parse
+
+
+def _float_type(cond: str, ok, name: str):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            v = math.nan
+        if not (math.isfinite(v) and ok(v)):
+            raise argparse.ArgumentTypeError(
+                f"must be a finite number{' ' + cond if cond else ''}, got {text!r}"
+            )
+        return v
+
+    parse.__name__ = name
+    return parse
+
+
+#: an integer >= 1
+positive_int = _int_type(1, "positive_int")
+#: an integer >= 0
+nonneg_int = _int_type(0, "nonneg_int")
+#: a finite number
+finite_float = _float_type("", lambda v: True, "finite_float")
+#: a finite number > 0
+positive_float = _float_type("> 0", lambda v: v > 0, "positive_float")
+#: a finite number >= 0
+nonneg_float = _float_type(">= 0", lambda v: v >= 0, "nonneg_float")
+#: a finite number in [0, 1]
+probability = _float_type("in [0, 1]", lambda v: 0 <= v <= 1, "probability")
+
+
+def time_list(text: str) -> tuple:
+    """One value of ``--death-times``/``--birth-times``: ``800`` or ``800,1600`` — times (s), each
+    a finite number > 0."""
+    out = []
+    for part in text.replace(",", " ").split():
+        try:
+            v = float(part)
+        except ValueError:
+            v = math.nan
+        if not (math.isfinite(v) and v > 0):
+            raise argparse.ArgumentTypeError(
+                f"times must be finite numbers > 0 (s), separated by commas or spaces, got {part!r}"
+            )
+        out.append(v)
+    return tuple(out)
+
+
+def scheduler_address(text: str) -> str:
+    """``--scheduler``: ``local`` or a Dask scheduler address (not empty)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("expected 'local' or a Dask scheduler address, got ''")
+    return text
+
+
+# ----------------------------------------------------------------------------------------------
+# summary.json: strict JSON
+# ----------------------------------------------------------------------------------------------
+
+
+def _not_finite(x: float) -> str:
+    return "nan" if math.isnan(x) else ("inf" if x > 0 else "-inf")
+
+
+def _strict(obj):
+    """(copy of ``obj`` with JSON types only and every non-finite float replaced by None, list of
+    (index path, value) of the replaced entries of lists that are not attached to a key yet)."""
+    if isinstance(obj, dict):
+        out = {}
+        for k, v in obj.items():
+            clean, notes = _strict(v)
+            out[k] = clean
+            if notes:
+                out[f"{k}_note"] = _note(notes)
+        return out, []
+    if isinstance(obj, (list, tuple)) or (hasattr(obj, "tolist") and hasattr(obj, "ndim")):
+        items = obj.tolist() if hasattr(obj, "tolist") else list(obj)
+        if not isinstance(items, list):  # a 0-d array
+            return _strict(items)
+        out, notes = [], []
+        for i, v in enumerate(items):
+            clean, sub = _strict(v)
+            out.append(clean)
+            notes += [(f"[{i}]{path}", x) for path, x in sub]
+        return out, notes
+    if obj is None or isinstance(obj, (str, bool)):
+        return obj, []
+    if hasattr(obj, "item") and not isinstance(obj, (int, float)):  # a NumPy scalar
+        return _strict(obj.item())
+    if isinstance(obj, int):
+        return int(obj), []
+    if isinstance(obj, float):
+        return (float(obj), []) if math.isfinite(obj) else (None, [("", float(obj))])
+    raise TypeError(f"summary: {type(obj).__name__} is not JSON-serializable")
+
+
+def _note(notes: list, limit: int = 10) -> str:
+    if len(notes) == 1 and notes[0][0] == "":
+        return f"not finite: {_not_finite(notes[0][1])}"
+    shown = ", ".join(f"{path} {_not_finite(x)}" for path, x in notes[:limit])
+    more = f" (and {len(notes) - limit} more)" if len(notes) > limit else ""
+    return f"not finite (null here): {shown}{more}"
+
+
+def strict_json(obj):
+    """``obj`` with JSON types only (NumPy scalars and arrays converted, tuples as lists) and every
+    float that is not finite replaced by ``None``; the key that holds it gets a sibling
+    ``"<key>_note"``: ``"not finite: inf"`` for a value, ``"not finite (null here): [3] nan,
+    [7] inf"`` for entries of a list (index paths, ``[i][j]`` in nested lists)."""
+    if not isinstance(obj, dict):
+        raise TypeError(f"summary: expected a dict, got {type(obj).__name__}")
+    return _strict(obj)[0]
+
+
+def write_summary(path, summary: dict) -> None:
+    """Write ``summary`` to ``path`` as strict JSON (:func:`strict_json`; no NaN or Infinity)."""
+    text = json.dumps(strict_json(summary), indent=2, allow_nan=False)
+    Path(path).write_text(text + "\n")
+
+
+# ----------------------------------------------------------------------------------------------
+# the subcommands
+# ----------------------------------------------------------------------------------------------
+
+
+def _out_dir(parser: argparse.ArgumentParser, out: str) -> Path:
+    """The output directory, created (a usage error if it cannot be)."""
+    p = Path(out)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        parser.error(f"argument --out: cannot create the output directory {out!r}: {e}")
+    return p
+
+
+def _steps_check(parser, duration: float, dt: float) -> None:
+    """--duration must hold at least one step of --dt (T = round(duration / dt) >= 1, i.e.
+    duration / dt > 1/2) and a number of steps that can be counted."""
+    steps = duration / dt
+    if not steps > 0.5:
+        parser.error(
+            f"argument --duration: must be more than half a step (--dt {dt:g} s), got {duration:g}"
+        )
+    if not steps < 2**53:
+        parser.error(f"argument --duration: {duration:g} s is too many steps of --dt {dt:g} s")
+
+
+def _reproduce(args, parser) -> int:
     from . import plots
     from .pipeline import block_pattern, decentralize
     from .scenarios import star_formation
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    _steps_check(parser, args.duration, args.dt)
+    try:
+        problem = star_formation(
+            n_agents=args.agents, seed=args.seed, dt=args.dt, duration=args.duration
+        )
+    except ValueError as e:
+        parser.error(str(e))
+    out = _out_dir(parser, args.out)
     t0 = time.perf_counter()
 
     def log(s):
         print(f"[{time.perf_counter() - t0:7.1f}s] {s}", flush=True)
 
-    problem = star_formation(
-        n_agents=args.agents, seed=args.seed, dt=args.dt, duration=args.duration
-    )
     log(f"star formation: {problem.n_agents} agents, dt = {problem.dt} s, {problem.horizon} steps")
     sol = decentralize(
         problem,
@@ -75,7 +250,7 @@ def _reproduce(args) -> int:
             continue
         summary["cases"][name] = c.as_dict()
         rows.append((name, c))
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
+    write_summary(out / "summary.json", summary)
     print()
     print(
         f"{'case':<14}{'gamma':>11}{'nnz':>7}{'nnz ratio':>11}{'loss':>11}{'links':>7}{'margin':>9}"
@@ -120,14 +295,12 @@ def _reproduce(args) -> int:
 
 
 def _times(values):
-    """``--death-times 800 1600`` or ``--death-times 800,1600``; no value: no scheduled event."""
-    out = []
-    for v in values:
-        out += [float(x) for x in str(v).replace(",", " ").split()]
-    return tuple(out)
+    """``--death-times 800 1600`` or ``--death-times 800,1600`` (parsed by :func:`time_list`); no
+    value: no scheduled event."""
+    return tuple(t for v in values for t in v)
 
 
-def _closed_loop(args) -> int:
+def _closed_loop(args, parser) -> int:
     from dataclasses import replace
 
     import numpy as np
@@ -135,9 +308,47 @@ def _closed_loop(args) -> int:
     from . import plots
     from .closed_loop import CONTROLS, ClosedLoopConfig, initial_solution, simulate
 
-    if args.runs < 1:
-        print("rfswarm closed-loop: --runs must be >= 1", file=sys.stderr)
-        return 2
+    defaults = ClosedLoopConfig()
+    dt = defaults.dt if args.dt is None else args.dt
+    duration = defaults.duration if args.duration is None else args.duration
+    _steps_check(parser, duration, dt)
+    events = {
+        "death_times": None if args.death_times is None else _times(args.death_times),
+        "birth_times": None if args.birth_times is None else _times(args.birth_times),
+    }
+    notes = []
+    for key, times in list(events.items()):
+        flag = "--" + key.replace("_", "-")
+        what = ""
+        if times is None:  # the default times: those after the end of a shorter run are dropped
+            what = " (default)"
+            times = getattr(defaults, key)
+            late = [t for t in times if t > duration]
+            if late:
+                times = events[key] = tuple(t for t in times if t <= duration)
+                notes.append(
+                    f"{flag} not given: the default {', '.join(f'{t:g}' for t in late)} s is after"
+                    f" the end of the run ({duration:g} s), not scheduled"
+                )
+        for t in times:
+            if t > duration:
+                parser.error(
+                    f"argument {flag}: {t:g} s is after the end of the run"
+                    f" (--duration {duration:g} s)"
+                )
+            if not t / dt > 0.5:  # round(t / dt) = 0: no step
+                parser.error(
+                    f"argument {flag}: {t:g} s{what} is before the first step"
+                    f" (events happen at t > dt/2 = {dt / 2:g} s)"
+                )
+    if args.runs > 1 and args.scheduler is not None:
+        try:
+            import dask.distributed  # noqa: F401
+        except ImportError as e:
+            parser.error(
+                f"argument --scheduler: needs Dask, which cannot be imported ({e});"
+                " pip install 'dask[distributed]'"
+            )
     over = {
         k: v
         for k, v in {
@@ -148,16 +359,17 @@ def _closed_loop(args) -> int:
             "birth_rate": args.birth_rate,
             "clutter_rate": args.clutter_rate,
             "p_detection": args.p_detection,
-            "death_times": None if args.death_times is None else _times(args.death_times),
-            "birth_times": None if args.birth_times is None else _times(args.birth_times),
+            **events,
         }.items()
         if v is not None
     }
-    cfg = replace(ClosedLoopConfig(), **over)
+    try:
+        cfg = replace(defaults, **over)
+    except ValueError as e:
+        parser.error(str(e))
     controls = CONTROLS if args.control == "all" else (args.control,)
     primary = "decentralized" if args.control == "all" else args.control
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = _out_dir(parser, args.out)
     t0 = time.perf_counter()
 
     def log(s):
@@ -168,6 +380,8 @@ def _closed_loop(args) -> int:
         f" (+ rate {cfg.death_rate}/s), births at {list(cfg.birth_times)} s (+ rate {cfg.birth_rate}/s), "
         f"p_d = {cfg.p_detection}, clutter {cfg.clutter_rate}/scan, seed {args.seed}"
     )
+    for note in notes:
+        log(note)
     sol0 = initial_solution(cfg, args.seed)
     log(f"k = 0 plan: iLQR {sol0.iterations} iterations (shared by the controls)")
     results = {}
@@ -223,7 +437,7 @@ def _closed_loop(args) -> int:
                 signal.signal(signal.SIGTERM, old_term)
         summary["monte_carlo"] = mc.to_dict()
     summary["wall_time_s"] = time.perf_counter() - t0
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
+    write_summary(out / "summary.json", summary)
     print()
     print(
         f"seed {args.seed}: "
@@ -302,14 +516,16 @@ def main(argv=None) -> int:
     r.add_argument(
         "--out", default="out/reproduce", help="output directory (default out/reproduce)"
     )
-    r.add_argument("--agents", type=int, default=12)
-    r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--dt", type=float, default=10.0, help="step (s)")
-    r.add_argument("--duration", type=float, default=2400.0, help="horizon (s), default 40 min")
+    r.add_argument("--agents", type=positive_int, default=12, help="number of agents (default 12)")
+    r.add_argument("--seed", type=nonneg_int, default=0, help="seed (default 0)")
+    r.add_argument("--dt", type=positive_float, default=10.0, help="step (s), default 10")
+    r.add_argument(
+        "--duration", type=positive_float, default=2400.0, help="horizon (s), default 40 min"
+    )
     r.add_argument("--design-point", default="formation", choices=["formation", "initial"])
     r.add_argument(
         "--ilqr-max-iter",
-        type=int,
+        type=positive_int,
         default=100,
         help="iLQR iteration cap (default 100; larger swarms converge more slowly)",
     )
@@ -322,16 +538,21 @@ def main(argv=None) -> int:
     c.add_argument(
         "--out", default="out/closed-loop", help="output directory (default out/closed-loop)"
     )
-    c.add_argument("--agents", type=int, default=None, help="initial number of agents (default 12)")
+    c.add_argument(
+        "--agents", type=positive_int, default=None, help="initial number of agents (default 12)"
+    )
     c.add_argument(
         "--seed",
-        type=int,
+        type=nonneg_int,
         default=0,
         help="seed of the single run; the Monte Carlo uses seed..seed+runs-1",
     )
-    c.add_argument("--dt", type=float, default=None, help="step (s), default 10")
+    c.add_argument("--dt", type=positive_float, default=None, help="step (s), default 10")
     c.add_argument(
-        "--duration", type=float, default=None, help="length of the run (s), default 2400"
+        "--duration",
+        type=positive_float,
+        default=None,
+        help="length of the run (s), default 2400",
     )
     c.add_argument(
         "--control", default="all", choices=["all", "centralized", "localized", "decentralized"]
@@ -339,51 +560,68 @@ def main(argv=None) -> int:
     c.add_argument(
         "--death-times",
         nargs="*",
+        type=time_list,
         default=None,
         metavar="T",
-        help="scheduled failures (s), e.g. 800 or 800,1600; no value: none (default 800)",
+        help="scheduled failures (s), e.g. 800 or 800,1600, within the run; no value: none"
+        " (default 800)",
     )
     c.add_argument(
         "--birth-times",
         nargs="*",
+        type=time_list,
         default=None,
         metavar="T",
-        help="scheduled newcomers (s); no value: none (default 1400)",
+        help="scheduled newcomers (s), within the run; no value: none (default 1400)",
     )
     c.add_argument(
         "--death-rate",
-        type=float,
+        type=nonneg_float,
         default=None,
         help="Poisson failure rate of the swarm (1/s), default 0",
     )
     c.add_argument(
-        "--birth-rate", type=float, default=None, help="Poisson newcomer rate (1/s), default 0"
+        "--birth-rate",
+        type=nonneg_float,
+        default=None,
+        help="Poisson newcomer rate (1/s), default 0",
     )
     c.add_argument(
-        "--clutter-rate", type=float, default=None, help="clutter returns per scan (default 2)"
+        "--clutter-rate",
+        type=nonneg_float,
+        default=None,
+        help="clutter returns per scan (default 2)",
     )
     c.add_argument(
-        "--p-detection", type=float, default=None, help="detection probability (default 0.98)"
+        "--p-detection",
+        type=probability,
+        default=None,
+        help="detection probability in [0, 1] (default 0.98)",
     )
-    c.add_argument("--runs", type=int, default=1, help="Monte Carlo runs (default 1: a single run)")
+    c.add_argument(
+        "--runs", type=positive_int, default=1, help="Monte Carlo runs (default 1: a single run)"
+    )
     c.add_argument(
         "--workers",
-        type=int,
+        type=nonneg_int,
         default=None,
         help="Monte Carlo processes (default: the number of cores; 0: serial in this process)",
     )
     c.add_argument(
         "--scheduler",
+        type=scheduler_address,
         default=None,
-        help="run the Monte Carlo on Dask: 'local' (a LocalCluster) or a scheduler address",
+        help="run the Monte Carlo on Dask (needs dask[distributed]): 'local' (a LocalCluster)"
+        " or a scheduler address",
     )
     c.add_argument("--no-plots", action="store_true")
     args = ap.parse_args(argv)
-    if args.cmd == "reproduce":
-        return _reproduce(args)
-    if args.cmd == "closed-loop":
-        return _closed_loop(args)
-    return 2
+    run, parser = {"reproduce": (_reproduce, r), "closed-loop": (_closed_loop, c)}[args.cmd]
+    try:
+        return run(args, parser)
+    except ValueError as e:  # a bad combination found by the library during the run
+        print(f"{ap.prog}: error: {' '.join(str(e).split())}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -46,6 +46,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from . import _validate as _v
 from .control import IlqrSolution, RfsControlProblem, rfs_ilqr
 from .dynamics import cw_discrete
 from .metrics import linear_sum_assignment, ospa
@@ -67,6 +68,21 @@ class ClosedLoopConfig:
     localized (≈30 % of the entries) and first block-diagonal gain on the 12-agent star
     (``rfswarm reproduce``); carried over to every re-plan so that a plan costs two sparse-LQR solves,
     not a γ path.
+
+    Construction checks every field (ValueError or TypeError naming it; :func:`simulate` checks
+    again, so a field changed in place is caught before a run): counts (``n_agents``,
+    ``max_components``, ``confirm_steps``, ``ilqr_max_iter``) integers ≥ 1; ``dt``, ``duration``,
+    ``replan_horizon``, standard deviations of the sensor, of the observer's prior and of the
+    cost's components, ``association_gate`` and ``control_weight`` finite and > 0 (``duration``
+    and ``replan_horizon`` at least one step once rounded to steps of ``dt``); the mean motion,
+    rates, weights, spreads, noise levels, radii, thresholds, α and relative γ finite and ≥ 0
+    (``merge_threshold`` may be ∞);
+    ``p_detection`` and ``p_survival`` in [0, 1]; ``gate_probability`` None or in (0, 1);
+    ``deploy_point`` three finite values, ``clutter_box`` six finite values > 0; every scheduled
+    event time finite and at a step ``round(t/dt) ≥ 1``. An event time after ``duration`` falls
+    outside the run and does not happen (so that the default events can stand in a shorter run;
+    ``rfswarm closed-loop`` refuses such times when they are given). Sequences are stored as
+    tuples of floats.
     """
 
     n_agents: int = 12
@@ -115,6 +131,87 @@ class ClosedLoopConfig:
     gamma_localized_rel: float = 10**-8.5
     gamma_decentralized_rel: float = 10**-1.5
     ilqr_max_iter: int = 100
+
+    def __post_init__(self):
+        for k, v in self._checked().items():
+            setattr(self, k, v)
+
+    def _checked(self) -> dict:
+        """The fields, checked and normalized (Python ints, floats, tuples of floats)."""
+        f = _v.finite
+        out: dict = {}
+        for k in ("n_agents", "max_components", "confirm_steps", "ilqr_max_iter"):
+            out[k] = _v.integer(getattr(self, k), k, ge=1, le=2**63 - 1)
+        positive = (
+            "dt",
+            "duration",
+            "replan_horizon",
+            "sigma_position",
+            "sigma_velocity",
+            "initial_sigma_position",
+            "initial_sigma_velocity",
+            "association_gate",
+            "sigma_pos_component",
+            "sigma_vel_component",
+            "control_weight",
+        )
+        nonnegative = (
+            "mean_motion",
+            "death_rate",
+            "birth_rate",
+            "deploy_sigma",
+            "spread",
+            "clutter_rate",
+            "process_noise_position",
+            "process_noise_velocity",
+            "adaptive_birth_weight",
+            "birth_weight",
+            "maneuver_sigma",
+            "prune_threshold",
+            "alpha",
+            "outer_radius",
+            "inner_radius",
+            "gamma_localized_rel",
+            "gamma_decentralized_rel",
+        )
+        for k in positive:
+            out[k] = f(getattr(self, k), k, gt=0)
+        for k in nonnegative:
+            out[k] = f(getattr(self, k), k, ge=0)
+        out["merge_threshold"] = f(self.merge_threshold, "merge_threshold", ge=0, allow_inf=True)
+        for k in ("p_detection", "p_survival"):
+            out[k] = f(getattr(self, k), k, ge=0, le=1)
+        g = self.gate_probability
+        out["gate_probability"] = None if g is None else f(g, "gate_probability", gt=0, lt=1)
+        if not isinstance(self.measure_velocity, (bool, np.bool_)):
+            raise TypeError(
+                f"measure_velocity: expected a bool, got {type(self.measure_velocity).__name__}"
+            )
+        out["measure_velocity"] = bool(self.measure_velocity)
+        for k, n, lo in (("deploy_point", 3, None), ("clutter_box", 6, 0.0)):
+            a = _v.finite_array(getattr(self, k), k, 1, gt=lo)
+            if a.shape != (n,):
+                raise ValueError(f"{k}: expected {n} values, got shape {a.shape}")
+            out[k] = tuple(float(x) for x in a)
+        dt = out["dt"]
+        for k in ("duration", "replan_horizon"):
+            steps = out[k] / dt
+            if not steps < 2**53:
+                raise ValueError(f"{k}: {out[k]:g} s is too many steps of dt = {dt:g} s")
+            if not steps > 0.5:  # round(steps) = 0
+                raise ValueError(
+                    f"{k}: must be more than half a step (dt = {dt:g} s), got {out[k]:g} s"
+                )
+        for k in ("death_times", "birth_times"):
+            times = _v.finite_array(getattr(self, k), k, 1)
+            for t in times:
+                if not t / dt > 0.5:  # round(t / dt) = 0: no step
+                    raise ValueError(
+                        f"{k}: {t:g} s is before the first step; events happen at steps k >= 1"
+                        f" of dt = {dt:g} s (t > {dt / 2:g} s)"
+                    )
+            out[k] = tuple(float(t) for t in times)
+        return out
 
     @property
     def steps(self) -> int:
@@ -247,6 +344,12 @@ def plan_problem(
 ) -> tuple[RfsControlProblem, np.ndarray]:
     """The RFS control problem of a plan from ``initial_states`` (n, 6) at step ``start`` over
     ``min(replan_horizon, remaining)`` steps, and the desired positions (T+1, n, 3)."""
+    start = _v.integer(start, "start", ge=0, le=cfg.steps - 1)
+    initial_states = _v.finite_array(initial_states, "initial_states", 2)
+    if initial_states.shape[0] < 1 or initial_states.shape[1] != 6:
+        raise ValueError(
+            f"initial_states: expected shape (n, 6), n >= 1, got {initial_states.shape}"
+        )
     A, B = cw_discrete(cfg.mean_motion, cfg.dt)
     n = initial_states.shape[0]
     T = min(int(round(cfg.replan_horizon / cfg.dt)), cfg.steps - start)
@@ -397,11 +500,20 @@ def deployment(cfg: ClosedLoopConfig, rng: np.random.Generator) -> np.ndarray:
     return x0
 
 
+def _config(config: Optional[ClosedLoopConfig]) -> ClosedLoopConfig:
+    """``config`` (default: the defaults), checked again: a field may have been changed in place."""
+    if config is None:
+        return ClosedLoopConfig()
+    if not isinstance(config, ClosedLoopConfig):
+        raise TypeError(f"config: expected a ClosedLoopConfig, got {type(config).__name__}")
+    config._checked()
+    return config
+
+
 def initial_solution(config: Optional[ClosedLoopConfig] = None, seed: int = 0) -> IlqrSolution:
     """The iLQR solution of the k = 0 plan of ``seed`` (the same for every control)."""
-    cfg = config or ClosedLoopConfig()
-    if cfg.n_agents < 1:
-        raise ValueError("n_agents: must be >= 1")
+    cfg = _config(config)
+    seed = _v.integer(seed, "seed", ge=0)
     x0 = deployment(cfg, np.random.default_rng(seed))
     problem, _ = plan_problem(cfg, 0, x0)
     return rfs_ilqr(problem, max_iter=cfg.ilqr_max_iter)
@@ -418,11 +530,15 @@ def simulate(
 ) -> ClosedLoopResult:
     """Run one closed loop (see the module docstring). ``initial_solution``: the iLQR solution of
     the k = 0 plan (:func:`initial_solution`), shared by controls run on the same seed."""
-    cfg = config or ClosedLoopConfig()
-    if control not in CONTROLS:
-        raise ValueError(f"control: must be one of {CONTROLS}, got {control!r}")
-    if cfg.n_agents < 1:
-        raise ValueError("n_agents: must be >= 1")
+    cfg = _config(config)
+    control = _v.choice(control, "control", CONTROLS)
+    seed = _v.integer(seed, "seed", ge=0)
+    if initial_solution is not None and not isinstance(initial_solution, IlqrSolution):
+        raise TypeError(
+            f"initial_solution: expected an IlqrSolution, got {type(initial_solution).__name__}"
+        )
+    if progress is not None and not callable(progress):
+        raise TypeError(f"progress: expected a callable or None, got {type(progress).__name__}")
     say = progress or (lambda s: None)
     wall0 = time.perf_counter()
     rng = np.random.default_rng(seed)
@@ -643,6 +759,11 @@ def simulate_cases(
 ) -> dict:
     """The three controls on the same seed (common random numbers: same deployment, noise, clutter
     and events as long as the runs see the same draws; the k = 0 plan's iLQR is shared)."""
+    if isinstance(controls, str):
+        raise TypeError(f"controls: expected a sequence of control names, got the str {controls!r}")
+    controls = tuple(controls)
+    for c in controls:
+        _v.choice(c, "controls", CONTROLS)
     sol0 = initial_solution(config, seed)
     return {
         c: simulate(config, control=c, seed=seed, initial_solution=sol0, progress=progress)

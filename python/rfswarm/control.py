@@ -14,6 +14,7 @@ from typing import Optional
 import numpy as np
 
 from . import _core
+from . import _validate as _v
 from ._validate import as_f64, as_scalar
 from .mixture import GaussianMixture
 
@@ -37,6 +38,11 @@ class RfsControlProblem:
     terminal_weight : weight ``w_T`` of the terminal distance
     l2_weight : weight λ of the L2² part of the RFS cost (1 in the paper; 0: pure quadratic tracking)
     dt : step length (s); n : mean motion (rad/s), for reference
+
+    Construction checks every argument (ValueError or TypeError naming it): A square and finite,
+    B (nx, nu) finite, R symmetric positive definite, Q symmetric positive semidefinite, the
+    mixtures' dimensions and counts, ``alpha``, ``terminal_weight``, ``l2_weight`` and ``n``
+    finite and ≥ 0, ``dt`` finite and > 0.
     """
 
     A: np.ndarray
@@ -56,13 +62,19 @@ class RfsControlProblem:
     _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self):
-        self.A = as_f64(self.A, "A", 2)
-        self.B = as_f64(self.B, "B", 2)
-        self.R = as_f64(self.R, "R", 2)
+        # every argument is checked here, before anything is built (ValueError/TypeError naming it)
+        self.A = _v.finite_array(self.A, "A", 2)
         nx = self.A.shape[0]
+        if self.A.shape != (nx, nx) or nx < 1:
+            raise ValueError(f"A: expected a square (nx, nx) matrix, got shape {self.A.shape}")
+        self.B = _v.finite_array(self.B, "B", 2)
+        if self.B.shape[0] != nx or self.B.shape[1] < 1:
+            raise ValueError(f"B: expected shape ({nx}, nu) with nu >= 1, got {self.B.shape}")
+        nu = self.B.shape[1]
+        self.R = _v.symmetric_matrix(self.R, "R", nu, definite=True)
         if self.Q is None:
             self.Q = np.zeros((nx, nx))
-        self.Q = as_f64(self.Q, "Q", 2)
+        self.Q = _v.symmetric_matrix(self.Q, "Q", nx, definite=False)
         if not isinstance(self.initial, GaussianMixture):
             raise TypeError("initial: expected a GaussianMixture")
         if self.initial.n_components < 1:
@@ -86,9 +98,13 @@ class RfsControlProblem:
                 )
         if self.covariance not in ("fixed", "propagate"):
             raise ValueError(f'covariance: must be "fixed" or "propagate", got {self.covariance!r}')
-        self.alpha = as_scalar(self.alpha, "alpha")
-        self.terminal_weight = as_scalar(self.terminal_weight, "terminal_weight")
-        self.l2_weight = as_scalar(self.l2_weight, "l2_weight")
+        self.alpha = _v.finite(self.alpha, "alpha", ge=0)
+        self.terminal_weight = _v.finite(self.terminal_weight, "terminal_weight", ge=0)
+        self.l2_weight = _v.finite(self.l2_weight, "l2_weight", ge=0)
+        self.dt = _v.finite(self.dt, "dt", gt=0)
+        self.n = _v.finite(self.n, "n", ge=0)
+        if not isinstance(self.meta, dict):
+            raise TypeError(f"meta: expected a dict, got {type(self.meta).__name__}")
 
     def __getstate__(self) -> dict:
         # pickles and copies carry the problem, not its derived data (the core object is not
@@ -286,21 +302,21 @@ def rfs_ilqr(
     umax = None if u_max is None else as_scalar(u_max, "u_max")
     if umax is not None and not (np.isfinite(umax) and umax > 0):
         raise ValueError(f"u_max: must be finite and > 0, got {umax}")
-    if U0 is None and warm_start == "assignment" and problem.n_agents > 1:
-        U0 = assignment_warm_start(problem, u_max=umax)
     if (
         isinstance(max_iter, bool)
         or not isinstance(max_iter, (int, np.integer))
         or not 1 <= max_iter < 2**63
     ):
         raise ValueError(f"max_iter: must be a positive integer below 2**63, got {max_iter!r}")
+    tols = (
+        _v.finite(tol_cost, "tol_cost", ge=0),
+        _v.finite(tol_grad, "tol_grad", ge=0),
+        _v.finite(mu0, "mu0", ge=0),
+    )
+    if U0 is None and warm_start == "assignment" and problem.n_agents > 1:
+        U0 = assignment_warm_start(problem, u_max=umax)
     out = problem._core().solve(
-        None if U0 is None else as_f64(U0, "U0", 2),
-        int(max_iter),
-        as_scalar(tol_cost, "tol_cost"),
-        as_scalar(tol_grad, "tol_grad"),
-        as_scalar(mu0, "mu0"),
-        umax,
+        None if U0 is None else as_f64(U0, "U0", 2), int(max_iter), *tols, umax
     )
     return IlqrSolution(**out)
 

@@ -16,6 +16,7 @@ from typing import Optional, Union
 import numpy as np
 
 from . import _core
+from ._validate import integer
 from .mixture import GaussianMixture
 from .phd import PhdModel
 
@@ -117,8 +118,8 @@ def export_agent_package(
         "birth_covs": b.covs,
         "prune_threshold": float(prune_threshold),
         "merge_threshold": float(merge_threshold),
-        "max_components": int(max_components),
-        "max_measurements": int(max_measurements),
+        "max_components": integer(max_components, "max_components", ge=1, le=65536),
+        "max_measurements": integer(max_measurements, "max_measurements", ge=1, le=65536),
         "gate_probability": None if gate_probability is None else float(gate_probability),
     }
     # the core writes the format (and reads it back: SPD, ranges, finiteness, ...)
@@ -149,7 +150,10 @@ def read_agent_package(data: bytes) -> dict:
 class AgentController:
     """The on-board controller of one agent (Rust ``rfswarm::onboard::AgentController``):
     ``control(k, own, states, available)`` → u (3,), with ``states`` (n_in, 6) in the order of
-    ``neighbours`` (the own slot's row is ignored) and ``available`` (n_in,) booleans."""
+    ``neighbours`` (the own slot's row is ignored) and ``available`` (n_in,) booleans.
+
+    Threads: nothing in the controller changes after construction, so one controller may be
+    called from several threads at once (``docs/design.md``, "Python threads")."""
 
     def __init__(self, data: bytes):
         self._core = _core.AgentControllerCore(bytes(data))
@@ -173,7 +177,12 @@ class AgentController:
 
 
 class OnboardObserver:
-    """The fixed-capacity on-board GM-PHD observer of a package (Rust ``FixedPhd``)."""
+    """The fixed-capacity on-board GM-PHD observer of a package (Rust ``FixedPhd``).
+
+    Threads: an observer belongs to one thread at a time, like :class:`~rfswarm.GmPhdFilter`: a
+    call from another thread that overlaps a running one on the same observer raises
+    ``RuntimeError`` ("Already borrowed" or "Already mutably borrowed") without touching it; use
+    one observer per thread, or a lock (``docs/design.md``, "Python threads")."""
 
     def __init__(self, data: bytes, initial: Optional[GaussianMixture] = None):
         self._core = _core.FixedPhdCore(bytes(data))

@@ -270,6 +270,13 @@ class GmPhdFilter:
     ``update(Z)`` applies the update and the reduction (prune with fused update, merge, cap);
     ``update(Z, reduce=False)`` the update alone. ``gate_probability``: a measurement updates a
     component only inside the χ²(dz) ellipsoid of that probability (``None``: no gating).
+
+    Threads: a filter belongs to one thread at a time. Its scans release the GIL, and a call from
+    another thread that overlaps a running one on the same filter (a scan, or a read such as
+    ``intensity``, ``means`` or ``cardinality``) raises ``RuntimeError`` ("Already borrowed" or
+    "Already mutably borrowed") without touching the filter; use one filter per thread, or a
+    lock. The model (:class:`PhdModel`) never changes and may be shared; the module's free
+    functions are thread-safe (``docs/design.md``, "Python threads").
     """
 
     def __init__(

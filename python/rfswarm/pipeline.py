@@ -17,6 +17,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from . import _validate as _v
 from .control import IlqrSolution, RfsControlProblem, rfs_ilqr
 from .distance import rfs_cost
 from .metrics import ospa
@@ -40,7 +41,12 @@ def nearest_psd(H: np.ndarray) -> tuple[np.ndarray, float, bool]:
 
 def block_pattern(F: np.ndarray, nu: int, nx: int) -> np.ndarray:
     """Boolean (N, N) matrix: block (i, j) of F (nu×nx) is non-zero — an edge j → i."""
+    nu = _v.integer(nu, "nu", ge=1)
+    nx = _v.integer(nx, "nx", ge=1)
+    F = _v.as_f64(F, "F", 2)
     N = F.shape[0] // nu
+    if F.shape != (N * nu, N * nx):
+        raise ValueError(f"F: expected shape (N·nu, N·nx) with nu = {nu}, nx = {nx}, got {F.shape}")
     return np.abs(F.reshape(N, nu, N, nx)).sum(axis=(1, 3)) > 0
 
 
@@ -154,6 +160,7 @@ class DecentralizedSolution:
         """The paper's three cases among the stabilizing gains: centralized (γ = 0), localized (nnz
         ratio nearest 30.2 %), decentralized (smallest γ with a block-diagonal gain; None if the path
         has no stabilizing block-diagonal gain)."""
+        target_ratio = _v.finite(target_ratio, "target_ratio", ge=0, le=1)
         cen = self.cases[0]
         rest = [c for c in self.cases[1:] if c.stability_margin > 0]  # only gains that can fly
         loc = min(rest, key=lambda c: abs(c.nnz_ratio - target_ratio)) if rest else cen
@@ -165,6 +172,9 @@ class DecentralizedSolution:
 def default_gammas(J_c: float, nnz_c: int, n: int = 27) -> np.ndarray:
     """γ on a log scale relative to the problem: ``J_c / nnz(F_c) · 10^[−12, 1]`` (γ·nnz is then a
     fraction of J_c; losses from 10⁻¹⁶ to a few 10⁻² sit in this range), with γ = 0 first."""
+    J_c = _v.finite(J_c, "J_c", ge=0)
+    nnz_c = _v.integer(nnz_c, "nnz_c", ge=0)
+    n = _v.integer(n, "n", ge=1)
     scale = J_c / max(nnz_c, 1)
     return np.concatenate([[0.0], scale * np.logspace(-12, 1, n)])
 
@@ -198,13 +208,50 @@ def decentralize(
     loops start from a true initial state drawn (seeded) from the initial intensity
     (``initial_error``) and see the same seeded process noise (default ``diag(1e-4² m², 1e-6² (m/s)²)``
     per step), so every gain faces the same disturbances.
+
+    Every argument is checked before the iLQR solve (ValueError or TypeError naming it): ``gammas``
+    a non-empty 1-D sequence of finite values ≥ 0, ``rho`` finite and > 0, ``max_iter`` and
+    ``ilqr_max_iter`` integers ≥ 1, ``seed`` an integer ≥ 0, ``block`` a pair of integers ≥ 1,
+    ``process_noise`` a symmetric positive definite (nx, nx) matrix, ``ilqr_solution`` an
+    :class:`~rfswarm.IlqrSolution` of ``problem``'s shapes.
     """
+    if not isinstance(problem, RfsControlProblem):
+        raise TypeError(f"problem: expected an RfsControlProblem, got {type(problem).__name__}")
+    design_point = _v.choice(design_point, "design_point", DESIGN_POINTS)
+    penalty = _v.choice(penalty, "penalty", ("weighted_l1", "l1", "cardinality"))
+    rho = _v.finite(rho, "rho", gt=0)
+    max_iter = _v.integer(max_iter, "max_iter", ge=1, le=2**63 - 1)
+    ilqr_max_iter = _v.integer(ilqr_max_iter, "ilqr_max_iter", ge=1, le=2**63 - 1)
+    seed = _v.integer(seed, "seed", ge=0)
+    if progress is not None and not callable(progress):
+        raise TypeError(f"progress: expected a callable or None, got {type(progress).__name__}")
+    N, nx, nu, T = problem.n_agents, problem.nx, problem.nu, problem.horizon
+    if block is not None:
+        if isinstance(block, (str, bytes)) or not hasattr(block, "__len__") or len(block) != 2:
+            raise ValueError(f"block: expected (rows, cols) of positive integers, got {block!r}")
+        block = (_v.integer(block[0], "block[0]", ge=1), _v.integer(block[1], "block[1]", ge=1))
+    if gammas is not None:
+        gammas = _v.finite_array(gammas, "gammas", 1, ge=0)
+        if gammas.size == 0:
+            raise ValueError("gammas: need at least one value of γ")
+    if process_noise is not None:
+        process_noise = _v.symmetric_matrix(process_noise, "process_noise", nx, definite=True)
+    if ilqr_solution is not None:
+        if not isinstance(ilqr_solution, IlqrSolution):
+            raise TypeError(
+                f"ilqr_solution: expected an IlqrSolution, got {type(ilqr_solution).__name__}"
+            )
+        want = {"X": (T + 1, N * nx), "U": (T, N * nu), "K": (T, N * nu, N * nx)}
+        for k, shape in want.items():
+            got = np.shape(getattr(ilqr_solution, k))
+            if got != shape:
+                raise ValueError(
+                    f"ilqr_solution: {k} has shape {got}, the problem needs {shape}"
+                    f" ({N} agents, {T} steps)"
+                )
     say = progress or (lambda s: None)
-    if design_point not in DESIGN_POINTS:
-        raise ValueError(f"design_point: must be one of {DESIGN_POINTS}, got {design_point!r}")
     timings = {}
     t0 = time.perf_counter()
-    N, nx, nu, T = problem.n_agents, problem.nx, problem.nu, problem.horizon
     if ilqr_solution is None:
         say(f"iLQR: {N} agents, {T} steps ...")
         sol = rfs_ilqr(problem, max_iter=ilqr_max_iter)
@@ -232,7 +279,7 @@ def decentralize(
     J_c = lqr_cost(A_s, B_s, Qd, Rd, F_c)  # trace(P(F_c)), B2 = I
     if gammas is None:
         gammas = default_gammas(J_c, nnz_c)
-    gammas = np.sort(np.asarray(gammas, dtype=float))
+    gammas = np.sort(gammas)
     fscale = float(np.abs(F_c).max())
     say(f"sparse LQR: {len(gammas)} values of γ on a {A_s.shape[0]}-state problem ...")
     t1 = time.perf_counter()
@@ -281,11 +328,7 @@ def decentralize(
         if initial_error:
             L0 = np.linalg.cholesky(problem.initial.covs[0])
             x0 = x0 + (rng.standard_normal((N, nx)) @ L0.T).reshape(-1) * 0.1
-        Wn = (
-            np.diag([1e-4**2] * 3 + [1e-6**2] * 3)
-            if process_noise is None
-            else np.asarray(process_noise, float)
-        )
+        Wn = np.diag([1e-4**2] * 3 + [1e-6**2] * 3) if process_noise is None else process_noise
         Lw = np.linalg.cholesky(Wn)
         noise = (rng.standard_normal((T, N, nx)) @ Lw.T).reshape(T, N * nx)
         for i, c in enumerate(cases):
