@@ -3,10 +3,11 @@
 //! **Memory.** An entry point whose buffers grow with its input computes their size first and
 //! calls [`check_alloc`]: sizes whose byte count overflows, or that the allocator cannot provide
 //! now, are refused with [`Error::OutOfMemory`] instead of reaching an infallible allocation (which
-//! aborts the process). The check is one probe allocation of the total, released at once; only
-//! its first page is touched, so it costs microseconds whatever the size. It does not reserve the
-//! memory: a process that loses memory to another between the probe and the work can still fail,
-//! but a request that could never fit (a 115 GB Hessian, an address-space limit) is refused.
+//! aborts the process). Above [`PROBE_MIN`] the check is one probe allocation of the total,
+//! released at once; only its first page is touched, so it costs microseconds whatever the size.
+//! It does not reserve the memory: a process that loses memory to another between the probe and
+//! the work can still fail, but a request that could never fit (a 115 GB Hessian, an
+//! address-space limit) is refused.
 //!
 //! **Interruption.** A caller (the Python bindings: Ctrl-C) installs a check on its own thread with
 //! [`with_interrupt_check`]; long computations call [`checkpoint`] between chunks of work on that
