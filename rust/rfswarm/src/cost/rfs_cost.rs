@@ -106,24 +106,24 @@ impl RfsCost {
         let (jf, jg) = (f.n_components(), g.n_components());
         let dd = d * d;
         let mut work = vec![0.0; dd];
+        let f_eq = f.has_equal_covariances();
+        let g_eq = g.has_equal_covariances();
         {
             // the stored pair factors (J_f(J_f+1)/2 f–f and J_f·J_g f–g sums, each d² + 1 values)
             use crate::budget::{check_f64s, count, total};
             let what = "covs (the stored covariance-pair factors; RfsCost::unfactored keeps none)";
-            let ff = if defer || f.has_equal_covariances() {
+            let ff = if defer || f_eq {
                 0
             } else {
                 count(&[jf, jf.saturating_add(1) / 2 + 1, dd + 1], what)?
             };
-            let fg = if defer || (f.has_equal_covariances() && g.has_equal_covariances()) {
+            let fg = if defer || (f_eq && g_eq) {
                 0
             } else {
                 count(&[jf, jg, dd + 1], what)?
             };
             check_f64s(total(&[ff, fg], what)?, what)?;
         }
-        let f_eq = f.has_equal_covariances();
-        let g_eq = g.has_equal_covariances();
 
         let mut ff = PairFactors {
             shared: f_eq,
