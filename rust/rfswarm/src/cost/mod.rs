@@ -64,9 +64,11 @@ pub struct CostValue {
 }
 
 mod api;
+mod block_hessian;
 mod cs;
 mod factors;
 mod lanes;
+mod local;
 pub(crate) mod quad;
 mod rfs_cost;
 mod row;
@@ -75,10 +77,14 @@ mod row_shared;
 mod self_inner;
 
 pub use api::*;
+pub use block_hessian::*;
 pub use factors::*;
 use lanes::*;
+pub use local::*;
 pub use rfs_cost::*;
 pub use self_inner::*;
 
+#[cfg(test)]
+mod local_tests;
 #[cfg(test)]
 mod tests;

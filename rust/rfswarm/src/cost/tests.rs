@@ -3,7 +3,7 @@
 use super::*;
 use crate::testing::Lcg;
 
-fn random_mixture(rng: &mut Lcg, j: usize, d: usize, equal: bool) -> GaussianMixture {
+pub(super) fn random_mixture(rng: &mut Lcg, j: usize, d: usize, equal: bool) -> GaussianMixture {
     let w: Vec<f64> = (0..j).map(|_| 0.2 + rng.next()).collect();
     let m: Vec<f64> = (0..j * d).map(|_| 2.0 * rng.next() - 1.0).collect();
     let mut covs = Vec::new();
