@@ -2,6 +2,8 @@
 # tests/test_stubs.py compares the names and signatures with the compiled module. Every attribute
 # of the classes is a read-only #[getter], hence a property here.
 
+from typing import Callable
+
 import numpy as np
 import numpy.typing as npt
 
@@ -117,6 +119,67 @@ class RfsControlProblemCore:
     ) -> dict: ...
     def cost(self, u: _F) -> tuple[float, _F, _F]: ...
 
+def rfs_cost_local(
+    fmix: MixtureCore,
+    gmix: MixtureCore,
+    alpha: float,
+    derivatives: int = 2,
+    l2_weight: float = 1.0,
+    tol: float = 0.0,
+    sparse: bool = False,
+) -> tuple[float, _F | None, _F | None, tuple[_F, _F, _F] | None]: ...
+
+class StructuredProblemCore:
+    def __init__(
+        self,
+        a: _F,
+        b: _F,
+        r: _F,
+        q: _F,
+        w0: _F,
+        m0: _F,
+        c0: _F,
+        dw: _F,
+        dm: _F,
+        dc: _F,
+        alpha: float,
+        l2_weight: float,
+        terminal_weight: float,
+        propagate: bool,
+        tol: float,
+    ) -> None: ...
+    def solve(
+        self,
+        u0: _F | None = None,
+        max_iter: int = 200,
+        tol_cost: float = 1e-7,
+        tol_grad: float = 1e-6,
+        max_cg: int = 200,
+        u_max: float | None = None,
+        progress: Callable[[str], object] | None = None,
+    ) -> dict: ...
+    def cost(self, u: _F) -> tuple[float, _F]: ...
+    def hessian_vector(self, u: _F, v: _F) -> _F: ...
+
+def assignment_warm_start(
+    a: _F,
+    b: _F,
+    r: _F,
+    q: _F,
+    w0: _F,
+    m0: _F,
+    c0: _F,
+    dw: _F,
+    dm: _F,
+    dc: _F,
+    alpha: float,
+    l2_weight: float,
+    terminal_weight: float,
+    propagate: bool,
+    assign: list[int],
+    max_iter: int = 200,
+    u_max: float | None = None,
+) -> _F: ...
 def propagate_agents(a: _F, b: _F, x: _F, u: _F) -> _F: ...
 def agent_controls(f: _F, x: _F, xbar: _F, ubar: _F, nu: int, nx: int) -> _F: ...
 def write_agent_package(

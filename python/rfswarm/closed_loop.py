@@ -386,7 +386,11 @@ def make_plan(
 
     t0 = time.perf_counter()
     problem, dpos = plan_problem(cfg, start, initial_states)
-    sol = solution if solution is not None else rfs_ilqr(problem, max_iter=cfg.ilqr_max_iter)
+    sol = (
+        solution
+        if solution is not None
+        else rfs_ilqr(problem, method="dense", max_iter=cfg.ilqr_max_iter)
+    )
     F, gamma, ratio = _decentralize_rel(problem, sol, cfg, control, decentralize)
     pat = block_pattern(F, 3, 6)
     return Plan(
@@ -516,7 +520,7 @@ def initial_solution(config: Optional[ClosedLoopConfig] = None, seed: int = 0) -
     seed = _v.integer(seed, "seed", ge=0)
     x0 = deployment(cfg, np.random.default_rng(seed))
     problem, _ = plan_problem(cfg, 0, x0)
-    return rfs_ilqr(problem, max_iter=cfg.ilqr_max_iter)
+    return rfs_ilqr(problem, method="dense", max_iter=cfg.ilqr_max_iter)
 
 
 def simulate(

@@ -9,7 +9,7 @@ Rust core; this module holds the problem description and the policy.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Callable, Optional
 
 import numpy as np
 
@@ -214,6 +214,32 @@ class RfsControlProblem:
 
         return self._cached("core", build)
 
+    def _structured_core(self, tol: float):
+        """The problem prepared for the structured solver (truncated stage costs of tolerance
+        ``tol``), cached per tolerance like :meth:`_core`."""
+
+        def build():
+            i = self.initial
+            return _core.StructuredProblemCore(
+                self.A,
+                self.B,
+                self.R,
+                self.Q,
+                i.weights,
+                i.means,
+                i.covs,
+                np.stack([g.weights for g in self.desired]),
+                np.stack([g.means for g in self.desired]),
+                np.stack([g.covs for g in self.desired]),
+                self.alpha,
+                self.l2_weight,
+                self.terminal_weight,
+                self.covariance == "propagate",
+                tol,
+            )
+
+        return self._cached(f"structured:{tol!r}", build)
+
     def cost(self, U) -> tuple[float, np.ndarray, np.ndarray]:
         """``(J, X, ∇_U J)`` of the control sequence U (T × N·nu): the total cost, the rolled-out
         stacked means and the gradient w.r.t. the controls (adjoint method)."""
@@ -249,16 +275,25 @@ class IlqrSolution:
 
     Policy (the paper's sign): ``u = ū_k + K_k (x − x̄_k)`` about the nominal; the paper's iteration
     update ``ū_k + k_k + K_k (x − x̄_k)`` is ``policy(k, x, feedforward=True)``.
+
+    ``method`` is the solver that produced it (``"dense"`` or ``"sparse"``). The structured
+    (``"sparse"``) solver forms no gains: ``K`` and ``k`` are ``None`` (at N = 1000 the dense gains
+    would be 35 GB; flown gains come from :func:`rfswarm.decentralize`), ``mu`` is NaN, and
+    ``cg_iterations`` and ``grad_norm`` (‖∇_U J‖₂ at the returned controls, free components under
+    thrust limits) report its inner work and stationarity.
     """
 
     X: np.ndarray
     U: np.ndarray
-    K: np.ndarray
-    k: np.ndarray
+    K: Optional[np.ndarray]
+    k: Optional[np.ndarray]
     cost_history: np.ndarray
     iterations: int
     converged: bool
     mu: float
+    method: str = "dense"
+    cg_iterations: int = 0
+    grad_norm: float = float("nan")
 
     @property
     def cost(self) -> float:
@@ -268,14 +303,27 @@ class IlqrSolution:
         """The time-varying feedback law at ``step`` for the stacked state ``x``:
         ``ū_k + K_k (x − x̄_k)`` about the converged nominal, which it reproduces exactly when
         ``x = x̄``. ``feedforward=True`` adds ``k_k`` (the paper's update ``ū + k + K(x − x̄)``, i.e.
-        one more full iLQR step; ``k ≈ 0`` at convergence)."""
+        one more full iLQR step; ``k ≈ 0`` at convergence). A ``"sparse"`` solution has no gains
+        (ValueError)."""
+        if self.K is None:
+            raise ValueError(
+                "policy: this solution has no feedback gains (method='sparse' forms none); solve"
+                " with method='dense' or design gains with rfswarm.decentralize"
+            )
         u = self.U[step] + self.K[step] @ (np.asarray(x, dtype=float) - self.X[step])
         return u + self.k[step] if feedforward else u
+
+
+#: ``rfs_ilqr(method="auto")`` uses the dense iLQR up to this many agents and the structured
+#: solver above (the dense solver's gains are what the sparse-LQR decentralization needs at the
+#: paper's size; its cost grows as N³ per step).
+AUTO_DENSE_MAX_AGENTS = 24
 
 
 def rfs_ilqr(
     problem: RfsControlProblem,
     *,
+    method: str = "auto",
     U0=None,
     warm_start: str = "assignment",
     max_iter: int = 100,
@@ -283,20 +331,39 @@ def rfs_ilqr(
     tol_grad: float = 1e-6,
     mu0: float = 0.0,
     u_max: Optional[float] = None,
+    tol: float = 1e-9,
+    max_cg: int = 200,
+    progress: Optional[Callable[[str], None]] = None,
 ) -> IlqrSolution:
-    """Solve the RFS control problem by iLQR (Rust core).
+    """Solve the RFS control problem (Rust core).
+
+    ``method``: ``"dense"`` is iLQR with dense value functions and gains (the paper's method:
+    O(N³) per step, for swarms of tens of agents); ``"sparse"`` is the structured solver for large
+    swarms — trust-region Newton–CG on the controls with Hessian–vector products by a forward
+    sweep, the block-sparse stage-cost Hessians (truncated with ``tol``, see
+    :func:`rfswarm.rfs_cost`) and an adjoint sweep, preconditioned by N per-agent Riccati sweeps
+    (``docs/large_swarms.md``); ``"auto"`` (default) picks ``"dense"`` up to
+    ``AUTO_DENSE_MAX_AGENTS`` agents and ``"sparse"`` above. Both minimize the same cost (up to
+    the truncation) and use the same stopping rules ``tol_cost`` (relative reduction of an
+    accepted step) and ``tol_grad`` (step small relative to the controls).
 
     ``U0``: initial controls (T × N·nu). Without it, ``warm_start="assignment"`` (default) starts from
     :func:`assignment_warm_start` — from zero controls the L2² term of far-apart narrow Gaussians has a
     vanishing gradient and the quadratic term pulls every agent to the formation's centroid, so iLQR
     crawls — and ``warm_start="zero"`` starts from zero controls.
 
-    ``u_max``: per-axis thrust bound ``|u| ≤ u_max`` (m/s²) on every control component, handled in the
-    backward pass by a box-constrained QP (projected Newton, Tassa, Mansard & Todorov 2014) with
-    feedback on the free subspace; the forward pass clamps to the box.
+    ``u_max``: per-axis thrust bound ``|u| ≤ u_max`` (m/s²) on every control component. Dense: a
+    box-constrained QP in the backward pass (projected Newton, Tassa, Mansard & Todorov 2014) with
+    feedback on the free subspace, the forward pass clamped to the box. Sparse: components on a bound
+    whose gradient points outward are held, CG runs on the others and trial points are projected.
+
+    ``tol``, ``max_cg``: the sparse method's truncation tolerance and CG iterations per Newton step.
+    ``progress``: a callable receiving one line per iteration (iteration, cost, gradient norm, CG
+    iterations, trust radius, elapsed time) from the sparse method.
     """
     if not isinstance(problem, RfsControlProblem):
         raise TypeError("problem: expected an RfsControlProblem")
+    method = _v.choice(method, "method", ("auto", "dense", "sparse"))
     if warm_start not in ("assignment", "zero"):
         raise ValueError(f'warm_start: must be "assignment" or "zero", got {warm_start!r}')
     umax = None if u_max is None else as_scalar(u_max, "u_max")
@@ -313,11 +380,42 @@ def rfs_ilqr(
         _v.finite(tol_grad, "tol_grad", ge=0),
         _v.finite(mu0, "mu0", ge=0),
     )
+    trunc = _v.finite(tol, "tol", ge=0)
+    max_cg = _v.integer(max_cg, "max_cg", ge=1, le=2**63 - 1)
+    if progress is not None and not callable(progress):
+        raise TypeError(f"progress: expected a callable or None, got {type(progress).__name__}")
+    if method == "auto":
+        method = "dense" if problem.n_agents <= AUTO_DENSE_MAX_AGENTS else "sparse"
+    U0 = None if U0 is None else as_f64(U0, "U0", 2)
+    if method == "sparse":
+        core = problem._structured_core(trunc)
+        if U0 is None and warm_start == "assignment" and problem.n_agents > 1:
+            U0 = assignment_warm_start(problem, u_max=umax)
+        out = core.solve(
+            U0,
+            int(max_iter),
+            tols[0],
+            tols[1],
+            max_cg,
+            umax,
+            progress,
+        )
+        return IlqrSolution(
+            X=out["X"],
+            U=out["U"],
+            K=None,
+            k=None,
+            cost_history=out["cost_history"],
+            iterations=out["iterations"],
+            converged=out["converged"],
+            mu=float("nan"),
+            method="sparse",
+            cg_iterations=out["cg_iterations"],
+            grad_norm=out["grad_norm"],
+        )
     if U0 is None and warm_start == "assignment" and problem.n_agents > 1:
         U0 = assignment_warm_start(problem, u_max=umax)
-    out = problem._core().solve(
-        None if U0 is None else as_f64(U0, "U0", 2), int(max_iter), *tols, umax
-    )
+    out = problem._core().solve(U0, int(max_iter), *tols, umax)
     return IlqrSolution(**out)
 
 
@@ -369,53 +467,47 @@ def greedy_assignment(cost: np.ndarray) -> np.ndarray:
     return out
 
 
+def _assignment(problem: RfsControlProblem) -> np.ndarray:
+    """Greedy assignment of agents to desired components at k = 0 by the distance of their
+    positions (the first three coordinates; all of them below three)."""
+    m0 = problem.initial.means
+    g0 = problem.desired[0].means
+    p = min(3, problem.nx)
+    cost = np.linalg.norm(m0[:, None, :p] - g0[None, :, :p], axis=2)
+    return greedy_assignment(cost)
+
+
 def assignment_warm_start(
     problem: RfsControlProblem, *, max_iter: int = 200, u_max: Optional[float] = None
 ) -> np.ndarray:
     """An initial control sequence for :func:`rfs_ilqr`: assign each agent to a desired component
     (greedy on the distance between initial and desired means at k = 0), solve the single-agent RFS
-    problem of every agent with its own target (each is well conditioned), and stack the controls.
-    The RFS cost itself is assignment-free; this only picks the basin iLQR starts in.
+    problem of every agent with its own target (each is well conditioned) by iLQR in the core, in
+    parallel over agents, and stack the controls. The RFS cost itself is assignment-free; this only
+    picks the basin iLQR starts in. Both methods of :func:`rfs_ilqr` start from it.
 
     ``max_iter`` caps each single-agent solve. The default lets them converge: for the paper's
-    12-agent star about 30–105 iterations each, 1.2 s in all. A cap of 50 stops eight of the twelve
+    12-agent star about 30–105 iterations each. A cap of 50 stops eight of the twelve
     unconverged at large regularization, and a warm start from unconverged solves (with the swarm
     solve's iteration count and final cost) moves with rounding-level changes of the kernels; from
     converged single-agent solves the swarm iLQR converges in 9 iterations to a 2 % lower cost."""
-    N, nu = problem.n_agents, problem.nu
-    m0 = problem.initial.means
-    g0 = problem.desired[0].means
-    cost = (
-        np.linalg.norm(m0[:, None, :3] - g0[None, :, :3], axis=2)
-        if problem.nx >= 3
-        else np.linalg.norm(m0[:, None, :] - g0[None, :, :], axis=2)
+    i = problem.initial
+    return _core.assignment_warm_start(
+        problem.A,
+        problem.B,
+        problem.R,
+        problem.Q,
+        i.weights,
+        i.means,
+        i.covs,
+        np.stack([g.weights for g in problem.desired]),
+        np.stack([g.means for g in problem.desired]),
+        np.stack([g.covs for g in problem.desired]),
+        problem.alpha,
+        problem.l2_weight,
+        problem.terminal_weight,
+        problem.covariance == "propagate",
+        _assignment(problem).tolist(),
+        _v.integer(max_iter, "max_iter", ge=1, le=2**63 - 1),
+        u_max,
     )
-    assign = greedy_assignment(cost)
-    U0 = np.zeros((problem.horizon, N * nu))
-    for i in range(N):
-        j = assign[i]
-        if j < 0:
-            continue
-        init = GaussianMixture(
-            problem.initial.weights[i : i + 1], m0[i : i + 1], problem.initial.covs[i : i + 1]
-        )
-        des = [
-            GaussianMixture(g.weights[j : j + 1], g.means[j : j + 1], g.covs[j : j + 1])
-            for g in problem.desired
-        ]
-        sub = RfsControlProblem(
-            problem.A,
-            problem.B,
-            problem.R,
-            init,
-            des,
-            problem.alpha,
-            problem.Q,
-            problem.covariance,
-            problem.terminal_weight,
-            problem.dt,
-            problem.n,
-            l2_weight=problem.l2_weight,
-        )
-        U0[:, i * nu : (i + 1) * nu] = rfs_ilqr(sub, max_iter=max_iter, u_max=u_max).U
-    return U0

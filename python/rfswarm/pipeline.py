@@ -254,7 +254,7 @@ def decentralize(
     t0 = time.perf_counter()
     if ilqr_solution is None:
         say(f"iLQR: {N} agents, {T} steps ...")
-        sol = rfs_ilqr(problem, max_iter=ilqr_max_iter)
+        sol = rfs_ilqr(problem, method="dense", max_iter=ilqr_max_iter)
         say(f"iLQR: {sol.iterations} iterations, converged={sol.converged}, cost {sol.cost:.6g}")
     else:
         sol = ilqr_solution

@@ -97,3 +97,16 @@ pub(super) fn run<T: Send>(
 pub(super) fn core<T>(r: rfswarm::Result<T>) -> PyResult<T> {
     r.map_err(|e| CoreError(e).into())
 }
+
+/// Call a Python progress callback with one line of text from inside a [`run`]: takes the GIL
+/// for the call; an exception it raises is kept for [`run`] to re-raise and stops the
+/// computation.
+pub(super) fn call_progress(cb: &Py<PyAny>, line: String) -> rfswarm::Result<()> {
+    Python::attach(|py| match cb.call1(py, (line,)) {
+        Ok(_) => Ok(()),
+        Err(e) => {
+            PENDING.with(|p| *p.borrow_mut() = Some(e));
+            Err(Error::Interrupted)
+        }
+    })
+}

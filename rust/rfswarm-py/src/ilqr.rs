@@ -31,6 +31,39 @@ impl RfsControlProblemCore {
     }
 }
 
+/// The desired mixtures at k = 0..T from their stacked weights (T+1, J), means (T+1, J, d) and
+/// covariances (T+1, J, d, d).
+pub(super) fn desired_mixtures(
+    dw: &PyReadonlyArrayDyn<'_, f64>,
+    dm: &PyReadonlyArrayDyn<'_, f64>,
+    dc: &PyReadonlyArrayDyn<'_, f64>,
+    d: usize,
+) -> PyResult<Vec<GaussianMixture>> {
+    let (wv, ws) = take("desired.weights", dw, 2)?;
+    let (mv, ms) = take("desired.means", dm, 3)?;
+    let (cv, cs) = take("desired.covs", dc, 4)?;
+    let (t1, jg) = (ws[0], ws[1]);
+    if ms != [t1, jg, d] || cs != [t1, jg, d, d] {
+        return Err(PyValueError::new_err(format!(
+            "desired: expected weights (T+1, J), means (T+1, J, {d}), covs (T+1, J, {d}, {d}); got {}, {}, {}",
+            shape_str(&ws),
+            shape_str(&ms),
+            shape_str(&cs)
+        )));
+    }
+    let mut desired = Vec::with_capacity(t1);
+    for k in 0..t1 {
+        desired.push(core(GaussianMixture::new_named(
+            "desired",
+            d,
+            wv[k * jg..(k + 1) * jg].to_vec(),
+            mv[k * jg * d..(k + 1) * jg * d].to_vec(),
+            cv[k * jg * d * d..(k + 1) * jg * d * d].to_vec(),
+        ))?);
+    }
+    Ok(desired)
+}
+
 #[pymethods]
 impl RfsControlProblemCore {
     /// Per-agent `a` (nx, nx), `b` (nx, nu), `r` (nu, nu), `q` (nx, nx); the initial mixture
@@ -60,28 +93,7 @@ impl RfsControlProblemCore {
         let (bv, _, nu) = mat("B", &b, Some(d), None)?;
         let (rv, _, _) = mat("R", &r, Some(nu), Some(nu))?;
         let (qv, _, _) = mat("Q", &q, Some(d), Some(d))?;
-        let (wv, ws) = take("desired.weights", &dw, 2)?;
-        let (mv, ms) = take("desired.means", &dm, 3)?;
-        let (cv, cs) = take("desired.covs", &dc, 4)?;
-        let (t1, jg) = (ws[0], ws[1]);
-        if ms != [t1, jg, d] || cs != [t1, jg, d, d] {
-            return Err(PyValueError::new_err(format!(
-                "desired: expected weights (T+1, J), means (T+1, J, {d}), covs (T+1, J, {d}, {d}); got {}, {}, {}",
-                shape_str(&ws),
-                shape_str(&ms),
-                shape_str(&cs)
-            )));
-        }
-        let mut desired = Vec::with_capacity(t1);
-        for k in 0..t1 {
-            desired.push(core(GaussianMixture::new_named(
-                "desired",
-                d,
-                wv[k * jg..(k + 1) * jg].to_vec(),
-                mv[k * jg * d..(k + 1) * jg * d].to_vec(),
-                cv[k * jg * d * d..(k + 1) * jg * d * d].to_vec(),
-            ))?);
-        }
+        let desired = desired_mixtures(&dw, &dm, &dc, d)?;
         let inner = run(py, || {
             rfswarm::ilqr::RfsControlProblem::new(
                 &av,

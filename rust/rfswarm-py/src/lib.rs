@@ -16,6 +16,7 @@ mod cost;
 mod dynamics;
 mod error;
 mod ilqr;
+mod large;
 mod metrics;
 mod mixture;
 mod onboard;
@@ -37,6 +38,8 @@ mod _core {
     use super::dynamics::{cw_continuous, cw_discrete, mean_motion, propagate_agents};
     #[pymodule_export]
     use super::ilqr::RfsControlProblemCore;
+    #[pymodule_export]
+    use super::large::{StructuredProblemCore, assignment_warm_start, rfs_cost_local};
     #[pymodule_export]
     use super::metrics::{chi2_quantile, linear_sum_assignment, ospa, threads};
     #[pymodule_export]

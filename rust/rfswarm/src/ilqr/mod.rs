@@ -28,15 +28,19 @@ use crate::simd::madd;
 
 mod backward;
 mod box_qp;
+mod newton;
 mod problem;
 mod solve;
 mod stage;
 
 use backward::*;
 use box_qp::*;
+pub use newton::*;
 pub use problem::*;
 pub use solve::*;
 use stage::*;
 
+#[cfg(test)]
+mod newton_tests;
 #[cfg(test)]
 mod tests;

@@ -214,3 +214,140 @@ pub fn solve(p: &RfsControlProblem, u0: &[f64], opt: &IlqrOptions) -> Result<Ilq
         mu,
     })
 }
+
+/// Mahalanobis radius of a target's "well" in [`assignment_warm_start`]: an agent whose final
+/// state lies further from its target has not reached it (its overlap is below e^{−9/2} ≈ 1 % of
+/// the peak).
+pub const WELL_RADIUS: f64 = 3.0;
+
+/// The assignment warm start of RFS control: agent i's single-component RFS problem against the
+/// desired component `assign[i]` alone (`usize::MAX`: none, zero controls), solved by iLQR with
+/// `opt`, for every agent (in parallel); returns the stacked controls, T × N·nu. Each
+/// single-agent problem is well conditioned where the swarm problem from zero controls is not
+/// (far from the formation the L2² term of narrow Gaussians has a vanishing gradient); the RFS
+/// cost itself is assignment-free, this only picks the basin the swarm solve starts in.
+///
+/// An agent whose solve ends outside its target's well ([`WELL_RADIUS`]) — the quadratic term
+/// `α w_i w_j` of one target is too weak to pay the thrust of reaching a distant, rotating one —
+/// is solved again with the quadratic weight `α W / w_j` (W the formation's total weight: the
+/// pull toward the formation it feels in the swarm problem), and the closer of the two kept.
+#[allow(clippy::too_many_arguments)]
+pub fn assignment_warm_start(
+    a: &[f64],
+    b: &[f64],
+    r: &[f64],
+    q: &[f64],
+    initial: &GaussianMixture,
+    desired: &[GaussianMixture],
+    alpha: f64,
+    l2_weight: f64,
+    terminal_weight: f64,
+    propagate_covariance: bool,
+    assign: &[usize],
+    opt: &IlqrOptions,
+) -> Result<Vec<f64>> {
+    let (d, na) = (initial.dim(), initial.n_components());
+    if assign.len() != na {
+        return Err(shape_err(
+            "assign",
+            alloc::format!("{na} entries"),
+            alloc::format!("{}", assign.len()),
+        ));
+    }
+    let jg = desired.first().map_or(0, |g| g.n_components());
+    if desired.iter().any(|g| g.n_components() != jg) {
+        return Err(invalid(
+            "desired",
+            "the number of components must not change with k",
+        ));
+    }
+    if let Some(&j) = assign.iter().find(|&&j| j != usize::MAX && j >= jg) {
+        return Err(invalid(
+            "assign",
+            alloc::format!("index {j} is out of range for {jg} desired components"),
+        ));
+    }
+    if b.is_empty() || !b.len().is_multiple_of(d) {
+        return Err(shape_err(
+            "B",
+            alloc::format!("({d}, nu)"),
+            alloc::format!("{} values", b.len()),
+        ));
+    }
+    let nu = b.len() / d;
+    let t = desired.len().saturating_sub(1);
+    let w_total: f64 = desired.last().map_or(0.0, |g| g.weights().iter().sum());
+    let one = |m: &GaussianMixture, i: usize| {
+        GaussianMixture::from_parts_unchecked(
+            d,
+            alloc::vec![m.weights()[i]],
+            m.mean(i).to_vec(),
+            m.cov(i).to_vec(),
+        )
+    };
+    let per_agent = crate::par::par_map(na, na * t * 4096, 1 << 16, |i| -> Result<Vec<f64>> {
+        let j = assign[i];
+        if j == usize::MAX {
+            return Ok(vec![0.0; t * nu]);
+        }
+        let init = one(initial, i);
+        let des: Vec<GaussianMixture> = desired.iter().map(|g| one(g, j)).collect();
+        let solve_with = |alpha_sub: f64| -> Result<(Vec<f64>, f64)> {
+            let sub = RfsControlProblem::new(
+                a,
+                b,
+                r,
+                q,
+                &init,
+                &des,
+                alpha_sub,
+                l2_weight,
+                terminal_weight,
+                propagate_covariance,
+            )?;
+            let sol = solve(&sub, &[], opt)?;
+            // the Mahalanobis distance of the final state from the target under P_T + Q_T
+            let pt = if propagate_covariance {
+                let mut f = init.clone();
+                for _ in 0..t {
+                    f = f.propagate(a, &[], &[], q)?;
+                }
+                f.cov(0).to_vec()
+            } else {
+                init.cov(0).to_vec()
+            };
+            let mut s: Vec<f64> = pt.iter().zip(des[t].cov(0)).map(|(x, y)| x + y).collect();
+            let mut work = vec![0.0; d * d];
+            let diff: Vec<f64> = (0..d)
+                .map(|k| sol.x[t * d + k] - des[t].mean(0)[k])
+                .collect();
+            let r2 = match crate::linalg::small::spd_inverse::<0>(&mut s, d, &mut work) {
+                Some(_) => {
+                    let mut sd = vec![0.0; d];
+                    crate::linalg::small::matvec::<0>(&s, &diff, &mut sd, d);
+                    crate::linalg::small::dot::<0>(&diff, &sd, d)
+                }
+                None => f64::INFINITY,
+            };
+            Ok((sol.u, r2))
+        };
+        let (u, r2) = solve_with(alpha)?;
+        if r2 <= WELL_RADIUS * WELL_RADIUS || alpha == 0.0 {
+            return Ok(u);
+        }
+        // outside the target's well at the end: the quadratic term alone (weight α·w_i·w_j) was
+        // too weak to pay for reaching it; re-solve with the pull the agent feels in the swarm
+        // problem (α·w_i·W toward the formation, W the formation's total weight)
+        let (u2, r2b) =
+            solve_with(alpha * w_total / desired[t].weights()[j].max(f64::MIN_POSITIVE))?;
+        Ok(if r2b < r2 { u2 } else { u })
+    });
+    let mut u = vec![0.0; t * na * nu];
+    for (i, ui) in per_agent.into_iter().enumerate() {
+        let ui = ui?;
+        for k in 0..t {
+            u[(k * na + i) * nu..(k * na + i + 1) * nu].copy_from_slice(&ui[k * nu..(k + 1) * nu]);
+        }
+    }
+    Ok(u)
+}
