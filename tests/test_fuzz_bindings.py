@@ -157,8 +157,14 @@ def plausible(draw, name, d, fam):
         )
     if name in ("data",):
         return draw(st.binary(max_size=64))
-    if name in ("propagate", "polish", "reduce"):
+    if name in ("propagate", "polish", "reduce", "sparse"):
         return draw(st.booleans())
+    if name == "assign":
+        return draw(st.lists(st.integers(-1, 4), max_size=4))
+    if name == "progress":
+        return draw(st.sampled_from([None, lambda line: None, 3]))
+    if name == "max_cg":
+        return draw(st.integers(-1, 12))
     if name in ("initial",):
         return draw(st.one_of(st.none(), mixtures(d=d)))
     if name == "block":
@@ -199,11 +205,13 @@ def test_every_binding_is_fuzzed():
     assert FUNCTIONS == sorted(
         [
             "agent_controls",
+            "assignment_warm_start",
             "chi2_quantile",
             "cs_divergence",
             "cw_continuous",
             "cw_discrete",
             "dlqr",
+            "greedy_assignment",
             "linear_sum_assignment",
             "lqr",
             "lqr_cost",
@@ -223,6 +231,7 @@ def test_every_binding_is_fuzzed():
             "propagate_agents",
             "read_agent_package",
             "rfs_cost",
+            "rfs_cost_local",
             "rfs_cost_mix",
             "solve_continuous_lyapunov",
             "solve_discrete_lyapunov",
@@ -240,6 +249,7 @@ def test_every_binding_is_fuzzed():
         "MixtureCore",
         "PhdModelCore",
         "RfsControlProblemCore",
+        "StructuredProblemCore",
     ]
     public = {n for n in dir(_core.GmPhdFilterCore) if not n.startswith("_")}
     assert public == set(FILTER_METHODS) | FILTER_PROPERTIES
@@ -278,6 +288,23 @@ def test_fuzz_control_problem_methods(method, data):
     assert np.isfinite(out["cost_history"]).all()
     public = {n for n in dir(_core.RfsControlProblemCore) if not n.startswith("_")}
     assert public == set(PROBLEM_METHODS) | {"horizon", "n_agents"}
+
+
+STRUCTURED_METHODS = ["solve", "cost", "hessian_vector"]
+
+
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.sampled_from(STRUCTURED_METHODS), st.data())
+def test_fuzz_structured_problem_methods(method, data):
+    """The same for the structured (large-swarm) problem: a valid 3-agent, 4-step problem, one
+    method with arbitrary arguments, then a valid solve."""
+    prob = rfswarm.scenarios.star_formation(3, duration=40.0)._structured_core(1e-9)
+    fun = getattr(prob, method)
+    call(fun, data.draw(arguments(fun), label="args"))
+    out = prob.solve(None, 5)
+    assert np.isfinite(out["cost_history"]).all()
+    public = {n for n in dir(_core.StructuredProblemCore) if not n.startswith("_")}
+    assert public == set(STRUCTURED_METHODS)
 
 
 FILTER_METHODS = [

@@ -173,3 +173,25 @@ def test_full_cases_converge_to_a_stationary_point(case):
     _, _, G = p.cost(sparse.U)
     _, _, G0 = p.cost(np.zeros_like(sparse.U))
     assert np.linalg.norm(G) <= 1e-6 * np.linalg.norm(G0)
+
+
+def _greedy_scan(cost):
+    """The one-at-a-time greedy: scan the entries by increasing cost."""
+    nr, nc = cost.shape
+    out = -np.ones(nr, dtype=int)
+    used_r, used_c = set(), set()
+    for flat in np.argsort(cost, axis=None, kind="stable"):
+        i, j = divmod(int(flat), nc)
+        if i in used_r or j in used_c:
+            continue
+        out[i] = j
+        used_r.add(i)
+        used_c.add(j)
+    return out
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (5, 5), (7, 3), (3, 7), (40, 40), (200, 150)])
+def test_greedy_assignment_equals_the_sorted_scan(shape):
+    rng = np.random.default_rng(shape[0] * 1000 + shape[1])
+    cost = rng.random(shape)
+    assert np.array_equal(rfswarm.control.greedy_assignment(cost), _greedy_scan(cost))

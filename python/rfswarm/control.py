@@ -449,22 +449,10 @@ def simulate_policy(
 
 def greedy_assignment(cost: np.ndarray) -> np.ndarray:
     """Assign rows to columns greedily by increasing cost (row i gets column ``out[i]``; rows beyond
-    the number of columns get −1). A warm-start heuristic, not an optimal assignment."""
-    c = np.array(cost, dtype=float)
-    nr, nc = c.shape
-    out = -np.ones(nr, dtype=int)
-    order = np.argsort(c, axis=None)
-    used_r, used_c = set(), set()
-    for flat in order:
-        i, j = divmod(int(flat), nc)
-        if i in used_r or j in used_c:
-            continue
-        out[i] = j
-        used_r.add(i)
-        used_c.add(j)
-        if len(used_r) == min(nr, nc):
-            break
-    return out
+    the number of columns get −1; equal costs in row-major order). A warm-start heuristic, not an
+    optimal assignment. One sort of the entries in the core: O(N² log N)."""
+    c = _v.finite_array(cost, "cost", 2)
+    return _core.greedy_assignment(c)
 
 
 def _assignment(problem: RfsControlProblem) -> np.ndarray:
@@ -473,7 +461,11 @@ def _assignment(problem: RfsControlProblem) -> np.ndarray:
     m0 = problem.initial.means
     g0 = problem.desired[0].means
     p = min(3, problem.nx)
-    cost = np.linalg.norm(m0[:, None, :p] - g0[None, :, :p], axis=2)
+    cost = np.empty((m0.shape[0], g0.shape[0]))
+    # in blocks of rows: no N×M×3 temporary at thousands of agents
+    for r in range(0, m0.shape[0], 256):
+        d = m0[r : r + 256, None, :p] - g0[None, :, :p]
+        cost[r : r + 256] = np.linalg.norm(d, axis=2)
     return greedy_assignment(cost)
 
 

@@ -41,7 +41,7 @@ mod _core {
     #[pymodule_export]
     use super::large::{StructuredProblemCore, assignment_warm_start, rfs_cost_local};
     #[pymodule_export]
-    use super::metrics::{chi2_quantile, linear_sum_assignment, ospa, threads};
+    use super::metrics::{chi2_quantile, greedy_assignment, linear_sum_assignment, ospa, threads};
     #[pymodule_export]
     use super::mixture::{mixture_evaluate, mixture_propagate, mixture_validate};
     #[pymodule_export]

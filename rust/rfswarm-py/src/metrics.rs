@@ -36,6 +36,21 @@ pub(super) fn ospa(
     Ok((r.ospa, r.localization, r.cardinality))
 }
 
+/// Greedy assignment by increasing cost: the column of each row, −1 for none.
+#[pyfunction]
+pub(super) fn greedy_assignment<'py>(
+    py: Python<'py>,
+    cost: PyReadonlyArrayDyn<'py, f64>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let (v, s) = take("cost", &cost, 2)?;
+    let out = run(py, || rfswarm::ospa::greedy_assignment(&v, s[0], s[1]))?;
+    let out: Vec<i64> = out
+        .into_iter()
+        .map(|j| j.map_or(-1, |j| j as i64))
+        .collect();
+    Ok(PyArray1::from_vec(py, out).into_any())
+}
+
 /// Minimum-cost assignment of a (rows <= cols) cost matrix: column of each row.
 #[pyfunction]
 pub(super) fn linear_sum_assignment(

@@ -184,6 +184,42 @@ pub fn ospa(x: &[f64], y: &[f64], d: usize, c: f64, p: f64) -> Result<Ospa> {
     })
 }
 
+/// Greedy assignment of rows to columns by increasing cost (`nr × nc`, row-major): row i gets
+/// column `out[i]`, or `None` once every column is taken. Equal costs are taken in row-major
+/// order. One sort of the entries, O(nr·nc·log(nr·nc)): a warm-start heuristic (RFS control's
+/// agent-to-target assignment), not a minimum-cost assignment ([`linear_sum_assignment`]).
+pub fn greedy_assignment(cost: &[f64], nr: usize, nc: usize) -> Result<Vec<Option<usize>>> {
+    let n = crate::budget::count(&[nr, nc], "cost")?;
+    if cost.len() != n {
+        return Err(crate::error::shape_err(
+            "cost",
+            alloc::format!("({nr}, {nc})"),
+            alloc::format!("{} values", cost.len()),
+        ));
+    }
+    crate::error::check_finite("cost", cost)?;
+    let what = "the sorted entries of the cost matrix";
+    crate::budget::check_alloc(crate::budget::bytes_of::<(f64, usize)>(n, what)?, what)?;
+    // (cost, index) pairs sorted in place: contiguous keys, no indirect loads in the comparisons
+    let mut order: Vec<(f64, usize)> = cost.iter().copied().zip(0..n).collect();
+    order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    let mut out = alloc::vec![None; nr];
+    let mut used_c = alloc::vec![false; nc];
+    let mut left = nr.min(nc);
+    for (_, flat) in order {
+        if left == 0 {
+            break;
+        }
+        let (i, j) = (flat / nc, flat % nc);
+        if out[i].is_none() && !used_c[j] {
+            out[i] = Some(j);
+            used_c[j] = true;
+            left -= 1;
+        }
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
