@@ -536,6 +536,14 @@ impl LocalCost {
                             h.diag[a * dd + k] += blk[k];
                             h.diag[b * dd + k] += blk[k];
                         }
+                        // (fallible growth: the pair count is known only as the pairs are found)
+                        let bytes = (h.blocks.len() + dd) * 8;
+                        let oom = |_| Error::OutOfMemory {
+                            what: "the block Hessian's pair blocks (the kept f–f pairs)".into(),
+                            bytes,
+                        };
+                        h.blocks.try_reserve(dd).map_err(oom)?;
+                        h.pairs.try_reserve(1).map_err(oom)?;
                         h.pairs.push([a as u32, b as u32]);
                         h.blocks.extend(blk.iter().map(|v| -v));
                     }
