@@ -136,7 +136,7 @@ OVERSIZED = {
         A, B = rfswarm.cw_discrete(1e-3, 10.0)
         f = mix(1000, equal=True)
         prob = rfswarm.RfsControlProblem(A=A, B=B, R=np.eye(3), initial=f, desired=[f] * 101)
-        report(lambda: rfswarm.rfs_ilqr(prob, max_iter=1))
+        report(lambda: rfswarm.rfs_ilqr(prob, method="dense", max_iter=1))
         """,
         "iLQR",
     ),

@@ -38,8 +38,13 @@ for general in (False, True):
 # iLQR stages evaluate the cost into their own Hessian buffer (the row-parallel kernel on the
 # shared, equal-covariance path, into a caller's buffer rather than a returned one)
 p = rfswarm.scenarios.star_formation(n_agents=64, seed=3, duration=30.0)
-sol = rfswarm.rfs_ilqr(p, warm_start="zero", max_iter=2)
+sol = rfswarm.rfs_ilqr(p, method="dense", warm_start="zero", max_iter=2)
 out["ilqr"] = np.concatenate([sol.X.ravel(), sol.U.ravel(), sol.K.ravel(), sol.k.ravel()])
+
+# the structured solver: stages, sweeps and the preconditioner run in parallel, reductions in order
+p = rfswarm.scenarios.ring_formation(200, seed=3, duration=300.0)
+sol = rfswarm.rfs_ilqr(p, method="sparse", max_iter=3)
+out["ilqr_sparse"] = np.concatenate([sol.X.ravel(), sol.U.ravel(), sol.cost_history])
 
 # one GM-PHD scan at swarm scale
 J = 40000
