@@ -4,9 +4,11 @@
 
 Each benchmark runs in its own child process (the same Python interpreter) whose environment pins
 BLAS, OpenMP and MKL — and the core's rayon pool — to one thread before NumPy is imported, so every
-side of every comparison is single-threaded. The children write JSON (or CSV) results; this script
-collects them into one Markdown page: a table per area with rfswarm against NumPy, SciPy and Stone
-Soup, the machine (CPU model, cores, Python, NumPy, SciPy and Stone Soup versions) and the command.
+side of every comparison is single-threaded; the one exception is ``large``, whose cases run the
+core on every core of the machine (BLAS still on one thread; its section says how many). The
+children write JSON (or CSV) results; this script collects them into one Markdown page: a table per
+area with rfswarm against NumPy, SciPy and Stone Soup, the machine (CPU model, cores, Python, NumPy,
+SciPy and Stone Soup versions) and the command.
 
 Benchmarks (NAME for ``--only``):
 
@@ -16,12 +18,17 @@ Benchmarks (NAME for ``--only``):
 * ``mass_spring``: ``mass_spring.py``, Lin et al.'s mass–spring γ path (rfswarm alone);
 * ``ilqr``: ``bench_ilqr.py``, iLQR against the NumPy reference iLQR, and the core alone at
   larger N;
-* ``phd``: ``bench_phd.py``, the GM-PHD filter against the vectorized NumPy filter and Stone Soup.
+* ``phd``: ``bench_phd.py``, the GM-PHD filter against the vectorized NumPy filter and Stone Soup;
+* ``large``: ``bench_large.py``, the structured (sparse) iLQR on ``ring_formation`` at N = 100 to
+  3000 (T = 240) and the dense iLQR beside it at N = 24 and 48: build, warm-start and solve times,
+  iterations, peak memory, OSPA to the formation, the fitted growth of the time per iteration, and
+  the figure ``docs/figures/large_swarm_scaling.png`` (written by a full run only).
 
 ``--quick`` runs small sizes with few repeats (a smoke test of the whole chain, about two minutes);
 its page is marked as such and goes to ``out/benchmarks-quick.md`` unless ``--out`` says otherwise.
 A full run takes about 15 minutes on an idle 2-core machine (most of it in the NumPy references of
-the sparse-LQR paths and of iLQR at N = 50); run it on an otherwise idle machine.
+the sparse-LQR paths and of iLQR at N = 50), plus the large-swarm cases (N = 1000 is meant to take
+under 5 minutes, N = 3000 longer); run it on an otherwise idle machine.
 The exit status is 1 when any benchmark failed (its section then says so and names its log).
 """
 
@@ -92,6 +99,23 @@ PLAN = {
         "bench_phd.py",
         ["--out", "{json}"],
         ["--out", "{json}", "--sizes", "10", "100", "--scans", "10", "--repeat", "1"],
+    ),
+    "large": (
+        "bench_large.py",
+        ["--json", "{json}"],
+        [
+            "--json",
+            "{json}",
+            "--sizes",
+            "48",
+            "100",
+            "--dense-sizes",
+            "24",
+            "--fit-min-n",
+            "48",
+            "--plot",
+            "{dir}/large_swarm_scaling.png",
+        ],
     ),
 }
 
@@ -499,16 +523,153 @@ def section_phd(run: dict) -> list:
     ]
 
 
+def section_large(run: dict) -> list:
+    data = load_json(run)
+    meta, rows = data.get("meta", {}), data["results"]
+    done = [r for r in rows if "error" not in r]
+    threads = sorted({r["threads"] for r in done})
+    threads_s = "/".join(map(str, threads)) or "?"
+    table_rows = []
+    for r in rows:
+        if "error" in r:
+            table_rows.append([str(r["N"]), r["method"], "—", f"failed ({r['error']})", *["—"] * 9])
+            continue
+        table_rows.append(
+            [
+                str(r["N"]),
+                r["method"],
+                str(r["threads"]),
+                g(r["build_s"]),
+                g(r["warm_start_s"]),
+                g(r["solve_s"]),
+                g(r["total_s"]),
+                str(r["iterations"]),
+                "—" if r.get("cg_iterations") is None else str(r["cg_iterations"]),
+                g(r.get("s_per_iter"), ".3g"),
+                g(r["peak_rss_mb"], ".0f"),
+                g(r["ospa_cm"], ".3g"),
+                "yes" if r["converged"] else "**no**",
+            ]
+        )
+    tol = g(meta.get("tol", 1e-9), "g").replace("e-0", "e-")
+    pool = "`--threads`" if meta.get("threads_option") else "every core of the machine"
+    out = [
+        "`rfswarm.scenarios.ring_formation(N)` (concentric rings 3 m apart, dt = 10 s, 40 min:",
+        f"T = {meta.get('T', 240)}), solved by `rfs_ilqr(method='sparse', tol={tol})`",
+        "(trust-region Newton–CG on the controls) and, where it is feasible, by the dense iLQR",
+        "(O(N³) per step), both from the assignment warm start with the default stopping rules,",
+        "each case in a fresh process. Unlike the rest of this page the core's rayon pool runs on",
+        f"**{threads_s} threads** ({pool}; BLAS on one). Build = the scenario",
+        "and the core's prepared problem; total = build + warm start + solve; s/iteration =",
+        "solve / iterations; peak MB = the peak resident set size of the case's process (`ru_maxrss`);",
+        f"OSPA (c = {meta.get('ospa_c', 1.0):g} m, p = {meta.get('ospa_p', 2)}) between the",
+        "agents' final positions and the desired ones at the last step.",
+        "",
+        *table(
+            [
+                "N",
+                "method",
+                "threads",
+                "build s",
+                "warm start s",
+                "solve s",
+                "total s",
+                "iterations",
+                "CG",
+                "s/iteration",
+                "peak MB",
+                "OSPA cm",
+                "converged",
+            ],
+            table_rows,
+            ["---:", ":---", "---:", *["---:"] * 9, ":---"],
+        ),
+    ]
+    if data.get("ratios"):
+        out += [
+            "",
+            "Dense over sparse at the same N (the final costs agree to the relative difference",
+            "shown):",
+            "",
+            *table(
+                ["N", "solve", "s/iteration", "total", "peak memory", "final cost rel. diff"],
+                [
+                    [
+                        str(r["N"]),
+                        ratio(r["solve"]),
+                        ratio(r["s_per_iter"]),
+                        ratio(r["total"]),
+                        ratio(r["peak_rss"]),
+                        f"{r['cost_rel_diff']:.1e}",
+                    ]
+                    for r in data["ratios"]
+                ],
+                ["---:", "---:", "---:", "---:", "---:", "---:"],
+            ),
+        ]
+    fit = data.get("fit", {})
+    out.append("")
+    if fit.get("s_per_iter"):
+        sizes = ", ".join(map(str, fit["s_per_iter"]["sizes"]))
+        line = (
+            f"The sparse time per iteration grows as **N^{fit['exponent']:.2f}** (least squares on"
+            f" log–log over N = {sizes})"
+        )
+        if fit.get("total_s"):
+            line += f", the total time as N^{fit['total_exponent']:.2f}"
+        out.append(line + ".")
+    else:
+        out.append(
+            "No exponent was fitted (fewer than two sparse sizes with N ≥ "
+            f"{meta.get('fit_min_n', 100)})."
+        )
+    plot = meta.get("plot")
+    if plot:
+        try:
+            rel = Path(plot).relative_to(ROOT / "docs")
+            out.append(f"Log–log plot: [`docs/{rel}`]({rel}).")
+        except ValueError:
+            out.append(
+                "The log–log plot went to the run's directory (`--keep DIR` keeps it) as "
+                f"`{Path(plot).name}`."
+            )
+    targets = data.get("targets", {})
+    out += [
+        "",
+        f"Targets: at N = {targets.get('N', 1000)}, T = 240, converged with OSPA < "
+        f"{targets.get('ospa_cm', 5.0):g} cm in under {targets.get('total_s', 300.0) / 60:g} min "
+        f"(total) and {targets.get('peak_mb', 4096.0) / 1024:g} GB (peak); at N = "
+        f"{targets.get('small_N', 100)} under {targets.get('small_total_s', 10.0):g} s (total);",
+        f"the time per iteration growing no faster than about N^{targets.get('exponent', 1.2):g}.",
+    ]
+    checks = targets.get("checks", [])
+    if checks:
+        ran, missing = [], []
+        for c in checks:
+            if c["met"] is None:
+                missing.append(c["target"])
+                continue
+            v = c["value"]
+            spec = ".2f" if "N^" in c["target"] else ".4g"
+            shown = "" if isinstance(v, bool) else f" ({g(v, spec)})"
+            ran.append(f"{c['target']}{shown}: {'met' if c['met'] else '**not met**'}")
+        if missing:
+            ran.append("not run (no such case): " + ", ".join(missing))
+        out.append("In this run: " + "; ".join(ran) + ".")
+    return out
+
+
 SECTIONS = {
     "rfs_cost": ("RFS cost", section_rfs_cost),
     "solvers": ("Lyapunov, Sylvester and Riccati solvers; sparse-LQR γ paths", section_solvers),
     "mass_spring": ("Sparse LQR: Lin et al.'s mass–spring example", section_mass_spring),
     "ilqr": ("iLQR", section_ilqr),
     "phd": ("GM-PHD filter", section_phd),
+    "large": ("Large swarms: structured iLQR", section_large),
 }
 
 
-def machine_lines(cpu: dict, ver: dict) -> list:
+def machine_lines(cpu: dict, ver: dict, large: bool = False) -> list:
     simd = ", ".join(s.upper() for s in cpu.get("simd", [])) or "no AVX2"
     if "avx512f" not in cpu.get("simd", []):
         simd += ", no AVX-512"
@@ -532,7 +693,10 @@ def machine_lines(cpu: dict, ver: dict) -> list:
     )
     pinned = ", ".join(f"`{k}={v}`" for k, v in THREAD_VARS.items())
     pool = f" (rfswarm.threads() = {ver['rayon_threads']})" if "rayon_threads" in ver else ""
-    lines.append(f"- Threads: {pinned} in every benchmark's environment{pool}")
+    lines.append(
+        f"- Threads: {pinned} in every benchmark's environment{pool}"
+        + ("; the large-swarm cases run the core on every core (see that section)" if large else "")
+    )
     return lines
 
 
@@ -553,13 +717,15 @@ def render(runs: list, cpu: dict, ver: dict, argv: list, quick: bool, total_s: f
         ]
     out += [
         "rfswarm's Rust core (release build) against NumPy, SciPy and Stone Soup, side by side in",
-        "one run of each benchmark; every side single-threaded; results checked to agree before",
+        "one run of each benchmark; every side single-threaded"
+        + (" (but for the large-swarm section)" if any(r["name"] == "large" for r in runs) else "")
+        + "; results checked to agree before",
         "anything is timed;",
         "ratio = baseline time / rfswarm time in the same run.",
         "",
         "## Machine",
         "",
-        *machine_lines(cpu, ver),
+        *machine_lines(cpu, ver, any(r["name"] == "large" for r in runs)),
         "",
     ]
     for run in runs:
