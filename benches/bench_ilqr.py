@@ -80,7 +80,7 @@ def make_problem(n):
 
 
 def rust_solve(p, U0, k):
-    return rfswarm.rfs_ilqr(p, U0=U0, max_iter=k, tol_cost=0.0, tol_grad=0.0)
+    return rfswarm.rfs_ilqr(p, U0=U0, method="dense", max_iter=k, tol_cost=0.0, tol_grad=0.0)
 
 
 def side_by_side(n, k, repeat):

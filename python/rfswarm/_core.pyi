@@ -129,6 +129,35 @@ def rfs_cost_local(
     sparse: bool = False,
 ) -> tuple[float, _F | None, _F | None, tuple[_F, _F, _F] | None]: ...
 
+_I = npt.NDArray[np.int64]
+_Bsr = tuple[_F, _I, _I]
+
+# localized LQR (BSR triplets: data (nnzb, r, c), indices, indptr)
+def block_psd(data: _F, indices: _I, indptr: _I) -> tuple[float, float, _Bsr]: ...
+def local_gains(
+    a: _F, b: _F, r: _F, q_data: _F, q_indices: _I, q_indptr: _I, hops: int
+) -> _Bsr: ...
+def lqr_cost_probing(
+    a: _F,
+    b: _F,
+    r: _F,
+    q_data: _F,
+    q_indices: _I,
+    q_indptr: _I,
+    f_data: _F,
+    f_indices: _I,
+    f_indptr: _I,
+    distance: int,
+    tol: float,
+    max_steps: int,
+) -> tuple[float, int, int, bool, float]: ...
+def block_diagonal_margin(
+    a: _F, b: _F, f_data: _F, f_indices: _I, f_indptr: _I
+) -> float | None: ...
+def agent_controls_sparse(
+    f_data: _F, f_indices: _I, f_indptr: _I, n_agents: int, x: _F, xbar: _F, ubar: _F
+) -> _F: ...
+
 class StructuredProblemCore:
     def __init__(
         self,

@@ -18,8 +18,17 @@ from typing import Callable, Optional
 import numpy as np
 
 from . import _validate as _v
-from .control import IlqrSolution, RfsControlProblem, rfs_ilqr
+from .control import AUTO_DENSE_MAX_AGENTS, IlqrSolution, RfsControlProblem, rfs_ilqr
 from .distance import rfs_cost
+from .localized import (
+    PsdWeight,
+    agent_controls_sparse,
+    block_graph,
+    local_gain,
+    lqr_cost_sparse,
+    psd_weight,
+    stability_margin_sparse,
+)
 from .metrics import ospa
 from .simulate import agent_controls
 from .simulate import fly as fly_agents
@@ -27,6 +36,11 @@ from .solvers import dlqr, lqr_cost
 from .sparse import SparseLqrPath, sparse_lqr
 
 DESIGN_POINTS = ("formation", "initial")
+METHODS = ("auto", "admm", "local")
+# "auto" runs the paper's ADMM γ path up to this many agents (each ADMM iteration solves dense
+# 6N-state Lyapunov equations: 8 s for the path at 12 agents, minutes at 24) and the localized
+# design above
+AUTO_ADMM_MAX_AGENTS = 12
 
 
 def nearest_psd(H: np.ndarray) -> tuple[np.ndarray, float, bool]:
@@ -69,9 +83,16 @@ def fly(
     per-step process noise (T × N·nx), executing per agent and checking it equals the swarm law."""
     N, nx, nu, T = problem.n_agents, problem.nx, problem.nu, problem.horizon
     mism = [0.0]
+    sparse = not isinstance(F, np.ndarray)
+    # the realized cost: the truncated RFS cost at the structured solver's sizes (relative error
+    # ≤ 1e-9 by its bound), the exact one below
+    cost_tol = 1e-9 if N > AUTO_DENSE_MAX_AGENTS else 0.0
 
     def control(k: int, x: np.ndarray) -> np.ndarray:
-        u = agent_controls(F, x, sol.X[k], sol.U[k], nu, nx)
+        if sparse:
+            u = agent_controls_sparse(F, x, sol.X[k], sol.U[k], nu, nx)
+        else:
+            u = agent_controls(F, x, sol.X[k], sol.U[k], nu, nx)
         swarm = sol.U[k] - F @ (x - sol.X[k])
         mism[0] = max(mism[0], float(np.abs(u - swarm).max()))
         return u
@@ -84,7 +105,9 @@ def fly(
         f = problem._mixture_at(
             k, X[k]
         )  # the intensity's covariances at step k ("fixed" or propagated)
-        d = rfs_cost(f, problem.desired[k], problem.alpha, 0, l2_weight=problem.l2_weight)
+        d = rfs_cost(
+            f, problem.desired[k], problem.alpha, 0, l2_weight=problem.l2_weight, tol=cost_tol
+        )
         cost += problem.terminal_weight * d if k == T else d
         if k < T:
             us = U[k].reshape(N, nu)
@@ -98,10 +121,16 @@ def fly(
 
 @dataclass
 class DecentralizedCase:
-    """Metrics of one gain of the path (keys of ``summary.json``)."""
+    """Metrics of one gain (keys of ``summary.json``).
+
+    ``F`` is a dense array on the ADMM path and a ``scipy.sparse.bsr_array`` of ``nu × nx``
+    blocks from the localized design. ``gamma`` is the path's γ (NaN for a localized gain),
+    ``hops`` the localized design's neighbourhood (None on the ADMM path and for the centralized
+    gain), ``J_error`` an estimate of the absolute error of ``J`` (0 where J is exact) and
+    ``J_method`` how J was computed (``"lyapunov"`` or ``"probing"``)."""
 
     gamma: float
-    F: np.ndarray
+    F: object
     nnz: int
     nnz_ratio: float
     loss: float
@@ -117,14 +146,22 @@ class DecentralizedCase:
     delta_v_total: float = float("nan")
     execution_mismatch: float = float("nan")
     closed_loop: Optional[ClosedLoop] = None
+    hops: Optional[int] = None
+    J_error: float = 0.0
+    J_method: str = "lyapunov"
+    nnz_per_agent: float = float("nan")
 
     def as_dict(self) -> dict:
-        return {
+        """The metrics by name (``hops`` only for localized gains)."""
+        d = {
             "gamma": self.gamma,
             "nnz": self.nnz,
             "nnz_ratio": self.nnz_ratio,
+            "nnz_per_agent": self.nnz_per_agent,
             "loss": self.loss,
             "J": self.J,
+            "J_error": self.J_error,
+            "J_method": self.J_method,
             "block_diagonal": self.block_diagonal,
             "links": self.links,
             "stability_margin": self.stability_margin,
@@ -136,11 +173,21 @@ class DecentralizedCase:
             "delta_v_total": self.delta_v_total,
             "execution_mismatch": self.execution_mismatch,
         }
+        if self.hops is not None:
+            d["hops"] = self.hops
+        return d
 
 
 @dataclass
 class DecentralizedSolution:
-    """Result of :func:`decentralize`."""
+    """Result of :func:`decentralize`.
+
+    ``method`` is ``"admm"`` (the γ path ``path``, dense ``Q``, ``R``, ``K_c``) or ``"local"``
+    (``path`` None; ``Q`` and ``R`` block-sparse; ``K_c`` the iLQR gain at the design step where
+    the dense iLQR ran, else None). ``reference`` names the gain the losses are relative to:
+    ``"centralized"`` (the dense LQR gain of the quadratized problem) or, where that was too large
+    to compute, ``"hops=H"`` (the localized gain of the widest neighbourhood). ``J_ref`` is its
+    cost."""
 
     problem: RfsControlProblem
     ilqr: IlqrSolution
@@ -148,24 +195,38 @@ class DecentralizedSolution:
     design_step: int
     hessian_min_eigenvalue: float
     hessian_projected: bool
-    Q: np.ndarray
-    R: np.ndarray
-    K_c: np.ndarray
+    Q: object
+    R: object
+    K_c: Optional[np.ndarray]
     dlqr_gain_mismatch: float
-    path: SparseLqrPath
+    path: Optional[SparseLqrPath]
     cases: list
     timings: dict
+    method: str = "admm"
+    reference: str = "centralized"
+    J_ref: float = float("nan")
+    weight: Optional[PsdWeight] = None
 
     def named_cases(self, target_ratio: float = 0.302) -> dict:
-        """The paper's three cases among the stabilizing gains: centralized (γ = 0), localized (nnz
-        ratio nearest 30.2 %), decentralized (smallest γ with a block-diagonal gain; None if the path
-        has no stabilizing block-diagonal gain)."""
+        """The paper's three cases among the stabilizing gains: centralized (γ = 0; None if not
+        computed), localized (ADMM: nnz ratio nearest 30.2 %; local: the widest neighbourhood,
+        or the nnz ratio nearest ``target_ratio`` when the centralized gain is there),
+        decentralized (the smallest γ with a block-diagonal gain, or ``hops = 0``; None if there
+        is no stabilizing block-diagonal gain)."""
         target_ratio = _v.finite(target_ratio, "target_ratio", ge=0, le=1)
-        cen = self.cases[0]
-        rest = [c for c in self.cases[1:] if c.stability_margin > 0]  # only gains that can fly
-        loc = min(rest, key=lambda c: abs(c.nnz_ratio - target_ratio)) if rest else cen
-        bd = [c for c in rest if c.block_diagonal and c.stability_margin > 0]
-        dec = min(bd, key=lambda c: c.gamma) if bd else None
+        cen = self.cases[0] if self.cases and self.cases[0].hops is None else None
+        rest = [c for c in self.cases if c is not cen and c.stability_margin > 0]
+        bd = [c for c in rest if c.block_diagonal]
+        if self.method == "admm":
+            loc = min(rest, key=lambda c: abs(c.nnz_ratio - target_ratio)) if rest else cen
+            dec = min(bd, key=lambda c: c.gamma) if bd else None
+        else:
+            wide = [c for c in rest if not c.block_diagonal] or rest
+            if cen is not None and wide:
+                loc = min(wide, key=lambda c: abs(c.nnz_ratio - target_ratio))
+            else:
+                loc = max(wide, key=lambda c: c.hops) if wide else None
+            dec = min(bd, key=lambda c: c.hops) if bd else None
         return {"centralized": cen, "localized": loc, "decentralized": dec}
 
 
@@ -179,10 +240,23 @@ def default_gammas(J_c: float, nnz_c: int, n: int = 27) -> np.ndarray:
     return np.concatenate([[0.0], scale * np.logspace(-12, 1, n)])
 
 
+def _hops_list(hops) -> tuple:
+    if hops is None:
+        hops = (1, 2)
+    if isinstance(hops, (int, np.integer)) and not isinstance(hops, bool):
+        hops = (hops,)
+    if isinstance(hops, (str, bytes)) or not hasattr(hops, "__iter__"):
+        raise ValueError(f"hops: expected an integer ≥ 0 or a sequence of them, got {hops!r}")
+    out = {_v.integer(h, "hops", ge=0, le=2**32) for h in hops} | {0}
+    return tuple(sorted(out, reverse=True))
+
+
 def decentralize(
     problem: RfsControlProblem,
     gammas: Optional[Sequence[float]] = None,
     *,
+    method: str = "auto",
+    hops=None,
     design_point: str = "formation",
     ilqr_solution: Optional[IlqrSolution] = None,
     penalty: str = "weighted_l1",
@@ -194,14 +268,24 @@ def decentralize(
     initial_error: bool = True,
     process_noise: Optional[np.ndarray] = None,
     simulate: bool = True,
+    hessian_tol: float = 1e-9,
+    centralized_max_states: int = 1200,
     progress: Optional[Callable[[str], None]] = None,
 ) -> DecentralizedSolution:
     """Decentralize the RFS controller of ``problem`` (see the module docstring).
 
+    ``method``: ``"admm"`` — the paper's sparse-LQR γ path (ADMM) on the dense quadratized
+    problem; ``"local"`` — localized gains, agent i's row block from the LQR problem of its
+    neighbourhood within ``hops`` edges of the block-sparse Hessian's graph (``hops``: an integer
+    or a sequence, default ``(1, 2)``; ``0``, the fully decentralized gain, is always added), no
+    dense matrix formed (:mod:`rfswarm.localized`); ``"auto"`` (default) — ``"admm"`` up to
+    ``AUTO_ADMM_MAX_AGENTS`` (12) agents, ``"local"`` above.
+
     ``max_iter`` caps the ADMM iterations per γ, ``ilqr_max_iter`` the iLQR iterations (when no
-    ``ilqr_solution`` is given; larger swarms need more than the 12-agent case's ~65).
+    ``ilqr_solution`` is given; the 12-agent star converges in about 10).
     ``rho`` is relative: the ADMM penalty is ``rho · J_c / ‖F_c‖²_F``; γ values (default
-    :func:`default_gammas`) are absolute.
+    :func:`default_gammas`) are absolute. ``gammas``, ``penalty``, ``rho``, ``max_iter`` and
+    ``block`` belong to the ADMM path.
     ``design_point``: ``"formation"`` (default: the nominal swarm at mid-horizon, in
     formation — where the RFS gain is applied to hold the formation and the inter-agent coupling is
     weak) or ``"initial"`` (the birth configuration, agents intermixed: strong coupling). The closed
@@ -209,20 +293,33 @@ def decentralize(
     (``initial_error``) and see the same seeded process noise (default ``diag(1e-4² m², 1e-6² (m/s)²)``
     per step), so every gain faces the same disturbances.
 
+    The local path quadratizes with ``rfs_cost(..., tol=hessian_tol, sparse=True)`` and makes the
+    Hessian PSD on its pattern (:func:`rfswarm.localized.psd_weight`); the ADMM path uses the
+    exact dense Hessian and its nearest-PSD projection. The local path also computes the
+    centralized gain (dense DARE) when the swarm has at most ``centralized_max_states`` states,
+    and otherwise measures losses against its widest neighbourhood (``reference``).
+
     Every argument is checked before the iLQR solve (ValueError or TypeError naming it): ``gammas``
     a non-empty 1-D sequence of finite values ≥ 0, ``rho`` finite and > 0, ``max_iter`` and
     ``ilqr_max_iter`` integers ≥ 1, ``seed`` an integer ≥ 0, ``block`` a pair of integers ≥ 1,
     ``process_noise`` a symmetric positive definite (nx, nx) matrix, ``ilqr_solution`` an
-    :class:`~rfswarm.IlqrSolution` of ``problem``'s shapes.
+    :class:`~rfswarm.IlqrSolution` of ``problem``'s shapes, ``hops`` integers ≥ 0, ``method`` one
+    of ``METHODS``.
     """
     if not isinstance(problem, RfsControlProblem):
         raise TypeError(f"problem: expected an RfsControlProblem, got {type(problem).__name__}")
+    method = _v.choice(method, "method", METHODS)
+    if method == "auto":
+        method = "admm" if problem.n_agents <= AUTO_ADMM_MAX_AGENTS else "local"
     design_point = _v.choice(design_point, "design_point", DESIGN_POINTS)
     penalty = _v.choice(penalty, "penalty", ("weighted_l1", "l1", "cardinality"))
     rho = _v.finite(rho, "rho", gt=0)
     max_iter = _v.integer(max_iter, "max_iter", ge=1, le=2**63 - 1)
     ilqr_max_iter = _v.integer(ilqr_max_iter, "ilqr_max_iter", ge=1, le=2**63 - 1)
     seed = _v.integer(seed, "seed", ge=0)
+    hessian_tol = _v.finite(hessian_tol, "hessian_tol", ge=0, lt=1)
+    centralized_max_states = _v.integer(centralized_max_states, "centralized_max_states", ge=0)
+    hops = _hops_list(hops)
     if progress is not None and not callable(progress):
         raise TypeError(f"progress: expected a callable or None, got {type(progress).__name__}")
     N, nx, nu, T = problem.n_agents, problem.nx, problem.nu, problem.horizon
@@ -231,6 +328,8 @@ def decentralize(
             raise ValueError(f"block: expected (rows, cols) of positive integers, got {block!r}")
         block = (_v.integer(block[0], "block[0]", ge=1), _v.integer(block[1], "block[1]", ge=1))
     if gammas is not None:
+        if method == "local":
+            raise ValueError("gammas: the γ path belongs to method='admm', not 'local'")
         gammas = _v.finite_array(gammas, "gammas", 1, ge=0)
         if gammas.size == 0:
             raise ValueError("gammas: need at least one value of γ")
@@ -241,29 +340,77 @@ def decentralize(
             raise TypeError(
                 f"ilqr_solution: expected an IlqrSolution, got {type(ilqr_solution).__name__}"
             )
-        want = {"X": (T + 1, N * nx), "U": (T, N * nu), "K": (T, N * nu, N * nx)}
+        want = {"X": (T + 1, N * nx), "U": (T, N * nu)}
+        if method == "admm":
+            want["K"] = (T, N * nu, N * nx)
         for k, shape in want.items():
             got = np.shape(getattr(ilqr_solution, k))
             if got != shape:
                 raise ValueError(
                     f"ilqr_solution: {k} has shape {got}, the problem needs {shape}"
                     f" ({N} agents, {T} steps)"
+                    + (" (the ADMM path needs the dense iLQR's gains)" if k == "K" else "")
                 )
     say = progress or (lambda s: None)
     timings = {}
     t0 = time.perf_counter()
     if ilqr_solution is None:
         say(f"iLQR: {N} agents, {T} steps ...")
-        sol = rfs_ilqr(problem, method="dense", max_iter=ilqr_max_iter)
+        sol = rfs_ilqr(
+            problem, method="dense" if method == "admm" else "auto", max_iter=ilqr_max_iter
+        )
         say(f"iLQR: {sol.iterations} iterations, converged={sol.converged}, cost {sol.cost:.6g}")
     else:
         sol = ilqr_solution
     timings["ilqr"] = time.perf_counter() - t0
-    # quadratize the RFS cost at the design point
     # formation: mid-horizon, where the swarm is in formation and T/2 steps remain, so that the
     # iLQR gain there approximates the stationary gain it is checked against; initial: k = 0
     k_d = T // 2 if design_point == "formation" else 0
     f = problem._mixture_at(k_d, sol.X[k_d])
+    if method == "admm":
+        out = _admm(problem, sol, f, k_d, gammas, penalty, rho, max_iter, block, say, timings, t0)
+    else:
+        out = _local(
+            problem, sol, f, k_d, hops, hessian_tol, centralized_max_states, say, timings, t0
+        )
+    cases = out.cases
+    # closed loops with common random numbers
+    t2 = time.perf_counter()
+    if simulate:
+        rng = np.random.default_rng(seed)
+        x0 = problem.initial.means.reshape(-1).copy()
+        if initial_error:
+            L0 = np.linalg.cholesky(problem.initial.covs[0])
+            x0 = x0 + (rng.standard_normal((N, nx)) @ L0.T).reshape(-1) * 0.1
+        Wn = np.diag([1e-4**2] * 3 + [1e-6**2] * 3) if process_noise is None else process_noise
+        Lw = np.linalg.cholesky(Wn)
+        noise = (rng.standard_normal((T, N, nx)) @ Lw.T).reshape(T, N * nx)
+        for i, c in enumerate(cases):
+            what = f"γ = {c.gamma:.3g}" if c.hops is None else f"hops = {c.hops}"
+            say(f"closed loop {i + 1}/{len(cases)}: {what}, nnz = {c.nnz}")
+            if not c.stability_margin > 0:
+                continue
+            cl = fly(problem, sol, c.F, x0, noise)
+            c.closed_loop = cl
+            c.realized_cost = cl.cost
+            c.formation_error = cl.formation_error
+            c.delta_v = cl.delta_v.tolist()
+            c.delta_v_total = float(cl.delta_v.sum())
+            c.execution_mismatch = cl.max_execution_mismatch
+        base = min((c.realized_cost for c in cases if np.isfinite(c.realized_cost)), default=np.nan)
+        base = cases[0].realized_cost if np.isfinite(cases[0].realized_cost) else base
+        for c in cases:
+            c.realized_cost_ratio = c.realized_cost / base if np.isfinite(base) else float("nan")
+    timings["closed_loop"] = time.perf_counter() - t2
+    timings["total"] = time.perf_counter() - t0
+    out.timings = timings
+    out.design_point = design_point
+    return out
+
+
+def _admm(problem, sol, f, k_d, gammas, penalty, rho, max_iter, block, say, timings, t0):
+    """The paper's path: dense quadratization, dlqr, the ADMM γ path."""
+    N, nx, nu = problem.n_agents, problem.nx, problem.nu
     _, _, H = rfs_cost(f, problem.desired[k_d], problem.alpha, 2, l2_weight=problem.l2_weight)
     Hp, lmin, projected = nearest_psd(H)
     A_s = np.kron(np.eye(N), problem.A)
@@ -306,6 +453,7 @@ def decentralize(
     cases = []
     for g in path:
         pat = block_pattern(g.F, nu, nx)
+        off = pat & ~np.eye(N, dtype=bool)
         cases.append(
             DecentralizedCase(
                 gamma=g.gamma,
@@ -314,51 +462,91 @@ def decentralize(
                 nnz_ratio=g.nnz / nnz_c,
                 loss=g.loss,
                 J=g.J,
-                block_diagonal=bool(not (pat & ~np.eye(N, dtype=bool)).any()),
-                links=int((pat & ~np.eye(N, dtype=bool)).sum()),
+                block_diagonal=bool(not off.any()),
+                links=int(off.sum()),
                 stability_margin=g.stability_margin,
                 converged=g.converged,
+                nnz_per_agent=g.nnz / N,
             )
         )
-    # closed loops with common random numbers
-    t2 = time.perf_counter()
-    if simulate:
-        rng = np.random.default_rng(seed)
-        x0 = problem.initial.means.reshape(-1).copy()
-        if initial_error:
-            L0 = np.linalg.cholesky(problem.initial.covs[0])
-            x0 = x0 + (rng.standard_normal((N, nx)) @ L0.T).reshape(-1) * 0.1
-        Wn = np.diag([1e-4**2] * 3 + [1e-6**2] * 3) if process_noise is None else process_noise
-        Lw = np.linalg.cholesky(Wn)
-        noise = (rng.standard_normal((T, N, nx)) @ Lw.T).reshape(T, N * nx)
-        for i, c in enumerate(cases):
-            say(f"closed loop {i + 1}/{len(cases)}: γ = {c.gamma:.3g}, nnz = {c.nnz}")
-            if c.stability_margin <= 0:
-                continue
-            cl = fly(problem, sol, c.F, x0, noise)
-            c.closed_loop = cl
-            c.realized_cost = cl.cost
-            c.formation_error = cl.formation_error
-            c.delta_v = cl.delta_v.tolist()
-            c.delta_v_total = float(cl.delta_v.sum())
-            c.execution_mismatch = cl.max_execution_mismatch
-        base = cases[0].realized_cost
-        for c in cases:
-            c.realized_cost_ratio = c.realized_cost / base if np.isfinite(base) else float("nan")
-    timings["closed_loop"] = time.perf_counter() - t2
-    timings["total"] = time.perf_counter() - t0
     return DecentralizedSolution(
-        problem,
-        sol,
-        design_point,
-        k_d,
-        lmin,
-        projected,
-        Qd,
-        Rd,
-        K_c,
-        mismatch,
-        path,
-        cases,
-        timings,
+        problem, sol, "formation" if k_d else "initial", k_d, lmin, projected, Qd, Rd, K_c,
+        mismatch, path, cases, timings, "admm", "centralized", float(path.J_c), None,
+    )  # fmt: skip
+
+
+def _local(problem, sol, f, k_d, hops, hessian_tol, centralized_max_states, say, timings, t0):
+    """Localized design on the block-sparse quadratization (:mod:`rfswarm.localized`)."""
+    import scipy.sparse as sp
+
+    N, nx, nu = problem.n_agents, problem.nx, problem.nu
+    A, B, R = problem.A, problem.B, problem.R
+    _, _, Hs = rfs_cost(
+        f, problem.desired[k_d], problem.alpha, 2, l2_weight=problem.l2_weight,
+        tol=hessian_tol, sparse=True,
+    )  # fmt: skip
+    w = psd_weight(Hs, nx)
+    n = N * nx
+    shift = 1e-12 * float(w.H.diagonal().sum()) / n  # the ADMM path's regularization
+    Q = sp.bsr_array(0.5 * w.H + shift * sp.identity(n, format="csr"), blocksize=(nx, nx))
+    Rs = sp.kron(sp.identity(N), R, format="bsr")
+    say(
+        f"quadratized: {Q.nnz // (nx * nx)} blocks of {nx}×{nx} ({(Q.nnz // nx**2 - N) / N:.1f}"
+        f" neighbours per agent), λ_min(H) = {w.min_eigenvalue:.4g} ({w.min_eigenvalue_method})"
+        + (", projected per term" if w.projected else "")
     )
+    timings["quadratize"] = time.perf_counter() - t0 - timings["ilqr"]
+    cases = []
+    K_c, mismatch = None, float("nan")
+    if sol.K is not None:
+        K_c = -sol.K[k_d]
+    t1 = time.perf_counter()
+    if n <= centralized_max_states:
+        A_s, B_s = np.kron(np.eye(N), A), np.kron(np.eye(N), B)
+        F_c, _ = dlqr(A_s, B_s, Q.toarray(), Rs.toarray())
+        if K_c is not None:
+            mismatch = float(np.linalg.norm(K_c - F_c) / np.linalg.norm(F_c))
+        J_c = lqr_cost_sparse(A, B, R, Q, F_c, exact_max_states=n)
+        cases.append(
+            DecentralizedCase(
+                gamma=0.0, F=F_c, nnz=int(np.count_nonzero(F_c)), nnz_ratio=1.0, loss=0.0,
+                J=J_c.J, block_diagonal=False, links=N * (N - 1),
+                stability_margin=stability_margin_sparse(A, B, F_c, dense_max_states=n),
+                converged=True, nnz_per_agent=np.count_nonzero(F_c) / N,
+            )
+        )  # fmt: skip
+        say(f"centralized: dense DARE on {n} states, J = {J_c.J:.6g}")
+    nnz_c = cases[0].nnz if cases else N * nu * N * nx
+    for h in hops:
+        th = time.perf_counter()
+        F = local_gain(A, B, R, Q, h)
+        td = time.perf_counter() - th
+        cost = lqr_cost_sparse(A, B, R, Q, F, exact_max_states=centralized_max_states)
+        margin = stability_margin_sparse(A, B, F, dense_max_states=centralized_max_states)
+        nnz = int(F.count_nonzero())
+        links = len(block_graph(F, nu, nx))
+        cases.append(
+            DecentralizedCase(
+                gamma=float("nan"), F=F, nnz=nnz, nnz_ratio=nnz / nnz_c, loss=float("nan"),
+                J=cost.J, block_diagonal=links == 0, links=links, stability_margin=margin,
+                converged=cost.converged, hops=h, J_error=cost.error, J_method=cost.method,
+                nnz_per_agent=nnz / N,
+            )
+        )  # fmt: skip
+        say(
+            f"hops = {h}: {nnz / N:.0f} gain entries per agent, margin {margin:.4g},"
+            f" J = {cost.J:.10g} ± {cost.error:.2g} ({cost.method}), design {td:.1f} s,"
+            f" certificates {time.perf_counter() - th - td:.1f} s"
+        )
+    timings["local_design"] = time.perf_counter() - t1
+    if cases[0].hops is None:
+        ref, J_ref = "centralized", cases[0].J
+    else:
+        best = min(cases, key=lambda c: c.J)
+        ref, J_ref = f"hops={best.hops}", best.J
+    for c in cases:
+        c.loss = c.J / J_ref - 1.0 if np.isfinite(c.J) else float("inf")
+    return DecentralizedSolution(
+        problem, sol, "formation" if k_d else "initial", k_d, w.min_eigenvalue, w.projected, Q,
+        Rs, K_c, mismatch, None, cases, timings, "local", ref, float(J_ref), w,
+    )  # fmt: skip

@@ -17,6 +17,7 @@ mod dynamics;
 mod error;
 mod ilqr;
 mod large;
+mod local;
 mod metrics;
 mod mixture;
 mod onboard;
@@ -40,6 +41,10 @@ mod _core {
     use super::ilqr::RfsControlProblemCore;
     #[pymodule_export]
     use super::large::{StructuredProblemCore, assignment_warm_start, rfs_cost_local};
+    #[pymodule_export]
+    use super::local::{
+        agent_controls_sparse, block_diagonal_margin, block_psd, local_gains, lqr_cost_probing,
+    };
     #[pymodule_export]
     use super::metrics::{chi2_quantile, greedy_assignment, linear_sum_assignment, ospa, threads};
     #[pymodule_export]

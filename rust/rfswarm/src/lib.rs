@@ -49,6 +49,7 @@ pub mod error;
 pub mod ilqr;
 pub mod kdtree;
 pub mod linalg;
+pub mod local_lqr;
 pub(crate) mod math;
 pub mod mixture;
 pub mod onboard;

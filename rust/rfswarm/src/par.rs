@@ -23,6 +23,21 @@ pub const COST_MIN_PAIRS: usize = 1 << 15;
 /// about 150 ns, so ≳ 1 ms of them).
 pub const FACTOR_MIN_PAIRS: usize = 8192;
 
+/// Localized LQR design and probing, in ≈ flops: split only past about 5 ms of work.
+pub const LOCAL_MIN_WORK: usize = 1 << 23;
+
+/// Threads a parallel region may use (1 without the `parallel` feature).
+pub fn threads() -> usize {
+    #[cfg(feature = "parallel")]
+    {
+        rayon::current_num_threads()
+    }
+    #[cfg(not(feature = "parallel"))]
+    {
+        1
+    }
+}
+
 /// Components per parallel task of the chunked GM-PHD kernels.
 pub const CHUNK: usize = 64;
 

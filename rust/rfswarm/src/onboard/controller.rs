@@ -105,7 +105,7 @@ impl AgentController {
 /// The law's one kernel: `u ← u − G (x − x̄)` for one gain block `G` (`u.len()` × `nx`,
 /// row-major): each row's sum `Σ_c G_rc (x_c − x̄_c)` in column order, then subtracted.
 #[inline(always)]
-fn subtract_block(u: &mut [f64], g: &[f64], x: &[f64], xbar: &[f64], nx: usize) {
+pub(crate) fn subtract_block(u: &mut [f64], g: &[f64], x: &[f64], xbar: &[f64], nx: usize) {
     for (r, ur) in u.iter_mut().enumerate() {
         let mut acc = 0.0;
         for c in 0..nx {

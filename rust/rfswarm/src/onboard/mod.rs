@@ -11,6 +11,7 @@ mod controller;
 mod observer;
 mod package;
 
+pub(crate) use controller::subtract_block;
 pub use controller::{AgentController, agent_controls};
 pub use observer::{FixedPhd, ScanReport};
 pub use package::{
