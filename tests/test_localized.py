@@ -260,3 +260,38 @@ def test_local_at_48_agents():
     for i, j in L.block_graph(loc.F, 3, 6):
         assert reach2[i, j]
     assert loc.nnz < cen.nnz and dec.nnz == 48 * 18
+
+
+def test_reproduce_above_12_agents_runs_the_ring_with_local_gains(tmp_path):
+    from rfswarm.cli import main
+
+    out = tmp_path / "r"
+    args = ["reproduce", "--out", str(out), "--agents", "16", "--duration", "300", "--no-plots"]
+    assert main([*args, "--hops", "1"]) == 0
+    import json
+
+    s = json.loads((out / "summary.json").read_text())
+    assert s["n_agents"] == 16 and s["settings"]["scenario"] == "ring"
+    assert s["settings"]["method"] == "local" and s["loss_reference"] == "centralized"
+    assert s["cases"]["decentralized"]["hops"] == 0
+    assert s["cases"]["decentralized"]["block_diagonal"]
+    assert [c.get("hops") for c in s["path"]] == [None, 1, 0]
+    for name in ("centralized", "localized", "decentralized"):
+        assert s["cases"][name]["stability_margin"] > 0
+
+
+def test_large_swarm_figures(tmp_path):
+    from rfswarm import plots
+
+    rng = np.random.default_rng(6)
+    n = 60
+    F = L.local_gain(A, B, R, chain_weight(rng, n, 2), 1)
+    pos = rng.normal(size=(n, 2))
+    plots.spy_sampled(F, 3, 6, tmp_path / "spy.png", title="t", agents=20)
+    plots.information_graph_sparse(pos, F, 3, 6, tmp_path / "g.png", title="t")
+    plots.degree_histogram(F, 3, 6, tmp_path / "d.png", title="t")
+    for f in ("spy.png", "g.png", "d.png"):
+        assert (tmp_path / f).stat().st_size > 1000
+    # every agent of the chain reads its two neighbours on each side (fewer at the ends)
+    deg = np.bincount(L.block_graph(F, 3, 6)[:, 0], minlength=n)
+    assert deg.max() == 4 and deg.min() == 2

@@ -190,14 +190,15 @@ def _steps_check(parser, duration: float, dt: float) -> None:
 
 def _reproduce(args, parser) -> int:
     from . import plots
-    from .pipeline import block_pattern, decentralize
-    from .scenarios import star_formation
+    from .pipeline import AUTO_ADMM_MAX_AGENTS, block_pattern, decentralize
+    from .scenarios import ring_formation, star_formation
 
     _steps_check(parser, args.duration, args.dt)
+    # the paper's star up to its 12 agents; concentric rotating rings above
+    scenario = "star" if args.agents <= AUTO_ADMM_MAX_AGENTS else "ring"
+    make = star_formation if scenario == "star" else ring_formation
     try:
-        problem = star_formation(
-            n_agents=args.agents, seed=args.seed, dt=args.dt, duration=args.duration
-        )
+        problem = make(n_agents=args.agents, seed=args.seed, dt=args.dt, duration=args.duration)
     except ValueError as e:
         parser.error(str(e))
     out = _out_dir(parser, args.out)
@@ -206,9 +207,14 @@ def _reproduce(args, parser) -> int:
     def log(s):
         print(f"[{time.perf_counter() - t0:7.1f}s] {s}", flush=True)
 
-    log(f"star formation: {problem.n_agents} agents, dt = {problem.dt} s, {problem.horizon} steps")
+    log(
+        f"{scenario} formation: {problem.n_agents} agents, dt = {problem.dt} s,"
+        f" {problem.horizon} steps"
+    )
     sol = decentralize(
         problem,
+        method=args.method,
+        hops=args.hops,
         design_point=args.design_point,
         seed=args.seed,
         progress=log,
@@ -217,10 +223,13 @@ def _reproduce(args, parser) -> int:
     named = sol.named_cases()
     rows = []
     summary = {
+        "n_agents": problem.n_agents,
         "cases": {},
         "path": [c.as_dict() for c in sol.cases],
         "settings": {
             "agents": problem.n_agents,
+            "scenario": scenario,
+            "method": sol.method,
             "seed": args.seed,
             "dt": problem.dt,
             "duration": args.duration,
@@ -231,6 +240,7 @@ def _reproduce(args, parser) -> int:
             "sigma": problem.meta,
         },
         "ilqr": {
+            "method": sol.ilqr.method,
             "iterations": sol.ilqr.iterations,
             "converged": sol.ilqr.converged,
             "cost": sol.ilqr.cost,
@@ -240,7 +250,9 @@ def _reproduce(args, parser) -> int:
             "hessian_projected": sol.hessian_projected,
             "dlqr_vs_ilqr_gain_rel_diff": sol.dlqr_gain_mismatch,
         },
-        "J_c": sol.path.J_c,
+        "J_c": sol.J_ref if sol.reference == "centralized" else math.nan,
+        "J_ref": sol.J_ref,
+        "loss_reference": sol.reference,
         "timings_s": sol.timings,
     }
     for name, c in named.items():
@@ -252,20 +264,31 @@ def _reproduce(args, parser) -> int:
         rows.append((name, c))
     write_summary(out / "summary.json", summary)
     print()
+    if sol.reference != "centralized":
+        print(f"losses relative to the localized gain of {sol.reference} (no centralized gain)")
     print(
-        f"{'case':<14}{'gamma':>11}{'nnz':>7}{'nnz ratio':>11}{'loss':>11}{'links':>7}{'margin':>9}"
-        f"{'form.err m':>12}{'dv m/s':>9}   paper (nnz, loss)"
+        f"{'case':<14}{'γ | hops':>11}{'nnz':>9}{'nnz ratio':>11}{'loss':>11}{'links':>8}"
+        f"{'margin':>9}{'form.err m':>12}{'dv m/s':>9}   paper (nnz, loss)"
     )
     for name, c in rows:
         p = PAPER.get(name)
         ref = f"{p['nnz_ratio']:.1%}, {p['loss']:.1e}" if p else "100%, 0"
         if c is None:
-            print(f"{name:<14}{'(none found on this γ path)':>60}   {ref}")
+            why = (
+                "(not computed: above the dense DARE's size)"
+                if name == "centralized"
+                else "(none stabilizing)"
+            )
+            print(f"{name:<14}{why:>60}   {ref}")
             continue
+        key = f"{c.gamma:.3g}" if c.hops is None else f"hops {c.hops}"
+        dv = c.delta_v_total / problem.n_agents if problem.n_agents > 12 else c.delta_v_total
         print(
-            f"{name:<14}{c.gamma:>11.3g}{c.nnz:>7d}{c.nnz_ratio:>11.1%}{c.loss:>11.2e}{c.links:>7d}"
-            f"{c.stability_margin:>9.4f}{c.formation_error:>12.3f}{c.delta_v_total:>9.4f}   {ref}"
+            f"{name:<14}{key:>11}{c.nnz:>9d}{c.nnz_ratio:>11.2%}{c.loss:>11.2e}{c.links:>8d}"
+            f"{c.stability_margin:>9.4f}{c.formation_error:>12.4f}{dv:>9.4f}   {ref}"
         )
+    if problem.n_agents > 12:
+        print("(dv: mean per agent)")
     if not args.no_plots:
         log("figures ...")
         N, nx, nu = problem.n_agents, problem.nx, problem.nu
@@ -275,11 +298,18 @@ def _reproduce(args, parser) -> int:
             plots.trajectory_snapshots(
                 problem, c.closed_loop.X, out / f"trajectory_{name}.png", title=name
             )
-            plots.spy(c.F, out / f"spy_{name}.png", title=name)
             pos = c.closed_loop.X[-1].reshape(N, nx)[:, :2]
-            plots.information_graph(
-                pos, block_pattern(c.F, nu, nx), out / f"graph_{name}.png", title=name
-            )
+            if N <= 48:
+                plots.spy(c.F, out / f"spy_{name}.png", title=name)
+                plots.information_graph(
+                    pos, block_pattern(_dense(c.F), nu, nx), out / f"graph_{name}.png", title=name
+                )
+            else:
+                plots.spy_sampled(c.F, nu, nx, out / f"spy_{name}.png", title=name)
+                plots.information_graph_sparse(
+                    pos, c.F, nu, nx, out / f"graph_{name}.png", title=name
+                )
+                plots.degree_histogram(c.F, nu, nx, out / f"degree_{name}.png", title=name)
         plots.nnz_loss(
             [c.nnz_ratio for c in sol.cases[1:]],
             [c.loss for c in sol.cases[1:]],
@@ -292,6 +322,10 @@ def _reproduce(args, parser) -> int:
         )
     log(f"done: {out / 'summary.json'}")
     return 0
+
+
+def _dense(F):
+    return F.toarray() if hasattr(F, "toarray") else F
 
 
 def _times(values):
@@ -523,6 +557,21 @@ def main(argv=None) -> int:
         "--duration", type=positive_float, default=2400.0, help="horizon (s), default 40 min"
     )
     r.add_argument("--design-point", default="formation", choices=["formation", "initial"])
+    r.add_argument(
+        "--method",
+        default="auto",
+        choices=["auto", "admm", "local"],
+        help="decentralization: the paper's ADMM γ path, localized per-agent LQR problems, or"
+        " auto (ADMM up to 12 agents, local above; default)",
+    )
+    r.add_argument(
+        "--hops",
+        type=nonneg_int,
+        nargs="+",
+        default=None,
+        help="neighbourhoods of the localized gains, in edges of the Hessian's graph"
+        " (default 1 2; 0, the decentralized gain, is always included)",
+    )
     r.add_argument(
         "--ilqr-max-iter",
         type=positive_int,

@@ -177,7 +177,8 @@ def lqr_cost_sparse(
     that colour's unit vectors, simulated through the sparse closed loop until the tail of its
     series is below ``tol`` of its sum. The estimate is trace P plus P's entries between agents more
     than ``distance`` edges apart, which decay geometrically with the distance in spatially
-    decaying closed loops; ``error`` is ``|J_d − J_{⌊d/2⌋}|``, which overestimates that. Work
+    decaying closed loops; ``error`` is ``|J_d − J_{⌊d/2⌋}|``, which overestimates that. A
+    block-diagonal gain keeps P on Q's pattern, so distance 1 is exact for it (``error`` 0). Work
     O(colours · nx · steps · nnz); all probes in parallel in the core.
     """
     A = _v.as_f64(A, "A", 2)
@@ -207,6 +208,11 @@ def lqr_cost_sparse(
     def probe(d):
         return _core.lqr_cost_probing(A, B, R, qd, qi, qp, fd, fi, fp, d, tol, max_steps)
 
+    if _core.block_diagonal_margin(A, B, fd, fi, fp) is not None:
+        # a block-diagonal closed loop keeps P on Q's pattern: distance 1 is exact
+        J, colours, steps, conv, _ = probe(1)
+        err = 0.0 if np.isfinite(J) else float("inf")
+        return SparseCost(float(J), err, "probing", colours, steps, bool(conv))
     J, colours, steps, conv, _ = probe(distance)
     if not np.isfinite(J):
         return SparseCost(float("inf"), float("inf"), "probing", colours, steps, False)

@@ -1,11 +1,14 @@
-"""Decentralized RFS control end to end: iLQR → quadratize → sparse LQR γ path → closed loop.
+"""Decentralized RFS control end to end: iLQR → quadratize → sparse gains → closed loop.
 
 The centralized RFS gain of iLQR is dense because the L2² term couples every pair of components.
 Quadratizing the RFS cost at a design point gives an LQR problem ``Q = ½ ∇²D`` (projected to PSD),
-``R̄ = I_N ⊗ R`` on the swarm dynamics ``I_N ⊗ A, I_N ⊗ B``; the discrete sparse-LQR γ path then
-turns its optimum into localized and decentralized gains. Each gain is flown on the true agents as
-``u_i = ū_i,k − Σ_{j ∈ in(i)} F_ij (x_j − x̄_j,k)``: agent i reads only its in-neighbours' states
-(the non-zero blocks of its row of F) plus the shared nominal schedule (x̄, ū) of the formation.
+``R̄ = I_N ⊗ R`` on the swarm dynamics ``I_N ⊗ A, I_N ⊗ B``. Two methods turn it into localized
+and decentralized gains: the paper's discrete sparse-LQR γ path (``method="admm"``: dense, up to a
+few dozen agents) and localized LQR designs, one small problem per agent over its neighbourhood
+(``method="local"``, :mod:`rfswarm.localized`: block-sparse throughout, thousands of agents). Each
+gain is flown on the true agents as ``u_i = ū_i,k − Σ_{j ∈ in(i)} F_ij (x_j − x̄_j,k)``: agent i
+reads only its in-neighbours' states (the non-zero blocks of its row of F) plus the shared nominal
+schedule (x̄, ū) of the formation.
 """
 
 from __future__ import annotations
@@ -542,8 +545,8 @@ def _local(problem, sol, f, k_d, hops, hessian_tol, centralized_max_states, say,
     if cases[0].hops is None:
         ref, J_ref = "centralized", cases[0].J
     else:
-        best = min(cases, key=lambda c: c.J)
-        ref, J_ref = f"hops={best.hops}", best.J
+        widest = max(cases, key=lambda c: c.hops)
+        ref, J_ref = f"hops={widest.hops}", widest.J
     for c in cases:
         c.loss = c.J / J_ref - 1.0 if np.isfinite(c.J) else float("inf")
     return DecentralizedSolution(

@@ -17,30 +17,106 @@ def _plt():
 
 
 def trajectory_snapshots(problem, X, path, title="", minutes=(0, 15, 30, 40)):
-    """Snapshots of the swarm intensity (x–y marginal contours), agents and desired points."""
+    """Snapshots of the swarm intensity (x–y marginal contours), agents (dots) and desired points
+    (crosses); marker sizes shrink with the number of agents so that 1000 stay legible."""
     plt = _plt()
     N, nx = problem.n_agents, problem.nx
     fig, axes = plt.subplots(
-        1, len(minutes), figsize=(4 * len(minutes), 4), sharex=True, sharey=True
+        1, len(minutes), figsize=(4 * len(minutes), 4.3), sharex=True, sharey=True
     )
-    lim = 1.3 * max(np.abs(problem.desired[0].means[:, :2]).max(), 1.0)
-    gx, gy = np.meshgrid(np.linspace(-lim, lim, 120), np.linspace(-lim, lim, 120))
+    ext = max(
+        np.abs(problem.desired[0].means[:, :2]).max(), np.abs(X[0].reshape(N, nx)[:, :2]).max()
+    )
+    lim = 1.15 * max(ext, 1.0)
+    grid = 120 if N <= 100 else 240
+    gx, gy = np.meshgrid(np.linspace(-lim, lim, grid), np.linspace(-lim, lim, grid))
     pts = np.column_stack([gx.ravel(), gy.ravel()])
+    ms_agent, ms_goal = (5, 7) if N <= 50 else (1.2, 2.5)
     for ax, mnt in zip(axes, minutes):
         k = min(int(round(mnt * 60 / problem.dt)), problem.horizon)
         f = GaussianMixture(
-            problem.initial.weights, X[k].reshape(N, nx), problem.initial.covs
+            problem.initial.weights, X[k].reshape(N, nx), problem.covariances_at(k)
         ).marginal([0, 1])
-        ax.contour(gx, gy, f.evaluate(pts).reshape(gx.shape), levels=6, linewidths=0.7)
+        ax.contour(gx, gy, f.evaluate(pts).reshape(gx.shape), levels=6, linewidths=0.6)
         xs = X[k].reshape(N, nx)
-        ax.plot(xs[:, 0], xs[:, 1], ".", color="C0", ms=5)
         d = problem.desired[k].means
-        ax.plot(d[:, 0], d[:, 1], "kx", ms=7)
+        ax.plot(d[:, 0], d[:, 1], "x", color="k", ms=ms_goal, mew=0.8, label="desired")
+        ax.plot(xs[:, 0], xs[:, 1], ".", color="C3", ms=ms_agent, label="agents")
         ax.set_title(f"time = {mnt} min")
         ax.set_xlabel("x (m)")
         ax.set_aspect("equal")
     axes[0].set_ylabel("y (m)")
-    fig.suptitle(title)
+    axes[0].plot([], [], "-", color="C0", lw=0.8, label="intensity (contours)")
+    axes[0].legend(loc="upper left", fontsize=7, framealpha=0.8)
+    fig.suptitle(f"{title} ({N} agents)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110 if N <= 100 else 160)
+    plt.close(fig)
+
+
+def spy_sampled(F, nu, nx, path, title="", agents=40, start=0):
+    """The gain's pattern on a window of ``agents`` consecutive agents (rows and columns of agents
+    ``start .. start+agents−1``), with the agent block grid: legible at any swarm size."""
+    plt = _plt()
+    import scipy.sparse as sp
+
+    F = sp.csr_array(F)
+    n = F.shape[0] // nu
+    a = min(agents, n)
+    s0 = min(start, n - a)
+    blk = F[s0 * nu : (s0 + a) * nu, s0 * nx : (s0 + a) * nx]
+    fig, ax = plt.subplots(figsize=(6.5, 3.8))
+    ax.spy(blk, markersize=1.0)
+    for k in range(1, a):
+        ax.axhline(k * nu - 0.5, color="0.85", lw=0.3)
+        ax.axvline(k * nx - 0.5, color="0.85", lw=0.3)
+    ax.set_xlabel(f"state of agent j (agents {s0}–{s0 + a - 1}, {nx} columns each)")
+    ax.set_ylabel(f"control of agent i ({nu} rows each)")
+    ax.set_title(f"{title}: agents {s0}–{s0 + a - 1} of {n}; nz in all = {int(F.count_nonzero())}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def _edges(F, nu, nx):
+    from .localized import block_graph
+
+    return block_graph(F, nu, nx)
+
+
+def information_graph_sparse(positions_xy, F, nu, nx, path, title=""):
+    """Agents at their positions and one segment per directed link j → i (agent i reads agent
+    j's state), drawn at once (a LineCollection) so that thousands of links stay fast."""
+    plt = _plt()
+    from matplotlib.collections import LineCollection
+
+    e = _edges(F, nu, nx)
+    fig, ax = plt.subplots(figsize=(6, 6))
+    segs = np.stack([positions_xy[e[:, 1]], positions_xy[e[:, 0]]], axis=1) if len(e) else []
+    ax.add_collection(LineCollection(segs, colors="0.55", linewidths=0.3, label="link j → i"))
+    n = len(positions_xy)
+    ax.plot(positions_xy[:, 0], positions_xy[:, 1], "o", color="C3", ms=1.5 if n > 100 else 4)
+    ax.set_title(f"{title} ({len(e)} directed links, {n} agents)")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_aspect("equal")
+    ax.autoscale_view()
+    fig.tight_layout()
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
+
+
+def degree_histogram(F, nu, nx, path, title=""):
+    """How many other agents each agent reads (in-degree of the information graph)."""
+    plt = _plt()
+    e = _edges(F, nu, nx)
+    n = F.shape[0] // nu
+    deg = np.bincount(e[:, 0], minlength=n) if len(e) else np.zeros(n, dtype=int)
+    fig, ax = plt.subplots(figsize=(5, 3.4))
+    ax.hist(deg, bins=np.arange(deg.max() + 2) - 0.5, color="C0", edgecolor="white")
+    ax.set_xlabel("agents read by one agent (in-degree)")
+    ax.set_ylabel("agents")
+    ax.set_title(f"{title}: mean {deg.mean():.1f}, max {deg.max()}")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
