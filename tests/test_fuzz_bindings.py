@@ -129,10 +129,36 @@ OPTIONAL_NAMES = {
 }
 
 
+# parameter name -> (BSR family, part): data (nnzb, d, d), indices, indptr of one block matrix
+BSR_NAMES = {f"{f}_{p}": (f, i) for f in "hqf" for i, p in enumerate(("data", "indices", "indptr"))}
+
+
+@st.composite
+def bsr_triplets(draw, d, symmetric):
+    """A block-sparse matrix of d×d blocks as a SciPy BSR triplet (sometimes with a broken part)."""
+    import scipy.sparse as sp
+
+    n = draw(st.integers(1, 4))
+    m = draw(hnp.arrays(np.float64, (n * d, n * d), elements=st.floats(-2, 2)))
+    m = m * (
+        draw(hnp.arrays(np.bool_, (n, n))).repeat(d, 0).repeat(d, 1) | np.eye(n * d, dtype=bool)
+    )
+    if symmetric:
+        m = m + m.T + 4 * n * d * np.eye(n * d)
+    b = sp.bsr_array(m, blocksize=(d, d))
+    b.sort_indices()
+    return (b.data, b.indices.astype(np.int64), b.indptr.astype(np.int64))
+
+
 def plausible(draw, name, d, fam):
     """A value of the right kind for parameter ``name`` (d: this call's dimension)."""
     if name in OPTIONAL_NAMES and draw(st.integers(0, 3)) == 0:
         return None
+    if name in BSR_NAMES:
+        family, part = BSR_NAMES[name]
+        if family not in fam:
+            fam[family] = draw(bsr_triplets(d, symmetric=family != "f"))
+        return fam[family][part]
     if name in MIX_NAMES:
         family, part = MIX_NAMES[name]
         if family not in fam:
@@ -169,6 +195,10 @@ def plausible(draw, name, d, fam):
         return draw(st.one_of(st.none(), mixtures(d=d)))
     if name == "block":
         return draw(st.sampled_from([(3, 6), (1, 2), (0, 1), (d, d)]))
+    if name in ("hops", "distance", "n_agents"):
+        return draw(st.integers(-1, 4))
+    if name == "max_steps":
+        return draw(st.integers(-1, 300))
     if name in ("max_iter", "max_components", "derivatives", "dof"):
         return draw(st.integers(-1, 12))
     if name in OPTIONAL_NAMES and draw(st.booleans()):
@@ -205,7 +235,10 @@ def test_every_binding_is_fuzzed():
     assert FUNCTIONS == sorted(
         [
             "agent_controls",
+            "agent_controls_sparse",
             "assignment_warm_start",
+            "block_diagonal_margin",
+            "block_psd",
             "chi2_quantile",
             "cs_divergence",
             "cw_continuous",
@@ -213,8 +246,10 @@ def test_every_binding_is_fuzzed():
             "dlqr",
             "greedy_assignment",
             "linear_sum_assignment",
+            "local_gains",
             "lqr",
             "lqr_cost",
+            "lqr_cost_probing",
             "mean_motion",
             "mixture_evaluate",
             "mixture_propagate",

@@ -82,11 +82,11 @@ fn bsr_out<'py>(
 #[pyfunction]
 pub(super) fn block_psd<'py>(
     py: Python<'py>,
-    data: PyReadonlyArrayDyn<'py, f64>,
-    indices: PyReadonlyArray1<'py, i64>,
-    indptr: PyReadonlyArray1<'py, i64>,
+    h_data: PyReadonlyArrayDyn<'py, f64>,
+    h_indices: PyReadonlyArray1<'py, i64>,
+    h_indptr: PyReadonlyArray1<'py, i64>,
 ) -> PyResult<(f64, f64, Bsr<'py>)> {
-    let h = sym_in("H", &data, &indices, &indptr)?;
+    let h = sym_in("H", &h_data, &h_indices, &h_indptr)?;
     let d = h.block_dim();
     let (bound, lmin, out) = run(py, || {
         let bound = h.gershgorin_lower_bound()?;
