@@ -4,11 +4,11 @@
 
 Each benchmark runs in its own child process (the same Python interpreter) whose environment pins
 BLAS, OpenMP and MKL — and the core's rayon pool — to one thread before NumPy is imported, so every
-side of every comparison is single-threaded; the one exception is ``large``, whose cases run the
-core on every core of the machine (BLAS still on one thread; its section says how many). The
-children write JSON (or CSV) results; this script collects them into one Markdown page: a table per
-area with rfswarm against NumPy, SciPy and Stone Soup, the machine (CPU model, cores, Python, NumPy,
-SciPy and Stone Soup versions) and the command.
+side of every comparison is single-threaded; the exceptions are ``large`` and ``decentralize``,
+whose cases run the core on every core of the machine (BLAS still on one thread; their sections
+say how many). The children write JSON (or CSV) results; this script collects them into one
+Markdown page: a table per area with rfswarm against NumPy, SciPy and Stone Soup, the machine (CPU
+model, cores, Python, NumPy, SciPy and Stone Soup versions) and the command.
 
 Benchmarks (NAME for ``--only``):
 
@@ -22,13 +22,20 @@ Benchmarks (NAME for ``--only``):
 * ``large``: ``bench_large.py``, the structured (sparse) iLQR on ``ring_formation`` at N = 100 to
   3000 (T = 240) and the dense iLQR beside it at N = 24 and 48: build, warm-start and solve times,
   iterations, peak memory, OSPA to the formation, the fitted growth of the time per iteration, and
-  the figure ``docs/figures/large_swarm_scaling.png`` (written by a full run only).
+  the figure ``docs/figures/large_swarm_scaling.png`` (written by a full run only);
+* ``decentralize``: ``bench_decentralize.py``, ``rfswarm.decentralize`` by the localized design
+  (``method="local"``, hops 0, 1, 2) at N = 12 (the paper's star) to 1000 (``ring_formation``)
+  and by the ADMM γ path at N = 12 (minutes at 24 agents, more than 25 minutes at 48, so not run
+  there by default): iLQR and decentralization times, peak memory, nnz per agent, loss, stability
+  margin and formation error of every gain, the 12-agent comparison of the two methods and the
+  figure ``docs/figures/decentralize_scaling.png`` (written by a full run only).
 
 ``--quick`` runs small sizes with few repeats (a smoke test of the whole chain, about two minutes);
 its page is marked as such and goes to ``out/benchmarks-quick.md`` unless ``--out`` says otherwise.
 A full run takes about 15 minutes on an idle 2-core machine (most of it in the NumPy references of
 the sparse-LQR paths and of iLQR at N = 50), plus the large-swarm cases (N = 1000 is meant to take
-under 5 minutes, N = 3000 longer); run it on an otherwise idle machine.
+under 5 minutes, N = 3000 longer) and the decentralization cases (N = 1000 end to end is meant to
+take under 10 minutes); run it on an otherwise idle machine.
 The exit status is 1 when any benchmark failed (its section then says so and names its log).
 """
 
@@ -117,7 +124,24 @@ PLAN = {
             "{dir}/large_swarm_scaling.png",
         ],
     ),
+    # full run: the figure goes to its default, docs/figures/decentralize_scaling.png (as "large")
+    "decentralize": (
+        "bench_decentralize.py",
+        ["--json", "{json}"],
+        [
+            "--json",
+            "{json}",
+            "--sizes",
+            "12",
+            "48",
+            "--plot",
+            "{dir}/decentralize_scaling.png",
+        ],
+    ),
 }
+
+# the benchmarks whose cases run the core on every core (they drop RAYON_NUM_THREADS themselves)
+ALL_CORES = ("large", "decentralize")
 
 VERSIONS = """
 import json, platform
@@ -659,6 +683,281 @@ def section_large(run: dict) -> list:
     return out
 
 
+def _loss(x) -> str:
+    if x is None:
+        return "∞"
+    return "0" if x == 0 else f"{x:.2e}"
+
+
+def _loss_error(x) -> str:
+    if x is None:
+        return "—"
+    return "0" if x == 0 else f"{x:.1e}"
+
+
+def _sizes(ns) -> str:
+    return ", ".join(map(str, sorted(ns))) or "none"
+
+
+def section_decentralize(run: dict) -> list:
+    data = load_json(run)
+    meta, rows = data.get("meta", {}), data["results"]
+    done = [r for r in rows if "error" not in r]
+    threads = sorted({r["threads"] for r in done})
+    threads_s = "/".join(map(str, threads)) or "?"
+    pool = "`--threads`" if meta.get("threads_option") else "every core of the machine"
+    admm_sizes = meta.get("admm_sizes", [12])
+    hops = meta.get("hops", [2, 1, 0])
+    cmax = next((r["centralized_max_states"] for r in done), 1200)
+
+    runs_rows, case_rows = [], []
+    for r in rows:
+        if "error" in r:
+            runs_rows.append([str(r["N"]), r["method"], f"failed ({r['error']})", *["—"] * 8])
+            case_rows.append([str(r["N"]), r["method"], f"failed ({r['error']})", *["—"] * 8])
+            continue
+        t = r["timings"]
+        design = t.get("local_design", t.get("sparse_lqr"))
+        runs_rows.append(
+            [
+                str(r["N"]),
+                r["method"],
+                f"{g(r['ilqr_s'])} ({r['ilqr_method']}, {r['ilqr_iterations']} it."
+                + ("" if r["ilqr_converged"] else ", **not converged**")
+                + ")",
+                g(t.get("quadratize")),
+                g(design),
+                g(t.get("closed_loop")),
+                g(r["decentralize_s"]),
+                g(r["end_to_end_s"]),
+                g(r["peak_rss_mb"], ".0f"),
+                r["reference"],
+                str(r["threads"]),
+            ]
+        )
+        for i, c in enumerate(r["cases"]):
+            hg = f"hops {c['hops']}" if c["hops"] is not None else f"γ {g(c['gamma'], '.3g')}"
+            name = c["name"] if r["method"] == "admm" else " · ".join([c["name"], *c["named"]])
+            if r["method"] == "local" and c["name"] == "centralized":
+                name, hg = "centralized", "—"
+            case_rows.append(
+                [
+                    str(r["N"]),
+                    r["method"],
+                    name,
+                    hg,
+                    g(c["nnz_per_agent"], ".4g"),
+                    _loss(c["loss"]),
+                    _loss_error(c["loss_error"]),
+                    g(c["stability_margin"], ".4g")
+                    + ("" if c["stabilizing"] else " **not stabilizing**"),
+                    g(c["formation_error_cm"], ".3g"),
+                    g(r["decentralize_s"]) if i == 0 else "",
+                    g(r["peak_rss_mb"], ".0f") if i == 0 else "",
+                ]
+            )
+
+    out = [
+        "`rfswarm.decentralize(problem, method=..., ilqr_solution=sol, simulate=True)` on the",
+        "paper's rotating star (`rfswarm.scenarios.star_formation`, N = 12) and on",
+        "`rfswarm.scenarios.ring_formation(N)` above (dt = 10 s, 40 min: T = 240), each",
+        "(N, method) in a fresh process: the problem, the iLQR solve (`rfs_ilqr`, method `auto`:",
+        "dense up to 24 agents, the structured solver above; `dense` for the ADMM path, which",
+        "needs the gains), then the decentralization with the closed loops of every stabilizing",
+        "gain flown on the agents. `local` is the localized design (agent i's gain row from the",
+        "LQR problem of its neighbours within `hops` edges, hops ∈",
+        f"{{{', '.join(map(str, hops))}}}; hops = 0 is the fully decentralized gain), `admm` the",
+        "paper's sparse-LQR γ path on the dense quadratized problem. "
+        + (
+            f"The ADMM path runs at N = {_sizes(admm_sizes)} only (`--admm-sizes` adds sizes):"
+            if admm_sizes
+            else "The ADMM path was not run (`--admm-sizes` with no sizes):"
+        ),
+        "every ADMM iteration solves dense 6N-state Lyapunov equations, so the path takes minutes",
+        "at 24 agents and more than 25 minutes at 48, and it is not run there by default. Like the",
+        f"large-swarm section, the core's rayon pool runs on **{threads_s} threads** ({pool}; BLAS",
+        "on one). Decentralization = `timings['total'] − timings['ilqr']` (quadratization,",
+        "design, certificates and closed loops); end to end = building the problem + iLQR +",
+        "decentralization; peak MB = the peak resident set size of the case's process",
+        "(`ru_maxrss`).",
+        "",
+        *table(
+            [
+                "N",
+                "method",
+                "iLQR s",
+                "quadratize s",
+                "design s",
+                "closed loops s",
+                "decentralization s",
+                "end to end s",
+                "peak MB",
+                "reference",
+                "threads",
+            ],
+            runs_rows,
+            ["---:", ":---", "---:", *["---:"] * 6, ":---", "---:"],
+        ),
+        "",
+        "Every gain (local: the centralized one where it is computed and each `hops`, with the",
+        "names `named_cases()` gives them; ADMM: the named centralized, localized — nnz ratio",
+        "nearest 30.2 % — and decentralized gains of the path, the smallest γ with a",
+        "block-diagonal gain). Margin = 1 − ρ(A − BF); formation error = OSPA (c = 10 m, p = 2)",
+        "of the agents' final positions in the flown closed loop; time and peak memory are the",
+        "(N, method) run's, on its first row:",
+        "",
+        *table(
+            [
+                "N",
+                "method",
+                "case",
+                "hops/γ",
+                "nnz/agent",
+                "loss",
+                "loss error",
+                "margin",
+                "formation error cm",
+                "time s",
+                "peak MB",
+            ],
+            case_rows,
+            ["---:", ":---", ":---", *["---:"] * 8],
+        ),
+        "",
+    ]
+    refs = {}
+    for r in done:
+        refs.setdefault(r["reference"], []).append(r["N"])
+    ref_text = "; ".join(
+        f"{'the centralized gain' if k == 'centralized' else f'`{k}`'} at N = {_sizes(set(v))}"
+        for k, v in sorted(refs.items(), key=lambda kv: min(kv[1]))
+    )
+    probed = sorted({r["N"] for r in done for c in r["cases"] if c["J_method"] == "probing"})
+    line = (
+        f"The loss is J/J_ref − 1 with J = trace P of the closed loop on the quadratized problem."
+        f" J_ref is the centralized gain's where it is computed — the dense DARE, up to {cmax}"
+        f" states, i.e. N ≤ {cmax // 6} — and otherwise the widest localized gain's (hops ="
+        f" {max(hops)}); in this run: {ref_text or 'no case'}. J is exact (Lyapunov) up to"
+        f" {cmax} states and a probing estimate above"
+        + (f" (N = {_sizes(probed)} here)" if probed else "")
+        + "; the loss error propagates the estimate's error of the gain and of the reference"
+        " (0: exact). A loss of order 10⁻¹⁶ or below zero is rounding."
+    )
+    mism = [c["execution_mismatch"] for r in done for c in r["cases"]]
+    mism = [m for m in mism if m is not None]
+    if mism:
+        line += (
+            " Executed per agent (each reading only its in-neighbours' states), every flown gain"
+            f" matches the swarm law to {max(mism):.1e} (largest |u_agent − u_swarm|)."
+        )
+    out.append(line)
+
+    comp = [c for c in data.get("comparison", []) if c.get("local") and c.get("admm")]
+    for c in comp:
+        lo, ad = c["local"], c["admm"]
+        same = lo["nnz_per_agent"] == ad["nnz_per_agent"]
+        out += [
+            "",
+            f"**{c['N']} agents, local against ADMM at the same block-diagonal pattern** (no",
+            "inter-agent link: each agent reads only its own state). The local hops = 0 gain",
+            "solves each agent's own 6-state LQR problem (full 3×6 blocks); the ADMM gain is the",
+            f"path's smallest block-diagonal γ ({g(ad['gamma'], '.3g')})"
+            + (
+                "."
+                if same
+                else f", which also prunes entries inside the blocks ({g(ad['nnz_per_agent'])}"
+                f" against {g(lo['nnz_per_agent'])} per agent)."
+            )
+            + (
+                f" Both losses are relative to the centralized gain of the same problem (the two"
+                f" quadratizations' J_c agree to {c['J_ref_rel_diff']:.0e}, relative)."
+                if c.get("same_reference") and c.get("J_ref_rel_diff") is not None
+                else ""
+            ),
+            "",
+            *table(
+                [
+                    "method",
+                    "gain",
+                    "nnz/agent",
+                    "loss",
+                    "margin",
+                    "formation error cm",
+                    "decentralization s",
+                ],
+                [
+                    [
+                        "local",
+                        "hops 0",
+                        g(lo["nnz_per_agent"], ".4g"),
+                        _loss(lo["loss"]),
+                        g(lo["stability_margin"], ".4g"),
+                        g(lo["formation_error_cm"], ".3g"),
+                        g(c["local_s"]),
+                    ],
+                    [
+                        "admm",
+                        f"γ {g(ad['gamma'], '.3g')}",
+                        g(ad["nnz_per_agent"], ".4g"),
+                        _loss(ad["loss"]),
+                        g(ad["stability_margin"], ".4g"),
+                        g(ad["formation_error_cm"], ".3g"),
+                        g(c["admm_s"]),
+                    ],
+                ],
+                [":---", ":---", "---:", "---:", "---:", "---:", "---:"],
+            ),
+            "",
+            f"The local design is {ratio(c['time_ratio'])} faster here"
+            + (
+                f" and its loss {ratio(ad['loss'] / lo['loss'])} lower"
+                if lo["loss"] and ad["loss"] and ad["loss"] > lo["loss"]
+                else (
+                    f" and its loss {ratio(lo['loss'] / ad['loss'])} higher"
+                    if lo["loss"] and ad["loss"]
+                    else ""
+                )
+            )
+            + ".",
+        ]
+    if not comp:
+        out += ["", "No N ran both methods (`--admm-sizes`), so there is no local–ADMM comparison."]
+
+    plot = meta.get("plot")
+    if plot:
+        out.append("")
+        try:
+            rel = Path(plot).relative_to(ROOT / "docs")
+            out.append(f"Time against N and loss against nnz per agent: [`docs/{rel}`]({rel}).")
+        except ValueError:
+            out.append(
+                "The figure (time against N, loss against nnz per agent) went to the run's"
+                f" directory (`--keep DIR` keeps it) as `{Path(plot).name}`."
+            )
+    targets = data.get("targets", {})
+    out += [
+        "",
+        f"Target: N = {targets.get('N', 1000)} end to end (iLQR + decentralization + closed loops;"
+        f" here also building the problem) under {targets.get('total_s', 600.0) / 60:g} minutes"
+        f" and {targets.get('peak_mb', 8192.0) / 1024:g} GB (peak), every gain stabilizing,"
+        f" formation error under {targets.get('formation_cm', 5.0):g} cm (every flown gain).",
+    ]
+    checks = targets.get("checks", [])
+    if checks:
+        ran, missing = [], []
+        for c in checks:
+            if c["met"] is None:
+                missing.append(c["target"])
+                continue
+            v = c["value"]
+            shown = "" if v is None or isinstance(v, bool) else f" ({g(v, '.4g')})"
+            ran.append(f"{c['target']}{shown}: {'met' if c['met'] else '**not met**'}")
+        if missing:
+            ran.append("not run (no such case): " + ", ".join(missing))
+        out.append("In this run: " + "; ".join(ran) + ".")
+    return out
+
+
 SECTIONS = {
     "rfs_cost": ("RFS cost", section_rfs_cost),
     "solvers": ("Lyapunov, Sylvester and Riccati solvers; sparse-LQR γ paths", section_solvers),
@@ -666,10 +965,17 @@ SECTIONS = {
     "ilqr": ("iLQR", section_ilqr),
     "phd": ("GM-PHD filter", section_phd),
     "large": ("Large swarms: structured iLQR", section_large),
+    "decentralize": (
+        "Decentralization at scale: localized gains and the ADMM γ path",
+        section_decentralize,
+    ),
 }
 
+# how the machine lines and the introduction name the sections of ALL_CORES
+ALL_CORE_TITLES = {"large": "large-swarm", "decentralize": "decentralization"}
 
-def machine_lines(cpu: dict, ver: dict, large: bool = False) -> list:
+
+def machine_lines(cpu: dict, ver: dict, all_cores: tuple = ()) -> list:
     simd = ", ".join(s.upper() for s in cpu.get("simd", [])) or "no AVX2"
     if "avx512f" not in cpu.get("simd", []):
         simd += ", no AVX-512"
@@ -695,7 +1001,12 @@ def machine_lines(cpu: dict, ver: dict, large: bool = False) -> list:
     pool = f" (rfswarm.threads() = {ver['rayon_threads']})" if "rayon_threads" in ver else ""
     lines.append(
         f"- Threads: {pinned} in every benchmark's environment{pool}"
-        + ("; the large-swarm cases run the core on every core (see that section)" if large else "")
+        + (
+            f"; the {' and '.join(ALL_CORE_TITLES[n] for n in all_cores)} cases run the core on "
+            f"every core (see {'that section' if len(all_cores) == 1 else 'those sections'})"
+            if all_cores
+            else ""
+        )
     )
     return lines
 
@@ -703,6 +1014,8 @@ def machine_lines(cpu: dict, ver: dict, large: bool = False) -> list:
 def render(runs: list, cpu: dict, ver: dict, argv: list, quick: bool, total_s: float) -> str:
     cmd = "python benches/run_all.py" + "".join(" " + shlex.quote(a) for a in argv)
     out = ["# Benchmarks", ""]
+    ran = {r["name"] for r in runs}
+    all_cores = tuple(n for n in ALL_CORES if n in ran)
     out += [
         f"Generated by `{cmd}` on {datetime.date.today().isoformat()} "
         f"({total_s / 60:.0f} min); regenerate it with the same command rather than editing it.",
@@ -718,14 +1031,19 @@ def render(runs: list, cpu: dict, ver: dict, argv: list, quick: bool, total_s: f
     out += [
         "rfswarm's Rust core (release build) against NumPy, SciPy and Stone Soup, side by side in",
         "one run of each benchmark; every side single-threaded"
-        + (" (but for the large-swarm section)" if any(r["name"] == "large" for r in runs) else "")
+        + (
+            f" (but for the {' and '.join(ALL_CORE_TITLES[n] for n in all_cores)} "
+            f"section{'' if len(all_cores) == 1 else 's'})"
+            if all_cores
+            else ""
+        )
         + "; results checked to agree before",
         "anything is timed;",
         "ratio = baseline time / rfswarm time in the same run.",
         "",
         "## Machine",
         "",
-        *machine_lines(cpu, ver, any(r["name"] == "large" for r in runs)),
+        *machine_lines(cpu, ver, all_cores),
         "",
     ]
     for run in runs:
