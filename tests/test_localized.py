@@ -295,3 +295,34 @@ def test_large_swarm_figures(tmp_path):
     # every agent of the chain reads its two neighbours on each side (fewer at the ends)
     deg = np.bincount(L.block_graph(F, 3, 6)[:, 0], minlength=n)
     assert deg.max() == 4 and deg.min() == 2
+
+
+def test_dask_designs_equal_the_local_ones():
+    """Needs ``dask[distributed]`` (a test dependency): fails, does not skip, without it."""
+    from rfswarm.distributed import dask_client
+
+    rng = np.random.default_rng(7)
+    Q = chain_weight(rng, 30, 2)
+    with dask_client("local", 2) as (client, where):
+        assert "LocalCluster of 2 workers" in where
+        for hops in (0, 1, 2):
+            here = L.local_gain(A, B, R, Q, hops)
+            there = L.local_gain(A, B, R, Q, hops, client=client)
+            np.testing.assert_array_equal(there.indptr, here.indptr)
+            np.testing.assert_array_equal(there.indices, here.indices)
+            np.testing.assert_array_equal(there.data, here.data)
+    p = scenarios.ring_formation(16, seed=1, duration=300.0)
+    sol = rfswarm.rfs_ilqr(p)
+    a = rfswarm.decentralize(p, method="local", ilqr_solution=sol, hops=1, simulate=False)
+    b = rfswarm.decentralize(
+        p, method="local", ilqr_solution=sol, hops=1, simulate=False, scheduler="local", workers=2
+    )
+    for ca, cb in zip(a.cases, b.cases):
+        assert ca.J == cb.J and ca.stability_margin == cb.stability_margin
+        Fa = ca.F.toarray() if hasattr(ca.F, "toarray") else ca.F
+        Fb = cb.F.toarray() if hasattr(cb.F, "toarray") else cb.F
+        np.testing.assert_array_equal(Fa, Fb)
+    with pytest.raises(ValueError, match="scheduler"):
+        rfswarm.decentralize(p, method="admm", ilqr_solution=sol, scheduler="local")
+    with pytest.raises(ValueError, match="scheduler"):
+        rfswarm.decentralize(p, method="local", ilqr_solution=sol, scheduler="")

@@ -135,7 +135,14 @@ _Bsr = tuple[_F, _I, _I]
 # localized LQR (BSR triplets: data (nnzb, r, c), indices, indptr)
 def block_psd(h_data: _F, h_indices: _I, h_indptr: _I) -> tuple[float, float, _Bsr]: ...
 def local_gains(
-    a: _F, b: _F, r: _F, q_data: _F, q_indices: _I, q_indptr: _I, hops: int
+    a: _F,
+    b: _F,
+    r: _F,
+    q_data: _F,
+    q_indices: _I,
+    q_indptr: _I,
+    hops: int,
+    rows: _I | None = None,
 ) -> _Bsr: ...
 def lqr_cost_probing(
     a: _F,

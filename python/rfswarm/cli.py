@@ -201,6 +201,10 @@ def _reproduce(args, parser) -> int:
         problem = make(n_agents=args.agents, seed=args.seed, dt=args.dt, duration=args.duration)
     except ValueError as e:
         parser.error(str(e))
+    if args.scheduler is not None:
+        if args.method == "admm" or (args.method == "auto" and scenario == "star"):
+            parser.error("argument --scheduler: distributes the local method (--method local)")
+        _need_dask(parser)
     out = _out_dir(parser, args.out)
     t0 = time.perf_counter()
 
@@ -219,6 +223,7 @@ def _reproduce(args, parser) -> int:
         seed=args.seed,
         progress=log,
         ilqr_max_iter=args.ilqr_max_iter,
+        scheduler=args.scheduler,
     )
     named = sol.named_cases()
     rows = []
@@ -324,6 +329,17 @@ def _reproduce(args, parser) -> int:
     return 0
 
 
+def _need_dask(parser) -> None:
+    """``--scheduler`` needs Dask: a usage error before any work if it cannot be imported."""
+    try:
+        import dask.distributed  # noqa: F401
+    except ImportError as e:
+        parser.error(
+            f"argument --scheduler: needs Dask, which cannot be imported ({e});"
+            " pip install 'rfswarm[distributed]'"
+        )
+
+
 def _dense(F):
     return F.toarray() if hasattr(F, "toarray") else F
 
@@ -376,13 +392,7 @@ def _closed_loop(args, parser) -> int:
                     f" (events happen at t > dt/2 = {dt / 2:g} s)"
                 )
     if args.runs > 1 and args.scheduler is not None:
-        try:
-            import dask.distributed  # noqa: F401
-        except ImportError as e:
-            parser.error(
-                f"argument --scheduler: needs Dask, which cannot be imported ({e});"
-                " pip install 'dask[distributed]'"
-            )
+        _need_dask(parser)
     over = {
         k: v
         for k, v in {
@@ -571,6 +581,13 @@ def main(argv=None) -> int:
         default=None,
         help="neighbourhoods of the localized gains, in edges of the Hessian's graph"
         " (default 1 2; 0, the decentralized gain, is always included)",
+    )
+    r.add_argument(
+        "--scheduler",
+        type=scheduler_address,
+        default=None,
+        help="run the localized designs on Dask (needs rfswarm[distributed]): 'local'"
+        " (a LocalCluster) or a scheduler address; the gains are the same",
     )
     r.add_argument(
         "--ilqr-max-iter",

@@ -115,7 +115,7 @@ def psd_weight(H, nx: int, *, dense_max_states: int = 1200) -> PsdWeight:
     return PsdWeight(_bsr(proj, (n, n)), lmin, how, True, float(lmin_terms))
 
 
-def local_gain(A, B, R, Q, hops: int):
+def local_gain(A, B, R, Q, hops: int, *, scheduler=None, workers=None, client=None):
     """Localized LQR gain (BSR, ``nu × nx`` blocks) of identical agents ``(A, B)`` with control
     weight ``R`` each under the block-sparse PSD swarm weight ``Q`` (``nx × nx`` blocks).
 
@@ -123,7 +123,11 @@ def local_gain(A, B, R, Q, hops: int):
     edges of i in Q's graph, the agents outside held at their nominal (the principal submatrix of
     Q: their couplings to the inside stay on the inside's diagonal). ``hops = 0`` solves each
     agent's own problem (block diagonal: fully decentralized); ``hops`` at least the graph's
-    diameter gives the centralized gain. One ``m·nx``-state DARE per agent, all in parallel.
+    diameter gives the centralized gain. One ``m·nx``-state DARE per agent, all in parallel in
+    the core; with ``scheduler`` (``"local"`` or a Dask scheduler address,
+    :mod:`rfswarm.distributed`; ``workers``: the LocalCluster's size) or an open
+    ``dask.distributed.Client`` as ``client``, the agents are split into contiguous chunks
+    designed on the Dask workers, with the same result.
     """
     A = _v.as_f64(A, "A", 2)
     B = _v.as_f64(B, "B", 2)
@@ -132,8 +136,44 @@ def local_gain(A, B, R, Q, hops: int):
     nx, nu = A.shape[0], B.shape[1]
     data, indices, indptr = _bsr_parts(Q, "Q", (nx, nx), _square(Q))
     n_agents = len(indptr) - 1
-    parts = _core.local_gains(A, B, R, data, indices, indptr, hops)
-    return _bsr(parts, (n_agents * nu, n_agents * nx))
+    shape = (n_agents * nu, n_agents * nx)
+    if client is None and scheduler is None:
+        return _bsr(_core.local_gains(A, B, R, data, indices, indptr, hops), shape)
+    args = (A, B, R, data, indices, indptr)
+    if client is not None:
+        return _bsr(_design_on(client, args, hops, n_agents), shape)
+    from .distributed import check_scheduler, dask_client
+
+    check_scheduler(scheduler)
+    if workers is not None:
+        workers = _v.integer(workers, "workers", ge=1)
+    with dask_client(scheduler, workers) as (c, _):
+        return _bsr(_design_on(c, args, hops, n_agents), shape)
+
+
+def _design_on(client, args, hops, n_agents):
+    n_threads = max(sum(client.nthreads().values()), 1)
+    chunks = np.array_split(np.arange(n_agents), min(4 * n_threads, n_agents))
+    shared = client.scatter(list(args), broadcast=True)
+    futs = [
+        client.submit(design_rows, *shared, hops, c.astype(np.int64), pure=False) for c in chunks
+    ]
+    return _stack_rows(client.gather(futs))
+
+
+def design_rows(A, B, R, data, indices, indptr, hops, rows):
+    """One task of a distributed design (top level, so that Dask workers can import it): the
+    BSR rows of the agents ``rows``."""
+    return _core.local_gains(A, B, R, data, indices, indptr, hops, rows)
+
+
+def _stack_rows(parts):
+    """Concatenate BSR row blocks ``(data, indices, indptr)`` given in row order."""
+    data = np.concatenate([p[0] for p in parts])
+    indices = np.concatenate([p[1] for p in parts])
+    offsets = np.cumsum([0] + [p[2][-1] for p in parts[:-1]])
+    indptr = np.concatenate([[0]] + [p[2][1:] + o for p, o in zip(parts, offsets)])
+    return data, indices, indptr.astype(np.int64)
 
 
 @dataclass(frozen=True)

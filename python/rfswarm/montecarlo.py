@@ -32,6 +32,8 @@ from typing import Callable, Optional, Union
 import numpy as np
 
 from .closed_loop import CONTROLS, ClosedLoopConfig
+from .distributed import THREAD_ENV, dask_client  # noqa: F401 (THREAD_ENV: re-exported)
+from .distributed import thread_env as _thread_env
 
 #: scalar metrics of :meth:`ClosedLoopResult.summary` aggregated over runs
 METRICS = (
@@ -52,18 +54,6 @@ _SERIES_KEYS = (
     "ospa_formation",
     "ospa_estimate",
 )
-#: environment of the worker processes (one thread per process)
-THREAD_ENV = {
-    v: "1"
-    for v in (
-        "OMP_NUM_THREADS",
-        "OPENBLAS_NUM_THREADS",
-        "MKL_NUM_THREADS",
-        "VECLIB_MAXIMUM_THREADS",
-        "NUMEXPR_NUM_THREADS",
-        "RAYON_NUM_THREADS",
-    )
-}
 
 
 def run_seed(config: ClosedLoopConfig, seed: int, controls: Sequence[str]) -> dict:
@@ -78,21 +68,6 @@ def run_seed(config: ClosedLoopConfig, seed: int, controls: Sequence[str]) -> di
         "wall_time_s": time.perf_counter() - t0,
         "summaries": {c: r.summary() for c, r in res.items()},
     }
-
-
-@contextlib.contextmanager
-def _thread_env():
-    """Set :data:`THREAD_ENV` in ``os.environ`` (inherited by processes started inside), restore after."""
-    old = {k: os.environ.get(k) for k in THREAD_ENV}
-    os.environ.update(THREAD_ENV)
-    try:
-        yield
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
 
 
 def _stats(x) -> dict:
@@ -366,35 +341,10 @@ def _abort_pool(ex) -> None:
 
 
 def _run_dask(cfg, seeds, controls, scheduler, workers, say, finished) -> None:
-    try:
-        from dask.distributed import Client, LocalCluster, as_completed
-    except ImportError as e:  # pragma: no cover - depends on the environment
-        raise ImportError(
-            f"scheduler={scheduler!r} needs Dask: pip install 'dask[distributed]' ({e})"
-        ) from e
-    if not isinstance(scheduler, str) or not scheduler:
-        raise ValueError(
-            f"scheduler: expected 'local' or a Dask scheduler address, got {scheduler!r}"
-        )
-    cluster = None
-    with contextlib.ExitStack() as stack:
-        if scheduler == "local":
-            n = workers or os.cpu_count() or 1
-            with _thread_env():  # the worker processes inherit one thread each
-                cluster = stack.enter_context(
-                    LocalCluster(
-                        n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0"
-                    )
-                )
-            client = stack.enter_context(Client(cluster))
-            say(
-                f"Monte Carlo: {len(seeds)} runs × {len(controls)} controls on a Dask LocalCluster of {n} workers"
-            )
-        else:
-            client = stack.enter_context(Client(scheduler))
-            say(
-                f"Monte Carlo: {len(seeds)} runs × {len(controls)} controls on the Dask scheduler {scheduler}"
-            )
+    with dask_client(scheduler, workers) as (client, where):
+        from dask.distributed import as_completed
+
+        say(f"Monte Carlo: {len(seeds)} runs × {len(controls)} controls on {where}")
         futs = [client.submit(run_seed, cfg, s, controls, pure=False) for s in seeds]
         try:
             for f in as_completed(futs):

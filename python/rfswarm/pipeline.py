@@ -13,6 +13,7 @@ schedule (x̄, ū) of the formation.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -273,6 +274,8 @@ def decentralize(
     simulate: bool = True,
     hessian_tol: float = 1e-9,
     centralized_max_states: int = 1200,
+    scheduler: Optional[str] = None,
+    workers: Optional[int] = None,
     progress: Optional[Callable[[str], None]] = None,
 ) -> DecentralizedSolution:
     """Decentralize the RFS controller of ``problem`` (see the module docstring).
@@ -300,7 +303,10 @@ def decentralize(
     Hessian PSD on its pattern (:func:`rfswarm.localized.psd_weight`); the ADMM path uses the
     exact dense Hessian and its nearest-PSD projection. The local path also computes the
     centralized gain (dense DARE) when the swarm has at most ``centralized_max_states`` states,
-    and otherwise measures losses against its widest neighbourhood (``reference``).
+    and otherwise measures losses against its widest neighbourhood (``reference``). With
+    ``scheduler`` (``"local"`` or a Dask scheduler address, :mod:`rfswarm.distributed`) its
+    per-agent designs run on Dask workers (``workers``: the LocalCluster's size); the gains are
+    the same.
 
     Every argument is checked before the iLQR solve (ValueError or TypeError naming it): ``gammas``
     a non-empty 1-D sequence of finite values ≥ 0, ``rho`` finite and > 0, ``max_iter`` and
@@ -323,6 +329,14 @@ def decentralize(
     hessian_tol = _v.finite(hessian_tol, "hessian_tol", ge=0, lt=1)
     centralized_max_states = _v.integer(centralized_max_states, "centralized_max_states", ge=0)
     hops = _hops_list(hops)
+    if scheduler is not None:
+        from .distributed import check_scheduler
+
+        check_scheduler(scheduler)
+        if method != "local":
+            raise ValueError("scheduler: distributes the local method's designs (method='local')")
+    if workers is not None:
+        workers = _v.integer(workers, "workers", ge=1)
     if progress is not None and not callable(progress):
         raise TypeError(f"progress: expected a callable or None, got {type(progress).__name__}")
     N, nx, nu, T = problem.n_agents, problem.nx, problem.nu, problem.horizon
@@ -374,8 +388,9 @@ def decentralize(
         out = _admm(problem, sol, f, k_d, gammas, penalty, rho, max_iter, block, say, timings, t0)
     else:
         out = _local(
-            problem, sol, f, k_d, hops, hessian_tol, centralized_max_states, say, timings, t0
-        )
+            problem, sol, f, k_d, hops, hessian_tol, centralized_max_states, say, timings, t0,
+            (scheduler, workers),
+        )  # fmt: skip
     cases = out.cases
     # closed loops with common random numbers
     t2 = time.perf_counter()
@@ -478,7 +493,7 @@ def _admm(problem, sol, f, k_d, gammas, penalty, rho, max_iter, block, say, timi
     )  # fmt: skip
 
 
-def _local(problem, sol, f, k_d, hops, hessian_tol, centralized_max_states, say, timings, t0):
+def _local(problem, sol, f, k_d, hops, hessian_tol, centralized_max_states, say, timings, t0, dist):
     """Localized design on the block-sparse quadratization (:mod:`rfswarm.localized`)."""
     import scipy.sparse as sp
 
@@ -520,9 +535,35 @@ def _local(problem, sol, f, k_d, hops, hessian_tol, centralized_max_states, say,
         )  # fmt: skip
         say(f"centralized: dense DARE on {n} states, J = {J_c.J:.6g}")
     nnz_c = cases[0].nnz if cases else N * nu * N * nx
+    with contextlib.ExitStack() as stack:
+        client = None
+        if dist[0] is not None:
+            from .distributed import dask_client
+
+            client, where = stack.enter_context(dask_client(*dist))
+            say(f"local designs on {where}")
+        _local_cases(problem, Q, hops, client, centralized_max_states, nnz_c, cases, say)
+    timings["local_design"] = time.perf_counter() - t1
+    if cases[0].hops is None:
+        ref, J_ref = "centralized", cases[0].J
+    else:
+        widest = max(cases, key=lambda c: c.hops)
+        ref, J_ref = f"hops={widest.hops}", widest.J
+    for c in cases:
+        c.loss = c.J / J_ref - 1.0 if np.isfinite(c.J) else float("inf")
+    return DecentralizedSolution(
+        problem, sol, "formation" if k_d else "initial", k_d, w.min_eigenvalue, w.projected, Q,
+        Rs, K_c, mismatch, None, cases, timings, "local", ref, float(J_ref), w,
+    )  # fmt: skip
+
+
+def _local_cases(problem, Q, hops, client, centralized_max_states, nnz_c, cases, say):
+    """Append one case per neighbourhood size: the gain and its certificates."""
+    N, nx, nu = problem.n_agents, problem.nx, problem.nu
+    A, B, R = problem.A, problem.B, problem.R
     for h in hops:
         th = time.perf_counter()
-        F = local_gain(A, B, R, Q, h)
+        F = local_gain(A, B, R, Q, h, client=client)
         td = time.perf_counter() - th
         cost = lqr_cost_sparse(A, B, R, Q, F, exact_max_states=centralized_max_states)
         margin = stability_margin_sparse(A, B, F, dense_max_states=centralized_max_states)
@@ -541,15 +582,3 @@ def _local(problem, sol, f, k_d, hops, hessian_tol, centralized_max_states, say,
             f" J = {cost.J:.10g} ± {cost.error:.2g} ({cost.method}), design {td:.1f} s,"
             f" certificates {time.perf_counter() - th - td:.1f} s"
         )
-    timings["local_design"] = time.perf_counter() - t1
-    if cases[0].hops is None:
-        ref, J_ref = "centralized", cases[0].J
-    else:
-        widest = max(cases, key=lambda c: c.hops)
-        ref, J_ref = f"hops={widest.hops}", widest.J
-    for c in cases:
-        c.loss = c.J / J_ref - 1.0 if np.isfinite(c.J) else float("inf")
-    return DecentralizedSolution(
-        problem, sol, "formation" if k_d else "initial", k_d, w.min_eigenvalue, w.projected, Q,
-        Rs, K_c, mismatch, None, cases, timings, "local", ref, float(J_ref), w,
-    )  # fmt: skip

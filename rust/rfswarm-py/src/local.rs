@@ -97,8 +97,10 @@ pub(super) fn block_psd<'py>(
 }
 
 /// Localized gains (agent i's row block from the LQR problem of the agents within `hops` edges
-/// of Q's graph); `hops = 0`: decentralized. Returns the gain as a BSR triplet of nu×nx blocks.
+/// of Q's graph); `hops = 0`: decentralized. Returns the gain as a BSR triplet of nu×nx blocks,
+/// the block rows of the agents `rows` (default: all, in order).
 #[pyfunction]
+#[pyo3(signature = (a, b, r, q_data, q_indices, q_indptr, hops, rows = None))]
 #[allow(clippy::too_many_arguments)]
 pub(super) fn local_gains<'py>(
     py: Python<'py>,
@@ -109,12 +111,17 @@ pub(super) fn local_gains<'py>(
     q_indices: PyReadonlyArray1<'py, i64>,
     q_indptr: PyReadonlyArray1<'py, i64>,
     hops: usize,
+    rows: Option<PyReadonlyArray1<'py, i64>>,
 ) -> PyResult<Bsr<'py>> {
     let (am, bm, rm) = (mat_in("A", &a)?, mat_in("B", &b)?, mat_in("R", &r)?);
     let q = sym_in("Q", &q_data, &q_indices, &q_indptr)?;
     let (nu, nx) = (bm.ncols(), am.nrows());
+    let rows = match rows {
+        Some(r) => index_array("rows", &r)?,
+        None => (0..q.n_blocks()).collect(),
+    };
     let f = run(py, || {
-        local_lqr::local_gains(am.as_ref(), bm.as_ref(), &q, rm.as_ref(), hops)
+        local_lqr::local_gains_rows(am.as_ref(), bm.as_ref(), &q, rm.as_ref(), hops, &rows)
     })?;
     let (ip, ix, v) = f.parts();
     bsr_out(py, (ip.to_vec(), ix.to_vec(), v.to_vec()), nu, nx)

@@ -101,6 +101,30 @@ pub fn psd_by_terms(h: &SymBlocks) -> Result<(SymBlocks, f64)> {
     Ok((out, lmin))
 }
 
+/// The nodes within `hops` edges of node `i` (itself included), sorted.
+fn neighbourhood(adj: &[Vec<(u32, u32)>], i: usize, hops: usize) -> Vec<u32> {
+    let mut set = vec![i as u32];
+    let mut frontier = vec![i as u32];
+    for _ in 0..hops {
+        let mut next = Vec::new();
+        for &a in &frontier {
+            for &(b, _) in &adj[a as usize] {
+                next.push(b);
+            }
+        }
+        next.sort_unstable();
+        next.dedup();
+        next.retain(|x| set.binary_search(x).is_err());
+        if next.is_empty() {
+            break;
+        }
+        set.extend_from_slice(&next);
+        set.sort_unstable();
+        frontier = next;
+    }
+    set
+}
+
 /// The neighbourhood of every node within `hops` edges of `adj` (itself included), sorted.
 pub fn neighbourhoods(adj: &[Vec<(u32, u32)>], hops: usize) -> Vec<Vec<u32>> {
     let n = adj.len();
@@ -146,6 +170,21 @@ pub fn local_gains(
     r: MatRef<'_, f64>,
     hops: usize,
 ) -> Result<BlockRows> {
+    let all: Vec<usize> = (0..q.n).collect();
+    local_gains_rows(a, b, q, r, hops, &all)
+}
+
+/// [`local_gains`] for the agents `rows` only (distinct, each `< N`): a [`BlockRows`] of
+/// `rows.len()` block rows over all N block columns, row k being agent `rows[k]`'s — the unit of
+/// work a distributed design sends to a worker.
+pub fn local_gains_rows(
+    a: MatRef<'_, f64>,
+    b: MatRef<'_, f64>,
+    q: &SymBlocks,
+    r: MatRef<'_, f64>,
+    hops: usize,
+    rows: &[usize],
+) -> Result<BlockRows> {
     let (nx, nu) = (a.nrows(), b.ncols());
     if a.ncols() != nx || b.nrows() != nx || r.nrows() != nu || r.ncols() != nu {
         return Err(shape_err(
@@ -172,9 +211,26 @@ pub fn local_gains(
     crate::linalg::check_finite_mat("A", a)?;
     crate::linalg::check_finite_mat("B", b)?;
     crate::linalg::check_finite_mat("R", r)?;
-    let adj = q.adjacency();
-    let hoods = neighbourhoods(&adj, hops);
     let n = q.n;
+    if let Some(&bad) = rows.iter().find(|&&i| i >= n) {
+        return Err(invalid(
+            "rows",
+            format!("agent {bad} out of range (N = {n})"),
+        ));
+    }
+    let mut seen = vec![false; n];
+    for &i in rows {
+        if core::mem::replace(&mut seen[i], true) {
+            return Err(invalid("rows", format!("agent {i} appears twice")));
+        }
+    }
+    let adj = q.adjacency();
+    let hoods: Vec<Vec<u32>> = if rows.len() == n {
+        let all = neighbourhoods(&adj, hops);
+        rows.iter().map(|&i| all[i].clone()).collect()
+    } else {
+        rows.iter().map(|&i| neighbourhood(&adj, i, hops)).collect()
+    };
     // memory: the gain's blocks, and per task the local matrices
     let total_blocks: usize = hoods.iter().map(|h| h.len()).sum();
     let what = "the localized gain's blocks";
@@ -192,12 +248,12 @@ pub fn local_gains(
         what,
     )?;
     let work: usize = hoods.iter().map(|h| (h.len() * nx).pow(3) * 40).sum();
-    let rows = crate::par::par_map(
-        n,
+    let out = crate::par::par_map(
+        rows.len(),
         work,
         crate::par::LOCAL_MIN_WORK,
-        |i| -> Result<Vec<f64>> {
-            let hood = &hoods[i];
+        |kk| -> Result<Vec<f64>> {
+            let (i, hood) = (rows[kk], &hoods[kk]);
             let m = hood.len();
             let mut ql = Vec::new();
             q.principal(hood, &adj, &mut ql);
@@ -259,13 +315,13 @@ pub fn local_gains(
             Ok(blocks)
         },
     );
-    let mut indptr = Vec::with_capacity(n + 1);
+    let mut indptr = Vec::with_capacity(rows.len() + 1);
     indptr.push(0);
     let mut indices = Vec::with_capacity(total_blocks);
     let mut data = Vec::with_capacity(total_blocks * nu * nx);
-    for (i, row) in rows.into_iter().enumerate() {
+    for (kk, row) in out.into_iter().enumerate() {
         data.extend_from_slice(&row?);
-        indices.extend(hoods[i].iter().map(|&j| j as usize));
+        indices.extend(hoods[kk].iter().map(|&j| j as usize));
         indptr.push(indices.len());
     }
     Ok(BlockRows {

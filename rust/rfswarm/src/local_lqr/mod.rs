@@ -36,4 +36,4 @@ pub use certify::{
     ProbedCost, agent_controls_sparse, block_diagonal_margin, closed_loop_apply,
     distance_colouring, lqr_cost_probing,
 };
-pub use design::{local_gains, neighbourhoods, psd_by_terms};
+pub use design::{local_gains, local_gains_rows, neighbourhoods, psd_by_terms};

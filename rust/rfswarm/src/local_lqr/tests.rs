@@ -348,3 +348,22 @@ fn sparse_execution_equals_the_swarm_law() {
     ubn[0] = f64::NAN;
     assert!(agent_controls_sparse(&f, &x, &xb, &ubn).is_err());
 }
+
+#[test]
+fn a_subset_of_rows_equals_those_rows_of_the_whole_design() {
+    let (a, b) = cw();
+    let r = Mat::<f64>::from_fn(3, 3, |i, j| if i == j { 1e3 } else { 0.0 });
+    let mut rng = Lcg(7);
+    let q = chain(&mut rng, 9, 2, false);
+    for hops in 0..3 {
+        let all = local_gains(a.as_ref(), b.as_ref(), &q, r.as_ref(), hops).unwrap();
+        let rows = [7usize, 2, 4];
+        let part = local_gains_rows(a.as_ref(), b.as_ref(), &q, r.as_ref(), hops, &rows).unwrap();
+        assert_eq!(part.n_rows(), 3);
+        for (k, &i) in rows.iter().enumerate() {
+            assert_eq!(part.row(k), all.row(i));
+        }
+    }
+    assert!(local_gains_rows(a.as_ref(), b.as_ref(), &q, r.as_ref(), 1, &[9]).is_err());
+    assert!(local_gains_rows(a.as_ref(), b.as_ref(), &q, r.as_ref(), 1, &[1, 1]).is_err());
+}
