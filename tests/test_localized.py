@@ -72,7 +72,10 @@ def test_local_gain_spans_decentralized_to_centralized(n, reach, seed):
         Xi = sl.solve_discrete_are(A, B, Qi, R)
         Fi = np.linalg.solve(R + B.T @ Xi @ B, B.T @ Xi @ A)
         np.testing.assert_allclose(
-            F0.toarray()[3 * i : 3 * i + 3, 6 * i : 6 * i + 6], Fi, rtol=1e-8
+            F0.toarray()[3 * i : 3 * i + 3, 6 * i : 6 * i + 6],
+            Fi,
+            rtol=1e-8,
+            atol=1e-9 * np.abs(Fi).max(),  # entries far below the block's scale: its rounding
         )
     # every localized gain in between reads only its hops-neighbourhood
     F1 = L.local_gain(A, B, R, Q, 1)

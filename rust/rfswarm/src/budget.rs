@@ -124,22 +124,9 @@ mod hook {
     std::thread_local! {
         pub(super) static CHECK: RefCell<Option<Box<Check>>> = const { RefCell::new(None) };
         pub(super) static LAST: Cell<Option<Instant>> = const { Cell::new(None) };
-        pub(super) static CALLS: Cell<u32> = const { Cell::new(0) };
     }
 
-    /// Calls between two readings of the clock (a reading is a system call's worth of time,
-    /// several percent of a small problem's iLQR when every cost evaluation checkpoints).
-    const CLOCK_EVERY: u32 = 16;
-
     pub(super) fn due() -> bool {
-        let n = CALLS.with(|c| {
-            let n = c.get().wrapping_add(1);
-            c.set(n);
-            n
-        });
-        if n % CLOCK_EVERY != 1 {
-            return false;
-        }
         let now = Instant::now();
         LAST.with(|l| match l.get() {
             Some(t) if now.duration_since(t) < Duration::from_millis(super::CHECK_INTERVAL_MS) => {
@@ -168,7 +155,6 @@ pub fn with_interrupt_check<R>(check: impl FnMut() -> bool + 'static, f: impl Fn
     let prev = hook::CHECK.with(|c| c.borrow_mut().replace(Box::new(check)));
     let _restore = Restore(prev);
     hook::LAST.with(|l| l.set(None));
-    hook::CALLS.with(|c| c.set(0));
     f()
 }
 
