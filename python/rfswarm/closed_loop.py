@@ -16,7 +16,10 @@ One step k of :func:`simulate`:
    lost agent is re-acquired within a scan or two.
 3. **Planner** (receding horizon). The estimated number of agents ``N̂`` is the most frequent
    extracted count over the last ``confirm_steps`` scans (a missed detection or a clutter-born
-   estimate changes a single scan's count, not the mode). When ``N̂`` differs from the plan's agent
+   estimate changes a single scan's count, not the mode). Above 12 agents, where some agent is
+   missed in nearly every scan, it is counted per slot instead: the plan's agents minus the slots
+   without an estimate within ``association_gate`` for ``confirm_steps`` scans in a row, plus the
+   estimates no slot explains in every one of those scans. When ``N̂`` differs from the plan's agent
    count, or the plan runs out, the controller re-plans from the ``N̂`` heaviest components of the
    current intensity: a new desired formation — the star re-generated for ``N̂`` points, its
    rotation phase continued — and a warm-started iLQR on ``min(replan_horizon, remaining)`` steps,
@@ -52,10 +55,20 @@ from .dynamics import cw_discrete
 from .metrics import linear_sum_assignment, ospa
 from .mixture import GaussianMixture
 from .phd import GmPhdFilter, PhdModel
-from .scenarios import PAPER_MEAN_MOTION, rotating_formation, star_points
+from .scenarios import (
+    PAPER_MEAN_MOTION,
+    _lattice_points,
+    ring_points,
+    rotating_formation,
+    star_points,
+)
 from .simulate import agent_controls, step_agents
 
 CONTROLS = ("centralized", "localized", "decentralized")
+FORMATIONS = ("auto", "star", "ring")
+# above this many agents "auto" flies rings (the star of the paper up to it), plans with the
+# structured iLQR and designs the gains by the local method (pipeline.AUTO_ADMM_MAX_AGENTS)
+LARGE = 12
 
 
 @dataclass
@@ -68,6 +81,16 @@ class ClosedLoopConfig:
     localized (≈30 % of the entries) and first block-diagonal gain on the 12-agent star
     (``rfswarm reproduce``); carried over to every re-plan so that a plan costs two sparse-LQR solves,
     not a γ path.
+
+    Above 12 agents (``formation="auto"``) the formation is :func:`rfswarm.scenarios.ring_points`
+    (concentric rings ``spacing`` m apart, rotating like the star), the agents deploy at rest on
+    a jittered cubic lattice of pitch ``spacing`` about ``deploy_point`` (as
+    :func:`rfswarm.scenarios.ring_formation`; ``spread`` is the star's cube), the cost's α is
+    ``alpha · 12 / N`` (the same ``α·W`` as the 12-agent star), the plans use the structured iLQR
+    and the gains come from the local design (:func:`rfswarm.decentralize` with
+    ``method="local"``): ``"localized"`` reads the agents within ``localized_hops`` edges of the
+    Hessian's graph, ``"decentralized"`` its own state only, ``"centralized"`` is the dense DARE
+    gain (up to 200 agents). The observer keeps at most ``max(max_components, 4·N)`` components.
 
     Construction checks every field (ValueError or TypeError naming it; :func:`simulate` checks
     again, so a field changed in place is caught before a run): counts (``n_agents``,
@@ -131,6 +154,10 @@ class ClosedLoopConfig:
     gamma_localized_rel: float = 10**-8.5
     gamma_decentralized_rel: float = 10**-1.5
     ilqr_max_iter: int = 100
+    # large swarms (see above)
+    formation: str = "auto"
+    spacing: float = 3.0
+    localized_hops: int = 1
 
     def __post_init__(self):
         for k, v in self._checked().items():
@@ -142,6 +169,8 @@ class ClosedLoopConfig:
         out: dict = {}
         for k in ("n_agents", "max_components", "confirm_steps", "ilqr_max_iter"):
             out[k] = _v.integer(getattr(self, k), k, ge=1, le=2**63 - 1)
+        out["localized_hops"] = _v.integer(self.localized_hops, "localized_hops", ge=1, le=2**32)
+        out["formation"] = _v.choice(self.formation, "formation", FORMATIONS)
         positive = (
             "dt",
             "duration",
@@ -154,6 +183,7 @@ class ClosedLoopConfig:
             "sigma_pos_component",
             "sigma_vel_component",
             "control_weight",
+            "spacing",
         )
         nonnegative = (
             "mean_motion",
@@ -217,19 +247,30 @@ class ClosedLoopConfig:
     def steps(self) -> int:
         return int(round(self.duration / self.dt))
 
+    def rings(self, n: Optional[int] = None) -> bool:
+        """Whether ``n`` agents (default ``n_agents``) fly rings (see above)."""
+        n = self.n_agents if n is None else n
+        return self.formation == "ring" or (self.formation == "auto" and n > LARGE)
+
+    @property
+    def component_cap(self) -> int:
+        """The observer's component cap: ``max(max_components, 4·n_agents)``."""
+        return max(self.max_components, 4 * self.n_agents)
+
     def to_dict(self) -> dict:
         return asdict(self)
 
 
 @dataclass
 class Plan:
-    """One plan: start step, nominal (X̄, Ū) over its horizon, the gain flown, its in-neighbour pattern."""
+    """One plan: start step, nominal (X̄, Ū) over its horizon, the gain flown (dense, or a
+    ``scipy.sparse.bsr_array`` from the local design), its in-neighbour pattern."""
 
     start: int
     n_slots: int
     X: np.ndarray
     U: np.ndarray
-    F: np.ndarray
+    F: object
     pattern: np.ndarray
     desired_positions: np.ndarray  # (T+1, n, 3)
     gamma: float
@@ -240,6 +281,32 @@ class Plan:
     @property
     def horizon(self) -> int:
         return self.U.shape[0]
+
+    def readers_of(self, slot: int) -> list:
+        """The slots whose information the agent in ``slot`` uses (its in-neighbours)."""
+        cache = self.__dict__.setdefault("_readers", {})
+        if slot not in cache:
+            cache[slot] = [int(j) for j in np.flatnonzero(self.pattern[slot])]
+        return cache[slot]
+
+    def diagonal_blocks(self) -> np.ndarray:
+        """``F_ss`` of every slot, (n_slots, 3, 6) (a sparse or dense gain)."""
+        if "_diag" not in self.__dict__:
+            n = self.n_slots
+            if isinstance(self.F, np.ndarray):
+                F = self.F.reshape(n, 3, n, 6)
+                self.__dict__["_diag"] = F[np.arange(n), :, np.arange(n), :]
+            else:
+                import scipy.sparse as sp
+
+                b = sp.bsr_array(self.F, blocksize=(3, 6))
+                b.sort_indices()
+                d = np.zeros((n, 3, 6))
+                rows = np.repeat(np.arange(n), np.diff(b.indptr))
+                on = rows == b.indices
+                d[rows[on]] = b.data[on]
+                self.__dict__["_diag"] = d
+        return self.__dict__["_diag"]
 
 
 @dataclass
@@ -330,7 +397,10 @@ def _observer_model(cfg: ClosedLoopConfig, A: np.ndarray, B: np.ndarray) -> PhdM
 
 
 def _desired(cfg: ClosedLoopConfig, n_slots: int, k0: int, T: int) -> tuple[list, np.ndarray]:
-    pts = star_points(n_slots, cfg.outer_radius, cfg.inner_radius)
+    if cfg.rings(n_slots):
+        pts = ring_points(n_slots, cfg.spacing)
+    else:
+        pts = star_points(n_slots, cfg.outer_radius, cfg.inner_radius)
     P = np.diag([cfg.sigma_pos_component**2] * 3 + [cfg.sigma_vel_component**2] * 3)
     covs = np.broadcast_to(P, (n_slots, 6, 6))
     states = [rotating_formation(pts, cfg.mean_motion, (k0 + i) * cfg.dt) for i in range(T + 1)]
@@ -362,7 +432,7 @@ def plan_problem(
         R=cfg.control_weight * np.eye(3),
         initial=init,
         desired=desired,
-        alpha=cfg.alpha,
+        alpha=cfg.alpha * LARGE / n if cfg.rings(n) else cfg.alpha,
         Q=np.zeros((6, 6)),
         covariance="fixed",
         dt=cfg.dt,
@@ -382,17 +452,26 @@ def make_plan(
     """Plan from ``initial_states`` (n, 6) at step ``start``: iLQR (warm-started by assignment) on
     the desired formation for n agents, then the gain of ``control`` at the plan's design point.
     ``solution``: a precomputed iLQR solution of the same problem (shared between controls)."""
+    from .localized import block_graph
     from .pipeline import block_pattern, decentralize
 
     t0 = time.perf_counter()
     problem, dpos = plan_problem(cfg, start, initial_states)
+    large = problem.n_agents > LARGE
     sol = (
         solution
         if solution is not None
-        else rfs_ilqr(problem, method="dense", max_iter=cfg.ilqr_max_iter)
+        else rfs_ilqr(problem, method="auto" if large else "dense", max_iter=cfg.ilqr_max_iter)
     )
-    F, gamma, ratio = _decentralize_rel(problem, sol, cfg, control, decentralize)
-    pat = block_pattern(F, 3, 6)
+    if large:
+        F, gamma, ratio = _decentralize_local(problem, sol, cfg, control, decentralize)
+        pat = np.zeros((problem.n_agents, problem.n_agents), dtype=bool)
+        e = block_graph(F, 3, 6)
+        pat[e[:, 0], e[:, 1]] = True
+        pat[np.arange(problem.n_agents), np.arange(problem.n_agents)] = True
+    else:
+        F, gamma, ratio = _decentralize_rel(problem, sol, cfg, control, decentralize)
+        pat = block_pattern(F, 3, 6)
     return Plan(
         start,
         initial_states.shape[0],
@@ -424,6 +503,68 @@ def agent_control(
         plan.F[slot * 3 : (slot + 1) * 3], x, xbar, plan.U[step].reshape(-1, 3)[slot], 3, 6
     )
     return u, nb
+
+
+def _slot_count(plan: Plan, step: int, est: np.ndarray, cfg: ClosedLoopConfig, missing) -> int:
+    """The planner's evidence at scale, one scan: updates ``missing`` (per slot, the scans in a row
+    without an extracted estimate within ``association_gate`` of its nominal) and returns the
+    number of extracted estimates assigned to no slot. Counting extracted estimates alone cannot
+    see one failure among hundreds of agents: with p_D = 0.98 about 2 % of them are missed in every
+    scan, but the same slot is missed ``confirm_steps`` = 8 times in a row with probability 0.02⁸."""
+    xbar = plan.X[min(step, plan.horizon)].reshape(-1, 6)
+    a = _assign(est[:, :3], xbar[:, :3], cfg.association_gate)
+    seen = np.zeros(plan.n_slots, dtype=bool)
+    if a:
+        seen[np.fromiter(a.values(), dtype=int, count=len(a))] = True
+    missing[seen] = 0
+    missing[~seen] += 1
+    return est.shape[0] - len(a)
+
+
+def swarm_controls(plan: Plan, step: int, own_states: dict, slot_states: dict) -> np.ndarray:
+    """Every slot's control at plan step ``step`` at once, by the same law as
+    :func:`agent_control`: slot s uses its own state ``own_states[s]`` (x̄_s when absent) and
+    ``slot_states[j]`` for its in-neighbours j (x̄_j when absent), reading nothing else (the sparse
+    gain's stored blocks, executed per agent in the core). Returns (n_slots, 3)."""
+    from .localized import agent_controls_sparse
+
+    xbar = plan.X[step].reshape(-1, 6)
+    n = xbar.shape[0]
+    x = xbar.copy()
+    if slot_states:
+        idx = np.fromiter(slot_states.keys(), dtype=int, count=len(slot_states))
+        x[idx] = np.array([slot_states[j] for j in idx])
+    u = agent_controls_sparse(plan.F, x.reshape(-1), xbar.reshape(-1), plan.U[step], 3, 6)
+    u = u.reshape(n, 3)
+    # each agent's own block on its own state, not on the estimate of it
+    own = x.copy()
+    if own_states:
+        idx = np.fromiter(own_states.keys(), dtype=int, count=len(own_states))
+        own[idx] = np.array([own_states[s] for s in idx])
+    u -= np.einsum("nij,nj->ni", plan.diagonal_blocks(), own - x)
+    return u
+
+
+def _decentralize_local(problem, sol, cfg, control, decentralize):
+    """(F, γ = NaN, nnz ratio) of the requested control by the local design (large swarms)."""
+    if control == "centralized":
+        dec = decentralize(problem, method="local", hops=0, ilqr_solution=sol, simulate=False)
+        c = dec.named_cases()["centralized"]
+        if c is None:
+            raise ValueError(
+                f"control: 'centralized' needs the dense DARE, which is not computed above 200"
+                f" agents ({problem.n_agents} here); fly 'localized' or 'decentralized'"
+            )
+        return c.F, 0.0, 1.0
+    hops = cfg.localized_hops if control == "localized" else 0
+    dec = decentralize(
+        problem, method="local", hops=hops, ilqr_solution=sol, simulate=False,
+        centralized_max_states=0,
+    )  # fmt: skip
+    c = next(c for c in dec.cases if c.hops == hops)
+    if not c.stability_margin > 0:
+        c = min((d for d in dec.cases if d.stability_margin > 0), key=lambda d: d.nnz)
+    return c.F, float("nan"), c.nnz_ratio
 
 
 def _decentralize_rel(problem, sol, cfg, control, decentralize):
@@ -491,16 +632,22 @@ def _adaptive_birth(filt: GmPhdFilter, Z: np.ndarray, cfg: ClosedLoopConfig) -> 
     w = np.concatenate([mix.weights, np.full(new.shape[0], cfg.adaptive_birth_weight)])
     m = np.vstack([mix.means, new])
     c = np.concatenate([mix.covs, np.broadcast_to(P, (new.shape[0], 6, 6))])
-    if w.shape[0] > cfg.max_components:  # keep the observer's cap
-        keep = np.sort(np.argsort(-w, kind="stable")[: cfg.max_components])
+    if w.shape[0] > cfg.component_cap:  # keep the observer's cap
+        keep = np.sort(np.argsort(-w, kind="stable")[: cfg.component_cap])
         w, m, c = w[keep], m[keep], c[keep]
     filt.intensity = GaussianMixture(w, m, c)
 
 
 def deployment(cfg: ClosedLoopConfig, rng: np.random.Generator) -> np.ndarray:
-    """Initial states (n, 6): positions uniform in ``[−spread, spread]³`` m, at rest (the paper's birth)."""
+    """Initial states (n, 6), at rest: positions uniform in ``[−spread, spread]³`` m (the paper's
+    birth) or, for rings, a jittered cubic lattice of pitch ``spacing`` (as
+    :func:`rfswarm.scenarios.ring_formation`, jitter ±0.2 · spacing)."""
     x0 = np.zeros((cfg.n_agents, 6))
-    x0[:, :3] = rng.uniform(-cfg.spread, cfg.spread, size=(cfg.n_agents, 3))
+    if cfg.rings():
+        x0[:, :3] = _lattice_points(cfg.n_agents, cfg.spacing)
+        x0[:, :3] += rng.uniform(-0.2, 0.2, size=(cfg.n_agents, 3)) * cfg.spacing
+    else:
+        x0[:, :3] = rng.uniform(-cfg.spread, cfg.spread, size=(cfg.n_agents, 3))
     return x0
 
 
@@ -567,7 +714,7 @@ def simulate(
         model,
         prune_threshold=cfg.prune_threshold,
         merge_threshold=cfg.merge_threshold,
-        max_components=cfg.max_components,
+        max_components=cfg.component_cap,
         gate_probability=cfg.gate_probability,
         initial=GaussianMixture(
             np.ones(cfg.n_agents), x0, np.broadcast_to(P0, (cfg.n_agents, 6, 6))
@@ -591,6 +738,7 @@ def simulate(
     delta_v = {i: 0.0 for i in truth}
     positions, estimates, controls, used = [], [], [], []
     counts: list = []
+    missing = np.zeros(plan.n_slots, dtype=int)  # scans in a row without an estimate, per slot
     offsets = None
     for k in range(T + 1):
         # 1. sensor
@@ -625,9 +773,18 @@ def simulate(
         # N̂: the most frequent extracted count over the last confirm_steps scans (a missed
         # detection removes one agent from a single scan's extraction, a clutter-born estimate adds
         # one; neither lasts), ties to the larger count
-        counts.append(est.shape[0])
+        if plan.n_slots > LARGE:
+            counts.append(_slot_count(plan, kk, est, cfg, missing))
+        else:
+            counts.append(est.shape[0])
         window = counts[-cfg.confirm_steps :]
-        n_hat = max(set(window), key=lambda c: (window.count(c), c))
+        if plan.n_slots > LARGE:
+            # vanished slots (no estimate within the gate for confirm_steps scans) and estimates
+            # that no slot explains in every scan of the window (a clutter-born one lasts a scan)
+            gone = int((missing >= cfg.confirm_steps).sum())
+            n_hat = plan.n_slots - gone + min(window)
+        else:
+            n_hat = max(set(window), key=lambda c: (window.count(c), c))
         reason = None
         if len(window) >= cfg.confirm_steps and n_hat != plan.n_slots and n_hat > 0:
             reason = f"estimated agents {plan.n_slots} -> {n_hat}"
@@ -642,6 +799,7 @@ def simulate(
             plan = make_plan(cfg, control, k, start_states, reason)
             plans.append(plan)
             counts = []
+            missing = np.zeros(plan.n_slots, dtype=int)
             kk = 0
             # each alive agent takes the slot nearest its own state
             own = np.array([truth[i][:3] for i in ids]).reshape(-1, 3)
@@ -660,12 +818,19 @@ def simulate(
         else:
             slot_state = {s: est[e] for e, s in ae.items()}
         u_all, used_k = {}, {}
+        if plan.n_slots > LARGE:
+            u_slots = swarm_controls(
+                plan, kk, {s: truth[a] for a, s in slot_of.items()}, slot_state
+            )
         for a in ids:
             s = slot_of.get(a)
             if s is None:  # not in the plan (a newcomer): uncontrolled until the next plan
                 u_all[a], used_k[a] = np.zeros(3), []
                 continue
-            u_all[a], used_k[a] = agent_control(plan, s, kk, truth[a], slot_state)
+            if plan.n_slots > LARGE:
+                u_all[a], used_k[a] = u_slots[s], plan.readers_of(s)
+            else:
+                u_all[a], used_k[a] = agent_control(plan, s, kk, truth[a], slot_state)
         # the observer's known input: agents broadcast their commanded thrust. Each component takes
         # B u_s of the slot s that the one-to-one estimate assignment above gave its nearest extracted
         # estimate (an extracted component is its own nearest, at distance 0); a component with no
