@@ -412,6 +412,15 @@ def _closed_loop(args, parser) -> int:
     except ValueError as e:
         parser.error(str(e))
     controls = CONTROLS if args.control == "all" else (args.control,)
+    # the centralized gain of a large swarm is the dense DARE's, computed up to 200 agents
+    no_central = cfg.rings() and cfg.n_agents * 6 > 1200
+    if no_central:
+        if args.control == "centralized":
+            parser.error(
+                f"argument --control: the centralized gain of {cfg.n_agents} agents is not"
+                " computed (the dense DARE stops at 200 agents); fly localized or decentralized"
+            )
+        controls = tuple(c for c in controls if c != "centralized")
     primary = "decentralized" if args.control == "all" else args.control
     out = _out_dir(parser, args.out)
     t0 = time.perf_counter()

@@ -505,6 +505,10 @@ def agent_control(
     return u, nb
 
 
+def _gain_text(plan: Plan) -> str:
+    return f"γ = {plan.gamma:.3g}" if np.isfinite(plan.gamma) else "local design"
+
+
 def _slot_count(plan: Plan, step: int, est: np.ndarray, cfg: ClosedLoopConfig, missing) -> int:
     """The planner's evidence at scale, one scan: updates ``missing`` (per slot, the scans in a row
     without an extracted estimate within ``association_gate`` of its nominal) and returns the
@@ -667,7 +671,8 @@ def initial_solution(config: Optional[ClosedLoopConfig] = None, seed: int = 0) -
     seed = _v.integer(seed, "seed", ge=0)
     x0 = deployment(cfg, np.random.default_rng(seed))
     problem, _ = plan_problem(cfg, 0, x0)
-    return rfs_ilqr(problem, method="dense", max_iter=cfg.ilqr_max_iter)
+    method = "auto" if cfg.n_agents > LARGE else "dense"
+    return rfs_ilqr(problem, method=method, max_iter=cfg.ilqr_max_iter)
 
 
 def simulate(
@@ -722,7 +727,7 @@ def simulate(
     )
     plan = make_plan(cfg, control, 0, x0, "initial", solution=initial_solution)
     say(
-        f"plan at t = 0: {plan.n_slots} agents, {plan.horizon} steps, γ = {plan.gamma:.3g} ({plan.solve_time:.1f} s)"
+        f"plan at t = 0: {plan.n_slots} agents, {plan.horizon} steps, {_gain_text(plan)} ({plan.solve_time:.1f} s)"
     )
     plans = [plan]
     slot_of = {
@@ -807,7 +812,7 @@ def simulate(
             slot_of = {ids[r]: int(c) for r, c in a.items()}
             say(
                 f"re-plan at t = {k * cfg.dt:.0f} s ({reason}): {plan.n_slots} agents, {plan.horizon} steps, "
-                f"γ = {plan.gamma:.3g} ({plan.solve_time:.1f} s)"
+                f"{_gain_text(plan)} ({plan.solve_time:.1f} s)"
             )
         # 4. control
         xbar = plan.X[kk].reshape(-1, 6)
