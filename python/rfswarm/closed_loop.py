@@ -509,10 +509,12 @@ def _gain_text(plan: Plan) -> str:
     return f"γ = {plan.gamma:.3g}" if np.isfinite(plan.gamma) else "local design"
 
 
-def _slot_count(plan: Plan, step: int, est: np.ndarray, cfg: ClosedLoopConfig, missing) -> int:
+def _slot_count(
+    plan: Plan, step: int, est: np.ndarray, cfg: ClosedLoopConfig, missing
+) -> np.ndarray:
     """The planner's evidence at scale, one scan: updates ``missing`` (per slot, the scans in a row
     without an extracted estimate within ``association_gate`` of its nominal) and returns the
-    number of extracted estimates assigned to no slot. Counting extracted estimates alone cannot
+    positions of the extracted estimates assigned to no slot (k, 3). Counting extracted estimates alone cannot
     see one failure among hundreds of agents: with p_D = 0.98 about 2 % of them are missed in every
     scan, but the same slot is missed ``confirm_steps`` = 8 times in a row with probability 0.02⁸."""
     xbar = plan.X[min(step, plan.horizon)].reshape(-1, 6)
@@ -522,7 +524,40 @@ def _slot_count(plan: Plan, step: int, est: np.ndarray, cfg: ClosedLoopConfig, m
         seen[np.fromiter(a.values(), dtype=int, count=len(a))] = True
     missing[seen] = 0
     missing[~seen] += 1
-    return est.shape[0] - len(a)
+    free = np.ones(est.shape[0], dtype=bool)
+    if a:
+        free[np.fromiter(a.keys(), dtype=int, count=len(a))] = False
+    return est[free, :3]
+
+
+def _slot_states(plan, step, est, cfg, missing, orphans, n_hat) -> np.ndarray:
+    """The start states of a re-plan at scale: each slot that has not vanished contributes its
+    assigned estimate or, when missed in this scan, its nominal state (its agent follows it to
+    centimetres); then the estimates no slot explains, those seen at about the same place (1 m)
+    in the most scans of the window first (newcomers persist, clutter-born estimates do not), up
+    to ``n_hat`` states in all. Planning from the heaviest components instead can put a slot on a
+    clutter-born or vanished agent's component while a missed agent is left out, and the agent
+    given that slot is then metres from its nominal."""
+    xbar = plan.X[min(step, plan.horizon)].reshape(-1, 6)
+    a = _assign(est[:, :3], xbar[:, :3], cfg.association_gate)
+    states = xbar.copy()
+    for e, s_ in a.items():
+        states[s_] = est[e]
+    states = states[missing < cfg.confirm_steps]
+    lone = np.array(
+        [e for e in range(est.shape[0]) if e not in a], dtype=int
+    )  # this scan's orphans
+    if lone.size and n_hat > states.shape[0]:
+        score = [
+            sum(
+                bool(o.shape[0]) and np.linalg.norm(o - est[e, :3], axis=1).min() < 1.0
+                for o in orphans
+            )
+            for e in lone
+        ]
+        take = lone[np.argsort(-np.asarray(score), kind="stable")[: n_hat - states.shape[0]]]
+        states = np.vstack([states, est[take]])
+    return states
 
 
 def swarm_controls(plan: Plan, step: int, own_states: dict, slot_states: dict) -> np.ndarray:
@@ -744,6 +779,7 @@ def simulate(
     positions, estimates, controls, used = [], [], [], []
     counts: list = []
     missing = np.zeros(plan.n_slots, dtype=int)  # scans in a row without an estimate, per slot
+    orphans: list = []  # per scan, the positions of the estimates no slot explains
     offsets = None
     for k in range(T + 1):
         # 1. sensor
@@ -779,7 +815,8 @@ def simulate(
         # detection removes one agent from a single scan's extraction, a clutter-born estimate adds
         # one; neither lasts), ties to the larger count
         if plan.n_slots > LARGE:
-            counts.append(_slot_count(plan, kk, est, cfg, missing))
+            orphans.append(_slot_count(plan, kk, est, cfg, missing))
+            counts.append(len(orphans[-1]))
         else:
             counts.append(est.shape[0])
         window = counts[-cfg.confirm_steps :]
@@ -801,9 +838,11 @@ def simulate(
             w_now, m_now = filt.intensity.weights, filt.intensity.means
             top = np.argsort(-w_now, kind="stable")[:n_hat]
             start_states = m_now[np.sort(top)] if reason != "horizon" else est
+            if plan.n_slots > LARGE:
+                start_states = _slot_states(plan, kk, est, cfg, missing, orphans, n_hat)
             plan = make_plan(cfg, control, k, start_states, reason)
             plans.append(plan)
-            counts = []
+            counts, orphans = [], []
             missing = np.zeros(plan.n_slots, dtype=int)
             kk = 0
             # each alive agent takes the slot nearest its own state
