@@ -305,12 +305,26 @@ def closed_loop_snapshots(result, path, steps=None, title=""):
 
 def delta_v_per_agent(delta_v, path, events=()):
     """Grouped bars of the Δv (m/s) of each agent, one bar per control (``{control: {id: dv}}``);
-    agents that fail are marked †, newcomers +."""
+    agents that fail are marked †, newcomers +. Above 50 agents: a histogram per control."""
     plt = _plt()
     ids = sorted({int(a) for dv in delta_v.values() for a in dv})
     died = {int(e["agent"]) for e in events or [] if e["event"] == "death"}
     born = {int(e["agent"]) for e in events or [] if e["event"] == "birth"}
     names = list(delta_v)
+    if len(ids) > 50:  # one bar per agent is unreadable: the distribution over agents instead
+        fig, ax = plt.subplots(figsize=(6.5, 3.6))
+        for name in names:
+            v = np.array([float(x) for x in delta_v[name].values()])
+            ax.hist(v, bins=40, histtype="step", lw=1.2, label=f"{name} (mean {v.mean():.3g})")
+        ax.set_xlabel("Δv per agent (m/s)")
+        ax.set_ylabel("agents")
+        ax.set_title(f"{len(ids)} agents ({len(died)} fail, {len(born)} join)")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        return
     w = 0.8 / max(len(names), 1)
     fig, ax = plt.subplots(figsize=(max(6, 0.55 * len(ids) + 2), 3.6))
     x = np.arange(len(ids))
