@@ -59,6 +59,14 @@ def _limit():
     resource.setrlimit(resource.RLIMIT_AS, (LIMIT, LIMIT))
 
 
+def _limit_interruptible():
+    """``_limit``, and SIGINT back to its default: a suite started in the background of a
+    non-interactive shell inherits SIGINT ignored, and Python then installs no KeyboardInterrupt
+    handler in the child."""
+    _limit()
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _env():
     return dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
 
@@ -422,7 +430,7 @@ def test_ctrl_c_stops_a_long_call(case):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        preexec_fn=_limit,
+        preexec_fn=_limit_interruptible,
         env=_env(),
     )
     try:

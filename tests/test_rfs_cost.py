@@ -155,11 +155,27 @@ def test_cs_divergence_matches_reference(pair):
     check_against(out, cs_divergence_ref(*f, *g), cs_scale(f, g), "cs_divergence")
 
 
+def _exponent_growth(f, g) -> float:
+    """1 + the largest ½ r² over the f–f and f–g pairs (r: the Mahalanobis distance under the
+    pair's covariance sum): a relative rounding error δ in r²/2 is a relative error δ·r²/2 of
+    the Gaussian, so two code paths that round r² differently agree only to about that factor."""
+    fm, fP = np.asarray(f[1], float), np.asarray(f[2], float)
+    gm_, gP = np.asarray(g[1], float), np.asarray(g[2], float)
+    worst = 0.0
+    for i in range(fm.shape[0]):
+        for m, P in ((fm, fP), (gm_, gP)):
+            for j in range(m.shape[0]):
+                d = fm[i] - m[j]
+                worst = max(worst, 0.5 * float(d @ np.linalg.solve(fP[i] + P[j], d)))
+    return 1.0 + worst
+
+
 @given(mixture_pairs(), alphas)
 def test_derivative_levels_consistent(pair, alpha):
     f, g = pair
     F, G = gm(f), gm(g)
     sv, sg, _ = rfs_cost_scale(*f, *g, alpha)
+    grow = _exponent_growth(f, g)
     for fun, args, scale_v, scale_g in (
         (rfswarm.rfs_cost, (alpha,), sv, sg),
         (rfswarm.l2_distance, (), rfs_cost_scale(*f, *g, 0.0)[0], rfs_cost_scale(*f, *g, 0.0)[1]),
@@ -174,7 +190,7 @@ def test_derivative_levels_consistent(pair, alpha):
         assert g1.dtype == np.float64 and h2.dtype == np.float64
         assert abs(v0 - v2) <= 1e-13 * scale_v, fun.__name__
         assert abs(v1 - v2) <= 1e-13 * scale_v, fun.__name__
-        assert_close(g1, g2, 1e-13, 1e-13 * scale_g, what=f"{fun.__name__} grad d=1 vs d=2")
+        assert_close(g1, g2, 1e-13 * grow, 1e-13 * scale_g, what=f"{fun.__name__} grad d=1 vs d=2")
 
 
 def test_default_derivatives():

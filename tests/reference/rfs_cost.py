@@ -237,6 +237,14 @@ def rfs_cost_scale(fw, fm, fP, gw, gm, gP, alpha):
     # A term's Hessian N (s sᵀ − S⁻¹) can cancel exactly (|s|² = 1/σ² in 1-D) while its parts,
     # which the implementation computes and subtracts, do not: the floor must use the parts.
     h = max(h, _hessian_parts_magnitude(fw, fm, fP, gw, gm, gP, alpha))
+    # The gradient is evaluated at means known to their rounding, eps·max|m|: it cannot be more
+    # accurate than the Hessian's parts times that (a component at 1e-30 m from another's peak has
+    # a gradient of 1e-28 that no mean difference of order 1 m carries).
+    m_max = max(
+        float(np.max(np.abs(np.asarray(fm, float)), initial=0.0)),
+        float(np.max(np.abs(np.asarray(gm, float)), initial=0.0)),
+    )
+    g = max(g, h * np.finfo(float).eps * m_max)
     return v, g, h
 
 
