@@ -1,7 +1,9 @@
 """Shared pytest configuration: hypothesis profiles and import paths.
 
-Profiles: ``ci`` (60 examples, no deadline) and ``dev`` (20 examples), chosen by the
-``HYPOTHESIS_PROFILE`` environment variable (default ``ci``).
+Profiles: ``ci`` (60 examples, no deadline, derandomized: every machine draws the same examples,
+so a failure in CI reproduces anywhere and a pass does not depend on the luck of the draw) and
+``dev`` (20 examples, random: a new search on every run, for finding new failing inputs), chosen
+by the ``HYPOTHESIS_PROFILE`` environment variable (default ``ci``).
 """
 
 from __future__ import annotations
@@ -19,6 +21,6 @@ if _TESTS not in sys.path:
     sys.path.insert(0, _TESTS)
 
 _common = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow])
-settings.register_profile("ci", max_examples=60, **_common)
+settings.register_profile("ci", max_examples=60, derandomize=True, **_common)
 settings.register_profile("dev", max_examples=20, **_common)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))

@@ -299,7 +299,8 @@ impl LocalCost {
             // f–f: c/θ ≤ 2J·w_max/w_min (× 2^{d/2} unless the covariances are equal)
             let ratio = wmax(f.weights()) / pos_min(f.weights());
             let k_ff = 2.0 * j_all * ratio * if f_eq { 1.0 } else { half_d };
-            let lmax = if f_eq {
+            // (an empty f has "equal covariances" and no covariance to read)
+            let lmax = if f_eq && jf > 0 {
                 lambda_max_bound(
                     &{
                         let mut s = f.cov(0).to_vec();

@@ -150,3 +150,36 @@ fn bad_arguments_are_refused() {
             .is_err()
     );
 }
+
+#[test]
+fn empty_mixtures_are_costs_not_panics() {
+    for (jf, jg) in [(0, 0), (0, 2), (2, 0)] {
+        for d in [1, 2] {
+            let mk = |j: usize| {
+                let mut c = vec![0.0; j * d * d];
+                for k in 0..j {
+                    for i in 0..d {
+                        c[k * d * d + i * d + i] = 1.0;
+                    }
+                }
+                GaussianMixture::new(d, vec![1.0; j], vec![0.0; j * d], c).unwrap()
+            };
+            let (f, g) = (mk(jf), mk(jg));
+            for tol in [0.0, 1e-9, 1.0] {
+                let c = LocalCost::new(&f, &g, 0.5, 1.0, tol).unwrap();
+                let mut grad = vec![0.0; jf * d];
+                let mut h = BlockHessian::default();
+                let v = c
+                    .eval_into(
+                        f.means(),
+                        Derivatives::Hessian,
+                        &mut grad,
+                        Some(&mut h),
+                        &mut Default::default(),
+                    )
+                    .unwrap();
+                assert!(v.is_finite());
+            }
+        }
+    }
+}
