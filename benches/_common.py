@@ -8,8 +8,10 @@ nothing here imports NumPy at module level.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import platform
+import resource
 import sys
 from pathlib import Path
 
@@ -77,3 +79,29 @@ def run_meta(*, repeat, rayon_threads, **fields):
         rayon_threads=rayon_threads,
         rfswarm=getattr(rfswarm, "__version__", None),
     )
+
+
+def peak_rss_mb() -> float:
+    """``ru_maxrss`` of this process in MiB (kB on Linux, bytes on macOS)."""
+    r = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return r / 2**20 if sys.platform == "darwin" else r / 1024.0
+
+
+def vmhwm_mb():
+    """``VmHWM`` of /proc/self/status in MiB (Linux; None elsewhere)."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return float(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return None
+
+
+def finite_or_none(x):
+    """``float(x)`` if finite, else None (JSON-safe); None stays None."""
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None

@@ -44,7 +44,14 @@ and loss against nnz per agent); the exit status is 1 when a case failed.
 
 from __future__ import annotations
 
-from _common import argument_parser, pin_threads, run_meta
+from _common import (
+    argument_parser,
+    finite_or_none,
+    peak_rss_mb,
+    pin_threads,
+    run_meta,
+    vmhwm_mb,
+)
 
 pin_threads(None)  # BLAS on one thread here and in the cases; rayon as the environment says
 
@@ -52,7 +59,6 @@ import argparse  # noqa: E402
 import json  # noqa: E402
 import math  # noqa: E402
 import os  # noqa: E402
-import resource  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -71,31 +77,6 @@ TARGET_N = 1000
 TARGET_TOTAL_S = 600.0
 TARGET_PEAK_MB = 8192.0
 TARGET_FORMATION_CM = 5.0
-
-
-def peak_rss_mb() -> float:
-    """``ru_maxrss`` of this process in MiB (kB on Linux, bytes on macOS)."""
-    r = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return r / 2**20 if sys.platform == "darwin" else r / 1024.0
-
-
-def vmhwm_mb():
-    """``VmHWM`` of /proc/self/status in MiB (Linux; None elsewhere)."""
-    try:
-        with open("/proc/self/status") as fh:
-            for line in fh:
-                if line.startswith("VmHWM:"):
-                    return float(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return None
-
-
-def finite_or_none(x):
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
 
 
 # ------------------------------------------------------------------------------------------------
