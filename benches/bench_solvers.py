@@ -244,29 +244,68 @@ def compare_paths(path, ref):
     return compared, None
 
 
+def path_summary(path):
+    return dict(
+        nnz=[g.nnz for g in path],
+        loss=[g.loss for g in path],
+        steps=int(sum(g.iterations for g in path)),
+        converged=int(sum(g.converged for g in path)),
+        optimality_max=float(np.nanmax([g.optimality for g in path])),
+    )
+
+
+def paper_path():
+    """The paper's 12-agent star: the sparse-LQR path of ``rfswarm reproduce`` by both methods
+    (``decentralize(method="admm", path_method=...)`` from one iLQR solution, the path's own
+    timer), with the nnz of both paths."""
+    from rfswarm import decentralize, rfs_ilqr
+    from rfswarm.scenarios import star_formation
+
+    problem = star_formation()
+    sol = rfs_ilqr(problem)
+    out = {}
+    for pm in ("admm", "newton"):
+        d = decentralize(problem, method="admm", path_method=pm, ilqr_solution=sol, simulate=False)
+        out[pm] = (d.timings["sparse_lqr"], d.path)
+    return out
+
+
 def bench_paths(n_gammas, skip_reference, check):
+    """Every path by ADMM (against the NumPy reference of the same algorithm) and by proximal
+    Newton, side by side."""
     rows = []
     for name, args, kw, gammas in path_problems(n_gammas):
         t0 = time.perf_counter()
-        path = rfswarm.sparse_lqr(*args, gammas, **kw)
+        path = rfswarm.sparse_lqr(*args, gammas, method="admm", **kw)
         tr = time.perf_counter() - t0
+        nkw = {k: v for k, v in kw.items() if k != "rho"}
+        t0 = time.perf_counter()
+        newton = rfswarm.sparse_lqr(*args, gammas, method="newton", **nkw)
+        tn = time.perf_counter() - t0
         nnz_c = np.count_nonzero(path.F_c)
         print(
-            f"\n{name}: {len(gammas)} γ values, rust {tr:.2f} s; nnz(F_c) = {nnz_c} of {path.F_c.size}",
+            f"\n{name}: {len(gammas)} γ values, ADMM {tr:.2f} s, Newton {tn:.2f} s"
+            f" ({tr / tn:.1f}×); nnz(F_c) = {nnz_c} of {path.F_c.size}",
             flush=True,
         )
         print(
-            f"  {'γ':>10s} {'nnz':>6s} {'card %':>7s} {'loss %':>9s} {'ADMM it':>7s} {'conv':>5s}"
+            f"  {'γ':>10s} {'ADMM nnz':>8s} {'loss %':>9s} {'it':>4s} {'conv':>5s} {'optim.':>8s}"
+            f" {'Newton nnz':>10s} {'loss %':>9s} {'steps':>5s} {'conv':>5s} {'optim.':>8s}"
         )
-        for g in path:
+        for g, h in zip(path, newton):
             print(
-                f"  {g.gamma:10.3e} {g.nnz:6d} {100 * g.nnz / nnz_c:7.2f} {100 * g.loss:9.4f} "
-                f"{g.iterations:7d} {str(g.converged):>5s}"
+                f"  {g.gamma:10.3e} {g.nnz:8d} {100 * g.loss:9.4f} {g.iterations:4d}"
+                f" {str(g.converged):>5s} {g.optimality:8.1e} {h.nnz:10d} {100 * h.loss:9.4f}"
+                f" {h.iterations:5d} {str(h.converged):>5s} {h.optimality:8.1e}"
             )
         row = dict(
             problem=name,
             n_gammas=len(gammas),
             rust_s=tr,
+            newton_s=tn,
+            speedup=tr / tn,
+            admm=path_summary(path),
+            newton=path_summary(newton),
             nnz=[g.nnz for g in path],
             loss=[g.loss for g in path],
         )
@@ -286,6 +325,27 @@ def bench_paths(n_gammas, skip_reference, check):
             if problem is not None and check:
                 raise SystemExit(1)
         rows.append(row)
+    paper = paper_path()
+    (ta, pa), (tn, pn) = paper["admm"], paper["newton"]
+    print(
+        f"\npaper's 12-agent star (the reproduction's path, {len(pa)} γ): ADMM {ta:.2f} s,"
+        f" Newton {tn:.2f} s ({ta / tn:.1f}×)\n  ADMM nnz   {[g.nnz for g in pa]}"
+        f"\n  Newton nnz {[g.nnz for g in pn]}",
+        flush=True,
+    )
+    rows.append(
+        dict(
+            problem="paper's 12-agent star (72 states), the reproduction's path",
+            n_gammas=len(pa),
+            rust_s=ta,
+            newton_s=tn,
+            speedup=ta / tn,
+            admm=path_summary(pa),
+            newton=path_summary(pn),
+            nnz=[g.nnz for g in pa],
+            loss=[g.loss for g in pa],
+        )
+    )
     return rows
 
 

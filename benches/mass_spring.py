@@ -1,13 +1,14 @@
 """Lin, Fardad & Jovanović's mass–spring example (IEEE TAC 2013, Sec. VI-A) with rfswarm.sparse_lqr.
 
-    python benches/mass_spring.py [--out out/mass_spring] [--N 50] [--num-gammas 50]
+    python benches/mass_spring.py [--out out/mass_spring] [--N 50] [--num-gammas 50] [--method newton]
 
 N unit masses connected by unit springs, continuous time: ``A = [[0, I], [−T, 0]]`` with ``T``
 tridiagonal (2 on the diagonal, −1 off it), ``B1 = B2 = [0; I]``, ``Q = I``, ``R = 10 I``; weighted
-ℓ1 with ρ = 100, at most 100 ADMM iterations per γ, γ log-spaced from 1e-4 to 1e-1, every gain
-polished on its pattern. Prints the table and saves ``<out>.png`` — sparsity ``nnz(F)/nnz(F_c)``
-and performance loss ``(J − J_c)/J_c`` in percent against γ, their trade-off, and the sparsity
-patterns of three gains, as in Lin et al.'s figures — and ``<out>.csv``.
+ℓ1 by ``--method`` (proximal Newton by default, or ADMM with ρ = 100), at most 100 iterations
+per γ, γ log-spaced from 1e-4 to 1e-1, every gain polished on its pattern. Prints the table and
+saves ``<out>.png`` — sparsity ``nnz(F)/nnz(F_c)`` and performance loss ``(J − J_c)/J_c`` in
+percent against γ, their trade-off, and the sparsity patterns of three gains, as in Lin et al.'s
+figures — and ``<out>.csv``.
 """
 
 from __future__ import annotations
@@ -66,7 +67,9 @@ def plot(path, N, out_png):
         ax.axvline(N - 0.5, color="0.6", lw=0.8)
         ax.set_title(f"γ = {g.gamma:.2e}: nnz {g.nnz}, loss {100 * g.loss:.2f}%", fontsize=9)
         ax.set_xlabel("[positions | velocities]")
-    fig.suptitle(f"Mass–spring system, N = {N}: sparsity-promoting LQR (weighted ℓ1, ADMM)")
+    fig.suptitle(
+        f"Mass–spring system, N = {N}: sparsity-promoting LQR (weighted ℓ1, {path.method})"
+    )
     fig.tight_layout()
     fig.savefig(out_png, dpi=130)
     plt.close(fig)
@@ -84,20 +87,22 @@ def main(argv=None):
     ap.add_argument("--gamma-min", type=float, default=1e-4)
     ap.add_argument("--gamma-max", type=float, default=1e-1)
     ap.add_argument("--no-plot", action="store_true")
+    ap.add_argument("--method", choices=["newton", "admm"], default="newton")
     args = ap.parse_args(argv)
 
     A, B, Q, R = mass_spring(args.N)
     gammas = np.logspace(np.log10(args.gamma_min), np.log10(args.gamma_max), args.num_gammas)
     t0 = time.perf_counter()
     path = rfswarm.sparse_lqr(
-        A, B, Q, R, gammas, B2=B, time="continuous", penalty="weighted_l1", rho=100.0, max_iter=100
-    )
+        A, B, Q, R, gammas, B2=B, time="continuous", penalty="weighted_l1", rho=100.0,
+        max_iter=100, method=args.method,
+    )  # fmt: skip
     elapsed = time.perf_counter() - t0
 
     nnz_c = np.count_nonzero(path.F_c)
     print(
         f"mass–spring N = {args.N}: {2 * args.N} states, J_c = {path.J_c:.6g}, nnz(F_c) = {nnz_c}; "
-        f"{len(gammas)} γ values in {elapsed:.1f} s"
+        f"{len(gammas)} γ values in {elapsed:.1f} s ({args.method})"
     )
     header = [
         "gamma",
@@ -105,7 +110,7 @@ def main(argv=None):
         "card_percent",
         "J",
         "loss_percent",
-        "admm_iterations",
+        "iterations",
         "converged",
         "stability_margin",
         "polish_gradient",

@@ -366,22 +366,43 @@ def section_solvers(run: dict) -> list:
             ),
         ]
     if data.get("paths"):
-        rows = []
+        rows, methods = [], []
         for r in data["paths"]:
             agree = r.get("agree")
-            rows.append(
-                [
-                    r["problem"],
-                    str(r["n_gammas"]),
-                    g(r["rust_s"], ".3g"),
-                    g(r.get("reference_s"), ".3g"),
-                    ratio(r.get("ratio")),
-                    "—" if agree is None else (f"yes, {r['compared_gammas']} γ" if agree else "NO"),
-                ]
-            )
+            if "reference_s" in r:
+                rows.append(
+                    [
+                        r["problem"],
+                        str(r["n_gammas"]),
+                        g(r["rust_s"], ".3g"),
+                        g(r.get("reference_s"), ".3g"),
+                        ratio(r.get("ratio")),
+                        "—"
+                        if agree is None
+                        else (f"yes, {r['compared_gammas']} γ" if agree else "NO"),
+                    ]
+                )
+            if "newton_s" in r:
+                a, n = r["admm"], r["newton"]
+                diff = max(abs(x - y) for x, y in zip(a["nnz"], n["nnz"]))
+                methods.append(
+                    [
+                        r["problem"],
+                        str(r["n_gammas"]),
+                        g(r["rust_s"], ".3g"),
+                        f"{a['steps']} / {a['converged']}",
+                        g(a["optimality_max"], ".1e"),
+                        g(r["newton_s"], ".3g"),
+                        f"{n['steps']} / {n['converged']}",
+                        g(n["optimality_max"], ".1e"),
+                        ratio(r["speedup"]),
+                        f"{a['nnz'][-1]} / {n['nnz'][-1]}",
+                        str(diff),
+                    ]
+                )
         out += [
             "",
-            "**Sparse-LQR γ paths** (discrete time, weighted ℓ1, warm-started, every gain",
+            "**Sparse-LQR γ paths, ADMM** (discrete time, weighted ℓ1, warm-started, every gain",
             "polished), against the NumPy/SciPy reference of the same algorithm",
             "(`tests/reference/sparse_lqr.py`); the same",
             "pattern and J to 10⁻⁶ on every γ where both converged:",
@@ -398,6 +419,30 @@ def section_solvers(run: dict) -> list:
                 rows,
                 [":---", "---:", "---:", "---:", "---:", ":---"],
             ),
+            "",
+            "**Sparse-LQR γ paths, ADMM against proximal Newton** (`sparse_lqr(method=...)`, the",
+            "same γ, one run; steps: ADMM iterations or Newton steps summed over the path, and the",
+            "γ values whose method converged; optimality: the largest relative subgradient",
+            "residual of the unpolished gains; last nnz: at the largest γ; the largest difference",
+            "of nnz at one γ):",
+            "",
+            *table(
+                [
+                    "problem",
+                    "γ values",
+                    "ADMM s",
+                    "steps / conv.",
+                    "optimality",
+                    "Newton s",
+                    "steps / conv.",
+                    "optimality",
+                    "ADMM / Newton",
+                    "last nnz A / N",
+                    "max Δnnz",
+                ],
+                methods,
+                [":---"] + ["---:"] * 10,
+            ),
         ]
     return out
 
@@ -413,7 +458,8 @@ def section_mass_spring(run: dict) -> list:
     return [
         f"Lin, Fardad & Jovanović's mass–spring system, N = {n} masses ({states} states),",
         "continuous time,",
-        "weighted ℓ1, ρ = 100, ≤ 100 ADMM iterations per γ, rfswarm alone:",
+        "weighted ℓ1, proximal Newton (the default method), ≤ 100 steps per γ, rfswarm alone",
+        "(both methods side by side on the discretized system: the solvers section):",
         "",
         *table(
             ["γ values", "rfswarm s", "largest γ", "nnz(F) / nnz(F_c)", "loss (J − J_c)/J_c"],

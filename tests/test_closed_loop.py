@@ -267,8 +267,10 @@ def test_agent_control_uses_only_in_neighbours(plans, control):
     rng = np.random.default_rng(7)
     off = plan.pattern & ~np.eye(n, dtype=bool)
     if control == "localized":
-        s = int(np.argmax(off.sum(axis=1)))  # an agent with off-diagonal in-neighbours
-        assert off[s].any() and not plan.pattern[s].all()
+        # an agent with off-diagonal in-neighbours that does not read every agent
+        partial = off.any(axis=1) & ~plan.pattern.all(axis=1)
+        assert partial.any(), plan.pattern.sum(axis=1)
+        s = int(np.argmax(np.where(partial, off.sum(axis=1), -1)))
     else:
         s = 3
     k = 5

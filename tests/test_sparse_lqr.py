@@ -20,6 +20,7 @@ from reference.sparse_lqr import lqr_cost_ref, sparse_lqr_ref
 EPS = np.finfo(float).eps
 J_RTOL = 1e-6  # J of a gain vs the reference's (the polished J is flat: ~ε·cond in practice)
 TIMES = ("discrete", "continuous")
+METHODS = ("newton", "admm")
 
 seeds = st.integers(0, 2**32 - 1)
 # Shrinking would rerun the (slow) NumPy reference hundreds of times; every failure message names
@@ -188,7 +189,7 @@ def test_path_matches_reference(time, data):
     A, B, Q, R, B2, desc = data.draw(problems(time))
     gammas = relative_gammas(A, B, Q, R, B2, time, [0.0, 0.01, 0.1, 1.0])
     kw = dict(max_iter=1000) if time == "continuous" else {}
-    path = rfswarm.sparse_lqr(A, B, Q, R, gammas, B2=B2, time=time, **kw)
+    path = rfswarm.sparse_lqr(A, B, Q, R, gammas, B2=B2, time=time, method="admm", **kw)
     ref = sparse_lqr_ref(A, B, Q, R, gammas, B2=B2, time=time, **kw)
     assert assert_path_matches(path, ref, time, A, B, desc) >= 1  # γ = 0 always converges
 
@@ -230,7 +231,7 @@ def test_options_match_reference(time, opts):
     A, B, Q, R, B2 = random_problem(20261212, 6, 4, time, b2=True)
     gammas = option_gammas(A, B, Q, R, B2, time, opts, [0.01, 0.3, 3.0])
     kw = dict(max_iter=1000, **opts)
-    path = rfswarm.sparse_lqr(A, B, Q, R, gammas, B2=B2, time=time, **kw)
+    path = rfswarm.sparse_lqr(A, B, Q, R, gammas, B2=B2, time=time, method="admm", **kw)
     ref = sparse_lqr_ref(A, B, Q, R, gammas, B2=B2, time=time, **kw)
     compared = assert_path_matches(
         path, ref, time, A, B, f"{time} {opts}", polish=opts.get("polish", True)
@@ -258,7 +259,9 @@ def test_user_F0_matches_reference(time):
     F0 = lqr_gain_ref(A, B, 3.0 * Q + np.eye(7), R, time)
     gammas = relative_gammas(A, B, Q, R, B2, time, [0.0, 0.01, 0.1])
     # J_c ≈ 3 here: ρ = 1 (not 100) lets ADMM at γ = 0 travel from F0 to F_c in < 1000 iterations
-    path = rfswarm.sparse_lqr(A, B, Q, R, gammas, time=time, F0=F0, max_iter=1000, rho=1.0)
+    path = rfswarm.sparse_lqr(
+        A, B, Q, R, gammas, time=time, F0=F0, max_iter=1000, rho=1.0, method="admm"
+    )
     ref = sparse_lqr_ref(A, B, Q, R, gammas, time=time, F0=F0, max_iter=1000, rho=1.0)
     assert assert_path_matches(path, ref, time, A, B, f"{time} F0") >= 1
     # γ = 0 from F0 ≠ F_c: ADMM and polishing (on the full pattern) reach the LQR optimum
@@ -274,11 +277,12 @@ def test_user_F0_matches_reference(time):
 # ----------------------------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize("method", METHODS)
 @for_both_times_with_draws(max_examples=15)
-def test_gamma_zero_is_lqr(time, data):
+def test_gamma_zero_is_lqr(method, time, data):
     A, B, Q, R, B2, desc = data.draw(problems(time))
     K = lqr_gain_ref(A, B, Q, R, time)
-    path = rfswarm.sparse_lqr(A, B, Q, R, [0.0], B2=B2, time=time)
+    path = rfswarm.sparse_lqr(A, B, Q, R, [0.0], B2=B2, time=time, method=method)
     g = path.gains[0]
     np.testing.assert_allclose(
         path.F_c, K, rtol=0, atol=1e-6 * np.abs(K).max(), err_msg=f"{desc}: F_c"
@@ -399,11 +403,12 @@ def path_problem(name, time):
     return random_problem(seed, 8, 3, time)
 
 
+@pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("name, time", PATH_PROBLEMS)
-def test_path_monotone_and_stabilizing(name, time):
+def test_path_monotone_and_stabilizing(name, time, method):
     A, B, Q, R, B2 = path_problem(name, time)
     gammas = relative_gammas(A, B, Q, R, B2, time, np.logspace(-3, 0, 8))
-    path = rfswarm.sparse_lqr(A, B, Q, R, gammas, B2=B2, time=time)
+    path = rfswarm.sparse_lqr(A, B, Q, R, gammas, B2=B2, time=time, method=method)
     nnz = [g.nnz for g in path]
     J = [g.J for g in path]
     assert all(a >= b for a, b in zip(nnz, nnz[1:])), f"{name}: nnz along the path {nnz}"
@@ -463,11 +468,12 @@ def test_polishing_ends_at_working_precision():
         )
 
 
+@pytest.mark.parametrize("method", METHODS)
 @for_both_times_with_draws(max_examples=15)
-def test_converged_gains_are_stabilizing(time, data):
+def test_converged_gains_are_stabilizing(method, time, data):
     A, B, Q, R, B2, desc = data.draw(problems(time))
     gammas = relative_gammas(A, B, Q, R, B2, time, [0.03, 0.3, 3.0])
-    path = rfswarm.sparse_lqr(A, B, Q, R, gammas, B2=B2, time=time, max_iter=30)
+    path = rfswarm.sparse_lqr(A, B, Q, R, gammas, B2=B2, time=time, max_iter=30, method=method)
     for g in path:
         mine = margin_of(A, B, np.asarray(g.F), time)
         assert abs(g.stability_margin - mine) <= 1e-8 * max(1.0, abs(mine)), (
@@ -548,6 +554,13 @@ def test_bad_sparse_lqr_arguments():
         rfswarm.sparse_lqr(A, B, Q, R, [0.1], rho=0.0)
     with pytest.raises(ValueError, match="B2"):
         rfswarm.sparse_lqr(A, B, Q, R, [0.1], B2=np.ones((3, 2)))
+    with pytest.raises(ValueError, match="method"):
+        rfswarm.sparse_lqr(A, B, Q, R, [0.1], method="lbfgs")
+    with pytest.raises(ValueError, match="cardinality"):
+        rfswarm.sparse_lqr(A, B, Q, R, [0.1], penalty="cardinality")  # Newton: ADMM only
+    for bad in (0.0, -1e-3, np.nan, np.inf):
+        with pytest.raises(ValueError, match="tol"):
+            rfswarm.sparse_lqr(A, B, Q, R, [0.1], tol=bad)
     for bad in (
         0,
         2**70,
@@ -565,17 +578,38 @@ def test_bad_sparse_lqr_arguments():
 DTS = (0.03, 0.01, 0.003, 0.001)
 
 
+def test_newton_discrete_converges_to_continuous():
+    """The same limit by proximal Newton. The weighted ℓ1 is not convex, and at dt = 0.03–0.003
+    the discrete path settles on a fixed point a few entries away from the continuous one (both
+    optimal to 1e-7, also with tol = 1e-8); at dt = 0.001 the patterns agree and the gains and
+    J differ by O(dt)."""
+    A, B = mass_spring(5)
+    Q, R, B2 = np.eye(10), 10 * np.eye(5), B
+    gammas = np.array([1e-3, 1e-2, 1e-1])
+    cont = rfswarm.sparse_lqr(A, B, Q, R, gammas, B2=B2, time="continuous")
+    dt = 0.001
+    Ad, Bd = zoh(A, B, dt)
+    disc = rfswarm.sparse_lqr(Ad, Bd, Q * dt, R * dt, gammas * dt, B2=B2 * np.sqrt(dt))
+    for k, (gd, gc) in enumerate(zip(disc, cont)):
+        Fd, Fc = np.asarray(gd.F), np.asarray(gc.F)
+        assert gd.converged and gc.converged, k
+        assert np.array_equal(Fd != 0, Fc != 0), f"γ={gammas[k]}: pattern differs"
+        assert np.linalg.norm(Fd - Fc) <= 10 * dt * np.linalg.norm(Fc), f"γ={gammas[k]}"
+        assert abs(gd.J / dt - gc.J) <= 10 * dt * gc.J, f"γ={gammas[k]}: J {gd.J / dt} vs {gc.J}"
+
+
 def test_discrete_converges_to_continuous():
     """ZOH discretization of (A_c, B_c) with Q_d = Q dt, R_d = R dt, B2_d = B2 √dt makes J_d ≈ dt J_c
     (so γ_d = γ dt, and ρ_d = ρ dt keeps ADMM's balance of J and the augmented term). Then the
     discrete LQR gain → the continuous one, J_d/dt → J_c, and at each γ the sparse gains have the
     continuous pattern for small dt with an error that is first order in dt: each step of ≈3.3× in
-    dt must shrink the error by at least half that factor."""
+    dt must shrink the error by at least half that factor. (ADMM, whose path warm-starts through
+    the same fixed points in both forms; for the proximal Newton path see the test below.)"""
     A, B = mass_spring(5)
     Q, R, B2 = np.eye(10), 10 * np.eye(5), B
     gammas = np.array([1e-3, 1e-2, 1e-1])
     K_c, _ = rfswarm.lqr(A, B, Q, R)
-    cont = rfswarm.sparse_lqr(A, B, Q, R, gammas, B2=B2, time="continuous")
+    cont = rfswarm.sparse_lqr(A, B, Q, R, gammas, B2=B2, time="continuous", method="admm")
     k_err, j_err, f_err = [], [], {k: [] for k in range(len(gammas))}
     for dt in DTS:
         Ad, Bd = zoh(A, B, dt)
@@ -590,6 +624,7 @@ def test_discrete_converges_to_continuous():
             B2=B2 * np.sqrt(dt),
             time="discrete",
             rho=100.0 * dt,
+            method="admm",
         )
         j_err.append(abs(disc.J_c / dt - cont.J_c) / cont.J_c)
         for k, (gd, gc) in enumerate(zip(disc, cont)):

@@ -84,6 +84,8 @@ def sparse_lqr(
     polish: bool = True,
     block: tuple[int, int] | None = None,
     reweight_eps: float = 1e-3,
+    method: str = "newton",
+    tol: float = 1e-4,
 ) -> tuple[_F, float, list[dict]]: ...
 
 class RfsControlProblemCore:

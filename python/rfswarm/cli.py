@@ -219,6 +219,7 @@ def _reproduce(args, parser) -> int:
         problem,
         method=args.method,
         hops=args.hops,
+        path_method=args.path_method,
         design_point=args.design_point,
         seed=args.seed,
         progress=log,
@@ -235,6 +236,7 @@ def _reproduce(args, parser) -> int:
             "agents": problem.n_agents,
             "scenario": scenario,
             "method": sol.method,
+            "path_method": args.path_method if sol.method == "admm" else None,
             "seed": args.seed,
             "dt": problem.dt,
             "duration": args.duration,
@@ -582,6 +584,13 @@ def main(argv=None) -> int:
         choices=["auto", "admm", "local"],
         help="decentralization: the paper's ADMM γ path, localized per-agent LQR problems, or"
         " auto (ADMM up to 12 agents, local above; default)",
+    )
+    r.add_argument(
+        "--path-method",
+        default="newton",
+        choices=["newton", "admm"],
+        help="solver of the γ path: proximal Newton (default) or the paper's ADMM; both give"
+        " the same sparse gains",
     )
     r.add_argument(
         "--hops",

@@ -261,6 +261,7 @@ def decentralize(
     *,
     method: str = "auto",
     hops=None,
+    path_method: str = "newton",
     design_point: str = "formation",
     ilqr_solution: Optional[IlqrSolution] = None,
     penalty: str = "weighted_l1",
@@ -287,11 +288,13 @@ def decentralize(
     dense matrix formed (:mod:`rfswarm.localized`); ``"auto"`` (default) — ``"admm"`` up to
     ``AUTO_ADMM_MAX_AGENTS`` (12) agents, ``"local"`` above.
 
-    ``max_iter`` caps the ADMM iterations per γ, ``ilqr_max_iter`` the iLQR iterations (when no
-    ``ilqr_solution`` is given; the 12-agent star converges in about 10).
-    ``rho`` is relative: the ADMM penalty is ``rho · J_c / ‖F_c‖²_F``; γ values (default
-    :func:`default_gammas`) are absolute. ``gammas``, ``penalty``, ``rho``, ``max_iter`` and
-    ``block`` belong to the ADMM path.
+    ``path_method`` is the solver of that γ path (:func:`rfswarm.sparse_lqr`'s ``method``):
+    ``"newton"`` (default, proximal Newton) or ``"admm"`` (Lin et al.'s ADMM, the paper's).
+    ``max_iter`` caps the iterations per γ (ADMM iterations or Newton steps), ``ilqr_max_iter``
+    the iLQR iterations (when no ``ilqr_solution`` is given; the 12-agent star converges in about
+    10). ``rho`` is relative: the ADMM penalty is ``rho · J_c / ‖F_c‖²_F``; γ values (default
+    :func:`default_gammas`) are absolute. ``gammas``, ``penalty``, ``rho``, ``max_iter``,
+    ``path_method`` and ``block`` belong to the γ path.
     ``design_point``: ``"formation"`` (default: the nominal swarm at mid-horizon, in
     formation — where the RFS gain is applied to hold the formation and the inter-agent coupling is
     weak) or ``"initial"`` (the birth configuration, agents intermixed: strong coupling). The closed
@@ -322,6 +325,11 @@ def decentralize(
         method = "admm" if problem.n_agents <= AUTO_ADMM_MAX_AGENTS else "local"
     design_point = _v.choice(design_point, "design_point", DESIGN_POINTS)
     penalty = _v.choice(penalty, "penalty", ("weighted_l1", "l1", "cardinality"))
+    path_method = _v.choice(path_method, "path_method", ("newton", "admm"))
+    if penalty == "cardinality" and path_method == "newton":
+        raise ValueError(
+            'penalty: "cardinality" has no proximal Newton model; use path_method="admm"'
+        )
     rho = _v.finite(rho, "rho", gt=0)
     max_iter = _v.integer(max_iter, "max_iter", ge=1, le=2**63 - 1)
     ilqr_max_iter = _v.integer(ilqr_max_iter, "ilqr_max_iter", ge=1, le=2**63 - 1)
@@ -385,7 +393,10 @@ def decentralize(
     k_d = T // 2 if design_point == "formation" else 0
     f = problem._mixture_at(k_d, sol.X[k_d])
     if method == "admm":
-        out = _admm(problem, sol, f, k_d, gammas, penalty, rho, max_iter, block, say, timings, t0)
+        out = _admm(
+            problem, sol, f, k_d, gammas, (penalty, path_method), rho, max_iter, block, say,
+            timings, t0,
+        )  # fmt: skip
     else:
         out = _local(
             problem, sol, f, k_d, hops, hessian_tol, centralized_max_states, say, timings, t0,
@@ -427,6 +438,7 @@ def decentralize(
 
 
 def _admm(problem, sol, f, k_d, gammas, penalty, rho, max_iter, block, say, timings, t0):
+    penalty, path_method = penalty
     """The paper's path: dense quadratization, dlqr, the ADMM γ path."""
     N, nx, nu = problem.n_agents, problem.nx, problem.nu
     _, _, H = rfs_cost(f, problem.desired[k_d], problem.alpha, 2, l2_weight=problem.l2_weight)
@@ -446,7 +458,10 @@ def _admm(problem, sol, f, k_d, gammas, penalty, rho, max_iter, block, say, timi
         gammas = default_gammas(J_c, nnz_c)
     gammas = np.sort(gammas)
     fscale = float(np.abs(F_c).max())
-    say(f"sparse LQR: {len(gammas)} values of γ on a {A_s.shape[0]}-state problem ...")
+    say(
+        f"sparse LQR ({path_method}): {len(gammas)} values of γ on a {A_s.shape[0]}-state"
+        " problem ..."
+    )
     t1 = time.perf_counter()
     # ADMM in the problem's own units: ρ relative to J_c/‖F_c‖² (Lin et al.'s ρ = 100 on problems with
     # J ~ 10²–10³ and gains of order 1 is ρ ≈ 1–10 · J_c/‖F_c‖²), tolerances relative to |F_c|
@@ -465,6 +480,7 @@ def _admm(problem, sol, f, k_d, gammas, penalty, rho, max_iter, block, say, timi
         F0=F_c,
         block=block,
         reweight_eps=1e-3 * fscale,
+        method=path_method,
     )
     timings["sparse_lqr"] = time.perf_counter() - t1
     nnz_c = int(np.count_nonzero(path.F_c))

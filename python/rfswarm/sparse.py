@@ -1,5 +1,6 @@
-"""Sparse LQR by ADMM (Lin, Fardad & Jovanović 2013): from a centralized gain to localized and
-decentralized ones. The algorithm is documented step by step in ``docs/sparse_lqr.md``."""
+"""Sparse LQR (Lin, Fardad & Jovanović 2013): from a centralized gain to localized and
+decentralized ones, along a γ path, by proximal Newton (default) or by the paper's ADMM. Both
+algorithms are documented step by step in ``docs/sparse_lqr.md``."""
 
 from __future__ import annotations
 
@@ -15,7 +16,16 @@ from ._validate import as_f64, as_scalar
 
 @dataclass(frozen=True)
 class SparseGain:
-    """One point of the γ path (feedback ``u = −F x``)."""
+    """One point of the γ path (feedback ``u = −F x``).
+
+    ``iterations`` counts ADMM iterations or proximal Newton steps; ``converged`` says the method
+    met its tolerance and the gain is stabilizing. ``optimality`` is the relative subgradient
+    residual of the ℓ1 problem at the unpolished sparse gain G (ADMM's sparse iterate, Newton's
+    iterate): ``‖r‖_F / (‖∇J‖_F + γ‖W_S‖_F + 10⁻⁸ J_c/‖F_c‖_F)`` with, per entry (or block) b,
+    ``r_b = ∇J_b + γ W_b G_b/‖G_b‖`` where ``G_b ≠ 0`` and ``max(‖∇J_b‖ − γ W_b, 0)`` where it is
+    zero; W = 1/(|G| + reweight_eps) for the weighted ℓ1, ones for ℓ1, NaN for the cardinality
+    penalty or a G that does not stabilize. ``F``, ``J`` and ``loss`` are those of the polished
+    gain (the structured optimum on G's pattern) when ``polish``."""
 
     gamma: float
     F: np.ndarray
@@ -25,6 +35,7 @@ class SparseGain:
     loss: float
     iterations: int
     converged: bool
+    optimality: float
     stability_margin: float
     polish_gradient: float
     polish_iterations: int
@@ -44,6 +55,7 @@ class SparseLqrPath:
     J_c: float
     gains: list = field(default_factory=list)
     time: str = "discrete"
+    method: str = "newton"
 
     def __len__(self) -> int:
         return len(self.gains)
@@ -84,21 +96,39 @@ def sparse_lqr(
     polish: bool = True,
     block: Optional[tuple[int, int]] = None,
     reweight_eps: float = 1e-3,
+    method: str = "newton",
+    tol: float = 1e-4,
 ) -> SparseLqrPath:
-    """Sparsity-promoting LQR path ``min J(F) + γ g(F)`` by ADMM, warm-started along ``gammas``.
+    """Sparsity-promoting LQR path ``min J(F) + γ g(F)``, warm-started along ``gammas``.
 
-    ``time`` is ``"discrete"`` (``x⁺ = Ax + Bu``, the form the paper applies to RFS gains) or
-    ``"continuous"``. ``penalty`` is ``"weighted_l1"`` (reweighted, default), ``"l1"`` or
-    ``"cardinality"``. ``block=(r, c)`` makes the sparsity act on r×c blocks (``(3, 6)``: which
-    agents talk to which). ``F0`` (default: the LQR gain) must be stabilizing
-    (:class:`rfswarm.NotStabilizingError` otherwise). Each gain is polished on its pattern when
-    ``polish``. γ values are processed in the given order (sort them increasing).
+    ``J(F) = trace(B2ᵀ P(F) B2)`` for ``u = −F x``. ``time`` is ``"discrete"`` (``x⁺ = Ax + Bu``,
+    the form the paper applies to RFS gains) or ``"continuous"``. ``penalty`` is
+    ``"weighted_l1"`` (reweighted, ``W = 1/(|F| + reweight_eps)`` from the current iterate,
+    default), ``"l1"`` or ``"cardinality"`` (ADMM only). ``block=(r, c)`` makes the sparsity act
+    on r×c blocks (``(3, 6)``: which agents talk to which). ``F0`` (default: the LQR gain) must be
+    stabilizing (:class:`rfswarm.NotStabilizingError` otherwise). Each gain is polished on its
+    pattern when ``polish``. γ values are processed in the given order (sort them increasing).
+
+    ``method="newton"`` (default): proximal Newton — per step one Gramian pair, a quadratic model
+    with the Gauss–Newton Hessian ``D ↦ 2 M D L`` minimized with the penalty by an inner ADMM
+    that needs no Lyapunov solve, and a line search that keeps F stabilizing; a γ ends when the
+    relative subgradient residual (:attr:`SparseGain.optimality`) is below ``tol``, or after
+    ``max_iter`` steps. ``method="admm"``: the paper's ADMM with Anderson–Moore F-steps; ``rho``
+    is its penalty parameter, ``eps`` its tolerance on ``‖F − G‖_F`` and ``‖G − G_old‖_F``,
+    ``max_iter`` its iterations per γ. ``reweight_eps`` is the ε of the weighted ℓ1 in both.
     """
     g = np.atleast_1d(as_f64(gammas, "gammas"))
     if g.ndim != 1:
         raise ValueError(f"gammas: expected a 1-D sequence, got shape {g.shape}")
     if penalty not in ("weighted_l1", "l1", "cardinality"):
         raise ValueError(f'penalty: must be "weighted_l1", "l1" or "cardinality", got {penalty!r}')
+    if method not in ("newton", "admm"):
+        raise ValueError(f'method: must be "newton" or "admm", got {method!r}')
+    if method == "newton" and penalty == "cardinality":
+        raise ValueError(
+            'penalty: "cardinality" has no proximal Newton model (it is not convex on any '
+            'orthant); use method="admm"'
+        )
     if time not in ("discrete", "continuous"):
         raise ValueError(f'time: must be "discrete" or "continuous", got {time!r}')
     if (
@@ -129,5 +159,9 @@ def sparse_lqr(
         bool(polish),
         block,
         as_scalar(reweight_eps, "reweight_eps"),
+        method,
+        as_scalar(tol, "tol"),
     )
-    return SparseLqrPath(F_c=F_c, J_c=J_c, gains=[SparseGain(**d) for d in raw], time=time)
+    return SparseLqrPath(
+        F_c=F_c, J_c=J_c, gains=[SparseGain(**d) for d in raw], time=time, method=method
+    )

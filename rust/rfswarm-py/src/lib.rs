@@ -8,7 +8,7 @@ use pyo3::exceptions::{PyKeyboardInterrupt, PyMemoryError, PyRuntimeError, PyVal
 use pyo3::prelude::*;
 
 use faer::Mat;
-use rfswarm::sparse_lqr::{LqrProblem, Penalty, SparseLqrOptions, Time};
+use rfswarm::sparse_lqr::{LqrProblem, Method, Penalty, SparseLqrOptions, Time};
 use rfswarm::{Derivatives, Error, GaussianMixture, RfsCost};
 
 mod convert;

@@ -77,9 +77,9 @@ pub(super) fn lqr_cost<'py>(
     Ok((j, mat_out(py, &g)?))
 }
 
-/// Sparse LQR gamma path by ADMM; returns (F_c, J_c, list of dicts).
+/// Sparse LQR gamma path by proximal Newton or ADMM; returns (F_c, J_c, list of dicts).
 #[pyfunction]
-#[pyo3(signature = (a, b, q, r, gammas, b2 = None, time = "discrete", penalty = "weighted_l1", rho = 100.0, eps = 1e-4, max_iter = 100, f0 = None, polish = true, block = None, reweight_eps = 1e-3))]
+#[pyo3(signature = (a, b, q, r, gammas, b2 = None, time = "discrete", penalty = "weighted_l1", rho = 100.0, eps = 1e-4, max_iter = 100, f0 = None, polish = true, block = None, reweight_eps = 1e-3, method = "newton", tol = 1e-4))]
 pub(super) fn sparse_lqr<'py>(
     py: Python<'py>,
     a: PyReadonlyArrayDyn<'py, f64>,
@@ -97,7 +97,18 @@ pub(super) fn sparse_lqr<'py>(
     polish: bool,
     block: Option<(usize, usize)>,
     reweight_eps: f64,
+    method: &str,
+    tol: f64,
 ) -> PyResult<(Bound<'py, PyAny>, f64, Vec<Bound<'py, pyo3::types::PyDict>>)> {
+    let method = match method {
+        "newton" => Method::Newton,
+        "admm" => Method::Admm,
+        _ => {
+            return Err(PyValueError::new_err(format!(
+                "method: must be \"newton\" or \"admm\", got {method:?}"
+            )));
+        }
+    };
     let prob = problem(&a, &b, &q, &r, &b2, time)?;
     let (gv, _) = take("gammas", &gammas, 1)?;
     let pen = match penalty {
@@ -123,6 +134,8 @@ pub(super) fn sparse_lqr<'py>(
         polish,
         block,
         reweight_eps,
+        method,
+        tol,
         ..SparseLqrOptions::default()
     };
     let path = run(py, || {
@@ -139,6 +152,7 @@ pub(super) fn sparse_lqr<'py>(
         d.set_item("loss", g.loss)?;
         d.set_item("iterations", g.iterations)?;
         d.set_item("converged", g.converged)?;
+        d.set_item("optimality", g.optimality)?;
         d.set_item("stability_margin", g.stability_margin)?;
         d.set_item("polish_gradient", g.polish_gradient)?;
         d.set_item("polish_iterations", g.polish_iterations)?;

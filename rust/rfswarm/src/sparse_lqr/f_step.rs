@@ -24,87 +24,128 @@ pub(super) const ARMIJO_MAX_HALVINGS: usize = 40;
 /// halvings, each a pair of Lyapunov solves) and the iterate is optimal to working precision.
 pub(super) const DECREMENT_RTOL: f64 = 1e-14;
 
-/// Solve `2 M X L + ρ X = C` (M and L symmetric positive definite, ρ > 0): the closed form of
-/// `docs/sparse_lqr.md` with M's eigendecomposition `M = V diag(μ) Vᵀ` and, on L's side, only its
-/// tridiagonal form `L = Q T Qᵀ` (Householder, as the first phase of a symmetric eigensolver).
-/// With `Y = Vᵀ X Q` the equation splits into one SPD tridiagonal system per row,
+/// Solve `2 M X L + ρ X = C` (M and L symmetric positive definite, ρ > 0): see [`AmFactor`].
+pub(super) fn am_solve(m: &Mat<f64>, l: &Mat<f64>, rhs: &Mat<f64>, rho: f64) -> Result<Mat<f64>> {
+    AmFactor::new(m, l)?.solve(rhs, rho)
+}
+
+/// The factorization behind `2 M X L + ρ X = C` for any ρ > 0 and right-hand side: the closed
+/// form of `docs/sparse_lqr.md` with M's eigendecomposition `M = V diag(μ) Vᵀ` and, on L's side,
+/// only its tridiagonal form `L = Q T Qᵀ` (Householder, as the first phase of a symmetric
+/// eigensolver). With `Y = Vᵀ X Q` the equation splits into one SPD tridiagonal system per row,
 /// `(2 μ_i T + ρ I) y_iᵀ = (Vᵀ C Q)_iᵀ`, solved by `LDLᵀ` (stable without pivoting for SPD
 /// tridiagonal matrices), and `X = V Y Qᵀ`. The same solution as with both eigendecompositions
 /// (`F̄ = V [(Vᵀ C W)_ij / (2 μ_i λ_j + ρ)] Wᵀ`) without L's QR iteration and eigenvectors, which
-/// were about 300 of the 500 µs of a 36 × 72 solve (faer 0.24, this machine).
-pub(super) fn am_solve(m: &Mat<f64>, l: &Mat<f64>, rhs: &Mat<f64>, rho: f64) -> Result<Mat<f64>> {
-    use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
-    use faer::linalg::evd::tridiag;
-    use faer::linalg::householder;
-    use faer::{Conj, Par};
-    let singular = || Error::Singular {
-        what: "Anderson–Moore step (R + BᵀPB or L not positive definite)".into(),
-    };
-    let em = m
-        .self_adjoint_eigen(Side::Lower)
-        .map_err(|_| Error::NoConvergence {
-            method: "eigendecomposition of R + BᵀPB".into(),
-            iterations: 0,
-            residual: f64::NAN,
-        })?;
-    let v = em.U();
-    let mu = em.S().column_vector();
-    let (p, n) = (rhs.nrows(), rhs.ncols());
-    let mut y = v.transpose() * rhs;
-    // L = Q T Qᵀ, Q = diag(1, Q̂): T on the diagonal and subdiagonal of `t`, Q̂'s reflectors below
-    let mut t = l.to_owned();
-    let mut d = alloc::vec![0.0; n];
-    let mut e = alloc::vec![0.0; n];
-    if n > 1 {
-        let bs = faer::linalg::qr::no_pivoting::factor::recommended_block_size::<f64>(n, n);
-        let mut hh = Mat::<f64>::zeros(bs, n - 1);
-        let mut buf = MemBuffer::new(StackReq::any_of(&[
-            tridiag::tridiag_in_place_scratch::<f64>(n, Par::Seq, Default::default()),
-            householder::apply_block_householder_sequence_on_the_right_in_place_scratch::<f64>(
-                n - 1,
-                bs,
-                p,
-            ),
-            householder::apply_block_householder_sequence_transpose_on_the_right_in_place_scratch::<
-                f64,
-            >(n - 1, bs, p),
-        ]));
-        tridiag::tridiag_in_place(
-            t.as_mut(),
-            hh.as_mut(),
-            Par::Seq,
-            MemStack::new(&mut buf),
-            Default::default(),
-        );
+/// were about 300 of the 500 µs of a 36 × 72 solve (faer 0.24, this machine). Factored once, it
+/// serves every ρ: the proximal Newton method's inner ADMM solves with it many times per step.
+pub(super) struct AmFactor {
+    v: Mat<f64>,
+    mu: alloc::vec::Vec<f64>,
+    /// T on the diagonal and subdiagonal, Q̂'s reflectors below (Q = diag(1, Q̂))
+    t: Mat<f64>,
+    hh: Mat<f64>,
+    d: alloc::vec::Vec<f64>,
+    e: alloc::vec::Vec<f64>,
+}
+
+impl AmFactor {
+    pub(super) fn new(m: &Mat<f64>, l: &Mat<f64>) -> Result<Self> {
+        use faer::Par;
+        use faer::dyn_stack::{MemBuffer, MemStack};
+        use faer::linalg::evd::tridiag;
+        let em = m
+            .self_adjoint_eigen(Side::Lower)
+            .map_err(|_| Error::NoConvergence {
+                method: "eigendecomposition of R + BᵀPB".into(),
+                iterations: 0,
+                residual: f64::NAN,
+            })?;
+        let v = em.U().to_owned();
+        let mu = (0..m.nrows()).map(|i| em.S().column_vector()[i]).collect();
+        let n = l.nrows();
+        let mut t = l.to_owned();
+        let mut d = alloc::vec![0.0; n];
+        let mut e = alloc::vec![0.0; n];
+        let bs = if n > 1 {
+            faer::linalg::qr::no_pivoting::factor::recommended_block_size::<f64>(n, n)
+        } else {
+            1
+        };
+        let mut hh = Mat::<f64>::zeros(bs, n.saturating_sub(1));
+        if n > 1 {
+            let mut buf = MemBuffer::new(tridiag::tridiag_in_place_scratch::<f64>(
+                n,
+                Par::Seq,
+                Default::default(),
+            ));
+            tridiag::tridiag_in_place(
+                t.as_mut(),
+                hh.as_mut(),
+                Par::Seq,
+                MemStack::new(&mut buf),
+                Default::default(),
+            );
+        }
         for k in 0..n {
             d[k] = t[(k, k)];
             if k + 1 < n {
                 e[k] = t[(k + 1, k)];
             }
         }
-        let basis = t.as_ref().submatrix(1, 0, n - 1, n - 1);
-        householder::apply_block_householder_sequence_on_the_right_in_place_with_conj(
-            basis,
-            hh.as_ref(),
-            Conj::No,
-            y.as_mut().subcols_mut(1, n - 1),
-            Par::Seq,
-            MemStack::new(&mut buf),
-        );
-        solve_shifted_tridiagonal(&mut y, mu, &d, &e, rho).ok_or_else(singular)?;
-        householder::apply_block_householder_sequence_transpose_on_the_right_in_place_with_conj(
-            basis,
-            hh.as_ref(),
-            Conj::No,
-            y.as_mut().subcols_mut(1, n - 1),
-            Par::Seq,
-            MemStack::new(&mut buf),
-        );
-    } else if n == 1 {
-        d[0] = t[(0, 0)];
-        solve_shifted_tridiagonal(&mut y, mu, &d, &e, rho).ok_or_else(singular)?;
+        Ok(Self { v, mu, t, hh, d, e })
     }
-    Ok(v * y)
+
+    /// `X` with `2 M X L + ρ X = rhs`.
+    pub(super) fn solve(&self, rhs: &Mat<f64>, rho: f64) -> Result<Mat<f64>> {
+        use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
+        use faer::linalg::householder;
+        use faer::{Conj, Par};
+        let singular = || Error::Singular {
+            what: "Anderson–Moore step (R + BᵀPB or L not positive definite)".into(),
+        };
+        let (p, n) = (rhs.nrows(), rhs.ncols());
+        let mut y = self.v.transpose() * rhs;
+        let mu = faer::ColRef::from_slice(&self.mu);
+        if n > 1 {
+            let bs = self.hh.nrows();
+            let mut buf = MemBuffer::new(StackReq::any_of(&[
+                householder::apply_block_householder_sequence_on_the_right_in_place_scratch::<f64>(
+                    n - 1,
+                    bs,
+                    p,
+                ),
+                householder::apply_block_householder_sequence_transpose_on_the_right_in_place_scratch::<
+                    f64,
+                >(n - 1, bs, p),
+            ]));
+            let basis = self.t.as_ref().submatrix(1, 0, n - 1, n - 1);
+            householder::apply_block_householder_sequence_on_the_right_in_place_with_conj(
+                basis,
+                self.hh.as_ref(),
+                Conj::No,
+                y.as_mut().subcols_mut(1, n - 1),
+                Par::Seq,
+                MemStack::new(&mut buf),
+            );
+            solve_shifted_tridiagonal(&mut y, mu, &self.d, &self.e, rho).ok_or_else(singular)?;
+            householder::apply_block_householder_sequence_transpose_on_the_right_in_place_with_conj(
+                basis,
+                self.hh.as_ref(),
+                Conj::No,
+                y.as_mut().subcols_mut(1, n - 1),
+                Par::Seq,
+                MemStack::new(&mut buf),
+            );
+        } else if n == 1 {
+            solve_shifted_tridiagonal(&mut y, mu, &self.d, &self.e, rho).ok_or_else(singular)?;
+        }
+        Ok(&self.v * y)
+    }
+
+    /// `tr(M)/m`: the mean eigenvalue of M.
+    pub(super) fn mean_mu(&self) -> f64 {
+        self.mu.iter().sum::<f64>() / self.mu.len().max(1) as f64
+    }
 }
 
 /// Row by row, `y_i ← y_i (2 μ_i T + ρ I)⁻¹` for the symmetric tridiagonal `T` (diagonal `d`,

@@ -1,7 +1,8 @@
-//! Sparse LQR by ADMM (Lin, Fardad & Jovanović 2013), continuous and discrete time.
+//! Sparse LQR (Lin, Fardad & Jovanović 2013), continuous and discrete time: the γ path by proximal
+//! Newton with coordinate descent (`newton`, the default) or by ADMM (`admm`, the paper's method).
 //!
-//! The algorithm, step by step, is in `docs/sparse_lqr.md`; the NumPy reference in
-//! `tests/reference/sparse_lqr.py` follows the same steps. Feedback is `u = −F x`.
+//! Both algorithms, step by step, are in `docs/sparse_lqr.md`; the NumPy reference in
+//! `tests/reference/sparse_lqr.py` follows ADMM's steps. Feedback is `u = −F x`.
 
 use alloc::vec::Vec;
 use faer::{Mat, MatRef, Side};
@@ -15,13 +16,18 @@ use crate::linalg::{
 
 mod admm;
 mod f_step;
+mod newton;
 mod options;
+mod path;
 mod polish;
 mod problem;
 
-pub use admm::*;
+use admm::*;
 use f_step::*;
+use newton::*;
 pub use options::*;
+pub use path::sparse_lqr;
+use path::*;
 use polish::*;
 pub use problem::*;
 

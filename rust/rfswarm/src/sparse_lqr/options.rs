@@ -22,19 +22,33 @@ pub enum Penalty {
     Cardinality,
 }
 
-/// Options of [`sparse_lqr`]; defaults are those of Lin et al. and `docs/sparse_lqr.md`.
+/// The algorithm of a γ path.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Method {
+    /// proximal Newton with coordinate descent on the quadratic model (`newton.rs`)
+    Newton,
+    /// ADMM with Anderson–Moore F-steps (Lin, Fardad & Jovanović; `admm.rs`)
+    Admm,
+}
+
+/// Options of [`sparse_lqr`]; the ADMM defaults are those of Lin et al. and `docs/sparse_lqr.md`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SparseLqrOptions {
     /// time domain (informational: the algorithm follows the [`LqrProblem`]'s own time domain)
     pub time: Time,
+    /// algorithm
+    pub method: Method,
     /// penalty
     pub penalty: Penalty,
     /// ADMM penalty parameter ρ
     pub rho: f64,
     /// ADMM tolerance on ‖F − G‖_F and ‖G − G_old‖_F
     pub eps: f64,
-    /// ADMM iterations per γ
+    /// iterations per γ: ADMM iterations, or proximal Newton steps
     pub max_iter: usize,
+    /// proximal Newton: the relative subgradient residual (see [`SparseGain::optimality`]) that
+    /// ends a γ
+    pub tol: f64,
     /// polish each gain on its sparsity pattern
     pub polish: bool,
     /// block sparsity: `(rows, cols)` of the blocks (e.g. `(3, 6)` per agent)
@@ -51,10 +65,12 @@ impl Default for SparseLqrOptions {
     fn default() -> Self {
         Self {
             time: Time::Discrete,
+            method: Method::Newton,
             penalty: Penalty::WeightedL1,
             rho: 100.0,
             eps: 1e-4,
             max_iter: 100,
+            tol: 1e-4,
             polish: true,
             block: None,
             reweight_eps: 1e-3,
@@ -80,10 +96,16 @@ pub struct SparseGain {
     pub j: f64,
     /// (J − J_c)/J_c
     pub loss: f64,
-    /// ADMM iterations used
+    /// iterations used (ADMM iterations or proximal Newton steps)
     pub iterations: usize,
-    /// ADMM converged and the gain is stabilizing
+    /// the method converged and the gain is stabilizing
     pub converged: bool,
+    /// relative subgradient residual of the ℓ1 problem at the unpolished sparse gain `G` (ADMM's
+    /// sparse iterate, Newton's iterate): `‖r‖_F / (‖∇J‖_F + γ‖W_S‖_F + 10⁻⁸ J_c/‖F_c‖_F)` with, per
+    /// entry (or block) b, `r_b = ∇J_b + γ W_b G_b/‖G_b‖` where `G_b ≠ 0` and
+    /// `max(‖∇J_b‖ − γ W_b, 0)` where it is zero (W from G for the weighted ℓ1; ones for ℓ1). NaN
+    /// for the cardinality penalty and for a `G` that does not stabilize.
+    pub optimality: f64,
     /// 1 − ρ(A − BF) (discrete) or −max Re λ(A − BF) (continuous); > 0 means stable
     pub stability_margin: f64,
     /// ‖Π_S ∇J(F)‖_F after polishing (first-order optimality on the pattern)
@@ -103,4 +125,6 @@ pub struct SparseLqrPath {
     pub j_c: f64,
     /// one entry per γ, in the order given
     pub gains: Vec<SparseGain>,
+    /// the algorithm that computed the path
+    pub method: Method,
 }

@@ -69,16 +69,17 @@ pub(super) fn pattern_cg(
     x
 }
 
-/// Structured optimal gain on the pattern `s` from a stabilizing `f0` supported on it.
-/// Returns (F, J, ‖Π_S∇J‖, steps, converged).
+/// Structured optimal gain on the pattern `s` from a stabilizing `f0` supported on it, with
+/// `cg0 = (J, ∇J, P, L)` at `f0`. Returns (F, J, ‖Π_S∇J‖, steps, converged).
 pub(super) fn polish(
     prob: &LqrProblem,
     f0: &Mat<f64>,
+    cg0: CostGrad,
     s: &[bool],
     max_iter: usize,
 ) -> Result<(Mat<f64>, f64, f64, usize, bool)> {
-    let mut f = project(f0, s);
-    let (mut j, mut gj, mut p, mut l) = prob.cost_grad(f.as_ref())?;
+    let mut f = f0.clone();
+    let (mut j, mut gj, mut p, mut l) = cg0;
     let g0 = project(&gj, s).fro().max(1.0);
     let mut pg = project(&gj, s).fro();
     for it in 0..max_iter {

@@ -166,6 +166,14 @@ impl LqrProblem {
         Ok(k)
     }
 
+    /// `M` of the Anderson–Moore operator `D ↦ M D L`: `R + BᵀPB` (discrete) or `R` (continuous).
+    pub(super) fn model_metric(&self, p: &Mat<f64>) -> Mat<f64> {
+        match self.time {
+            Time::Discrete => &self.r + self.b.transpose() * p * &self.b,
+            Time::Continuous => self.r.clone(),
+        }
+    }
+
     /// `M` and `C` of the Anderson–Moore stationarity condition `M F̄ L = C` (with P, L fixed).
     pub(super) fn am_terms(&self, p: &Mat<f64>, l: &Mat<f64>) -> (Mat<f64>, Mat<f64>) {
         match self.time {

@@ -64,3 +64,108 @@ fn am_solve_refuses_an_indefinite_l() {
         Err(Error::Singular { .. })
     ));
 }
+
+/// A random stabilizable discrete problem (n states, m inputs): ρ(A) ≈ 1.05, Q, R SPD.
+fn random_problem(rng: &mut Lcg, n: usize, m: usize) -> LqrProblem {
+    let mut a = Mat::from_fn(n, n, |_, _| rng.next() - 0.5);
+    let rho = spectral_radius(a.as_ref()).unwrap();
+    a *= 1.05 / rho;
+    let b = Mat::from_fn(n, m, |_, _| rng.next() - 0.5);
+    let q = spd(rng, n, 1.0);
+    let r = spd(rng, m, 1.0);
+    LqrProblem::new(
+        a.as_ref(),
+        b.as_ref(),
+        q.as_ref(),
+        r.as_ref(),
+        None,
+        Time::Discrete,
+    )
+    .unwrap()
+}
+
+/// Proximal Newton: γ = 0 is the LQR gain; every converged gain is stabilizing and, where its
+/// loss is above J's rounding, meets the optimality tolerance (plain ℓ1, unpolished: the returned
+/// gain is the ℓ1 iterate).
+#[test]
+fn newton_path_is_optimal_and_stabilizing() {
+    let mut rng = Lcg(11);
+    for &(n, m) in &[(4usize, 2usize), (7, 3), (9, 1)] {
+        let prob = random_problem(&mut rng, n, m);
+        let f_c = prob.optimal_gain().unwrap();
+        let j_c = prob.cost(f_c.as_ref()).unwrap().unwrap();
+        let g1 = j_c / f_c.norm_l1();
+        let opt = SparseLqrOptions {
+            method: Method::Newton,
+            penalty: Penalty::L1,
+            polish: false,
+            tol: 1e-5,
+            ..SparseLqrOptions::default()
+        };
+        let path = sparse_lqr(&prob, &[0.0, 0.01 * g1, 0.1 * g1, g1], None, &opt).unwrap();
+        assert_eq!(path.method, Method::Newton);
+        let g0 = &path.gains[0];
+        assert!(
+            (&g0.f - &f_c).norm_max() <= 1e-9 * f_c.norm_max(),
+            "n={n}: γ = 0"
+        );
+        let mut converged = 0;
+        for g in &path.gains {
+            if g.converged {
+                converged += 1;
+                assert!(g.stability_margin > 0.0, "n={n} γ={}", g.gamma);
+                if g.loss > 1e-9 {
+                    assert!(
+                        g.optimality <= 1e-5,
+                        "n={n} γ={}: {}",
+                        g.gamma,
+                        g.optimality
+                    );
+                }
+            }
+        }
+        assert!(converged >= 3, "n={n}: {converged} converged");
+        assert!(
+            path.gains[3].nnz < n * m,
+            "n={n}: the path does not sparsify"
+        );
+    }
+}
+
+#[test]
+fn newton_refuses_the_cardinality_penalty() {
+    let mut rng = Lcg(3);
+    let prob = random_problem(&mut rng, 4, 2);
+    let opt = SparseLqrOptions {
+        penalty: Penalty::Cardinality,
+        ..SparseLqrOptions::default()
+    };
+    assert!(matches!(
+        sparse_lqr(&prob, &[0.1], None, &opt),
+        Err(Error::InvalidValue { .. })
+    ));
+    let admm = SparseLqrOptions {
+        method: Method::Admm,
+        ..opt
+    };
+    assert!(sparse_lqr(&prob, &[0.1], None, &admm).is_ok());
+}
+
+/// The factorization behind the Anderson–Moore solve serves any ρ with one factoring.
+#[test]
+fn am_factor_serves_every_rho() {
+    let mut rng = Lcg(5);
+    let m = spd(&mut rng, 3, 2.0);
+    let l = spd(&mut rng, 8, 0.5);
+    let c = Mat::from_fn(3, 8, |_, _| rng.next() - 0.5);
+    let fac = AmFactor::new(&m, &l).unwrap();
+    for &rho in &[1e-3, 1.0, 1e3] {
+        let x = fac.solve(&c, rho).unwrap();
+        let res = &m * &x * &l * 2.0 + &x * rho - &c;
+        assert!(
+            res.norm_max() <= 1e-12 * (1.0 + rho),
+            "ρ = {rho}: {}",
+            res.norm_max()
+        );
+    }
+}
