@@ -1,6 +1,7 @@
 """Decentralization at scale: ``rfswarm.decentralize`` by the localized design (``method="local"``)
-from the paper's 12 agents to a thousand, and by the paper's ADMM γ path (``method="admm"``) where
-it is affordable, side by side in one run.
+from the paper's 12 agents to a thousand, and by the paper's sparse-LQR γ path (``method="admm"``,
+solved by its default ``path_method``, proximal Newton) where it is affordable, side by side in one
+run.
 
     python benches/bench_decentralize.py [--json PATH] [--sizes 12 48 100 300 1000]
                                          [--admm-sizes 12] [--hops 1 2] [--threads N] [--seed 0]
@@ -8,8 +9,8 @@ it is affordable, side by side in one run.
                                          [--verbose]
 
 Cases: ``local`` at every N of ``--sizes`` and of ``--admm-sizes``, ``admm`` at every N of
-``--admm-sizes`` (default 12 only: each ADMM iteration solves dense 6N-state Lyapunov equations,
-so the path takes seconds at 12 agents, minutes at 24 and more than 25 minutes at 48). The
+``--admm-sizes`` (default 12 only: each step of the path solves dense 6N-state Lyapunov
+equations, so its cost grows as N³). The
 scenario is ``rfswarm.scenarios.star_formation(n_agents=N, seed)`` (the paper's rotating star) for
 N ≤ 12 and ``rfswarm.scenarios.ring_formation(N, seed)`` above, both with dt = 10 s, 40 min,
 T = 240 steps. Every case runs in a fresh child process (this script with ``--case METHOD:N``),
@@ -452,7 +453,7 @@ def plot(rows, path: Path, threads):
                     "x:",
                     color=c,
                     ms=5,
-                    label=f"N = {n}: ADMM γ path",
+                    label=f"N = {n}: sparse-LQR γ path",
                 )
     ax_l.set_xlabel("nnz of the gain per agent")
     ax_l.set_ylabel(f"loss (J − J_ref)/J_ref, clipped at {LOSS_FLOOR:g}")

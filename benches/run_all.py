@@ -13,8 +13,8 @@ model, cores, Python, NumPy, SciPy and Stone Soup versions) and the command.
 Benchmarks (NAME for ``--only``):
 
 * ``rfs_cost``: ``bench_rfs_cost.py``, the RFS cost against the vectorized NumPy implementation;
-* ``solvers``: ``bench_solvers.py``, Lyapunov, Sylvester and Riccati solvers against SciPy and the
-  sparse-LQR γ paths against the NumPy reference;
+* ``solvers``: ``bench_solvers.py``, Lyapunov, Sylvester and Riccati solvers against SciPy, the
+  sparse-LQR γ paths by ADMM against the NumPy reference and by proximal Newton beside them;
 * ``mass_spring``: ``mass_spring.py``, Lin et al.'s mass–spring γ path (rfswarm alone);
 * ``ilqr``: ``bench_ilqr.py``, iLQR against the NumPy reference iLQR, and the core alone at
   larger N;
@@ -25,8 +25,8 @@ Benchmarks (NAME for ``--only``):
   the figure ``docs/figures/large_swarm_scaling.png`` (written by a full run only);
 * ``decentralize``: ``bench_decentralize.py``, ``rfswarm.decentralize`` by the localized design
   (``method="local"``, hops 0, 1, 2) at N = 12 (the paper's star) to 1000 (``ring_formation``)
-  and by the ADMM γ path at N = 12 (minutes at 24 agents, more than 25 minutes at 48, so not run
-  there by default): iLQR and decentralization times, peak memory, nnz per agent, loss, stability
+  and by the sparse-LQR γ path at N = 12 (dense: its cost grows as N³, so not run above 12 agents
+  by default): iLQR and decentralization times, peak memory, nnz per agent, loss, stability
   margin and formation error of every gain, the 12-agent comparison of the two methods and the
   figure ``docs/figures/decentralize_scaling.png`` (written by a full run only).
 
@@ -813,14 +813,15 @@ def section_decentralize(run: dict) -> list:
         "gain flown on the agents. `local` is the localized design (agent i's gain row from the",
         "LQR problem of its neighbours within `hops` edges, hops ∈",
         f"{{{', '.join(map(str, hops))}}}; hops = 0 is the fully decentralized gain), `admm` the",
-        "paper's sparse-LQR γ path on the dense quadratized problem. "
+        "paper's sparse-LQR γ path on the dense quadratized problem (solved by proximal Newton,"
+        " `path_method` default; both solvers side by side in the solvers section). "
         + (
-            f"The ADMM path runs at N = {_sizes(admm_sizes)} only (`--admm-sizes` adds sizes):"
+            f"The γ path runs at N = {_sizes(admm_sizes)} only (`--admm-sizes` adds sizes):"
             if admm_sizes
-            else "The ADMM path was not run (`--admm-sizes` with no sizes):"
+            else "The γ path was not run (`--admm-sizes` with no sizes):"
         ),
-        "every ADMM iteration solves dense 6N-state Lyapunov equations, so the path takes minutes",
-        "at 24 agents and more than 25 minutes at 48, and it is not run there by default. Like the",
+        "every step solves dense 6N-state Lyapunov equations, so its cost grows as N³, and it is",
+        "not run above 12 agents by default. Like the",
         f"large-swarm section, the core's rayon pool runs on **{threads_s} threads** ({pool}; BLAS",
         "on one). Decentralization = `timings['total'] − timings['ilqr']` (quadratization,",
         "design, certificates and closed loops); end to end = building the problem + iLQR +",
@@ -1012,7 +1013,7 @@ SECTIONS = {
     "phd": ("GM-PHD filter", section_phd),
     "large": ("Large swarms: structured iLQR", section_large),
     "decentralize": (
-        "Decentralization at scale: localized gains and the ADMM γ path",
+        "Decentralization at scale: localized gains and the sparse-LQR γ path",
         section_decentralize,
     ),
 }

@@ -182,3 +182,45 @@ def test_block_sparsity_by_newton(time):
     compared, equal = compare_paths(newton, admm, f"{time} block (2, 3)")
     assert compared >= 1 and equal >= 1
     assert newton.gains[-1].nnz_blocks < 4
+
+
+def test_paper_star_path_by_both_methods():
+    """The paper's 12-agent star, the reproduction's γ path (``decentralize(method="admm")``) by
+    both solvers from one iLQR solution. ADMM's default stopping test ends most γ of this path
+    at relative subgradient residuals of 10⁻³–0.9, so its patterns are not the optimality
+    conditions' and the paths are compared where that is meaningful: at every γ the Newton gain
+    is at least as close to optimal as ADMM's (and within ``tol`` wherever its loss is above J's
+    rounding), both paths sparsify monotonically from the same centralized gain to the same fully
+    decentralized one (72 entries: each agent's own position and velocity per axis, J within
+    1e-6), and every Newton gain is stabilizing — also at the largest γ, where ADMM stops at its
+    iteration cap with 36 entries that do not stabilize."""
+    from rfswarm import decentralize, rfs_ilqr
+    from rfswarm.scenarios import star_formation
+
+    problem = star_formation()
+    sol = rfs_ilqr(problem)
+    paths = {
+        pm: decentralize(
+            problem, method="admm", path_method=pm, ilqr_solution=sol, simulate=False
+        ).path
+        for pm in ("newton", "admm")
+    }
+    newton, admm = paths["newton"], paths["admm"]
+    assert newton.method == "newton" and admm.method == "admm"
+    np.testing.assert_array_equal(newton.F_c, admm.F_c)
+    for gn, ga in zip(newton, admm):
+        where = f"γ={gn.gamma:.3g}"
+        assert gn.stability_margin > 0 and gn.converged, where
+        assert gn.optimality <= ga.optimality * (1 + 1e-6) or gn.optimality <= OPT, (
+            f"{where}: Newton {gn.optimality:.2e}, ADMM {ga.optimality:.2e}"
+        )
+        if gn.loss > 1e-9:
+            assert gn.optimality <= OPT, f"{where}: {gn.optimality:.2e}"
+    for p in (newton, admm):
+        nnz = [g.nnz for g in p if g.stability_margin > 0]
+        assert all(a >= b for a, b in zip(nnz, nnz[1:])), f"{p.method}: {nnz}"
+    dn = next(g for g in newton if g.nnz == 72)
+    da = next(g for g in admm if g.nnz == 72)
+    np.testing.assert_array_equal(np.asarray(dn.F) != 0, np.asarray(da.F) != 0)
+    assert abs(dn.J - da.J) <= J_RTOL * da.J, (dn.J, da.J)
+    assert newton.gains[-1].nnz == 72 and newton.gains[-1].stability_margin > 0
