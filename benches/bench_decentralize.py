@@ -4,13 +4,13 @@ solved by its default ``path_method``, proximal Newton) where it is affordable, 
 run.
 
     python benches/bench_decentralize.py [--json PATH] [--sizes 12 48 100 300 1000]
-                                         [--admm-sizes 12] [--hops 1 2] [--threads N] [--seed 0]
+                                         [--admm-sizes 12 48] [--hops 1 2] [--threads N] [--seed 0]
                                          [--plot docs/figures/decentralize_scaling.png] [--no-plot]
                                          [--verbose]
 
 Cases: ``local`` at every N of ``--sizes`` and of ``--admm-sizes``, ``admm`` at every N of
-``--admm-sizes`` (default 12 only: each step of the path solves dense 6N-state Lyapunov
-equations, so its cost grows as N³). The
+``--admm-sizes`` (default 12 and 48: each step of the path solves dense 6N-state Lyapunov
+equations, so its cost grows as N³ and larger N are left to the option). The
 scenario is ``rfswarm.scenarios.star_formation(n_agents=N, seed)`` (the paper's rotating star) for
 N ≤ 12 and ``rfswarm.scenarios.ring_formation(N, seed)`` above, both with dt = 10 s, 40 min,
 T = 240 steps. Every case runs in a fresh child process (this script with ``--case METHOD:N``),
@@ -68,7 +68,7 @@ from pathlib import Path  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_PLOT = ROOT / "docs" / "figures" / "decentralize_scaling.png"
 DEFAULT_SIZES = [12, 48, 100, 300, 1000]
-DEFAULT_ADMM_SIZES = [12]
+DEFAULT_ADMM_SIZES = [12, 48]
 DEFAULT_HOPS = [1, 2]
 STAR_MAX_N = 12  # star_formation up to here (the paper's case), ring_formation above
 LOSS_FLOOR = 1e-16  # the figure's log axis
@@ -511,8 +511,8 @@ def main(argv=None) -> int:
         nargs="*",
         default=DEFAULT_ADMM_SIZES,
         help="agents of the ADMM cases, each with a local one beside it (default "
-        f"{' '.join(map(str, DEFAULT_ADMM_SIZES))}; none: no ADMM cases; minutes at 24 agents, "
-        "more than 25 minutes at 48)",
+        f"{' '.join(map(str, DEFAULT_ADMM_SIZES))}; none: no ADMM cases; the path's cost grows "
+        "as N³)",
     )
     ap.add_argument(
         "--hops",

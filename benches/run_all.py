@@ -25,8 +25,8 @@ Benchmarks (NAME for ``--only``):
   the figure ``docs/figures/large_swarm_scaling.png`` (written by a full run only);
 * ``decentralize``: ``bench_decentralize.py``, ``rfswarm.decentralize`` by the localized design
   (``method="local"``, hops 0, 1, 2) at N = 12 (the paper's star) to 1000 (``ring_formation``)
-  and by the sparse-LQR γ path at N = 12 (dense: its cost grows as N³, so not run above 12 agents
-  by default): iLQR and decentralization times, peak memory, nnz per agent, loss, stability
+  and by the sparse-LQR γ path at N = 12 and 48 (dense: its cost grows as N³, so not run above
+  48 agents by default): iLQR and decentralization times, peak memory, nnz per agent, loss, stability
   margin and formation error of every gain, the 12-agent comparison of the two methods and the
   figure ``docs/figures/decentralize_scaling.png`` (written by a full run only).
 
@@ -752,7 +752,7 @@ def section_decentralize(run: dict) -> list:
     threads = sorted({r["threads"] for r in done})
     threads_s = "/".join(map(str, threads)) or "?"
     pool = "`--threads`" if meta.get("threads_option") else "every core of the machine"
-    admm_sizes = meta.get("admm_sizes", [12])
+    admm_sizes = meta.get("admm_sizes", [12, 48])
     hops = meta.get("hops", [2, 1, 0])
     cmax = next((r["centralized_max_states"] for r in done), 1200)
 
@@ -821,7 +821,7 @@ def section_decentralize(run: dict) -> list:
             else "The γ path was not run (`--admm-sizes` with no sizes):"
         ),
         "every step solves dense 6N-state Lyapunov equations, so its cost grows as N³, and it is",
-        "not run above 12 agents by default. Like the",
+        "not run above 48 agents by default. Like the",
         f"large-swarm section, the core's rayon pool runs on **{threads_s} threads** ({pool}; BLAS",
         "on one). Decentralization = `timings['total'] − timings['ilqr']` (quadratization,",
         "design, certificates and closed loops); end to end = building the problem + iLQR +",

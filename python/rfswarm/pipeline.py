@@ -41,9 +41,9 @@ from .sparse import SparseLqrPath, sparse_lqr
 
 DESIGN_POINTS = ("formation", "initial")
 METHODS = ("auto", "admm", "local")
-# "auto" runs the paper's ADMM γ path up to this many agents (each ADMM iteration solves dense
-# 6N-state Lyapunov equations: 8 s for the path at 12 agents, minutes at 24) and the localized
-# design above
+# "auto" runs the paper's sparse-LQR γ path up to this many agents (the paper's star) and the
+# localized design above: every step of the path solves dense 6N-state Lyapunov equations, so its
+# cost grows as N³ (docs/benchmarks.md: the decentralization section times it at 12 and 48 agents)
 AUTO_ADMM_MAX_AGENTS = 12
 
 
