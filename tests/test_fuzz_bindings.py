@@ -126,6 +126,7 @@ OPTIONAL_NAMES = {
     "clutter",
     "offsets",
     "initial",
+    "initial_cardinality",
 }
 
 
@@ -199,6 +200,13 @@ def plausible(draw, name, d, fam):
         return draw(st.integers(-1, 4))
     if name == "max_steps":
         return draw(st.integers(-1, 300))
+    if name in ("cardinality", "initial_cardinality", "pmf"):
+        # a distribution (sometimes not summing to 1, or of another length than the filter's)
+        n = draw(st.integers(1, 6))
+        p = draw(hnp.arrays(np.float64, n, elements=st.floats(0, 1)))
+        return p / p.sum() if p.sum() > 0 and draw(st.integers(0, 3)) else p
+    if name == "max_cardinality":
+        return draw(st.integers(-1, 8))
     if name in ("max_iter", "max_components", "derivatives", "dof"):
         return draw(st.integers(-1, 12))
     if name in OPTIONAL_NAMES and draw(st.booleans()):
@@ -240,6 +248,8 @@ def test_every_binding_is_fuzzed():
             "block_diagonal_margin",
             "block_psd",
             "chi2_quantile",
+            "cphd_predict",
+            "cphd_update",
             "cs_divergence",
             "cw_continuous",
             "cw_discrete",
@@ -280,6 +290,7 @@ def test_every_binding_is_fuzzed():
     assert CLASSES == [
         "AgentControllerCore",
         "FixedPhdCore",
+        "GmCphdFilterCore",
         "GmPhdFilterCore",
         "MixtureCore",
         "PhdModelCore",
@@ -288,6 +299,8 @@ def test_every_binding_is_fuzzed():
     ]
     public = {n for n in dir(_core.GmPhdFilterCore) if not n.startswith("_")}
     assert public == set(FILTER_METHODS) | FILTER_PROPERTIES
+    public = {n for n in dir(_core.GmCphdFilterCore) if not n.startswith("_")}
+    assert public == set(CPHD_METHODS) | CPHD_PROPERTIES
 
 
 @settings(
@@ -369,3 +382,30 @@ def test_fuzz_filter_methods(method, data):
     f.step(np.array([[0.1, 0.2]]), 1e-3)
     w2, m2, c2 = f.intensity()
     rfswarm.GaussianMixture(w2, m2, c2)  # validates: finite, SPD
+
+
+CPHD_METHODS = [
+    *FILTER_METHODS,
+    "add_births",
+    "cardinality_distribution",
+    "set_cardinality_distribution",
+]
+CPHD_PROPERTIES = FILTER_PROPERTIES | {"cardinality_map", "max_cardinality"}
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.sampled_from(CPHD_METHODS), st.data())
+def test_fuzz_cphd_filter_methods(method, data):
+    """The same for the CPHD filter: one method with arbitrary arguments, then a valid step; the
+    intensity is a valid mixture and the cardinality a distribution."""
+    w, m, c = data.draw(mixtures(d=2), label="initial")
+    f = _core.GmCphdFilterCore(
+        model_core(2), 2.0, 8, 1e-5, 4.0, 50, data.draw(st.sampled_from([None, 0.99])), (w, m, c)
+    )
+    fun = getattr(f, method)
+    call(fun, data.draw(arguments(fun), label="args"))
+    f.step(np.array([[0.1, 0.2]]), 1e-3)
+    w2, m2, c2 = f.intensity()
+    rfswarm.GaussianMixture(w2, m2, c2)  # validates: finite, SPD
+    p = f.cardinality_distribution()
+    assert p.shape == (9,) and np.all(p >= 0) and abs(p.sum() - 1) < 1e-12

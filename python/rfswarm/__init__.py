@@ -12,7 +12,7 @@ from .dynamics import MU_EARTH, cw_continuous, cw_discrete, mean_motion
 from .flight import AgentController, OnboardObserver, export_agent_package, read_agent_package
 from .metrics import linear_sum_assignment, ospa
 from .mixture import GaussianMixture
-from .phd import GmPhdFilter, PhdModel, SpawnTerm, uniform_clutter
+from .phd import GmCphdFilter, GmPhdFilter, PhdModel, SpawnTerm, uniform_clutter
 from .pipeline import DecentralizedSolution, decentralize
 from .solvers import (
     dlqr,
@@ -53,6 +53,7 @@ __all__ = [
     "simulate_policy",
     "ospa",
     "linear_sum_assignment",
+    "GmCphdFilter",
     "GmPhdFilter",
     "PhdModel",
     "SpawnTerm",

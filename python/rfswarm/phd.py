@@ -254,6 +254,81 @@ def extract(mixture: GaussianMixture) -> np.ndarray:
     return _core.phd_extract(mixture.weights, mixture.means, mixture.covs)
 
 
+def _pmf(cardinality, name: str = "cardinality") -> np.ndarray:
+    c = as_f64(cardinality, name, 1)
+    if c.shape[0] == 0:
+        raise ValueError(f"{name}: expected at least one entry (P(n = 0)), got shape (0,)")
+    return c
+
+
+def cphd_predict(
+    mixture: GaussianMixture, cardinality, model: PhdModel, *, offsets=None
+) -> tuple[GaussianMixture, np.ndarray]:
+    """GM-CPHD prediction (Vo, Vo & Cantoni 2007; ``docs/phd.md``, "Cardinalized PHD").
+
+    Parameters
+    ----------
+    mixture : GaussianMixture
+        The posterior intensity.
+    cardinality : (N + 1,) array
+        Its cardinality distribution P(n), n = 0..N (non-negative, summing to 1).
+    model : PhdModel
+    offsets : (J, dx) array, optional
+        A known input per component added to its survivor's mean (as :func:`predict`).
+
+    Returns
+    -------
+    (GaussianMixture, (N + 1,) array)
+        The predicted intensity (the PHD's: births, spawns, survivors) and cardinality: the
+        survivors thinned binomially with ``p_survival``, then Poisson births of mean the birth
+        intensity's weight plus the spawned weight, truncated at N and renormalized.
+    """
+    _check_mixture(mixture, model.dim_x)
+    off = None if offsets is None else as_f64(offsets, "offsets", 2)
+    w, m, c, card = _core.cphd_predict(
+        model._core, mixture.weights, mixture.means, mixture.covs, _pmf(cardinality), off
+    )
+    return GaussianMixture._trusted(w, m, c), card
+
+
+def cphd_update(
+    mixture: GaussianMixture,
+    cardinality,
+    model: PhdModel,
+    Z,
+    *,
+    clutter_rate: float,
+    clutter=None,
+    gate_probability: float | None = None,
+    prune_threshold: float | None = None,
+) -> tuple[GaussianMixture, np.ndarray]:
+    """GM-CPHD update of a predicted intensity and cardinality with measurements ``Z`` (M, dz).
+
+    Clutter is Poisson with mean ``clutter_rate`` points per scan and intensity κ(z) (the model's
+    ``clutter_intensity``, or ``clutter`` per measurement), which must be > 0. Components are
+    ordered as the PHD's update (missed detections, then per measurement the components in its
+    gate); ``prune_threshold`` fuses pruning in. Returns the updated intensity and cardinality
+    distribution (the predicted one's length).
+    """
+    _check_mixture(mixture, model.dim_x)
+    Z = model._measurements(Z)
+    per = model._clutter(Z, clutter)
+    w, m, c, card, _ = _core.cphd_update(
+        model._core,
+        mixture.weights,
+        mixture.means,
+        mixture.covs,
+        _pmf(cardinality),
+        Z,
+        model._kappa,
+        as_scalar(clutter_rate, "clutter_rate"),
+        per,
+        None if gate_probability is None else as_scalar(gate_probability, "gate_probability"),
+        None if prune_threshold is None else as_scalar(prune_threshold, "prune_threshold"),
+    )
+    return GaussianMixture._trusted(w, m, c), card
+
+
 def _count(v, name: str) -> int:
     if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)):
         raise TypeError(f"{name}: expected an int, got {type(v).__name__}")
@@ -369,4 +444,141 @@ class GmPhdFilter:
 
     def extract(self) -> np.ndarray:
         """State estimate (n, dx): ``floor(w + 0.5)`` copies of each mean with ``w > 0.5``."""
+        return self._core.extract()
+
+
+class GmCphdFilter(GmPhdFilter):
+    """GM-CPHD filter over a :class:`PhdModel` (Vo, Vo & Cantoni 2007): the GM-PHD intensity
+    and, beside it, the full cardinality distribution P(n), n = 0..``max_cardinality``.
+
+    Where the PHD's expected count ``Σ w`` drops by ``(1 − p_d)`` of an agent at every missed
+    detection, the CPHD's distribution moves only as far as the evidence for a missing target
+    warrants, so its MAP count does not flicker with each missed scan. Equations and numerics:
+    ``docs/phd.md``, "Cardinalized PHD".
+
+    Parameters
+    ----------
+    model : PhdModel
+        The same model as the PHD's; its ``clutter_intensity`` κ(z) must be > 0.
+    clutter_rate : float
+        Mean number of clutter points per scan (Poisson); the clutter's spatial density is
+        κ(z)/``clutter_rate``.
+    max_cardinality : int
+        Largest number of targets represented (the update costs O(``max_cardinality`` · M)).
+    prune_threshold, merge_threshold, max_components, gate_probability
+        As :class:`GmPhdFilter`; the reduction leaves the cardinality distribution unchanged.
+    initial : GaussianMixture, optional
+        Initial intensity (None: empty).
+    initial_cardinality : array of length ≤ max_cardinality + 1, optional
+        Initial P(n) (zero-padded; non-negative, summing to 1). None: Poisson with mean the
+        initial intensity's weight, truncated at ``max_cardinality`` and renormalized.
+
+    Raises
+    ------
+    ValueError
+        ``clutter_rate`` not finite and > 0, ``max_cardinality`` < 1 or below the initial
+        intensity's weight, a malformed ``initial_cardinality``, and what :class:`GmPhdFilter`
+        refuses.
+
+    Examples
+    --------
+    >>> import numpy as np, rfswarm
+    >>> birth = rfswarm.GaussianMixture(np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2, 2)))
+    >>> model = rfswarm.PhdModel(np.eye(2), 0.01 * np.eye(2), np.eye(2), 0.1 * np.eye(2),
+    ...     p_survival=0.99, p_detection=0.9, clutter_intensity=1e-3, birth=birth)
+    >>> x0 = rfswarm.GaussianMixture(np.ones(2), np.array([[0.0, 0.0], [5.0, 5.0]]),
+    ...     np.stack([np.eye(2)] * 2))
+    >>> f = rfswarm.GmCphdFilter(model, clutter_rate=1.0, max_cardinality=10, initial=x0,
+    ...     initial_cardinality=[0.0, 0.0, 1.0])  # two agents, known
+    >>> f.step(np.array([[0.1, -0.1]]))  # one of them missed
+    >>> f.cardinality_map, round(float(f.cardinality_distribution[2]), 3)
+    (2, 0.908)
+    >>> g = rfswarm.GmPhdFilter(model, initial=x0)
+    >>> g.step(np.array([[0.1, -0.1]]))
+    >>> round(g.cardinality, 3)  # the PHD's count loses 0.8 of the missed agent
+    1.19
+    """
+
+    def __init__(
+        self,
+        model: PhdModel,
+        *,
+        clutter_rate: float,
+        max_cardinality: int = 100,
+        prune_threshold: float = 1e-5,
+        merge_threshold: float = 4.0,
+        max_components: int = 100,
+        initial: GaussianMixture | None = None,
+        initial_cardinality=None,
+        gate_probability: float | None = None,
+    ):
+        if not isinstance(model, PhdModel):
+            raise TypeError(f"model: expected a PhdModel, got {type(model).__name__}")
+        init = None
+        if initial is not None:
+            _check_mixture(initial, model.dim_x, "initial")
+            init = (initial.weights, initial.means, initial.covs)
+        self.model = model
+        self.clutter_rate = as_scalar(clutter_rate, "clutter_rate")
+        self.max_cardinality = _count(max_cardinality, "max_cardinality")
+        self.prune_threshold = as_scalar(prune_threshold, "prune_threshold")
+        self.merge_threshold = as_scalar(merge_threshold, "merge_threshold")
+        self.max_components = _count(max_components, "max_components")
+        self.gate_probability = (
+            None if gate_probability is None else as_scalar(gate_probability, "gate_probability")
+        )
+        card = None
+        if initial_cardinality is not None:
+            c = _pmf(initial_cardinality, "initial_cardinality")
+            n = self.max_cardinality + 1
+            if c.shape[0] > n:
+                raise ValueError(
+                    f"initial_cardinality: expected at most max_cardinality + 1 = {n} entries,"
+                    f" got {c.shape[0]}"
+                )
+            card = np.zeros(n)
+            card[: c.shape[0]] = c
+        self._core = _core.GmCphdFilterCore(
+            model._core,
+            self.clutter_rate,
+            self.max_cardinality,
+            self.prune_threshold,
+            self.merge_threshold,
+            self.max_components,
+            self.gate_probability,
+            init,
+            card,
+        )
+        self._intensity = None
+
+    @property
+    def cardinality_distribution(self) -> np.ndarray:
+        """P(n), n = 0..``max_cardinality`` (a copy)."""
+        return self._core.cardinality_distribution()
+
+    @cardinality_distribution.setter
+    def cardinality_distribution(self, pmf) -> None:
+        self._core.set_cardinality_distribution(_pmf(pmf, "cardinality_distribution"))
+
+    @property
+    def cardinality(self) -> float:
+        """Expected number of targets, ``Σ n P(n)``."""
+        return self._core.cardinality
+
+    @property
+    def cardinality_map(self) -> int:
+        """The most probable number of targets (the smallest n of largest P(n))."""
+        return self._core.cardinality_map
+
+    def add_births(self, mixture: GaussianMixture) -> None:
+        """Add ``mixture``'s components to the intensity as births (e.g. measurement-driven):
+        they are appended, and the cardinality distribution is convolved with a Poisson
+        distribution of their total weight (truncated at ``max_cardinality``, renormalized)."""
+        _check_mixture(mixture, self.model.dim_x, "births")
+        self._core.add_births(mixture.weights, mixture.means, mixture.covs)
+        self._intensity = None
+
+    def extract(self) -> np.ndarray:
+        """State estimate (n̂, dx): the means of the ``cardinality_map`` heaviest components
+        (weight descending, ties: lowest index; fewer if there are fewer components)."""
         return self._core.extract()

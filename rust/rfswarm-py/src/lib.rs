@@ -56,8 +56,8 @@ mod _core {
     };
     #[pymodule_export]
     use super::phd::{
-        GmPhdFilterCore, PhdModelCore, phd_cap, phd_extract, phd_merge, phd_predict, phd_prune,
-        phd_update, uniform_clutter,
+        GmCphdFilterCore, GmPhdFilterCore, PhdModelCore, cphd_predict, cphd_update, phd_cap,
+        phd_extract, phd_merge, phd_predict, phd_prune, phd_update, uniform_clutter,
     };
     #[pymodule_export]
     use super::solvers::{

@@ -1,11 +1,12 @@
 //! Criterion bench of one GM-PHD scan (predict + gated update + prune/merge/cap) at N = 1000 and
 //! N = 5000 targets: 6-state constant velocity, 3-D position measurements, p_d 0.98, p_s 0.99,
 //! 10 clutter points per scan, gate probability 0.9999, one posterior component per target and
-//! 100 birth components. Also the same scan without gating, at N = 1000.
+//! 100 birth components. Also the same scan without gating, at N = 1000, and the cardinalized
+//! filter's scan (GM-CPHD, max_cardinality = 2N + 50) beside the PHD's at N = 100 and 1000.
 #![allow(clippy::unwrap_used)]
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use rfswarm::testing::{Lcg, cv_noise, cv_transition, diag, position_selection};
-use rfswarm::{Clutter, GaussianMixture, GmPhdFilter, PhdModel};
+use rfswarm::{Clutter, GaussianMixture, GmCphdFilter, GmPhdFilter, PhdModel};
 use std::hint::black_box;
 
 fn setup(n: usize, gate: Option<f64>) -> (GmPhdFilter, Vec<f64>) {
@@ -76,6 +77,39 @@ fn bench(c: &mut Criterion) {
         group.bench_with_input(BenchmarkId::new(name, n), &n, |b, _| {
             b.iter(|| {
                 let mut f = filt.clone();
+                f.step(black_box(&z), kappa).unwrap();
+                black_box(f.cardinality())
+            })
+        });
+    }
+    group.finish();
+    // the CPHD against the PHD on the same scans (10 clutter points per scan: clutter_rate 10)
+    let mut group = c.benchmark_group("cphd_scan");
+    group.sample_size(10);
+    for &n in &[100usize, 1000] {
+        let (filt, z) = setup(n, Some(0.9999));
+        let cphd = GmCphdFilter::new(
+            filt.model().clone(),
+            10.0,
+            2 * n + 50,
+            1e-5,
+            4.0,
+            2 * n + 200,
+            Some(0.9999),
+            Some(filt.intensity().clone()),
+            None,
+        )
+        .unwrap();
+        group.bench_with_input(BenchmarkId::new("phd", n), &n, |b, _| {
+            b.iter(|| {
+                let mut f = filt.clone();
+                f.step(black_box(&z), kappa).unwrap();
+                black_box(f.cardinality())
+            })
+        });
+        group.bench_with_input(BenchmarkId::new("cphd", n), &n, |b, _| {
+            b.iter(|| {
+                let mut f = cphd.clone();
                 f.step(black_box(&z), kappa).unwrap();
                 black_box(f.cardinality())
             })

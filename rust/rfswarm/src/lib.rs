@@ -75,7 +75,9 @@ pub use dynamics::{MU_EARTH, cw_continuous, cw_discrete, mean_motion, propagate_
 pub use error::{Error, Result};
 pub use mixture::GaussianMixture;
 pub use ospa::{Ospa, linear_sum_assignment, ospa};
-pub use phd::{Clutter, GmPhdFilter, PhdModel, SpawnTerm, UpdateOptions, Updated};
+pub use phd::{
+    Clutter, CphdUpdated, GmCphdFilter, GmPhdFilter, PhdModel, SpawnTerm, UpdateOptions, Updated,
+};
 
 /// Threads the core's parallel kernels may use: rayon's pool size (`RAYON_NUM_THREADS`, else the
 /// number of CPUs) with the `parallel` feature, 1 without it. Every kernel returns the same bits

@@ -141,7 +141,6 @@ impl GmPhdFilter {
     }
     /// Update with `z` (M·dz); with `reduce`, prune (fused), merge and cap.
     pub fn update(&mut self, z: &[f64], clutter: Clutter<'_>, reduce: bool) -> Result<()> {
-        let w = &mut self.work;
         let pruned = update_terms(
             &self.intensity,
             &self.model,
@@ -149,8 +148,15 @@ impl GmPhdFilter {
             clutter,
             reduce.then_some(self.prune_threshold),
             self.gamma,
-            &mut w.update,
+            &mut self.work.update,
         )?;
+        self.finish_update(reduce, pruned)
+    }
+    /// The update's terms in `work.update` into the intensity: with `reduce`, merged straight
+    /// from the terms and capped (`pruned`: the weight the fused pruning dropped); without, as
+    /// they are. Fails only before the intensity is written.
+    pub(super) fn finish_update(&mut self, reduce: bool, pruned: f64) -> Result<()> {
+        let w = &mut self.work;
         if reduce {
             // merge straight from the update's terms: no covariance copied
             let (pred, up) = (&self.intensity, &w.update);

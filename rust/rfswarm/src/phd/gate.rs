@@ -96,6 +96,10 @@ pub(super) fn finalize(pairs: &mut [(u32, f64)], kappa: f64, prune: Option<f64>)
     }
 }
 
+/// `fin(l, pairs)`: measurement l's log numerators into weights in place, survivors first;
+/// returns how many survive and the dropped weight.
+pub(super) type PairFinalizer<'a> = dyn Fn(usize, &mut [(u32, f64)]) -> (usize, f64) + Sync + 'a;
+
 /// The detection pairs of one update grouped by measurement: measurement l's pairs are
 /// `pairs[start[l]..start[l + 1]]` as (component, weight), components ascending, and `dropped[l]`
 /// is its pruned weight. The other fields are
@@ -126,6 +130,7 @@ impl PairSet {
         kappa: &(dyn Fn(usize) -> f64 + Sync),
         prune: Option<f64>,
         by_tree: bool,
+        normalize: bool,
     ) {
         let dz = dsz::<DZ>(prep.dz);
         let j = prep.n();
@@ -187,7 +192,12 @@ impl PairSet {
                 self.pairs[*c] = (i, lw);
                 *c += 1;
             }
-            self.finalize(kappa, prune);
+            if normalize {
+                self.finalize(kappa, prune);
+            } else {
+                self.dropped.clear();
+                self.dropped.resize(m, 0.0);
+            }
         } else {
             let hl = Prepared::hot_len(dz);
             // one measurement's pairs appended to `out` and finalized there while they are in cache
@@ -200,6 +210,9 @@ impl PairSet {
                     if d2 <= gamma {
                         out.push((i as u32, rec[dz + dz * dz] - 0.5 * d2));
                     }
+                }
+                if !normalize {
+                    return 0.0;
                 }
                 let (kept, dropped) = finalize(&mut out[s..], kappa(l), prune);
                 out.truncate(s + kept);
@@ -233,6 +246,12 @@ impl PairSet {
 
     /// Normalize every measurement's pairs (and prune them, fused) and compact the survivors.
     pub(super) fn finalize(&mut self, kappa: &(dyn Fn(usize) -> f64 + Sync), prune: Option<f64>) {
+        self.finalize_with(&|l, p| finalize(p, kappa(l), prune));
+    }
+
+    /// Turn every measurement's log numerators into weights by `fin(l, pairs)` (which keeps its
+    /// survivors at the front and returns how many, and the dropped weight) and compact them.
+    pub(super) fn finalize_with(&mut self, fin: &PairFinalizer<'_>) {
         let m = self.start.len() - 1;
         self.dropped.clear();
         self.dropped.resize(m, 0.0);
@@ -250,16 +269,14 @@ impl PairSet {
         }
         if !slices.is_empty() {
             // in parallel (when enabled) over measurements
-            let out = par_map_mut(&mut slices, m * 64, PHD_MIN_WORK, |l, p| {
-                finalize(p, kappa(l), prune)
-            });
+            let out = par_map_mut(&mut slices, m * 64, PHD_MIN_WORK, |l, p| fin(l, p));
             for (l, (k, d)) in out.into_iter().enumerate() {
                 (kept[l], self.dropped[l]) = (k, d);
             }
         } else {
             for l in 0..m {
                 let (s, e) = (self.start[l], self.start[l + 1]);
-                (kept[l], self.dropped[l]) = finalize(&mut self.pairs[s..e], kappa(l), prune);
+                (kept[l], self.dropped[l]) = fin(l, &mut self.pairs[s..e]);
             }
         }
         // compact: measurement l's kept pairs move down to follow measurement l − 1's

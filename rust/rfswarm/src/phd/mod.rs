@@ -1,4 +1,5 @@
-//! The GM-PHD filter (Vo & Ma 2006): the swarm observer.
+//! The GM-PHD filter (Vo & Ma 2006), the swarm observer, and its cardinalized form (GM-CPHD,
+//! Vo, Vo & Cantoni 2007).
 //!
 //! Semantics, component order and tie rules are specified in `docs/phd.md`; this module follows it
 //! to the letter so that results can be compared component by component with a reference.
@@ -30,6 +31,7 @@ use crate::stats::chi2_quantile;
 const TREE_GATE_MIN_PAIRS: usize = 4096;
 /// Below this many components, merging scans all pairs.
 const TREE_MERGE_MIN: usize = 64;
+mod cphd;
 mod filter;
 mod gate;
 mod merge;
@@ -38,7 +40,9 @@ mod predict;
 mod records;
 mod reduce;
 mod update;
+mod xf;
 
+pub use cphd::*;
 pub use filter::*;
 pub(crate) use gate::*;
 pub use merge::*;

@@ -83,8 +83,8 @@ fn gating_tree_equals_plain() {
     let mut b = PairSet::default();
     for pr in [None, Some(1e-5), None] {
         let mut a = PairSet::default();
-        a.gather::<1>(&prep, &z, gamma, &kappa, pr, false);
-        b.gather::<1>(&prep, &z, gamma, &kappa, pr, true);
+        a.gather::<1>(&prep, &z, gamma, &kappa, pr, false, true);
+        b.gather::<1>(&prep, &z, gamma, &kappa, pr, true, true);
         assert_eq!(
             (&a.start, &a.pairs, &a.dropped),
             (&b.start, &b.pairs, &b.dropped)

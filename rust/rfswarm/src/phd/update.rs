@@ -73,6 +73,21 @@ pub(super) fn update_terms(
     gamma: f64,
     work: &mut UpdateWork,
 ) -> Result<f64> {
+    check_update(pred, model, z, clutter, prune_threshold, gamma)?;
+    gather_pairs(pred, model, z, clutter, prune_threshold, gamma, true, work)?;
+    assemble_terms(pred, model, z, 1.0, prune_threshold, work)
+}
+
+/// The arguments of an update checked: shapes, finite values, κ ≥ 0, the prune threshold and
+/// (without a gate) the memory of the J·M detection terms.
+pub(super) fn check_update(
+    pred: &GaussianMixture,
+    model: &PhdModel,
+    z: &[f64],
+    clutter: Clutter<'_>,
+    prune_threshold: Option<f64>,
+    gamma: f64,
+) -> Result<()> {
     let (dx, dz) = (model.dim_x, model.dim_z);
     if pred.dim() != dx {
         return Err(shape_err(
@@ -130,6 +145,56 @@ pub(super) fn update_terms(
             ));
         }
     }
+    Ok(())
+}
+
+/// The update records of `pred` and its component–measurement pairs inside the gate into
+/// `work.pairs`: with `normalize`, the PHD's weights (fused pruning at `prune_threshold`);
+/// without, each pair's log numerator `ln(p_d w_i N(z_l; η_i, S_i))` and nothing pruned.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn gather_pairs(
+    pred: &GaussianMixture,
+    model: &PhdModel,
+    z: &[f64],
+    clutter: Clutter<'_>,
+    prune_threshold: Option<f64>,
+    gamma: f64,
+    normalize: bool,
+    work: &mut UpdateWork,
+) -> Result<()> {
+    let dz = model.dim_z;
+    let m = z.len() / dz;
+    let j = pred.n_components();
+    let UpdateWork { prep, pairs, .. } = work;
+    prepare(pred, model, gamma, prep)?;
+    let use_tree = gamma.is_finite() && j * m >= TREE_GATE_MIN_PAIRS;
+    let kappa = move |l: usize| match clutter {
+        Clutter::Constant(k) => k,
+        Clutter::PerMeasurement(k) => k[l],
+    };
+    let pr = prune_threshold;
+    match dz {
+        1 => pairs.gather::<1>(prep, z, gamma, &kappa, pr, use_tree, normalize),
+        2 => pairs.gather::<2>(prep, z, gamma, &kappa, pr, use_tree, normalize),
+        3 => pairs.gather::<3>(prep, z, gamma, &kappa, pr, use_tree, normalize),
+        _ => pairs.gather::<0>(prep, z, gamma, &kappa, pr, use_tree, normalize),
+    }
+    Ok(())
+}
+
+/// The update's components from the weighted pairs of [`gather_pairs`] into `work`: the
+/// missed-detection terms (weight `(1 − p_d)·missed_scale·w_i`, pruned at `prune_threshold`),
+/// then each measurement's detection terms with their Kalman-updated means. Returns the pruned
+/// weight (the pairs' and the missed terms').
+pub(super) fn assemble_terms(
+    pred: &GaussianMixture,
+    model: &PhdModel,
+    z: &[f64],
+    missed_scale: f64,
+    prune_threshold: Option<f64>,
+    work: &mut UpdateWork,
+) -> Result<f64> {
+    let (dx, dz) = (model.dim_x, model.dim_z);
     let j = pred.n_components();
     let UpdateWork {
         prep,
@@ -139,22 +204,9 @@ pub(super) fn update_terms(
         mean,
         cid,
     } = work;
-    prepare(pred, model, gamma, prep)?;
-    let use_tree = gamma.is_finite() && j * m >= TREE_GATE_MIN_PAIRS;
-    let kappa = move |l: usize| match clutter {
-        Clutter::Constant(k) => k,
-        Clutter::PerMeasurement(k) => k[l],
-    };
-    let pr = prune_threshold;
-    match dz {
-        1 => pairs.gather::<1>(prep, z, gamma, &kappa, pr, use_tree),
-        2 => pairs.gather::<2>(prep, z, gamma, &kappa, pr, use_tree),
-        3 => pairs.gather::<3>(prep, z, gamma, &kappa, pr, use_tree),
-        _ => pairs.gather::<0>(prep, z, gamma, &kappa, pr, use_tree),
-    }
     let mut pruned_weight = 0.0;
     // missed detections
-    let q = 1.0 - model.p_detection;
+    let q = (1.0 - model.p_detection) * missed_scale;
     let (pw, pm) = (pred.weights(), pred.means());
     w.clear();
     mean.clear();
