@@ -10,8 +10,8 @@
 //! `docs/phd.md`, "Cardinalized PHD".
 
 use super::xf::Xf;
-use alloc::vec;
 use super::*;
+use alloc::vec;
 
 /// Largest `max_cardinality` accepted (the distribution is dense: the update costs
 /// O(max_cardinality · M) and O(M²) extended-range operations).
@@ -297,13 +297,27 @@ fn scalars(
     let (ln_z0, ln_w) = (z0.ln(), ln(w));
     let mut det = vec![f64::NEG_INFINITY; m];
     let mut f = vec![Xf::ZERO; m.max(1)];
+    // β_l = Σ_j c_j F_j with F = e(ξ∖ξ_l): each term is within a factor 2 of
+    // U_j = c_j min(E_j, E_{j+1}/ξ_l) (see `esf_without_range`), so only the degrees whose U_j is
+    // within TERM_RANGE of the largest are computed
+    let ln_c: Vec<f64> = c.iter().map(|v| v.ln()).collect();
+    let ln_e: Vec<f64> = e.iter().map(|v| v.ln()).collect();
     for l in 0..m {
         let x = xi[l];
         if !need[l] || x.is_zero() || w <= 0.0 || c.is_empty() {
             continue;
         }
-        esf_without(&e, x, &mut f);
-        let beta = (0..=jmax).fold(Xf::ZERO, |a, j| a.add(c[j].mul(f[j])));
+        let lx = x.ln();
+        let ln_u = |j: usize| ln_c[j] + ln_e[j].min(ln_e[j + 1] - lx);
+        let top = (0..=jmax).fold(f64::NEG_INFINITY, |a, j| a.max(ln_u(j)));
+        if top == f64::NEG_INFINITY {
+            continue;
+        }
+        let cut = top - TERM_RANGE;
+        let lo = (0..=jmax).find(|&j| ln_u(j) >= cut).unwrap_or(0);
+        let hi = (0..=jmax).rev().find(|&j| ln_u(j) >= cut).unwrap_or(jmax);
+        esf_without_range(&e, x, lo, hi, &mut f);
+        let beta = (lo..=hi).fold(Xf::ZERO, |a, j| a.add(c[j].mul(f[j])));
         if !beta.is_zero() {
             det[l] = ln_lk[l] + beta.ln() - ln_z0 - ln_w;
         }
@@ -365,6 +379,7 @@ pub(super) fn esf(x: &[Xf]) -> Vec<Xf> {
 /// Newton's inequalities), so the forward error factor `x F_{j−1}/F_j` is below 1 up to the
 /// switch and the backward one, its inverse, beyond it. (Forward alone, the textbook
 /// deconvolution, amplifies rounding by `x F_{j−1}/F_j` per step and fails for large ξ.)
+#[cfg(test)]
 pub(super) fn esf_without(e: &[Xf], x: Xf, f: &mut [Xf]) {
     let m = e.len() - 1;
     f[0] = Xf::ONE;
@@ -382,6 +397,34 @@ pub(super) fn esf_without(e: &[Xf], x: Xf, f: &mut [Xf]) {
         f[m - 1] = e[m].mul(inv);
         for j in (jstar + 1..m).rev() {
             f[j - 1] = e[j].sub(f[j]).mul(inv);
+        }
+    }
+}
+
+/// [`esf_without`] on the degrees `a..=b` (at least; `b < M`) only, at the cost of the steps
+/// that reach them: backward from `F_{M−1} = E_M/x` while each step is stable (`F_j ≤ E_j/2`),
+/// then, if it stopped above `a`, forward from `F_0 = 1` up to where it stopped (stable there:
+/// `F_j/E_j` decreases in j). For a measurement close to a target (ξ large) the backward steps
+/// alone reach the degrees near the number of detections, where the cardinality sums have their
+/// weight. The bounds `F_j ≤ E_j` and `x F_{j−1} ≤ E_j`, and `F_j ≥ E_j/2` below the switch,
+/// `x F_{j−1} ≥ E_j/2` beyond it, put every `F_j` within a factor 2 of `min(E_j, E_{j+1}/x)`,
+/// which is how the caller picks `a..=b`.
+pub(super) fn esf_without_range(e: &[Xf], x: Xf, a: usize, b: usize, f: &mut [Xf]) {
+    let m = e.len() - 1;
+    let inv = Xf::ONE.div(x);
+    f[m - 1] = e[m].mul(inv);
+    let mut lo = m - 1;
+    while lo > a {
+        if e[lo].half().lt(f[lo]) {
+            break;
+        }
+        f[lo - 1] = e[lo].sub(f[lo]).mul(inv);
+        lo -= 1;
+    }
+    if lo > a {
+        f[0] = Xf::ONE;
+        for j in 1..=b.min(lo - 1) {
+            f[j] = e[j].sub(x.mul(f[j - 1]));
         }
     }
 }
@@ -821,6 +864,16 @@ mod tests {
                 let mut rest = x.clone();
                 rest.remove(l);
                 let direct = esf(&rest);
+                let (a, b) = ((l * 7) % m, m - 1 - (l * 3) % m);
+                let (a, b) = (a.min(b), a.max(b));
+                let mut g = vec![Xf::ZERO; m];
+                esf_without_range(&e, x[l], a, b, &mut g);
+                for j in a..=b {
+                    assert!(
+                        rel(g[j], direct[j]) < 1e-12 || (direct[j].is_zero() && g[j].is_zero()),
+                        "range {a}..={b}, m = {m}, l = {l}, j = {j}"
+                    );
+                }
                 for j in 0..m {
                     // each F_j to a few ulps of the largest term it sums (relative 1e-12)
                     assert!(
