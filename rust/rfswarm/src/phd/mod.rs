@@ -31,6 +31,7 @@ use crate::stats::chi2_quantile;
 const TREE_GATE_MIN_PAIRS: usize = 4096;
 /// Below this many components, merging scans all pairs.
 const TREE_MERGE_MIN: usize = 64;
+mod cardinality;
 mod cphd;
 mod filter;
 mod gate;
@@ -42,6 +43,8 @@ mod reduce;
 mod update;
 mod xf;
 
+pub use cardinality::map_cardinality;
+pub(crate) use cardinality::*;
 pub use cphd::*;
 pub use filter::*;
 pub(crate) use gate::*;
