@@ -41,6 +41,8 @@ pub enum RfswarmStatus {
     StepOutOfRange = 8,
     /// a covariance became indefinite
     NotPositiveDefinite = 9,
+    /// the cardinalized observer's distribution has no mass at or below its largest cardinality
+    Cardinality = 10,
     /// a required pointer was null
     NullPointer = 100,
     /// an output buffer is too small
@@ -62,6 +64,7 @@ fn status(f: Fault) -> RfswarmStatus {
         Fault::Shape => RfswarmStatus::Shape,
         Fault::StepOutOfRange => RfswarmStatus::StepOutOfRange,
         Fault::NotPositiveDefinite => RfswarmStatus::NotPositiveDefinite,
+        Fault::Cardinality => RfswarmStatus::Cardinality,
     }
 }
 

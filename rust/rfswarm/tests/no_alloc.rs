@@ -1,5 +1,5 @@
-//! Zero heap allocations on the on-board path after set-up: 1,000 control cycles and 1,000
-//! observer scans under a counting global allocator (this binary has no test harness, so nothing
+//! Zero heap allocations on the on-board path after set-up: 1,000 control cycles, 1,000
+//! observer scans and 1,000 scans of the cardinalized observer under a counting global allocator (this binary has no test harness, so nothing
 //! else allocates while the counter is armed).
 #![allow(clippy::unwrap_used, clippy::panic)]
 // a counting global allocator is the one place this project needs `unsafe`
@@ -83,6 +83,10 @@ fn main() {
     let pkg = read_package(&bytes).unwrap();
     let ctl = AgentController::new(&pkg);
     let mut obs = FixedPhd::from_params(&pkg.observer).unwrap();
+    let mut cphd = FixedPhd::from_params(&pkg.observer)
+        .unwrap()
+        .with_cardinality(5.0, 120)
+        .unwrap();
     // inputs prepared before arming
     let states: Vec<[f64; 6]> = (0..n_slots)
         .map(|_| core::array::from_fn(|_| rnd()))
@@ -111,10 +115,21 @@ fn main() {
         acc += n as f64;
         acc += obs.evaluate(&[0.0; 6]).unwrap();
     }
+    let mut card_comps = 0;
+    for z in &scans {
+        let rep = cphd.step(z).unwrap();
+        card_comps += rep.components;
+        let n = cphd.extract_into(&mut est).unwrap();
+        acc += n as f64 + cphd.cardinality();
+    }
     ARMED.store(false, Ordering::SeqCst);
     let count = COUNT.load(Ordering::SeqCst);
     println!(
-        "allocations during 1000 control cycles and 1000 observer scans: {count} (checksum {acc:.3e}, {comps} component-scans)"
+        "allocations during 1000 control cycles, 1000 observer scans and 1000 cardinalized scans: {count} (checksum {acc:.3e}, {comps} + {card_comps} component-scans)"
+    );
+    assert!(
+        card_comps > 1000,
+        "the cardinalized observer did hold components"
     );
     if count != 0 {
         panic!("the on-board path allocated {count} times");

@@ -41,6 +41,9 @@ pub enum Fault {
     StepOutOfRange = 8,
     /// a covariance became numerically indefinite
     NotPositiveDefinite = 9,
+    /// the cardinalized observer's distribution lost its mass at or below `max_cardinality`,
+    /// or the measurements have zero likelihood under it
+    Cardinality = 10,
 }
 
 impl Fault {
@@ -62,6 +65,7 @@ impl core::fmt::Display for Fault {
             Fault::Shape => "buffer of the wrong length",
             Fault::StepOutOfRange => "step beyond the schedule",
             Fault::NotPositiveDefinite => "covariance not positive definite",
+            Fault::Cardinality => "cardinality distribution: no mass below max_cardinality",
         };
         f.write_str(s)
     }

@@ -16,6 +16,11 @@
 //!
 //! Errors (non-finite measurements, a covariance that became indefinite) leave the intensity as it
 //! was before the scan.
+//!
+//! [`FixedPhd::with_cardinality`] makes it the cardinalized filter (GM-CPHD, as
+//! [`crate::phd::GmCphdFilter`]): the cardinality distribution on 0..=`max_cardinality` and the
+//! buffers of its arithmetic are sized at construction too, so a CPHD scan allocates nothing
+//! either; its cost adds O(max_cardinality · M_max) and O(M_max²) extended-range operations.
 
 use alloc::vec;
 use alloc::vec::Vec;
@@ -24,7 +29,10 @@ use super::{Fault, ObserverParams};
 use crate::linalg::small::{cholesky, lower_inverse};
 use crate::math::{LN_2PI, exp, floor, ln};
 use crate::mixture::GaussianMixture;
-use crate::phd::{DenseH, PhdModel, congruence, log_denominator, mahal2, merge_group, prepare_one};
+use crate::phd::{
+    CardWork, DenseH, PhdModel, birth_mean, congruence, log_denominator, mahal2, map_cardinality,
+    merge_group, normalize, poisson_into, prepare_one,
+};
 use crate::stats::chi2_quantile;
 
 /// What one scan did.
@@ -91,6 +99,17 @@ pub struct FixedPhd {
     // scratch
     sc: Vec<f64>,
     tmp: Vec<f64>,
+    // the cardinalized filter's state (None: the PHD)
+    card: Option<FixedCard>,
+}
+
+/// The cardinality distribution of a cardinalized [`FixedPhd`] and its buffers.
+#[derive(Debug, Clone)]
+struct FixedCard {
+    clutter_rate: f64,
+    pmf: Vec<f64>,
+    pred: Vec<f64>,
+    work: CardWork,
 }
 
 impl FixedPhd {
@@ -188,8 +207,91 @@ impl FixedPhd {
             mp: vec![0.0; wcap * dd],
             sc: vec![0.0; 4 * dd + 3 * dx * dz + 2 * dz * dz + dd],
             tmp: vec![0.0; dd],
+            card: None,
             model,
         })
+    }
+
+    /// The cardinalized filter (GM-CPHD): Poisson clutter of mean `clutter_rate` per scan (the
+    /// clutter intensity κ must be > 0), the cardinality distribution on 0..=`max_cardinality`,
+    /// starting from the intensity's Poisson distribution (see [`FixedPhd::set_intensity`]).
+    pub fn with_cardinality(
+        mut self,
+        clutter_rate: f64,
+        max_cardinality: usize,
+    ) -> Result<Self, crate::Error> {
+        use crate::error::invalid;
+        if !(clutter_rate.is_finite() && clutter_rate > 0.0) {
+            return Err(invalid("clutter_rate", "must be finite and > 0"));
+        }
+        if max_cardinality == 0 || max_cardinality > crate::phd::MAX_CARDINALITY_LIMIT {
+            return Err(invalid(
+                "max_cardinality",
+                "must be >= 1 and at most MAX_CARDINALITY_LIMIT",
+            ));
+        }
+        if self.kappa <= 0.0 {
+            return Err(invalid(
+                "clutter_intensity",
+                "must be > 0 for the cardinalized observer",
+            ));
+        }
+        let mut pmf = vec![0.0; max_cardinality + 1];
+        pmf[0] = 1.0;
+        self.card = Some(FixedCard {
+            clutter_rate,
+            pmf,
+            pred: Vec::with_capacity(max_cardinality + 1),
+            work: CardWork::with_capacity(max_cardinality, self.mmax),
+        });
+        let n = self.n;
+        if n > 0 {
+            let w = self.w[..n].to_vec();
+            let (m, p) = (
+                self.m[..n * self.dx].to_vec(),
+                self.p[..n * self.dx * self.dx].to_vec(),
+            );
+            self.set_intensity(&w, &m, &p)
+                .map_err(|_| invalid("max_cardinality", "below the intensity's weight"))?;
+        }
+        Ok(self)
+    }
+
+    /// Whether this is the cardinalized filter.
+    pub fn is_cardinalized(&self) -> bool {
+        self.card.is_some()
+    }
+    /// The cardinality distribution P(n), n = 0..=max_cardinality (None: the PHD).
+    pub fn cardinality_distribution(&self) -> Option<&[f64]> {
+        self.card.as_ref().map(|c| &c.pmf[..])
+    }
+    /// The MAP number of targets (the PHD: `floor(Σ w + 0.5)`).
+    pub fn cardinality_map(&self) -> usize {
+        match &self.card {
+            Some(c) => map_cardinality(&c.pmf),
+            None => floor(self.weights().iter().sum::<f64>() + 0.5) as usize,
+        }
+    }
+    /// Mean number of clutter points per scan of the cardinalized filter.
+    pub fn clutter_rate(&self) -> Option<f64> {
+        self.card.as_ref().map(|c| c.clutter_rate)
+    }
+    /// Set the cardinality distribution of the cardinalized filter (length max_cardinality + 1,
+    /// finite, ≥ 0, summing to 1 within 1e-9; renormalized). No allocation.
+    pub fn set_cardinality(&mut self, pmf: &[f64]) -> Result<(), Fault> {
+        let c = self.card.as_mut().ok_or(Fault::Shape)?;
+        if pmf.len() != c.pmf.len() {
+            return Err(Fault::Shape);
+        }
+        if pmf.iter().any(|v| !v.is_finite() || *v < 0.0) {
+            return Err(Fault::NonFinite);
+        }
+        let s: f64 = pmf.iter().sum();
+        if (s - 1.0).abs() > 1e-9 {
+            return Err(Fault::Cardinality);
+        }
+        c.pmf.copy_from_slice(pmf);
+        normalize(&mut c.pmf).map_err(|_| Fault::Cardinality)
     }
 
     /// Build from a package's observer parameters (validated through [`PhdModel::new`]).
@@ -241,9 +343,12 @@ impl FixedPhd {
     pub fn covs(&self) -> &[f64] {
         &self.p[..self.n * self.dx * self.dx]
     }
-    /// Expected number of targets Σ w.
+    /// Expected number of targets: Σ w (the cardinalized filter: the distribution's mean).
     pub fn cardinality(&self) -> f64 {
-        self.weights().iter().sum()
+        match &self.card {
+            Some(c) => c.pmf.iter().enumerate().map(|(n, p)| n as f64 * p).sum(),
+            None => self.weights().iter().sum(),
+        }
     }
 
     /// Set the intensity (at most `J_max` components; values checked finite, weights ≥ 0,
@@ -263,6 +368,17 @@ impl FixedPhd {
                 return Err(Fault::NotPositiveDefinite);
             }
         }
+        if let Some(c) = self.card.as_mut() {
+            // the cardinalized filter: Poisson of the intensity's weight, truncated
+            let total: f64 = w.iter().sum();
+            let nmax = c.pmf.len() - 1;
+            if total > nmax as f64 {
+                return Err(Fault::Cardinality);
+            }
+            poisson_into(total, nmax, &mut c.pred);
+            normalize(&mut c.pred).map_err(|_| Fault::Cardinality)?;
+            c.pmf.copy_from_slice(&c.pred);
+        }
         self.w[..n].copy_from_slice(w);
         self.m[..n * dx].copy_from_slice(m);
         self.p[..n * dd].copy_from_slice(p);
@@ -281,6 +397,47 @@ impl FixedPhd {
     }
 
     fn scan(&mut self, z: &[f64], do_predict: bool) -> Result<ScanReport, Fault> {
+        // the cardinalized state is moved out for the scan (no allocation) and back after it
+        let mut card = self.card.take();
+        let r = self.scan_with(z, do_predict, card.as_mut());
+        self.card = card;
+        r
+    }
+
+    /// Gate measurement `zl` against the `np` predicted components: `lw[j]` (log numerator) and
+    /// `ingate[j]`; returns the largest log numerator and the number in the gate.
+    fn gate(&mut self, zl: &[f64], np: usize) -> (f64, usize) {
+        let dz = self.dz;
+        let hl = dz + dz * dz + 2;
+        let mut mx = f64::NEG_INFINITY;
+        let mut n_in = 0usize;
+        for j in 0..np {
+            let rec = &self.hot[j * hl..(j + 1) * hl];
+            let (eta, li) = (&rec[..dz], &rec[dz..dz + dz * dz]);
+            let d2 = match dz {
+                3 => mahal2::<3>(zl, eta, li, dz),
+                2 => mahal2::<2>(zl, eta, li, dz),
+                6 => mahal2::<6>(zl, eta, li, dz),
+                _ => mahal2::<0>(zl, eta, li, dz),
+            };
+            let inside = d2 <= self.gamma;
+            self.ingate[j] = inside;
+            if inside {
+                let v = rec[dz + dz * dz] - 0.5 * d2;
+                self.lw[j] = v;
+                mx = mx.max(v);
+                n_in += 1;
+            }
+        }
+        (mx, n_in)
+    }
+
+    fn scan_with(
+        &mut self,
+        z: &[f64],
+        do_predict: bool,
+        mut card: Option<&mut FixedCard>,
+    ) -> Result<ScanReport, Fault> {
         let (dx, dz) = (self.dx, self.dz);
         let dd = dx * dx;
         if !z.len().is_multiple_of(dz) {
@@ -306,6 +463,18 @@ impl FixedPhd {
             self.pp[..n * dd].copy_from_slice(&self.p[..n * dd]);
             n
         };
+        if let Some(c) = card.as_deref_mut() {
+            if do_predict {
+                let w_post: f64 = self.w[..self.n].iter().sum();
+                let mu = birth_mean(&self.model, w_post);
+                c.work
+                    .predict(&c.pmf, self.model.p_survival, mu, &mut c.pred)
+                    .map_err(|_| Fault::Cardinality)?;
+            } else {
+                c.pred.clear();
+                c.pred.extend_from_slice(&c.pmf);
+            }
+        }
         // 2. per predicted component, once
         let (hl, cl) = (dz + dz * dz + 2, dx * dz + dx * dx);
         let pd = self.model.p_detection;
@@ -338,40 +507,76 @@ impl FixedPhd {
         let t = self.prune;
         let q = 1.0 - pd;
         let mut pruned = 0.0;
+        let cut = if t > 0.0 {
+            ln(t) - 1e-9
+        } else {
+            f64::NEG_INFINITY
+        };
+        // the cardinalized filter: the update's scalars from a first pass over the measurements
+        let mut missed_scale = 1.0;
+        if let Some(c) = card.as_deref_mut() {
+            let w_pred: f64 = self.pw[..np].iter().sum();
+            let ln_lambda = ln(c.clutter_rate);
+            let lk = ln_lambda - ln(self.kappa);
+            let ln_w = ln(w_pred);
+            c.work.ln_xi.clear();
+            c.work.ln_lk.clear();
+            c.work.need.clear();
+            for l in 0..m_used {
+                let (mx, n_in) = self.gate(&z[l * dz..(l + 1) * dz], np);
+                let mut lse = f64::NEG_INFINITY;
+                if mx > f64::NEG_INFINITY {
+                    let s: f64 = (0..np)
+                        .filter(|&j| self.ingate[j])
+                        .map(|j| exp(self.lw[j] - mx))
+                        .sum();
+                    lse = mx + ln(s);
+                }
+                c.work.ln_lk.push(lk);
+                c.work
+                    .ln_xi
+                    .push(if w_pred > 0.0 && lse > f64::NEG_INFINITY {
+                        lk - ln_w + lse
+                    } else {
+                        f64::NEG_INFINITY
+                    });
+                c.work.need.push(n_in > 0);
+            }
+            c.work
+                .update_scalars(&c.pred, ln_lambda, q, w_pred)
+                .map_err(|_| Fault::Cardinality)?;
+            missed_scale = c.work.missed;
+        }
+        let qs = q * missed_scale;
         for j in 0..np {
-            let wj = q * self.pw[j];
+            let wj = qs * self.pw[j];
             if wj <= t {
                 pruned += wj;
             } else {
                 self.push(&mut nw, wj, (NONE, j as u32), &mut rep);
             }
         }
-        let cut = if t > 0.0 {
-            ln(t) - 1e-9
-        } else {
-            f64::NEG_INFINITY
-        };
         for l in 0..m_used {
-            let zl = &z[l * dz..(l + 1) * dz];
-            let mut mx = f64::NEG_INFINITY;
-            let mut n_in = 0usize;
-            for j in 0..np {
-                let rec = &self.hot[j * hl..(j + 1) * hl];
-                let (eta, li) = (&rec[..dz], &rec[dz..dz + dz * dz]);
-                let d2 = match dz {
-                    3 => mahal2::<3>(zl, eta, li, dz),
-                    2 => mahal2::<2>(zl, eta, li, dz),
-                    6 => mahal2::<6>(zl, eta, li, dz),
-                    _ => mahal2::<0>(zl, eta, li, dz),
-                };
-                let inside = d2 <= self.gamma;
-                self.ingate[j] = inside;
-                if inside {
-                    let v = rec[dz + dz * dz] - 0.5 * d2;
-                    self.lw[j] = v;
-                    mx = mx.max(v);
-                    n_in += 1;
+            let (mx, n_in) = self.gate(&z[l * dz..(l + 1) * dz], np);
+            if let Some(c) = card.as_deref() {
+                // CPHD weights: exp(ln(p_d w_j g_jl) + det_l)
+                let off = c.work.det[l];
+                for j in 0..np {
+                    if !self.ingate[j] {
+                        continue;
+                    }
+                    let w = if off == f64::NEG_INFINITY {
+                        0.0
+                    } else {
+                        exp(self.lw[j] + off)
+                    };
+                    if w > t {
+                        self.push(&mut nw, w, (l as u32, j as u32), &mut rep);
+                    } else {
+                        pruned += w;
+                    }
                 }
+                continue;
             }
             let (lw, ingate) = (&self.lw[..np], &self.ingate[..np]);
             let (logden, total) = log_denominator(self.kappa, mx, |mx| {
@@ -449,6 +654,9 @@ impl FixedPhd {
             self.p[..nm * dd].copy_from_slice(&self.mp[..nm * dd]);
         }
         self.n = keep;
+        if let Some(c) = card {
+            c.pmf.copy_from_slice(&c.work.pmf);
+        }
         rep.components = keep;
         rep.pruned_weight = pruned;
         Ok(rep)
@@ -594,8 +802,40 @@ impl FixedPhd {
 
     /// Multi-target estimate (`floor(w + 0.5)` copies of each mean with `w > 0.5`) into `out`;
     /// returns the number of states written, or [`Fault::Shape`] if `out` is too small.
+    ///
+    /// The cardinalized filter: the means of the [`FixedPhd::cardinality_map`] heaviest
+    /// components (weight descending, ties: lowest index), as [`crate::phd::GmCphdFilter`].
     pub fn extract_into(&self, out: &mut [f64]) -> Result<usize, Fault> {
         let dx = self.dx;
+        if let Some(c) = &self.card {
+            let k = map_cardinality(&c.pmf).min(self.n);
+            if k * dx > out.len() {
+                return Err(Fault::Shape);
+            }
+            // selection without scratch: the next heaviest below the previous (weight, index)
+            let mut prev: Option<(f64, usize)> = None;
+            for r in 0..k {
+                let mut best: Option<(f64, usize)> = None;
+                for i in 0..self.n {
+                    let wi = self.w[i];
+                    let after_prev = match prev {
+                        None => true,
+                        Some((pw, pi)) => wi < pw || (wi == pw && i > pi),
+                    };
+                    let better = match best {
+                        None => true,
+                        Some((bw, _)) => wi > bw,
+                    };
+                    if after_prev && better {
+                        best = Some((wi, i));
+                    }
+                }
+                let (_, i) = best.ok_or(Fault::Shape)?;
+                out[r * dx..(r + 1) * dx].copy_from_slice(&self.m[i * dx..(i + 1) * dx]);
+                prev = best;
+            }
+            return Ok(k);
+        }
         let mut k = 0;
         for i in 0..self.n {
             let w = self.w[i];

@@ -1,5 +1,5 @@
 use super::*;
-use crate::phd::{Clutter, GmPhdFilter};
+use crate::phd::{Clutter, GmCphdFilter, GmPhdFilter};
 use crate::testing::{Lcg, cv_noise, cv_transition, diag, position_selection};
 use alloc::vec;
 use alloc::vec::Vec;
@@ -391,6 +391,97 @@ fn fixed_observer_equals_the_general_filter_below_capacity() {
         }
         assert!(fixed.cardinality() > 4.0, "the filter tracks the targets");
     }
+}
+
+#[test]
+fn cardinalized_fixed_observer_equals_the_general_cphd_filter() {
+    for (seed, gate) in [(4u64, Some(0.999)), (5, None)] {
+        let mut rng = Lcg(seed);
+        let o = cv_params(60, 40, gate);
+        let (lambda, nmax) = (3.0, 30);
+        let mut fixed = FixedPhd::from_params(&o)
+            .unwrap()
+            .with_cardinality(lambda, nmax)
+            .unwrap();
+        let mut general_filter = GmCphdFilter::new(
+            o.phd_model().unwrap(),
+            lambda,
+            nmax,
+            o.prune_threshold,
+            o.merge_threshold,
+            o.max_components,
+            o.gate_probability,
+            None,
+            None,
+        )
+        .unwrap();
+        let close = |a: &[f64], b: &[f64]| {
+            a.len() == b.len()
+                && a.iter()
+                    .zip(b)
+                    .all(|(x, y)| (x - y).abs() <= 1e-10 * (1.0 + y.abs()))
+        };
+        for (k, z) in scenario(&mut rng, 8, 25).iter().enumerate() {
+            let rep = fixed.step(z).unwrap();
+            general_filter
+                .step(z, Clutter::Constant(o.clutter_intensity))
+                .unwrap();
+            let g = general_filter.intensity();
+            assert_eq!(rep.capacity_dropped, 0);
+            assert_eq!(fixed.n_components(), g.n_components(), "scan {k}");
+            assert!(close(fixed.weights(), g.weights()), "weights, scan {k}");
+            assert!(close(fixed.means(), g.means()), "means, scan {k}");
+            assert!(close(fixed.covs(), g.covs()), "covs, scan {k}");
+            let pf = fixed.cardinality_distribution().unwrap();
+            assert!(
+                close(pf, general_filter.cardinality_distribution()),
+                "cardinality, scan {k}"
+            );
+            assert_eq!(fixed.cardinality_map(), general_filter.cardinality_map());
+            let mut est = vec![0.0; 6 * 200];
+            let n = fixed.extract_into(&mut est).unwrap();
+            assert_eq!(&est[..6 * n], &general_filter.extract()[..], "scan {k}");
+        }
+        assert!(
+            fixed.cardinality_map() >= 5,
+            "the filter tracks the targets"
+        );
+    }
+    // refusals
+    let o = cv_params(10, 10, None);
+    assert!(
+        FixedPhd::from_params(&o)
+            .unwrap()
+            .with_cardinality(0.0, 5)
+            .is_err()
+    );
+    assert!(
+        FixedPhd::from_params(&o)
+            .unwrap()
+            .with_cardinality(1.0, 0)
+            .is_err()
+    );
+    let mut f = FixedPhd::from_params(&o)
+        .unwrap()
+        .with_cardinality(1.0, 3)
+        .unwrap();
+    assert_eq!(f.set_cardinality(&[0.5, 0.5]), Err(Fault::Shape));
+    assert_eq!(
+        f.set_cardinality(&[0.5, 0.4, 0.0, 0.0]),
+        Err(Fault::Cardinality)
+    );
+    assert_eq!(
+        f.set_intensity(&[2.0, 2.0], &[0.0; 12], &diag(&[1.0; 6]).repeat(2)),
+        Err(Fault::Cardinality)
+    );
+    let mut o0 = cv_params(10, 10, None);
+    o0.clutter_intensity = 0.0;
+    assert!(
+        FixedPhd::from_params(&o0)
+            .unwrap()
+            .with_cardinality(1.0, 5)
+            .is_err()
+    );
 }
 
 #[test]
