@@ -202,6 +202,75 @@ def test_onboard_observer_equals_the_general_filter(solution):
     assert abs(onboard.cardinality - 6) < 1.0
 
 
+def test_cardinalized_onboard_observer_equals_the_cphd_filter(solution):
+    """A package with clutter_rate and max_cardinality (format version 2) flies the GM-CPHD:
+    the on-board observer equals rfswarm.GmCphdFilter scan by scan (intensity, cardinality
+    distribution, MAP count and estimate)."""
+    sol = solution
+    data = rfswarm.export_agent_package(
+        sol,
+        1,
+        case="localized",
+        max_components=60,
+        max_measurements=20,
+        clutter_rate=2.0,
+        max_cardinality=30,
+    )
+    assert data[8] == 2
+    pkg = rfswarm.read_agent_package(data)
+    o = pkg["observer"]
+    assert (o["clutter_rate"], o["max_cardinality"]) == (2.0, 30)
+    model = rfswarm.PhdModel(
+        *(o[k] for k in ("F", "Q", "H", "R")),
+        p_survival=o["p_survival"],
+        p_detection=o["p_detection"],
+        clutter_intensity=o["clutter_intensity"],
+        birth=rfswarm.GaussianMixture(o["birth_weights"], o["birth_means"], o["birth_covs"]),
+    )
+    init = _initial(sol, 12)
+    onboard = rfswarm.OnboardObserver(data, init)
+    general = rfswarm.GmCphdFilter(
+        model,
+        clutter_rate=2.0,
+        max_cardinality=30,
+        prune_threshold=o["prune_threshold"],
+        merge_threshold=o["merge_threshold"],
+        max_components=o["max_components"],
+        gate_probability=o["gate_probability"],
+        initial=init,
+    )
+    np.testing.assert_allclose(
+        onboard.cardinality_distribution, general.cardinality_distribution, rtol=0, atol=1e-15
+    )
+    rng = np.random.default_rng(2)
+    for k, Z in enumerate(_scans(sol, rng)):
+        rep = onboard.step(Z, predict=k > 0)
+        if k == 0:
+            general.update(Z)
+        else:
+            general.step(Z)
+        assert rep["capacity_dropped"] == 0 and rep["measurements_dropped"] == 0
+        assert rep["cardinality_map"] == general.cardinality_map == onboard.cardinality_map
+        a, b = onboard.intensity, general.intensity
+        assert a.n_components == b.n_components
+        for x, y in ((a.weights, b.weights), (a.means, b.means), (a.covs, b.covs)):
+            np.testing.assert_allclose(x, y, rtol=1e-10, atol=1e-10 * np.abs(y).max())
+        np.testing.assert_allclose(
+            onboard.cardinality_distribution, general.cardinality_distribution, atol=1e-12
+        )
+        np.testing.assert_array_equal(onboard.extract(), general.extract())
+    assert onboard.cardinality_map == 6
+    # a PHD package has no distribution; both cardinality fields or neither
+    assert (
+        rfswarm.OnboardObserver(rfswarm.export_agent_package(sol, 1)).cardinality_distribution
+        is None
+    )
+    with pytest.raises(ValueError, match="clutter_rate, max_cardinality"):
+        rfswarm.export_agent_package(sol, 1, clutter_rate=2.0)
+    with pytest.raises(ValueError, match="clutter_rate"):
+        rfswarm.export_agent_package(sol, 1, clutter_rate=0.0, max_cardinality=5)
+
+
 @pytest.fixture(scope="module")
 def c_example(tmp_path_factory):
     """Build the FFI static library (cargo, dev profile) and link the C example with gcc."""

@@ -16,7 +16,7 @@ from typing import Optional, Union
 import numpy as np
 
 from . import _core
-from ._validate import integer
+from ._validate import finite, integer
 from .mixture import GaussianMixture
 from .phd import PhdModel
 
@@ -54,6 +54,8 @@ def export_agent_package(
     max_components: int = 100,
     max_measurements: int = 50,
     gate_probability: Optional[float] = 0.99999,
+    clutter_rate: Optional[float] = None,
+    max_cardinality: Optional[int] = None,
     u_max: Optional[float] = None,
     dt: Optional[float] = None,
     path: Union[str, Path, None] = None,
@@ -65,6 +67,9 @@ def export_agent_package(
     on-board GM-PHD model (constant clutter intensity, no spawn terms); default the closed-loop
     observer of :class:`~rfswarm.closed_loop.ClosedLoopConfig` on the solution's CW dynamics.
     ``u_max``: per-axis thrust bound (m/s²) the controller clamps to (None: no clamp).
+    ``clutter_rate`` (mean clutter points per scan) with ``max_cardinality``: the on-board
+    observer is the cardinalized filter (GM-CPHD, as :class:`~rfswarm.GmCphdFilter`; package
+    format version 2); both None (default): the GM-PHD.
     """
     X, U, F, form, sdt, n_mean, prob = _plan_arrays(solution, case)
     X, U, F = (np.asarray(a, dtype=float) for a in (X, U, F))
@@ -122,6 +127,18 @@ def export_agent_package(
         "max_measurements": integer(max_measurements, "max_measurements", ge=1, le=65536),
         "gate_probability": None if gate_probability is None else float(gate_probability),
     }
+    if (clutter_rate is None) != (max_cardinality is None):
+        raise ValueError(
+            "clutter_rate, max_cardinality: give both (the cardinalized observer) or neither"
+        )
+    if clutter_rate is not None:
+        obs["clutter_rate"] = finite(clutter_rate, "clutter_rate", gt=0)
+        obs["max_cardinality"] = integer(max_cardinality, "max_cardinality", ge=1, le=65536)
+        if not obs["clutter_intensity"] > 0:
+            raise ValueError(
+                "observer: the cardinalized observer needs a clutter intensity > 0, got"
+                f" {obs['clutter_intensity']}"
+            )
     # the core writes the format (and reads it back: SPD, ranges, finiteness, ...)
     data = _core.write_agent_package(
         slot,
@@ -177,7 +194,10 @@ class AgentController:
 
 
 class OnboardObserver:
-    """The fixed-capacity on-board GM-PHD observer of a package (Rust ``FixedPhd``).
+    """The fixed-capacity on-board observer of a package (Rust ``FixedPhd``): the GM-PHD, or
+    the cardinalized GM-CPHD when the package carries ``clutter_rate`` and ``max_cardinality``
+    (then ``cardinality`` is the distribution's mean, ``cardinality_map`` its mode and
+    ``extract`` the MAP estimate).
 
     Threads: an observer belongs to one thread at a time, like :class:`~rfswarm.GmPhdFilter`: a
     call from another thread that overlaps a running one on the same observer raises
@@ -199,6 +219,20 @@ class OnboardObserver:
     @property
     def cardinality(self) -> float:
         return self._core.cardinality
+
+    @property
+    def cardinality_map(self) -> int:
+        """The MAP number of agents (the PHD: ``floor(Σ w + 0.5)``)."""
+        return self._core.cardinality_map
+
+    @property
+    def cardinality_distribution(self) -> Optional[np.ndarray]:
+        """The cardinalized observer's P(n), n = 0..max_cardinality (None for the PHD)."""
+        return self._core.cardinality_distribution()
+
+    @cardinality_distribution.setter
+    def cardinality_distribution(self, pmf) -> None:
+        self._core.set_cardinality(np.ascontiguousarray(pmf, dtype=np.float64))
 
     def extract(self) -> np.ndarray:
         return self._core.extract()

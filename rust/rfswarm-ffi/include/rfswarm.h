@@ -33,6 +33,8 @@ typedef enum RfswarmStatus {
   RfswarmStatus_StepOutOfRange = 8,
   // a covariance became indefinite
   RfswarmStatus_NotPositiveDefinite = 9,
+  // the cardinalized observer's distribution has no mass at or below its largest cardinality
+  RfswarmStatus_Cardinality = 10,
   // a required pointer was null
   RfswarmStatus_NullPointer = 100,
   // an output buffer is too small
@@ -143,14 +145,24 @@ enum RfswarmStatus rfswarm_observer_step(struct RfswarmAgent *agent,
                                          int32_t predict,
                                          struct RfswarmScanReport *report);
 
-// Expected number of agents Σw of the observer's intensity (NaN for a null handle).
+// Expected number of agents of the observer (NaN for a null handle): Σw of the intensity, or
+// for the cardinalized observer (package version 2) the mean of its cardinality distribution.
 //
 // # Safety
 // `agent` must be null or a valid handle.
 double rfswarm_observer_cardinality(const struct RfswarmAgent *agent);
 
-// Extracted states (`floor(w + 0.5)` copies of each mean with w > 0.5) into `out`, room for
-// `cap_states` states of dx doubles; `*n_states` receives the count.
+// The most probable number of agents (0 for a null handle): the mode of the cardinalized
+// observer's distribution, or `floor(Σw + 0.5)` for the PHD observer. The cardinalized
+// observer's `rfswarm_observer_extract` writes this many estimates.
+//
+// # Safety
+// `agent` must be null or a valid handle.
+size_t rfswarm_observer_cardinality_map(const struct RfswarmAgent *agent);
+
+// Extracted states (`floor(w + 0.5)` copies of each mean with w > 0.5; the cardinalized
+// observer: the means of its `rfswarm_observer_cardinality_map` heaviest components) into
+// `out`, room for `cap_states` states of dx doubles; `*n_states` receives the count.
 //
 // # Safety
 // `agent` a valid handle; `out` holds `cap_states·dx` doubles; `n_states` writable.

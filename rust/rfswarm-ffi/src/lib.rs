@@ -347,7 +347,8 @@ pub unsafe extern "C" fn rfswarm_observer_step(
     })
 }
 
-/// Expected number of agents Σw of the observer's intensity (NaN for a null handle).
+/// Expected number of agents of the observer (NaN for a null handle): Σw of the intensity, or
+/// for the cardinalized observer (package version 2) the mean of its cardinality distribution.
 ///
 /// # Safety
 /// `agent` must be null or a valid handle.
@@ -359,8 +360,23 @@ pub unsafe extern "C" fn rfswarm_observer_cardinality(agent: *const RfswarmAgent
     }
 }
 
-/// Extracted states (`floor(w + 0.5)` copies of each mean with w > 0.5) into `out`, room for
-/// `cap_states` states of dx doubles; `*n_states` receives the count.
+/// The most probable number of agents (0 for a null handle): the mode of the cardinalized
+/// observer's distribution, or `floor(Σw + 0.5)` for the PHD observer. The cardinalized
+/// observer's `rfswarm_observer_extract` writes this many estimates.
+///
+/// # Safety
+/// `agent` must be null or a valid handle.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn rfswarm_observer_cardinality_map(agent: *const RfswarmAgent) -> usize {
+    match unsafe { agent.as_ref() } {
+        Some(a) => a.observer.cardinality_map(),
+        None => 0,
+    }
+}
+
+/// Extracted states (`floor(w + 0.5)` copies of each mean with w > 0.5; the cardinalized
+/// observer: the means of its `rfswarm_observer_cardinality_map` heaviest components) into
+/// `out`, room for `cap_states` states of dx doubles; `*n_states` receives the count.
 ///
 /// # Safety
 /// `agent` a valid handle; `out` holds `cap_states·dx` doubles; `n_states` writable.

@@ -60,6 +60,8 @@ pub(super) fn read_agent_package<'py>(
     obs.set_item("max_components", o.max_components)?;
     obs.set_item("max_measurements", o.max_measurements)?;
     obs.set_item("gate_probability", o.gate_probability)?;
+    obs.set_item("clutter_rate", o.cphd.map(|c| c.clutter_rate))?;
+    obs.set_item("max_cardinality", o.cphd.map(|c| c.max_cardinality))?;
     d.set_item("observer", obs)?;
     Ok(d)
 }
@@ -129,6 +131,29 @@ pub(super) fn write_agent_package<'py>(
         max_components: obs_value!(o, "max_components"),
         max_measurements: obs_value!(o, "max_measurements"),
         gate_probability: obs_value!(o, "gate_probability"),
+        cphd: {
+            // optional keys: both present and not None for the cardinalized observer
+            let get = |k: &str| -> PyResult<Option<Bound<'py, PyAny>>> {
+                Ok(o.get_item(k)?.filter(|v| !v.is_none()))
+            };
+            match (get("clutter_rate")?, get("max_cardinality")?) {
+                (None, None) => None,
+                (Some(r), Some(n)) => Some(rfswarm::onboard::CphdParams {
+                    clutter_rate: r.extract().map_err(|_| {
+                        PyValueError::new_err("observer[\"clutter_rate\"]: wrong type")
+                    })?,
+                    max_cardinality: n.extract().map_err(|_| {
+                        PyValueError::new_err("observer[\"max_cardinality\"]: wrong type")
+                    })?,
+                }),
+                _ => {
+                    return Err(PyValueError::new_err(
+                        "observer: clutter_rate and max_cardinality go together (the \
+                         cardinalized observer) or are both absent",
+                    ));
+                }
+            }
+        },
     };
     let pkg = rfswarm::onboard::AgentPackage {
         slot,
@@ -291,6 +316,8 @@ impl FixedPhdCore {
         d.set_item("capacity_dropped", rep.capacity_dropped)?;
         d.set_item("capacity_dropped_weight", rep.capacity_dropped_weight)?;
         d.set_item("pruned_weight", rep.pruned_weight)?;
+        d.set_item("cardinality", self.inner.cardinality())?;
+        d.set_item("cardinality_map", self.inner.cardinality_map())?;
         Ok(d)
     }
 
@@ -309,18 +336,40 @@ impl FixedPhdCore {
     }
 
     #[getter]
+    pub(super) fn cardinality_map(&self) -> usize {
+        self.inner.cardinality_map()
+    }
+
+    pub(super) fn cardinality_distribution<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> Option<Bound<'py, PyAny>> {
+        self.inner
+            .cardinality_distribution()
+            .map(|p| PyArray1::from_vec(py, p.to_vec()).into_any())
+    }
+
+    pub(super) fn set_cardinality(&mut self, pmf: PyReadonlyArrayDyn<'_, f64>) -> PyResult<()> {
+        let (v, _) = take("cardinality", &pmf, 1)?;
+        self.inner.set_cardinality(&v).map_err(fault)
+    }
+
+    #[getter]
     pub(super) fn work_capacity(&self) -> usize {
         self.inner.work_capacity()
     }
 
     pub(super) fn extract<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let d = self.inner.dim_x();
-        let cap = self
-            .inner
-            .weights()
-            .iter()
-            .map(|w| (w + 0.5).floor().max(0.0) as usize)
-            .sum::<usize>();
+        let cap = if self.inner.is_cardinalized() {
+            self.inner.n_components()
+        } else {
+            self.inner
+                .weights()
+                .iter()
+                .map(|w| (w + 0.5).floor().max(0.0) as usize)
+                .sum::<usize>()
+        };
         let mut out = vec![0.0; cap.max(1) * d];
         let n = self.inner.extract_into(&mut out).map_err(fault)?;
         out.truncate(n * d);

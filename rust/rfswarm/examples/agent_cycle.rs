@@ -74,6 +74,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             max_components: 32,
             max_measurements: 16,
             gate_probability: Some(0.9999),
+            cphd: None,
         },
     };
     // what the agent loads: the package bytes (versioned, CRC-checked), validated on reading

@@ -145,6 +145,7 @@ pub mod onboard {
             max_components: jmax,
             max_measurements: mmax,
             gate_probability: gate,
+            cphd: None,
         }
     }
 

@@ -77,6 +77,7 @@ fn main() {
             max_components: 100,
             max_measurements: 50,
             gate_probability: Some(0.999),
+            cphd: None,
         },
     };
     let bytes = write_package(&pkg);

@@ -15,8 +15,8 @@ pub(crate) use controller::subtract_block;
 pub use controller::{AgentController, agent_controls};
 pub use observer::{FixedPhd, ScanReport};
 pub use package::{
-    AgentPackage, HEADER_LEN, MAGIC, MAX_CAPACITY, MAX_DIM, MAX_SLOTS, MAX_STEPS, ObserverParams,
-    PackageError, VERSION, check_package, crc32, read_package, write_package,
+    AgentPackage, CphdParams, HEADER_LEN, MAGIC, MAX_CAPACITY, MAX_DIM, MAX_SLOTS, MAX_STEPS,
+    ObserverParams, PackageError, VERSION, check_package, crc32, read_package, write_package,
 };
 
 /// On-board error codes (stable integers for the C interface).

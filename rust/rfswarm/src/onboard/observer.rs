@@ -294,9 +294,10 @@ impl FixedPhd {
         normalize(&mut c.pmf).map_err(|_| Fault::Cardinality)
     }
 
-    /// Build from a package's observer parameters (validated through [`PhdModel::new`]).
+    /// Build from a package's observer parameters (validated through [`PhdModel::new`]; the
+    /// cardinalized filter when they carry [`super::CphdParams`]).
     pub fn from_params(o: &ObserverParams) -> Result<Self, crate::Error> {
-        Self::new(
+        let f = Self::new(
             o.phd_model()?,
             o.prune_threshold,
             o.merge_threshold,
@@ -304,7 +305,11 @@ impl FixedPhd {
             o.max_measurements,
             o.gate_probability,
             o.clutter_intensity,
-        )
+        )?;
+        match o.cphd {
+            Some(c) => f.with_cardinality(c.clutter_rate, c.max_cardinality),
+            None => Ok(f),
+        }
     }
 
     /// State dimension.

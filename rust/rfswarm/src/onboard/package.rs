@@ -14,8 +14,9 @@ use super::Fault;
 
 /// The 8-byte magic at offset 0.
 pub const MAGIC: [u8; 8] = *b"RFSWAGNT";
-/// The format version this reader understands.
-pub const VERSION: u16 = 1;
+/// The format version written for a cardinalized observer (version 1, the PHD observer's, has no
+/// cardinality fields; this reader reads both, and writes version 1 when it can).
+pub const VERSION: u16 = 2;
 /// Header: magic (8), version (2), reserved (2), total length (4).
 pub const HEADER_LEN: usize = 16;
 /// Largest sizes accepted (bounds on what flight software will ever be asked to hold).
@@ -77,6 +78,17 @@ pub struct ObserverParams {
     pub max_measurements: usize,
     /// χ² gate probability (None: no gating)
     pub gate_probability: Option<f64>,
+    /// the cardinalized observer (GM-CPHD; format version 2), None: the PHD
+    pub cphd: Option<CphdParams>,
+}
+
+/// The cardinalized observer's parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CphdParams {
+    /// mean number of clutter points per scan (Poisson)
+    pub clutter_rate: f64,
+    /// largest number of targets of the cardinality distribution
+    pub max_cardinality: usize,
 }
 
 /// A parsed, validated agent package.
@@ -241,11 +253,11 @@ pub fn check_package(bytes: &[u8]) -> Result<AgentPackage, PackageError> {
         return Err(bad(PackageMagic, "magic", "not an rfswarm agent package"));
     }
     let version = u16::from_le_bytes([bytes[8], bytes[9]]);
-    if version != VERSION {
+    if version != 1 && version != VERSION {
         return Err(bad(
             PackageVersion,
             "version",
-            alloc::format!("version {version}, this reader reads {VERSION}"),
+            alloc::format!("version {version}, this reader reads 1 and {VERSION}"),
         ));
     }
     let total = u32::from_le_bytes([bytes[12], bytes[13], bytes[14], bytes[15]]) as usize;
@@ -372,6 +384,33 @@ pub fn check_package(bytes: &[u8]) -> Result<AgentPackage, PackageError> {
     let max_components = r.at("observer.max_components").size(MAX_CAPACITY)?;
     let max_measurements = r.at("observer.max_measurements").size(MAX_CAPACITY)?;
     let gate = r.at("observer.gate_probability").f64()?;
+    let cphd = if version >= 2 {
+        let clutter_rate = r.at("observer.clutter_rate").f64()?;
+        let max_cardinality = r.at("observer.max_cardinality").size(MAX_CAPACITY)?;
+        if clutter_rate <= 0.0 {
+            return Err(bad(PackageInvalid, "observer.clutter_rate", "must be > 0"));
+        }
+        if max_cardinality == 0 {
+            return Err(bad(
+                PackageInvalid,
+                "observer.max_cardinality",
+                "must be >= 1",
+            ));
+        }
+        if clutter_intensity <= 0.0 {
+            return Err(bad(
+                PackageInvalid,
+                "observer.clutter_intensity",
+                "must be > 0 for the cardinalized observer",
+            ));
+        }
+        Some(CphdParams {
+            clutter_rate,
+            max_cardinality,
+        })
+    } else {
+        None
+    };
     if r.pos != body_end {
         return Err(bad(
             PackageSize,
@@ -482,6 +521,7 @@ pub fn check_package(bytes: &[u8]) -> Result<AgentPackage, PackageError> {
             max_components,
             max_measurements,
             gate_probability,
+            cphd,
         },
     })
 }
@@ -490,7 +530,12 @@ pub fn check_package(bytes: &[u8]) -> Result<AgentPackage, PackageError> {
 pub fn write_package(p: &AgentPackage) -> Vec<u8> {
     let mut b = Vec::new();
     b.extend_from_slice(&MAGIC);
-    b.extend_from_slice(&VERSION.to_le_bytes());
+    let version: u16 = if p.observer.cphd.is_some() {
+        VERSION
+    } else {
+        1
+    };
+    b.extend_from_slice(&version.to_le_bytes());
     b.extend_from_slice(&0u16.to_le_bytes());
     b.extend_from_slice(&0u32.to_le_bytes()); // total length, patched below
     let u32s = |b: &mut Vec<u8>, v: usize| b.extend_from_slice(&(v as u32).to_le_bytes());
@@ -530,6 +575,10 @@ pub fn write_package(p: &AgentPackage) -> Vec<u8> {
     u32s(&mut b, o.max_components);
     u32s(&mut b, o.max_measurements);
     f64s(&mut b, &[o.gate_probability.unwrap_or(0.0)]);
+    if let Some(c) = o.cphd {
+        f64s(&mut b, &[c.clutter_rate]);
+        u32s(&mut b, c.max_cardinality);
+    }
     let total = (b.len() + 4) as u32;
     b[12..16].copy_from_slice(&total.to_le_bytes());
     let crc = crc32(&b);

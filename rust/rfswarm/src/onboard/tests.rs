@@ -28,6 +28,7 @@ pub(crate) fn cv_params(
         max_components,
         max_measurements,
         gate_probability: gate,
+        cphd: None,
     }
 }
 
@@ -64,8 +65,12 @@ fn package_round_trip_and_every_corruption_is_an_error() {
     b[0] ^= 1;
     assert_eq!(read_package(&b), Err(Fault::PackageMagic));
     let mut b = bytes.clone();
-    b[8] = 2;
+    b[8] = 3;
     assert_eq!(read_package(&b), Err(Fault::PackageVersion));
+    // a version-1 body read as version 2 lacks the cardinality fields
+    let mut b = bytes.clone();
+    b[8] = 2;
+    assert!(read_package(&b).is_err());
     assert_eq!(
         read_package(&bytes[..bytes.len() - 1]),
         Err(Fault::PackageSize)
@@ -85,6 +90,40 @@ fn package_round_trip_and_every_corruption_is_an_error() {
     q.gains.truncate(3 * 18);
     q.x_nominal.truncate(40 * 3 * 6);
     assert_eq!(read_package(&write_package(&q)), Err(Fault::PackageInvalid));
+}
+
+#[test]
+fn cardinalized_package_round_trips_and_builds_the_cphd_observer() {
+    let mut p = sample_package(12, 3, 40, 1);
+    assert_eq!(
+        write_package(&p)[8],
+        1,
+        "a PHD observer's package stays version 1"
+    );
+    p.observer.cphd = Some(CphdParams {
+        clutter_rate: 4.0,
+        max_cardinality: 40,
+    });
+    let bytes = write_package(&p);
+    assert_eq!(bytes[8], 2);
+    assert_eq!(read_package(&bytes).unwrap(), p);
+    let obs = FixedPhd::from_params(&p.observer).unwrap();
+    assert!(obs.is_cardinalized());
+    assert_eq!(obs.cardinality_distribution().unwrap().len(), 41);
+    for (rate, nmax, kappa, field) in [
+        (0.0, 40, 1e-4, "observer.clutter_rate"),
+        (4.0, 0, 1e-4, "observer.max_cardinality"),
+        (4.0, 40, 0.0, "observer.clutter_intensity"),
+    ] {
+        let mut q = p.clone();
+        q.observer.cphd = Some(CphdParams {
+            clutter_rate: rate,
+            max_cardinality: nmax,
+        });
+        q.observer.clutter_intensity = kappa;
+        let e = check_package(&write_package(&q)).unwrap_err();
+        assert_eq!((e.fault, e.field), (Fault::PackageInvalid, field));
+    }
 }
 
 #[test]
