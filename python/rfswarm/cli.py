@@ -409,10 +409,18 @@ def _closed_loop(args, parser) -> int:
         }.items()
         if v is not None
     }
+    observers = ("phd", "cphd") if args.observer == "both" else (args.observer,)
+    if "cphd" in observers and over.get("clutter_rate", defaults.clutter_rate) == 0:
+        parser.error(
+            "argument --clutter-rate: the CPHD observer (--observer cphd or both) models Poisson"
+            " clutter of that mean per scan and needs it > 0, got 0"
+        )
     try:
-        cfg = replace(defaults, **over)
+        cfgs = {o: replace(defaults, observer=o, **over) for o in observers}
     except ValueError as e:
         parser.error(str(e))
+    primary_observer = observers[0]
+    cfg = cfgs[primary_observer]
     controls = CONTROLS if args.control == "all" else (args.control,)
     # the centralized gain of a large swarm is the dense DARE's, computed up to 200 agents
     no_central = cfg.rings() and cfg.n_agents * 6 > 1200
@@ -433,26 +441,32 @@ def _closed_loop(args, parser) -> int:
     log(
         f"closed loop: {cfg.n_agents} agents, dt = {cfg.dt} s, {cfg.steps} steps, deaths at {list(cfg.death_times)} s"
         f" (+ rate {cfg.death_rate}/s), births at {list(cfg.birth_times)} s (+ rate {cfg.birth_rate}/s), "
-        f"p_d = {cfg.p_detection}, clutter {cfg.clutter_rate}/scan, seed {args.seed}"
+        f"p_d = {cfg.p_detection}, clutter {cfg.clutter_rate}/scan, observer {' and '.join(observers)},"
+        f" seed {args.seed}"
     )
     for note in notes:
         log(note)
     sol0 = initial_solution(cfg, args.seed)
-    log(f"k = 0 plan: iLQR {sol0.iterations} iterations (shared by the controls)")
-    results = {}
-    for c in controls:
-        results[c] = simulate(
-            cfg,
-            control=c,
-            seed=args.seed,
-            initial_solution=sol0,
-            progress=lambda s, c=c: log(f"{c}: {s}"),
-        )
-        log(f"{c}: done in {results[c].wall_time:.1f} s")
-    sums = {c: r.summary() for c, r in results.items()}
+    log(f"k = 0 plan: iLQR {sol0.iterations} iterations (shared by the controls and observers)")
+    results = {o: {} for o in observers}
+    for o in observers:
+        for c in controls:
+            name = c if len(observers) == 1 else f"{c}, {o}"
+            results[o][c] = simulate(
+                cfgs[o],
+                control=c,
+                seed=args.seed,
+                initial_solution=sol0,
+                progress=lambda s, name=name: log(f"{name}: {s}"),
+            )
+            log(f"{name}: done in {results[o][c].wall_time:.1f} s")
+    sums_by = {o: {c: r.summary() for c, r in rs.items()} for o, rs in results.items()}
+    sums = sums_by[primary_observer]
     p = sums[primary]
     summary = {
         "primary_control": primary,
+        "primary_observer": primary_observer,
+        "observers": list(observers),
         "seed": args.seed,
         "t": p["t"],
         "cardinality_true": p["cardinality_true"],
@@ -465,11 +479,11 @@ def _closed_loop(args, parser) -> int:
         "controls": sums,
         "config": cfg.to_dict(),
     }
-    mc = None
+    mcs = None
     if args.runs > 1:
         import signal
 
-        from .montecarlo import monte_carlo
+        from .montecarlo import compare_observers
 
         def _term(signum, frame):  # `kill` of this process: stop the worker processes too
             raise SystemExit(128 + signum)
@@ -479,10 +493,11 @@ def _closed_loop(args, parser) -> int:
         except ValueError:  # not the main thread
             old_term = None
         try:
-            mc = monte_carlo(
+            mcs = compare_observers(
                 cfg,
                 seeds=range(args.seed, args.seed + args.runs),
                 controls=controls,
+                observers=observers,
                 workers=args.workers,
                 scheduler=args.scheduler,
                 progress=log,
@@ -490,7 +505,13 @@ def _closed_loop(args, parser) -> int:
         finally:
             if old_term is not None:
                 signal.signal(signal.SIGTERM, old_term)
-        summary["monte_carlo"] = mc.to_dict()
+        summary["monte_carlo"] = mcs[primary_observer].to_dict()
+    if len(observers) > 1:
+        summary["by_observer"] = {
+            o: {"controls": sums_by[o]}
+            | ({"monte_carlo": mcs[o].to_dict()} if mcs is not None else {})
+            for o in observers
+        }
     summary["wall_time_s"] = time.perf_counter() - t0
     write_summary(out / "summary.json", summary)
     print()
@@ -502,33 +523,69 @@ def _closed_loop(args, parser) -> int:
         )
     )
     print(
-        f"{'control':<14}{'final OSPA m':>13}{'mean OSPA m':>13}{'est. OSPA m':>13}{'total dv m/s':>14}{'plans':>7}"
+        f"{'control':<14}{'observer':<10}{'final OSPA m':>13}{'mean OSPA m':>13}{'est. OSPA m':>13}"
+        f"{'est. p95 m':>12}{'|N-N̂|':>8}{'total dv m/s':>14}{'plans':>7}"
     )
-    for c, s in sums.items():
-        print(
-            f"{c:<14}{s['ospa_formation_final']:>13.4f}{s['ospa_formation_mean']:>13.4f}"
-            f"{s['ospa_estimate_mean']:>13.4f}{s['delta_v_total']:>14.4f}{len(s['plans']):>7d}"
-        )
-    if mc is not None:
+    for o in observers:
+        for c, s in sums_by[o].items():
+            print(
+                f"{c:<14}{o:<10}{s['ospa_formation_final']:>13.4f}{s['ospa_formation_mean']:>13.4f}"
+                f"{s['ospa_estimate_mean']:>13.4f}{s['ospa_estimate_p95']:>12.4f}"
+                f"{s['count_error_mean']:>8.3f}{s['delta_v_total']:>14.4f}{len(s['plans']):>7d}"
+            )
+    if mcs is not None:
         print()
         print(
             f"Monte Carlo, {args.runs} runs (seeds {args.seed}..{args.seed + args.runs - 1}): mean ± std (median)"
         )
         print(
-            f"{'control':<14}{'final OSPA m':>26}{'mean OSPA m':>26}{'est. OSPA m':>26}{'total dv m/s':>26}"
+            f"{'control':<14}{'observer':<10}{'final OSPA m':>26}{'mean OSPA m':>26}"
+            f"{'est. OSPA m':>26}{'total dv m/s':>26}"
+        )
+        for o in observers:
+            for c in controls:
+                m = mcs[o].metrics[c]
+                cells = "".join(
+                    f"{m[k]['mean']:.4g} ± {m[k]['std']:.2g} ({m[k]['median']:.4g})".rjust(26)
+                    for k in (
+                        "ospa_formation_final",
+                        "ospa_formation_mean",
+                        "ospa_estimate_mean",
+                        "delta_v_total",
+                    )
+                )
+                print(f"{c:<14}{o:<10}{cells}")
+        print()
+        print(
+            f"p_D = {cfg.p_detection:g}: the observers (mean ± std over runs; est. p95: over every"
+            " scan of every run)"
+        )
+        print(
+            f"{'control':<14}{'observer':<10}{'|N-N̂| per scan':>20}{'est. OSPA m':>20}"
+            f"{'est. p95 m':>12}{'re-plans':>16}{'final OSPA m':>20}"
         )
         for c in controls:
-            m = mc.metrics[c]
-            cells = "".join(
-                f"{m[k]['mean']:.4g} ± {m[k]['std']:.2g} ({m[k]['median']:.4g})".rjust(26)
-                for k in (
-                    "ospa_formation_final",
-                    "ospa_formation_mean",
-                    "ospa_estimate_mean",
-                    "delta_v_total",
+            for o in observers:
+                m = mcs[o].metrics[c]
+                cells = "".join(
+                    f"{m[k]['mean']:.3g} ± {m[k]['std']:.2g}".rjust(w)
+                    for k, w in (("count_error_mean", 20), ("ospa_estimate_mean", 20))
                 )
-            )
-            print(f"{c:<14}{cells}")
+                cells += f"{m['ospa_estimate_p95_all_scans']:>12.3g}"
+                cells += "".join(
+                    f"{m[k]['mean']:.3g} ± {m[k]['std']:.2g}".rjust(w)
+                    for k, w in (("replans", 16), ("ospa_formation_final", 20))
+                )
+                print(f"{c:<14}{o:<10}{cells}")
+            if len(observers) > 1:
+                a, b = (mcs[o].metrics[c] for o in observers)
+                ratio = "".join(
+                    f"{b[k]['mean'] / a[k]['mean']:.3g}".rjust(w)
+                    if a[k]["mean"] > 0
+                    else "-".rjust(w)
+                    for k, w in (("count_error_mean", 20), ("ospa_estimate_mean", 20))
+                )
+                print(f"{c:<14}{'/'.join(observers[::-1]):<10}{ratio}   (ratio of the means)")
     if not args.no_plots:
         log("figures ...")
         t = np.asarray(p["t"])
@@ -547,16 +604,43 @@ def _closed_loop(args, parser) -> int:
             p["events"],
             n_extracted=p["n_extracted"],
         )
-        for c, r in results.items():
+        for c, r in results[primary_observer].items():
             plots.closed_loop_snapshots(
                 r, out / f"trajectory_{c}.png", title=f"{c}, seed {args.seed}"
             )
         plots.delta_v_per_agent(
             {c: s["delta_v"] for c, s in sums.items()}, out / "delta_v.png", p["events"]
         )
+        mc = None if mcs is None else mcs[primary_observer]
         if mc is not None:
             plots.mc_ospa_band(mc.series, out / "mc_ospa.png", p["events"], n_runs=len(mc.runs))
             plots.mc_boxplots(mc.runs, mc.controls, out / "mc_box.png")
+        if len(observers) > 1:
+            if mcs is None:  # the single run
+                ser = {
+                    o: {
+                        "t": sums_by[o][primary]["t"],
+                        "ospa_estimate_mean": sums_by[o][primary]["ospa_estimate"],
+                        "count_error_mean": np.abs(
+                            np.subtract(
+                                sums_by[o][primary]["n_extracted"],
+                                sums_by[o][primary]["cardinality_true"],
+                            )
+                        ),
+                    }
+                    for o in observers
+                }
+                head = f"seed {args.seed}"
+            else:
+                ser = {o: mcs[o].series[primary] for o in observers}
+                head = ""
+            plots.observer_comparison(
+                ser,
+                out / "observers.png",
+                p["events"],
+                n_runs=None if mcs is None else args.runs,
+                title=f"{primary}, p_D = {cfg.p_detection:g}" + (f", {head}" if head else ""),
+            )
     log(f"done: {out / 'summary.json'}")
     return 0
 
@@ -616,8 +700,8 @@ def main(argv=None) -> int:
     r.add_argument("--no-plots", action="store_true")
     c = sub.add_parser(
         "closed-loop",
-        help="sensor → GM-PHD observer → RFS planner → agents, with failures, newcomers "
-        "and clutter; --runs N for a Monte Carlo over seeds",
+        help="sensor → GM-PHD (or CPHD) observer → RFS planner → agents, with failures,"
+        " newcomers and clutter; --runs N for a Monte Carlo over seeds",
     )
     c.add_argument(
         "--out", default="out/closed-loop", help="output directory (default out/closed-loop)"
@@ -681,6 +765,12 @@ def main(argv=None) -> int:
         type=probability,
         default=None,
         help="detection probability in [0, 1] (default 0.98)",
+    )
+    c.add_argument(
+        "--observer",
+        default="phd",
+        choices=["phd", "cphd", "both"],
+        help="the observer: GM-PHD (default), GM-CPHD, or both side by side on the same seeds",
     )
     c.add_argument(
         "--runs", type=positive_int, default=1, help="Monte Carlo runs (default 1: a single run)"

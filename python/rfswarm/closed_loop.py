@@ -6,8 +6,10 @@ One step k of :func:`simulate`:
 1. **Sensor.** Every alive agent is detected with probability ``p_detection``; a detection is its
    state (position and, by default, velocity — relative navigation by carrier-phase differential GNSS
    gives both) plus Gaussian noise; Poisson clutter, uniform over a box about the chief, is added.
-2. **Observer.** The GM-PHD filter (Rust core) updates the swarm intensity with the scan. Its prior is
-   the known deployment (to about the sensor's accuracy); its motion model is the CW dynamics with the
+2. **Observer.** The GM-PHD filter (Rust core; ``observer="cphd"``: the GM-CPHD filter, which
+   carries the distribution of the number of agents beside the intensity) updates the swarm
+   intensity with the scan. Its prior is the known deployment (to about the sensor's accuracy);
+   its motion model is the CW dynamics with the
    true process noise plus a small manoeuvre noise, and the *known input*: agents broadcast their
    commanded thrust, and each component is predicted with ``B u_s`` of its slot (an extracted
    component: the slot its estimate is assigned to; a light one — a missed agent's remnant, a
@@ -16,8 +18,10 @@ One step k of :func:`simulate`:
    lost agent is re-acquired within a scan or two.
 3. **Planner** (receding horizon). The estimated number of agents ``N̂`` is the most frequent
    extracted count over the last ``confirm_steps`` scans (a missed detection or a clutter-born
-   estimate changes a single scan's count, not the mode). Above 12 agents, where some agent is
-   missed in nearly every scan, it is counted per slot instead: the plan's agents minus the slots
+   estimate changes a single scan's count, not the mode). A scan's count is the observer's own
+   estimate: for the PHD the extracted states (components with w > 0.5), for the CPHD the MAP
+   cardinality, whose extraction is the means of that many heaviest components. Above 12 agents,
+   where some agent is missed in nearly every scan, it is counted per slot instead: the plan's agents minus the slots
    without an estimate within ``association_gate`` for ``confirm_steps`` scans in a row, plus the
    estimates no slot explains in every one of those scans. When ``N̂`` differs from the plan's agent
    count, or the plan runs out, the controller re-plans from the ``N̂`` heaviest components of the
@@ -36,7 +40,7 @@ One step k of :func:`simulate`:
    ``perfect_information=True`` replaces the estimates by the true states of the agents in the slots.
 5. **Truth.** ``x⁺ = A x + B u + w``; deaths and births (scheduled times and/or Poisson rates).
 
-Every agent running its own PHD observer on the shared scan computes the same intensity as the one
+Every agent running its own observer on the shared scan computes the same intensity as the one
 filter run here; the decentralized variant differs in what each agent *uses* (its in-neighbours).
 """
 
@@ -65,6 +69,7 @@ from .scenarios import (
 from .simulate import agent_controls, step_agents
 
 CONTROLS = ("centralized", "localized", "decentralized")
+OBSERVERS = ("phd", "cphd")
 FORMATIONS = ("auto", "star", "ring")
 # above this many agents "auto" flies rings (the star of the paper up to it), plans with the
 # structured iLQR and designs the gains by the local method (pipeline.AUTO_ADMM_MAX_AGENTS)
@@ -92,6 +97,11 @@ class ClosedLoopConfig:
     Hessian's graph, ``"decentralized"`` its own state only, ``"centralized"`` is the dense DARE
     gain (up to 200 agents). The observer keeps at most ``max(max_components, 4·N)`` components.
 
+    ``observer``: ``"phd"`` (:class:`rfswarm.GmPhdFilter`) or ``"cphd"``
+    (:class:`rfswarm.GmCphdFilter`: Poisson clutter of mean ``clutter_rate`` per scan, so
+    ``clutter_rate`` must be > 0; its cardinality distribution runs to :attr:`cardinality_cap`);
+    the other settings of the observer are the same for both.
+
     Construction checks every field (ValueError or TypeError naming it; :func:`simulate` checks
     again, so a field changed in place is caught before a run): counts (``n_agents``,
     ``max_components``, ``confirm_steps``, ``ilqr_max_iter``) integers ≥ 1; ``dt``, ``duration``,
@@ -101,6 +111,7 @@ class ClosedLoopConfig:
     rates, weights, spreads, noise levels, radii, thresholds, α and relative γ finite and ≥ 0
     (``merge_threshold`` may be ∞);
     ``p_detection`` and ``p_survival`` in [0, 1]; ``gate_probability`` None or in (0, 1);
+    ``observer`` one of :data:`OBSERVERS` (``"cphd"`` with ``clutter_rate`` > 0);
     ``deploy_point`` three finite values, ``clutter_box`` six finite values > 0; every scheduled
     event time finite and at a step ``round(t/dt) ≥ 1``. An event time after ``duration`` falls
     outside the run and does not happen (so that the default events can stand in a shorter run;
@@ -141,6 +152,7 @@ class ClosedLoopConfig:
     merge_threshold: float = 4.0
     max_components: int = 200
     gate_probability: Optional[float] = 0.99999
+    observer: str = "phd"
     # planner / controller
     replan_horizon: float = 2400.0
     confirm_steps: int = 8
@@ -171,6 +183,7 @@ class ClosedLoopConfig:
             out[k] = _v.integer(getattr(self, k), k, ge=1, le=2**63 - 1)
         out["localized_hops"] = _v.integer(self.localized_hops, "localized_hops", ge=1, le=2**32)
         out["formation"] = _v.choice(self.formation, "formation", FORMATIONS)
+        out["observer"] = _v.choice(self.observer, "observer", OBSERVERS)
         positive = (
             "dt",
             "duration",
@@ -209,6 +222,11 @@ class ClosedLoopConfig:
         for k in nonnegative:
             out[k] = f(getattr(self, k), k, ge=0)
         out["merge_threshold"] = f(self.merge_threshold, "merge_threshold", ge=0, allow_inf=True)
+        if out["observer"] == "cphd" and not out["clutter_rate"] > 0:
+            raise ValueError(
+                "clutter_rate: the CPHD observer needs clutter_rate > 0 (Poisson clutter of that"
+                f" mean per scan), got {out['clutter_rate']:g}"
+            )
         for k in ("p_detection", "p_survival"):
             out[k] = f(getattr(self, k), k, ge=0, le=1)
         g = self.gate_probability
@@ -256,6 +274,16 @@ class ClosedLoopConfig:
     def component_cap(self) -> int:
         """The observer's component cap: ``max(max_components, 4·n_agents)``."""
         return max(self.max_components, 4 * self.n_agents)
+
+    @property
+    def cardinality_cap(self) -> int:
+        """The CPHD's largest modelled number of agents:
+        ``2·n_agents + 10 + len(birth_times) + ceil(2·birth_rate·duration)`` — the swarm can grow
+        by its newcomers (scheduled, and twice the expected Poisson ones), and ``n_agents + 10``
+        beyond that leaves the distribution's tail, clutter-born hypotheses included, far from
+        the truncation."""
+        grow = len(self.birth_times) + int(np.ceil(2.0 * self.birth_rate * self.duration))
+        return 2 * self.n_agents + 10 + grow
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -336,6 +364,7 @@ class ClosedLoopResult:
         k_end = len(self.t) - 1
         return {
             "control": self.control,
+            "observer": self.config.observer,
             "seed": self.seed,
             "t": self.t.tolist(),
             "cardinality_true": self.cardinality_true.tolist(),
@@ -349,6 +378,9 @@ class ClosedLoopResult:
             "ospa_formation_final": float(self.ospa_formation[k_end]),
             "ospa_formation_mean": float(np.mean(self.ospa_formation)),
             "ospa_estimate_mean": float(np.mean(self.ospa_estimate)),
+            "ospa_estimate_p95": float(np.percentile(self.ospa_estimate, 95)),
+            "count_error_mean": float(np.mean(np.abs(self.n_extracted - self.cardinality_true))),
+            "replans": len(self.plans) - 1,
             "events": self.events,
             "plans": [
                 {
@@ -393,6 +425,32 @@ def _observer_model(cfg: ClosedLoopConfig, A: np.ndarray, B: np.ndarray) -> PhdM
         p_detection=cfg.p_detection,
         clutter_intensity=kappa,
         birth=birth,
+    )
+
+
+def _observer(cfg: ClosedLoopConfig, model: PhdModel, initial: GaussianMixture):
+    """The observer of ``cfg.observer`` with the prior ``initial``. The CPHD's prior
+    cardinality is the deployment's: exactly ``n_agents`` (the default when none is given, a
+    Poisson law of mean Σw, would make the first scans' MAP count a guess)."""
+    kw = dict(
+        prune_threshold=cfg.prune_threshold,
+        merge_threshold=cfg.merge_threshold,
+        max_components=cfg.component_cap,
+        gate_probability=cfg.gate_probability,
+        initial=initial,
+    )
+    if cfg.observer == "phd":
+        return GmPhdFilter(model, **kw)
+    from .phd import GmCphdFilter
+
+    rho0 = np.zeros(cfg.cardinality_cap + 1)
+    rho0[cfg.n_agents] = 1.0
+    return GmCphdFilter(
+        model,
+        clutter_rate=cfg.clutter_rate,
+        max_cardinality=cfg.cardinality_cap,
+        initial_cardinality=rho0,
+        **kw,
     )
 
 
@@ -644,12 +702,16 @@ def _assign(rows: np.ndarray, cols: np.ndarray, gate: float) -> dict:
     return {i: j for i, j in pairs.items() if D[i, j] < gate}
 
 
-def _adaptive_birth(filt: GmPhdFilter, Z: np.ndarray, cfg: ClosedLoopConfig) -> None:
+def _adaptive_birth(filt, Z: np.ndarray, cfg: ClosedLoopConfig) -> None:
     """Measurement-driven birth (after Ristic, Clark, Vo & Vo 2012): a measurement that no
     component of weight > 0.2 explains (position within 5 σ_p and velocity within 5 σ_v of the
     sensor) seeds a light component at the measured state, so that an agent the observer lost —
     or one that joins away from the deployment point — is re-acquired within a scan or two. A
-    clutter measurement's seed is missed at the next scan and pruned."""
+    clutter measurement's seed is missed at the next scan and pruned. The observer keeps its
+    component cap: when the seeds would exceed it, the heaviest components of the intensity and
+    the seeds together are kept. The CPHD takes the seeds by ``add_births``, so that its
+    cardinality distribution carries them (convolved with a Poisson law of their total weight);
+    setting its intensity would leave the distribution unaware of them."""
     mix = filt.intensity
     heavy = mix.weights > 0.2
     M = mix.means[heavy]
@@ -668,13 +730,21 @@ def _adaptive_birth(filt: GmPhdFilter, Z: np.ndarray, cfg: ClosedLoopConfig) -> 
     if new.shape[0] == 0:
         return
     P = np.diag([(2 * cfg.sigma_position) ** 2] * 3 + [(2 * cfg.sigma_velocity) ** 2] * 3)
+    n_old = mix.weights.shape[0]
     w = np.concatenate([mix.weights, np.full(new.shape[0], cfg.adaptive_birth_weight)])
     m = np.vstack([mix.means, new])
     c = np.concatenate([mix.covs, np.broadcast_to(P, (new.shape[0], 6, 6))])
+    keep = np.arange(w.shape[0])
     if w.shape[0] > cfg.component_cap:  # keep the observer's cap
         keep = np.sort(np.argsort(-w, kind="stable")[: cfg.component_cap])
-        w, m, c = w[keep], m[keep], c[keep]
-    filt.intensity = GaussianMixture(w, m, c)
+    if cfg.observer == "phd":
+        filt.intensity = GaussianMixture(w[keep], m[keep], c[keep])
+        return
+    old, born = keep[keep < n_old], keep[keep >= n_old]
+    if old.shape[0] < n_old:  # setting the intensity keeps the cardinality distribution
+        filt.intensity = GaussianMixture(w[old], m[old], c[old])
+    if born.shape[0]:
+        filt.add_births(GaussianMixture(w[born], m[born], c[born]))
 
 
 def deployment(cfg: ClosedLoopConfig, rng: np.random.Generator) -> np.ndarray:
@@ -750,15 +820,10 @@ def simulate(
     P0 = np.diag([cfg.initial_sigma_position**2] * 3 + [cfg.initial_sigma_velocity**2] * 3)
     truth = {i: x0[i].copy() for i in range(cfg.n_agents)}
     next_id = cfg.n_agents
-    filt = GmPhdFilter(
+    filt = _observer(
+        cfg,
         model,
-        prune_threshold=cfg.prune_threshold,
-        merge_threshold=cfg.merge_threshold,
-        max_components=cfg.component_cap,
-        gate_probability=cfg.gate_probability,
-        initial=GaussianMixture(
-            np.ones(cfg.n_agents), x0, np.broadcast_to(P0, (cfg.n_agents, 6, 6))
-        ),
+        GaussianMixture(np.ones(cfg.n_agents), x0, np.broadcast_to(P0, (cfg.n_agents, 6, 6))),
     )
     plan = make_plan(cfg, control, 0, x0, "initial", solution=initial_solution)
     say(
@@ -797,6 +862,8 @@ def simulate(
         filt.update(Z)
         if cfg.adaptive_birth_weight > 0 and Z.shape[0] and cfg.measure_velocity:
             _adaptive_birth(filt, Z, cfg)
+        # the observer's estimate: PHD, the components with w > 0.5; CPHD, the means of its MAP
+        # cardinality's heaviest components (so the count below is that cardinality)
         est = filt.extract()
         series["card_true"][k] = len(ids)
         series["card_est"][k] = filt.cardinality
@@ -981,4 +1048,40 @@ def simulate_cases(
     return {
         c: simulate(config, control=c, seed=seed, initial_solution=sol0, progress=progress)
         for c in controls
+    }
+
+
+def simulate_observers(
+    config: Optional[ClosedLoopConfig] = None,
+    *,
+    seed: int = 0,
+    controls: Sequence[str] = CONTROLS,
+    observers: Sequence[str] = OBSERVERS,
+    progress=None,
+) -> dict:
+    """Every control with every observer on the same seed: ``{observer: {control: result}}``
+    (``config`` with its ``observer`` field replaced). The runs draw the same random numbers —
+    deployment, detections, noise, clutter and events depend on the seed and the true agents
+    alive, not on the observer or the control — and share the k = 0 plan's iLQR."""
+    from dataclasses import replace
+
+    cfg = _config(config)
+    for name, names, options in (
+        ("controls", controls, CONTROLS),
+        ("observers", observers, OBSERVERS),
+    ):
+        if isinstance(names, str):
+            raise TypeError(f"{name}: expected a sequence of names, got the str {names!r}")
+        if not tuple(names):
+            raise ValueError(f"{name}: at least one is needed")
+        for x in names:
+            _v.choice(x, name, options)
+    cfgs = {o: replace(cfg, observer=o) for o in observers}  # checks each (the CPHD's clutter)
+    sol0 = initial_solution(cfg, seed)
+    return {
+        o: {
+            c: simulate(c_, control=c, seed=seed, initial_solution=sol0, progress=progress)
+            for c in controls
+        }
+        for o, c_ in cfgs.items()
     }

@@ -1,7 +1,7 @@
 """Monte Carlo of the closed loop over seeds: one task per seed runs
-:func:`rfswarm.closed_loop.simulate_cases` (the k = 0 iLQR shared by the controls, common random
-numbers across controls), in parallel on the local machine (a process pool) or on a Dask cluster,
-and aggregates the metrics per control.
+:func:`rfswarm.closed_loop.simulate_observers` (every control with every observer asked for, the
+k = 0 iLQR shared, common random numbers across controls and observers), in parallel on the local
+machine (a process pool) or on a Dask cluster, and aggregates the metrics per observer and control.
 
 Local runs use a ``spawn`` process pool whose workers start with one BLAS/OpenMP/rayon thread each
 (``OMP_NUM_THREADS``, ``OPENBLAS_NUM_THREADS``, ``MKL_NUM_THREADS``, ``RAYON_NUM_THREADS`` … = 1 in the
@@ -13,10 +13,11 @@ the same variables set (e.g. ``RAYON_NUM_THREADS=1 OMP_NUM_THREADS=1 dask worker
 and with ``rfswarm`` installed.
 
 Statistics over runs: mean, sample standard deviation (``ddof = 1``; 0 for a single run), median,
-5th and 95th percentiles (NumPy's linear interpolation) of the scalar metrics, and the per-step mean
-and standard deviation of the time series (plus the per-step median and 5th/95th percentiles of the
-formation OSPA). Runs are aggregated in the order of ``seeds`` whatever the
-order in which they finish, so the result does not depend on the backend or the number of workers.
+5th and 95th percentiles (NumPy's linear interpolation) of the scalar metrics, the 95th percentile of
+the estimate's OSPA over every scan of every run, and the per-step mean and standard deviation of the
+time series (plus the per-step median and 5th/95th percentiles of the formation and estimate OSPA).
+Runs are aggregated in the order of ``seeds`` whatever the order in which they finish, so the result
+does not depend on the backend or the number of workers.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from typing import Callable, Optional, Union
 
 import numpy as np
 
-from .closed_loop import CONTROLS, ClosedLoopConfig
+from .closed_loop import CONTROLS, OBSERVERS, ClosedLoopConfig
 from .distributed import THREAD_ENV, dask_client  # noqa: F401 (THREAD_ENV: re-exported)
 from .distributed import thread_env as _thread_env
 
@@ -42,9 +43,13 @@ METRICS = (
     "ospa_estimate_mean",
     "delta_v_total",
     "delta_v_mean",
+    "ospa_estimate_p95",
+    "count_error_mean",
+    "replans",
 )
-#: per-step series aggregated over runs (``cardinality_error`` = estimated − true cardinality)
-SERIES = ("ospa_formation", "ospa_estimate", "cardinality_error")
+#: per-step series aggregated over runs (``cardinality_error`` = estimated − true cardinality,
+#: the observer's mean count; ``count_error`` = |extracted count − true cardinality|, |N̂ − N|)
+SERIES = ("ospa_formation", "ospa_estimate", "cardinality_error", "count_error")
 #: per-step lists dropped from the per-run records kept in the result (unless ``keep_series``)
 _SERIES_KEYS = (
     "t",
@@ -56,17 +61,28 @@ _SERIES_KEYS = (
 )
 
 
-def run_seed(config: ClosedLoopConfig, seed: int, controls: Sequence[str]) -> dict:
+def run_seed(
+    config: ClosedLoopConfig,
+    seed: int,
+    controls: Sequence[str],
+    observers: Optional[Sequence[str]] = None,
+) -> dict:
     """The task of one seed (top level, so that spawned processes and Dask workers can import it):
-    ``{"seed", "wall_time_s", "summaries": {control: ClosedLoopResult.summary()}}``."""
-    from .closed_loop import simulate_cases
+    ``{"seed", "wall_time_s", "summaries": {observer: {control: ClosedLoopResult.summary()}}}``
+    (``observers``: default the config's)."""
+    from .closed_loop import simulate_observers
 
     t0 = time.perf_counter()
-    res = simulate_cases(config, seed=int(seed), controls=tuple(controls))
+    res = simulate_observers(
+        config,
+        seed=int(seed),
+        controls=tuple(controls),
+        observers=(config.observer,) if observers is None else tuple(observers),
+    )
     return {
         "seed": int(seed),
         "wall_time_s": time.perf_counter() - t0,
-        "summaries": {c: r.summary() for c, r in res.items()},
+        "summaries": {o: {c: r.summary() for c, r in rc.items()} for o, rc in res.items()},
     }
 
 
@@ -88,6 +104,11 @@ def _series(summary: dict, name: str) -> np.ndarray:
         return np.asarray(summary["cardinality_estimated"], float) - np.asarray(
             summary["cardinality_true"], float
         )
+    if name == "count_error":
+        return np.abs(
+            np.asarray(summary["n_extracted"], float)
+            - np.asarray(summary["cardinality_true"], float)
+        )
     return np.asarray(summary[name], float)
 
 
@@ -99,12 +120,17 @@ def _final_count(summary: dict, last: int = 10) -> int:
 
 def aggregate(runs: Sequence[dict], controls: Sequence[str]) -> tuple[dict, dict]:
     """Per-control statistics of :data:`METRICS` and per-step mean/std of :data:`SERIES` over
-    ``runs`` (records of :func:`run_seed` with the full summaries). Returns ``(metrics, series)``."""
+    ``runs`` (records ``{"seed", "wall_time_s", "summaries": {control: summary}}`` of one observer,
+    with the full summaries). Returns ``(metrics, series)``."""
     metrics, series = {}, {}
     for c in controls:
         sums = [r["summaries"][c] for r in runs]
         m = {k: _stats([s[k] for s in sums]) for k in METRICS}
         m["plans"] = _stats([len(s["plans"]) for s in sums])
+        # the distribution of the estimate's error over every scan of every run
+        m["ospa_estimate_p95_all_scans"] = float(
+            np.percentile(np.concatenate([_series(s, "ospa_estimate") for s in sums]), 95)
+        )
         # the observer ends with the right number of agents: the most frequent N̂ over the last 10
         # scans (a single scan misses an agent with probability 1 − p_d^N) equals the true count
         m["final_count_correct_fraction"] = float(
@@ -118,7 +144,8 @@ def aggregate(runs: Sequence[dict], controls: Sequence[str]) -> tuple[dict, dict
             ser[f"{k}_std"] = (
                 S.std(axis=0, ddof=1) if S.shape[0] > 1 else np.zeros(S.shape[1])
             ).tolist()
-            if k == "ospa_formation":  # skewed (a run with a missing agent sits at c·(1/N)^(1/2))
+            if k in ("ospa_formation", "ospa_estimate"):
+                # skewed (a scan or run with a missing agent sits at c·(1/N)^(1/2))
                 for q, name in ((50, "median"), (5, "p05"), (95, "p95")):
                     ser[f"{k}_{name}"] = np.percentile(S, q, axis=0).tolist()
         series[c] = ser
@@ -155,10 +182,12 @@ class MonteCarloResult:
     events: list = field(
         default_factory=list
     )  # events of the first run (scheduled ones are common)
+    observer: str = "phd"
 
     def to_dict(self) -> dict:
         return {
             "config": self.config,
+            "observer": self.observer,
             "seeds": self.seeds,
             "controls": self.controls,
             "runs_count": len(self.runs),
@@ -222,6 +251,55 @@ def markdown_table(mc: dict, digits: int = 3) -> str:
     return "\n".join(lines)
 
 
+def _monte_carlos(items) -> list:
+    """The Monte Carlo dicts in ``items``: ``MonteCarloResult.to_dict()`` or results themselves,
+    or summary.json dicts of ``rfswarm closed-loop`` (every observer's Monte Carlo)."""
+    out = []
+    for it in items:
+        d = it.to_dict() if isinstance(it, MonteCarloResult) else it
+        if "by_observer" in d:
+            out += [d["by_observer"][o]["monte_carlo"] for o in d["observers"]]
+        elif "monte_carlo" in d:
+            out.append(d["monte_carlo"])
+        else:
+            out.append(d)
+    return out
+
+
+def observer_table(items, digits: int = 3) -> str:
+    """The Markdown table of the observers' comparison in docs/closed_loop.md: a row per
+    (p_D, observer, control) of the Monte Carlos in ``items`` (summary.json dicts of ``rfswarm
+    closed-loop``, ``MonteCarloResult`` objects or their ``to_dict()``), in order: mean ± std over
+    runs of the mean |N − N̂| over scans (N̂: the extracted count) and of the mean estimate OSPA,
+    the 95th percentile of the estimate OSPA over every scan of every run, re-plans per run and
+    the final OSPA to the formation (mean ± std, and median)."""
+
+    def g(x):
+        return f"{x:.{digits}g}"
+
+    def ms(m):
+        return f"{g(m['mean'])} ± {g(m['std'])}"
+
+    lines = [
+        "| p_D | observer | control | runs | mean \\|N − N̂\\| | mean OSPA estimate–truth (m) |"
+        " 95th pct. OSPA estimate–truth, all scans (m) | re-plans per run |"
+        " final OSPA to formation (m) |",
+        "|---:|---|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for mc in _monte_carlos(items):
+        obs = mc.get("observer", mc["config"].get("observer", "phd"))
+        for c in mc["controls"]:
+            m = mc["metrics"][c]
+            fo = m["ospa_formation_final"]
+            lines.append(
+                f"| {mc['config']['p_detection']:g} | {obs} | {c} | {mc['runs_count']} "
+                f"| {ms(m['count_error_mean'])} | {ms(m['ospa_estimate_mean'])} "
+                f"| {g(m['ospa_estimate_p95_all_scans'])} | {ms(m['replans'])} "
+                f"| {ms(fo)} (median {g(fo['median'])}) |"
+            )
+    return "\n".join(lines)
+
+
 def _printer(progress) -> Callable[[str], None]:
     if callable(progress):
         return progress
@@ -248,7 +326,9 @@ def monte_carlo(
     progress: Union[bool, Callable[[str], None]] = True,
     keep_series: bool = False,
 ) -> MonteCarloResult:
-    """Run :func:`rfswarm.closed_loop.simulate_cases` for every seed and aggregate per control.
+    """Run every control of ``controls`` with the observer of ``config`` for every seed (the k = 0
+    iLQR shared by the controls, as :func:`rfswarm.closed_loop.simulate_cases`) and aggregate per
+    control.
 
     ``workers``: local processes (default ``os.cpu_count()``; ``0`` runs in this process, serially);
     with Dask, the number of ``LocalCluster`` workers. ``scheduler``: ``None`` (local process pool),
@@ -257,6 +337,42 @@ def monte_carlo(
     receives the lines, ``False`` is silent. ``keep_series``: keep the per-step lists in the per-run
     records (the aggregated series are always kept)."""
     cfg = config or ClosedLoopConfig()
+    if not isinstance(cfg, ClosedLoopConfig):
+        raise TypeError(f"config: expected a ClosedLoopConfig, got {type(cfg).__name__}")
+    (res,) = compare_observers(
+        cfg,
+        seeds,
+        controls,
+        observers=(cfg.observer,),
+        workers=workers,
+        scheduler=scheduler,
+        progress=progress,
+        keep_series=keep_series,
+    ).values()
+    return res
+
+
+def compare_observers(
+    config: Optional[ClosedLoopConfig] = None,
+    seeds: Iterable[int] = range(100),
+    controls: Sequence[str] = CONTROLS,
+    observers: Sequence[str] = OBSERVERS,
+    *,
+    workers: Optional[int] = None,
+    scheduler: Optional[str] = None,
+    progress: Union[bool, Callable[[str], None]] = True,
+    keep_series: bool = False,
+) -> dict:
+    """:func:`monte_carlo` with every observer of ``observers`` on the same seeds: one task per
+    seed flies every control with every observer (:func:`rfswarm.closed_loop.simulate_observers`:
+    common random numbers, the k = 0 iLQR shared). Returns ``{observer: MonteCarloResult}``, each
+    aggregated as :func:`monte_carlo` would (its ``config`` with ``observer`` set; the wall times
+    of the runs and of the Monte Carlo are those of the shared tasks)."""
+    from dataclasses import replace
+
+    cfg = config or ClosedLoopConfig()
+    if not isinstance(cfg, ClosedLoopConfig):
+        raise TypeError(f"config: expected a ClosedLoopConfig, got {type(cfg).__name__}")
     seeds = [int(s) for s in seeds]
     if not seeds:
         raise ValueError("seeds: at least one seed is needed")
@@ -266,6 +382,15 @@ def monte_carlo(
     bad = [c for c in controls if c not in CONTROLS]
     if bad or not controls:
         raise ValueError(f"controls: each must be one of {CONTROLS}, got {list(controls)!r}")
+    if isinstance(observers, str):
+        raise TypeError(f"observers: expected a sequence of names, got the str {observers!r}")
+    observers = tuple(observers)
+    bad = [o for o in observers if o not in OBSERVERS]
+    if bad or not observers or len(set(observers)) != len(observers):
+        raise ValueError(
+            f"observers: distinct names, each one of {OBSERVERS}, got {list(observers)!r}"
+        )
+    cfgs = {o: replace(cfg, observer=o) for o in observers}  # checked (the CPHD's clutter rate)
     if workers is not None and workers < 0:
         raise ValueError(f"workers: must be >= 0, got {workers}")
     say = _printer(progress)
@@ -282,16 +407,17 @@ def monte_carlo(
             f"elapsed {_fmt_s(el)}, ETA {_fmt_s(eta)}"
         )
 
+    what = f"{len(seeds)} runs × {len(controls)} controls" + (
+        f" × {len(observers)} observers" if len(observers) > 1 else ""
+    )
+    task = (cfg, controls, observers)
     if scheduler is None:
         nw = (os.cpu_count() or 1) if workers is None else workers
         backend = "serial" if nw == 0 else "processes"
-        say(
-            f"Monte Carlo: {len(seeds)} runs × {len(controls)} controls, "
-            f"{'in this process' if nw == 0 else f'{nw} worker processes'}"
-        )
+        say(f"Monte Carlo: {what}, {'in this process' if nw == 0 else f'{nw} worker processes'}")
         if nw == 0:
             for s in seeds:
-                finished(run_seed(cfg, s, controls))
+                finished(run_seed(cfg, s, controls, observers))
         else:
             import multiprocessing as mp
             from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -300,7 +426,7 @@ def monte_carlo(
                 ex = ProcessPoolExecutor(max_workers=nw, mp_context=mp.get_context("spawn"))
             try:
                 with _thread_env():  # workers are started by submit
-                    futs = [ex.submit(run_seed, cfg, s, controls) for s in seeds]
+                    futs = [ex.submit(run_seed, cfg, s, controls, observers) for s in seeds]
                 for f in as_completed(futs):
                     finished(f.result())
             except BaseException:  # interrupted or a run failed: stop the other runs now
@@ -310,24 +436,31 @@ def monte_carlo(
     else:
         nw = workers
         backend = "dask-local" if scheduler == "local" else f"dask {scheduler}"
-        _run_dask(cfg, seeds, controls, scheduler, workers, say, finished)
-    runs = [done[s] for s in seeds]
-    metrics, series = aggregate(runs, controls)
-    first = runs[0]["summaries"][controls[0]]
-    res = MonteCarloResult(
-        config=cfg.to_dict(),
-        seeds=seeds,
-        controls=list(controls),
-        metrics=metrics,
-        series=series,
-        runs=[_record(r, keep_series) for r in runs],
-        backend=backend,
-        workers=nw,
-        wall_time_s=time.perf_counter() - t0,
-        events=first["events"],
-    )
-    say(f"Monte Carlo done: {len(seeds)} runs in {_fmt_s(res.wall_time_s)}")
-    return res
+        _run_dask(task, seeds, what, scheduler, workers, say, finished)
+    wall = time.perf_counter() - t0
+    out = {}
+    for o in observers:
+        runs = [
+            {"seed": done[s]["seed"], "wall_time_s": done[s]["wall_time_s"],
+             "summaries": done[s]["summaries"][o]}
+            for s in seeds
+        ]  # fmt: skip
+        metrics, series = aggregate(runs, controls)
+        out[o] = MonteCarloResult(
+            config=cfgs[o].to_dict(),
+            seeds=seeds,
+            controls=list(controls),
+            metrics=metrics,
+            series=series,
+            runs=[_record(r, keep_series) for r in runs],
+            backend=backend,
+            workers=nw,
+            wall_time_s=wall,
+            events=runs[0]["summaries"][controls[0]]["events"],
+            observer=o,
+        )
+    say(f"Monte Carlo done: {len(seeds)} runs in {_fmt_s(wall)}")
+    return out
 
 
 def _abort_pool(ex) -> None:
@@ -340,12 +473,13 @@ def _abort_pool(ex) -> None:
             p.terminate()
 
 
-def _run_dask(cfg, seeds, controls, scheduler, workers, say, finished) -> None:
+def _run_dask(task, seeds, what, scheduler, workers, say, finished) -> None:
+    cfg, controls, observers = task
     with dask_client(scheduler, workers) as (client, where):
         from dask.distributed import as_completed
 
-        say(f"Monte Carlo: {len(seeds)} runs × {len(controls)} controls on {where}")
-        futs = [client.submit(run_seed, cfg, s, controls, pure=False) for s in seeds]
+        say(f"Monte Carlo: {what} on {where}")
+        futs = [client.submit(run_seed, cfg, s, controls, observers, pure=False) for s in seeds]
         try:
             for f in as_completed(futs):
                 finished(f.result())

@@ -401,3 +401,37 @@ def mc_boxplots(runs, controls, path):
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def observer_comparison(series, path, events=(), n_runs=None, title=""):
+    """The observers side by side (``{observer: series}``, one control): the OSPA (c = 5 m) of the
+    estimate to the true agents against time (top; with a Monte Carlo's series the mean over runs
+    and the band between the per-step 5th and 95th percentiles) and the mean |N − N̂| of the
+    extracted count (bottom). A series is :attr:`rfswarm.montecarlo.MonteCarloResult.series` of a
+    control, or one run's ``{"t", "ospa_estimate_mean", "count_error_mean"}``."""
+    plt = _plt()
+    fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for i, (name, s) in enumerate(series.items()):
+        t = np.asarray(s["t"])
+        col, ls = f"C{i}", ["-", "--", ":"][i % 3]
+        axes[0].plot(t, s["ospa_estimate_mean"], lw=1.2, color=col, ls=ls, label=name)
+        if "ospa_estimate_p95" in s:
+            axes[0].fill_between(
+                t, s["ospa_estimate_p05"], s["ospa_estimate_p95"], color=col, alpha=0.15, lw=0
+            )
+        axes[1].plot(t, s["count_error_mean"], lw=1.2, color=col, ls=ls, label=name)
+    for ax in axes:
+        _events(ax, events)
+        ax.grid(True, alpha=0.3)
+    band = any("ospa_estimate_p95" in s for s in series.values())
+    axes[0].set_ylabel(
+        "OSPA estimate vs truth (m)\n" + ("mean, 5–95 % band" if band else "one run")
+    )
+    axes[1].set_ylabel("|N − N̂|" + (", mean over runs" if n_runs else ""))
+    axes[1].set_xlabel("time (s)")
+    axes[0].legend(fontsize=8)
+    head = f"{n_runs} runs" if n_runs else ""
+    axes[0].set_title(", ".join(x for x in (title, head) if x), fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
