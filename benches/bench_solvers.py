@@ -8,7 +8,9 @@ BLAS (and rayon) are pinned to one thread before NumPy is imported, so both side
 single-threaded. Every pair is checked to agree before it is timed:
 
 - solvers: both backward errors ≤ 1e-10 and ``‖X_rust − X_scipy‖ / ‖X_scipy‖ ≤ 1e-6`` (the test
-  problems are well conditioned: spectral radius 0.9, abscissa −0.5);
+  problems are well conditioned: spectral radius 0.9, abscissa −0.5; the "mixed spectra" cases,
+  Gaussian matrices with eigenvalues on both sides of the imaginary axis, take the Bartels–Stewart
+  path on the real Schur form);
 - γ paths: per γ where both converged, the same sparsity pattern and J to 1e-6 relative.
 
 A disagreement stops the run with exit status 1 (``--no-check`` times anyway). Each timing is the
@@ -99,7 +101,12 @@ def solver_problems(n, seed=0):
     A_rc = M - (np.max(ev.real) - 0.2) * np.eye(n)
     B = rng.standard_normal((n, m))
     R = np.eye(m)
-    return dict(a_d=a_d, a_c=a_c, b_c=b_c, q=q, q_syl=q_syl, A_r=A_r, A_rc=A_rc, B=B, R=R)
+    # mixed spectra (eigenvalues on both sides of the imaginary axis): the Bartels–Stewart path
+    a_m = M / np.sqrt(n)
+    b_m = M2 / np.sqrt(n) + 0.1 * np.eye(n)
+    return dict(
+        a_d=a_d, a_c=a_c, b_c=b_c, q=q, q_syl=q_syl, A_r=A_r, A_rc=A_rc, B=B, R=R, a_m=a_m, b_m=b_m
+    )
 
 
 def scipy_dlqr(A, B, Q, R):
@@ -116,6 +123,7 @@ def solver_cases(p):
     """(name, rust call, scipy call, residual of a solution, what to compare)."""
     a_d, a_c, b_c, q, qs = p["a_d"], p["a_c"], p["b_c"], p["q"], p["q_syl"]
     A_r, A_rc, B, R = p["A_r"], p["A_rc"], p["B"], p["R"]
+    a_m, b_m = p["a_m"], p["b_m"]
     return [
         (
             "solve_discrete_lyapunov",
@@ -134,6 +142,18 @@ def solver_cases(p):
             lambda: rfswarm.solve_sylvester(a_c, b_c, qs),
             lambda: sla.solve_sylvester(a_c, b_c, qs),
             lambda x: sylvester_residual(a_c, b_c, qs, x),
+        ),
+        (
+            "solve_sylvester, mixed spectra",
+            lambda: rfswarm.solve_sylvester(a_m, b_m, qs),
+            lambda: sla.solve_sylvester(a_m, b_m, qs),
+            lambda x: sylvester_residual(a_m, b_m, qs, x),
+        ),
+        (
+            "solve_continuous_lyapunov, mixed spectra",
+            lambda: rfswarm.solve_continuous_lyapunov(a_m, q),
+            lambda: sla.solve_continuous_lyapunov(a_m, q),
+            lambda x: lyap_residual(a_m, q, x),
         ),
         (
             "dlqr",

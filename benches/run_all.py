@@ -334,6 +334,10 @@ def section_solvers(run: dict) -> list:
         names = {
             "dlqr": "`dlqr` (SciPy `solve_discrete_are`)",
             "lqr": "`lqr` (SciPy `solve_continuous_are`)",
+            "solve_sylvester, mixed spectra": "`solve_sylvester`, mixed spectra (real Schur)",
+            "solve_continuous_lyapunov, mixed spectra": (
+                "`solve_continuous_lyapunov`, mixed spectra (real Schur)"
+            ),
         }
         rows = [
             [
@@ -348,7 +352,9 @@ def section_solvers(run: dict) -> list:
         ]
         out += [
             "Random well-conditioned problems (spectral radius 0.9, abscissa −0.5, mildly",
-            "unstable open loops for the Riccati equations). Both backward errors ≤ 10⁻¹⁰ and the",
+            "unstable open loops for the Riccati equations; *mixed spectra*: Gaussian matrices with",
+            "eigenvalues on both sides of the imaginary axis, solved by Bartels–Stewart on the",
+            "real Schur form). Both backward errors ≤ 10⁻¹⁰ and the",
             "solutions (the gains, for",
             "Riccati) agreeing to 10⁻⁶ before timing; best of the repeats, ms per call.",
             "",

@@ -811,8 +811,9 @@ def test_singular_equations_of_known_spectrum_are_refused(desc, solve, args):
 # general spectra: every uniquely solvable equation is solved, as SciPy solves it
 # ----------------------------------------------------------------------------------------------
 # The fast paths need one half-plane (one side of the unit circle); anything else goes to
-# Bartels–Stewart on a complex Schur form. These draws have mixed spectra by construction and a
-# separation (eigenvalue gap) of at least 1e-3 relative, so refusing them would be wrong.
+# Bartels–Stewart (real Schur form; complex for the discrete equation). These draws have mixed
+# spectra by construction and a separation (eigenvalue gap) of at least 1e-3 relative, so refusing
+# them would be wrong.
 
 GAP = 1e-3
 

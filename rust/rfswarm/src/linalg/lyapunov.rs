@@ -51,8 +51,9 @@ pub fn solve_continuous_lyapunov(a: MatRef<'_, f64>, q: MatRef<'_, f64>) -> Resu
 /// Cayley transform) has run. Spectra near the stability boundary pass the fast path, so a
 /// solution that grew past the data (`grown` against `scale`) is checked for a singular operator,
 /// which its backward error cannot show. A spectrum the fast path refuses (on both sides of the
-/// boundary) goes to Bartels–Stewart on the complex Schur form, after the same check, refined
-/// against `residual`. `msgs`: the singular and the nearly singular message.
+/// boundary) goes to Bartels–Stewart, after the same check, refined against `residual`: on the
+/// real Schur form for the continuous equation, on the complex one for the discrete equation.
+/// `msgs`: the singular and the nearly singular message.
 fn checked_or_schur(
     fast: Result<Mat<f64>>,
     a: MatRef<'_, f64>,
@@ -65,10 +66,16 @@ fn checked_or_schur(
     match fast {
         Ok(x) => {
             if grown(&x, scale, q) {
-                let eig = ComplexSchur::new(a, "a")?.eigenvalues();
+                let eig = RealSchur::new(a, "a")?.eigenvalues();
                 check_separation(&eig, &eig, discrete, msgs[0])?;
             }
             Ok(x)
+        }
+        Err(_) if !discrete => {
+            let bs = RealLyapunov::new(a)?;
+            let eig = bs.eigenvalues();
+            check_separation(&eig, &eig, false, msgs[0])?;
+            refined(|r| bs.solve(r), residual, q, msgs[1])
         }
         Err(_) => {
             let cs = ComplexSchur::new(a, "a")?;

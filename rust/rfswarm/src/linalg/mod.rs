@@ -8,8 +8,8 @@
 //! lqr(A, B, Q, R)  -> (K, P):       AᵀP + PA − PBR⁻¹BᵀP + Q = 0,           K = R⁻¹BᵀP
 //! ```
 //!
-//! Algorithms (chosen because faer, which gives us fast blocked LU and matrix products, has no
-//! public real Schur form — see `docs/solvers.md`):
+//! Algorithms (the fast paths are built from inverses and matrix products, faer's strength;
+//! Schur forms serve only the equations they decline — see `docs/solvers.md`):
 //! * continuous Lyapunov and Sylvester: the Cayley transform `c = (a − pI)⁻¹(a + pI)` to a Stein
 //!   equation, solved by squared Smith doubling (three products per step; `Cayley`), with the
 //!   Newton iteration for the matrix sign function of the block-triangular `[[a, −q], [0, −b]]`
@@ -19,8 +19,10 @@
 //! * discrete Lyapunov: squared Smith doubling `X ← X + A_k X A_kᵀ, A_k ← A_k²` for `ρ(a) < 1`;
 //!   otherwise the bilinear (Cayley) transform to a continuous equation and the sign function.
 //! * every other uniquely solvable equation (mixed spectra, eigenvalues on both sides of the unit
-//!   circle, scales the one-parameter scaling cannot serve): Bartels–Stewart on a complex Schur form
-//!   (`schur`), slower but general — the domain is SciPy's. Singular and nearly singular
+//!   circle, scales the one-parameter scaling cannot serve): Bartels–Stewart on the real Schur
+//!   form (`real_schur`, quasi-triangular blocks in real arithmetic) for the Sylvester and the
+//!   continuous Lyapunov equation, on a complex Schur form (`schur`) for the discrete Lyapunov
+//!   equation; slower but general — the domain is SciPy's. Singular and nearly singular
 //!   equations are refused (`Singular`) by a backward-error test after refinement.
 //! * `dlqr`: the structure-preserving doubling algorithm (SDA, Chu, Fan & Lin 2005), quadratically
 //!   convergent and free of any initial stabilizing gain.
@@ -36,12 +38,14 @@ use faer::prelude::*;
 use faer::{Mat, MatRef};
 
 use crate::error::{Error, Result, invalid, shape_err};
+use real_schur::{RealLyapunov, RealSchur, RealSylvester};
 use schur::{ComplexSchur, LyapunovSchur, check_separation, grown};
 
 mod checks;
 mod doubling;
 mod inverse;
 mod lyapunov;
+mod real_schur;
 mod riccati;
 pub(crate) mod schur;
 mod sign;

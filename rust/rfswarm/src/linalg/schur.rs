@@ -1,5 +1,7 @@
-//! Bartels–Stewart on a complex triangular Schur form: the solvers' path for the spectra the
-//! sign-function and doubling iterations cannot take.
+//! Bartels–Stewart on a complex triangular Schur form: the solvers' path for the discrete
+//! Lyapunov equations the doubling and sign-function iterations cannot take (the Sylvester and
+//! continuous Lyapunov equations take the real form, `real_schur.rs`, whose block recursion
+//! is simpler for them), and the singularity test's eigenvalues.
 //!
 //! The fast solvers in [`crate::lyapunov`] need the spectrum of `a` (and `b`) in one open
 //! half-plane, or inside (or outside) the unit circle, and one scaling that suits both sides.
@@ -255,23 +257,21 @@ fn real_part(x: &Mat<c64>) -> Mat<f64> {
 }
 
 /// `a x + x b = q` for any `a`, `b` with `λ_i(a) + λ_j(b) ≠ 0`: both Schur forms once, then any
-/// number of right-hand sides (the refinement steps reuse them).
+/// number of right-hand sides (the refinement steps reuse them). The solvers use the real form
+/// ([`super::real_schur::RealSylvester`]); this one is its cross-check in the tests.
+#[cfg(test)]
 pub(crate) struct SylvesterSchur {
     sa: ComplexSchur,
     sb: ComplexSchur,
 }
 
+#[cfg(test)]
 impl SylvesterSchur {
     pub(crate) fn new(a: MatRef<'_, f64>, b: MatRef<'_, f64>) -> Result<Self> {
         Ok(Self {
             sa: ComplexSchur::new(a, "a")?,
             sb: ComplexSchur::new(b, "b")?,
         })
-    }
-
-    /// The eigenvalues of `a` and of `b`.
-    pub(crate) fn eigenvalues(&self) -> (alloc::vec::Vec<c64>, alloc::vec::Vec<c64>) {
-        (self.sa.eigenvalues(), self.sb.eigenvalues())
     }
 
     pub(crate) fn solve(&self, q: MatRef<'_, f64>) -> Result<Mat<f64>> {

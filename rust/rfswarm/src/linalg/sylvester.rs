@@ -42,8 +42,8 @@ pub fn solve_sylvester(
         // a solution that grew past the data is checked for a singular operator
         Ok(x) => {
             if grown(&x, na + nb, q) {
-                let eig_a = ComplexSchur::new(a, "a")?.eigenvalues();
-                let eig_b = ComplexSchur::new(b, "b")?.eigenvalues();
+                let eig_a = RealSchur::new(a, "a")?.eigenvalues();
+                let eig_b = RealSchur::new(b, "b")?.eigenvalues();
                 check_separation(&eig_a, &eig_b, false, SINGULAR)?;
             }
             Ok(x)
@@ -51,7 +51,7 @@ pub fn solve_sylvester(
         // mixed spectra, an eigenvalue near the imaginary axis, scales too far apart, or a
         // backward error the sign iteration cannot bring below 1e-12
         Err(_) => {
-            let bs = crate::linalg::schur::SylvesterSchur::new(a, b)?;
+            let bs = RealSylvester::new(a, b)?;
             let (eig_a, eig_b) = bs.eigenvalues();
             check_separation(&eig_a, &eig_b, false, SINGULAR)?;
             refined(
