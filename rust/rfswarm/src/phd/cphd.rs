@@ -11,9 +11,9 @@
 
 use super::*;
 
-/// Largest `max_cardinality` accepted (the distribution is dense: the update costs
-/// O(max_cardinality · M) and O(M²) extended-range operations).
-pub const MAX_CARDINALITY_LIMIT: usize = 1 << 22;
+/// Largest `max_cardinality` accepted (the distribution is dense: its buffers take about
+/// 100 bytes per cardinality and the update costs O(max_cardinality · M) operations).
+pub const MAX_CARDINALITY_LIMIT: usize = 1 << 20;
 
 /// The error of a [`CardFault`] for a distribution of largest cardinality `n_max`.
 pub(super) fn card_error(f: CardFault, n_max: usize) -> Error {
@@ -351,13 +351,13 @@ impl GmCphdFilter {
                 p
             }
         };
-        let m_guess = 4 * max_components.min(1 << 16) + 64;
+        // the buffers grow with the first scans (the on-board observer sizes them up front)
         Ok(Self {
             phd,
             clutter_rate,
             cardinality,
-            spare: Vec::with_capacity(max_cardinality + 1),
-            card: CardWork::with_capacity(max_cardinality, m_guess),
+            spare: Vec::new(),
+            card: CardWork::default(),
         })
     }
 
