@@ -154,7 +154,10 @@ def local_gain(A, B, R, Q, hops: int, *, scheduler=None, workers=None, client=No
 def _design_on(client, args, hops, n_agents):
     n_threads = max(sum(client.nthreads().values()), 1)
     chunks = np.array_split(np.arange(n_agents), min(4 * n_threads, n_agents))
-    shared = client.scatter(list(args), broadcast=True)
+    # scattered once, fetched by each worker on its first task (broadcast=True replicates them
+    # eagerly, and that replication can lose keys on a busy LocalCluster: the tasks then fail
+    # with "lost dependencies")
+    shared = client.scatter(list(args))
     futs = [
         client.submit(design_rows, *shared, hops, c.astype(np.int64), pure=False) for c in chunks
     ]
