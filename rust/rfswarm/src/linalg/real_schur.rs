@@ -63,6 +63,11 @@ impl RealSchur {
         Ok(Self { u, t, blocks })
     }
 
+    /// `U`, `T` and the diagonal blocks.
+    pub(crate) fn parts(&self) -> (&Mat<f64>, &Mat<f64>, &[(usize, usize)]) {
+        (&self.u, &self.t, &self.blocks)
+    }
+
     /// The eigenvalues of `a`, from the diagonal blocks.
     pub(crate) fn eigenvalues(&self) -> Vec<c64> {
         let t = &self.t;

@@ -19,6 +19,7 @@ use alloc::vec;
 use faer::linalg::matmul::matmul;
 use faer::{Accum, Mat, MatRef, Par, c64};
 
+use super::real_schur::RealSchur;
 use crate::error::{Error, Result};
 
 const ZERO: c64 = c64 { re: 0.0, im: 0.0 };
@@ -55,42 +56,18 @@ pub(crate) struct ComplexSchur {
 }
 
 impl ComplexSchur {
+    /// From the real Schur form ([`RealSchur`]: Francis QR and the quasi-triangular check),
+    /// each 2×2 block rotated to upper triangular form.
     pub(crate) fn new(a: MatRef<'_, f64>, arg: &str) -> Result<Self> {
         let n = a.nrows();
-        let max_niter = 100 * n.max(10);
-        let m = nalgebra::DMatrix::from_fn(n, n, |i, j| a[(i, j)]);
-        let schur =
-            nalgebra::linalg::Schur::try_new(m, f64::EPSILON, max_niter).ok_or_else(|| {
-                Error::NoConvergence {
-                    method: format!("real Schur form of {arg} (Francis QR)"),
-                    iterations: max_niter,
-                    residual: f64::NAN,
-                }
-            })?;
-        let (q, t) = schur.unpack();
-        let mut w = Mat::from_fn(n, n, |i, j| c64::new(q[(i, j)], 0.0));
-        let mut tc = Mat::from_fn(n, n, |i, j| {
-            if i <= j + 1 {
-                c64::new(t[(i, j)], 0.0)
-            } else {
-                ZERO
+        let rs = RealSchur::new(a, arg)?;
+        let (u, t, blocks) = rs.parts();
+        let mut w = Mat::from_fn(n, n, |i, j| c64::new(u[(i, j)], 0.0));
+        let mut tc = Mat::from_fn(n, n, |i, j| c64::new(t[(i, j)], 0.0));
+        for &(k, size) in blocks {
+            if size == 2 {
+                triangularize_block(&mut tc, &mut w, k);
             }
-        });
-        let mut k = 0;
-        while k + 1 < n {
-            if tc[(k + 1, k)] == ZERO {
-                k += 1;
-                continue;
-            }
-            if k + 2 < n && tc[(k + 2, k + 1)] != ZERO {
-                return Err(Error::NoConvergence {
-                    method: format!("real Schur form of {arg} (not quasi-triangular)"),
-                    iterations: max_niter,
-                    residual: cabs(tc[(k + 2, k + 1)]),
-                });
-            }
-            triangularize_block(&mut tc, &mut w, k);
-            k += 2;
         }
         let rho = (0..n).map(|i| cabs(tc[(i, i)])).fold(0.0, f64::max);
         Ok(Self { w, t: tc, rho })
